@@ -1,0 +1,150 @@
+"""The planner's result: knots, the transcription's interpolant, diagnostics and metrics.
+
+Shapes: ``t: (n_knot,)`` s, ``q, qd: (n_knot, 3)`` rad, rad/s, ``u: (n_knot, 3)`` Nm where
+``n_knot = grid + 1``. The torque is piecewise constant per interval (``u[k]`` acts on
+``[t[k], t[k+1])``; the last row repeats the last interval's torque so every knot has one).
+Inside an interval the state is the collocation polynomial of that interval, which is what
+:meth:`Plan.sample` evaluates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+DENSE_PERIOD_S = 1e-3  # the tracker runs at 1 kHz: the dense plan is its reference, sample by sample
+
+
+@dataclass
+class Plan:
+    """A solved (or failed) planning problem.
+
+    Attributes:
+        status: "ok", or an error status ("solver_failed", "limit_violation", ...).
+        message: readable reason (the solver's own for a failed solve).
+        task: "strong", "fast", "blend" or "custom".
+        payload_kg: payload the plan was made for.
+        t, q, qd, u: knots, see module docstring.
+        colloc_tau: (degree + 1,) collocation points in [0, 1] (0 first), the interpolant's basis.
+        colloc_q, colloc_qd: (grid, degree + 1, 3) state at the collocation points of each interval.
+        solve_time_s: wall time of all solver passes (not the one-off solver build).
+        iterations: total solver iterations.
+        passes: one dict per solver pass (solver, status, iterations, time, objective).
+        max_constraint_violation: largest violation of the NLP constraints at the solution.
+        limit_violation: largest violation of joint, speed and torque limits on the 1 ms dense plan.
+        interval_error_q_rad, interval_error_qd_rad_s: largest gap, over all intervals, between
+            the next knot and an RK4 (0.5 ms) integration of the true dynamics from this knot
+            under the planned torque.
+        metrics: the paper's figures (see :func:`compute_metrics`).
+    """
+
+    status: str
+    message: str
+    task: str
+    payload_kg: float
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    u: np.ndarray
+    colloc_tau: np.ndarray
+    colloc_q: np.ndarray
+    colloc_qd: np.ndarray
+    solve_time_s: float = 0.0
+    iterations: int = 0
+    passes: list[dict[str, Any]] = field(default_factory=list)
+    max_constraint_violation: float = float("nan")
+    limit_violation: float = float("nan")
+    interval_error_q_rad: float = float("nan")
+    interval_error_qd_rad_s: float = float("nan")
+    metrics: dict[str, Any] = field(default_factory=dict)
+    request: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def _lagrange_weights(self, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Lagrange basis values and derivatives (w.r.t. s in [0, 1]) at s."""
+        tau = self.colloc_tau
+        n = len(tau)
+        w = np.ones(n)
+        dw = np.zeros(n)
+        for j in range(n):
+            others = [tau[m] for m in range(n) if m != j]
+            den = np.prod([tau[j] - o for o in others])
+            w[j] = np.prod([s - o for o in others]) / den
+            acc = 0.0
+            for r in range(len(others)):
+                acc += np.prod([s - o for i, o in enumerate(others) if i != r])
+            dw[j] = acc / den
+        return w, dw
+
+    def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(q, qd, qdd, u) at time ``t_s`` from the collocation interpolant (clamped to the plan)."""
+        t_s = float(np.clip(t_s, self.t[0], self.t[-1]))
+        k = int(np.clip(np.searchsorted(self.t, t_s, side="right") - 1, 0, len(self.t) - 2))
+        h = self.t[k + 1] - self.t[k]
+        s = (t_s - self.t[k]) / h
+        w, dw = self._lagrange_weights(s)
+        q = w @ self.colloc_q[k]
+        qd = w @ self.colloc_qd[k]
+        qdd = dw @ self.colloc_qd[k] / h
+        return q, qd, qdd, self.u[k].copy()
+
+    def dense(self, period_s: float = DENSE_PERIOD_S) -> dict[str, np.ndarray]:
+        """The plan sampled every ``period_s`` (t, q, qd, qdd, u), end point included."""
+        n = int(np.floor(self.duration_s / period_s + 1e-9)) + 1
+        times = self.t[0] + period_s * np.arange(n)
+        if times[-1] < self.t[-1] - 1e-12:
+            times = np.append(times, self.t[-1])
+        rows = [self.sample(tt) for tt in times]
+        return {
+            "t": times - self.t[0],
+            "q": np.array([r[0] for r in rows]),
+            "qd": np.array([r[1] for r in rows]),
+            "qdd": np.array([r[2] for r in rows]),
+            "u": np.array([r[3] for r in rows]),
+        }
+
+    def to_json(self, dense_period_s: float = DENSE_PERIOD_S) -> dict[str, Any]:
+        """JSON-ready dict, schema ``msgs_json/plan.schema.json``."""
+        d = self.dense(dense_period_s) if len(self.t) > 1 else None
+        out: dict[str, Any] = {
+            "status": self.status,
+            "message": self.message,
+            "task": self.task,
+            "payload_kg": self.payload_kg,
+            "t": _fin(self.t),
+            "q": _fin(self.q),
+            "qd": _fin(self.qd),
+            "u": _fin(self.u),
+            "solve_time_s": self.solve_time_s,
+            "iterations": self.iterations,
+            "passes": self.passes,
+            "diagnostics": {
+                "max_constraint_violation": _num(self.max_constraint_violation),
+                "limit_violation": _num(self.limit_violation),
+                "interval_error_q_rad": _num(self.interval_error_q_rad),
+                "interval_error_qd_rad_s": _num(self.interval_error_qd_rad_s),
+            },
+            "metrics": self.metrics,
+            "request": self.request,
+        }
+        if d is not None:
+            out["dense"] = {k: _fin(v) for k, v in d.items() if k != "qdd"}
+            out["dense"]["qdd"] = _fin(d["qdd"])
+        return out
+
+
+def _num(x: float) -> float | None:
+    return None if not np.isfinite(x) else float(x)
+
+
+def _fin(a: np.ndarray) -> Any:
+    return np.asarray(a, dtype=float).round(12).tolist()

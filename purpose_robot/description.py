@@ -1,0 +1,163 @@
+"""The one description of the reference robot (``shared/docs/robot-model.md``).
+
+Every part of the project (planner model, tracker model, simulator URDF, tests, benchmarks)
+reads the arm from here. Units are SI and stated on every field: lengths in m, masses in kg,
+angles in rad, speeds in rad/s, torques in Nm.
+
+Conventions (seed paper eq. 1): planar arm in the x-y plane, joints rotate about +z, joint
+angles are relative, ``q = [0, 0, 0]`` hangs straight down, gravity acts along -y.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+GRAVITY_MPS2 = 9.81
+N_JOINTS = 3
+JOINT_NAMES: tuple[str, str, str] = ("joint1", "joint2", "joint3")
+
+
+@dataclass(frozen=True)
+class Link:
+    """One rigid link.
+
+    Attributes:
+        length_m: joint-to-joint length l_i.
+        mass_kg: link mass m_i.
+        com_m: distance of the centre of mass from the proximal joint, c_i.
+        inertia_kgm2: inertia about the CoM around z (thin rod: m l^2 / 12).
+    """
+
+    length_m: float
+    mass_kg: float
+    com_m: float
+    inertia_kgm2: float
+
+
+def _rod(length_m: float, mass_kg: float) -> Link:
+    return Link(length_m, mass_kg, length_m / 2.0, mass_kg * length_m**2 / 12.0)
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Limits of seed section II-B and eq. (5), per joint.
+
+    Attributes:
+        q_min_rad, q_max_rad: joint range.
+        qd_max_rad_s: planning speed cap (below the 4 rad/s rated speed, for back-EMF margin;
+            joint 3's cap of 5 rad/s is the paper's).
+        u_max_nm: continuous torque, symmetric (|u_i| <= u_max_i).
+    """
+
+    q_min_rad: tuple[float, float, float] = (-math.pi, 0.0, 0.0)
+    q_max_rad: tuple[float, float, float] = (math.pi, math.pi, math.pi)
+    qd_max_rad_s: tuple[float, float, float] = (3.0, 3.0, 5.0)
+    u_max_nm: tuple[float, float, float] = (65.0, 65.0, 36.0)
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """Series-elastic actuator of one joint (motor, strain-wave gear, torsional spring).
+
+    The paper gives only power, continuous torque and rated speed; the rest are plausible
+    values for a 400 W / 200 W brushless SEA chosen by the simulator (``sea_driver_sim``),
+    documented in ``docs/sea_driver_sim.md``.
+
+    Attributes:
+        power_w: motor rated power.
+        gear_ratio: strain-wave reduction N (motor angle = N * gear output angle).
+        rotor_inertia_kgm2: rotor inertia on the motor side.
+        spring_stiffness_nm_rad: series spring stiffness between gear output and link.
+        spring_damping_nms_rad: series spring damping.
+        peak_torque_nm: joint-side torque the motor can produce at stall.
+        continuous_torque_nm: rated continuous joint-side torque.
+        no_load_speed_rad_s: joint-side speed at which back-EMF cancels the supply (48 V).
+    """
+
+    power_w: float
+    gear_ratio: float
+    rotor_inertia_kgm2: float
+    spring_stiffness_nm_rad: float
+    spring_damping_nms_rad: float
+    peak_torque_nm: float
+    continuous_torque_nm: float
+    no_load_speed_rad_s: float
+
+
+@dataclass(frozen=True)
+class Robot:
+    """The arm plus its payload.
+
+    Attributes:
+        links: the three links, base to tip.
+        base_mass_kg: the fixed base actuator (never moves; only for the 7 kg total).
+        payload_kg: point mass rigidly fixed at the end effector, l_3 along link 3.
+        limits: joint limits.
+        actuators: one SEA per joint.
+        gravity_mps2: magnitude of gravity along -y.
+    """
+
+    links: tuple[Link, Link, Link] = (
+        _rod(0.35, 2.5),
+        _rod(0.30, 2.0),
+        _rod(0.21, 1.0),
+    )
+    base_mass_kg: float = 1.5
+    payload_kg: float = 0.0
+    limits: JointLimits = field(default_factory=JointLimits)
+    actuators: tuple[Actuator, Actuator, Actuator] = (
+        Actuator(400.0, 100.0, 1.2e-4, 3000.0, 2.0, 120.0, 65.0, 4.0),
+        Actuator(400.0, 100.0, 1.2e-4, 3000.0, 2.0, 120.0, 65.0, 4.0),
+        Actuator(200.0, 100.0, 0.6e-4, 1500.0, 1.0, 70.0, 36.0, 4.0),
+    )
+    gravity_mps2: float = GRAVITY_MPS2
+
+    def with_payload(self, payload_kg: float) -> Robot:
+        """Same arm carrying another payload (kg, finite and >= 0)."""
+        if not math.isfinite(payload_kg) or payload_kg < 0.0:
+            raise ValueError(f"payload must be a finite mass >= 0 kg, got {payload_kg!r}")
+        return replace(self, payload_kg=float(payload_kg))
+
+    @property
+    def lengths_m(self) -> np.ndarray:
+        return np.array([lk.length_m for lk in self.links])
+
+    @property
+    def reach_m(self) -> float:
+        """Distance from joint 1 to the end effector when fully extended (0.86 m)."""
+        return float(sum(lk.length_m for lk in self.links))
+
+    @property
+    def arm_mass_kg(self) -> float:
+        return float(self.base_mass_kg + sum(lk.mass_kg for lk in self.links))
+
+    @property
+    def q_min(self) -> np.ndarray:
+        return np.array(self.limits.q_min_rad)
+
+    @property
+    def q_max(self) -> np.ndarray:
+        return np.array(self.limits.q_max_rad)
+
+    @property
+    def qd_max(self) -> np.ndarray:
+        return np.array(self.limits.qd_max_rad_s)
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return np.array(self.limits.u_max_nm)
+
+
+# The reference robot without payload; tasks attach theirs with ``with_payload``.
+REFERENCE_ROBOT = Robot()
+
+# Payloads of the reference tasks (robot-model.md): strong and blend lift 6 kg, fast throws 2 kg.
+TASK_PAYLOAD_KG = {"strong": 6.0, "fast": 2.0, "blend": 6.0}
+
+# q = 0 hangs down: the start of every reference task, EE at (0, -0.86).
+HANGING_Q = (0.0, 0.0, 0.0)
+# The upright target of the strong and blend tasks.
+UPRIGHT_TARGET_M = (0.0, 0.86)

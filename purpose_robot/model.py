@@ -1,0 +1,156 @@
+"""Symbolic rigid-body model of the arm in CasADi (seed eqs. 1 and 4).
+
+    M(q) qdd + C(q, qd) qd + g(q) = u
+
+derived by the Lagrangian method from the CoM Jacobians of the three links and of the point
+payload. Every function accepts CasADi symbols or numbers; ``payload_kg`` may itself be a
+symbol so one compiled solver serves every payload.
+
+Shapes: q, qd, qdd, u are (3,) column vectors; p and pd are (2,).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from purpose_robot.description import REFERENCE_ROBOT, Robot
+
+Sym = Any  # ca.SX | ca.MX | ca.DM | float
+
+
+def _angles(q: Sym) -> list[Sym]:
+    """Absolute link angles phi_i = q_1 + ... + q_i, measured from -y towards +x."""
+    phi = [q[0]]
+    for i in range(1, 3):
+        phi.append(phi[-1] + q[i])
+    return phi
+
+
+def _points(q: Sym, robot: Robot) -> tuple[list[Sym], Sym]:
+    """Link CoM positions (list of (2,)) and the EE position (2,)."""
+    phi = _angles(q)
+    base = ca.vertcat(0, 0)
+    coms = []
+    for i, link in enumerate(robot.links):
+        direction = ca.vertcat(ca.sin(phi[i]), -ca.cos(phi[i]))
+        coms.append(base + link.com_m * direction)
+        base = base + link.length_m * direction
+    return coms, base
+
+
+def forward_kinematics(q: Sym, robot: Robot = REFERENCE_ROBOT) -> Sym:
+    """EE position p(q) of eq. (1), (2,)."""
+    return _points(q, robot)[1]
+
+
+def jacobian(q: Sym, robot: Robot = REFERENCE_ROBOT) -> Sym:
+    """EE linear-velocity Jacobian J(q) = dp/dq, (2, 3)."""
+    qs = ca.SX.sym("q", 3)
+    J = ca.jacobian(forward_kinematics(qs, robot), qs)
+    return ca.Function("J", [qs], [J])(q)
+
+
+def _energies(q: Sym, qd: Sym, payload_kg: Sym, robot: Robot) -> tuple[Sym, Sym, Sym]:
+    """Mass matrix, potential energy, for symbolic q (SX)."""
+    coms, ee = _points(q, robot)
+    M = ca.SX.zeros(3, 3)
+    V = 0
+    for i, link in enumerate(robot.links):
+        Jv = ca.jacobian(coms[i], q)
+        Jw = ca.DM([[1.0 if j <= i else 0.0 for j in range(3)]])
+        M = M + link.mass_kg * (Jv.T @ Jv) + link.inertia_kgm2 * (Jw.T @ Jw)
+        V = V + link.mass_kg * robot.gravity_mps2 * coms[i][1]
+    Jp = ca.jacobian(ee, q)
+    M = M + payload_kg * (Jp.T @ Jp)
+    V = V + payload_kg * robot.gravity_mps2 * ee[1]
+    return M, V, Jp
+
+
+@dataclass(frozen=True)
+class ArmModel:
+    """Compiled CasADi functions of one robot geometry (payload is an input).
+
+    Attributes (all ``ca.Function``):
+        fk(q) -> p (2,); jac(q) -> J (2, 3);
+        mass(q, m_p) -> M (3, 3); bias(q, qd, m_p) -> C(q, qd) qd + g(q) (3,);
+        gravity(q, m_p) -> g(q) (3,);
+        inverse_dynamics(q, qd, qdd, m_p) -> u (3,);
+        forward_dynamics(q, qd, u, m_p) -> qdd (3,);
+        ee_velocity(q, qd) -> pd (2,).
+    """
+
+    robot: Robot
+    fk: ca.Function
+    jac: ca.Function
+    mass: ca.Function
+    bias: ca.Function
+    gravity: ca.Function
+    inverse_dynamics: ca.Function
+    forward_dynamics: ca.Function
+    ee_velocity: ca.Function
+
+    def qdd(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray, payload_kg: float) -> np.ndarray:
+        """Numeric forward dynamics, (3,) rad/s^2."""
+        return np.asarray(self.forward_dynamics(q, qd, u, payload_kg)).ravel()
+
+    def tau(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, payload_kg: float) -> np.ndarray:
+        """Numeric inverse dynamics, (3,) Nm."""
+        return np.asarray(self.inverse_dynamics(q, qd, qdd, payload_kg)).ravel()
+
+
+def build_arm_model(robot: Robot = REFERENCE_ROBOT) -> ArmModel:
+    """Derive the Lagrangian model of ``robot`` (its ``payload_kg`` field is ignored)."""
+    q = ca.SX.sym("q", 3)
+    qd = ca.SX.sym("qd", 3)
+    qdd = ca.SX.sym("qdd", 3)
+    u = ca.SX.sym("u", 3)
+    m_p = ca.SX.sym("payload_kg")
+    M, V, Jp = _energies(q, qd, m_p, robot)
+    g = ca.gradient(V, q)
+    # C(q, qd) qd = dM/dt qd - 1/2 d(qd' M qd)/dq  (Lagrange's equations)
+    Mqd = M @ qd
+    coriolis = ca.jacobian(Mqd, q) @ qd - 0.5 * ca.gradient(ca.dot(qd, Mqd), q)
+    h = ca.simplify(coriolis + g)
+    M = ca.simplify(M)
+    return ArmModel(
+        robot=robot,
+        fk=ca.Function("fk", [q], [forward_kinematics(q, robot)], ["q"], ["p"]),
+        jac=ca.Function("ee_jacobian", [q], [Jp], ["q"], ["J"]),
+        mass=ca.Function("mass", [q, m_p], [M], ["q", "payload_kg"], ["M"]),
+        bias=ca.Function("bias", [q, qd, m_p], [h], ["q", "qd", "payload_kg"], ["h"]),
+        gravity=ca.Function("gravity", [q, m_p], [g], ["q", "payload_kg"], ["g"]),
+        inverse_dynamics=ca.Function(
+            "inverse_dynamics", [q, qd, qdd, m_p], [M @ qdd + h],
+            ["q", "qd", "qdd", "payload_kg"], ["u"],
+        ),
+        forward_dynamics=ca.Function(
+            "forward_dynamics", [q, qd, u, m_p], [ca.solve(M, u - h)],
+            ["q", "qd", "u", "payload_kg"], ["qdd"],
+        ),
+        ee_velocity=ca.Function("ee_velocity", [q, qd], [Jp @ qd], ["q", "qd"], ["pd"]),
+    )
+
+
+@lru_cache(maxsize=4)
+def arm_model(robot: Robot = REFERENCE_ROBOT) -> ArmModel:
+    """Cached :func:`build_arm_model` (the geometry is immutable)."""
+    return build_arm_model(robot)
+
+
+def rk4_step(model: ArmModel, q: np.ndarray, qd: np.ndarray, u: np.ndarray,
+             payload_kg: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """One RK4 step of the rigid dynamics under constant torque u over dt_s."""
+    def f(qq: np.ndarray, vv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return vv, model.qdd(qq, vv, u, payload_kg)
+
+    k1q, k1v = f(q, qd)
+    k2q, k2v = f(q + 0.5 * dt_s * k1q, qd + 0.5 * dt_s * k1v)
+    k3q, k3v = f(q + 0.5 * dt_s * k2q, qd + 0.5 * dt_s * k2v)
+    k4q, k4v = f(q + dt_s * k3q, qd + dt_s * k3v)
+    return (q + dt_s / 6.0 * (k1q + 2 * k2q + 2 * k3q + k4q),
+            qd + dt_s / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v))

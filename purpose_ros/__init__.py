@@ -1,0 +1,1 @@
+"""Shared ROS 2 plumbing of the project: localhost-only DDS (``localhost``)."""
