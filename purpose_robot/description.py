@@ -60,21 +60,35 @@ class JointLimits:
 
 @dataclass(frozen=True)
 class Actuator:
-    """Series-elastic actuator of one joint (motor, strain-wave gear, torsional spring).
+    """Series-elastic actuator of one joint (motor, strain-wave gear, torsional spring) and its drive.
 
-    The paper gives only power, continuous torque and rated speed; the rest are plausible
-    values for a 400 W / 200 W brushless SEA chosen by the simulator (``sea_driver_sim``),
-    documented in ``docs/sea_driver_sim.md``.
+    The paper gives only power, continuous torque and rated speed (and the 30 Hz DOB); the rest
+    are plausible values for a 400 W / 200 W brushless SEA chosen by the simulator
+    (``sea_driver_sim``) and justified in ``docs/sea_driver_sim.md``. Torques and speeds are
+    joint side (after the gear) unless the name says motor side.
 
     Attributes:
         power_w: motor rated power.
         gear_ratio: strain-wave reduction N (motor angle = N * gear output angle).
-        rotor_inertia_kgm2: rotor inertia on the motor side.
+        rotor_inertia_kgm2: rotor (plus wave generator) inertia on the motor side; the joint
+            side sees N^2 times it.
         spring_stiffness_nm_rad: series spring stiffness between gear output and link.
-        spring_damping_nms_rad: series spring damping.
-        peak_torque_nm: joint-side torque the motor can produce at stall.
-        continuous_torque_nm: rated continuous joint-side torque.
-        no_load_speed_rad_s: joint-side speed at which back-EMF cancels the supply (48 V).
+        spring_damping_nms_rad: series spring (material) damping.
+        peak_torque_nm: joint-side torque the motor can produce at stall (current limit).
+        continuous_torque_nm: rated continuous joint-side torque; high-level commands are
+            clipped to it (the planner's u_max).
+        no_load_speed_rad_s: joint-side speed at which back-EMF cancels the supply (48 V); the
+            motoring torque falls linearly from peak at stall to zero there.
+        gear_viscous_nms_rad: viscous friction of motor and gear, joint side.
+        gear_coulomb_nm: Coulomb (dry) friction of motor and gear, joint side.
+        motor_encoder_counts: counts per motor-shaft revolution (motor-side encoder).
+        link_encoder_counts: counts per revolution of the link-side absolute encoder.
+        torque_kp: proportional gain of the spring-torque loop (Nm of motor torque per Nm of
+            torque error, dimensionless).
+        torque_kd_s: derivative gain of the spring-torque loop (Nm per Nm/s, in s).
+        torque_derivative_filter_hz: first-order low-pass on the torque-error derivative.
+        dob_cutoff_hz: -3 dB frequency of the disturbance observer's Q-filter (2nd-order
+            Butterworth), the paper's 30 Hz rejection frequency.
     """
 
     power_w: float
@@ -85,6 +99,19 @@ class Actuator:
     peak_torque_nm: float
     continuous_torque_nm: float
     no_load_speed_rad_s: float
+    gear_viscous_nms_rad: float = 1.0
+    gear_coulomb_nm: float = 2.0
+    motor_encoder_counts: int = 2**14
+    link_encoder_counts: int = 2**19
+    torque_kp: float = 9.0
+    torque_kd_s: float = 0.045
+    torque_derivative_filter_hz: float = 200.0
+    dob_cutoff_hz: float = 30.0
+
+    @property
+    def reflected_inertia_kgm2(self) -> float:
+        """Rotor inertia seen at the joint, N^2 J_m."""
+        return self.gear_ratio**2 * self.rotor_inertia_kgm2
 
 
 @dataclass(frozen=True)
@@ -109,9 +136,19 @@ class Robot:
     payload_kg: float = 0.0
     limits: JointLimits = field(default_factory=JointLimits)
     actuators: tuple[Actuator, Actuator, Actuator] = (
-        Actuator(400.0, 100.0, 1.2e-4, 3000.0, 2.0, 120.0, 65.0, 4.0),
-        Actuator(400.0, 100.0, 1.2e-4, 3000.0, 2.0, 120.0, 65.0, 4.0),
-        Actuator(200.0, 100.0, 0.6e-4, 1500.0, 1.0, 70.0, 36.0, 4.0),
+        # 400 W (joints 1, 2) and 200 W (joint 3) SEAs; values justified in docs/sea_driver_sim.md.
+        Actuator(power_w=400.0, gear_ratio=100.0, rotor_inertia_kgm2=5.0e-5,
+                 spring_stiffness_nm_rad=4000.0, spring_damping_nms_rad=1.0, peak_torque_nm=120.0,
+                 continuous_torque_nm=65.0, no_load_speed_rad_s=4.0, gear_viscous_nms_rad=1.0,
+                 gear_coulomb_nm=2.0),
+        Actuator(power_w=400.0, gear_ratio=100.0, rotor_inertia_kgm2=5.0e-5,
+                 spring_stiffness_nm_rad=4000.0, spring_damping_nms_rad=1.0, peak_torque_nm=120.0,
+                 continuous_torque_nm=65.0, no_load_speed_rad_s=4.0, gear_viscous_nms_rad=1.0,
+                 gear_coulomb_nm=2.0),
+        Actuator(power_w=200.0, gear_ratio=100.0, rotor_inertia_kgm2=2.5e-5,
+                 spring_stiffness_nm_rad=2000.0, spring_damping_nms_rad=0.5, peak_torque_nm=70.0,
+                 continuous_torque_nm=36.0, no_load_speed_rad_s=6.5, gear_viscous_nms_rad=0.5,
+                 gear_coulomb_nm=1.0),
     )
     gravity_mps2: float = GRAVITY_MPS2
 

@@ -71,6 +71,54 @@ def _energies(q: Sym, qd: Sym, payload_kg: Sym, robot: Robot) -> tuple[Sym, Sym,
     return M, V, Jp
 
 
+def _cross(r: Sym, f: Sym) -> Sym:
+    """z-component of the planar cross product r x f."""
+    return r[0] * f[1] - r[1] * f[0]
+
+
+def rnea(q: Sym, qd: Sym, qdd: Sym, payload_kg: Sym, robot: Robot = REFERENCE_ROBOT) -> Sym:
+    """Inverse dynamics u = M(q) qdd + C(q, qd) qd + g(q) by recursive Newton-Euler.
+
+    The same equations as the Lagrangian model, in about a tenth of the operations (no mass
+    matrix, no Christoffel symbols): what the collocation constraints evaluate thousands of
+    times per solve. Planar: angular velocities and accelerations are scalars about z.
+    """
+    phi = _angles(q)
+    omega, alpha = [qd[0]], [qdd[0]]
+    for i in range(1, 3):
+        omega.append(omega[-1] + qd[i])
+        alpha.append(alpha[-1] + qdd[i])
+    gravity = ca.vertcat(0, -robot.gravity_mps2)
+    # forward: accelerations of each joint origin and CoM
+    a_joint = ca.vertcat(0, 0)
+    r_link, r_com, a_com = [], [], []
+    for i, link in enumerate(robot.links):
+        e = ca.vertcat(ca.sin(phi[i]), -ca.cos(phi[i]))
+        e_perp = ca.vertcat(-e[1], e[0])  # z x e
+        r_c, r_l = link.com_m * e, link.length_m * e
+
+        def acc(r: Sym, length: float, i: int = i, e_perp: Sym = e_perp) -> Sym:
+            return alpha[i] * length * e_perp - omega[i] ** 2 * r
+
+        a_com.append(a_joint + acc(r_c, link.com_m))
+        a_joint = a_joint + acc(r_l, link.length_m)
+        r_link.append(r_l)
+        r_com.append(r_c)
+    a_ee = a_joint
+    # backward: force and moment each link receives from its parent
+    f_next = payload_kg * (a_ee - gravity)  # the payload hangs at the tip of link 3
+    n_next = 0
+    tau: list[Sym] = [0, 0, 0]
+    for i in reversed(range(3)):
+        link = robot.links[i]
+        f_c = link.mass_kg * (a_com[i] - gravity)
+        n = link.inertia_kgm2 * alpha[i] + n_next + _cross(r_com[i], f_c) + _cross(r_link[i], f_next)
+        tau[i] = n
+        f_next = f_c + f_next
+        n_next = n
+    return ca.vertcat(*tau)
+
+
 @dataclass(frozen=True)
 class ArmModel:
     """Compiled CasADi functions of one robot geometry (payload is an input).
@@ -79,7 +127,8 @@ class ArmModel:
         fk(q) -> p (2,); jac(q) -> J (2, 3);
         mass(q, m_p) -> M (3, 3); bias(q, qd, m_p) -> C(q, qd) qd + g(q) (3,);
         gravity(q, m_p) -> g(q) (3,);
-        inverse_dynamics(q, qd, qdd, m_p) -> u (3,);
+        inverse_dynamics(q, qd, qdd, m_p) -> u (3,) (Lagrangian: M qdd + h);
+        rnea(q, qd, qdd, m_p) -> u (3,) (recursive Newton-Euler, same values, cheaper);
         forward_dynamics(q, qd, u, m_p) -> qdd (3,);
         ee_velocity(q, qd) -> pd (2,).
     """
@@ -91,6 +140,7 @@ class ArmModel:
     bias: ca.Function
     gravity: ca.Function
     inverse_dynamics: ca.Function
+    rnea: ca.Function
     forward_dynamics: ca.Function
     ee_velocity: ca.Function
 
@@ -126,6 +176,10 @@ def build_arm_model(robot: Robot = REFERENCE_ROBOT) -> ArmModel:
         gravity=ca.Function("gravity", [q, m_p], [g], ["q", "payload_kg"], ["g"]),
         inverse_dynamics=ca.Function(
             "inverse_dynamics", [q, qd, qdd, m_p], [M @ qdd + h],
+            ["q", "qd", "qdd", "payload_kg"], ["u"],
+        ),
+        rnea=ca.Function(
+            "rnea", [q, qd, qdd, m_p], [rnea(q, qd, qdd, m_p, robot)],
             ["q", "qd", "qdd", "payload_kg"], ["u"],
         ),
         forward_dynamics=ca.Function(

@@ -1,0 +1,365 @@
+"""ROS 2 shell of the tracker (``python -m purpose_control [--ros-args -p name:=value ...]``).
+
+Topics (``docs/architecture.md``):
+
+- ``/joint_states`` (sub, ``sensor_msgs/JointState``, 1 kHz, reliable keep-last 100): every
+  message is answered by exactly one tick (event-driven: the driver is the clock master, as on
+  a real-time bus), so real time and simulated time (``use_sim_time``, lockstep) work alike.
+- ``/sea/torque_command`` (pub, ``sensor_msgs/JointState``, name + effort Nm): one per state,
+  ``header.stamp`` = the stamp of the state it answers. Nothing is sent in fault.
+- ``/planner/trajectory`` (sub, ``trajectory_msgs/JointTrajectory``, reliable, transient-local,
+  depth 10), taken as raw bytes and handed to a worker process (decode, validate, TV-LQR gains);
+  the result is activated at the next tick (start re-checked against that state).
+- ``/tracker/status`` (pub, ``std_msgs/String`` JSON ``msgs_json/tracker_status.schema.json``):
+  at ``status_rate_hz`` and on every change of state or reason, and on every rejection.
+
+Two steady-clock timers (they run whatever the ROS clock does): the staleness check and the
+status. The node only translates messages: the state machine and control law are in
+:mod:`purpose_control.tracker`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import threading
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from purpose_ros import localhost
+
+localhost.configure()  # before rclpy is imported: loopback-only DDS
+
+import rclpy  # noqa: E402
+from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
+from rclpy.clock import Clock, ClockType  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
+
+import msgs_json  # noqa: E402
+from purpose_control import gain_worker  # noqa: E402
+from purpose_control.errors import NoCurrentState, StartMismatch  # noqa: E402
+from purpose_control.reference import ValidationOptions  # noqa: E402
+from purpose_control.tracker import Mode, PreparedTrajectory, Tracker, TrackerOptions  # noqa: E402
+from purpose_control.tvlqr import LqrOptions  # noqa: E402
+from purpose_robot.description import JOINT_NAMES  # noqa: E402
+
+QOS_1KHZ = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+QOS_TRAJECTORY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+_T = TrackerOptions()
+
+
+@dataclass(frozen=True)
+class _Param:
+    name: str
+    default: Any
+    description: str
+
+
+# Every parameter, declared once, with its unit; defaults come from the core's options.
+PARAMETERS: tuple[_Param, ...] = (
+    _Param("payload_kg", float(_T.payload_kg), "nominal payload of the tracker's model (kg, >= 0)"),
+    _Param("q_position", [float(v) for v in _T.lqr.q_position],
+           "TV-LQR weight on position error per joint (1/rad^2, per 1 ms step)"),
+    _Param("q_velocity", [float(v) for v in _T.lqr.q_velocity],
+           "TV-LQR weight on velocity error per joint (1/(rad/s)^2, per step)"),
+    _Param("r_torque", [float(v) for v in _T.lqr.r_torque],
+           "TV-LQR weight on torque per joint (1/Nm^2, per step)"),
+    _Param("stale_state_timeout_s", float(_T.stale_state_timeout_s),
+           "wall-clock gap without /joint_states before fault (s)"),
+    _Param("start_tolerance_rad", float(_T.validation.start_tolerance_rad),
+           "largest |q_ref(0) - q_measured| per joint to accept a trajectory (rad)"),
+    _Param("status_rate_hz", 50.0, "rate of /tracker/status (Hz; plus one on every change)"),
+    _Param("stale_check_rate_hz", 50.0, "rate of the staleness check (Hz, steady clock)"),
+    _Param("late_period_s", 1.5e-3, "a state arriving this long after the previous one is a late tick (s)"),
+)
+
+STATUS_SCHEMA = "tracker_status"
+VALIDATE_EVERY_S = 1.0  # periodic statuses are schema-checked once per second (~0.5 ms each)
+
+
+def _vec(a: np.ndarray) -> list[float]:
+    return [float(v) for v in a]
+
+
+class TrackerNode(Node):
+    """The tracker node; see the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__("tracker")
+        for p in PARAMETERS:
+            self.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.description))
+        g = self.get_parameter
+
+        def floats3(name: str) -> tuple[float, float, float]:
+            v = [float(x) for x in g(name).value]
+            if len(v) != 3 or not all(math.isfinite(x) and x >= 0.0 for x in v):
+                raise ValueError(f"parameter {name} must be 3 finite numbers >= 0, got {v}")
+            return (v[0], v[1], v[2])
+
+        payload = float(g("payload_kg").value)
+        if not (math.isfinite(payload) and payload >= 0.0):
+            raise ValueError(f"parameter payload_kg must be a finite mass >= 0 kg, got {payload}")
+        self.options = TrackerOptions(
+            payload_kg=payload,
+            stale_state_timeout_s=float(g("stale_state_timeout_s").value),
+            validation=replace(ValidationOptions(),
+                               start_tolerance_rad=float(g("start_tolerance_rad").value)),
+            lqr=LqrOptions(q_position=floats3("q_position"), q_velocity=floats3("q_velocity"),
+                           r_torque=floats3("r_torque")),
+        )
+        self.late_period_s = float(g("late_period_s").value)
+        self.tracker = Tracker(self.options)
+        self._lock = threading.Lock()
+        self._ready: PreparedTrajectory | gain_worker.Rejection | None = None
+        self._latest_id = 0
+        self._computing_id: int | None = None
+        self._gains_info: dict[str, Any] = {"state": "none", "trajectory_id": None, "compute_time_s": None}
+        self._last_rejection: dict[str, Any] | None = None
+        self._worker_ready = False
+        self._worker_rejected = 0
+        self._names: tuple[str, ...] = ()
+        self._order: list[int] = [0, 1, 2]
+        self._last_stamp_ns: int | None = None
+        self._last_wall: float | None = None
+        self.counters = {"ticks": 0, "commands": 0, "late_ticks": 0, "missed_stamps": 0, "bad_states": 0,
+                         "trajectories_received": 0}
+        self._max_period_s = 0.0
+        self._max_compute_s = 0.0
+        self._sum_compute_s = 0.0
+        self._n_compute = 0
+        self._last_state_key: tuple[str, str] = (self.tracker.mode.value, self.tracker.reason)
+        self._last_validated = 0.0
+        self._stamp_s = 0.0
+
+        self.pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=gain_worker.init_worker)
+        self.pool.submit(gain_worker.warm_up).add_done_callback(self._on_worker_ready)
+
+        self.pub_cmd = self.create_publisher(JointState, "/sea/torque_command", QOS_1KHZ)
+        self.pub_status = self.create_publisher(String, "/tracker/status", QOS_STATUS)
+        self.create_subscription(JointState, "/joint_states", self._on_state, QOS_1KHZ)
+        self.create_subscription(JointTrajectory, "/planner/trajectory", self._on_trajectory, QOS_TRAJECTORY,
+                                 raw=True)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0 / float(g("stale_check_rate_hz").value), self._check_stale, clock=steady)
+        self.create_timer(1.0 / float(g("status_rate_hz").value), self._publish_status, clock=steady)
+        self.get_logger().info(
+            f"tracker: payload {payload} kg, stale timeout {self.options.stale_state_timeout_s} s, "
+            f"start tolerance {self.options.validation.start_tolerance_rad} rad; gain worker starting")
+
+    # ------------------------------------------------------------------------------ worker side
+    def _on_worker_ready(self, fut: Future[float]) -> None:
+        self._worker_ready = fut.exception() is None
+        if self._worker_ready:
+            self.get_logger().info("gain worker ready")
+        else:
+            self.get_logger().error(f"gain worker failed: {fut.exception()}")
+
+    def _on_trajectory(self, raw: bytes) -> None:
+        self.counters["trajectories_received"] += 1
+        with self._lock:
+            self._latest_id += 1
+            traj_id = self._latest_id
+            self._computing_id = traj_id
+            self._gains_info = {"state": "computing", "trajectory_id": traj_id, "compute_time_s": None}
+        q_now = self.tracker.last_state_q
+        fut = self.pool.submit(gain_worker.prepare_message, bytes(raw), self.options, traj_id, q_now)
+        fut.add_done_callback(self._on_prepared)
+        self.get_logger().info(f"trajectory {traj_id} received ({len(raw)} bytes); computing gains")
+        self._publish_status(force=True)
+
+    def _on_prepared(self, fut: Future[PreparedTrajectory | gain_worker.Rejection]) -> None:
+        """Runs on the pool's thread: only hands the result over (the tick activates it)."""
+        exc = fut.exception()
+        if exc is not None:
+            result: PreparedTrajectory | gain_worker.Rejection = gain_worker.Rejection(
+                self._latest_id, "gains_failed", f"gain worker failed: {exc}")
+        else:
+            result = fut.result()
+        with self._lock:
+            if result.traj_id < self._latest_id:
+                return  # superseded by a newer trajectory while computing
+            self._ready = result
+            self._computing_id = None
+            if isinstance(result, PreparedTrajectory):
+                self._gains_info = {"state": "ready", "trajectory_id": result.traj_id,
+                                    "compute_time_s": result.gains.compute_time_s}
+
+    def _reject(self, traj_id: int, code: str, message: str) -> None:
+        self._last_rejection = {"trajectory_id": traj_id, "reason": code, "message": message}
+        self.get_logger().warning(f"trajectory {traj_id} rejected ({code}): {message}")
+        self._publish_status(force=True)
+
+    # ---------------------------------------------------------------------------- 1 kHz path
+    def _on_state(self, msg: JointState) -> None:
+        t_start = time.perf_counter()
+        wall = time.monotonic()
+        stamp = msg.header.stamp
+        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        t_s = stamp_ns * 1e-9
+        names = tuple(msg.name)
+        if names != self._names:
+            if sorted(names) != sorted(JOINT_NAMES) or len(msg.position) != 3 or len(msg.velocity) != 3:
+                self.counters["bad_states"] += 1
+                return
+            self._names = names
+            self._order = [names.index(j) for j in JOINT_NAMES]
+        pos, vel, o = msg.position, msg.velocity, self._order
+        q = np.array([pos[o[0]], pos[o[1]], pos[o[2]]])
+        qd = np.array([vel[o[0]], vel[o[1]], vel[o[2]]])
+        self.counters["ticks"] += 1
+        if self._last_wall is not None:
+            period = wall - self._last_wall
+            if period > self.late_period_s:
+                self.counters["late_ticks"] += 1
+            self._max_period_s = max(self._max_period_s, period)
+        if self._last_stamp_ns is not None and stamp_ns > self._last_stamp_ns:
+            gap = round((stamp_ns - self._last_stamp_ns) / (self.options.lqr.dt_s * 1e9))
+            if gap > 1:
+                self.counters["missed_stamps"] += gap - 1
+        self._last_wall = wall
+        self._last_stamp_ns = stamp_ns
+        self._stamp_s = t_s
+
+        cmd = self.tracker.tick(t_s, q, qd, wall_s=wall)
+        if cmd.tau_nm is not None:
+            out = JointState()
+            out.header.stamp = stamp
+            out.name = list(JOINT_NAMES)
+            out.effort = [float(cmd.tau_nm[0]), float(cmd.tau_nm[1]), float(cmd.tau_nm[2])]
+            self.pub_cmd.publish(out)
+            self.counters["commands"] += 1
+        if self._ready is not None:
+            # Activated after answering this state: the start is checked against it and the new
+            # trajectory's t = 0 is its stamp, so the next state reads the trajectory at 1 ms.
+            with self._lock:
+                ready, self._ready = self._ready, None
+            if ready is not None:
+                self._take(ready, t_s, wall)
+        dt = time.perf_counter() - t_start
+        self._max_compute_s = max(self._max_compute_s, dt)
+        self._sum_compute_s += dt
+        self._n_compute += 1
+        key = (self.tracker.mode.value, self.tracker.reason)
+        if key != self._last_state_key:
+            self._publish_status(force=True)
+
+    def _take(self, ready: PreparedTrajectory | gain_worker.Rejection, t_s: float, wall: float) -> None:
+        if isinstance(ready, gain_worker.Rejection):
+            self._worker_rejected += 1
+            self._reject(ready.traj_id, ready.code, ready.message)
+            return
+        try:
+            self.tracker.activate(ready, t_s, wall_s=wall)
+        except (StartMismatch, NoCurrentState) as exc:
+            self._reject(ready.traj_id, exc.code, str(exc))
+            return
+        self.get_logger().info(f"trajectory {ready.traj_id} accepted ({ready.duration_s:.3f} s, gains in "
+                               f"{ready.gains.compute_time_s:.3f} s)")
+
+    # ------------------------------------------------------------------------------- timers
+    def _check_stale(self) -> None:
+        if self.tracker.check_stale(time.monotonic()):
+            self._publish_status(force=True)
+
+    def status(self) -> dict[str, Any]:
+        tr = self.tracker
+        mode = tr.mode
+        running = mode in (Mode.EXECUTING, Mode.HOLDING) and tr.active is not None
+        have_state = tr.last_state_q is not None
+        x = np.r_[tr.last_q, tr.last_qd]
+        out: dict[str, Any] = {
+            "stamp_s": self._stamp_s,
+            "state": mode.value,
+            "reason": tr.reason,
+            "trajectory": None,
+            "pending_trajectory_id": tr.pending.traj_id if tr.pending is not None else None,
+            "gains": dict(self._gains_info, worker_ready=self._worker_ready,
+                          in_use="none", norm=0.0),
+            "reference": None,
+            "measured": {"q_rad": _vec(tr.last_q), "qd_rad_s": _vec(tr.last_qd)} if have_state else None,
+            "error": None,
+            "command": {"tau_nm": _vec(tr.last_tau)} if mode != Mode.FAULT and have_state else None,
+            "saturation": {"active": [bool(s) for s in tr.last_saturated],
+                           "saturated_ticks": tr.counters.saturated_ticks},
+            "last_rejection": self._last_rejection,
+            "counters": dict(self.counters, accepted=tr.counters.accepted,
+                             rejected=tr.counters.rejected + self._worker_rejected,
+                             replaced=tr.counters.replaced, faults=tr.counters.faults,
+                             saturated_ticks=tr.counters.saturated_ticks),
+            "timing": {"max_period_ms": 1e3 * self._max_period_s, "max_compute_us": 1e6 * self._max_compute_s,
+                       "mean_compute_us": 1e6 * self._sum_compute_s / max(1, self._n_compute)},
+        }
+        if running:
+            assert tr.active is not None
+            progress = float(min(max(tr.last_progress, 0.0), 1.0))
+            out["trajectory"] = {"id": tr.active.traj_id, "progress": progress,
+                                 "t_s": float(tr.last_traj_time_s), "duration_s": tr.active.duration_s}
+            out["reference"] = {"q_rad": _vec(tr.last_x_ref[:3]), "qd_rad_s": _vec(tr.last_x_ref[3:]),
+                                "tau_ff_nm": _vec(tr.last_u_ff)}
+            err = x - tr.last_x_ref
+            out["error"] = {"q_rad": _vec(err[:3]), "qd_rad_s": _vec(err[3:])}
+            out["gains"]["in_use"] = "tvlqr" if mode == Mode.EXECUTING else "hold"
+            out["gains"]["norm"] = float(np.linalg.norm(tr.last_gain))
+        return out
+
+    def _publish_status(self, force: bool = False) -> None:
+        status = self.status()
+        key = (self.tracker.mode.value, self.tracker.reason)
+        if key != self._last_state_key:
+            # (rclpy fixes a call site's severity: one call site per severity)
+            if self.tracker.mode == Mode.FAULT:
+                self.get_logger().error(f"fault: {key[1]}")
+            else:
+                self.get_logger().info(f"{key[0]}: {key[1]}")
+            self._last_state_key = key
+        now = time.monotonic()
+        if force or now - self._last_validated >= VALIDATE_EVERY_S:
+            text = msgs_json.encode(STATUS_SCHEMA, status)
+            self._last_validated = now
+        else:
+            text = json.dumps(status, allow_nan=False, separators=(",", ":"))
+        self.pub_status.publish(String(data=text))
+        if not force:  # timing figures are per status period
+            self._max_period_s = 0.0
+            self._max_compute_s = 0.0
+            self._sum_compute_s = 0.0
+            self._n_compute = 0
+
+    def shutdown(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Spin the tracker until SIGINT/SIGTERM, then shut down cleanly (exit code 0)."""
+    rclpy.init(args=args)
+    node = TrackerNode()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.shutdown()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,337 @@
+"""The tracker state machine and the eq. (9) control law (pure, time injected).
+
+States::
+
+    idle ──accept──▶ executing ──end of reference──▶ holding
+      ▲                 │  ▲ accept (replace from now)  │ accept
+      │                 │  └────────────────────────────┘
+      └─── (never) ─────┴── stale / non-finite state ──▶ fault ──accept──▶ executing
+
+Per tick (one per measured state, ``tick(t_s, q, qd)``):
+
+* **executing**: ``tau = u_ff(tau_t) + K(tau_t) (x - x_ref(tau_t))`` with ``tau_t = t_s - start``,
+  the reference interpolated linearly on its 1 ms grid and ``K`` the eq. (9) gain of step
+  ``floor(tau_t / dt)`` (``K := -K_lqr``: the LQR's ``du = -K_lqr dx``). At the end the tracker
+  switches to holding.
+* **holding**: ``tau = u_hold + K_hold (x - x_hold)`` with ``x_hold = [q_N, 0]``, ``u_hold = g(q_N)``.
+* **idle**: zero torque (answered, so a lockstep driver keeps running; the SEAs render zero torque).
+* **fault**: no command at all (``tick`` returns ``tau_nm = None``): the driver's watchdog renders
+  zero torque. Entered when no state arrived for ``stale_state_timeout_s`` (wall clock,
+  :meth:`Tracker.check_stale` or the next tick), or on a non-finite or backwards-stamped state.
+  Left only by accepting a new trajectory.
+
+The command is clipped to ``+-u_max`` (``purpose_robot.description``); clipped joints are
+reported in :attr:`Command.saturated` and counted.
+
+**Replacement.** A trajectory accepted while another executes or holds replaces it *from now*,
+as in ``joint_trajectory_controller``: with ``start_stamp_s = 0`` its ``t = 0`` is the time of
+the tick at which it is activated, its first point must be within ``start_tolerance_rad`` of
+the state measured then (else it is rejected and the running one continues untouched). With a
+non-zero ``start_stamp_s`` the new one waits in ``pending`` while the current mode continues, and
+takes over at the first tick at or after that stamp (a stamp in the past starts it part-way).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from purpose_control.errors import NoCurrentState, StartMismatch
+from purpose_control.reference import Reference, ValidationOptions, validate_reference
+from purpose_control.tvlqr import GainSchedule, LqrOptions, compute_gains
+from purpose_robot.description import REFERENCE_ROBOT, TASK_PAYLOAD_KG, Robot
+
+
+class Mode(enum.StrEnum):
+    IDLE = "idle"
+    EXECUTING = "executing"
+    HOLDING = "holding"
+    FAULT = "fault"
+
+
+@dataclass(frozen=True)
+class TrackerOptions:
+    """Options of the tracker (one home for every number; the node declares its parameters from it).
+
+    Attributes:
+        payload_kg: nominal payload of the tracker's model (linearisation, hold torque), kg.
+        stale_state_timeout_s: largest wall-clock gap between measured states before fault, s.
+        validation: tolerances of trajectory validation (incl. ``start_tolerance_rad``).
+        lqr: TV-LQR weights and period.
+        robot: the arm (limits, geometry).
+    """
+
+    payload_kg: float = TASK_PAYLOAD_KG["strong"]
+    stale_state_timeout_s: float = 0.2
+    validation: ValidationOptions = field(default_factory=ValidationOptions)
+    lqr: LqrOptions = field(default_factory=LqrOptions)
+    robot: Robot = REFERENCE_ROBOT
+
+
+@dataclass(frozen=True)
+class PreparedTrajectory:
+    """A validated reference on the control grid with its gain schedule, ready to activate.
+
+    Attributes:
+        traj_id: caller's id (status reports it).
+        reference: the reference resampled to the control period, (N + 1) points.
+        gains: its schedule (N steps + hold).
+        table: (N + 1, 9) rows ``[q, qd, u_ff]`` for one-shot interpolation per tick.
+    """
+
+    traj_id: int
+    reference: Reference
+    gains: GainSchedule
+    table: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        r = self.reference
+        object.__setattr__(self, "table", np.ascontiguousarray(np.hstack([r.q, r.qd, r.u_ff])))
+
+    @property
+    def duration_s(self) -> float:
+        return self.reference.duration_s
+
+
+def prepare(ref: Reference, options: TrackerOptions = TrackerOptions(), q_now_rad: np.ndarray | None = None,
+            traj_id: int = 0, gains: GainSchedule | None = None) -> PreparedTrajectory:
+    """Validate ``ref``, put it on the control grid and compute its TV-LQR gains (slow: ~0.4 s / 4 s).
+
+    Args:
+        ref: the reference.
+        options: tracker options (tolerances, weights, nominal payload).
+        q_now_rad: (3,) measured position for the start check (skipped if None; activation checks
+            it again).
+        traj_id: id reported in the status.
+        gains: use this schedule instead of computing one (feedforward-only or PD comparisons); its
+            step count must match the resampled reference.
+
+    Raises:
+        TrajectoryRejected: the first validation problem; GainComputationError.
+    """
+    validate_reference(ref, options.robot, q_now_rad, options.validation)
+    grid = ref.resample(options.lqr.dt_s)
+    if gains is None:
+        gains = compute_gains(grid, options.payload_kg, options.lqr, options.robot)
+    elif gains.n_steps != grid.n_points - 1:
+        raise ValueError(f"gain schedule has {gains.n_steps} steps, the reference {grid.n_points - 1}")
+    return PreparedTrajectory(traj_id=traj_id, reference=grid, gains=gains)
+
+
+@dataclass
+class Command:
+    """Result of one tick (arrays are the tracker's own buffers: copy to keep them).
+
+    Attributes:
+        tau_nm: (3,) torque to send, Nm, or None (fault: send nothing).
+        mode: mode after the tick.
+        saturated: (3,) True where the command was clipped to +-u_max.
+    """
+
+    tau_nm: np.ndarray | None
+    mode: Mode
+    saturated: np.ndarray
+
+
+@dataclass
+class Counters:
+    ticks: int = 0
+    saturated_ticks: int = 0
+    accepted: int = 0
+    rejected: int = 0
+    faults: int = 0
+    replaced: int = 0
+
+
+class Tracker:
+    """The eq. (9) tracker; see the module docstring for states and semantics.
+
+    Time is injected: ``t_s`` (the measured state's stamp, the reference's time base) and
+    ``wall_s`` (a monotonic clock for staleness; defaults to ``t_s``).
+    """
+
+    def __init__(self, options: TrackerOptions = TrackerOptions()):
+        self.options = options
+        self.mode = Mode.IDLE
+        self.reason = "no trajectory yet"
+        self.counters = Counters()
+        self.active: PreparedTrajectory | None = None
+        self.pending: PreparedTrajectory | None = None
+        self._start_s = 0.0
+        self._pending_start_s = 0.0
+        self._u_max = options.robot.u_max.astype(float)
+        self._last_t_s: float | None = None
+        self._last_wall_s: float | None = None
+        # last tick, for status (no allocation per tick)
+        self.last_q = np.zeros(3)
+        self.last_qd = np.zeros(3)
+        self.last_x_ref = np.zeros(6)
+        self.last_u_ff = np.zeros(3)
+        self.last_tau = np.zeros(3)
+        self.last_saturated = np.zeros(3, dtype=bool)
+        self.last_gain: np.ndarray = np.zeros((3, 6))
+        self.last_progress = 0.0
+        self.last_traj_time_s = 0.0
+        self._x = np.zeros(6)
+        self._zero = np.zeros(3)
+
+    # ------------------------------------------------------------------------------ transitions
+    def _set_mode(self, mode: Mode, reason: str) -> None:
+        self.mode = mode
+        self.reason = reason
+
+    def fault(self, reason: str) -> None:
+        """Enter fault (stop commanding) with ``reason``; drops the active and pending trajectory."""
+        if self.mode != Mode.FAULT:
+            self.counters.faults += 1
+        self.active = None
+        self.pending = None
+        self._set_mode(Mode.FAULT, reason)
+
+    def has_recent_state(self, wall_s: float) -> bool:
+        last = self._last_wall_s
+        return last is not None and wall_s - last <= self.options.stale_state_timeout_s
+
+    @property
+    def last_state_q(self) -> np.ndarray | None:
+        return None if self._last_t_s is None else self.last_q.copy()
+
+    def activate(self, prepared: PreparedTrajectory, t_s: float, wall_s: float | None = None) -> None:
+        """Accept ``prepared`` at state time ``t_s`` (the latest measured state's stamp).
+
+        The start is checked against the latest measured state (a fresh one is required: within
+        ``stale_state_timeout_s`` of ``wall_s``). On success the trajectory executes from ``t_s``
+        (``start_stamp_s == 0``) or from its stamp; a running trajectory is replaced.
+
+        Raises:
+            NoCurrentState: no recent measured state.
+            StartMismatch: the first point is too far from the measured position.
+        """
+        wall = t_s if wall_s is None else wall_s
+        try:
+            if self._last_t_s is None or not self.has_recent_state(wall):
+                raise NoCurrentState("no recent /joint_states to check the trajectory's start against")
+            self._check_start(prepared)
+        except (NoCurrentState, StartMismatch):
+            self.counters.rejected += 1
+            raise
+        self.counters.accepted += 1
+        stamp = prepared.reference.start_stamp_s
+        if stamp > 0.0 and stamp > t_s:
+            self.pending = prepared
+            self._pending_start_s = stamp
+            return
+        self.pending = None
+        self._begin(prepared, stamp if stamp > 0.0 else t_s)
+
+    def _check_start(self, prepared: PreparedTrajectory) -> None:
+        gap = np.abs(prepared.reference.q[0] - self.last_q)
+        tol = self.options.validation.start_tolerance_rad
+        if not np.all(gap <= tol):
+            j = int(np.argmax(gap))
+            raise StartMismatch(f"the trajectory starts {gap[j]:.4g} rad away from the measured joint{j + 1} "
+                                f"(q_ref(0)={prepared.reference.q[0, j]:.4f}, measured {self.last_q[j]:.4f}; "
+                                f"tolerance {tol:.4g} rad)")
+
+    def _begin(self, prepared: PreparedTrajectory, start_s: float) -> None:
+        if self.mode in (Mode.EXECUTING, Mode.HOLDING) and self.active is not None:
+            self.counters.replaced += 1
+            reason = f"trajectory {prepared.traj_id} replaced {self.active.traj_id} from now"
+        else:
+            reason = f"executing trajectory {prepared.traj_id}"
+        self.active = prepared
+        self._start_s = start_s
+        # what the status shows until the first tick of the new trajectory
+        self.last_gain = prepared.gains.feedback[0]
+        self.last_x_ref[:] = prepared.table[0, :6]
+        self.last_u_ff[:] = prepared.table[0, 6:]
+        self.last_progress = 0.0
+        self.last_traj_time_s = 0.0
+        self._set_mode(Mode.EXECUTING, reason)
+
+    def check_stale(self, wall_s: float) -> bool:
+        """Fault if the last state is older than the timeout; returns True if it faulted now."""
+        if self.mode == Mode.FAULT or self._last_wall_s is None:
+            return False
+        gap = wall_s - self._last_wall_s
+        if gap > self.options.stale_state_timeout_s:
+            self.fault(f"stale_state: no joint state for {gap:.3f} s (timeout "
+                       f"{self.options.stale_state_timeout_s:.3f} s)")
+            return True
+        return False
+
+    # ------------------------------------------------------------------------------------- tick
+    def tick(self, t_s: float, q_rad: np.ndarray, qd_rad_s: np.ndarray,
+             wall_s: float | None = None) -> Command:
+        """One control step for the state measured at ``t_s``; see the module docstring."""
+        wall = t_s if wall_s is None else wall_s
+        self.counters.ticks += 1
+        if self._last_wall_s is not None and self.mode != Mode.FAULT:
+            gap = wall - self._last_wall_s
+            if gap > self.options.stale_state_timeout_s:
+                self.fault(f"stale_state: {gap:.3f} s between joint states (timeout "
+                           f"{self.options.stale_state_timeout_s:.3f} s)")
+        if self._last_t_s is not None and t_s < self._last_t_s and self.mode != Mode.FAULT:
+            self.fault(f"state stamp went backwards ({t_s:.6f} s after {self._last_t_s:.6f} s)")
+        self._last_wall_s = wall
+        self._last_t_s = t_s
+        x = self._x
+        x[:3] = q_rad
+        x[3:] = qd_rad_s
+        self.last_q[:] = x[:3]
+        self.last_qd[:] = x[3:]
+        if not (math.isfinite(x.sum())) and self.mode != Mode.FAULT:
+            self.fault("non-finite measured state")
+        if self.pending is not None and t_s >= self._pending_start_s:
+            prepared, self.pending = self.pending, None
+            self._begin(prepared, self._pending_start_s)
+
+        mode = self.mode
+        if mode == Mode.FAULT:
+            self.last_saturated[:] = False
+            return Command(None, mode, self.last_saturated)
+        if mode == Mode.IDLE:
+            self.last_tau[:] = 0.0
+            self.last_saturated[:] = False
+            return Command(self.last_tau, mode, self.last_saturated)
+
+        active = self.active
+        assert active is not None
+        gains = active.gains
+        if mode == Mode.EXECUTING:
+            tt = t_s - self._start_s
+            n = gains.n_steps
+            dt = gains.dt_s
+            s = tt / dt
+            k = int(math.floor(s + 1e-6))
+            if k >= n:
+                self._set_mode(Mode.HOLDING, f"trajectory {active.traj_id} finished; holding its final state")
+                mode = Mode.HOLDING
+            else:
+                if k < 0:
+                    k, a = 0, 0.0
+                else:
+                    a = min(max(s - k, 0.0), 1.0)
+                row = active.table[k] * (1.0 - a) + active.table[k + 1] * a
+                self.last_x_ref[:] = row[:6]
+                self.last_u_ff[:] = row[6:]
+                K = gains.feedback[k]
+                self.last_progress = tt / active.duration_s
+                self.last_traj_time_s = tt
+        if mode == Mode.HOLDING:
+            self.last_x_ref[:] = gains.x_hold
+            self.last_u_ff[:] = gains.u_hold
+            K = gains.feedback[-1]
+            self.last_progress = 1.0
+            self.last_traj_time_s = t_s - self._start_s
+        tau = self.last_u_ff + K @ (x - self.last_x_ref)
+        np.clip(tau, -self._u_max, self._u_max, out=self.last_tau)
+        sat = self.last_saturated
+        np.not_equal(tau, self.last_tau, out=sat)
+        if sat.any():
+            self.counters.saturated_ticks += 1
+        self.last_gain = K
+        return Command(self.last_tau, mode, sat)

@@ -1,0 +1,274 @@
+"""Time-varying LQR along a reference (seed section II-E, eq. 9).
+
+Model: the same rigid-body arm the planner uses (``purpose_robot.model``), state
+``x = [q, qd]`` (6,), input ``u`` (3,) Nm, ``xdot = f(x, u) = [qd, M(q)^-1 (u - h(q, qd))]``.
+
+1. **Linearisation.** ``A_c = df/dx`` (6, 6) and ``B_c = df/du`` (6, 3) are CasADi Jacobians of
+   the forward dynamics (one ``ca.Function``, mapped over every reference point), evaluated at
+   ``(q_ref(t_k), qd_ref(t_k), u_ff(t_k))`` and the *nominal* payload.
+2. **Discretisation** at the control period ``dt`` (1 ms) with a zero-order hold (the tracker
+   holds each command for one period): ``[[A_d, B_d], [0, I]] = expm([[A_c, B_c], [0, 0]] dt)``.
+3. **Finite-horizon Riccati pass** for ``min sum_k (dx_k' Q dx_k + du_k' R du_k) + dx_N' Q_f dx_N``
+   on ``dx_{k+1} = A_k dx_k + B_k du_k``::
+
+       P_N = Q_f
+       K_k = (R + B_k' P_{k+1} B_k)^-1 B_k' P_{k+1} A_k
+       P_k = Q + A_k' P_{k+1} (A_k - B_k K_k)
+
+   giving ``du_k = -K_k dx_k``.
+4. **Hold.** After the end, the final state ``(q_N, 0)`` is held with the infinite-horizon gain
+   of the DARE at ``(q_N, qd = 0, u = g(q_N))``; by default ``Q_f`` is that DARE's solution, so
+   the schedule joins the hold gain without a jump.
+
+Sign convention: the LQR gives ``du = -K_lqr dx``; eq. (9) is written
+``tau_cmd = tau_ref + K(t) (x - x_ref)``, so ``K(t) := -K_lqr(t)`` (stored in
+:attr:`GainSchedule.feedback`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from purpose_control.errors import GainComputationError
+from purpose_control.reference import Reference
+from purpose_robot.description import REFERENCE_ROBOT, Robot
+from purpose_robot.model import arm_model
+
+N_STATE = 6
+N_INPUT = 3
+CONTROL_PERIOD_S = 1e-3
+
+
+@dataclass(frozen=True)
+class LqrOptions:
+    """Every option of the TV-LQR design (weights per joint, joint1..3).
+
+    Attributes:
+        dt_s: control period = discretisation step, s.
+        q_position: state weight on position error, 1/rad^2 (cost unit: Nm^2 per step).
+        q_velocity: state weight on velocity error, 1/(rad/s)^2.
+        r_torque: input weight, 1/Nm^2.
+        qf_position, qf_velocity: explicit final cost Q_f (same units); ``None`` (default) uses
+            the DARE solution at the hold point, so the schedule ends on the hold gain.
+    """
+
+    dt_s: float = CONTROL_PERIOD_S
+    q_position: tuple[float, float, float] = (2.0e5, 2.0e5, 1.0e5)
+    q_velocity: tuple[float, float, float] = (2.0e2, 2.0e2, 1.0e2)
+    r_torque: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    qf_position: tuple[float, float, float] | None = None
+    qf_velocity: tuple[float, float, float] | None = None
+
+    @property
+    def Q(self) -> np.ndarray:
+        return np.diag(np.r_[self.q_position, self.q_velocity]).astype(float)
+
+    @property
+    def R(self) -> np.ndarray:
+        return np.diag(self.r_torque).astype(float)
+
+    def Qf(self) -> np.ndarray | None:
+        if self.qf_position is None or self.qf_velocity is None:
+            return None
+        return np.diag(np.r_[self.qf_position, self.qf_velocity]).astype(float)
+
+
+@dataclass(frozen=True)
+class GainSchedule:
+    """LQR gains on the uniform grid ``t_k = k dt``, and the hold gain after the end.
+
+    Attributes:
+        dt_s: grid step, s.
+        k_lqr: (N, 3, 6) gains of steps k = 0..N-1, ``du = -K dx`` (Nm/rad, Nm/(rad/s)).
+        k_hold_lqr: (3, 6) infinite-horizon gain that holds the final state.
+        x_hold: (6,) held state ``[q_N, 0]``; u_hold: (3,) its static torque ``g(q_N)``, Nm.
+        payload_kg: the nominal payload of the linearisation.
+        compute_time_s: wall time of linearisation + Riccati pass.
+        feedback: (N + 1, 3, 6) eq. (9) gains ``K := -K_lqr``; the last row is the hold gain.
+    """
+
+    dt_s: float
+    k_lqr: np.ndarray
+    k_hold_lqr: np.ndarray
+    x_hold: np.ndarray
+    u_hold: np.ndarray
+    payload_kg: float
+    compute_time_s: float = 0.0
+    feedback: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        fb = -np.concatenate([self.k_lqr, self.k_hold_lqr[None]], axis=0)
+        object.__setattr__(self, "feedback", np.ascontiguousarray(fb))
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.k_lqr.shape[0])
+
+    @classmethod
+    def constant(cls, k_feedback: np.ndarray, n_steps: int, x_hold: np.ndarray, u_hold: np.ndarray,
+                 dt_s: float = CONTROL_PERIOD_S, payload_kg: float = 0.0) -> GainSchedule:
+        """A schedule with one eq. (9) gain everywhere (PD-only, or zeros for feedforward-only)."""
+        k = -np.asarray(k_feedback, dtype=float).reshape(N_INPUT, N_STATE)
+        return cls(dt_s=dt_s, k_lqr=np.repeat(k[None], n_steps, axis=0), k_hold_lqr=k.copy(),
+                   x_hold=np.asarray(x_hold, float), u_hold=np.asarray(u_hold, float), payload_kg=payload_kg)
+
+
+# ----------------------------------------------------------------------------- linearisation
+@lru_cache(maxsize=4)
+def linearization_function(robot: Robot = REFERENCE_ROBOT) -> ca.Function:
+    """``(q, qd, u, payload_kg) -> (A_c (6, 6), B_c (6, 3))`` of the continuous dynamics."""
+    model = arm_model(robot)
+    q = ca.SX.sym("q", 3)
+    qd = ca.SX.sym("qd", 3)
+    u = ca.SX.sym("u", 3)
+    m_p = ca.SX.sym("payload_kg")
+    x = ca.vertcat(q, qd)
+    f = ca.vertcat(qd, model.forward_dynamics(q, qd, u, m_p))
+    return ca.Function("linearization", [q, qd, u, m_p], [ca.jacobian(f, x), ca.jacobian(f, u)],
+                       ["q", "qd", "u", "payload_kg"], ["A", "B"])
+
+
+def linearize(q: np.ndarray, qd: np.ndarray, u: np.ndarray, payload_kg: float,
+              robot: Robot = REFERENCE_ROBOT) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous Jacobians along n points: q, qd, u (n, 3) -> A_c (n, 6, 6), B_c (n, 6, 3)."""
+    n = q.shape[0]
+    fn = linearization_function(robot).map(n)
+    A, B = fn(q.T, qd.T, u.T, payload_kg)
+    A = np.asarray(A).reshape(N_STATE, n, N_STATE).transpose(1, 0, 2)
+    B = np.asarray(B).reshape(N_STATE, n, N_INPUT).transpose(1, 0, 2)
+    return A, B
+
+
+def discretize(A_c: np.ndarray, B_c: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretisation, batched: A_c (..., n, n), B_c (..., n, m)."""
+    n = A_c.shape[-1]
+    m = B_c.shape[-1]
+    batch = A_c.shape[:-2]
+    big = np.zeros((*batch, n + m, n + m))
+    big[..., :n, :n] = A_c * dt_s
+    big[..., :n, n:] = B_c * dt_s
+    # Scaling and squaring with a 6th-order Taylor series (batched matmuls; a batched
+    # scipy expm is 10-100x slower): exact to machine precision once the norm is <= 1/8.
+    norm = float(np.max(np.abs(big).sum(axis=-1))) if big.size else 0.0
+    squarings = max(0, int(np.ceil(np.log2(norm / 0.125)))) if norm > 0.125 else 0
+    big = big / 2.0**squarings
+    E = np.broadcast_to(np.eye(n + m), big.shape).copy()
+    term = E.copy()
+    for i in range(1, 7):
+        term = term @ big / i
+        E += term
+    for _ in range(squarings):
+        E = E @ E
+    return E[..., :n, :n], E[..., :n, n:]
+
+
+# ---------------------------------------------------------------------------------- Riccati
+def riccati_backward(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
+                     Qf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Finite-horizon discrete Riccati pass over N steps.
+
+    Args:
+        A: (N, n, n) and B: (N, n, m) discrete dynamics of each step.
+        Q: (n, n) stage state cost, R: (m, m) input cost, Qf: (n, n) final cost.
+
+    Returns:
+        K: (N, m, n) gains, ``du_k = -K_k dx_k``; P: (N + 1, n, n) cost-to-go matrices.
+
+    Raises:
+        GainComputationError: a non-finite matrix appeared.
+    """
+    N, n, _ = A.shape
+    m = B.shape[2]
+    K = np.empty((N, m, n))
+    P = np.empty((N + 1, n, n))
+    P[N] = Qf
+    Pk = np.asarray(Qf, dtype=float)
+    AT = np.ascontiguousarray(A.transpose(0, 2, 1))
+    BT = np.ascontiguousarray(B.transpose(0, 2, 1))
+    solve = _solve3 if m == 3 else np.linalg.solve
+    for k in range(N - 1, -1, -1):
+        BtP = BT[k] @ Pk
+        Kk = solve(R + BtP @ B[k], BtP @ A[k])
+        Pk = Q + AT[k] @ Pk @ (A[k] - B[k] @ Kk)
+        Pk = 0.5 * (Pk + Pk.T)
+        K[k] = Kk
+        P[k] = Pk
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(P))):
+        raise GainComputationError("the Riccati pass produced non-finite gains")
+    return K, P
+
+
+def _solve3(S: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """S^-1 rhs for a 3x3 S by cofactors (2x faster than np.linalg.solve at this size)."""
+    (a, b, c), (d, e, f), (g, h, i) = S.tolist()
+    c00, c10, c20 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * c00 + b * c10 + c * c20
+    if det == 0.0 or not np.isfinite(det):
+        raise GainComputationError("singular input-cost matrix R + B' P B in the Riccati pass")
+    inv = np.array([[c00, c * h - b * i, b * f - c * e],
+                    [c10, a * i - c * g, c * d - a * f],
+                    [c20, b * g - a * h, a * e - b * d]]) / det
+    return inv @ rhs
+
+
+def dare_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Infinite-horizon discrete LQR: (K (m, n), P (n, n)) with ``du = -K dx``.
+
+    Raises:
+        GainComputationError: the DARE has no stabilising solution.
+    """
+    try:
+        P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise GainComputationError(f"the DARE at the hold point has no stabilising solution: {exc}") from exc
+    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    return K, P
+
+
+def hold_point(ref: Reference, payload_kg: float,
+               robot: Robot = REFERENCE_ROBOT) -> tuple[np.ndarray, np.ndarray]:
+    """(x_hold (6,), u_hold (3,)): final position at rest and its static (gravity) torque, Nm."""
+    q_f = ref.q[-1].copy()
+    u = arm_model(robot).tau(q_f, np.zeros(3), np.zeros(3), payload_kg)
+    return np.r_[q_f, np.zeros(3)], u
+
+
+def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOptions(),
+                  robot: Robot = REFERENCE_ROBOT) -> GainSchedule:
+    """TV-LQR schedule along ``ref`` (resampled to ``options.dt_s`` if it is not on that grid).
+
+    Args:
+        ref: the reference; its grid ``t_k = k dt`` defines the steps (N = n_points - 1).
+        payload_kg: nominal payload of the model, kg.
+        options: weights and period.
+        robot: geometry.
+
+    Raises:
+        GainComputationError: the Riccati pass or the hold DARE failed.
+    """
+    t0 = time.perf_counter()
+    dt = options.dt_s
+    grid = ref if _on_grid(ref.t_s, dt) else ref.resample(dt)
+    A_c, B_c = linearize(grid.q, grid.qd, grid.u_ff, payload_kg, robot)
+    A_d, B_d = discretize(A_c[:-1], B_c[:-1], dt)
+    x_hold, u_hold = hold_point(grid, payload_kg, robot)
+    Ah_c, Bh_c = linearize(x_hold[None, :3], x_hold[None, 3:], u_hold[None], payload_kg, robot)
+    Ah, Bh = discretize(Ah_c[0], Bh_c[0], dt)
+    Q, R = options.Q, options.R
+    K_hold, P_hold = dare_gain(Ah, Bh, Q, R)
+    Qf = options.Qf()
+    K, _ = riccati_backward(A_d, B_d, Q, R, P_hold if Qf is None else Qf)
+    return GainSchedule(dt_s=dt, k_lqr=K, k_hold_lqr=K_hold, x_hold=x_hold, u_hold=u_hold,
+                        payload_kg=float(payload_kg), compute_time_s=time.perf_counter() - t0)
+
+
+def _on_grid(t_s: np.ndarray, dt_s: float) -> bool:
+    k = np.arange(t_s.shape[0]) * dt_s
+    return bool(np.allclose(t_s[:-1], k[:-1], atol=1e-9) and t_s[-1] > k[-2] + 1e-12
+                and t_s[-1] <= k[-1] + 1e-9)

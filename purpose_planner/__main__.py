@@ -1,0 +1,140 @@
+"""Command line of the planning core (no ROS graph needed).
+
+    python -m purpose_planner plan --task strong [--payload KG] [--target X Y] [--grid N]
+                                   [--out plan.json] [--plot plan.png]
+    python -m purpose_planner poses [--plot-dir DIR]      # kinematic pose selection, Figs. 2-3
+
+Exit codes: 0 plan ok, 1 the optimisation failed (status and reason printed, plan written),
+2 bad input (clear message, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m purpose_planner", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("plan", help="solve one task-specific trajectory optimisation")
+    p.add_argument("--task", required=True, help="strong (eq. 6), fast (eq. 7) or blend (eq. 8)")
+    p.add_argument("--payload", type=_finite_float, default=None, metavar="KG",
+                   help="EE payload in kg (default: 6 strong/blend, 2 fast)")
+    p.add_argument("--target", type=_finite_float, nargs=2, default=None, metavar=("X", "Y"),
+                   help="EE target in m (default: upright 0 0.86; not used by fast)")
+    p.add_argument("--start", type=_finite_float, nargs=3, default=None, metavar=("Q1", "Q2", "Q3"),
+                   help="start joint angles in rad, at rest (default: hanging 0 0 0)")
+    p.add_argument("--grid", type=int, default=20, metavar="N", help="collocation intervals (default 20)")
+    p.add_argument("--degree", type=int, default=None, help="collocation degree (default 5)")
+    p.add_argument("--force", type=_finite_float, nargs=2, default=None, metavar=("FX", "FY"),
+                   help="expected external EE force in N (sets the strong-pose force direction)")
+    p.add_argument("--out", type=Path, default=None, help="write the plan JSON here")
+    p.add_argument("--plot", type=Path, default=None, help="write a PNG of the plan here")
+    k = sub.add_parser("poses", help="kinematic pose selection of sec. II-A (Figs. 2 and 3)")
+    k.add_argument("--plot-dir", type=Path, default=Path("out"), help="folder for fig2/fig3 PNGs")
+    return parser
+
+
+def _summary(plan: object) -> str:
+    from purpose_planner.plan import Plan
+
+    assert isinstance(plan, Plan)
+    m = plan.metrics
+    lines = [
+        f"task {plan.task}: status {plan.status} ({plan.message})",
+        f"  solve {plan.solve_time_s:.2f} s, {plan.iterations} iterations: "
+        + "; ".join(f"{p['solver']} {p['status']} {p['iterations']} it {p['time_s']:.2f} s" for p in plan.passes),
+        f"  interval error {plan.interval_error_q_rad:.2e} rad, {plan.interval_error_qd_rad_s:.2e} rad/s; "
+        f"constraint violation {plan.max_constraint_violation:.1e}; limit excess {plan.limit_violation:.1e}",
+    ]
+    if m:
+        peak = ", ".join(f"{x:.1f}" for x in m["peak_abs_torque_nm"])
+        lines.append(f"  duration {m['duration_s']:.2f} s, peak |u| [{peak}] Nm, RMS {m['rms_torque_nm']:.1f} Nm")
+        pF, vF = m["ee_final_position_m"], m["ee_final_velocity_mps"]
+        lines.append(f"  final EE ({pF[0]:.3f}, {pF[1]:.3f}) m, velocity ({vF[0]:.2f}, {vF[1]:.2f}) m/s, "
+                     f"speed {m['ee_final_speed_mps']:.2f} m/s")
+        if "target_error_m" in m:
+            lines.append(f"  target error {1000 * m['target_error_m']:.2f} mm; naive horizontal hold "
+                         f"{m['naive_horizontal_hold_torque_nm']:.1f} Nm at joint 1")
+        if "speed_cap_limit_mps" in m:
+            lines.append(f"  {100 * m['ee_final_speed_mps'] / m['speed_cap_limit_mps']:.1f} % of the "
+                         f"{m['speed_cap_limit_mps']:.2f} m/s the speed caps allow")
+    return "\n".join(lines)
+
+
+def _plan(args: argparse.Namespace) -> int:
+    from purpose_planner.errors import PlanningError
+    from purpose_planner.planner import Planner
+    from purpose_planner.tasks import PlanRequest
+
+    fields: dict[str, object] = {"task": args.task, "grid": args.grid}
+    if args.payload is not None:
+        fields["payload_kg"] = args.payload
+    if args.target is not None:
+        fields["target_m"] = list(args.target)
+    if args.start is not None:
+        fields["start_q_rad"] = list(args.start)
+    if args.degree is not None:
+        fields["degree"] = args.degree
+    if args.force is not None:
+        fields["external_force_n"] = list(args.force)
+    try:
+        request = PlanRequest.from_dict(fields).validated()
+        plan = Planner().plan(request)
+    except PlanningError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(_summary(plan))
+    if args.out is not None:
+        from msgs_json import validate
+
+        doc = plan.to_json()
+        validate("plan", doc)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(doc))
+        print(f"  plan written to {args.out}")
+    if args.plot is not None and plan.metrics:
+        from purpose_planner.plotting import plot_plan
+
+        print(f"  plot written to {plot_plan(plan, args.plot)}")
+    return EXIT_OK if plan.ok else EXIT_FAILED
+
+
+def _poses(args: argparse.Namespace) -> int:
+    from purpose_planner.pose_selection import run_kinematic_example
+
+    for line in run_kinematic_example(args.plot_dir):
+        print(line)
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse already printed a clear message; 2 on bad input
+        return int(exc.code or 0)
+    if args.command == "plan":
+        return _plan(args)
+    return _poses(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,541 @@
+"""The planner node: serves planning requests over topics, solving off the executor thread.
+
+Topics (docs/architecture.md, docs/graph.md):
+
+- ``/planner/request`` (sub, ``std_msgs/String``, JSON ``planning_request.schema.json``)
+- ``/planner/result`` (pub, ``std_msgs/String``, JSON ``planning_result.schema.json``): exactly one
+  result per request, carrying its ``request_id``.
+- ``/planner/trajectory`` (pub, ``trajectory_msgs/JointTrajectory``): every accepted plan, 1 ms
+  points of :meth:`purpose_planner.plan.Plan.dense`, ``effort`` = feedforward torque (Nm),
+  ``header.stamp = 0`` ("start on receipt").
+- ``/planner/status`` (pub, ``std_msgs/String``, JSON ``node_status.schema.json``): periodic and on
+  every change; ``state`` is ``warming_up`` while the solvers are built, then ``ready``/``busy``.
+
+Concurrency: requests are validated on the executor thread (schema, then
+``PlanRequest.from_dict``) and answered at once when invalid; valid ones go into a bounded FIFO
+queue (``queue_depth``, default 4) served by ONE worker thread, one solve at a time. A request
+that finds the queue full is refused at once with status ``busy``. The executor keeps spinning
+while the worker solves, so the node stays responsive (status, refusals).
+
+The ROS-free part (:class:`PlannerService`, :func:`trajectory_arrays`) is unit-tested with a
+fake planner; :class:`PlannerNode` only translates messages. Start with
+``python -m purpose_planner.node [--ros-args -p queue_depth:=4 ...]``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import queue
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from purpose_ros import localhost
+
+localhost.configure()  # before rclpy: this process's DDS stays on loopback (keeps ROS_DOMAIN_ID)
+
+import rclpy  # noqa: E402
+from builtin_interfaces.msg import Duration  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+
+import msgs_json  # noqa: E402
+from purpose_planner.errors import PlanningError  # noqa: E402
+from purpose_robot.description import JOINT_NAMES  # noqa: E402
+
+LOG = logging.getLogger("purpose_planner.node")
+
+# Parameters, declared once (ROS parameters of the node use these defaults).
+DEFAULT_QUEUE_DEPTH = 4  # requests waiting behind the one being solved; more are refused "busy"
+DEFAULT_STATUS_PERIOD_S = 0.5  # /planner/status period, s
+DEFAULT_WARM_UP_TASKS: tuple[str, ...] = ("strong", "fast", "blend")  # solvers built at start
+WORKER_POLL_S = 0.1  # worker wakes this often to notice a stop request, s
+
+REQUEST_SCHEMA = "planning_request"
+RESULT_SCHEMA = "planning_result"
+STATUS_SCHEMA = "node_status"
+
+
+# --------------------------------------------------------------------------------------------
+# ROS-free core
+# --------------------------------------------------------------------------------------------
+
+
+def _first_non_finite(obj: Any, path: str = "$") -> str | None:
+    """JSON path of the first NaN/Infinity in a parsed structure, or None."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return path
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            p = _first_non_finite(v, f"{path}.{k}")
+            if p:
+                return p
+    if isinstance(obj, list):
+        for i, v in enumerate(obj):
+            p = _first_non_finite(v, f"{path}[{i}]")
+            if p:
+                return p
+    return None
+
+
+def _request_id_of(text: str) -> str:
+    """Best-effort request_id of a request that failed validation ("" if none)."""
+    try:
+        obj = json.loads(text)
+    except (ValueError, TypeError):
+        return ""
+    rid = obj.get("request_id") if isinstance(obj, dict) else None
+    return rid if isinstance(rid, str) else ""
+
+
+def decode_request(text: str) -> dict[str, Any]:
+    """Parse and schema-check a request; raise :class:`msgs_json.MessageError` naming the field.
+
+    Non-finite numbers (NaN, Infinity), which JSON does not allow, are reported with the path of
+    the field that holds them.
+    """
+    try:
+        result: dict[str, Any] = msgs_json.decode(REQUEST_SCHEMA, text)
+        return result
+    except msgs_json.MessageError as exc:
+        if exc.field == "$" and "non-finite" in exc.reason:
+            try:
+                path = _first_non_finite(json.loads(text))
+            except ValueError:
+                path = None
+            if path:
+                raise msgs_json.MessageError(
+                    REQUEST_SCHEMA, path, "non-finite number (NaN or Infinity)") from exc
+        raise
+
+
+def _json_safe(obj: Any) -> Any:
+    """numpy -> lists and floats; non-finite floats -> None, so the result always encodes."""
+    if isinstance(obj, np.ndarray):
+        return _json_safe(obj.tolist())
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, bool | str) or obj is None:
+        return obj
+    if isinstance(obj, int | np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    return str(obj)
+
+
+def trajectory_arrays(plan: Any) -> dict[str, np.ndarray]:
+    """The plan's 1 ms dense samples as the trajectory message carries them.
+
+    Returns:
+        dict with ``t_s`` (n,) s from 0, ``q_rad``, ``qd_rad_s``, ``qdd_rad_s2``, ``tau_ff_nm``
+        (n, 3). Raises :class:`PlanningError` if any sample is non-finite or times do not
+        strictly increase (a plan the tracker would refuse is never published).
+    """
+    d = plan.dense()
+    out = {
+        "t_s": np.asarray(d["t"], dtype=float),
+        "q_rad": np.asarray(d["q"], dtype=float),
+        "qd_rad_s": np.asarray(d["qd"], dtype=float),
+        "qdd_rad_s2": np.asarray(d["qdd"], dtype=float),
+        "tau_ff_nm": np.asarray(d["u"], dtype=float),
+    }
+    n = len(out["t_s"])
+    if n < 2 or not np.all(np.diff(out["t_s"]) > 0.0):
+        raise PlanningError("dense plan has fewer than 2 points or non-increasing times")
+    for name, arr in out.items():
+        if name != "t_s" and arr.shape != (n, 3):
+            raise PlanningError(f"dense plan field {name} has shape {arr.shape}, expected ({n}, 3)")
+        if not np.all(np.isfinite(arr)):
+            raise PlanningError(f"dense plan field {name} has non-finite values")
+    return out
+
+
+@dataclass
+class _Job:
+    request_id: str
+    request: Any  # PlanRequest
+    received_s: float
+
+
+@dataclass
+class PlannerService:
+    """Validation, bounded queue and the solve loop, without ROS.
+
+    Args:
+        planner: object with ``plan(request) -> Plan`` (and optionally ``warm_up(requests)``).
+        publish_result: called with each result dict (already schema-valid).
+        publish_trajectory: called with ``(request_id, trajectory_arrays(plan))`` for accepted plans.
+        parse_request: request dict (without ``request_id``) -> PlanRequest; raises
+            :class:`purpose_planner.errors.InvalidRequest` naming the field.
+        queue_depth: requests that may wait behind the one being solved.
+        clock: monotonic time source, s (injected in tests).
+    """
+
+    planner: Any
+    publish_result: Callable[[dict[str, Any]], None]
+    publish_trajectory: Callable[[str, dict[str, np.ndarray]], None]
+    parse_request: Callable[[dict[str, Any]], Any]
+    queue_depth: int = DEFAULT_QUEUE_DEPTH
+    clock: Callable[[], float] = time.monotonic
+    on_change: Callable[[], None] = lambda: None
+    state: str = "starting"
+    current_request_id: str | None = None
+    warm_up_s: float = 0.0
+    counters: dict[str, int] = field(
+        default_factory=lambda: {"received": 0, "ok": 0, "failed": 0, "invalid": 0, "refused_busy": 0}
+    )
+
+    def __post_init__(self) -> None:
+        if self.queue_depth < 0:
+            raise ValueError(f"queue_depth must be >= 0, got {self.queue_depth}")
+        # Outstanding = waiting + solving is at most queue_depth + 1 (counted under the lock: a
+        # job is outstanding from its put until its result is published).
+        self._queue: queue.Queue[_Job] = queue.Queue(maxsize=self.queue_depth + 1)
+        self._outstanding = 0
+        self._lock = threading.Lock()  # guards counters/state between executor and worker
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # -- executor side ---------------------------------------------------------------------
+
+    def submit(self, text: str) -> dict[str, Any] | None:
+        """Validate a request; queue it, or return the immediate error/busy result (also published).
+
+        Returns:
+            The result dict if the request was answered at once, None if it was queued.
+        """
+        with self._lock:
+            self.counters["received"] += 1
+        try:
+            d = decode_request(text)
+        except msgs_json.MessageError as exc:
+            return self._refuse(_request_id_of(text), "invalid_request", str(exc), field_path=exc.field)
+        request_id = d.pop("request_id")
+        try:
+            request = self.parse_request(d)
+        except PlanningError as exc:  # InvalidRequest, InfeasibleTarget found at parse time
+            return self._refuse(request_id, exc.status, str(exc))
+        except (ValueError, TypeError, KeyError) as exc:
+            return self._refuse(request_id, "invalid_request", f"{type(exc).__name__}: {exc}")
+        with self._lock:
+            full = self._outstanding >= self.queue_depth + 1
+            if not full:
+                self._queue.put_nowait(_Job(request_id, request, self.clock()))
+                self._outstanding += 1
+        if full:
+            return self._refuse(
+                request_id, "busy",
+                f"planner busy: one solve running and {self.queue_depth} requests queued; retry later",
+            )
+        self.on_change()
+        return None
+
+    def _refuse(self, request_id: str, status: str, message: str, field_path: str | None = None,
+                ) -> dict[str, Any]:
+        result: dict[str, Any] = {
+            "request_id": request_id, "status": status, "ok": False, "message": message,
+            "solve_time_s": 0.0, "metrics": {},
+        }
+        if field_path is not None:
+            result["field"] = field_path
+        with self._lock:
+            self.counters["refused_busy" if status == "busy" else "invalid"] += 1
+        self.publish_result(result)
+        return result
+
+    def queue_length(self) -> int:
+        return self._queue.qsize()
+
+    def status(self, node_name: str, stamp_s: float, uptime_s: float) -> dict[str, Any]:
+        with self._lock:
+            return {
+                "node": node_name,
+                "state": self.state,
+                "message": {"warming_up": "building solvers", "ready": "idle, serving requests",
+                            "busy": f"solving {self.current_request_id}"}.get(self.state, ""),
+                "stamp_s": stamp_s,
+                "uptime_s": max(uptime_s, 0.0),
+                "current_request_id": self.current_request_id,
+                "queue_length": self._queue.qsize(),
+                "queue_depth": self.queue_depth,
+                "warm_up_s": self.warm_up_s,
+                "counters": dict(self.counters),
+            }
+
+    # -- worker side -----------------------------------------------------------------------
+
+    def warm_up(self, tasks: Sequence[str]) -> None:
+        """Build the solvers of the reference ``tasks`` (names; if the planner supports it); then ready."""
+        self._set_state("warming_up")
+        t0 = self.clock()
+        warm = getattr(self.planner, "warm_up", None)
+        if warm is not None and tasks:
+            warm([self.parse_request({"task": t}) for t in tasks])
+        self.warm_up_s = self.clock() - t0
+        self._set_state("ready")
+
+    def _set_state(self, state: str) -> None:
+        with self._lock:
+            self.state = state
+        self.on_change()
+
+    def process_one(self, timeout_s: float = 0.0) -> dict[str, Any] | None:
+        """Solve the next queued request (waiting up to ``timeout_s``); return its result."""
+        try:
+            job = self._queue.get(timeout=timeout_s) if timeout_s > 0 else self._queue.get_nowait()
+        except queue.Empty:
+            return None
+        with self._lock:
+            self.current_request_id = job.request_id
+            self.state = "busy"
+        self.on_change()
+        try:
+            result = self._solve(job)
+        finally:
+            with self._lock:
+                self._outstanding -= 1
+                self.current_request_id = None
+                self.state = "ready"
+            self.on_change()
+        return result
+
+    def _solve(self, job: _Job) -> dict[str, Any]:
+        wait_s = max(self.clock() - job.received_s, 0.0)
+        result: dict[str, Any] = {
+            "request_id": job.request_id, "ok": False, "solve_time_s": 0.0, "queue_wait_s": wait_s,
+            "metrics": {},
+        }
+        task = getattr(job.request, "task", None)
+        if isinstance(task, str):
+            result["task"] = task
+        t0 = self.clock()
+        try:
+            plan = self.planner.plan(job.request)
+        except PlanningError as exc:
+            result.update(status=exc.status, message=str(exc), solve_time_s=self.clock() - t0)
+            return self._finish(result)
+        except Exception as exc:  # noqa: BLE001 - the worker must survive any solver failure
+            LOG.exception("planner raised for request %s", job.request_id)
+            result.update(status="error", message=f"{type(exc).__name__}: {exc}",
+                          solve_time_s=self.clock() - t0)
+            return self._finish(result)
+        solve_s = float(getattr(plan, "solve_time_s", 0.0) or 0.0)
+        result.update(
+            status=str(plan.status), message=str(plan.message) or plan.status,
+            solve_time_s=solve_s if math.isfinite(solve_s) and solve_s > 0 else self.clock() - t0,
+            payload_kg=float(plan.payload_kg), task=str(plan.task),
+            iterations=int(getattr(plan, "iterations", 0) or 0),
+            metrics=_json_safe(dict(plan.metrics)),
+        )
+        if plan.ok:
+            try:
+                arrays = trajectory_arrays(plan)
+            except PlanningError as exc:
+                result.update(status="error", message=f"plan not publishable: {exc}")
+                return self._finish(result)
+            self.publish_trajectory(job.request_id, arrays)
+            result.update(ok=True, n_points=len(arrays["t_s"]))
+        return self._finish(result)
+
+    def _finish(self, result: dict[str, Any]) -> dict[str, Any]:
+        result["metrics"] = _strip_none(result["metrics"])
+        try:
+            msgs_json.validate(RESULT_SCHEMA, result)
+        except msgs_json.MessageError as exc:  # a metric of unexpected shape: report, keep serving
+            LOG.error("result of %s does not match its schema: %s", result["request_id"], exc)
+            result.update(ok=False, status="error", message=f"internal: result invalid: {exc}", metrics={})
+            result.pop("n_points", None)
+        with self._lock:
+            self.counters["ok" if result["ok"] else "failed"] += 1
+        self.publish_result(result)
+        return result
+
+    def start(self, warm_up_tasks: Sequence[str] = ()) -> None:
+        """Start the worker thread (warm-up first, then serve the queue)."""
+
+        def run() -> None:
+            try:
+                self.warm_up(warm_up_tasks)
+            except Exception as exc:  # noqa: BLE001 - report, keep serving (solvers build lazily)
+                LOG.exception("warm-up failed")
+                with self._lock:
+                    self.state = "ready"
+                self.warm_up_s = 0.0
+                LOG.error("warm-up failed (%s); solvers will be built on first use", exc)
+            while not self._stop.is_set():
+                self.process_one(WORKER_POLL_S)
+
+        self._thread = threading.Thread(target=run, name="planner-worker", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> bool:
+        """Ask the worker to stop; True if it ended within ``timeout_s`` (a solve is not interrupted)."""
+        self._stop.set()
+        if self._thread is None:
+            return True
+        self._thread.join(timeout_s)
+        return not self._thread.is_alive()
+
+
+def _strip_none(metrics: dict[str, Any]) -> dict[str, Any]:
+    """Drop metrics that are None (non-finite) so the typed schema fields stay numbers."""
+    return {k: v for k, v in metrics.items() if v is not None}
+
+
+# --------------------------------------------------------------------------------------------
+# ROS node shell
+# --------------------------------------------------------------------------------------------
+
+
+# Requests, results and trajectories: reliable, transient-local, depth 10 (architecture.md), so a
+# late subscriber still gets the last plan and its result.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def to_joint_trajectory(arrays: dict[str, np.ndarray]) -> JointTrajectory:
+    """``trajectory_arrays`` -> ``JointTrajectory`` (joint1..3, stamp 0, effort = feedforward Nm)."""
+    msg = JointTrajectory()
+    msg.joint_names = list(JOINT_NAMES)
+    t_ns = np.round(arrays["t_s"] * 1e9).astype(np.int64)
+    q, qd, qdd, u = (arrays[k].tolist() for k in ("q_rad", "qd_rad_s", "qdd_rad_s2", "tau_ff_nm"))
+    points = []
+    for i, ns in enumerate(t_ns.tolist()):
+        p = JointTrajectoryPoint()
+        p.positions = q[i]
+        p.velocities = qd[i]
+        p.accelerations = qdd[i]
+        p.effort = u[i]
+        p.time_from_start = Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        points.append(p)
+    msg.points = points
+    return msg
+
+
+class PlannerNode(Node):
+    """Thin ROS shell around :class:`PlannerService`.
+
+    Parameters (ROS, declared once here):
+        queue_depth (int, default 4): requests that may wait behind the running solve.
+        status_period_s (float, s, default 0.5): /planner/status period.
+        warm_up_tasks (string[], default [strong, fast, blend]): solvers built at start; [""] for none.
+    """
+
+    def __init__(self, planner: Any, parse_request: Callable[[dict[str, Any]], Any],
+                 node_name: str = "planner") -> None:
+        super().__init__(node_name)
+        depth = int(self.declare_parameter("queue_depth", DEFAULT_QUEUE_DEPTH).value)
+        period_s = float(self.declare_parameter("status_period_s", DEFAULT_STATUS_PERIOD_S).value)
+        tasks = [t for t in self.declare_parameter("warm_up_tasks", list(DEFAULT_WARM_UP_TASKS)).value if t]
+        if depth < 0 or not period_s > 0:
+            raise ValueError(f"queue_depth must be >= 0 and status_period_s > 0 (got {depth}, {period_s})")
+        self._t0_s = time.monotonic()
+        self._result_pub = self.create_publisher(String, "/planner/result", LATCHED_QOS)
+        self._traj_pub = self.create_publisher(JointTrajectory, "/planner/trajectory", LATCHED_QOS)
+        self._status_pub = self.create_publisher(String, "/planner/status", STATUS_QOS)
+        self._pub_lock = threading.Lock()
+        self.service = PlannerService(
+            planner=planner, publish_result=self._publish_result,
+            publish_trajectory=self._publish_trajectory, parse_request=parse_request,
+            queue_depth=depth, on_change=self._publish_status,
+        )
+        self.create_subscription(String, "/planner/request", self._on_request, LATCHED_QOS)
+        self.create_timer(period_s, self._publish_status)
+        self._closing = False
+        self.service.start(tasks)
+        self.get_logger().info(f"planner node up: queue depth {depth}, warming up {tasks}")
+
+    def _on_request(self, msg: String) -> None:
+        self.service.submit(msg.data)  # an immediate refusal is published and logged by _publish_result
+
+    def _publish(self, pub: Any, msg: Any) -> None:
+        with self._pub_lock:
+            if self._closing or not rclpy.ok(context=self.context):
+                return
+            pub.publish(msg)
+
+    def _publish_result(self, result: dict[str, Any]) -> None:
+        self._publish(self._result_pub, String(data=msgs_json.encode(RESULT_SCHEMA, result)))
+        if result.get("ok"):
+            self.get_logger().info(
+                f"request {result['request_id']!r}: ok, {result.get('n_points')} points, "
+                f"solve {result['solve_time_s']:.2f} s")
+        else:
+            rid, status, message = result["request_id"], result["status"], result["message"]
+            self.get_logger().warning(f"request {rid!r}: {status}: {message}")
+
+    def _publish_trajectory(self, request_id: str, arrays: dict[str, np.ndarray]) -> None:
+        self._publish(self._traj_pub, to_joint_trajectory(arrays))
+
+    def _publish_status(self) -> None:
+        now_s = self.get_clock().now().nanoseconds * 1e-9
+        status = self.service.status(self.get_name(), now_s, time.monotonic() - self._t0_s)
+        self._publish(self._status_pub, String(data=msgs_json.encode(STATUS_SCHEMA, status)))
+
+    def shutdown_service(self) -> bool:
+        """Stop publishing and the worker (2 s wait); False if a solve was still running."""
+        with self._pub_lock:
+            self._closing = True
+        stopped = self.service.stop()
+        if not stopped:  # python logging: the rosout publisher may already be gone
+            LOG.warning("a solve was still running at shutdown; abandoning it")
+        return stopped
+
+
+def _default_parse_request(d: dict[str, Any]) -> Any:
+    """JSON dict -> validated PlanRequest (ranges and reach checked here, on the executor thread)."""
+    from purpose_planner.planner import PlanRequest
+
+    return PlanRequest.from_dict(d).validated()
+
+
+def _default_planner() -> Any:
+    from purpose_planner.planner import Planner
+
+    return Planner()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Spin the planner node until SIGINT/SIGTERM, then shut down cleanly (exit code 0)."""
+    logging.basicConfig(level=logging.INFO, format="[planner] %(levelname)s %(message)s")
+    rclpy.init(args=args)
+    node = PlannerNode(_default_planner(), _default_parse_request)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    stopped = True
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        stopped = node.shutdown_service()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    if not stopped:
+        # The DDS participant is gone; do not let interpreter teardown race a solver thread still
+        # inside CasADi.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,348 @@
+"""The planning entry point: request in, :class:`~purpose_planner.plan.Plan` out.
+
+    planner = Planner()                       # caches one compiled NLP per problem structure
+    plan = planner.plan(PlanRequest(task="strong"))
+    plan.ok, plan.metrics, plan.dense()
+
+Solver passes (paper sec. II-C): IPOPT from the paper's initial guess (a straight line in joint
+space from the start to the upright pose, zero speeds and torques), then a CasADi SQP pass
+warm-started from it. ``planner.plan(request, warm_start=previous_plan)`` skips the cold pass
+and re-solves with a warm-started IPOPT (receding-horizon use).
+
+A plan is "ok" only if a pass converged, the NLP constraints hold, and the 1 ms dense plan
+respects every joint, speed and torque limit; otherwise its status says what failed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from purpose_planner.collocation import Transcription, bounds, build_transcription
+from purpose_planner.errors import InvalidRequest
+from purpose_planner.plan import Plan
+from purpose_planner.tasks import PlannerOptions, PlanRequest
+from purpose_robot.description import REFERENCE_ROBOT, Robot
+from purpose_robot.model import arm_model
+
+INTERVAL_CHECK_DT_S = 5e-4  # RK4 step of the dynamic-consistency check
+CONSTRAINT_TOL = 1e-5       # NLP constraint violation accepted as converged
+# Between constrained points a polynomial may dip past a range bound it touches (the strong task
+# rides q2 = q3 = 0): up to 2 mrad (0.11 deg) is accepted, far below encoder-level accuracy.
+RANGE_TOL_RAD = 2e-3
+
+
+@dataclass
+class Planner:
+    """Task-specific trajectory optimiser with a cache of compiled transcriptions."""
+
+    robot: Robot = REFERENCE_ROBOT
+    options: PlannerOptions = field(default_factory=PlannerOptions)
+    _cache: dict[tuple[Any, ...], Transcription] = field(default_factory=dict, repr=False)
+    _limit_where: str = field(default="", repr=False)
+
+    # --- public API -----------------------------------------------------------------
+    def warm_up(self, requests: list[PlanRequest] | None = None) -> float:
+        """Compile the transcriptions of ``requests`` (default: the three reference tasks); s."""
+        t0 = time.perf_counter()
+        for req in requests or [PlanRequest(task=t) for t in ("strong", "fast", "blend")]:
+            tr = self._transcription(req.validated(self.robot))
+            for name in self.options.passes:
+                tr.solver(name)
+        return time.perf_counter() - t0
+
+    def plan(self, request: PlanRequest, warm_start: Plan | None = None) -> Plan:
+        """Solve ``request``.
+
+        Raises:
+            InvalidRequest: a malformed or out-of-range field (the message names it).
+            InfeasibleTarget: the target is out of reach.
+        """
+        req = request.validated(self.robot)
+        tr = self._transcription(req)
+        final_q = self._final_pose(req) if tr.fixed_final_pose else None
+        max_T = req.max_duration_s or self.options.max_duration_s
+        lbw, ubw = bounds(tr, self.robot, np.array(req.start_q_rad), final_q,
+                          self.options.min_duration_s, max_T)
+        par = self._parameters(req)
+        passes: list[dict[str, Any]] = []
+        lam_x = lam_g = None
+        if warm_start is not None and warm_start.ok and warm_start.colloc_q.shape[:2] == (tr.grid, tr.degree + 1):
+            w0 = self._pack_plan(tr, warm_start)
+            w0 = np.clip(w0, lbw, ubw)
+            sequence = ["ipopt_warm"]
+        else:
+            w0 = self._initial_guess(tr, req, final_q)
+            w0 = np.clip(w0, lbw, ubw)
+            sequence = list(self.options.passes)
+        t_start = time.perf_counter()
+        w = w0
+        best_ok = False
+        for name in sequence:
+            solver = tr.solver(name)
+            args: dict[str, Any] = {"x0": w, "p": par, "lbx": lbw, "ubx": ubw, "lbg": tr.lbg, "ubg": tr.ubg}
+            if lam_x is not None and name != "ipopt":
+                args["lam_x0"], args["lam_g0"] = lam_x, lam_g
+            t_pass = time.perf_counter()
+            sol = solver(**args)
+            stats = solver.stats()
+            w_new = np.asarray(sol["x"]).ravel()
+            viol = self._violation(tr, w_new, par, lbw, ubw)
+            converged = bool(stats.get("success", False)) and viol < CONSTRAINT_TOL
+            passes.append({
+                "solver": name,
+                "status": str(stats.get("return_status", "unknown")),
+                "success": converged,
+                "iterations": int(stats.get("iter_count", 0)),
+                "time_s": time.perf_counter() - t_pass,
+                "objective": float(sol["f"]) / 1e-3,
+                "constraint_violation": viol,
+            })
+            # A later pass only replaces the solution if it is at least as good.
+            if converged or not best_ok:
+                w = w_new
+                lam_x, lam_g = np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()
+                best_ok = best_ok or converged
+        solve_time = time.perf_counter() - t_start
+        plan = self._make_plan(tr, req, w, par, lbw, ubw)
+        plan.solve_time_s = solve_time
+        plan.passes = passes
+        plan.iterations = sum(p["iterations"] for p in passes)
+        if not best_ok:
+            last = passes[-1]
+            plan.status = "solver_failed"
+            plan.message = f"no solver pass converged ({', '.join(p['solver'] + ': ' + p['status'] for p in passes)})"
+        elif plan.limit_violation > self.options.limit_tol:
+            plan.status = "limit_violation"
+            plan.message = (f"the 1 ms plan exceeds a limit by {plan.limit_violation:.3g} "
+                            f"({self._limit_where})")
+        else:
+            last = next(p for p in reversed(passes) if p["success"])
+            plan.status = "ok"
+            plan.message = f"converged ({last['solver']}: {last['status']})"
+        return plan
+
+    # --- internals ------------------------------------------------------------------
+    def _structure(self, req: PlanRequest) -> tuple[Any, ...]:
+        degree = req.degree or self.options.degree
+        fixed = req.task != "fast" and self._at_full_reach(req.target)
+        return (req.task, req.grid, degree, fixed)
+
+    def _transcription(self, req: PlanRequest) -> Transcription:
+        key = self._structure(req)
+        if key not in self._cache:
+            task, grid, degree, fixed = key
+            self._cache[key] = build_transcription(task, grid, degree, fixed, self.robot, self.options)
+        return self._cache[key]
+
+    def _at_full_reach(self, target: tuple[float, float]) -> bool:
+        return float(np.hypot(*target)) >= self.robot.reach_m - self.options.full_reach_tol_m
+
+    def _final_pose(self, req: PlanRequest) -> np.ndarray:
+        """The extended pose pointing at a full-reach target (the only pose that reaches it)."""
+        x, y = req.target
+        q1 = math.atan2(x, -y)
+        if q1 < self.robot.q_min[0]:
+            q1 += 2 * math.pi
+        return np.array([q1, 0.0, 0.0])
+
+    def _parameters(self, req: PlanRequest) -> np.ndarray:
+        m = req.payload
+        force = np.array([0.0, -m * self.robot.gravity_mps2]) + np.array(req.external_force_n)
+        norm = float(np.hypot(*force))
+        fdir = force / norm if norm > 1e-9 else np.array([0.0, -1.0])
+        target = np.array(req.target if req.task != "fast" else (0.0, 0.0))
+        return np.concatenate([target, [m], fdir, req.task_weights.as_vector()])
+
+    def _initial_guess(self, tr: Transcription, req: PlanRequest, final_q: np.ndarray | None) -> np.ndarray:
+        """The paper's guess: joint-space line from the start to upright, zero speed and torque."""
+        N, d = tr.grid, tr.degree
+        q_end = final_q if final_q is not None else np.array([math.pi, 0.0, 0.0])
+        if req.task != "fast" and final_q is None:
+            q_end = self._ik_guess(np.array(req.target))
+        q0 = np.array(req.start_q_rad)
+        s_knot = np.linspace(0.0, 1.0, N + 1)
+        X = np.zeros((N + 1, 6))
+        X[:, :3] = q0 + np.outer(s_knot, q_end - q0)
+        Xc = np.zeros((N, d, 6))
+        for k in range(N):
+            s = (k + tr.tau[1:]) / N
+            Xc[k, :, :3] = q0 + np.outer(s, q_end - q0)
+        T0 = 2.0 if req.task == "fast" else 3.0
+        return tr.pack(T0, X, Xc, np.zeros((N, 3)))
+
+    def _ik_guess(self, target: np.ndarray) -> np.ndarray:
+        """A pose reaching ``target``: equal bends of joints 2 and 3, joint 1 aimed at it."""
+        lengths = self.robot.lengths_m
+        r = float(np.hypot(*target))
+
+        def reach(b: float) -> tuple[float, float]:
+            phi = np.cumsum([0.0, b, b])
+            px, py = np.sum(lengths * np.sin(phi)), -np.sum(lengths * np.cos(phi))
+            return float(np.hypot(px, py)), float(math.atan2(px, -py))
+
+        lo, hi = 0.0, math.pi
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if reach(mid)[0] > r else (lo, mid)
+        b = 0.5 * (lo + hi)
+        q1 = math.atan2(target[0], -target[1]) - reach(b)[1]
+        q1 = (q1 + math.pi) % (2 * math.pi) - math.pi
+        return np.array([q1, b, b])
+
+    def _pack_plan(self, tr: Transcription, plan: Plan) -> np.ndarray:
+        X = np.hstack([plan.q, plan.qd])
+        Xc = np.concatenate([plan.colloc_q[:, 1:, :], plan.colloc_qd[:, 1:, :]], axis=2)
+        Ubar = plan.u[:-1] / self.robot.u_max
+        return tr.pack(plan.duration_s, X, Xc, Ubar)
+
+    def _violation(self, tr: Transcription, w: np.ndarray, par: np.ndarray,
+                   lbw: np.ndarray, ubw: np.ndarray) -> float:
+        g = np.asarray(tr.funcs["g"](w, par)).ravel()
+        vg = np.maximum(tr.lbg - g, 0.0).max(initial=0.0) + 0.0
+        vg = max(vg, np.maximum(g - tr.ubg, 0.0).max(initial=0.0))
+        vx = max(np.maximum(lbw - w, 0.0).max(), np.maximum(w - ubw, 0.0).max())
+        v = max(vg, vx)
+        return float(v) if np.isfinite(v) else float("inf")
+
+    def _make_plan(self, tr: Transcription, req: PlanRequest, w: np.ndarray, par: np.ndarray,
+                   lbw: np.ndarray, ubw: np.ndarray) -> Plan:
+        parts = tr.unpack(w)
+        N = tr.grid
+        T = parts["T"]
+        X, Xc = parts["X"], parts["Xc"]
+        u = parts["Ubar"] * self.robot.u_max
+        t = np.linspace(0.0, T, N + 1)
+        colloc = np.concatenate([X[:-1, None, :], Xc], axis=1)        # (N, d+1, 6)
+        plan = Plan(
+            status="pending", message="", task=req.task, payload_kg=req.payload,
+            t=t, q=X[:, :3].copy(), qd=X[:, 3:].copy(), u=np.vstack([u, u[-1:]]),
+            colloc_tau=tr.tau.copy(), colloc_q=colloc[:, :, :3].copy(), colloc_qd=colloc[:, :, 3:].copy(),
+            request=req.to_dict(),
+        )
+        plan.max_constraint_violation = self._violation(tr, w, par, lbw, ubw)
+        if not np.all(np.isfinite(w)):
+            plan.interval_error_q_rad = plan.interval_error_qd_rad_s = float("inf")
+            plan.limit_violation = float("inf")
+            return plan
+        plan.interval_error_q_rad, plan.interval_error_qd_rad_s = interval_error(plan, self.robot)
+        dense = plan.dense()
+        plan.limit_violation, self._limit_where = limit_excess(dense, self.robot)
+        plan.metrics = compute_metrics(plan, dense, req, self.robot)
+        return plan
+
+
+def interval_error(plan: Plan, robot: Robot = REFERENCE_ROBOT,
+                   dt_s: float = INTERVAL_CHECK_DT_S) -> tuple[float, float]:
+    """Largest knot-to-knot gap between the plan and RK4 of the true dynamics (rad, rad/s).
+
+    Every interval is integrated from its own knot under its constant planned torque, with
+    the step ``h / ceil(h / dt_s)``; all intervals advance together (one mapped CasADi call
+    per step).
+    """
+    model = arm_model(robot)
+    N = len(plan.t) - 1
+    h = np.diff(plan.t)
+    n_steps = int(np.ceil(h.max() / dt_s))
+    step = h / n_steps
+    x = ca.SX.sym("x", 6)
+    uu = ca.SX.sym("u", 3)
+    dt = ca.SX.sym("dt")
+    m = ca.SX.sym("m")
+
+    def f(xx: Any) -> Any:
+        return ca.vertcat(xx[3:], model.forward_dynamics(xx[:3], xx[3:], uu, m))
+
+    k1 = f(x)
+    k2 = f(x + dt / 2 * k1)
+    k3 = f(x + dt / 2 * k2)
+    k4 = f(x + dt * k3)
+    rk4 = ca.Function("rk4", [x, uu, dt, m], [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)]).expand()
+    rk4_map = rk4.map(N)
+    xs = np.hstack([plan.q[:-1], plan.qd[:-1]]).T           # (6, N)
+    us = plan.u[:-1].T
+    for _ in range(n_steps):
+        xs = np.asarray(rk4_map(xs, us, step[None, :], plan.payload_kg))
+    target = np.hstack([plan.q[1:], plan.qd[1:]]).T
+    err = np.abs(xs - target)
+    if not np.all(np.isfinite(err)):
+        return float("inf"), float("inf")
+    return float(err[:3].max()), float(err[3:].max())
+
+
+def limit_violation(dense: dict[str, np.ndarray], robot: Robot = REFERENCE_ROBOT) -> float:
+    """Largest excess of the dense plan over a limit (0 if none); see :func:`limit_excess`."""
+    return limit_excess(dense, robot)[0]
+
+
+def limit_excess(dense: dict[str, np.ndarray], robot: Robot = REFERENCE_ROBOT) -> tuple[float, str]:
+    """Largest excess over a limit and which one ("joint 2 speed at t = 1.234 s").
+
+    Joint range excess is in rad beyond ``RANGE_TOL_RAD`` (relative to 1 rad); speed and
+    torque excess relative to their caps.
+    """
+    checks = {
+        "range": np.maximum(dense["q"] - robot.q_max, robot.q_min - dense["q"]) - RANGE_TOL_RAD,
+        "speed": np.abs(dense["qd"]) / robot.qd_max - 1.0,
+        "torque": np.abs(dense["u"]) / robot.u_max - 1.0,
+    }
+    worst, where = 0.0, ""
+    for name, excess in checks.items():
+        if not np.all(np.isfinite(excess)):
+            return float("inf"), f"non-finite {name}"
+        k, j = np.unravel_index(np.argmax(excess), excess.shape)
+        if excess[k, j] > worst:
+            worst, where = float(excess[k, j]), f"joint {j + 1} {name} at t = {dense['t'][k]:.3f} s"
+    return worst, where
+
+
+def compute_metrics(plan: Plan, dense: dict[str, np.ndarray], req: PlanRequest, robot: Robot) -> dict[str, Any]:
+    """The paper's figures of a plan (units in the key names)."""
+    model = arm_model(robot)
+    u = plan.u[:-1]
+    h = np.diff(plan.t)
+    T = plan.duration_s
+    rms_joint = np.sqrt((h[:, None] * u**2).sum(axis=0) / T)
+    p_F = np.asarray(model.fk(plan.q[-1])).ravel()
+    pd_F = np.asarray(model.ee_velocity(plan.q[-1], plan.qd[-1])).ravel()
+    # Smallest singular value of J along the plan: ~0 where the arm passes a singular pose.
+    sig_min = min(float(np.linalg.svd(np.asarray(model.jac(q)), compute_uv=False)[-1]) for q in dense["q"][::10])
+    hold_q = np.array([math.pi / 2, 0.0, 0.0])  # straight out horizontally
+    naive_hold = float(abs(np.asarray(model.gravity(hold_q, req.payload)).ravel()[0]))
+    metrics: dict[str, Any] = {
+        "duration_s": T,
+        "peak_abs_torque_nm": np.abs(u).max(axis=0).tolist(),
+        "rms_torque_nm": float(np.sqrt(np.mean(rms_joint**2))),
+        "rms_torque_per_joint_nm": rms_joint.tolist(),
+        "ee_final_position_m": p_F.tolist(),
+        "ee_final_velocity_mps": pd_F.tolist(),
+        "ee_final_speed_mps": float(np.hypot(*pd_F)),
+        "peak_abs_speed_rad_s": np.abs(dense["qd"]).max(axis=0).tolist(),
+        "min_jacobian_singular_value_m": sig_min,
+        "naive_horizontal_hold_torque_nm": naive_hold,
+    }
+    if req.task != "fast":
+        metrics["target_error_m"] = float(np.hypot(*(p_F - np.array(req.target))))
+    else:
+        metrics["speed_cap_limit_mps"] = max_ee_speed_along((1 / math.sqrt(2), 1 / math.sqrt(2)), robot)
+        metrics["ee_final_direction_deg"] = float(math.degrees(math.atan2(pd_F[1], pd_F[0])))
+    return metrics
+
+
+def max_ee_speed_along(v: tuple[float, float], robot: Robot = REFERENCE_ROBOT) -> float:
+    """Largest EE speed along unit v the speed caps allow over all poses: sum_i |v.J_i| qd_max_i.
+
+    Fully extended perpendicular to v every column of J is perpendicular to v with the longest
+    lever arms, which gives the 5.16 m/s of robot-model.md.
+    """
+    lever = np.cumsum(robot.lengths_m[::-1])[::-1]  # distance from joint i to the EE, extended
+    return float(np.sum(lever * robot.qd_max))
+
+
+__all__ = ["Planner", "PlanRequest", "PlannerOptions", "InvalidRequest", "interval_error",
+           "limit_violation", "compute_metrics", "max_ee_speed_along"]

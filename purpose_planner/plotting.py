@@ -1,0 +1,119 @@
+"""Figures like the paper's: joint trajectories and the arm with its ellipses (Figs. 2, 3, 5-7)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from purpose_planner.manipulability import fk_np, jacobian_np  # noqa: E402
+from purpose_planner.plan import Plan  # noqa: E402
+from purpose_robot.description import REFERENCE_ROBOT, Robot  # noqa: E402
+
+VELOCITY_COLOUR = "tab:blue"
+FORCE_COLOUR = "tab:red"
+ELLIPSE_SCALE_M = 0.08          # drawn size of a unit-radius ellipse axis (m per (m/s) or per N/Nm)
+ELLIPSE_MAX_AXIS_M = 0.35       # singular force ellipses are infinite: clip the drawing
+
+
+def arm_points(q: np.ndarray, robot: Robot = REFERENCE_ROBOT) -> np.ndarray:
+    """Joint and EE positions (4, 2) of one configuration."""
+    phi = np.cumsum(q)
+    pts = [np.zeros(2)]
+    for length, angle in zip(robot.lengths_m, phi, strict=True):
+        pts.append(pts[-1] + length * np.array([np.sin(angle), -np.cos(angle)]))
+    return np.array(pts)
+
+
+def ellipse_outline(shape: np.ndarray, centre: np.ndarray, scale: float = ELLIPSE_SCALE_M,
+                    max_axis: float = ELLIPSE_MAX_AXIS_M, n: int = 60) -> np.ndarray:
+    """Outline (n, 2) of {centre + scale * A^(1/2) z : |z| = 1} for a 2x2 PSD shape matrix A."""
+    evals, evecs = np.linalg.eigh(shape)
+    radii = np.minimum(scale * np.sqrt(np.maximum(evals, 0.0)), max_axis)
+    th = np.linspace(0, 2 * np.pi, n)
+    circle = np.stack([np.cos(th), np.sin(th)])
+    return (centre[:, None] + evecs @ (radii[:, None] * circle)).T
+
+
+def draw_arm(ax: Any, q: np.ndarray, robot: Robot = REFERENCE_ROBOT, alpha: float = 1.0,
+             ellipses: bool = True, colour: Any = "k") -> None:
+    """Draw the arm at q with its velocity (blue, J J') and force (red, (J J')^-1) ellipses."""
+    pts = arm_points(q, robot)
+    ax.plot(pts[:, 0], pts[:, 1], "-o", color=colour, alpha=alpha, lw=2, ms=3)
+    if ellipses:
+        J = jacobian_np(q[None, :], robot.lengths_m)[0]
+        A = J @ J.T
+        ax.plot(*ellipse_outline(A, pts[-1]).T, color=VELOCITY_COLOUR, alpha=alpha, lw=1)
+        ax.plot(*ellipse_outline(np.linalg.inv(A + 1e-6 * np.eye(2)), pts[-1]).T,
+                color=FORCE_COLOUR, alpha=alpha, lw=1)
+
+
+def plot_plan(plan: Plan, path: str | Path, robot: Robot = REFERENCE_ROBOT, n_frames: int = 7) -> Path:
+    """Joint angles, speeds and torques against time, and the arm at ``n_frames`` instants."""
+    dense = plan.dense()
+    t = dense["t"]
+    fig = plt.figure(figsize=(13, 8))
+    grid = fig.add_gridspec(3, 2, width_ratios=[1.0, 1.15])
+    labels = ["q1", "q2", "q3"]
+    ax_q = fig.add_subplot(grid[0, 0])
+    ax_qd = fig.add_subplot(grid[1, 0], sharex=ax_q)
+    ax_u = fig.add_subplot(grid[2, 0], sharex=ax_q)
+    for i in range(3):
+        ax_q.plot(t, dense["q"][:, i], label=labels[i])
+        ax_qd.plot(t, dense["qd"][:, i], label=labels[i].replace("q", "qd"))
+        ax_u.plot(t, dense["u"][:, i], label=f"u{i + 1}")
+    for i, c in enumerate(("C0", "C1", "C2")):
+        ax_qd.axhline(robot.qd_max[i], color=c, ls=":", lw=0.8)
+        ax_qd.axhline(-robot.qd_max[i], color=c, ls=":", lw=0.8)
+        ax_u.axhline(robot.u_max[i], color=c, ls=":", lw=0.8)
+        ax_u.axhline(-robot.u_max[i], color=c, ls=":", lw=0.8)
+    ax_q.plot(plan.t, plan.q, "k.", ms=3)
+    ax_q.set_ylabel("joint angle (rad)")
+    ax_qd.set_ylabel("joint speed (rad/s)")
+    ax_u.set_ylabel("torque (Nm)")
+    ax_u.set_xlabel("time (s)")
+    for ax in (ax_q, ax_qd, ax_u):
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8, ncol=3)
+    m = plan.metrics
+    ax_q.set_title(
+        f"{plan.task}: {plan.payload_kg:g} kg, {plan.duration_s:.2f} s, peak |u| "
+        f"{np.round(m.get('peak_abs_torque_nm', [np.nan] * 3), 1).tolist()} Nm, "
+        f"RMS {m.get('rms_torque_nm', float('nan')):.1f} Nm", fontsize=9)
+
+    ax_arm = fig.add_subplot(grid[:, 1])
+    idx = np.linspace(0, len(t) - 1, n_frames).round().astype(int)
+    cmap = plt.get_cmap("viridis")
+    for f, i in enumerate(idx):
+        draw_arm(ax_arm, dense["q"][i], robot, alpha=0.35 + 0.65 * f / max(n_frames - 1, 1),
+                 colour=cmap(f / max(n_frames - 1, 1)))
+        pts = arm_points(dense["q"][i], robot)
+        ax_arm.annotate(f"{f + 1}", pts[-1], fontsize=8, xytext=(4, 4), textcoords="offset points")
+    ee = fk_np(dense["q"], robot.lengths_m)
+    ax_arm.plot(ee[:, 0], ee[:, 1], "--", color="grey", lw=1, label="EE path")
+    ax_arm.plot([], [], color=VELOCITY_COLOUR, label="velocity ellipse (J J')")
+    ax_arm.plot([], [], color=FORCE_COLOUR, label="force ellipse ((J J')^-1)")
+    if plan.task == "fast" and "ee_final_velocity_mps" in m:
+        v = np.array(m["ee_final_velocity_mps"])
+        ax_arm.arrow(ee[-1, 0], ee[-1, 1], 0.05 * v[0], 0.05 * v[1], width=0.005, color="m",
+                     label=f"final EE velocity {np.hypot(*v):.2f} m/s")
+    lim = robot.reach_m + 0.15
+    ax_arm.set_xlim(-lim, lim)
+    ax_arm.set_ylim(-lim, lim)
+    ax_arm.set_aspect("equal")
+    ax_arm.grid(alpha=0.3)
+    ax_arm.set_xlabel("x (m)")
+    ax_arm.set_ylabel("y (m)")
+    ax_arm.legend(loc="lower right", fontsize=8)
+    ax_arm.set_title(f"frames 1-{n_frames} (light to dark), ellipses at the EE", fontsize=9)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

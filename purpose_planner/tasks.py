@@ -1,0 +1,227 @@
+"""Planning requests, task weights (Table I) and planner options, validated at the boundary."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from purpose_planner.errors import InfeasibleTarget, InvalidRequest
+from purpose_robot.description import HANGING_Q, REFERENCE_ROBOT, TASK_PAYLOAD_KG, UPRIGHT_TARGET_M, Robot
+
+TASKS = ("strong", "fast", "blend")
+GRID_MIN, GRID_MAX = 3, 80          # above 80 intervals a solve takes tens of seconds
+PAYLOAD_MAX_KG = 20.0               # beyond this the arm cannot even hold itself
+DEGREE_MIN, DEGREE_MAX = 2, 8
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Cost weights of eqs. (6)-(8) (Table I). Units make each term a cost per second.
+
+    Attributes:
+        R_t: duration weight (1/s).
+        R_u: diagonal torque weights (1/(Nm^2 s)), u' diag(R_u) u.
+        R_v: final-speed weight of eq. (7), R_v / (pd' pd) (m^2/s^2).
+        R_pf: "strong pose on demand" weight, R_pf ubar' ubar / beta (eqs. 6, 8).
+        R_pv: "fast pose on demand" weight, R_pv qdbar' qdbar / alpha (eqs. 7, 8).
+    """
+
+    R_t: float = 5.0
+    R_u: tuple[float, float, float] = (5.0, 5.0, 5.0)
+    R_v: float = 0.0
+    R_pf: float = 0.0
+    R_pv: float = 0.0
+
+    def as_vector(self) -> list[float]:
+        return [self.R_t, *self.R_u, self.R_v, self.R_pf, self.R_pv]
+
+
+# Table I of the paper: the defaults of the three reference tasks.
+TABLE_I: dict[str, Weights] = {
+    "strong": Weights(R_pf=50.0),
+    "fast": Weights(R_v=1e6, R_pv=50.0),
+    "blend": Weights(R_pf=1000.0, R_pv=1000.0),
+}
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Transcription and solver options (one object per algorithm).
+
+    Attributes:
+        degree: Legendre collocation degree per interval (state polynomial of that degree,
+            torque constant per interval). 5 keeps the 20-interval plans within 0.01 rad and
+            0.1 rad/s of the true dynamics (see README).
+        passes: solver passes in order; "ipopt" (interior point) then "sqp" (CasADi
+            sqpmethod with qrqp, warm-started from the first), as in the paper.
+        ipopt_max_iter, sqp_max_iter: iteration caps per pass.
+        tol: IPOPT convergence tolerance.
+        min_duration_s, max_duration_s: bounds on the free duration tF - t0.
+        speed_eps_m2_s2: regulariser of R_v / (pd' pd + eps) in eq. (7) (finite at rest).
+        direction_eps_m: regulariser of the motion-direction normalisation (m).
+        full_reach_tol_m: a target this close to full reach is taken as the extended pose
+            (the end-point constraint p(x_F) = p_target is degenerate there).
+        limit_tol: tolerance of the limit check on the 1 ms dense plan (relative to the caps;
+            rad for the joint range).
+        speed_margin: the NLP keeps speeds within (1 - speed_margin) of the caps at its
+            constrained points, so the polynomials in between stay within the caps.
+    """
+
+    degree: int = 5
+    passes: tuple[str, ...] = ("ipopt", "sqp")
+    ipopt_max_iter: int = 3000
+    sqp_max_iter: int = 30
+    tol: float = 1e-7
+    min_duration_s: float = 0.3
+    max_duration_s: float = 6.0
+    speed_eps_m2_s2: float = 1e-2
+    direction_eps_m: float = 1e-3
+    full_reach_tol_m: float = 1e-3
+    limit_tol: float = 1e-3
+    speed_margin: float = 0.02
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """One planning problem.
+
+    Attributes:
+        task: "strong" (eq. 6), "fast" (eq. 7) or "blend" (eq. 8).
+        payload_kg: EE payload; default per task (6, 2, 6 kg).
+        start_q_rad: start configuration, at rest (default hanging, p = (0, -0.86)).
+        target_m: EE target (strong, blend), default upright (0, 0.86); ignored by fast.
+        grid: number of collocation intervals (paper: 20).
+        external_force_n: expected external force on the EE (N); with gravity it sets the
+            force direction of the "strong" pose cost.
+        weights: cost weights; default Table I for the task.
+        max_duration_s: upper bound of the free duration.
+        degree: collocation degree (None: PlannerOptions default).
+    """
+
+    task: str = "strong"
+    payload_kg: float | None = None
+    start_q_rad: tuple[float, float, float] = HANGING_Q
+    target_m: tuple[float, float] | None = None
+    grid: int = 20
+    external_force_n: tuple[float, float] = (0.0, 0.0)
+    weights: Weights | None = None
+    max_duration_s: float | None = None
+    degree: int | None = None
+
+    @property
+    def payload(self) -> float:
+        return float(TASK_PAYLOAD_KG[self.task] if self.payload_kg is None else self.payload_kg)
+
+    @property
+    def target(self) -> tuple[float, float]:
+        return UPRIGHT_TARGET_M if self.target_m is None else self.target_m
+
+    @property
+    def task_weights(self) -> Weights:
+        return TABLE_I[self.task] if self.weights is None else self.weights
+
+    def validated(self, robot: Robot = REFERENCE_ROBOT) -> PlanRequest:
+        """Return self if every field is valid, else raise InvalidRequest / InfeasibleTarget."""
+        if self.task not in TASKS:
+            raise InvalidRequest(f"task: unknown task {self.task!r}; expected one of {', '.join(TASKS)}")
+        _finite("payload_kg", self.payload)
+        if not 0.0 <= self.payload <= PAYLOAD_MAX_KG:
+            raise InvalidRequest(f"payload_kg: {self.payload} kg is outside [0, {PAYLOAD_MAX_KG}] kg")
+        if isinstance(self.grid, bool) or not isinstance(self.grid, int | np.integer):
+            raise InvalidRequest(f"grid: must be an integer, got {self.grid!r}")
+        if not GRID_MIN <= self.grid <= GRID_MAX:
+            raise InvalidRequest(f"grid: {self.grid} intervals is outside [{GRID_MIN}, {GRID_MAX}]")
+        if self.degree is not None and not DEGREE_MIN <= self.degree <= DEGREE_MAX:
+            raise InvalidRequest(f"degree: {self.degree} is outside [{DEGREE_MIN}, {DEGREE_MAX}]")
+        q0 = _vector("start_q_rad", self.start_q_rad, 3)
+        if np.any(q0 < robot.q_min - 1e-9) or np.any(q0 > robot.q_max + 1e-9):
+            raise InvalidRequest(
+                f"start_q_rad: {q0.tolist()} is outside the joint range "
+                f"[{robot.q_min.tolist()}, {robot.q_max.tolist()}]"
+            )
+        _vector("external_force_n", self.external_force_n, 2)
+        if self.max_duration_s is not None:
+            _finite("max_duration_s", self.max_duration_s)
+            if not 0.5 <= self.max_duration_s <= 30.0:
+                raise InvalidRequest(f"max_duration_s: {self.max_duration_s} s is outside [0.5, 30] s")
+        w = self.task_weights
+        for name, value in asdict(w).items():
+            for x in np.atleast_1d(value):
+                _finite(f"weights.{name}", x)
+                if x < 0:
+                    raise InvalidRequest(f"weights.{name}: must be >= 0, got {x}")
+        if self.task != "fast":
+            target = _vector("target_m", self.target, 2)
+            dist = float(np.hypot(*target))
+            if dist > robot.reach_m + 1e-9:
+                raise InfeasibleTarget(
+                    f"target_m: {target.tolist()} is {dist:.3f} m from the base, beyond the "
+                    f"arm's reach of {robot.reach_m:.2f} m"
+                )
+        return self
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> PlanRequest:
+        """Build from a JSON-like dict (planning_request schema fields); unknown keys rejected."""
+        if not isinstance(d, dict):
+            raise InvalidRequest(f"request: expected an object, got {type(d).__name__}")
+        known = {"task", "payload_kg", "start_q_rad", "target_m", "grid", "external_force_n",
+                 "weights", "max_duration_s", "degree", "request_id"}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise InvalidRequest(f"{unknown[0]}: unknown field")
+        kw: dict[str, Any] = {k: v for k, v in d.items() if k in known and k != "request_id"}
+        if "task" in kw and not isinstance(kw["task"], str):
+            raise InvalidRequest(f"task: must be a string, got {kw['task']!r}")
+        for key, n in (("start_q_rad", 3), ("target_m", 2), ("external_force_n", 2)):
+            if key in kw and kw[key] is not None:
+                kw[key] = tuple(_vector(key, kw[key], n).tolist())
+        for key in ("payload_kg", "max_duration_s"):
+            if key in kw and kw[key] is not None:
+                kw[key] = _finite(key, kw[key])
+        if "weights" in kw and kw["weights"] is not None:
+            wd = kw["weights"]
+            if not isinstance(wd, dict):
+                raise InvalidRequest("weights: expected an object")
+            base = TABLE_I.get(kw.get("task", "strong"), Weights())
+            try:
+                if "R_u" in wd:
+                    wd = {**wd, "R_u": tuple(_vector("weights.R_u", wd["R_u"], 3).tolist())}
+                kw["weights"] = replace(base, **wd)
+            except TypeError as exc:
+                raise InvalidRequest(f"weights: {exc}") from exc
+        try:
+            return PlanRequest(**kw)
+        except TypeError as exc:
+            raise InvalidRequest(f"request: {exc}") from exc
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "task": self.task,
+            "payload_kg": self.payload,
+            "start_q_rad": list(map(float, self.start_q_rad)),
+            "target_m": list(map(float, self.target)) if self.task != "fast" else None,
+            "grid": int(self.grid),
+            "external_force_n": list(map(float, self.external_force_n)),
+            "weights": asdict(self.task_weights),
+            "max_duration_s": self.max_duration_s,
+            "degree": self.degree,
+        }
+
+
+def _finite(name: str, x: Any) -> float:
+    if isinstance(x, bool) or not isinstance(x, int | float | np.floating | np.integer):
+        raise InvalidRequest(f"{name}: must be a number, got {x!r}")
+    if not math.isfinite(float(x)):
+        raise InvalidRequest(f"{name}: must be finite, got {x!r}")
+    return float(x)
+
+
+def _vector(name: str, x: Any, n: int) -> np.ndarray:
+    if not isinstance(x, list | tuple | np.ndarray) or len(x) != n:
+        raise InvalidRequest(f"{name}: expected a list of {n} numbers, got {x!r}")
+    return np.array([_finite(f"{name}[{i}]", v) for i, v in enumerate(x)])
+

@@ -1,0 +1,201 @@
+"""Process helpers shared by the orchestrator (``run_stack.py``) and the graph tests.
+
+ROS-free: starting children with loopback DDS in their own process group, stopping them with
+SIGINT then SIGTERM then SIGKILL, checking that their UDP sockets are bound to 127.0.0.1 only,
+cleaning Fast DDS shared-memory leftovers, and the end-effector kinematics the summary needs.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from purpose_robot.description import REFERENCE_ROBOT
+
+REPO = Path(__file__).resolve().parent.parent
+PYTHON = sys.executable
+
+# Shutdown escalation (s): SIGINT, wait; SIGTERM, wait; SIGKILL.
+SIGINT_GRACE_S = 6.0
+SIGTERM_GRACE_S = 3.0
+RECORDER_SIGINT_GRACE_S = 15.0  # the recorder finalises the bag on SIGINT: give it longer
+
+
+class GraphError(RuntimeError):
+    """A step of running the graph failed (a node died, a wait timed out, a check failed)."""
+
+
+@dataclass
+class Child:
+    """One started process.
+
+    Attributes:
+        name: short name used in messages (driver, tracker, planner, recorder).
+        cmd: argv.
+        proc: the process (leader of its own process group).
+        log_path: file holding its stdout and stderr.
+    """
+
+    name: str
+    cmd: list[str]
+    proc: subprocess.Popen[bytes]
+    log_path: Path
+    escalated: list[str] = field(default_factory=list)
+    _log: IO[bytes] | None = None
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def tail(self, n_lines: int = 15) -> str:
+        try:
+            lines = self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join(f"    [{self.name}] {line}" for line in lines[-n_lines:])
+
+
+def start_child(name: str, cmd: Sequence[str], env: dict[str, str], log_dir: Path) -> Child:
+    """Start ``cmd`` in its own session (Ctrl-C on the terminal reaches only the orchestrator,
+    which then stops the children in order); output goes to ``log_dir/<name>.log``."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    log_path = log_dir / f"{name}.log"
+    log = open(log_path, "wb")  # noqa: SIM115 - closed in stop_children
+    env = {**env, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        list(cmd),
+        cwd=REPO,
+        env=env,
+        stdin=subprocess.DEVNULL,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+    return Child(name, list(cmd), proc, log_path, _log=log)
+
+
+def _signal_group(child: Child, sig: signal.Signals) -> None:
+    try:
+        os.killpg(child.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def _wait_all(children: Sequence[Child], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    for c in children:
+        try:
+            c.proc.wait(max(deadline - time.monotonic(), 0.01))
+        except subprocess.TimeoutExpired:
+            pass
+
+
+def stop_group(
+    children: Sequence[Child],
+    sigint_grace_s: float = SIGINT_GRACE_S,
+    sigterm_grace_s: float = SIGTERM_GRACE_S,
+) -> None:
+    """SIGINT every live child's process group, then SIGTERM, then SIGKILL after the graces."""
+    for sig, grace in (
+        (signal.SIGINT, sigint_grace_s),
+        (signal.SIGTERM, sigterm_grace_s),
+        (signal.SIGKILL, 2.0),
+    ):
+        live = [c for c in children if c.alive()]
+        if not live:
+            break
+        for c in live:
+            if sig != signal.SIGINT:
+                c.escalated.append(sig.name)
+            _signal_group(c, sig)
+        _wait_all(live, grace)
+    for c in children:
+        _signal_group(c, signal.SIGKILL)  # leftovers of the group (none expected)
+        if c._log is not None:
+            c._log.close()
+            c._log = None
+
+
+def stop_children(children: Sequence[Child]) -> dict[str, int | None]:
+    """Stop the nodes first, the recorder (name "recorder") last so the bag holds everything."""
+    nodes = [c for c in children if c.name != "recorder"]
+    recorders = [c for c in children if c.name == "recorder"]
+    stop_group(nodes)
+    stop_group(recorders, sigint_grace_s=RECORDER_SIGINT_GRACE_S)
+    if any(c.escalated or (c.proc.returncode or 0) != 0 for c in children):
+        clean_shm()
+    return {c.name: c.proc.returncode for c in children}
+
+
+def clean_shm() -> None:
+    """Remove Fast DDS shared-memory files whose owners died (``fastdds shm clean`` keeps live ones)."""
+    tool = Path(PYTHON).with_name("fastdds")
+    if tool.exists():
+        subprocess.run([str(tool), "shm", "clean"], capture_output=True, timeout=30, check=False)
+
+
+_SS_PID = re.compile(r"pid=(\d+)")
+
+
+def nonlocal_udp_sockets(pids: Sequence[int]) -> list[str]:
+    """Lines of ``ss -uanp`` for sockets of ``pids`` bound to anything but 127.0.0.1.
+
+    Raises:
+        GraphError: ``ss`` is not available.
+    """
+    try:
+        out = subprocess.run(["ss", "-uanp"], capture_output=True, text=True, timeout=10, check=True).stdout
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise GraphError(f"cannot run ss -uanp: {exc}") from exc
+    wanted = {str(p) for p in pids}
+    bad = []
+    for line in out.splitlines()[1:]:
+        owners = set(_SS_PID.findall(line))
+        if not owners & wanted:
+            continue
+        cols = line.split()
+        local = cols[3] if len(cols) > 3 else ""
+        if not local.startswith("127.0.0.1:"):
+            bad.append(line.strip())
+    return bad
+
+
+def udp_socket_count(pids: Sequence[int]) -> int:
+    """Number of UDP sockets owned by ``pids`` (to tell "checked" from "nothing to check")."""
+    out = subprocess.run(["ss", "-uanp"], capture_output=True, text=True, timeout=10, check=False).stdout
+    wanted = {str(p) for p in pids}
+    return sum(1 for line in out.splitlines()[1:] if set(_SS_PID.findall(line)) & wanted)
+
+
+def ee_position_m(q_rad: np.ndarray) -> np.ndarray:
+    """EE position p(q) of seed eq. (1) for q (..., 3) rad -> (..., 2) m."""
+    q = np.asarray(q_rad, dtype=float)
+    phi = np.cumsum(q, axis=-1)
+    lengths = REFERENCE_ROBOT.lengths_m
+    x = np.sum(lengths * np.sin(phi), axis=-1)
+    y = -np.sum(lengths * np.cos(phi), axis=-1)
+    return np.stack([x, y], axis=-1)
+
+
+def ee_velocity_mps(q_rad: np.ndarray, qd_rad_s: np.ndarray) -> np.ndarray:
+    """EE velocity J(q) qd for (..., 3) -> (..., 2) m/s."""
+    q = np.asarray(q_rad, dtype=float)
+    phid = np.cumsum(np.asarray(qd_rad_s, dtype=float), axis=-1)
+    phi = np.cumsum(q, axis=-1)
+    lengths = REFERENCE_ROBOT.lengths_m
+    vx = np.sum(lengths * np.cos(phi) * phid, axis=-1)
+    vy = np.sum(lengths * np.sin(phi) * phid, axis=-1)
+    return np.stack([vx, vy], axis=-1)

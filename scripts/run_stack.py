@@ -1,0 +1,918 @@
+#!/usr/bin/env python3
+"""Run the whole graph: driver, tracker, planner (and recorder), plan one task, execute it, report.
+
+    python scripts/run_stack.py                          # strong task, real time
+    python scripts/run_stack.py --task fast --sim-time   # simulated time, faster than real time
+    python scripts/run_stack.py --task blend --payload 5 --bag /tmp/run1
+    python scripts/run_stack.py --request my_request.json --summary-json out.json
+
+Steps: check the loopback DDS profile; start every node as its own process (own process group,
+``purpose_ros.localhost.child_env(domain_id)``); wait until the graph is up (planner ``ready``,
+driver and tracker publishing, the planner and tracker subscribed); check with ``ss -uanp`` that
+every child's UDP socket is bound to 127.0.0.1; start the recorder (``--bag``); send the request;
+wait for the result, for the tracker to execute and hold, and a settle time; stop every child
+(SIGINT, then SIGTERM, then SIGKILL; the recorder last, so the bag is finalised); print the
+summary; run ``scripts/analyze_bag.py`` on the bag if it exists.
+
+Exit codes: 0 success; 1 a step failed (a node died, planning failed, a timeout, a tracker
+fault); 2 bad arguments or request; 3 the loopback check failed; 130 interrupted (Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import _graph  # noqa: E402
+from _graph import Child, GraphError  # noqa: E402
+
+import msgs_json  # noqa: E402
+from purpose_robot.description import HANGING_Q, JOINT_NAMES, TASK_PAYLOAD_KG, UPRIGHT_TARGET_M  # noqa: E402
+from purpose_ros import localhost  # noqa: E402
+
+# Timeouts and tolerances (s, m), each the default of an option below.
+STARTUP_TIMEOUT_S = 120.0  # every node up and the planner's solvers built
+PLAN_TIMEOUT_S = 240.0  # the planner's answer
+EXECUTION_START_TIMEOUT_S = 30.0  # tracker in "executing" after the plan was published
+SETTLE_S = 1.0  # measured time (sim or real) after the tracker holds, before measuring the final pose
+TARGET_TOLERANCE_M = 0.02  # "at the target" for the time-to-target figure
+RECORDER_START_TIMEOUT_S = 20.0
+# Sim-time mode: the driver waits up to its lockstep_timeout_s (1 s wall) for each command, so
+# machine stalls do not change the physics; the tracker's wall-clock staleness timeout must be
+# longer than that or every stall of the loaded machine ends in a stale-state fault.
+SIM_STALE_STATE_TIMEOUT_S = 2.0
+POLL_S = 0.05
+PROGRESS_PERIOD_S = 1.0  # progress line period when stderr is not a terminal
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NETWORK, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM received."""
+
+
+# --------------------------------------------------------------------------------------------
+# Arguments and request
+# --------------------------------------------------------------------------------------------
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--task", choices=("strong", "fast", "blend"), default="strong")
+    p.add_argument("--payload", type=float, metavar="KG", help="payload (default: the task's, 6/2/6 kg)")
+    p.add_argument("--target", type=float, nargs=2, metavar=("X", "Y"), help="EE target, m (strong, blend)")
+    p.add_argument("--grid", type=int, help="collocation intervals (default: the planner's, 20)")
+    p.add_argument(
+        "--request",
+        type=Path,
+        metavar="FILE",
+        help="custom planning request (JSON, planning_request schema); overrides the above",
+    )
+    p.add_argument("--bag", type=Path, metavar="DIR", help="record every topic into this rosbag2 (MCAP) bag")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--realtime", dest="sim_time", action="store_false", help="real time (default)")
+    mode.add_argument(
+        "--sim-time",
+        dest="sim_time",
+        action="store_true",
+        help="simulated time (/clock), driver in lockstep with the tracker, faster than real time",
+    )
+    p.add_argument(
+        "--domain-id", type=int, default=localhost.DEFAULT_DOMAIN_ID, help="ROS_DOMAIN_ID (default 42)"
+    )
+    p.add_argument(
+        "--settle",
+        type=float,
+        default=SETTLE_S,
+        metavar="S",
+        help=f"time after the tracker holds before the final measurement, s (default {SETTLE_S})",
+    )
+    p.add_argument("--startup-timeout", type=float, default=STARTUP_TIMEOUT_S, metavar="S")
+    p.add_argument("--plan-timeout", type=float, default=PLAN_TIMEOUT_S, metavar="S")
+    p.add_argument(
+        "--log-dir", type=Path, help="children's logs (default: a temporary folder, kept on failure)"
+    )
+    p.add_argument("--summary-json", type=Path, metavar="FILE", help="also write the summary as JSON")
+    p.add_argument("--no-analyze", action="store_true", help="do not run analyze_bag.py on the bag")
+    args = p.parse_args(argv)
+    if not 0 <= args.domain_id <= 232:
+        p.error(f"--domain-id must be in [0, 232], got {args.domain_id}")
+    if args.settle < 0:
+        p.error("--settle must be >= 0")
+    return args
+
+
+def build_request(args: argparse.Namespace, request_id: str) -> dict[str, Any]:
+    """The planning request from the options (or the --request file), schema-checked.
+
+    Raises:
+        msgs_json.MessageError: the request does not match the schema (names the field).
+        OSError: the request file cannot be read.
+    """
+    if args.request is not None:
+        req = msgs_json.decode(
+            "planning_request", json.dumps({"request_id": request_id, **_load_json(args.request)})
+        )
+    else:
+        req = {"request_id": request_id, "task": args.task}
+        if args.payload is not None:
+            req["payload_kg"] = args.payload
+        if args.target is not None:
+            req["target_m"] = list(args.target)
+        if args.grid is not None:
+            req["grid"] = args.grid
+    msgs_json.encode("planning_request", req)  # validates, refuses NaN
+    return req
+
+
+def _load_json(path: Path) -> dict[str, Any]:
+    text = path.read_text()
+    try:
+        obj = json.loads(text)
+    except ValueError as exc:
+        raise msgs_json.MessageError("planning_request", "$", f"{path}: not valid JSON: {exc}") from exc
+    if not isinstance(obj, dict):
+        raise msgs_json.MessageError("planning_request", "$", f"{path}: expected a JSON object")
+    return obj
+
+
+def _ros_float_list(values: Any) -> str:
+    return "[" + ",".join(repr(float(v)) for v in values) + "]"
+
+
+def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, list[str]]:
+    """argv of every node (the recorder separately)."""
+    task = req.get("task", "strong")
+    payload_kg = float(req.get("payload_kg", TASK_PAYLOAD_KG[task]))
+    start_q = req.get("start_q_rad", list(HANGING_Q))
+    py = _graph.PYTHON
+    sim = "true" if args.sim_time else "false"
+    driver = ["-p", f"clock_mode:={'sim' if args.sim_time else 'realtime'}", "-p", f"lockstep:={sim}",
+              "-p", f"payload_kg:={payload_kg!r}", "-p", f"initial_q_rad:={_ros_float_list(start_q)}"]
+    tracker = ["-p", f"use_sim_time:={sim}", "-p", f"payload_kg:={payload_kg!r}"]
+    if args.sim_time:
+        tracker += ["-p", f"stale_state_timeout_s:={SIM_STALE_STATE_TIMEOUT_S!r}"]
+    return {
+        "driver": [py, "-m", "sea_driver_sim", "--ros-args", *driver],
+        "tracker": [py, "-m", "purpose_control", "--ros-args", *tracker],
+        "planner": [py, "-m", "purpose_planner.node", "--ros-args", "-p", f"warm_up_tasks:=[{task}]"],
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# The orchestrator's own ROS node: listens to the graph, sends the request
+# --------------------------------------------------------------------------------------------
+
+
+def make_monitor(rclpy: Any) -> Any:
+    """The monitor node class (rclpy is imported only after the loopback configuration)."""
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from trajectory_msgs.msg import JointTrajectory
+
+    latched = QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=10,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
+    status_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE)
+    # Reliable with a deep history: under load best effort lost a third of the states. The
+    # publishers are keep-last 100, so a slow monitor cannot block them (they drop the oldest).
+    stream_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                            reliability=ReliabilityPolicy.RELIABLE)
+
+    class Monitor(Node):
+        """Collects what the summary needs; callbacks only store (raw bytes for 1 kHz streams)."""
+
+        def __init__(self) -> None:
+            super().__init__("run_stack")
+            self.lock = threading.Lock()
+            self.planner_status: dict[str, Any] | None = None
+            self.results: dict[str, dict[str, Any]] = {}
+            self.tracker_status: list[tuple[float, dict[str, Any]]] = []  # (wall s, status)
+            self.tracker_last: dict[str, Any] | None = None
+            self.diagnostics_last: dict[str, Any] | None = None
+            self.diag_count = 0
+            self.trajectory: Any = None
+            self.joint_raw: list[bytes] = []
+            self.cmd_raw: list[bytes] = []
+            self.record_streams = False
+            self._stream_qos = stream_qos
+            self.request_pub = self.create_publisher(String, "/planner/request", latched)
+            self.create_subscription(String, "/planner/status", self._on_planner_status, status_qos)
+            self.create_subscription(String, "/planner/result", self._on_result, latched)
+            self.create_subscription(JointTrajectory, "/planner/trajectory", self._on_traj, latched)
+            self.create_subscription(String, "/tracker/status", self._on_tracker, status_qos)
+            self.create_subscription(String, "/sea/diagnostics", self._on_diag, status_qos)
+
+        def start_streams(self) -> None:
+            """Subscribe to the 1 kHz streams (only for the execution: their Python callbacks cost
+            CPU the planner needs while it solves)."""
+            self.record_streams = True
+            qos = self._stream_qos
+            self.create_subscription(JointState, "/joint_states", self._on_joint, qos, raw=True)
+            self.create_subscription(JointState, "/sea/torque_command", self._on_cmd, qos, raw=True)
+
+        @property
+        def now_s(self) -> float | None:
+            """The graph's current time: stamp of the last state the tracker answered (50 Hz), s."""
+            st = self.tracker_last
+            v = st.get("stamp_s") if st else None
+            return float(v) if isinstance(v, int | float) else None
+
+        def _on_planner_status(self, msg: Any) -> None:
+            try:
+                self.planner_status = msgs_json.decode("node_status", msg.data)
+            except msgs_json.MessageError as exc:
+                self.get_logger().warning(f"bad planner status: {exc}")
+
+        def _on_result(self, msg: Any) -> None:
+            try:
+                res = msgs_json.decode("planning_result", msg.data)
+            except msgs_json.MessageError as exc:
+                self.get_logger().warning(f"bad planner result: {exc}")
+                return
+            with self.lock:
+                self.results[res["request_id"]] = res
+
+        def _on_traj(self, msg: Any) -> None:
+            with self.lock:
+                self.trajectory = msg
+
+        def _on_tracker(self, msg: Any) -> None:
+            try:
+                st = json.loads(msg.data)
+            except ValueError:
+                return
+            with self.lock:
+                self.tracker_last = st
+                self.tracker_status.append((time.monotonic(), st))
+
+        def _on_diag(self, msg: Any) -> None:
+            try:
+                d = json.loads(msg.data)
+            except ValueError:
+                return
+            self.diagnostics_last = d
+            self.diag_count += 1
+
+        def _on_joint(self, data: bytes) -> None:
+            if self.record_streams:
+                self.joint_raw.append(data)
+
+        def _on_cmd(self, data: bytes) -> None:
+            if self.record_streams:
+                self.cmd_raw.append(data)
+
+        def joint_samples(self) -> dict[str, np.ndarray]:
+            """Recorded /joint_states as arrays: t_s (n,), q, qd, effort (n, 3), sorted by stamp."""
+            return _decode_states([deserialize_message(b, JointState) for b in list(self.joint_raw)])
+
+        def command_samples(self) -> dict[str, np.ndarray]:
+            return _decode_states([deserialize_message(b, JointState) for b in list(self.cmd_raw)])
+
+        def send(self, req: dict[str, Any]) -> None:
+            self.request_pub.publish(String(data=msgs_json.encode("planning_request", req)))
+
+    return Monitor
+
+
+def _decode_states(msgs: list[Any]) -> dict[str, np.ndarray]:
+    rows_t: list[float] = []
+    rows_q: list[list[float]] = []
+    rows_qd: list[list[float]] = []
+    rows_e: list[list[float]] = []
+    for m in msgs:
+        try:
+            idx = [list(m.name).index(j) for j in JOINT_NAMES]
+        except ValueError:
+            continue
+        rows_t.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
+        for rows, arr in ((rows_q, m.position), (rows_qd, m.velocity), (rows_e, m.effort)):
+            a = list(arr)
+            rows.append([a[i] for i in idx] if len(a) == len(m.name) else [math.nan] * 3)
+    t = np.array(rows_t)
+    order = np.argsort(t, kind="stable")
+    out = {"t_s": t[order]}
+    for key, rows in (("q", rows_q), ("qd", rows_qd), ("effort", rows_e)):
+        out[key] = np.array(rows, dtype=float).reshape(-1, 3)[order]
+    return out
+
+
+def trajectory_arrays(msg: Any) -> dict[str, np.ndarray]:
+    """JointTrajectory -> t_s (n,), q, qd, u (n, 3)."""
+    t = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points])
+    return {
+        "t_s": t,
+        "q": np.array([list(p.positions) for p in msg.points]),
+        "qd": np.array([list(p.velocities) for p in msg.points]),
+        "u": np.array([list(p.effort) for p in msg.points]),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Summary (pure)
+# --------------------------------------------------------------------------------------------
+
+
+def _rms_torque_nm(t_s: np.ndarray, u: np.ndarray) -> float:
+    """sqrt(mean over joints of the time-mean of u_j^2), the planner's definition."""
+    if len(t_s) < 2:
+        return math.nan
+    dt = np.diff(t_s)
+    ms = (dt[:, None] * u[:-1] ** 2).sum(axis=0) / max(t_s[-1] - t_s[0], 1e-12)
+    return float(np.sqrt(np.mean(ms)))
+
+
+# Counters that say a deadline was missed: (source, counter, realtime only) -> meaning.
+DEADLINE_COUNTERS = {
+    ("driver", "deadline_misses", True): "real-time ticks run more than one period late",
+    ("driver", "lockstep_timeouts", False): "sim lockstep: steps taken without the tracker's command",
+    ("driver", "watchdog_trips", False): "no fresh command within the watchdog time",
+    ("tracker", "late_ticks", True): "states arriving more than 1.5 ms apart (wall clock)",
+    ("tracker", "missed_stamps", False): "1 ms stamps skipped in the driver's stream",
+}
+
+
+def deadline_misses(end: tuple[dict[str, Any] | None, dict[str, Any] | None],
+                    start: tuple[dict[str, Any] | None, dict[str, Any] | None] = (None, None),
+                    realtime: bool = True) -> dict[str, int]:
+    """Deadline counters (driver diagnostics, tracker status) counted between ``start`` and ``end``.
+
+    In simulated time the wall-clock counters (``realtime only``) are left out: the lockstep
+    loop has no wall-clock deadline.
+    """
+    out: dict[str, int] = {}
+    for source, name, rt_only in DEADLINE_COUNTERS:
+        if rt_only and not realtime:
+            continue
+        i = 0 if source == "driver" else 1
+        counters = (end[i] or {}).get("counters")
+        if isinstance(counters, dict) and isinstance(counters.get(name), int):
+            out[f"{source}.{name}"] = int(counters[name]) - _counter(start[i], name)
+    return out
+
+
+def summarise(
+    task: str,
+    req: dict[str, Any],
+    result: dict[str, Any],
+    ref: dict[str, np.ndarray],
+    joints: dict[str, np.ndarray],
+    cmds: dict[str, np.ndarray],
+    t0_s: float,
+    t_hold_s: float | None,
+    driver_diag: dict[str, Any] | None,
+    tracker_status: dict[str, Any] | None,
+    tol_m: float = TARGET_TOLERANCE_M,
+    realtime: bool = True,
+    counters_at_start: tuple[dict[str, Any] | None, dict[str, Any] | None] = (None, None),
+) -> dict[str, Any]:
+    """Planned vs measured figures of one run.
+
+    Args:
+        ref: the published trajectory (t_s from 0, q, qd, u).
+        joints: measured /joint_states (t_s, q, qd, effort) in the driver's time base.
+        cmds: /sea/torque_command (t_s, effort).
+        t0_s: execution start in the driver's time base; t_hold_s: when the tracker switched to holding.
+        driver_diag, tracker_status: the last ones of the run; counters_at_start: the ones at the
+            execution start (deadline counters are reported as the difference).
+        realtime: False in simulated time (wall-clock deadline counters left out).
+    """
+    m = result.get("metrics", {})
+    T = float(ref["t_s"][-1])
+    in_exec = (joints["t_s"] >= t0_s) & (joints["t_s"] <= t0_s + T)
+    tj, qj, qdj, ej = (joints[k][in_exec] for k in ("t_s", "q", "qd", "effort"))
+    cm = (cmds["t_s"] >= t0_s) & (cmds["t_s"] <= t0_s + T)
+    tc, ec = cmds["t_s"][cm], cmds["effort"][cm]
+    summary: dict[str, Any] = {
+        "task": task,
+        "request_id": result["request_id"],
+        "payload_kg": result.get("payload_kg"),
+        "solve_time_s": result.get("solve_time_s"),
+        "n_points": result.get("n_points"),
+        "planned_duration_s": m.get("duration_s", T),
+        "executed_duration_s": None if t_hold_s is None else t_hold_s - t0_s,
+        "samples_in_execution": int(in_exec.sum()),
+        "planned_peak_abs_torque_nm": m.get("peak_abs_torque_nm"),
+        "planned_rms_torque_nm": m.get("rms_torque_nm"),
+        "measured_peak_abs_torque_nm": np.abs(ej).max(axis=0).tolist() if len(ej) else None,
+        "measured_rms_torque_nm": _rms_torque_nm(tj, ej) if len(ej) > 1 else None,
+        "commanded_peak_abs_torque_nm": np.abs(ec).max(axis=0).tolist() if len(ec) else None,
+        "commanded_rms_torque_nm": _rms_torque_nm(tc, ec) if len(ec) > 1 else None,
+    }
+    if len(tj):
+        q_ref = np.stack([np.interp(tj - t0_s, ref["t_s"], ref["q"][:, i]) for i in range(3)], axis=1)
+        err = qj - q_ref
+        summary["rms_tracking_error_rad"] = float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+        summary["max_abs_tracking_error_rad"] = np.abs(err).max(axis=0).tolist()
+    after = joints["t_s"] >= t0_s
+    p_all = _graph.ee_position_m(joints["q"][after])
+    t_all = joints["t_s"][after] - t0_s
+    if task != "fast" and len(p_all):
+        target = np.array(req.get("target_m", UPRIGHT_TARGET_M), dtype=float)
+        dist = np.linalg.norm(p_all - target, axis=1)
+        summary["target_m"] = target.tolist()
+        summary["planned_final_ee_error_m"] = m.get("target_error_m")
+        summary["measured_final_ee_position_m"] = p_all[-1].tolist()
+        summary["measured_final_ee_error_m"] = float(dist[-1])
+        summary["measured_ee_error_at_plan_end_m"] = float(np.interp(T, t_all, dist))
+        outside = np.nonzero(dist > tol_m)[0]
+        reached = (
+            (t_all[outside[-1] + 1] if outside[-1] + 1 < len(t_all) else None) if len(outside) else t_all[0]
+        )
+        summary["measured_time_to_target_s"] = None if reached is None else float(reached)
+        summary["target_tolerance_m"] = tol_m
+    if task == "fast" and len(tj):
+        v = _graph.ee_velocity_mps(qj, qdj)
+        speed = np.linalg.norm(v, axis=1)
+        i_end = int(np.argmin(np.abs(tj - (t0_s + T))))
+        planned_v = m.get("ee_final_velocity_mps")
+        summary["planned_final_ee_speed_mps"] = None if planned_v is None else float(np.hypot(*planned_v))
+        summary["planned_final_ee_direction_deg"] = (
+            None if planned_v is None else math.degrees(math.atan2(planned_v[1], planned_v[0]))
+        )
+        summary["measured_final_ee_speed_mps"] = float(speed[i_end])
+        summary["measured_final_ee_direction_deg"] = math.degrees(math.atan2(v[i_end, 1], v[i_end, 0]))
+        summary["measured_peak_ee_speed_mps"] = float(speed.max())
+        summary["measured_time_of_peak_speed_s"] = float(tj[int(np.argmax(speed))] - t0_s)
+        summary["measured_final_sample_offset_s"] = float(tj[i_end] - (t0_s + T))
+    summary["deadline_misses"] = deadline_misses((driver_diag, tracker_status), counters_at_start, realtime)
+    return summary
+
+
+def _fmt(x: Any, unit: str = "", nd: int = 3) -> str:
+    if x is None:
+        return "n/a"
+    if isinstance(x, list):
+        return "[" + ", ".join(f"{v:.{nd}g}" if isinstance(v, float) else str(v) for v in x) + "]" + unit
+    if isinstance(x, float):
+        return f"{x:.{nd}g}{unit}"
+    return f"{x}{unit}"
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """The summary as the table printed at the end of a run."""
+
+    def g(key: str, unit: str = "", nd: int = 3) -> str:
+        return _fmt(s.get(key), unit, nd)
+
+    lines = [
+        f"summary of {s['task']} (request {s['request_id']}, payload {g('payload_kg', ' kg')}, "
+        f"solve {g('solve_time_s', ' s')}, {s['n_points']} trajectory points)",
+        f"  duration           planned {g('planned_duration_s', ' s', 4)}   "
+        f"executed {g('executed_duration_s', ' s', 4)}",
+        f"  peak |torque|      planned {g('planned_peak_abs_torque_nm', ' Nm')}   "
+        f"measured {g('measured_peak_abs_torque_nm', ' Nm')}   "
+        f"commanded {g('commanded_peak_abs_torque_nm', ' Nm')}",
+        f"  RMS torque         planned {g('planned_rms_torque_nm', ' Nm')}   "
+        f"measured {g('measured_rms_torque_nm', ' Nm')}   commanded {g('commanded_rms_torque_nm', ' Nm')}",
+        f"  tracking error     RMS {g('rms_tracking_error_rad', ' rad')}   "
+        f"max |e| {g('max_abs_tracking_error_rad', ' rad')}",
+    ]
+    if "measured_final_ee_error_m" in s:
+        lines.append(
+            f"  final EE error     planned {g('planned_final_ee_error_m', ' m')}   "
+            f"measured {g('measured_final_ee_error_m', ' m')} "
+            f"(at plan end {g('measured_ee_error_at_plan_end_m', ' m')}), "
+            f"within {s['target_tolerance_m']} m after {g('measured_time_to_target_s', ' s')}"
+        )
+    if "measured_final_ee_speed_mps" in s:
+        lines.append(
+            f"  final EE speed     planned {g('planned_final_ee_speed_mps', ' m/s')} "
+            f"at {g('planned_final_ee_direction_deg', ' deg')}   "
+            f"measured {g('measured_final_ee_speed_mps', ' m/s')} "
+            f"at {g('measured_final_ee_direction_deg', ' deg')}   "
+            f"(peak {g('measured_peak_ee_speed_mps', ' m/s')})"
+        )
+    misses = s["deadline_misses"]
+    reported = ", ".join(f"{k} = {v}" for k, v in misses.items())
+    lines.append("  deadline misses    " + (reported or "n/a (not reported)"))
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# The run
+# --------------------------------------------------------------------------------------------
+
+
+class Progress:
+    """One status line: rewritten in place on a terminal, a line per second otherwise."""
+
+    def __init__(self) -> None:
+        self.tty = sys.stderr.isatty()
+        self._last = 0.0
+        self._text = ""
+
+    def show(self, text: str) -> None:
+        now = time.monotonic()
+        if self.tty:
+            sys.stderr.write("\r" + text.ljust(len(self._text)))
+            sys.stderr.flush()
+            self._text = text
+        elif now - self._last >= PROGRESS_PERIOD_S:
+            print(text, file=sys.stderr, flush=True)
+            self._last = now
+
+    def done(self, text: str | None = None) -> None:
+        if self.tty and self._text:
+            sys.stderr.write("\r" + " " * len(self._text) + "\r")
+        self._text = ""
+        self._last = 0.0
+        if text:
+            print(text, file=sys.stderr, flush=True)
+
+
+def _counter(st: dict[str, Any] | None, name: str) -> int:
+    counters = (st or {}).get("counters")
+    v = counters.get(name) if isinstance(counters, dict) else None
+    return int(v) if isinstance(v, int) else 0
+
+
+def _tracker_state(st: dict[str, Any] | None) -> str | None:
+    if st is None:
+        return None
+    v = st.get("state", st.get("mode"))
+    return str(v) if v is not None else None
+
+
+def _status_stamp_s(st: dict[str, Any]) -> float | None:
+    for key in ("stamp_s", "t_s", "time_s"):
+        v = st.get(key)
+        if isinstance(v, int | float) and not isinstance(v, bool):
+            return float(v)
+    return None
+
+
+def _reference_time_s(st: dict[str, Any]) -> float | None:
+    """Time since the trajectory's start in a tracker status (``trajectory.t_s``), s."""
+    traj = st.get("trajectory")
+    v = traj.get("t_s") if isinstance(traj, dict) else None
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else None
+
+
+class Stack:
+    """Starts, watches and stops the children; every wait checks that they are alive."""
+
+    def __init__(self, args: argparse.Namespace, log_dir: Path) -> None:
+        self.args = args
+        self.log_dir = log_dir
+        self.env = localhost.child_env(args.domain_id)
+        self.children: list[Child] = []
+        self.progress = Progress()
+
+    def start(self, name: str, cmd: list[str]) -> Child:
+        c = _graph.start_child(name, cmd, self.env, self.log_dir)
+        self.children.append(c)
+        print(f"started {name} (pid {c.pid}): {' '.join(cmd[1:])}", file=sys.stderr)
+        return c
+
+    def check_alive(self) -> None:
+        for c in self.children:
+            if not c.alive():
+                raise GraphError(f"{c.name} died (exit code {c.proc.returncode}); last output:\n{c.tail()}")
+
+    def wait_for(
+        self,
+        what: str,
+        cond: Callable[[], bool],
+        timeout_s: float,
+        progress: Callable[[float], str] | None = None,
+    ) -> None:
+        t0 = time.monotonic()
+        while not cond():
+            self.check_alive()
+            elapsed = time.monotonic() - t0
+            if elapsed > timeout_s:
+                self.progress.done()
+                raise GraphError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+            if progress is not None:
+                self.progress.show(progress(elapsed))
+            time.sleep(POLL_S)
+        self.progress.done()
+
+    def stop(self) -> dict[str, int | None]:
+        codes = _graph.stop_children(self.children)
+        for c in self.children:
+            if c.escalated:
+                print(f"warning: {c.name} needed {'+'.join(c.escalated)} to stop", file=sys.stderr)
+        return codes
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        localhost.check_profile()
+    except localhost.LoopbackProfileError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_NETWORK
+    request_id = f"run_stack-{os.getpid()}-{int(time.time())}"
+    try:
+        req = build_request(args, request_id)
+    except (msgs_json.MessageError, OSError) as exc:
+        print(f"error: bad planning request: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    task = req.get("task", "strong")
+    scripts = Path(__file__).resolve().parent
+    if args.bag is not None:
+        if not (scripts / "record.py").exists():
+            print("error: --bag needs scripts/record.py, which is missing", file=sys.stderr)
+            return EXIT_USAGE
+        if args.bag.exists():
+            print(f"error: bag folder {args.bag} exists already", file=sys.stderr)
+            return EXIT_USAGE
+    keep_logs = args.log_dir is not None
+    log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="run_stack_"))
+
+    localhost.configure(args.domain_id)
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    def on_term(signum: int, frame: Any) -> None:
+        raise Interrupted(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, on_term)
+    signal.signal(signal.SIGTERM, on_term)
+
+    stack = Stack(args, log_dir)
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    monitor = make_monitor(rclpy)()
+    executor = SingleThreadedExecutor()
+    executor.add_node(monitor)
+    spinner = threading.Thread(target=executor.spin, name="spin", daemon=True)
+    spinner.start()
+    code = EXIT_FAILED
+    summary: dict[str, Any] | None = None
+    try:
+        summary = _run_steps(args, stack, monitor, req, task)
+        code = EXIT_OK
+    except Interrupted as exc:
+        stack.progress.done(f"interrupted ({exc}): stopping every node")
+        code = EXIT_INTERRUPTED
+    except GraphError as exc:
+        stack.progress.done(f"error: {exc}")
+        code = EXIT_FAILED
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # finish the shutdown even on a second Ctrl-C
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        codes = stack.stop()
+        executor.shutdown()
+        spinner.join(timeout=5.0)  # a daemon thread left inside rclpy aborts the interpreter at exit
+        monitor.destroy_node()
+        rclpy.try_shutdown()
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    print("exit codes: " + ", ".join(f"{k} {v}" for k, v in codes.items()), file=sys.stderr)
+    bad_exit = {k: v for k, v in codes.items() if v not in (0, None)}
+    if code == EXIT_OK and bad_exit:
+        print(f"warning: nodes did not exit cleanly: {bad_exit}", file=sys.stderr)
+    recorder = next((c for c in stack.children if c.name == "recorder"), None)
+    if recorder is not None:
+        print(f"recorder output:\n{recorder.tail(40)}", file=sys.stderr)
+        rec_json = log_dir / "record_summary.json"
+        if summary is not None and rec_json.exists():
+            summary["recorder"] = json.loads(rec_json.read_text())
+    if summary is not None:
+        print(format_summary(summary))
+        summary["exit_codes"] = codes
+        summary["pids"] = {c.name: c.pid for c in stack.children}
+        if args.summary_json is not None:
+            args.summary_json.write_text(
+                json.dumps(summary, indent=2, allow_nan=False, default=_json_default)
+            )
+    if (
+        code == EXIT_OK
+        and args.bag is not None
+        and not args.no_analyze
+        and (scripts / "analyze_bag.py").exists()
+    ):
+        import subprocess
+
+        cmd = [
+            _graph.PYTHON,
+            str(scripts / "analyze_bag.py"),
+            str(args.bag),
+            "--plot",
+            str(args.bag / "analysis.png"),
+        ]
+        print(f"running {' '.join(cmd[1:])}", file=sys.stderr)
+        rc = subprocess.run(cmd, env=localhost.child_env(args.domain_id), check=False, timeout=300).returncode
+        if rc != 0:
+            print(f"warning: analyze_bag.py exited with {rc}", file=sys.stderr)
+    if code != EXIT_OK or keep_logs:
+        print(f"logs of the nodes: {log_dir}", file=sys.stderr)
+    else:
+        for p in log_dir.glob("*.log"):
+            p.unlink()
+        log_dir.rmdir()
+    return code
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def _run_steps(
+    args: argparse.Namespace,
+    stack: Stack,
+    monitor: Any,
+    req: dict[str, Any],
+    task: str,
+) -> dict[str, Any]:
+    t_start = time.monotonic()
+    for name, cmd in child_commands(args, req).items():
+        stack.start(name, cmd)
+
+    def graph_up() -> bool:
+        st = monitor.planner_status
+        return (
+            st is not None
+            and st["state"] in ("ready", "busy")
+            and monitor.count_publishers("/joint_states") > 0
+            and monitor.count_publishers("/sea/torque_command") > 0
+            and monitor.tracker_last is not None
+            and monitor.count_subscribers("/planner/request") > 0
+            and monitor.count_subscribers("/planner/trajectory") > 1
+        )  # tracker (+ this node)
+
+    def up_progress(el: float) -> str:
+        st = monitor.planner_status
+        return (
+            f"starting the graph... {el:.0f} s (planner {st['state'] if st else 'not seen'}, "
+            f"driver {'up' if monitor.count_publishers('/joint_states') else 'not seen'}, "
+            f"tracker {_tracker_state(monitor.tracker_last) or 'not seen'})"
+        )
+
+    stack.wait_for("the graph to come up", graph_up, args.startup_timeout, up_progress)
+    print(
+        f"graph up after {time.monotonic() - t_start:.1f} s (planner warm-up "
+        f"{monitor.planner_status.get('warm_up_s', 0):.1f} s)",
+        file=sys.stderr,
+    )
+    check_loopback([c.pid for c in stack.children] + [os.getpid()])
+
+    if args.bag is not None:
+        before = monitor.count_subscribers("/joint_states")
+        stack.start(
+            "recorder",
+            [_graph.PYTHON, str(Path(__file__).resolve().parent / "record.py"), "--out", str(args.bag),
+             "--summary-json", str(stack.log_dir / "record_summary.json")],
+        )
+        stack.wait_for(
+            "the recorder to subscribe",
+            lambda: monitor.count_subscribers("/joint_states") > before,
+            RECORDER_START_TIMEOUT_S,
+        )
+        time.sleep(0.5)  # its other subscriptions match within the same discovery round
+        check_loopback([c.pid for c in stack.children])
+
+    stack.wait_for(
+        "the planner to see this node's request publisher",
+        lambda: monitor.request_pub.get_subscription_count() > 0,
+        10.0,
+    )
+    rid = req["request_id"]
+    t_req = time.monotonic()
+    monitor.send(req)
+    print(f"sent request {json.dumps(req)}", file=sys.stderr)
+    stack.wait_for(
+        "the planning result",
+        lambda: rid in monitor.results,
+        args.plan_timeout,
+        lambda el: f"planning... {el:.1f} s",
+    )
+    result = monitor.results[rid]
+    if not result["ok"]:
+        raise GraphError(f"planning failed: {result['status']}: {result['message']}")
+    monitor.start_streams()
+    T = float(result["metrics"].get("duration_s", math.nan))
+    print(
+        f"plan ok after {time.monotonic() - t_req:.1f} s (solve {result['solve_time_s']:.2f} s): "
+        f"duration {T:.3f} s, {result.get('n_points')} points",
+        file=sys.stderr,
+    )
+    stack.wait_for(
+        "the trajectory",
+        lambda: monitor.trajectory is not None and len(monitor.trajectory.points) == result.get("n_points"),
+        30.0,
+    )
+    ref = trajectory_arrays(monitor.trajectory)
+    T = float(ref["t_s"][-1])
+
+    def state_now() -> str | None:
+        return _tracker_state(monitor.tracker_last)
+
+    n_status_before = len(monitor.tracker_status)
+    rejected_before = _counter(monitor.tracker_last, "rejected")
+
+    def executing_seen() -> bool:
+        # A fault before this trajectory (e.g. a stale state at start-up) is left on accepting it;
+        # a rejection of it is final.
+        last = monitor.tracker_last
+        if _counter(last, "rejected") > rejected_before:
+            raise GraphError(f"the tracker rejected the trajectory: {last.get('last_rejection')}")
+        return any(_tracker_state(s) == "executing" for _, s in monitor.tracker_status[n_status_before:])
+
+    stack.wait_for(
+        "the tracker to start executing",
+        executing_seen,
+        EXECUTION_START_TIMEOUT_S,
+        lambda el: f"waiting for the tracker... {el:.1f} s (state {state_now()})",
+    )
+    wall_exec, first_exec = next(
+        (w, s) for w, s in monitor.tracker_status[n_status_before:] if _tracker_state(s) == "executing"
+    )
+    diag_start = monitor.diagnostics_last
+    t0 = _status_stamp_s(first_exec)
+    ref_t = _reference_time_s(first_exec)
+    if t0 is not None and ref_t is not None:
+        t0 -= ref_t
+    exec_wall_limit = max(60.0, 10.0 * T + 30.0)
+
+    def holding() -> bool:
+        st = state_now()
+        if st == "fault":
+            raise GraphError(f"tracker fault during execution: {monitor.tracker_last}")
+        return st == "holding"
+
+    def exec_progress(el: float) -> str:
+        now = monitor.now_s
+        t_exec = (now - t0) if (now is not None and t0 is not None) else el
+        return f"executing t={min(max(t_exec, 0.0), T):.1f}/{T:.1f} s"
+
+    stack.wait_for("the end of the execution (tracker holding)", holding, exec_wall_limit, exec_progress)
+    hold_st = monitor.tracker_last
+    wall_hold = time.monotonic()
+    t_hold = _status_stamp_s(hold_st) if hold_st else None
+    settle_from = monitor.now_s or 0.0
+    stack.wait_for(
+        f"{args.settle} s of settling",
+        lambda: (monitor.now_s or 0.0) >= settle_from + args.settle,
+        30.0 + 5 * args.settle,
+        lambda el: f"settling... {(monitor.now_s or 0.0) - settle_from:.1f}/{args.settle} s",
+    )
+    stack.check_alive()
+    monitor.record_streams = False
+    joints = monitor.joint_samples()
+    cmds = monitor.command_samples()
+    if t0 is None:
+        raise GraphError("no time base: tracker status carried no stamp and no joint state was seen")
+    if len(joints["t_s"]) == 0:
+        raise GraphError("no /joint_states were received during the run")
+    print(
+        f"execution done: {len(joints['t_s'])} joint states, {len(cmds['t_s'])} torque commands, "
+        f"{monitor.diag_count} diagnostics received",
+        file=sys.stderr,
+    )
+    summary = summarise(task, req, result, ref, joints, cmds, t0, t_hold, monitor.diagnostics_last,
+                        monitor.tracker_last, realtime=not args.sim_time,
+                        counters_at_start=(diag_start, first_exec))
+    summary["clock"] = "sim" if args.sim_time else "realtime"
+    summary["execution_wall_s"] = wall_hold - wall_exec
+    if t_hold is not None and wall_hold > wall_exec:
+        summary["real_time_factor"] = (t_hold - t0) / (wall_hold - wall_exec)
+    return summary
+
+
+def check_loopback(pids: list[int]) -> None:
+    """Fail unless every UDP socket of ``pids`` is bound to 127.0.0.1 (shared/docs/ros2-from-pip.md §3)."""
+    try:
+        bad = _graph.nonlocal_udp_sockets(pids)
+        n = _graph.udp_socket_count(pids)
+    except GraphError as exc:
+        print(f"warning: could not check the sockets: {exc}", file=sys.stderr)
+        return
+    if bad:
+        raise GraphError("DDS sockets bound outside 127.0.0.1:\n  " + "\n  ".join(bad))
+    print(f"loopback check: {n} UDP sockets of {len(pids)} processes, all on 127.0.0.1", file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,117 @@
+"""Wall-clock 1 kHz loop that runs every due tick (rclpy timers skip ticks after a stall).
+
+Tick k is due at ``t0 + k * period_s``. The loop sleeps to the next deadline, then runs every
+tick that is due, catching up after a stall; a tick that starts more than one period after its
+deadline counts as a deadline miss. If the loop falls more than ``max_lag_s`` behind, it drops
+the backlog (every dropped tick counts as missed) and restarts its schedule from now, so a long
+stall (a debugger, a suspended VM) does not make it run flat out for seconds.
+
+The clock and sleep functions are injectable, so the schedule is unit-tested without waiting.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from sea_driver_sim.errors import InvalidConfig
+
+
+@dataclass
+class TickStats:
+    """What the loop measured.
+
+    Attributes:
+        ticks: ticks run.
+        deadline_misses: ticks started more than one period late, plus dropped ticks.
+        dropped: ticks skipped by a resynchronisation after a lag above ``max_lag_s``.
+        resyncs: how many times the schedule was restarted.
+        lateness_s: per tick, start time minus deadline (only if recording).
+        period_s: per tick, time since the previous tick's start (only if recording).
+    """
+
+    ticks: int = 0
+    deadline_misses: int = 0
+    dropped: int = 0
+    resyncs: int = 0
+    lateness_s: list[float] = field(default_factory=list)
+    period_s: list[float] = field(default_factory=list)
+
+
+def set_realtime_priority(priority: int) -> str:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (1..99); 0 leaves it alone.
+
+    Returns a readable outcome (the loop keeps running without it if the OS refuses, e.g.
+    without CAP_SYS_NICE).
+    """
+    if priority <= 0:
+        return "normal scheduling"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (AttributeError, OSError, ValueError) as exc:
+        return f"SCHED_FIFO {priority} refused ({exc}); normal scheduling"
+    return f"SCHED_FIFO priority {priority}"
+
+
+class RealtimeTicker:
+    """Runs ``tick_fn()`` once per period against a monotonic clock.
+
+    Args:
+        period_s: tick period (s, > 0).
+        max_lag_s: backlog above which the schedule restarts (s, >= period_s).
+        record: keep per-tick lateness and period (for benches; memory grows with run time).
+        clock: monotonic time source in s.
+        sleep: sleep function in s.
+
+    Raises:
+        InvalidConfig: bad period or lag.
+    """
+
+    def __init__(self, period_s: float, max_lag_s: float = 0.1, record: bool = False,
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
+        if not period_s > 0.0:
+            raise InvalidConfig(f"period_s must be > 0, got {period_s!r}")
+        if not max_lag_s >= period_s:
+            raise InvalidConfig(f"max_lag_s must be >= period_s, got {max_lag_s!r}")
+        self.period_s = float(period_s)
+        self.max_lag_s = float(max_lag_s)
+        self.record = record
+        self.clock = clock
+        self.sleep = sleep
+        self.stats = TickStats()
+
+    def run(self, tick_fn: Callable[[], None], should_stop: Callable[[], bool],
+            max_ticks: int | None = None) -> TickStats:
+        """Tick until ``should_stop()`` is true (checked before every tick) or ``max_ticks`` ran."""
+        st = self.stats
+        period = self.period_s
+        t0 = self.clock()
+        k = 1  # index of the next tick to run (tick 0 is the start state)
+        last_start: float | None = None
+        while not should_stop() and (max_ticks is None or st.ticks < max_ticks):
+            due = t0 + k * period
+            now = self.clock()
+            if now < due:
+                self.sleep(due - now)
+                continue
+            late = now - due
+            if late > self.max_lag_s:
+                skipped = int(late // period)
+                st.dropped += skipped
+                st.deadline_misses += skipped
+                st.resyncs += 1
+                t0 = now - k * period  # this tick is due now
+                late = 0.0
+            elif late > period:
+                st.deadline_misses += 1
+            tick_fn()
+            st.ticks += 1
+            if self.record:
+                st.lateness_s.append(late)
+                if last_start is not None:
+                    st.period_s.append(now - last_start)
+            last_start = now
+            k += 1
+        return st

@@ -1,0 +1,449 @@
+"""The simulated arm: PyBullet rigid links driven through three series-elastic actuators.
+
+Per joint i (all quantities joint side, i.e. motor angles divided by the gear ratio N):
+
+    B theta''  = tau_m - tau_s - tau_f(theta') + d      motor + gear, B = N^2 J_m  (integrated here)
+    tau_s      = k (theta - q) + b (theta' - q')         series spring, applied to the link
+    M(q) q'' + C(q, q') q' + g(q) = tau_s                rigid arm                  (PyBullet)
+
+with tau_f = gear viscous + smoothed Coulomb friction, d an optional injected disturbance and
+tau_m the motor torque after the drive's limits: the motoring torque falls linearly with
+speed from the peak (stall) torque to zero at the no-load speed (back-EMF at 48 V); braking
+torque is limited by the peak torque. Both sides are integrated with semi-implicit (symplectic)
+Euler on the same sub-step (``SimConfig.substeps`` per 1 ms control period); PyBullet's
+TORQUE_CONTROL is re-sent before every ``stepSimulation``.
+
+Once per control period the low-level torque loop (:class:`~sea_driver_sim.torque_loop.TorqueLoop`,
+PD + DOB) turns the desired spring torque into the motor torque command. The desired spring
+torque is the high-level command (clipped to the continuous torque) plus the soft-limit
+walls; a zero command is the zero-torque mode. Sensors are the hardware's: a motor-side and a
+link-side encoder (quantised), measured torque = k * encoder deflection.
+
+    sim = SeaArmSim(SimConfig(payload_kg=6.0, q0_rad=(0.0, 0.0, 0.0)))
+    sim.step(tau_cmd_nm)        # (3,) Nm, one control period
+    m = sim.measure()           # Measurement
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import re
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pybullet
+
+from purpose_robot.description import N_JOINTS, REFERENCE_ROBOT, Robot
+from purpose_robot.urdf import urdf_text
+from sea_driver_sim.errors import InvalidCommand, InvalidConfig, InvalidReset
+from sea_driver_sim.torque_loop import TorqueLoop
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Options of one simulated arm (every field has its unit in the name).
+
+    Attributes:
+        payload_kg: point mass at the end effector.
+        q0_rad: initial link angles (arm at rest, springs relaxed).
+        control_period_s: period of ``step`` and of the SEA torque loops (1 kHz).
+        substeps: physics sub-steps per control period (10 -> 0.1 ms).
+        dob_enabled: disturbance observer on (False: PD + feedforward only, for comparison).
+        torque_loop_enabled: False leaves the motors unpowered (no torque loop at all): the link
+            then drags the reflected rotor inertia and gear friction, for comparison.
+        locked_output: links clamped at ``q0_rad`` (blocked-output test bench for the torque
+            loop); PyBullet is not stepped.
+        encoder_quantization: round encoder readings to their counts (hardware-like).
+        hard_stop_margin_rad: mechanical end stops this far outside the joint range (PyBullet
+            joint limits); None: no end stops.
+        soft_limit_margin_rad: the soft-limit wall starts this far outside the joint range.
+        soft_limit_stiffness_nm_rad, soft_limit_damping_nms_rad: the wall (a spring-damper
+            torque added to the desired torque, only outside the range plus margin).
+        friction_smoothing_rad_s: speed over which Coulomb friction reaches its value (tanh).
+        robot: the arm (its actuators carry every SEA number and gain).
+    """
+
+    payload_kg: float = 0.0
+    q0_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    control_period_s: float = 1e-3
+    substeps: int = 10
+    dob_enabled: bool = True
+    torque_loop_enabled: bool = True
+    locked_output: bool = False
+    encoder_quantization: bool = True
+    hard_stop_margin_rad: float | None = 0.35
+    soft_limit_margin_rad: float = 0.05
+    soft_limit_stiffness_nm_rad: float = 500.0
+    soft_limit_damping_nms_rad: float = 20.0
+    friction_smoothing_rad_s: float = 0.01
+    robot: Robot = field(default=REFERENCE_ROBOT)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the hardware's sensors and drives report at time ``t_s`` (arrays are copies).
+
+    Attributes:
+        t_s: simulated time.
+        q_rad: (3,) link-side encoder angles.
+        qd_rad_s: (3,) link velocities.
+        tau_nm: (3,) measured spring torque k * (motor_q - q) from the encoders.
+        motor_q_rad: (3,) motor encoder angle divided by the gear ratio (gear output side).
+        deflection_rad: (3,) spring deflection motor_q - q.
+        dob_estimate_nm: (3,) disturbance the DOB estimated (joint side).
+        saturated: (3,) the command was clipped to the continuous torque, or the motor hit its
+            speed-dependent (back-EMF) or peak limit during the last period.
+        ee_m: (2,) end-effector position; ee_mps: (2,) its velocity.
+        tau_ref_nm: (3,) desired spring torque after clipping and soft limits.
+        motor_torque_nm: (3,) mean joint-side motor torque produced over the last period.
+        soft_limit_active: (3,) the soft-limit wall acted on the last command.
+    """
+
+    t_s: float
+    q_rad: np.ndarray
+    qd_rad_s: np.ndarray
+    tau_nm: np.ndarray
+    motor_q_rad: np.ndarray
+    deflection_rad: np.ndarray
+    dob_estimate_nm: np.ndarray
+    saturated: np.ndarray
+    ee_m: np.ndarray
+    ee_mps: np.ndarray
+    tau_ref_nm: np.ndarray
+    motor_torque_nm: np.ndarray
+    soft_limit_active: np.ndarray
+
+
+def check_pose(q_rad: object, what: str = "q_rad") -> tuple[float, float, float]:
+    """Three finite angles (rad) as a tuple, or :class:`InvalidReset`."""
+    try:
+        arr = np.asarray(q_rad, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise InvalidReset(f"{what} must be {N_JOINTS} numbers: {exc}") from exc
+    if arr.shape != (N_JOINTS,) or not np.all(np.isfinite(arr)):
+        raise InvalidReset(f"{what} must be {N_JOINTS} finite angles in rad, got {q_rad!r}")
+    return (float(arr[0]), float(arr[1]), float(arr[2]))
+
+
+def check_payload(payload_kg: object) -> float:
+    """A finite mass >= 0 (kg), or :class:`InvalidReset`."""
+    try:
+        m = float(payload_kg)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise InvalidReset(f"payload_kg must be a number: {exc}") from exc
+    if not math.isfinite(m) or m < 0.0:
+        raise InvalidReset(f"payload_kg must be a finite mass >= 0 kg, got {payload_kg!r}")
+    return m
+
+
+def check_torque(tau_cmd_nm: object) -> list[float]:
+    """Three finite torques (Nm) as a list, or :class:`InvalidCommand` (never applied).
+
+    Accepts a flat sequence of 3 real numbers (bools and strings are refused) or a numeric
+    array of shape (3,).
+    """
+    if isinstance(tau_cmd_nm, np.ndarray):
+        if tau_cmd_nm.shape != (N_JOINTS,):
+            raise InvalidCommand(f"torque command must have shape ({N_JOINTS},), got {tau_cmd_nm.shape}")
+        if tau_cmd_nm.dtype.kind not in "fiu":
+            raise InvalidCommand(f"torque command is not numeric (dtype {tau_cmd_nm.dtype})")
+        values = tau_cmd_nm.tolist()
+    elif isinstance(tau_cmd_nm, list | tuple):
+        if len(tau_cmd_nm) != N_JOINTS:
+            raise InvalidCommand(f"torque command must have {N_JOINTS} values, got {len(tau_cmd_nm)}")
+        values = list(tau_cmd_nm)
+        if not all(isinstance(v, numbers.Real) and not isinstance(v, bool | np.bool_) for v in values):
+            raise InvalidCommand(f"torque command is not {N_JOINTS} numbers: {tau_cmd_nm!r}")
+    else:
+        raise InvalidCommand(f"torque command must be a sequence of {N_JOINTS} numbers, got {tau_cmd_nm!r}")
+    vals = [float(v) for v in values]
+    if not all(math.isfinite(v) for v in vals):
+        raise InvalidCommand(f"torque command has a non-finite value: {vals}")
+    return vals
+
+
+def _sim_urdf(robot: Robot, hard_stop_margin_rad: float | None) -> str:
+    """The project URDF with its joint limits moved out to the simulator's end stops.
+
+    PyBullet enforces URDF revolute limits as hard constraints; the arm's range is a planning
+    range (q = 0 hangs on the lower bound of joints 2 and 3), so the end stops sit
+    ``hard_stop_margin_rad`` outside it, or are removed (lower > upper) when None.
+    """
+    lim = robot.limits
+    count = [0]
+
+    def sub(_m: re.Match[str]) -> str:
+        i = count[0]
+        count[0] += 1
+        if hard_stop_margin_rad is None:
+            return 'lower="1" upper="-1"'
+        lo = lim.q_min_rad[i] - hard_stop_margin_rad
+        hi = lim.q_max_rad[i] + hard_stop_margin_rad
+        return f'lower="{lo:.17g}" upper="{hi:.17g}"'
+
+    text = re.sub(r'lower="[^"]*" upper="[^"]*"', sub, urdf_text(robot))
+    if count[0] != N_JOINTS:
+        raise InvalidConfig(f"expected {N_JOINTS} joint limits in the URDF, found {count[0]}")
+    return text
+
+
+def forward_kinematics(robot: Robot, q: list[float], qd: list[float]) -> tuple[list[float], list[float]]:
+    """EE position (2,) m and velocity (2,) m/s, seed eq. (1), in plain floats."""
+    px = py = vx = vy = 0.0
+    phi = phid = 0.0
+    for i, link in enumerate(robot.links):
+        phi += q[i]
+        phid += qd[i]
+        s, c = math.sin(phi), math.cos(phi)
+        px += link.length_m * s
+        py -= link.length_m * c
+        vx += link.length_m * c * phid
+        vy += link.length_m * s * phid
+    return [px, py], [vx, vy]
+
+
+class SeaArmSim:
+    """One simulated arm with its three SEAs, in its own PyBullet DIRECT client.
+
+    Args:
+        config: options (payload, initial pose, sub-steps, ...).
+
+    Raises:
+        InvalidConfig: a config value is out of range.
+        InvalidReset: the initial pose or payload is malformed.
+    """
+
+    def __init__(self, config: SimConfig | None = None):
+        cfg = config if config is not None else SimConfig()
+        if cfg.substeps < 1 or not cfg.control_period_s > 0.0:
+            raise InvalidConfig("substeps must be >= 1 and control_period_s > 0")
+        self.config = cfg
+        self.robot = cfg.robot
+        acts = self.robot.actuators
+        self._k = [a.spring_stiffness_nm_rad for a in acts]
+        self._b = [a.spring_damping_nms_rad for a in acts]
+        self._visc = [a.gear_viscous_nms_rad for a in acts]
+        self._coul = [a.gear_coulomb_nm for a in acts]
+        self._peak = [a.peak_torque_nm for a in acts]
+        self._cont = [a.continuous_torque_nm for a in acts]
+        self._peak_slope = [a.peak_torque_nm / a.no_load_speed_rad_s for a in acts]  # Nm per rad/s
+        self._inv_inertia = [1.0 / a.reflected_inertia_kgm2 for a in acts]
+        self._res_link = [2.0 * math.pi / a.link_encoder_counts for a in acts]
+        self._res_motor = [2.0 * math.pi / (a.motor_encoder_counts * a.gear_ratio) for a in acts]
+        self._q_min = list(self.robot.limits.q_min_rad)
+        self._q_max = list(self.robot.limits.q_max_rad)
+        self._dt_sub = cfg.control_period_s / cfg.substeps
+        self.loop = TorqueLoop(acts, cfg.control_period_s, dob_enabled=cfg.dob_enabled)
+        self._cid = pybullet.connect(pybullet.DIRECT)
+        self._body = -1
+        self._payload_loaded: float | None = None
+        self._joints = list(range(N_JOINTS))
+        self._disturbance = [0.0] * N_JOINTS
+        self.reset(cfg.q0_rad, cfg.payload_kg)
+
+    # ------------------------------------------------------------------ setup
+    def _load(self, payload_kg: float) -> None:
+        cid = self._cid
+        if self._body >= 0:
+            pybullet.removeBody(self._body, physicsClientId=cid)
+        robot = self.robot.with_payload(payload_kg)
+        with tempfile.TemporaryDirectory(prefix="sea_sim_") as tmp:
+            path = Path(tmp) / "arm.urdf"
+            path.write_text(_sim_urdf(robot, self.config.hard_stop_margin_rad))
+            self._body = pybullet.loadURDF(str(path), useFixedBase=True,
+                                           flags=pybullet.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
+        pybullet.setGravity(0.0, -robot.gravity_mps2, 0.0, physicsClientId=cid)
+        pybullet.setPhysicsEngineParameter(fixedTimeStep=self._dt_sub, numSubSteps=0, physicsClientId=cid)
+        for j in range(pybullet.getNumJoints(self._body, physicsClientId=cid)):
+            pybullet.changeDynamics(self._body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                                    physicsClientId=cid)
+        pybullet.setJointMotorControlArray(self._body, self._joints, pybullet.VELOCITY_CONTROL,
+                                           forces=[0.0] * N_JOINTS, physicsClientId=cid)
+        self._payload_loaded = payload_kg
+
+    def reset(self, q0_rad: object, payload_kg: float | None = None) -> None:
+        """Put the arm at rest at ``q0_rad`` with relaxed springs (and a new payload if given).
+
+        Raises:
+            InvalidReset: pose not 3 finite angles or payload not a finite mass >= 0.
+        """
+        q0 = check_pose(q0_rad, "q0_rad")
+        payload = self._payload_loaded if payload_kg is None else check_payload(payload_kg)
+        if payload is None:
+            payload = check_payload(self.config.payload_kg)
+        if payload != self._payload_loaded or self._body < 0:
+            self._load(payload)
+        for j in self._joints:
+            pybullet.resetJointState(self._body, j, q0[j], 0.0, physicsClientId=self._cid)
+        self.payload_kg = payload
+        self._q = list(q0)
+        self._qd = [0.0] * N_JOINTS
+        self._th = list(q0)  # motor angle / N, rad
+        self._thd = [0.0] * N_JOINTS
+        self._lock_q = list(q0)
+        self.t_s = 0.0
+        self.steps = 0
+        self.loop.reset()
+        self._sat = [False] * N_JOINTS
+        self._soft = [False] * N_JOINTS
+        self._tau_ref = [0.0] * N_JOINTS
+        self._um_mean = [0.0] * N_JOINTS
+        self._ts_mean = [0.0] * N_JOINTS
+
+    def close(self) -> None:
+        """Disconnect the PyBullet client (the object is unusable afterwards)."""
+        if self._cid >= 0:
+            pybullet.disconnect(physicsClientId=self._cid)
+            self._cid = -1
+
+    def __enter__(self) -> SeaArmSim:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def set_motor_disturbance(self, tau_nm: object) -> None:
+        """Joint-side disturbance torque (3,) Nm acting on the motors from now on (test input)."""
+        self._disturbance = check_torque(tau_nm)
+
+    # ------------------------------------------------------------------ sensors
+    def _encoders(self) -> tuple[list[float], list[float]]:
+        """(link angles, motor angles / N) as the encoders read them."""
+        if not self.config.encoder_quantization:
+            return list(self._q), list(self._th)
+        q = [round(self._q[i] / r) * r for i, r in enumerate(self._res_link)]
+        th = [round(self._th[i] / r) * r for i, r in enumerate(self._res_motor)]
+        return q, th
+
+    def _measured_torque(self) -> tuple[list[float], list[float], list[float]]:
+        q, th = self._encoders()
+        return [self._k[i] * (th[i] - q[i]) for i in range(N_JOINTS)], q, th
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, tau_cmd_nm: object) -> None:
+        """Advance one control period under the high-level torque command (3,) Nm.
+
+        Raises:
+            InvalidCommand: NaN/inf or not 3 values; nothing is applied.
+        """
+        cmd = check_torque(tau_cmd_nm)
+        n = N_JOINTS
+        # Desired spring torque: command clipped to the continuous torque, plus soft-limit walls.
+        tau_meas, q_enc, _ = self._measured_torque()
+        sat = [False] * n
+        soft = [False] * n
+        ref = [0.0] * n
+        cfg = self.config
+        for i in range(n):
+            c = cmd[i]
+            if c > self._cont[i]:
+                c, sat[i] = self._cont[i], True
+            elif c < -self._cont[i]:
+                c, sat[i] = -self._cont[i], True
+            lo = self._q_min[i] - cfg.soft_limit_margin_rad
+            hi = self._q_max[i] + cfg.soft_limit_margin_rad
+            if q_enc[i] < lo:
+                c += cfg.soft_limit_stiffness_nm_rad * (lo - q_enc[i]) - cfg.soft_limit_damping_nms_rad * min(
+                    self._qd[i], 0.0)
+                soft[i] = True
+            elif q_enc[i] > hi:
+                c -= cfg.soft_limit_stiffness_nm_rad * (q_enc[i] - hi) + cfg.soft_limit_damping_nms_rad * max(
+                    self._qd[i], 0.0)
+                soft[i] = True
+            ref[i] = c
+        u = self.loop.update(ref, tau_meas)
+        if not cfg.torque_loop_enabled:
+            u = [0.0] * n
+
+        dt = self._dt_sub
+        k, b, visc, coul, dist = self._k, self._b, self._visc, self._coul, self._disturbance
+        peak, slope, inv_inertia = self._peak, self._peak_slope, self._inv_inertia
+        inv_ws = 1.0 / cfg.friction_smoothing_rad_s
+        q, qd, th, thd = self._q, self._qd, self._th, self._thd
+        um_sum = [0.0] * n
+        ts_sum = [0.0] * n
+        tau_link = [0.0] * n
+        locked = cfg.locked_output
+        cid, body, joints = self._cid, self._body, self._joints
+        set_torques, step_sim, get_states = (pybullet.setJointMotorControlArray, pybullet.stepSimulation,
+                                             pybullet.getJointStates)
+        torque_mode = pybullet.TORQUE_CONTROL
+        tanh = math.tanh
+        rng = range(n)
+        for _ in range(cfg.substeps):
+            for i in rng:
+                w = thd[i]
+                ts = k[i] * (th[i] - q[i]) + b[i] * (w - qd[i])
+                # Drive limits: the motoring torque falls linearly from the peak (stall) torque to
+                # 0 at the no-load speed (back-EMF); braking is limited by the peak torque.
+                if w >= 0.0:
+                    hi_lim, lo_lim = peak[i] - slope[i] * w, -peak[i]
+                else:
+                    hi_lim, lo_lim = peak[i], -peak[i] - slope[i] * w
+                if hi_lim < lo_lim:  # beyond twice the no-load speed: pure braking
+                    hi_lim = lo_lim = 0.5 * (hi_lim + lo_lim)
+                um = u[i]
+                if um > hi_lim:
+                    um = hi_lim
+                    sat[i] = True
+                elif um < lo_lim:
+                    um = lo_lim
+                    sat[i] = True
+                w += dt * (um + dist[i] - ts - visc[i] * w - coul[i] * tanh(w * inv_ws)) * inv_inertia[i]
+                thd[i] = w
+                th[i] += dt * w
+                um_sum[i] += um
+                ts_sum[i] += ts
+                tau_link[i] = ts
+            if locked:
+                continue
+            set_torques(body, joints, torque_mode, forces=tau_link, physicsClientId=cid)
+            step_sim(physicsClientId=cid)
+            for i, st in enumerate(get_states(body, joints, physicsClientId=cid)):
+                q[i] = st[0]
+                qd[i] = st[1]
+        if locked:
+            for i in range(n):
+                q[i], qd[i] = self._lock_q[i], 0.0
+        inv = 1.0 / cfg.substeps
+        self._um_mean = [s * inv for s in um_sum]
+        self._ts_mean = [s * inv for s in ts_sum]
+        self.loop.record_applied(self._um_mean)
+        self._sat, self._soft, self._tau_ref = sat, soft, ref
+        self.steps += 1
+        self.t_s = self.steps * cfg.control_period_s
+
+    # ------------------------------------------------------------------ output
+    def measure(self) -> Measurement:
+        """The sensors' reading now (see :class:`Measurement`)."""
+        tau, q_enc, th_enc = self._measured_torque()
+        ee, ee_v = forward_kinematics(self.robot, q_enc, self._qd)
+        return Measurement(
+            t_s=self.t_s,
+            q_rad=np.array(q_enc),
+            qd_rad_s=np.array(self._qd),
+            tau_nm=np.array(tau),
+            motor_q_rad=np.array(th_enc),
+            deflection_rad=np.array(th_enc) - np.array(q_enc),
+            dob_estimate_nm=np.array(self.loop.dob_estimate_nm),
+            saturated=np.array(self._sat, dtype=bool),
+            ee_m=np.array(ee),
+            ee_mps=np.array(ee_v),
+            tau_ref_nm=np.array(self._tau_ref),
+            motor_torque_nm=np.array(self._um_mean),
+            soft_limit_active=np.array(self._soft, dtype=bool),
+        )
+
+    def velocity_rad_s(self) -> list[float]:
+        """Link velocities (3,) rad/s as a list (cheap; what the velocity sensor reads)."""
+        return list(self._qd)
+
+    def true_state(self) -> dict[str, np.ndarray]:
+        """Exact internal state, for tests (not a sensor): q, qd, motor angle and speed (joint side),
+        and the spring torque on the link averaged over the last period (damping included)."""
+        return {"q_rad": np.array(self._q), "qd_rad_s": np.array(self._qd),
+                "motor_q_rad": np.array(self._th), "motor_qd_rad_s": np.array(self._thd),
+                "spring_torque_mean_nm": np.array(self._ts_mean)}

@@ -1,0 +1,83 @@
+"""End to end: ``scripts/run_stack.py --sim-time`` starts driver, tracker and planner as processes,
+plans a task with the real planner, executes it on the simulated SEA arm (faster than real time)
+and exits 0 with every process gone. Domain ids 52 and 53: no cross-talk with other tests."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+RUN_TIMEOUT_S = 420.0
+TARGET_TOLERANCE_M = 0.02  # strong: the arm ends within 2 cm of the upright target
+SPEED_TOLERANCE_REL = 0.10  # fast: the EE speed at the plan's end within 10 % of the planned one
+DIRECTION_TOLERANCE_DEG = 10.0
+
+
+def _run(tmp_path: Path, domain_id: int, *args: str) -> tuple[int, dict, str]:
+    summary = tmp_path / "summary.json"
+    cmd = [sys.executable, str(REPO / "scripts" / "run_stack.py"), "--sim-time",
+           "--domain-id", str(domain_id), "--summary-json", str(summary), "--log-dir", str(tmp_path / "logs"),
+           *args]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    out = proc.stdout + proc.stderr
+    data = json.loads(summary.read_text()) if summary.exists() else {}
+    return proc.returncode, data, out
+
+
+def _assert_no_process_left(summary: dict) -> None:
+    deadline = time.monotonic() + 5.0
+    for pid in summary["pids"].values():
+        while time.monotonic() < deadline:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail(f"process {pid} still alive after run_stack exited")
+
+
+@pytest.mark.graph
+def test_strong_task_end_to_end_reaches_the_target(tmp_path):
+    rc, s, out = _run(tmp_path, 52, "--task", "strong", "--bag", str(tmp_path / "bag"), "--no-analyze")
+    assert rc == 0, out
+    assert s["exit_codes"] == {"driver": 0, "tracker": 0, "planner": 0, "recorder": 0}, out
+    _assert_no_process_left(s)
+    assert s["measured_final_ee_error_m"] < TARGET_TOLERANCE_M, out
+    assert s["executed_duration_s"] == pytest.approx(s["planned_duration_s"], abs=0.05)
+    assert s["samples_in_execution"] > 0.9 * s["planned_duration_s"] * 1000  # 1 kHz states seen
+    assert s["rms_tracking_error_rad"] < 0.1
+    # torques measured on the SEA springs follow the plan's (peak within 30 %, joint 1)
+    assert s["measured_peak_abs_torque_nm"][0] == pytest.approx(s["planned_peak_abs_torque_nm"][0], rel=0.3)
+    assert "summary of strong" in out and "final EE error" in out
+    assert (tmp_path / "bag" / "metadata.yaml").exists()  # the recorder finalised the bag
+
+
+@pytest.mark.graph
+def test_fast_task_end_to_end_reaches_the_planned_speed(tmp_path):
+    rc, s, out = _run(tmp_path, 53, "--task", "fast")
+    assert rc == 0, out
+    assert s["exit_codes"] == {"driver": 0, "tracker": 0, "planner": 0}, out
+    _assert_no_process_left(s)
+    planned = s["planned_final_ee_speed_mps"]
+    assert planned > 2.0  # a throw, not a creep
+    assert s["measured_final_ee_speed_mps"] == pytest.approx(planned, rel=SPEED_TOLERANCE_REL), out
+    direction_error_deg = s["measured_final_ee_direction_deg"] - s["planned_final_ee_direction_deg"]
+    assert abs(direction_error_deg) < DIRECTION_TOLERANCE_DEG
+    assert "final EE speed" in out
+
+
+@pytest.mark.graph
+def test_bad_request_file_is_refused_before_anything_starts(tmp_path):
+    bad = tmp_path / "req.json"
+    bad.write_text('{"task": "strong", "grid": 5000}')
+    rc, s, out = _run(tmp_path, 54, "--request", str(bad))
+    assert rc == 2 and "$.grid" in out and s == {}
+    assert "started" not in out

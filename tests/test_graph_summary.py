@@ -1,0 +1,124 @@
+"""The orchestrator's summary and process helpers, on synthetic data with known answers."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
+
+import _graph  # noqa: E402
+import run_stack  # noqa: E402
+
+from purpose_robot.model import forward_kinematics, jacobian  # noqa: E402
+
+
+def _ref(duration_s=2.0):
+    t = np.arange(0.0, duration_s + 1e-9, 1e-3)
+    s = t / duration_s
+    q = np.stack([math.pi * s, 0.2 * np.sin(math.pi * s), 0.1 * s], axis=1)
+    qd = np.gradient(q, t, axis=0)
+    u = np.stack([20 * np.cos(math.pi * s), 5 * np.ones_like(s), -2 * s], axis=1)
+    return {"t_s": t, "q": q, "qd": qd, "u": u}
+
+
+def test_ee_kinematics_match_the_casadi_model():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q, qd = rng.uniform(-2, 2, 3), rng.uniform(-3, 3, 3)
+        p_ref = np.asarray(forward_kinematics(q)).ravel()
+        np.testing.assert_allclose(_graph.ee_position_m(q), p_ref, atol=1e-12)
+        np.testing.assert_allclose(_graph.ee_velocity_mps(q, qd), np.asarray(jacobian(q)) @ qd, atol=1e-12)
+    np.testing.assert_allclose(_graph.ee_position_m(np.zeros((2, 3))), [[0, -0.86], [0, -0.86]], atol=1e-12)
+
+
+def test_summary_of_a_perfect_run_matches_the_plan():
+    ref = _ref()
+    t0 = 100.0  # driver time base of the execution start
+    hold = 1.0
+    tt = np.arange(0.0, ref["t_s"][-1] + hold, 1e-3)
+    q = np.stack([np.interp(tt, ref["t_s"], ref["q"][:, i]) for i in range(3)], axis=1)
+    qd = np.stack([np.interp(tt, ref["t_s"], ref["qd"][:, i]) for i in range(3)], axis=1)
+    qd[tt > ref["t_s"][-1]] = 0.0
+    u = np.stack([np.interp(tt, ref["t_s"], ref["u"][:, i]) for i in range(3)], axis=1)
+    joints = {"t_s": tt + t0, "q": q, "qd": qd, "effort": u}
+    target = _graph.ee_position_m(ref["q"][-1]).tolist()
+    dt = np.diff(ref["t_s"])
+    rms = float(np.sqrt(np.mean((dt[:, None] * ref["u"][:-1] ** 2).sum(axis=0) / ref["t_s"][-1])))
+    result = {"request_id": "r", "solve_time_s": 1.0, "n_points": len(ref["t_s"]), "payload_kg": 6.0,
+              "metrics": {"duration_s": 2.0, "peak_abs_torque_nm": np.abs(ref["u"]).max(axis=0).tolist(),
+                          "rms_torque_nm": rms, "ee_final_velocity_mps": [0.0, 0.0], "target_error_m": 0.0}}
+    s = run_stack.summarise("strong", {"target_m": target}, result, ref, joints, joints, t0, t0 + 2.0,
+                            {"counters": {"deadline_misses": 3, "watchdog_trips": 0}},
+                            {"counters": {"late_ticks": 1, "missed_stamps": 2}})
+    assert s["rms_tracking_error_rad"] == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(s["measured_peak_abs_torque_nm"], result["metrics"]["peak_abs_torque_nm"])
+    assert s["measured_rms_torque_nm"] == pytest.approx(rms, rel=1e-3)
+    assert s["measured_final_ee_error_m"] == pytest.approx(0.0, abs=1e-9)
+    assert s["executed_duration_s"] == pytest.approx(2.0)
+    assert 1.5 < s["measured_time_to_target_s"] <= 2.0
+    assert s["deadline_misses"] == {"driver.deadline_misses": 3, "driver.watchdog_trips": 0,
+                                    "tracker.late_ticks": 1, "tracker.missed_stamps": 2}
+    text = run_stack.format_summary(s)
+    assert "final EE error" in text and "deadline misses" in text
+
+    # A run that lags the plan by 50 ms: tracking error, and a fast-task speed read at the plan end.
+    lagged = {**joints, "t_s": joints["t_s"] + 0.05}
+    s2 = run_stack.summarise("fast", {}, result, ref, lagged, lagged, t0, None, None, None)
+    assert s2["rms_tracking_error_rad"] > 0.01
+    q_end, qd_end = (np.array([np.interp(2.0 - 0.05, ref["t_s"], ref[k][:, i]) for i in range(3)])
+                     for k in ("q", "qd"))
+    v_end = _graph.ee_velocity_mps(q_end, qd_end)
+    assert s2["measured_final_ee_speed_mps"] == pytest.approx(float(np.hypot(*v_end)), rel=1e-2)
+
+
+def test_request_from_options_and_file(tmp_path):
+    args = run_stack.parse_args(["--task", "blend", "--payload", "5", "--target", "0.1", "0.8"])
+    assert run_stack.build_request(args, "x") == {"request_id": "x", "task": "blend", "payload_kg": 5.0,
+                                                  "target_m": [0.1, 0.8]}
+    f = tmp_path / "req.json"
+    f.write_text('{"task": "fast", "grid": 12}')
+    args = run_stack.parse_args(["--request", str(f)])
+    assert run_stack.build_request(args, "y") == {"request_id": "y", "task": "fast", "grid": 12}
+    f.write_text('{"task": "fast", "grid": 1200}')
+    with pytest.raises(run_stack.msgs_json.MessageError, match="grid"):
+        run_stack.build_request(run_stack.parse_args(["--request", str(f)]), "z")
+    cmds = run_stack.child_commands(run_stack.parse_args(["--sim-time", "--task", "fast"]), {"task": "fast"})
+    assert "clock_mode:=sim" in cmds["driver"] and "payload_kg:=2.0" in cmds["driver"]
+    assert "use_sim_time:=true" in cmds["tracker"]
+
+
+def test_stop_group_escalates_to_sigkill_and_leaves_no_process(tmp_path):
+    # A child that ignores SIGINT and SIGTERM, with a grandchild in its process group.
+    code = ("import signal, subprocess, sys, time\n"
+            "signal.signal(signal.SIGINT, signal.SIG_IGN); signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+            "subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'])\n"
+            "print('ready', flush=True); time.sleep(60)\n")
+    env = dict(os.environ)
+    child = _graph.start_child("stubborn", [sys.executable, "-c", code], env, tmp_path)
+    polite = _graph.start_child(
+        "polite", [sys.executable, "-c", "import time; print('ready', flush=True); time.sleep(60)"],
+        env, tmp_path)
+    deadline = time.monotonic() + 20
+    while not all("ready" in c.log_path.read_text() for c in (child, polite)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    pgid = child.pid
+    _graph.stop_group([child, polite], sigint_grace_s=0.5, sigterm_grace_s=0.5)
+    assert child.escalated == ["SIGTERM", "SIGKILL"] and child.proc.returncode == -signal.SIGKILL
+    assert polite.escalated == [] and polite.proc.returncode == -signal.SIGINT  # uncaught KeyboardInterrupt
+    deadline = time.monotonic() + 5.0  # the orphaned grandchild is reaped by init, not by us
+    while time.monotonic() < deadline:
+        out = subprocess.run(["ps", "-o", "stat=", "-g", str(pgid)], capture_output=True, text=True).stdout
+        left = [st for st in out.split() if not st.startswith("Z")]
+        if not left:
+            break
+        time.sleep(0.1)
+    assert left == []

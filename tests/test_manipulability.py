@@ -1,0 +1,202 @@
+"""Velocity and force ellipse radii (seed eqs. 2-3) and the smooth relative-radius normaliser."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from purpose_planner.manipulability import (
+    alpha,
+    alpha_np,
+    beta,
+    beta_np,
+    fk_np,
+    inv_alpha,
+    inv_beta,
+    jacobian_np,
+)
+from purpose_planner.workspace import radius_normaliser
+from purpose_robot.description import REFERENCE_ROBOT as ROBOT
+from purpose_robot.model import jacobian
+
+LENGTHS_M = ROBOT.lengths_m
+# Singular poses: hanging straight down (the arm cannot move along y) and straight out
+# horizontally (it cannot move along x). (pose, lost direction, direction it can still move)
+SINGULAR = [
+    (np.array([0.0, 0.0, 0.0]), np.array([0.0, 1.0]), np.array([1.0, 0.0])),
+    (np.array([np.pi / 2, 0.0, 0.0]), np.array([1.0, 0.0]), np.array([0.0, 1.0])),
+]
+
+
+def _random_nonsingular(n: int, seed: int, sigma_min: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """n poses in the joint range with smallest singular value of J above sigma_min, and unit v."""
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(ROBOT.q_min, ROBOT.q_max, size=(20 * n, 3))
+    J = jacobian_np(q, LENGTHS_M)
+    keep = np.linalg.svd(J, compute_uv=False)[:, -1] > sigma_min
+    q = q[keep][:n]
+    assert len(q) == n
+    theta = rng.uniform(0, 2 * np.pi, n)
+    return q, np.stack([np.cos(theta), np.sin(theta)], axis=1)
+
+
+def _gram_inv(J: np.ndarray) -> np.ndarray:
+    return np.linalg.inv(J @ np.swapaxes(J, -1, -2))
+
+
+def test_jacobian_np_matches_casadi_model_and_finite_differences():
+    q, _ = _random_nonsingular(20, seed=1)
+    J = jacobian_np(q, LENGTHS_M)
+    h = 1e-6
+    for i in range(len(q)):
+        np.testing.assert_allclose(J[i], np.asarray(jacobian(q[i])), atol=1e-12)
+        fd = np.stack([(fk_np(q[i] + h * e, LENGTHS_M) - fk_np(q[i] - h * e, LENGTHS_M))[0] / (2 * h)
+                       for e in np.eye(3)], axis=1)
+        np.testing.assert_allclose(J[i], fd, atol=1e-8)
+
+
+def test_exact_radii_satisfy_eqs_2_and_3():
+    q, v = _random_nonsingular(200, seed=2)
+    J = jacobian_np(q, LENGTHS_M)
+    A = J @ np.swapaxes(J, -1, -2)
+    a = alpha_np(J, v, eps=0.0)
+    b = beta_np(J, v, eps=0.0)
+    av, bv = a[:, None] * v, b[:, None] * v
+    eq2 = np.einsum("ni,nij,nj->n", av, _gram_inv(J), av)
+    eq3 = np.einsum("ni,nij,nj->n", bv, A, bv)
+    np.testing.assert_allclose(eq2, 1.0, atol=1e-9)
+    np.testing.assert_allclose(eq3, 1.0, atol=1e-9)
+    # a wrong radius fails the equation: the check is not vacuous
+    assert np.all(np.abs(np.einsum("ni,nij,nj->n", 1.01 * av, _gram_inv(J), 1.01 * av) - 1) > 0.01)
+
+
+def test_regularised_radii_are_within_1e_3_of_exact_away_from_singularities():
+    q, v = _random_nonsingular(200, seed=3)
+    J = jacobian_np(q, LENGTHS_M)
+    np.testing.assert_allclose(alpha_np(J, v), alpha_np(J, v, eps=0.0), rtol=1e-3)
+    np.testing.assert_allclose(beta_np(J, v), beta_np(J, v, eps=0.0), rtol=1e-3)
+
+
+def test_alpha_times_beta_is_one_along_principal_axes():
+    q, _ = _random_nonsingular(100, seed=4)
+    J = jacobian_np(q, LENGTHS_M)
+    evals, evecs = np.linalg.eigh(J @ np.swapaxes(J, -1, -2))
+    for k in range(2):
+        axis = evecs[:, :, k]
+        a, b = alpha_np(J, axis, eps=0.0), beta_np(J, axis, eps=0.0)
+        np.testing.assert_allclose(a * b, 1.0, atol=1e-9)
+        np.testing.assert_allclose(a, np.sqrt(evals[:, k]), rtol=1e-9)   # semi-axis = sqrt(eig)
+    # ... and only there: elsewhere (v'Av)(v'A^-1 v) > 1 (Cauchy-Schwarz), so alpha * beta < 1
+    # strictly, e.g. along the diagonal between the axes of a non-circular ellipse
+    diag = (evecs[:, :, 0] + evecs[:, :, 1]) / np.sqrt(2)
+    ratio = evals[:, 1] / evals[:, 0]
+    prod = alpha_np(J, diag, eps=0.0) * beta_np(J, diag, eps=0.0)
+    assert np.all(prod[ratio > 1.5] < 0.99)
+    assert np.all(prod <= 1 + 1e-12)
+
+
+@pytest.mark.parametrize("q, lost, free", SINGULAR)
+def test_singular_pose_force_radius_huge_velocity_radius_tiny(q, lost, free):
+    J = jacobian_np(q[None, :], LENGTHS_M)
+    assert np.linalg.matrix_rank(J[0] @ J[0].T, tol=1e-12) == 1
+    b_lost, a_lost = float(beta_np(J, lost)[0]), float(alpha_np(J, lost)[0])
+    assert np.isfinite(b_lost) and b_lost > 100.0
+    assert np.isfinite(a_lost) and 0 < a_lost < 0.01
+    # along the direction the arm can still move both radii are ordinary and exact:
+    # the arm is straight, so |J_free| = sum of the lever arms (0.86, 0.51, 0.21 m)
+    lever = np.cumsum(LENGTHS_M[::-1])[::-1]
+    a_free = float(alpha_np(J, free)[0])
+    np.testing.assert_allclose(a_free, np.linalg.norm(lever), rtol=1e-5)
+    np.testing.assert_allclose(float(beta_np(J, free)[0]), 1 / np.linalg.norm(lever), rtol=1e-5)
+
+
+@pytest.mark.parametrize("q, lost, free", SINGULAR)
+def test_casadi_radii_and_gradients_finite_at_singular_poses(q, lost, free):
+    qs = ca.SX.sym("q", 3)
+    vs = ca.SX.sym("v", 2)
+    Js = jacobian(qs)
+    outs = [inv_alpha(Js, vs), inv_beta(Js, vs), alpha(Js, vs), beta(Js, vs)]
+    grads = [ca.gradient(o, qs) for o in outs]
+    f = ca.Function("radii", [qs, vs], outs + grads)
+    theta = np.linspace(0, np.pi, 7)
+    for v in [lost, free, *np.stack([np.cos(theta), np.sin(theta)], axis=1)]:
+        vals = [np.asarray(x, dtype=float) for x in f(ca.DM(q), ca.DM(v))]
+        for x in vals:
+            assert np.all(np.isfinite(x)), (q, v, vals)
+    ia, ib, a, b = (float(x) for x in f(ca.DM(q), ca.DM(lost))[:4])
+    assert b > 100.0 and a < 0.01
+    np.testing.assert_allclose(ia * a, 1.0, rtol=1e-12)
+    np.testing.assert_allclose(ib * b, 1.0, rtol=1e-12)
+
+
+def test_casadi_and_numpy_versions_agree():
+    q, v = _random_nonsingular(50, seed=5)
+    q = np.vstack([q, [s[0] for s in SINGULAR]])
+    v = np.vstack([v, [s[1] for s in SINGULAR]])
+    J = jacobian_np(q, LENGTHS_M)
+    for i in range(len(q)):
+        Jd, vd = ca.DM(J[i]), ca.DM(v[i])
+        np.testing.assert_allclose(float(inv_alpha(Jd, vd)), 1 / alpha_np(J[i], v[i]), rtol=1e-12)
+        np.testing.assert_allclose(float(inv_beta(Jd, vd)), 1 / beta_np(J[i], v[i]), rtol=1e-12)
+        np.testing.assert_allclose(float(alpha(Jd, vd)), alpha_np(J[i], v[i]), rtol=1e-12)
+        np.testing.assert_allclose(float(beta(Jd, vd)), beta_np(J[i], v[i]), rtol=1e-12)
+
+
+def test_radius_is_symmetric_in_direction_sign():
+    q, v = _random_nonsingular(50, seed=6)
+    J = jacobian_np(q, LENGTHS_M)
+    np.testing.assert_allclose(alpha_np(J, v), alpha_np(J, -v), rtol=1e-12)
+    np.testing.assert_allclose(beta_np(J, v), beta_np(J, -v), rtol=1e-12)
+
+
+# ----------------------------------------------------------------------------- normaliser
+
+
+@pytest.fixture(scope="module")
+def normaliser():
+    return radius_normaliser()
+
+
+def _random_poses(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(ROBOT.q_min, ROBOT.q_max, size=(n, 3))
+    theta = rng.uniform(0, 2 * np.pi, n)
+    return q, np.stack([np.cos(theta), np.sin(theta)], axis=1)
+
+
+def test_relative_radii_in_range_and_smooth_max_tracks_knn_max(normaliser):
+    q, v = _random_poses(150, seed=7)
+    p = fk_np(q, LENGTHS_M)
+    J = jacobian_np(q, LENGTHS_M)
+    for name, radius in (("alpha", alpha_np), ("beta", beta_np)):
+        r = radius(J, v)
+        smooth = np.array([normaliser.max_radius_np(name, p[i], v[i]) for i in range(len(q))])
+        exact = np.array([normaliser.exact_max_radius_np(name, p[i], v[i], q[i]) for i in range(len(q))])
+        rel = r / smooth
+        assert np.all(np.isfinite(rel))
+        assert np.all(rel > 0) and np.all(rel <= 1.3), (name, rel.min(), rel.max())
+        # the literal kNN maximum includes the point itself, so the literal relative radius is <= 1
+        assert np.all(r / exact <= 1 + 1e-12)
+        err = np.abs(smooth / exact - 1)
+        assert np.median(err) < 0.10, (name, np.median(err))
+
+
+def test_relative_radius_gradient_finite_including_singular_poses(normaliser):
+    qs = ca.MX.sym("q", 3)
+    vs = ca.MX.sym("v", 2)
+    Js = jacobian(qs)
+    p = ca.vertcat(*[sum(LENGTHS_M[i] * ca.sin(sum(qs[j] for j in range(i + 1))) for i in range(3)),
+                     -sum(LENGTHS_M[i] * ca.cos(sum(qs[j] for j in range(i + 1))) for i in range(3))])
+    outs = []
+    for name, inv in (("alpha", inv_alpha), ("beta", inv_beta)):
+        rel = 1 / (inv(Js, vs) * ca.exp(normaliser.log_max_radius(name, p, vs)))
+        outs += [rel, ca.gradient(rel, qs)]
+    f = ca.Function("rel", [qs, vs], outs)
+    q, v = _random_poses(30, seed=8)
+    q = np.vstack([q, [s[0] for s in SINGULAR]])
+    v = np.vstack([v, [s[1] for s in SINGULAR]])
+    for i in range(len(q)):
+        vals = [np.asarray(x, dtype=float) for x in f(ca.DM(q[i]), ca.DM(v[i]))]
+        assert all(np.all(np.isfinite(x)) for x in vals), (q[i], v[i], vals)
+        assert vals[0].item() > 0 and vals[2].item() > 0
