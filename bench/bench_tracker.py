@@ -63,19 +63,21 @@ def bench_gains(repeats: int) -> list[tuple[str, float, float]]:
     return [(k, statistics.median(v), max(v)) for k, v in parts.items()]
 
 
-def bench_ticks(n_ticks: int) -> list[tuple[str, float, float, float]]:
+def bench_ticks(n_ticks: int) -> list[tuple[str, float, float, float, float, float]]:
+    """Wall time (includes preemption by other processes) and thread CPU time per tick, us."""
     opts = TrackerOptions(payload_kg=6.0, stale_state_timeout_s=1e9)
     prepared = prepare(quintic_reference(np.array([2.0, 1.0, 0.8]), 4.0, 6.0), opts)
     rng = np.random.default_rng(0)
     noise = 1e-3 * rng.normal(size=(n_ticks, 6))
 
-    def run(with_messages: bool) -> np.ndarray:
+    def run(with_messages: bool) -> tuple[np.ndarray, np.ndarray]:
         tr = Tracker(opts)
         tr.tick(0.0, prepared.reference.q[0], np.zeros(3))
         tr.activate(prepared, 0.0)
         ref = prepared.reference
         n_ref = ref.n_points
         times = np.empty(n_ticks)
+        cpu = np.empty(n_ticks)
         msg_in = JointState()
         msg_in.name = list(JOINT_NAMES)
         for i in range(n_ticks):
@@ -84,6 +86,7 @@ def bench_ticks(n_ticks: int) -> list[tuple[str, float, float, float]]:
             if with_messages:
                 msg_in.position = (ref.q[k] + noise[i, :3]).tolist()
                 msg_in.velocity = (ref.qd[k] + noise[i, 3:]).tolist()
+                c0 = time.thread_time()
                 t0 = time.perf_counter()
                 pos, vel = msg_in.position, msg_in.velocity
                 q = np.array([pos[0], pos[1], pos[2]])
@@ -95,19 +98,23 @@ def bench_ticks(n_ticks: int) -> list[tuple[str, float, float, float]]:
                 assert cmd.tau_nm is not None
                 out.effort = [float(cmd.tau_nm[0]), float(cmd.tau_nm[1]), float(cmd.tau_nm[2])]
                 times[i] = time.perf_counter() - t0
+                cpu[i] = time.thread_time() - c0
             else:
                 q = ref.q[k] + noise[i, :3]
                 qd = ref.qd[k] + noise[i, 3:]
+                c0 = time.thread_time()
                 t0 = time.perf_counter()
                 tr.tick(t_s, q, qd)
                 times[i] = time.perf_counter() - t0
-        return times * 1e6
+                cpu[i] = time.thread_time() - c0
+        return times * 1e6, cpu * 1e6
 
     rows = []
     cases = (("Tracker.tick (core)", False), ("tick + JointState in/out (node path, no DDS)", True))
     for name, flag in cases:
-        us = run(flag)
-        rows.append((name, float(np.percentile(us, 50)), float(np.percentile(us, 99)), float(us.max())))
+        us, cpu_us = run(flag)
+        rows.append((name, float(np.percentile(us, 50)), float(np.percentile(us, 99)), float(us.max()),
+                     float(np.percentile(cpu_us, 50)), float(np.percentile(cpu_us, 99))))
     return rows
 
 
@@ -124,9 +131,11 @@ def main() -> int:
     print("| gain computation, 4 s reference | median [s] | max [s] |\n|---|---|---|")
     for name, med, mx in bench_gains(args.repeats):
         print(f"| {name} | {med:.3f} | {mx:.3f} |")
-    print(f"\n| per-tick compute ({args.ticks} ticks) | p50 [us] | p99 [us] | max [us] |\n|---|---|---|---|")
-    for name, p50, p99, mx in bench_ticks(args.ticks):
-        print(f"| {name} | {p50:.1f} | {p99:.1f} | {mx:.0f} |")
+    print(f"\n| per-tick compute ({args.ticks} ticks) | wall p50 [us] | wall p99 [us] | wall max [us] | "
+          "CPU p50 [us] | CPU p99 [us] |\n|---|---|---|---|---|---|")
+    for name, p50, p99, mx, c50, c99 in bench_ticks(args.ticks):
+        print(f"| {name} | {p50:.1f} | {p99:.1f} | {mx:.0f} | {c50:.1f} | {c99:.1f} |")
+    print("\n(wall time includes preemption by other processes on a loaded machine; CPU = thread_time)")
     if args.tracking:
         from purpose_control import evaluation
         from purpose_control.reference import Reference

@@ -146,8 +146,13 @@ def variants(ref: Reference, options: TrackerOptions) -> dict[str, PreparedTraje
 
 
 def run(plant: Plant, prepared: PreparedTrajectory, options: TrackerOptions, hold_s: float = 0.5,
-        name: str = "tvlqr") -> RunResult:
-    """Execute ``prepared`` from the plant's current state, then hold for ``hold_s``."""
+        name: str = "tvlqr", delay_ticks: int = 0) -> RunResult:
+    """Execute ``prepared`` from the plant's current state, then hold for ``hold_s``.
+
+    ``delay_ticks`` > 0 applies each command that many periods late (the graph's transport
+    delay: over DDS a command usually reaches the driver one or two ticks after its state).
+    """
+    pipeline = [np.zeros(3)] * delay_ticks
     tracker = Tracker(options)
     m = plant.measure()
     tracker.tick(m.t_s, m.q_rad, m.qd_rad_s)  # a first state (idle answers zero)
@@ -168,7 +173,8 @@ def run(plant: Plant, prepared: PreparedTrajectory, options: TrackerOptions, hol
         qr[i] = tracker.last_x_ref[:3]
         qdr[i] = tracker.last_x_ref[3:]
         tau[i] = cmd.tau_nm
-        plant.step(cmd.tau_nm.copy())
+        pipeline.append(cmd.tau_nm.copy())
+        plant.step(pipeline.pop(0))
         m = plant.measure()
     err = q - qr
     model = arm_model(options.robot)

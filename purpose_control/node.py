@@ -2,8 +2,9 @@
 
 Topics (``docs/architecture.md``):
 
-- ``/joint_states`` (sub, ``sensor_msgs/JointState``, 1 kHz, reliable keep-last 100): every
-  message is answered by exactly one tick (event-driven: the driver is the clock master, as on
+- ``/joint_states`` (sub, ``sensor_msgs/JointState``, 1 kHz, reliable, keep-last **2** on this
+  reader: the freshest state matters, a backlog would only add delay): every message taken is
+  answered by exactly one tick (event-driven: the driver is the clock master, as on
   a real-time bus), so real time and simulated time (``use_sim_time``, lockstep) work alike.
 - ``/sea/torque_command`` (pub, ``sensor_msgs/JointState``, name + effort Nm): one per state,
   ``header.stamp`` = the stamp of the state it answers. Nothing is sent in fault.
@@ -23,9 +24,11 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing
+import os
 import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -54,6 +57,10 @@ from purpose_control.tvlqr import LqrOptions  # noqa: E402
 from purpose_robot.description import JOINT_NAMES  # noqa: E402
 
 QOS_1KHZ = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# The tracker's own reader of /joint_states keeps only the newest states: a controller answers
+# the freshest state; after a stall a 100-deep backlog would be answered up to 100 ms late.
+# (Lockstep is unaffected: there is one outstanding state at a time.)
+QOS_STATE_IN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2, reliability=ReliabilityPolicy.RELIABLE)
 QOS_TRAJECTORY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -83,7 +90,12 @@ PARAMETERS: tuple[_Param, ...] = (
            "largest |q_ref(0) - q_measured| per joint to accept a trajectory (rad)"),
     _Param("status_rate_hz", 50.0, "rate of /tracker/status (Hz; plus one on every change)"),
     _Param("stale_check_rate_hz", 50.0, "rate of the staleness check (Hz, steady clock)"),
-    _Param("late_period_s", 1.5e-3, "a state arriving this long after the previous one is a late tick (s)"),
+    _Param("realtime_priority", 0,
+           "SCHED_FIFO priority 1..99 of the executor thread that answers the states (0: normal "
+           "scheduling; refused without CAP_SYS_NICE: a warning, not a failure)"),
+    _Param("late_period_s", 1.5e-3,
+           "a state arriving this long (wall clock) after the previous one is a late tick (s; not "
+           "counted with use_sim_time)"),
 )
 
 STATUS_SCHEMA = "tracker_status"
@@ -121,6 +133,8 @@ class TrackerNode(Node):
                            r_torque=floats3("r_torque")),
         )
         self.late_period_s = float(g("late_period_s").value)
+        # in simulated time the driver's pace is not the wall clock's: late ticks are not counted
+        self._count_late = not bool(g("use_sim_time").value)
         self.tracker = Tracker(self.options)
         self._lock = threading.Lock()
         self._ready: PreparedTrajectory | gain_worker.Rejection | None = None
@@ -139,18 +153,19 @@ class TrackerNode(Node):
         self._max_period_s = 0.0
         self._max_compute_s = 0.0
         self._sum_compute_s = 0.0
+        self._sum_cpu_s = 0.0
         self._n_compute = 0
         self._last_state_key: tuple[str, str] = (self.tracker.mode.value, self.tracker.reason)
         self._last_validated = 0.0
         self._stamp_s = 0.0
 
-        self.pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=gain_worker.init_worker)
-        self.pool.submit(gain_worker.warm_up).add_done_callback(self._on_worker_ready)
+        self.pool = self._start_pool()
 
         self.pub_cmd = self.create_publisher(JointState, "/sea/torque_command", QOS_1KHZ)
+        self._out = JointState()
+        self._out.name = list(JOINT_NAMES)
         self.pub_status = self.create_publisher(String, "/tracker/status", QOS_STATUS)
-        self.create_subscription(JointState, "/joint_states", self._on_state, QOS_1KHZ)
+        self.create_subscription(JointState, "/joint_states", self._on_state, QOS_STATE_IN)
         self.create_subscription(JointTrajectory, "/planner/trajectory", self._on_trajectory, QOS_TRAJECTORY,
                                  raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -161,6 +176,12 @@ class TrackerNode(Node):
             f"start tolerance {self.options.validation.start_tolerance_rad} rad; gain worker starting")
 
     # ------------------------------------------------------------------------------ worker side
+    def _start_pool(self) -> ProcessPoolExecutor:
+        pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=gain_worker.init_worker)
+        pool.submit(gain_worker.warm_up).add_done_callback(self._on_worker_ready)
+        return pool
+
     def _on_worker_ready(self, fut: Future[float]) -> None:
         self._worker_ready = fut.exception() is None
         if self._worker_ready:
@@ -176,7 +197,14 @@ class TrackerNode(Node):
             self._computing_id = traj_id
             self._gains_info = {"state": "computing", "trajectory_id": traj_id, "compute_time_s": None}
         q_now = self.tracker.last_state_q
-        fut = self.pool.submit(gain_worker.prepare_message, bytes(raw), self.options, traj_id, q_now)
+        try:
+            fut = self.pool.submit(gain_worker.prepare_message, bytes(raw), self.options, traj_id, q_now)
+        except BrokenProcessPool as exc:  # the worker died (killed?): restart it, reject this one
+            self._worker_ready = False
+            self.pool = self._start_pool()
+            self._worker_rejected += 1
+            self._reject(traj_id, "gains_failed", f"gain worker died ({exc}); restarted, send again")
+            return
         fut.add_done_callback(self._on_prepared)
         self.get_logger().info(f"trajectory {traj_id} received ({len(raw)} bytes); computing gains")
         self._publish_status(force=True)
@@ -206,6 +234,7 @@ class TrackerNode(Node):
     # ---------------------------------------------------------------------------- 1 kHz path
     def _on_state(self, msg: JointState) -> None:
         t_start = time.perf_counter()
+        c_start = time.thread_time()
         wall = time.monotonic()
         stamp = msg.header.stamp
         stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
@@ -223,7 +252,7 @@ class TrackerNode(Node):
         self.counters["ticks"] += 1
         if self._last_wall is not None:
             period = wall - self._last_wall
-            if period > self.late_period_s:
+            if period > self.late_period_s and self._count_late:
                 self.counters["late_ticks"] += 1
             self._max_period_s = max(self._max_period_s, period)
         if self._last_stamp_ns is not None and stamp_ns > self._last_stamp_ns:
@@ -236,10 +265,9 @@ class TrackerNode(Node):
 
         cmd = self.tracker.tick(t_s, q, qd, wall_s=wall)
         if cmd.tau_nm is not None:
-            out = JointState()
+            out = self._out  # reused: names set once (publish serialises it at once)
             out.header.stamp = stamp
-            out.name = list(JOINT_NAMES)
-            out.effort = [float(cmd.tau_nm[0]), float(cmd.tau_nm[1]), float(cmd.tau_nm[2])]
+            out.effort = cmd.tau_nm.tolist()
             self.pub_cmd.publish(out)
             self.counters["commands"] += 1
         if self._ready is not None:
@@ -250,6 +278,7 @@ class TrackerNode(Node):
             if ready is not None:
                 self._take(ready, t_s, wall)
         dt = time.perf_counter() - t_start
+        self._sum_cpu_s += time.thread_time() - c_start
         self._max_compute_s = max(self._max_compute_s, dt)
         self._sum_compute_s += dt
         self._n_compute += 1
@@ -301,7 +330,8 @@ class TrackerNode(Node):
                              replaced=tr.counters.replaced, faults=tr.counters.faults,
                              saturated_ticks=tr.counters.saturated_ticks),
             "timing": {"max_period_ms": 1e3 * self._max_period_s, "max_compute_us": 1e6 * self._max_compute_s,
-                       "mean_compute_us": 1e6 * self._sum_compute_s / max(1, self._n_compute)},
+                       "mean_compute_us": 1e6 * self._sum_compute_s / max(1, self._n_compute),
+                       "mean_compute_cpu_us": 1e6 * self._sum_cpu_s / max(1, self._n_compute)},
         }
         if running:
             assert tr.active is not None
@@ -337,10 +367,28 @@ class TrackerNode(Node):
             self._max_period_s = 0.0
             self._max_compute_s = 0.0
             self._sum_compute_s = 0.0
+            self._sum_cpu_s = 0.0
             self._n_compute = 0
 
     def shutdown(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def set_thread_priority(priority: int) -> str | None:
+    """Put the calling thread under SCHED_FIFO ``priority`` (with SCHED_RESET_ON_FORK, so the gain
+    worker processes keep normal scheduling); 0 leaves it alone.
+
+    Returns:
+        None on success or for 0, else why the OS refused (the caller warns and carries on).
+    """
+    if priority <= 0:
+        return None
+    try:
+        policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+        os.sched_setscheduler(0, policy, os.sched_param(int(priority)))
+    except (AttributeError, OSError, ValueError) as exc:
+        return str(exc)
+    return None
 
 
 def main(args: list[str] | None = None) -> int:
@@ -349,6 +397,12 @@ def main(args: list[str] | None = None) -> int:
     node = TrackerNode()
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    priority = int(node.get_parameter("realtime_priority").value)
+    refused = set_thread_priority(priority)  # this (main) thread runs the executor
+    if refused is not None:
+        node.get_logger().warning(f"SCHED_FIFO {priority} refused ({refused}); normal scheduling")
+    elif priority > 0:
+        node.get_logger().info(f"executor thread: SCHED_FIFO priority {priority}")
     try:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -79,17 +79,21 @@ class PreparedTrajectory:
         traj_id: caller's id (status reports it).
         reference: the reference resampled to the control period, (N + 1) points.
         gains: its schedule (N steps + hold).
-        table: (N + 1, 9) rows ``[q, qd, u_ff]`` for one-shot interpolation per tick.
+        table: (N + 1, 9) rows ``[q, qd, u_ff]`` for one-shot interpolation per tick; delta: (N + 1, 9)
+            the differences to the next row (0 for the last).
     """
 
     traj_id: int
     reference: Reference
     gains: GainSchedule
     table: np.ndarray = field(init=False, repr=False)
+    delta: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         r = self.reference
-        object.__setattr__(self, "table", np.ascontiguousarray(np.hstack([r.q, r.qd, r.u_ff])))
+        table = np.ascontiguousarray(np.hstack([r.q, r.qd, r.u_ff]))
+        object.__setattr__(self, "table", table)
+        object.__setattr__(self, "delta", np.vstack([np.diff(table, axis=0), np.zeros((1, table.shape[1]))]))
 
     @property
     def duration_s(self) -> float:
@@ -123,7 +127,7 @@ def prepare(ref: Reference, options: TrackerOptions = TrackerOptions(), q_now_ra
 
 @dataclass
 class Command:
-    """Result of one tick (arrays are the tracker's own buffers: copy to keep them).
+    """Result of one tick (arrays must not be modified: they may be views of the tracker's tables).
 
     Attributes:
         tau_nm: (3,) torque to send, Nm, or None (fault: send nothing).
@@ -165,7 +169,7 @@ class Tracker:
         self._u_max = options.robot.u_max.astype(float)
         self._last_t_s: float | None = None
         self._last_wall_s: float | None = None
-        # last tick, for status (no allocation per tick)
+        # the last tick, for the status (rebound each tick, never modified in place)
         self.last_q = np.zeros(3)
         self.last_qd = np.zeros(3)
         self.last_x_ref = np.zeros(6)
@@ -175,8 +179,9 @@ class Tracker:
         self.last_gain: np.ndarray = np.zeros((3, 6))
         self.last_progress = 0.0
         self.last_traj_time_s = 0.0
-        self._x = np.zeros(6)
         self._zero = np.zeros(3)
+        self._no_sat = np.zeros(3, dtype=bool)
+        self._u_min = -self._u_max
 
     # ------------------------------------------------------------------------------ transitions
     def _set_mode(self, mode: Mode, reason: str) -> None:
@@ -246,8 +251,8 @@ class Tracker:
         self._start_s = start_s
         # what the status shows until the first tick of the new trajectory
         self.last_gain = prepared.gains.feedback[0]
-        self.last_x_ref[:] = prepared.table[0, :6]
-        self.last_u_ff[:] = prepared.table[0, 6:]
+        self.last_x_ref = prepared.table[0, :6]
+        self.last_u_ff = prepared.table[0, 6:]
         self.last_progress = 0.0
         self.last_traj_time_s = 0.0
         self._set_mode(Mode.EXECUTING, reason)
@@ -278,12 +283,11 @@ class Tracker:
             self.fault(f"state stamp went backwards ({t_s:.6f} s after {self._last_t_s:.6f} s)")
         self._last_wall_s = wall
         self._last_t_s = t_s
-        x = self._x
-        x[:3] = q_rad
-        x[3:] = qd_rad_s
-        self.last_q[:] = x[:3]
-        self.last_qd[:] = x[3:]
-        if not (math.isfinite(x.sum())) and self.mode != Mode.FAULT:
+        # (small arrays: every numpy call costs ~1 us, so results are rebound, not copied)
+        x = np.concatenate((q_rad, qd_rad_s))
+        self.last_q = x[:3]
+        self.last_qd = x[3:]
+        if not math.isfinite(x.sum()) and self.mode != Mode.FAULT:
             self.fault("non-finite measured state")
         if self.pending is not None and t_s >= self._pending_start_s:
             prepared, self.pending = self.pending, None
@@ -291,23 +295,21 @@ class Tracker:
 
         mode = self.mode
         if mode == Mode.FAULT:
-            self.last_saturated[:] = False
-            return Command(None, mode, self.last_saturated)
+            self.last_saturated = self._no_sat
+            return Command(None, mode, self._no_sat)
         if mode == Mode.IDLE:
-            self.last_tau[:] = 0.0
-            self.last_saturated[:] = False
-            return Command(self.last_tau, mode, self.last_saturated)
+            self.last_tau = self._zero
+            self.last_saturated = self._no_sat
+            return Command(self._zero, mode, self._no_sat)
 
         active = self.active
         assert active is not None
         gains = active.gains
         if mode == Mode.EXECUTING:
             tt = t_s - self._start_s
-            n = gains.n_steps
-            dt = gains.dt_s
-            s = tt / dt
+            s = tt / gains.dt_s
             k = int(math.floor(s + 1e-6))
-            if k >= n:
+            if k >= gains.n_steps:
                 self._set_mode(Mode.HOLDING, f"trajectory {active.traj_id} finished; holding its final state")
                 mode = Mode.HOLDING
             else:
@@ -315,23 +317,24 @@ class Tracker:
                     k, a = 0, 0.0
                 else:
                     a = min(max(s - k, 0.0), 1.0)
-                row = active.table[k] * (1.0 - a) + active.table[k + 1] * a
-                self.last_x_ref[:] = row[:6]
-                self.last_u_ff[:] = row[6:]
+                row = active.table[k] if a < 1e-9 else active.table[k] + a * active.delta[k]
+                self.last_x_ref = row[:6]
+                self.last_u_ff = row[6:]
                 K = gains.feedback[k]
                 self.last_progress = tt / active.duration_s
                 self.last_traj_time_s = tt
         if mode == Mode.HOLDING:
-            self.last_x_ref[:] = gains.x_hold
-            self.last_u_ff[:] = gains.u_hold
+            self.last_x_ref = gains.x_hold
+            self.last_u_ff = gains.u_hold
             K = gains.feedback[-1]
             self.last_progress = 1.0
             self.last_traj_time_s = t_s - self._start_s
         tau = self.last_u_ff + K @ (x - self.last_x_ref)
-        np.clip(tau, -self._u_max, self._u_max, out=self.last_tau)
-        sat = self.last_saturated
-        np.not_equal(tau, self.last_tau, out=sat)
+        tau_c = np.minimum(np.maximum(tau, self._u_min), self._u_max)
+        sat = tau_c != tau
         if sat.any():
             self.counters.saturated_ticks += 1
+        self.last_tau = tau_c
+        self.last_saturated = sat
         self.last_gain = K
-        return Command(self.last_tau, mode, sat)
+        return Command(tau_c, mode, sat)

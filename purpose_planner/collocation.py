@@ -38,7 +38,7 @@ from purpose_planner.workspace import radius_normaliser
 from purpose_robot.description import Robot
 from purpose_robot.model import arm_model
 
-LIMIT_CHECKS_PER_INTERVAL = 12  # interior points per interval where q, qd limits are enforced
+LIMIT_CHECKS_PER_INTERVAL = 24  # interior points per interval where q, qd limits are enforced
 OBJECTIVE_SCALE = 1e-3  # the Table I costs are O(1e4); IPOPT converges better near O(10)
 N_PARAM = 2 + 1 + 2 + 7  # target (2), payload (1), force direction (2), weights (7)
 

@@ -33,6 +33,7 @@ import numpy as np
 # near-singular samples reach ~1000 along gravity, which scales the costs badly).
 EPS_BETA = 1e-5
 EPS_ALPHA = 1e-6
+SMOOTH_INV_ALPHA = 1e-3  # 1/alpha is O(1) (s/m): the smoothing shifts it by < 1e-3 s/m
 
 Sym = Any
 
@@ -57,9 +58,12 @@ def inv_alpha(J: Sym, v: Sym, eps: float = EPS_ALPHA) -> Sym:
     a11, a12, a22 = _gram(J)
     quad_adj = a22 * v[0] ** 2 - 2 * a12 * v[0] * v[1] + a11 * v[1] ** 2
     det = a11 * a22 - a12**2
-    # Both are >= 0 in exact arithmetic; fmax keeps rounding from making the ratio negative.
-    num = ca.fmax(quad_adj, 0) + eps * (v[0] ** 2 + v[1] ** 2)
-    return ca.sqrt(num / (ca.fmax(det, 0) + eps * (a11 + a22) + eps**2))
+    # quad_adj and det are >= 0 in exact arithmetic; their rounding errors (~1e-17) are far
+    # below the eps terms, so no (non-smooth) clamp is needed to keep the ratio positive.
+    num = quad_adj + eps * (v[0] ** 2 + v[1] ** 2)
+    # The motion direction v is itself regularised and shrinks to 0 when the arm is at rest;
+    # sqrt(x + d^2) - d keeps 1/alpha smooth there (plain sqrt has a kink at v = 0).
+    return ca.sqrt(num / (det + eps * (a11 + a22) + eps**2) + SMOOTH_INV_ALPHA**2) - SMOOTH_INV_ALPHA
 
 
 def alpha(J: Sym, v: Sym, eps: float = EPS_ALPHA) -> Sym:

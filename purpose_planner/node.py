@@ -12,9 +12,10 @@ Topics (docs/architecture.md, docs/graph.md):
   every change; ``state`` is ``warming_up`` while the solvers are built, then ``ready``/``busy``.
 
 Concurrency: requests are validated on the executor thread (schema, then
-``PlanRequest.from_dict``) and answered at once when invalid; valid ones go into a bounded FIFO
-queue (``queue_depth``, default 4) served by ONE worker thread, one solve at a time. A request
-that finds the queue full is refused at once with status ``busy``. The executor keeps spinning
+``PlanRequest.from_dict(d).validated()``: ranges and reach) and answered at once when invalid;
+valid ones go into a bounded FIFO queue (``queue_depth``, default 4) served by ONE worker
+thread, one solve at a time. A request that finds the queue full is refused at once with
+status ``busy``. The executor keeps spinning
 while the worker solves, so the node stays responsive (status, refusals).
 
 The ROS-free part (:class:`PlannerService`, :func:`trajectory_arrays`) is unit-tested with a
@@ -335,6 +336,7 @@ class PlannerService:
                           solve_time_s=self.clock() - t0)
             return self._finish(result)
         solve_s = float(getattr(plan, "solve_time_s", 0.0) or 0.0)
+        result["plan_wall_s"] = self.clock() - t0
         result.update(
             status=str(plan.status), message=str(plan.message) or plan.status,
             solve_time_s=solve_s if math.isfinite(solve_s) and solve_s > 0 else self.clock() - t0,
@@ -343,13 +345,14 @@ class PlannerService:
             metrics=_json_safe(dict(plan.metrics)),
         )
         if plan.ok:
+            t_build = self.clock()
             try:
                 arrays = trajectory_arrays(plan)
             except PlanningError as exc:
                 result.update(status="error", message=f"plan not publishable: {exc}")
                 return self._finish(result)
             self.publish_trajectory(job.request_id, arrays)
-            result.update(ok=True, n_points=len(arrays["t_s"]))
+            result.update(ok=True, n_points=len(arrays["t_s"]), trajectory_build_s=self.clock() - t_build)
         return self._finish(result)
 
     def _finish(self, result: dict[str, Any]) -> dict[str, Any]:

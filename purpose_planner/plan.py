@@ -60,6 +60,7 @@ class Plan:
     interval_error_qd_rad_s: float = float("nan")
     metrics: dict[str, Any] = field(default_factory=dict)
     request: dict[str, Any] = field(default_factory=dict)
+    _dense_cache: dict[float, dict[str, np.ndarray]] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
@@ -69,48 +70,54 @@ class Plan:
     def duration_s(self) -> float:
         return float(self.t[-1] - self.t[0])
 
-    def _lagrange_weights(self, s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Lagrange basis values and derivatives (w.r.t. s in [0, 1]) at s."""
+    def _basis(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lagrange basis values and d/ds at points s (m,) in [0, 1]: two (m, d+1) arrays."""
         tau = self.colloc_tau
         n = len(tau)
-        w = np.ones(n)
-        dw = np.zeros(n)
+        s = np.asarray(s, dtype=float)[:, None]
+        diff = s - tau[None, :]                                   # (m, n)
+        w = np.ones((s.shape[0], n))
+        dw = np.zeros((s.shape[0], n))
         for j in range(n):
-            others = [tau[m] for m in range(n) if m != j]
-            den = np.prod([tau[j] - o for o in others])
-            w[j] = np.prod([s - o for o in others]) / den
-            acc = 0.0
-            for r in range(len(others)):
-                acc += np.prod([s - o for i, o in enumerate(others) if i != r])
-            dw[j] = acc / den
+            others = [m for m in range(n) if m != j]
+            den = np.prod([tau[j] - tau[m] for m in others])
+            w[:, j] = np.prod(diff[:, others], axis=1) / den
+            for r in others:
+                rest = [m for m in others if m != r]
+                dw[:, j] += np.prod(diff[:, rest], axis=1) / den
         return w, dw
+
+    def sample_many(self, t_s: np.ndarray) -> dict[str, np.ndarray]:
+        """(q, qd, qdd, u) at the times ``t_s`` (m,), vectorised; times are clamped to the plan."""
+        t_s = np.clip(np.asarray(t_s, dtype=float), self.t[0], self.t[-1])
+        k = np.clip(np.searchsorted(self.t, t_s, side="right") - 1, 0, len(self.t) - 2)
+        h = self.t[k + 1] - self.t[k]
+        w, dw = self._basis((t_s - self.t[k]) / h)
+        return {
+            "q": np.einsum("mj,mji->mi", w, self.colloc_q[k]),
+            "qd": np.einsum("mj,mji->mi", w, self.colloc_qd[k]),
+            "qdd": np.einsum("mj,mji->mi", dw, self.colloc_qd[k]) / h[:, None],
+            "u": self.u[k].copy(),
+        }
 
     def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(q, qd, qdd, u) at time ``t_s`` from the collocation interpolant (clamped to the plan)."""
-        t_s = float(np.clip(t_s, self.t[0], self.t[-1]))
-        k = int(np.clip(np.searchsorted(self.t, t_s, side="right") - 1, 0, len(self.t) - 2))
-        h = self.t[k + 1] - self.t[k]
-        s = (t_s - self.t[k]) / h
-        w, dw = self._lagrange_weights(s)
-        q = w @ self.colloc_q[k]
-        qd = w @ self.colloc_qd[k]
-        qdd = dw @ self.colloc_qd[k] / h
-        return q, qd, qdd, self.u[k].copy()
+        one = self.sample_many(np.array([t_s]))
+        return one["q"][0], one["qd"][0], one["qdd"][0], one["u"][0]
 
     def dense(self, period_s: float = DENSE_PERIOD_S) -> dict[str, np.ndarray]:
-        """The plan sampled every ``period_s`` (t, q, qd, qdd, u), end point included."""
+        """The plan sampled every ``period_s`` (t, q, qd, qdd, u), end point included (cached)."""
+        key = round(period_s, 12)
+        if key in self._dense_cache:
+            return self._dense_cache[key]
         n = int(np.floor(self.duration_s / period_s + 1e-9)) + 1
         times = self.t[0] + period_s * np.arange(n)
         if times[-1] < self.t[-1] - 1e-12:
             times = np.append(times, self.t[-1])
-        rows = [self.sample(tt) for tt in times]
-        return {
-            "t": times - self.t[0],
-            "q": np.array([r[0] for r in rows]),
-            "qd": np.array([r[1] for r in rows]),
-            "qdd": np.array([r[2] for r in rows]),
-            "u": np.array([r[3] for r in rows]),
-        }
+        out = self.sample_many(times)
+        out["t"] = times - self.t[0]
+        self._dense_cache[key] = out
+        return out
 
     def to_json(self, dense_period_s: float = DENSE_PERIOD_S) -> dict[str, Any]:
         """JSON-ready dict, schema ``msgs_json/plan.schema.json``."""

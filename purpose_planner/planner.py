@@ -35,6 +35,11 @@ CONSTRAINT_TOL = 1e-5       # NLP constraint violation accepted as converged
 # Between constrained points a polynomial may dip past a range bound it touches (the strong task
 # rides q2 = q3 = 0): up to 2 mrad (0.11 deg) is accepted, far below encoder-level accuracy.
 RANGE_TOL_RAD = 2e-3
+# Fast-task initial guess: release fully extended pointing up-left (q1 = -135 deg), where
+# turning every joint negative moves the EE along +45 deg with the longest lever arms.
+FAST_RELEASE_Q = (-0.75 * math.pi, 0.0, 0.0)
+FAST_WINDUP_RAD = 1.5
+FAST_GUESS_DURATION_S = 2.0
 
 
 @dataclass
@@ -84,6 +89,12 @@ class Planner:
         w = w0
         best_ok = False
         for name in sequence:
+            if name == "sqp" and not best_ok:
+                # The SQP pass polishes a converged interior-point solution; from a failed one
+                # (an infeasible problem) it only burns time in its QP subproblems.
+                passes.append({"solver": name, "status": "skipped: the previous pass did not converge",
+                               "success": False, "iterations": 0, "time_s": 0.0})
+                continue
             solver = tr.solver(name)
             args: dict[str, Any] = {"x0": w, "p": par, "lbx": lbw, "ubx": ubw, "lbg": tr.lbg, "ubg": tr.ubg}
             if lam_x is not None and name != "ipopt":
@@ -160,20 +171,32 @@ class Planner:
         return np.concatenate([target, [m], fdir, req.task_weights.as_vector()])
 
     def _initial_guess(self, tr: Transcription, req: PlanRequest, final_q: np.ndarray | None) -> np.ndarray:
-        """The paper's guess: joint-space line from the start to upright, zero speed and torque."""
+        """Initial guess of the first pass.
+
+        strong, blend: the paper's, a joint-space line from the start to the final pose (upright
+        for the reference tasks), zero speed and torque.
+        fast: the paper's line converges to a bent-arm throw at ~82 % of the reachable speed, so
+        the guess is a wind-up instead: joint 1 swings to the extended throwing pose
+        (``FAST_RELEASE_Q``, EE velocity along +45 deg when every joint turns negative) while
+        joints 2 and 3 bend up to ``FAST_WINDUP_RAD`` and unbend to 0, with the matching speeds.
+        """
         N, d = tr.grid, tr.degree
-        q_end = final_q if final_q is not None else np.array([math.pi, 0.0, 0.0])
-        if req.task != "fast" and final_q is None:
-            q_end = self._ik_guess(np.array(req.target))
         q0 = np.array(req.start_q_rad)
-        s_knot = np.linspace(0.0, 1.0, N + 1)
-        X = np.zeros((N + 1, 6))
-        X[:, :3] = q0 + np.outer(s_knot, q_end - q0)
-        Xc = np.zeros((N, d, 6))
-        for k in range(N):
-            s = (k + tr.tau[1:]) / N
-            Xc[k, :, :3] = q0 + np.outer(s, q_end - q0)
-        T0 = 2.0 if req.task == "fast" else 3.0
+        if req.task == "fast":
+            q_end, windup, T0 = np.array(FAST_RELEASE_Q), FAST_WINDUP_RAD, FAST_GUESS_DURATION_S
+        else:
+            q_end = final_q if final_q is not None else self._ik_guess(np.array(req.target))
+            windup, T0 = 0.0, 3.0
+
+        def state(s: np.ndarray) -> np.ndarray:
+            bump = np.sin(np.pi * s)[:, None] * np.array([0.0, windup, windup])
+            dbump = (np.pi * np.cos(np.pi * s))[:, None] * np.array([0.0, windup, windup])
+            q = q0 + np.outer(s, q_end - q0) + bump
+            qd = (np.tile(q_end - q0, (len(s), 1)) + dbump) / T0 if windup else np.zeros_like(q)
+            return np.hstack([q, qd])
+
+        X = state(np.linspace(0.0, 1.0, N + 1))
+        Xc = np.stack([state((k + tr.tau[1:]) / N) for k in range(N)])
         return tr.pack(T0, X, Xc, np.zeros((N, 3)))
 
     def _ik_guess(self, target: np.ndarray) -> np.ndarray:

@@ -73,7 +73,7 @@ class PlannerOptions:
     degree: int = 5
     passes: tuple[str, ...] = ("ipopt", "sqp")
     ipopt_max_iter: int = 3000
-    sqp_max_iter: int = 30
+    sqp_max_iter: int = 10
     tol: float = 1e-7
     min_duration_s: float = 0.3
     max_duration_s: float = 6.0
@@ -81,7 +81,7 @@ class PlannerOptions:
     direction_eps_m: float = 1e-3
     full_reach_tol_m: float = 1e-3
     limit_tol: float = 1e-3
-    speed_margin: float = 0.02
+    speed_margin: float = 0.01
 
 
 @dataclass(frozen=True)

@@ -173,6 +173,16 @@ def nonlocal_udp_sockets(pids: Sequence[int]) -> list[str]:
     return bad
 
 
+def group_pids(leaders: Sequence[int]) -> list[int]:
+    """Every live process in the process groups led by ``leaders`` (children and their children)."""
+    out: list[int] = []
+    for pgid in leaders:
+        ps = subprocess.run(["ps", "-o", "pid=", "-g", str(pgid)], capture_output=True, text=True,
+                            timeout=10, check=False).stdout
+        out.extend(int(x) for x in ps.split())
+    return out
+
+
 def udp_socket_count(pids: Sequence[int]) -> int:
     """Number of UDP sockets owned by ``pids`` (to tell "checked" from "nothing to check")."""
     out = subprocess.run(["ss", "-uanp"], capture_output=True, text=True, timeout=10, check=False).stdout

@@ -2,7 +2,8 @@
 """Run the whole graph: driver, tracker, planner (and recorder), plan one task, execute it, report.
 
     python scripts/run_stack.py                          # strong task, real time
-    python scripts/run_stack.py --task fast --sim-time   # simulated time, faster than real time
+    python scripts/run_stack.py --task fast --sim-time   # simulated time, paced at 1.5x real time
+    python scripts/run_stack.py --lockstep               # simulated time, deterministic (lockstep)
     python scripts/run_stack.py --task blend --payload 5 --bag /tmp/run1
     python scripts/run_stack.py --request my_request.json --summary-json out.json
 
@@ -15,7 +16,8 @@ wait for the result, for the tracker to execute and hold, and a settle time; sto
 summary; run ``scripts/analyze_bag.py`` on the bag if it exists.
 
 Exit codes: 0 success; 1 a step failed (a node died, planning failed, a timeout, a tracker
-fault); 2 bad arguments or request; 3 the loopback check failed; 130 interrupted (Ctrl-C).
+fault); 2 bad arguments or request; 3 the loopback check failed (profile, or a socket bound
+outside 127.0.0.1); 130 interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -44,6 +46,11 @@ from _graph import Child, GraphError  # noqa: E402
 import msgs_json  # noqa: E402
 from purpose_robot.description import HANGING_Q, JOINT_NAMES, TASK_PAYLOAD_KG, UPRIGHT_TARGET_M  # noqa: E402
 from purpose_ros import localhost  # noqa: E402
+from sea_driver_sim.realtime import (  # noqa: E402
+    REALTIME_PRIORITY_DEFAULT,
+    SIM_MAX_DELAY_TICKS_DEFAULT,
+    SIM_SPEED_DEFAULT,
+)
 
 # Timeouts and tolerances (s, m), each the default of an option below.
 STARTUP_TIMEOUT_S = 120.0  # every node up and the planner's solvers built
@@ -52,9 +59,10 @@ EXECUTION_START_TIMEOUT_S = 30.0  # tracker in "executing" after the plan was pu
 SETTLE_S = 1.0  # measured time (sim or real) after the tracker holds, before measuring the final pose
 TARGET_TOLERANCE_M = 0.02  # "at the target" for the time-to-target figure
 RECORDER_START_TIMEOUT_S = 20.0
-# Sim-time mode: the driver waits up to its lockstep_timeout_s (1 s wall) for each command, so
-# machine stalls do not change the physics; the tracker's wall-clock staleness timeout must be
-# longer than that or every stall of the loaded machine ends in a stale-state fault.
+# Sim-time modes: a wall-clock stall of the machine stops simulated time too (the paced driver
+# restarts its pacing, the lockstep driver waits up to its lockstep_timeout_s of 1 s for each
+# command), so it does not change the physics; the tracker's wall-clock staleness timeout must be
+# longer than such stalls or every stall of the loaded machine ends in a stale-state fault.
 SIM_STALE_STATE_TIMEOUT_S = 2.0
 POLL_S = 0.05
 PROGRESS_PERIOD_S = 1.0  # progress line period when stderr is not a terminal
@@ -64,6 +72,10 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NETWORK, EXIT_INTERRUPTED = 0, 1, 2, 3, 1
 
 class Interrupted(Exception):
     """SIGINT or SIGTERM received."""
+
+
+class LoopbackViolation(GraphError):
+    """A process of the graph has a DDS socket bound outside 127.0.0.1."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -92,7 +104,37 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--sim-time",
         dest="sim_time",
         action="store_true",
-        help="simulated time (/clock), driver in lockstep with the tracker, faster than real time",
+        help="simulated time (/clock), the driver paced at --sim-speed x real time and applying the "
+        "latest command (1-3 ticks late)",
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="simulated time (implies --sim-time), driver in lockstep with the tracker: deterministic, "
+        "but only as fast as a DDS round trip per 1 ms step allows (0.2-0.4x real time measured under load)",
+    )
+    p.add_argument(
+        "--sim-speed",
+        type=float,
+        default=SIM_SPEED_DEFAULT,
+        metavar="X",
+        help=f"--sim-time: target real-time factor (default {SIM_SPEED_DEFAULT}; 0 = as fast as possible)",
+    )
+    p.add_argument(
+        "--sim-max-delay",
+        type=int,
+        default=SIM_MAX_DELAY_TICKS_DEFAULT,
+        metavar="TICKS",
+        help="--sim-time: the driver holds a step until the latest command answers a state at most this "
+        f"many 1 ms ticks old (default {SIM_MAX_DELAY_TICKS_DEFAULT}; -1 = never hold)",
+    )
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=REALTIME_PRIORITY_DEFAULT,
+        metavar="N",
+        help=f"--realtime: SCHED_FIFO priority of the driver loop and (N - 1) of the tracker's executor "
+        f"thread (default {REALTIME_PRIORITY_DEFAULT}; 0 = normal scheduling; a refusal is a warning)",
     )
     p.add_argument(
         "--domain-id", type=int, default=localhost.DEFAULT_DOMAIN_ID, help="ROS_DOMAIN_ID (default 42)"
@@ -116,6 +158,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--domain-id must be in [0, 232], got {args.domain_id}")
     if args.settle < 0:
         p.error("--settle must be >= 0")
+    if not (math.isfinite(args.sim_speed) and args.sim_speed >= 0):
+        p.error("--sim-speed must be >= 0")
+    if not 0 <= args.rt_priority <= 99:
+        p.error("--rt-priority must be in [0, 99]")
+    if args.lockstep:
+        args.sim_time = True
     return args
 
 
@@ -164,11 +212,18 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
     start_q = req.get("start_q_rad", list(HANGING_Q))
     py = _graph.PYTHON
     sim = "true" if args.sim_time else "false"
-    driver = ["-p", f"clock_mode:={'sim' if args.sim_time else 'realtime'}", "-p", f"lockstep:={sim}",
+    lockstep = "true" if getattr(args, "lockstep", False) else "false"
+    driver = ["-p", f"clock_mode:={'sim' if args.sim_time else 'realtime'}", "-p", f"lockstep:={lockstep}",
               "-p", f"payload_kg:={payload_kg!r}", "-p", f"initial_q_rad:={_ros_float_list(start_q)}"]
     tracker = ["-p", f"use_sim_time:={sim}", "-p", f"payload_kg:={payload_kg!r}"]
     if args.sim_time:
         tracker += ["-p", f"stale_state_timeout_s:={SIM_STALE_STATE_TIMEOUT_S!r}"]
+        driver += ["-p", f"sim_speed:={float(getattr(args, 'sim_speed', SIM_SPEED_DEFAULT))!r}",
+                   "-p", f"sim_max_delay_ticks:={int(getattr(args, 'sim_max_delay', SIM_MAX_DELAY_TICKS_DEFAULT))}"]
+    else:
+        prio = int(getattr(args, "rt_priority", REALTIME_PRIORITY_DEFAULT))
+        driver += ["-p", f"realtime_priority:={prio}"]
+        tracker += ["-p", f"realtime_priority:={max(prio - 1, 0)}"]
     return {
         "driver": [py, "-m", "sea_driver_sim", "--ros-args", *driver],
         "tracker": [py, "-m", "purpose_control", "--ros-args", *tracker],
@@ -411,6 +466,8 @@ def summarise(
         "request_id": result["request_id"],
         "payload_kg": result.get("payload_kg"),
         "solve_time_s": result.get("solve_time_s"),
+        "plan_wall_s": result.get("plan_wall_s"),
+        "trajectory_build_s": result.get("trajectory_build_s"),
         "n_points": result.get("n_points"),
         "planned_duration_s": m.get("duration_s", T),
         "executed_duration_s": None if t_hold_s is None else t_hold_s - t0_s,
@@ -506,6 +563,14 @@ def format_summary(s: dict[str, Any]) -> str:
             f"at {g('measured_final_ee_direction_deg', ' deg')}   "
             f"(peak {g('measured_peak_ee_speed_mps', ' m/s')})"
         )
+    if "clock" in s:
+        clock = {"sim": f"simulated, paced at {_fmt(s.get('sim_speed_target'))}x",
+                 "lockstep": "simulated, lockstep", "realtime": "real time"}.get(s["clock"], s["clock"])
+        line = f"  clock              {clock}: achieved real-time factor {g('real_time_factor')}"
+        if "command_delay_mean_ticks" in s:
+            line += (f", command delay mean {g('command_delay_mean_ticks', '', 2)} / "
+                     f"max {g('command_delay_max_ticks')} ticks")
+        lines.append(line)
     misses = s["deadline_misses"]
     reported = ", ".join(f"{k} = {v}" for k, v in misses.items())
     lines.append("  deadline misses    " + (reported or "n/a (not reported)"))
@@ -672,7 +737,7 @@ def run(args: argparse.Namespace) -> int:
         code = EXIT_INTERRUPTED
     except GraphError as exc:
         stack.progress.done(f"error: {exc}")
-        code = EXIT_FAILED
+        code = EXIT_NETWORK if isinstance(exc, LoopbackViolation) else EXIT_FAILED
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # finish the shutdown even on a second Ctrl-C
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -772,7 +837,7 @@ def _run_steps(
         f"{monitor.planner_status.get('warm_up_s', 0):.1f} s)",
         file=sys.stderr,
     )
-    check_loopback([c.pid for c in stack.children] + [os.getpid()])
+    check_loopback(_graph.group_pids([c.pid for c in stack.children]) + [os.getpid()])
 
     if args.bag is not None:
         before = monitor.count_subscribers("/joint_states")
@@ -787,7 +852,7 @@ def _run_steps(
             RECORDER_START_TIMEOUT_S,
         )
         time.sleep(0.5)  # its other subscriptions match within the same discovery round
-        check_loopback([c.pid for c in stack.children])
+        check_loopback(_graph.group_pids([c.pid for c in stack.children]))
 
     stack.wait_for(
         "the planner to see this node's request publisher",
@@ -810,7 +875,8 @@ def _run_steps(
     monitor.start_streams()
     T = float(result["metrics"].get("duration_s", math.nan))
     print(
-        f"plan ok after {time.monotonic() - t_req:.1f} s (solve {result['solve_time_s']:.2f} s): "
+        f"plan ok after {time.monotonic() - t_req:.1f} s (solve {result['solve_time_s']:.2f} s, planner call "
+        f"{result.get('plan_wall_s', math.nan):.2f} s, trajectory {result.get('trajectory_build_s', math.nan):.2f} s): "
         f"duration {T:.3f} s, {result.get('n_points')} points",
         file=sys.stderr,
     )
@@ -890,11 +956,26 @@ def _run_steps(
     summary = summarise(task, req, result, ref, joints, cmds, t0, t_hold, monitor.diagnostics_last,
                         monitor.tracker_last, realtime=not args.sim_time,
                         counters_at_start=(diag_start, first_exec))
-    summary["clock"] = "sim" if args.sim_time else "realtime"
+    summary["clock"] = ("lockstep" if args.lockstep else "sim") if args.sim_time else "realtime"
+    if args.sim_time and not args.lockstep:
+        summary["sim_speed_target"] = args.sim_speed
     summary["execution_wall_s"] = wall_hold - wall_exec
     if t_hold is not None and wall_hold > wall_exec:
         summary["real_time_factor"] = (t_hold - t0) / (wall_hold - wall_exec)
+    summary.update(command_delay(diag_start, monitor.diagnostics_last))
     return summary
+
+
+def command_delay(start: dict[str, Any] | None, end: dict[str, Any] | None) -> dict[str, Any]:
+    """Mean command delay (ticks) between two driver diagnostics, and the driver's maximum so far.
+
+    Empty if the driver does not report the timing counters (schema without them).
+    """
+    n = _counter(end, "commanded_steps") - _counter(start, "commanded_steps")
+    if "commanded_steps" not in ((end or {}).get("counters") or {}) or n <= 0:
+        return {}
+    total = _counter(end, "command_delay_ticks_sum") - _counter(start, "command_delay_ticks_sum")
+    return {"command_delay_mean_ticks": total / n, "command_delay_max_ticks": _counter(end, "command_delay_ticks_max")}
 
 
 def check_loopback(pids: list[int]) -> None:
@@ -906,7 +987,7 @@ def check_loopback(pids: list[int]) -> None:
         print(f"warning: could not check the sockets: {exc}", file=sys.stderr)
         return
     if bad:
-        raise GraphError("DDS sockets bound outside 127.0.0.1:\n  " + "\n  ".join(bad))
+        raise LoopbackViolation("DDS sockets bound outside 127.0.0.1:\n  " + "\n  ".join(bad))
     print(f"loopback check: {n} UDP sockets of {len(pids)} processes, all on 127.0.0.1", file=sys.stderr)
 
 

@@ -7,10 +7,16 @@ rad/s, effort = measured spring torque Nm), ``/sea/diagnostics`` (JSON, schema
 ``{"q_rad": [3], "payload_kg": x}``).
 
 Clock modes: ``realtime`` steps every due 1 ms tick against the wall clock on a dedicated
-thread (:class:`~sea_driver_sim.realtime.RealtimeTicker`); ``sim`` publishes ``/clock`` and steps
-as fast as it can, or with ``lockstep`` waits after publishing the state for step k for a
-command stamped with that state's stamp (up to ``lockstep_timeout_s`` of wall time); in
-lockstep it publishes nothing until a ``/joint_states`` subscriber has matched.
+thread (:class:`~sea_driver_sim.realtime.RealtimeTicker`); ``sim`` publishes ``/clock`` with every
+state and either
+
+- paces the steps by the wall clock at ``sim_speed`` times real time (``sim_speed = 0``: as fast
+  as it can), applying the latest command received (it answers an earlier state: the command
+  delay, in ticks, is counted), or
+- with ``lockstep`` waits after publishing the state for step k for a command stamped with that
+  state's stamp (up to ``lockstep_timeout_s`` of wall time): deterministic, but each step costs
+  a DDS round trip. In lockstep it publishes nothing until a ``/joint_states`` subscriber has
+  matched.
 
 The node only translates messages and owns the loop: physics is in :mod:`sea_driver_sim.sim`,
 input checks in :mod:`sea_driver_sim.commands`, the watchdog in :mod:`sea_driver_sim.watchdog`.
@@ -19,6 +25,7 @@ input checks in :mod:`sea_driver_sim.commands`, the watchdog in :mod:`sea_driver
 from __future__ import annotations
 
 import json
+import math
 import sys
 import threading
 import time
@@ -43,19 +50,29 @@ import msgs_json  # noqa: E402
 from purpose_robot.description import JOINT_NAMES  # noqa: E402
 from sea_driver_sim.commands import parse_reset, parse_torque_command  # noqa: E402
 from sea_driver_sim.errors import InvalidCommand, InvalidConfig, InvalidReset  # noqa: E402
-from sea_driver_sim.realtime import RealtimeTicker, set_realtime_priority  # noqa: E402
-from sea_driver_sim.report import COUNTER_NAMES, diagnostics  # noqa: E402
+from sea_driver_sim.realtime import (  # noqa: E402
+    SIM_MAX_DELAY_TICKS_DEFAULT,
+    SIM_SPEED_DEFAULT,
+    RealtimeTicker,
+    set_realtime_priority,
+)
+from sea_driver_sim.report import ALL_COUNTER_NAMES, diagnostics  # noqa: E402
 from sea_driver_sim.sim import Measurement, SeaArmSim, SimConfig  # noqa: E402
-from sea_driver_sim.watchdog import Watchdog  # noqa: E402
+from sea_driver_sim.watchdog import TRACKING, Watchdog  # noqa: E402
 
 # 1 kHz streams: reliable, keep-last 100 (a stall over 10 ms loses messages at depth 10).
 QOS_1KHZ = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# The driver's reader of /sea/torque_command keeps only the newest commands: only the latest is
+# applied, and a backlog (the executor thread losing the GIL to the stepping loop) would apply
+# commands tens of ticks late. Lockstep is unaffected: one command is outstanding at a time.
+QOS_COMMAND_IN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2, reliability=ReliabilityPolicy.RELIABLE)
 QOS_REQUEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 QOS_DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE)
 
 _DEFAULTS = SimConfig()
+RTF_WINDOW_S = 1.0  # wall-clock window of the achieved real-time factor counter
 
 
 @dataclass(frozen=True)
@@ -74,6 +91,16 @@ PARAMETERS: tuple[_Param, ...] = (
     _Param("zero_torque_damping_nms_rad", 5.0, "joint damping rendered in zero-torque mode (Nm per rad/s)"),
     _Param("clock_mode", "realtime", "'realtime' (1 kHz against the wall clock) or 'sim' (publish /clock)"),
     _Param("lockstep", False, "sim mode: wait for the command stamped like the last state before stepping"),
+    _Param("sim_speed", SIM_SPEED_DEFAULT,
+           "sim mode without lockstep: target real-time factor of the wall-clock pacing (0: as fast as "
+           "possible)"),
+    _Param("sim_max_delay_ticks", SIM_MAX_DELAY_TICKS_DEFAULT,
+           "sim pacing: while commands flow, hold a step until the latest command answers a state at "
+           "most this many ticks old (ticks, >= 0; -1: never wait)"),
+    _Param("sim_wait_timeout_s", 0.02,
+           "sim pacing: longest wall-time hold of one step for a command (s; counted as a lockstep timeout)"),
+    _Param("sim_max_lag_s", 0.005,
+           "sim pacing: wall-clock backlog above which the pacing restarts instead of bursting (s)"),
     _Param("lockstep_timeout_s", 1.0,
            "sim lockstep: longest wall-time wait for a command before stepping (s)"),
     _Param("diagnostics_rate_hz", 100.0, "rate of /sea/diagnostics (Hz, divides 1 kHz)"),
@@ -113,6 +140,12 @@ class SeaDriverNode(Node):
             raise InvalidConfig(f"clock_mode must be 'realtime' or 'sim', got {self.clock_mode!r}")
         self.lockstep = bool(g("lockstep"))
         self.lockstep_timeout_s = float(g("lockstep_timeout_s"))
+        self.sim_speed = float(g("sim_speed"))
+        if not (math.isfinite(self.sim_speed) and self.sim_speed >= 0.0):
+            raise InvalidConfig(f"sim_speed must be a real-time factor >= 0, got {self.sim_speed!r}")
+        self.sim_max_lag_s = float(g("sim_max_lag_s"))
+        self.sim_max_delay_ticks = int(g("sim_max_delay_ticks"))
+        self.sim_wait_timeout_s = float(g("sim_wait_timeout_s"))
         self.max_lag_s = float(g("max_lag_s"))
         rate = float(g("diagnostics_rate_hz"))
         period_s = _DEFAULTS.control_period_s
@@ -132,7 +165,7 @@ class SeaDriverNode(Node):
         self.period_ns = round(period_s * 1e9)
         self.sim = SeaArmSim(self.config)
         self.watchdog = Watchdog(float(g("watchdog_timeout_s")), float(g("zero_torque_damping_nms_rad")))
-        self.counters = {k: 0 for k in COUNTER_NAMES}
+        self.counters = {k: 0 for k in ALL_COUNTER_NAMES}
         self.last_rejection: str | None = None
         self._lock = threading.Lock()
         self._cmd_cv = threading.Condition(self._lock)
@@ -143,15 +176,18 @@ class SeaDriverNode(Node):
         self._thread: threading.Thread | None = None
         self._ticker: RealtimeTicker | None = None
         self._diag_validated = False
+        self._loop_t0: float | None = None  # wall (monotonic) start of the stepping loop, s
+        self._rtf_window: tuple[float, int] | None = None  # (wall s, steps) at the window start
 
         self.pub_joint = self.create_publisher(JointState, "/joint_states", QOS_1KHZ)
         self.pub_diag = self.create_publisher(String, "/sea/diagnostics", QOS_DIAGNOSTICS)
         self.pub_clock = (self.create_publisher(Clock, "/clock", QOS_1KHZ)
                           if self.clock_mode == "sim" else None)
-        self.create_subscription(JointState, "/sea/torque_command", self._on_command, QOS_1KHZ)
+        self.create_subscription(JointState, "/sea/torque_command", self._on_command, QOS_COMMAND_IN)
         self.create_subscription(String, "/sea/reset", self._on_reset, QOS_REQUEST)
         self.get_logger().info(
             f"SEA driver: clock_mode={self.clock_mode} lockstep={self.lockstep} "
+            f"{'' if self.clock_mode != 'sim' or self.lockstep else f'sim_speed={self.sim_speed} '}"
             f"payload={self.config.payload_kg} kg "
             f"q0={list(self.config.q0_rad)} rad, watchdog {self.watchdog.timeout_s} s")
 
@@ -205,6 +241,12 @@ class SeaDriverNode(Node):
         """Step the sim one period under the watchdog's command and publish the new state."""
         with self._lock:
             tau = self.watchdog.command(self.sim.t_s, self.sim.velocity_rad_s())
+            if self.watchdog.mode == TRACKING and self._last_cmd_stamp_ns is not None:
+                # ticks between the state this command answered and the state it is applied to
+                delay = max(0, round((self._state_stamp_ns() - self._last_cmd_stamp_ns) / self.period_ns))
+                self.counters["commanded_steps"] += 1
+                self.counters["command_delay_ticks_sum"] += delay
+                self.counters["command_delay_ticks_max"] = max(self.counters["command_delay_ticks_max"], delay)
             self.sim.step(tau)
             m = self.sim.measure()
             stamp_ns = self._state_stamp_ns()
@@ -214,9 +256,25 @@ class SeaDriverNode(Node):
                 self.counters["saturated_steps"] += 1
             if self._ticker is not None:
                 self.counters["deadline_misses"] = self._ticker.stats.deadline_misses
+            self._update_rate()
             publish_diag = self.sim.steps % self._diag_every == 0
             diag = self._diagnostics(m, stamp_ns) if publish_diag else None
         self._publish(m, stamp_ns, diag)
+
+    def _update_rate(self) -> None:
+        """Wall time of the loop and the real-time factor achieved over the last window."""
+        if self._loop_t0 is None:
+            return
+        now = time.monotonic()
+        steps = self.counters["steps"]
+        self.counters["loop_wall_time_ms"] = int(1e3 * (now - self._loop_t0))
+        if self._rtf_window is None:
+            self._rtf_window = (now, steps)
+        elif now - self._rtf_window[0] >= RTF_WINDOW_S:
+            t_w, n_w = self._rtf_window
+            rtf = (steps - n_w) * self.config.control_period_s / (now - t_w)
+            self.counters["real_time_factor_permille"] = int(round(1e3 * rtf))
+            self._rtf_window = (now, steps)
 
     def _publish(self, m: Measurement, stamp_ns: int, diag: dict[str, Any] | None) -> None:
         if self.pub_clock is not None:
@@ -246,11 +304,23 @@ class SeaDriverNode(Node):
         if priority > 0:
             # The executor thread must hand the GIL back quickly when the loop wakes up.
             sys.setswitchinterval(0.0005)
-        self.get_logger().info(f"real-time loop: {set_realtime_priority(priority)}")
+        outcome = set_realtime_priority(priority)
+        if priority > 0 and "refused" in outcome:
+            self.get_logger().warning(f"real-time loop: {outcome}")
+        else:
+            self.get_logger().info(f"real-time loop: {outcome}")
         self._ticker = RealtimeTicker(self.config.control_period_s, max_lag_s=self.max_lag_s)
         self._ticker.run(self._tick, self._stop.is_set)
 
     def _run_sim(self) -> None:
+        if not self.lockstep and self.sim_speed > 0.0:
+            # Paced by the wall clock at sim_speed x real time; after a stall the pacing restarts
+            # (sim time does not have to catch up with the wall clock) instead of bursting steps
+            # the tracker could not answer in time.
+            period_s = self.config.control_period_s / self.sim_speed
+            pacer = RealtimeTicker(period_s, max_lag_s=max(self.sim_max_lag_s, period_s))
+            pacer.run(self._paced_tick, self._stop.is_set)
+            return
         while not self._stop.is_set():
             if self.lockstep:
                 with self._cmd_cv:
@@ -263,6 +333,24 @@ class SeaDriverNode(Node):
                             break
                         self._cmd_cv.wait(min(left, 0.05))
             self._tick()
+
+    def _paced_tick(self) -> None:
+        """One paced step: while commands flow, first wait (bounded) until the latest command is at
+        most ``sim_max_delay_ticks`` old, so a slow tracker slows the simulation instead of being
+        answered later and later."""
+        if self.sim_max_delay_ticks >= 0:
+            with self._cmd_cv:
+                if self.watchdog.mode == TRACKING:
+                    oldest_ns = self._state_stamp_ns() - self.sim_max_delay_ticks * self.period_ns
+                    deadline = time.monotonic() + self.sim_wait_timeout_s
+                    while (self._last_cmd_stamp_ns is not None and self._last_cmd_stamp_ns < oldest_ns
+                           and not self._stop.is_set()):
+                        left = deadline - time.monotonic()
+                        if left <= 0.0:
+                            self.counters["lockstep_timeouts"] += 1
+                            break
+                        self._cmd_cv.wait(left)
+        self._tick()
 
     def _loop(self) -> None:
         try:
@@ -277,6 +365,7 @@ class SeaDriverNode(Node):
                 stamp_ns = self._state_stamp_ns()
                 diag = self._diagnostics(m, stamp_ns)
             self._publish(m, stamp_ns, diag)  # the state at t = 0
+            self._loop_t0 = time.monotonic()
             if self.clock_mode == "sim":
                 self._run_sim()
             else:
@@ -294,6 +383,18 @@ class SeaDriverNode(Node):
         self._thread = threading.Thread(target=self._loop, name="sea_driver_loop", daemon=True)
         self._thread.start()
 
+    def timing_summary(self) -> str:
+        """One line: steps, achieved real-time factor and command delay since the loop started."""
+        c = self.counters
+        wall_s = 1e-3 * c["loop_wall_time_ms"]
+        rtf = c["steps"] * self.config.control_period_s / wall_s if wall_s > 0 else math.nan
+        mean = c["command_delay_ticks_sum"] / c["commanded_steps"] if c["commanded_steps"] else math.nan
+        cpu_us = 1e6 * time.process_time() / max(c["steps"], 1)
+        return (f"{c['steps']} steps in {wall_s:.1f} s wall (real-time factor {rtf:.2f}, process CPU "
+                f"{cpu_us:.0f} us per step), command delay "
+                f"mean {mean:.2f} / max {c['command_delay_ticks_max']} ticks over {c['commanded_steps']} "
+                f"commanded steps, {c['deadline_misses']} deadline misses, {c['watchdog_trips']} watchdog trips")
+
     def stop(self) -> None:
         """Stop the stepping thread and release the simulator."""
         self._stop.set()
@@ -302,6 +403,7 @@ class SeaDriverNode(Node):
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         self.sim.close()
+        print(f"sea_driver_sim: {self.timing_summary()}", file=sys.stderr, flush=True)
 
     @property
     def failed(self) -> bool:
@@ -326,9 +428,14 @@ def main(args: list[str] | None = None) -> int:
         print(f"sea_driver_sim: invalid parameter: {exc}", file=sys.stderr)
         code = 2
     except Exception:
+        # SIGINT/SIGTERM during start-up invalidates the context mid-construction, and one that
+        # lands inside rclpy's take_message surfaces as a RuntimeError ("Unable to convert call
+        # argument") just before the signal handler shuts the context down: both are a clean stop.
+        deadline = time.monotonic() + 0.5
+        while rclpy.ok() and time.monotonic() < deadline:
+            time.sleep(0.01)
         if rclpy.ok():
             raise
-        # SIGINT/SIGTERM during start-up invalidated the context mid-construction: a clean stop.
     finally:
         if node is not None:
             node.stop()

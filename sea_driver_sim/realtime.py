@@ -18,6 +18,15 @@ from dataclasses import dataclass, field
 
 from sea_driver_sim.errors import InvalidConfig
 
+# Default real-time factor of the paced simulated-time mode (driver ``sim_speed``, run_stack
+# ``--sim-time``): measured on the 2-core VM to keep tracking as good as lockstep (docs/graph.md).
+SIM_SPEED_DEFAULT = 2.0
+# ... and the largest command delay (1 ms ticks) the paced driver lets build up before it holds a
+# step for the tracker (driver ``sim_max_delay_ticks``).
+SIM_MAX_DELAY_TICKS_DEFAULT = 4
+# Default SCHED_FIFO priority of the driver's real-time loop when run by run_stack --realtime.
+REALTIME_PRIORITY_DEFAULT = 10
+
 
 @dataclass
 class TickStats:
@@ -44,12 +53,15 @@ def set_realtime_priority(priority: int) -> str:
     """Put the calling thread under SCHED_FIFO at ``priority`` (1..99); 0 leaves it alone.
 
     Returns a readable outcome (the loop keeps running without it if the OS refuses, e.g.
-    without CAP_SYS_NICE).
+    without CAP_SYS_NICE): the caller logs a refusal as a warning, never fails on it.
+    ``SCHED_RESET_ON_FORK`` is set too, so processes started from the thread (a worker pool)
+    run under normal scheduling and cannot starve the loop.
     """
     if priority <= 0:
         return "normal scheduling"
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+        os.sched_setscheduler(0, policy, os.sched_param(int(priority)))
     except (AttributeError, OSError, ValueError) as exc:
         return f"SCHED_FIFO {priority} refused ({exc}); normal scheduling"
     return f"SCHED_FIFO priority {priority}"

@@ -2,14 +2,36 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from typing import Any
 
+import msgs_json
 from purpose_robot.description import JOINT_NAMES
 from sea_driver_sim.sim import Measurement
 
 COUNTER_NAMES = ("steps", "commands_accepted", "commands_rejected", "resets", "resets_rejected",
                  "watchdog_trips", "deadline_misses", "lockstep_timeouts", "saturated_steps")
+# Timing counters (all integers):
+#   commanded_steps: steps that applied a fresh command (watchdog "tracking");
+#   command_delay_ticks_sum / _max: over those steps, ticks between the state a command answered
+#     and the state it was applied to (0 in lockstep; mean = sum / commanded_steps);
+#   loop_wall_time_ms: wall time since the stepping loop started (ms);
+#   real_time_factor_permille: simulated / wall time over the last second, x 1000.
+TIMING_COUNTER_NAMES = ("commanded_steps", "command_delay_ticks_sum", "command_delay_ticks_max",
+                        "loop_wall_time_ms", "real_time_factor_permille")
+ALL_COUNTER_NAMES = COUNTER_NAMES + TIMING_COUNTER_NAMES
+
+
+def _schema_counters() -> tuple[str, ...]:
+    """The counters the message schema admits (``additionalProperties: false``): the timing ones
+    are reported once ``msgs_json/sea_diagnostics.schema.json`` declares them."""
+    schema = json.loads((msgs_json.SCHEMA_DIR / "sea_diagnostics.schema.json").read_text())
+    declared = set(schema["properties"]["counters"].get("properties", {}))
+    return COUNTER_NAMES + tuple(n for n in TIMING_COUNTER_NAMES if n in declared)
+
+
+REPORTED_COUNTER_NAMES = _schema_counters()
 
 
 def diagnostics(m: Measurement, *, stamp_s: float, mode: str, clock_mode: str, lockstep: bool,
@@ -33,6 +55,6 @@ def diagnostics(m: Measurement, *, stamp_s: float, mode: str, clock_mode: str, l
         "soft_limit_active": [bool(v) for v in m.soft_limit_active],
         "ee_m": m.ee_m.tolist(),
         "ee_mps": m.ee_mps.tolist(),
-        "counters": {k: int(counters[k]) for k in COUNTER_NAMES},
+        "counters": {k: int(counters[k]) for k in REPORTED_COUNTER_NAMES if k in counters},
         "last_rejection": last_rejection,
     }

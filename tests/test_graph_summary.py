@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
@@ -122,3 +123,22 @@ def test_stop_group_escalates_to_sigkill_and_leaves_no_process(tmp_path):
             break
         time.sleep(0.1)
     assert left == []
+
+
+@pytest.mark.parametrize(("address", "flagged"), [("127.0.0.1", False), ("0.0.0.0", True)])
+def test_socket_check_flags_sockets_outside_loopback(tmp_path, address, flagged):
+    code = (f"import socket, time; s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); "
+            f"s.bind(('{address}', 0)); print('ready', flush=True); time.sleep(30)")
+    child = _graph.start_child("binder", [sys.executable, "-c", code], dict(os.environ), tmp_path)
+    try:
+        deadline = time.monotonic() + 20
+        while "ready" not in child.log_path.read_text() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert _graph.udp_socket_count([child.pid]) == 1
+        bad = _graph.nonlocal_udp_sockets(_graph.group_pids([child.pid]))
+        assert (len(bad) == 1) is flagged, bad
+        with pytest.raises(run_stack.LoopbackViolation) if flagged else contextlib.nullcontext():
+            run_stack.check_loopback([child.pid])
+    finally:
+        _graph.stop_group([child], sigint_grace_s=2.0)
+

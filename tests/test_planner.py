@@ -1,0 +1,183 @@
+"""The planning core on the three reference tasks: convergence, dynamic consistency, the paper's claims."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from msgs_json import validate
+from purpose_planner.errors import InfeasibleTarget, InvalidRequest, PlanningError
+from purpose_planner.planner import Planner, interval_error, limit_excess, max_ee_speed_along
+from purpose_planner.tasks import PlannerOptions, PlanRequest
+from purpose_robot.description import REFERENCE_ROBOT
+from purpose_robot.model import arm_model, rk4_step
+
+# robot-model.md: largest EE speed along 45 deg the speed caps allow, and the naive hold torque.
+SPEED_CAP_LIMIT_MPS = 5.16
+NAIVE_HOLD_NM = 72.0
+# issue 2: the accuracy a plan must have against the true dynamics
+MAX_INTERVAL_ERROR_Q_RAD = 0.01
+MAX_INTERVAL_ERROR_QD_RAD_S = 0.1
+
+
+@pytest.fixture(scope="session")
+def planner():
+    return Planner()
+
+
+@pytest.fixture(scope="session")
+def plans(planner):
+    return {task: planner.plan(PlanRequest(task=task)) for task in ("strong", "fast", "blend")}
+
+
+@pytest.mark.parametrize("task", ["strong", "fast", "blend"])
+def test_reference_task_converges_dynamically_consistent(plans, task):
+    plan = plans[task]
+    assert plan.ok, plan.message
+    assert plan.passes[0]["solver"] == "ipopt" and plan.passes[0]["success"]
+    assert [p["solver"] for p in plan.passes] == ["ipopt", "sqp"]
+    assert plan.max_constraint_violation < 1e-5
+    assert plan.interval_error_q_rad <= MAX_INTERVAL_ERROR_Q_RAD
+    assert plan.interval_error_qd_rad_s <= MAX_INTERVAL_ERROR_QD_RAD_S
+    assert len(plan.t) == 21  # the paper's 20-interval grid
+    for key in ("t", "q", "qd", "u"):
+        assert np.all(np.isfinite(getattr(plan, key)))
+
+
+@pytest.mark.parametrize("task", ["strong", "fast", "blend"])
+def test_ok_plans_respect_every_limit_on_the_dense_plan(plans, task):
+    dense = plans[task].dense()
+    excess, where = limit_excess(dense)
+    assert excess <= 1e-3, where
+    r = REFERENCE_ROBOT
+    assert np.all(np.abs(dense["u"]) <= r.u_max + 1e-9)
+    assert np.all(np.abs(dense["qd"]) <= r.qd_max * (1 + 1e-3))
+    assert np.all(dense["q"] >= r.q_min - 2e-3) and np.all(dense["q"] <= r.q_max + 2e-3)
+
+
+def test_interval_error_is_an_independent_forward_simulation(plans):
+    """Recompute the interval error for the strong plan with a plain numpy RK4 at 0.25 ms."""
+    plan = plans["strong"]
+    model = arm_model()
+    worst_q = worst_qd = 0.0
+    for k in range(len(plan.t) - 1):
+        h = plan.t[k + 1] - plan.t[k]
+        n = int(np.ceil(h / 2.5e-4))
+        q, qd = plan.q[k].copy(), plan.qd[k].copy()
+        for _ in range(n):
+            q, qd = rk4_step(model, q, qd, plan.u[k], plan.payload_kg, h / n)
+        worst_q = max(worst_q, np.abs(q - plan.q[k + 1]).max())
+        worst_qd = max(worst_qd, np.abs(qd - plan.qd[k + 1]).max())
+    assert worst_q == pytest.approx(plan.interval_error_q_rad, rel=0.05, abs=1e-5)
+    assert worst_qd == pytest.approx(plan.interval_error_qd_rad_s, rel=0.05, abs=1e-4)
+
+
+def test_interval_error_catches_an_inconsistent_plan(plans):
+    plan = plans["strong"]
+    broken = plan.__class__(**{**plan.__dict__, "u": plan.u * 1.1})
+    eq, eqd = interval_error(broken)
+    assert eqd > 10 * plan.interval_error_qd_rad_s
+
+
+def test_strong_reaches_upright_at_rest_with_low_torque_through_singular_poses(plans):
+    plan = plans["strong"]
+    m = plan.metrics
+    assert m["target_error_m"] < 1e-4
+    assert np.allclose(plan.qd[-1], 0.0, atol=1e-9) and np.allclose(plan.qd[0], 0.0)
+    assert m["naive_horizontal_hold_torque_nm"] == pytest.approx(NAIVE_HOLD_NM, abs=0.5)
+    # paper: 27 vs 51 Nm; here the joint-1 peak is well under half the naive hold
+    assert m["peak_abs_torque_nm"][0] < 0.5 * NAIVE_HOLD_NM
+    # Fig. 5's clean-and-jerk: first link 3 folds up (q3 -> pi), then link 2 (q2 -> pi), each
+    # fold close to a singular pose (links collinear), then the arm extends upright.
+    dense = plan.dense()
+    q = dense["q"]
+    assert q[:, 2].max() > 0.8 * np.pi and q[:, 1].max() > 0.6 * np.pi
+    assert np.argmax(q[:, 2]) < np.argmax(q[:, 1])
+    model = arm_model()
+    sigma = [np.linalg.svd(np.asarray(model.jac(x)), compute_uv=False)[-1] for x in q[100:-100:10]]
+    rng = np.random.default_rng(0)
+    typical = np.median([np.linalg.svd(np.asarray(model.jac(x)), compute_uv=False)[-1]
+                         for x in rng.uniform(REFERENCE_ROBOT.q_min, REFERENCE_ROBOT.q_max, (200, 3))])
+    assert min(sigma) < 0.5 * typical
+
+
+def test_fast_throws_at_45_degrees_near_the_speed_cap_limit(plans):
+    plan = plans["fast"]
+    m = plan.metrics
+    assert max_ee_speed_along((1 / math.sqrt(2), 1 / math.sqrt(2))) == pytest.approx(SPEED_CAP_LIMIT_MPS, abs=0.005)
+    vx, vy = m["ee_final_velocity_mps"]
+    assert vx > 0 and vy == pytest.approx(vx, abs=1e-5)
+    assert m["ee_final_speed_mps"] >= 0.95 * SPEED_CAP_LIMIT_MPS
+    # a wind-up: joints 2 and 3 bend before they unbend into the throw
+    assert plan.q[:, 1].max() > 0.5 and plan.q[:, 2].max() > 0.5
+    assert plan.q[-1, 1] < 0.05 and plan.q[-1, 2] < 0.05
+
+
+def test_blend_costs_more_torque_than_strong(plans):
+    assert plans["blend"].metrics["rms_torque_nm"] > plans["strong"].metrics["rms_torque_nm"]
+
+
+def test_plan_json_matches_schema_and_dense_is_1ms(plans):
+    doc = plans["strong"].to_json()
+    validate("plan", json.loads(json.dumps(doc)))
+    dense = doc["dense"]
+    dt = np.diff(dense["t"])
+    assert np.allclose(dt[:-1], 1e-3) and 0 < dt[-1] <= 1e-3 + 1e-12
+    assert dense["t"][-1] == pytest.approx(doc["metrics"]["duration_s"])
+    for key in ("status", "task", "t", "q", "qd", "u", "solve_time_s", "metrics"):
+        assert key in doc
+    # the dense plan samples the collocation polynomials: it passes through every knot
+    t_knot = np.array(doc["t"])
+    idx = np.searchsorted(dense["t"], t_knot[:-1] - 1e-12)
+    close = np.abs(np.array(dense["t"])[idx] - t_knot[:-1]) < 1e-9
+    np.testing.assert_allclose(np.array(dense["q"])[idx[close]], np.array(doc["q"])[:-1][close], atol=1e-9)
+
+
+def test_warm_started_resolve_with_moved_target(planner, plans):
+    base = planner.plan(PlanRequest(task="strong", target_m=(0.0, 0.80)))
+    assert base.ok, base.message
+    moved = planner.plan(PlanRequest(task="strong", target_m=(0.02, 0.80)), warm_start=base)
+    assert moved.ok, moved.message
+    assert moved.passes[0]["solver"] == "ipopt_warm"
+    assert moved.metrics["target_error_m"] < 1e-4
+    assert moved.interval_error_qd_rad_s <= MAX_INTERVAL_ERROR_QD_RAD_S
+
+
+def test_arbitrary_start_target_payload_and_grid(planner):
+    req = PlanRequest(task="strong", payload_kg=3.0, start_q_rad=(0.3, 0.4, 0.2), target_m=(0.4, 0.3), grid=12)
+    plan = planner.plan(req)
+    assert plan.ok, plan.message
+    assert len(plan.t) == 13
+    np.testing.assert_allclose(plan.q[0], [0.3, 0.4, 0.2])
+    assert plan.metrics["target_error_m"] < 1e-4
+
+
+@pytest.mark.parametrize("fields, error, word", [
+    ({"task": "juggle"}, InvalidRequest, "task"),
+    ({"task": "strong", "payload_kg": float("nan")}, InvalidRequest, "payload_kg"),
+    ({"task": "strong", "payload_kg": -1.0}, InvalidRequest, "payload_kg"),
+    ({"task": "strong", "target_m": [0.0, 0.9]}, InfeasibleTarget, "reach"),
+    ({"task": "strong", "grid": 2}, InvalidRequest, "grid"),
+    ({"task": "strong", "grid": 10000}, InvalidRequest, "grid"),
+    ({"task": "strong", "grid": 20.5}, InvalidRequest, "grid"),
+    ({"task": "strong", "target_m": [0.1]}, InvalidRequest, "target_m"),
+    ({"task": "strong", "target_m": ["a", 0.1]}, InvalidRequest, "target_m[0]"),
+    ({"task": "strong", "start_q_rad": [0.0, -1.0, 0.0]}, InvalidRequest, "start_q_rad"),
+    ({"task": "strong", "weights": {"R_pf": -5}}, InvalidRequest, "weights.R_pf"),
+    ({"task": "strong", "speed": 3}, InvalidRequest, "speed"),
+])
+def test_bad_requests_raise_named_errors(planner, fields, error, word):
+    with pytest.raises(error) as info:
+        planner.plan(PlanRequest.from_dict(fields))
+    assert word in str(info.value)
+    assert isinstance(info.value, PlanningError)
+
+
+def test_failed_optimisation_is_never_ok():
+    """20 kg at full reach upright exceeds what the torque limits can lift: status says so."""
+    planner = Planner(options=PlannerOptions(ipopt_max_iter=150, sqp_max_iter=3))
+    plan = planner.plan(PlanRequest(task="strong", payload_kg=20.0, grid=6))
+    assert not plan.ok
+    assert plan.status in ("solver_failed", "limit_violation")
+    assert plan.message
