@@ -407,6 +407,14 @@ def main(args: list[str] | None = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # A SIGINT/SIGTERM landing inside rclpy's take_message surfaces as a RuntimeError ("Unable
+        # to convert call argument") just before the signal handler shuts the context down.
+        deadline = time.monotonic() + 0.5
+        while rclpy.ok() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if rclpy.ok():
+            raise
     finally:
         node.shutdown()
         executor.shutdown()

@@ -38,7 +38,10 @@ from purpose_planner.workspace import radius_normaliser
 from purpose_robot.description import Robot
 from purpose_robot.model import arm_model
 
-LIMIT_CHECKS_PER_INTERVAL = 24  # interior points per interval where q, qd limits are enforced
+SPEED_CHECKS_PER_INTERVAL = 24  # interior points per interval where the speed caps are enforced
+RANGE_CHECKS_PER_INTERVAL = 24  # ... and where the joint range is
+# qrqp can spin in singular steps on a degenerate active set: cap each QP (the pass is a polish).
+QP_MAX_ITER = 10
 OBJECTIVE_SCALE = 1e-3  # the Table I costs are O(1e4); IPOPT converges better near O(10)
 N_PARAM = 2 + 1 + 2 + 7  # target (2), payload (1), force direction (2), weights (7)
 
@@ -128,10 +131,13 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     payload, fdir = par[2], par[3:5]
     R_u, R_pf, R_pv = par[6:9], par[10], par[11]
 
-    # Extra points inside each interval where the joint range and speed limits are enforced
+    # Extra points inside each interval where the speed caps and the joint range are enforced
     # too: the polynomial between collocation points would otherwise overshoot them (~5 %).
-    s_check = np.linspace(0.0, 1.0, LIMIT_CHECKS_PER_INTERVAL + 2)[1:-1]
-    basis_check = np.array([[_lagrange(tau, r, s) for r in range(d + 1)] for s in s_check])
+    # Speeds peak sharply and need a fine comb; angles are smoother and need few points.
+    s_speed = np.linspace(0.0, 1.0, SPEED_CHECKS_PER_INTERVAL + 2)[1:-1]
+    s_range = np.linspace(0.0, 1.0, RANGE_CHECKS_PER_INTERVAL + 2)[1:-1]
+    basis_speed = np.array([[_lagrange(tau, r, s) for r in range(d + 1)] for s in s_speed])
+    basis_range = np.array([[_lagrange(tau, r, s) for r in range(d + 1)] for s in s_range])
 
     # --- one interval as a small SX function, mapped over the grid --------------------
     xk = ca.SX.sym("xk", 6)
@@ -169,7 +175,8 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
             L += R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * ca.exp(
                 normaliser.log_max_radius("beta", p_j, fdir))
         cost = cost + h * B[j] * L
-    x_checks = [sum(basis_check[i, r] * pts[r] for r in range(d + 1)) for i in range(len(s_check))]
+    x_checks = [sum(basis_speed[i, r] * pts[r][3:6] for r in range(d + 1)) for i in range(len(s_speed))]
+    x_checks += [sum(basis_range[i, r] * pts[r][0:3] for r in range(d + 1)) for i in range(len(s_range))]
     interval = ca.Function(
         "interval", [xk, xc, ub, xn, T, par],
         [ca.vertcat(*g_int), cost, ca.vertcat(*x_checks)],
@@ -188,8 +195,10 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     ubg: list[float] = [0.0] * (n_eq * N)
     xlo, xhi = state_box(robot, options)
     g_list.append(ca.vec(checks))
-    lbg += np.tile(xlo, N * len(s_check)).tolist()
-    ubg += np.tile(xhi, N * len(s_check)).tolist()
+    per_interval_lo = np.concatenate([np.tile(xlo[3:], len(s_speed)), np.tile(xlo[:3], len(s_range))])
+    per_interval_hi = np.concatenate([np.tile(xhi[3:], len(s_speed)), np.tile(xhi[:3], len(s_range))])
+    lbg += np.tile(per_interval_lo, N).tolist()
+    ubg += np.tile(per_interval_hi, N).tolist()
     J_cost = pm[5] * Tm + ca.sum2(cost_all)
 
     q_F, qd_F = X[0:3, N], X[3:6, N]
@@ -271,7 +280,8 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions) -> Any:
             "print_iteration": False, "print_status": False,
             "max_iter": options.sqp_max_iter, "tol_pr": 1e-7, "tol_du": 1e-5,
             "convexify_strategy": "regularize", "qpsol": "qrqp",
-            "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
+            "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False,
+                              "max_iter": QP_MAX_ITER},
             "error_on_fail": False,
         })
     raise ValueError(f"unknown solver pass {name!r}")

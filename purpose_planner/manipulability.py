@@ -89,7 +89,10 @@ def alpha_np(J: np.ndarray, v: np.ndarray, eps: float = EPS_ALPHA) -> np.ndarray
     vx, vy = v[..., 0], v[..., 1]
     quad_adj = np.maximum(a22 * vx**2 - 2 * a12 * vx * vy + a11 * vy**2, 0.0) + eps * (vx**2 + vy**2)
     det = np.maximum(a11 * a22 - a12**2, 0.0) + eps * (a11 + a22) + eps**2
-    return np.sqrt(det / quad_adj)
+    # the same smoothing as inv_alpha (so numpy and CasADi agree); eps = 0 gives the exact radius
+    smooth = SMOOTH_INV_ALPHA if eps > 0 else 0.0
+    with np.errstate(divide="ignore"):
+        return 1.0 / (np.sqrt(quad_adj / det + smooth**2) - smooth)
 
 
 def beta_np(J: np.ndarray, v: np.ndarray, eps: float = EPS_BETA) -> np.ndarray:

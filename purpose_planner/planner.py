@@ -9,8 +9,10 @@ space from the start to the upright pose, zero speeds and torques), then a CasAD
 warm-started from it. ``planner.plan(request, warm_start=previous_plan)`` skips the cold pass
 and re-solves with a warm-started IPOPT (receding-horizon use).
 
-A plan is "ok" only if a pass converged, the NLP constraints hold, and the 1 ms dense plan
-respects every joint, speed and torque limit; otherwise its status says what failed.
+A plan is "ok" only if a pass converged, the NLP constraints hold, the plan is dynamically
+consistent (interval error within tolerance) and the 1 ms dense plan respects every joint, speed
+and torque limit; otherwise its status ("solver_failed", "inaccurate", "limit_violation") says
+what failed.
 """
 
 from __future__ import annotations
@@ -85,6 +87,8 @@ class Planner:
             w0 = self._initial_guess(tr, req, final_q)
             w0 = np.clip(w0, lbw, ubw)
             sequence = list(self.options.passes)
+        for name in sequence:  # compile outside the timed solve (once per structure)
+            tr.solver(name)
         t_start = time.perf_counter()
         w = w0
         best_ok = False
@@ -128,6 +132,14 @@ class Planner:
             last = passes[-1]
             plan.status = "solver_failed"
             plan.message = f"no solver pass converged ({', '.join(p['solver'] + ': ' + p['status'] for p in passes)})"
+        elif (plan.interval_error_q_rad > self.options.max_interval_error_q_rad
+              or plan.interval_error_qd_rad_s > self.options.max_interval_error_qd_rad_s):
+            plan.status = "inaccurate"
+            plan.message = (f"the plan is not dynamically consistent: integrating the true dynamics over an "
+                            f"interval misses the next knot by {plan.interval_error_q_rad:.3g} rad, "
+                            f"{plan.interval_error_qd_rad_s:.3g} rad/s (tolerance "
+                            f"{self.options.max_interval_error_q_rad} rad, "
+                            f"{self.options.max_interval_error_qd_rad_s} rad/s); refine the grid or degree")
         elif plan.limit_violation > self.options.limit_tol:
             plan.status = "limit_violation"
             plan.message = (f"the 1 ms plan exceeds a limit by {plan.limit_violation:.3g} "
@@ -180,7 +192,7 @@ class Planner:
         (``FAST_RELEASE_Q``, EE velocity along +45 deg when every joint turns negative) while
         joints 2 and 3 bend up to ``FAST_WINDUP_RAD`` and unbend to 0, with the matching speeds.
         """
-        N, d = tr.grid, tr.degree
+        N = tr.grid
         q0 = np.array(req.start_q_rad)
         if req.task == "fast":
             q_end, windup, T0 = np.array(FAST_RELEASE_Q), FAST_WINDUP_RAD, FAST_GUESS_DURATION_S

@@ -55,8 +55,11 @@ class PlannerOptions:
         degree: Legendre collocation degree per interval (state polynomial of that degree,
             torque constant per interval). 5 keeps the 20-interval plans within 0.01 rad and
             0.1 rad/s of the true dynamics (see README).
-        passes: solver passes in order; "ipopt" (interior point) then "sqp" (CasADi
-            sqpmethod with qrqp, warm-started from the first), as in the paper.
+        passes: solver passes in order. Default: "ipopt" (interior point, MUMPS) alone.
+            ("ipopt", "sqp") adds the paper's second pass, CasADi's sqpmethod with qrqp
+            warm-started from the first; it polishes the reference tasks in 0 iterations but
+            on other problems (e.g. strong to (0, 0.80)) qrqp spins in singular steps for
+            minutes, so it is opt-in until a robust QP solver is available here.
         ipopt_max_iter, sqp_max_iter: iteration caps per pass.
         tol: IPOPT convergence tolerance.
         min_duration_s, max_duration_s: bounds on the free duration tF - t0.
@@ -66,14 +69,16 @@ class PlannerOptions:
             (the end-point constraint p(x_F) = p_target is degenerate there).
         limit_tol: tolerance of the limit check on the 1 ms dense plan (relative to the caps;
             rad for the joint range).
+        max_interval_error_q_rad, max_interval_error_qd_rad_s: a plan whose interval error
+            (RK4 of the true dynamics vs the next knot) exceeds these is "inaccurate", not "ok".
         speed_margin: the NLP keeps speeds within (1 - speed_margin) of the caps at its
             constrained points, so the polynomials in between stay within the caps.
     """
 
     degree: int = 5
-    passes: tuple[str, ...] = ("ipopt", "sqp")
+    passes: tuple[str, ...] = ("ipopt",)
     ipopt_max_iter: int = 3000
-    sqp_max_iter: int = 10
+    sqp_max_iter: int = 2
     tol: float = 1e-7
     min_duration_s: float = 0.3
     max_duration_s: float = 6.0
@@ -81,6 +86,8 @@ class PlannerOptions:
     direction_eps_m: float = 1e-3
     full_reach_tol_m: float = 1e-3
     limit_tol: float = 1e-3
+    max_interval_error_q_rad: float = 0.01
+    max_interval_error_qd_rad_s: float = 0.1
     speed_margin: float = 0.01
 
 

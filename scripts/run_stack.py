@@ -2,7 +2,7 @@
 """Run the whole graph: driver, tracker, planner (and recorder), plan one task, execute it, report.
 
     python scripts/run_stack.py                          # strong task, real time
-    python scripts/run_stack.py --task fast --sim-time   # simulated time, paced at 1.5x real time
+    python scripts/run_stack.py --task fast --sim-time   # simulated time, paced at up to 2x real time
     python scripts/run_stack.py --lockstep               # simulated time, deterministic (lockstep)
     python scripts/run_stack.py --task blend --payload 5 --bag /tmp/run1
     python scripts/run_stack.py --request my_request.json --summary-json out.json
@@ -133,8 +133,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=int,
         default=REALTIME_PRIORITY_DEFAULT,
         metavar="N",
-        help=f"--realtime: SCHED_FIFO priority of the driver loop and (N - 1) of the tracker's executor "
-        f"thread (default {REALTIME_PRIORITY_DEFAULT}; 0 = normal scheduling; a refusal is a warning)",
+        help=f"--realtime: SCHED_FIFO priority of the driver loop, N - 1 for the driver's command reader "
+        f"and the tracker's executor thread (default {REALTIME_PRIORITY_DEFAULT}; 0 = normal scheduling; "
+        "a refusal is a warning)",
     )
     p.add_argument(
         "--domain-id", type=int, default=localhost.DEFAULT_DOMAIN_ID, help="ROS_DOMAIN_ID (default 42)"
@@ -222,8 +223,12 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
                    "-p", f"sim_max_delay_ticks:={int(getattr(args, 'sim_max_delay', SIM_MAX_DELAY_TICKS_DEFAULT))}"]
     else:
         prio = int(getattr(args, "rt_priority", REALTIME_PRIORITY_DEFAULT))
-        driver += ["-p", f"realtime_priority:={prio}"]
-        tracker += ["-p", f"realtime_priority:={max(prio - 1, 0)}"]
+        # The driver loop above everything; the two threads that carry each command (the tracker's
+        # executor, the driver's command reader) one below it (docs/graph.md: the loop alone at
+        # SCHED_FIFO starved the command path and the tracker faulted on stale states).
+        low = max(prio - 1, 0) if prio > 0 else 0
+        driver += ["-p", f"realtime_priority:={prio}", "-p", f"executor_priority:={low}"]
+        tracker += ["-p", f"realtime_priority:={low}"]
     return {
         "driver": [py, "-m", "sea_driver_sim", "--ros-args", *driver],
         "tracker": [py, "-m", "purpose_control", "--ros-args", *tracker],
@@ -403,7 +408,7 @@ def _rms_torque_nm(t_s: np.ndarray, u: np.ndarray) -> float:
 # Counters that say a deadline was missed: (source, counter, realtime only) -> meaning.
 DEADLINE_COUNTERS = {
     ("driver", "deadline_misses", True): "real-time ticks run more than one period late",
-    ("driver", "lockstep_timeouts", False): "sim lockstep: steps taken without the tracker's command",
+    ("driver", "lockstep_timeouts", False): "sim: steps taken after a hold for the tracker's command timed out",
     ("driver", "watchdog_trips", False): "no fresh command within the watchdog time",
     ("tracker", "late_ticks", True): "states arriving more than 1.5 ms apart (wall clock)",
     ("tracker", "missed_stamps", False): "1 ms stamps skipped in the driver's stream",
@@ -930,8 +935,12 @@ def _run_steps(
         return f"executing t={min(max(t_exec, 0.0), T):.1f}/{T:.1f} s"
 
     stack.wait_for("the end of the execution (tracker holding)", holding, exec_wall_limit, exec_progress)
-    hold_st = monitor.tracker_last
-    wall_hold = time.monotonic()
+    # The first "holding" status, not the latest one when the 50 ms poll noticed it: faster than
+    # real time the poll alone would add up to 0.1 s of simulated time to the executed duration.
+    wall_hold, hold_st = next(
+        ((w, st) for w, st in monitor.tracker_status[n_status_before:] if _tracker_state(st) == "holding"),
+        (time.monotonic(), monitor.tracker_last),
+    )
     t_hold = _status_stamp_s(hold_st) if hold_st else None
     settle_from = monitor.now_s or 0.0
     stack.wait_for(

@@ -107,6 +107,9 @@ PARAMETERS: tuple[_Param, ...] = (
     _Param("max_lag_s", 0.1, "realtime: backlog above which the tick schedule restarts (s)"),
     _Param("realtime_priority", 0,
            "realtime: SCHED_FIFO priority 1..99 of the stepping thread (0: normal scheduling)"),
+    _Param("executor_priority", 0,
+           "realtime: SCHED_FIFO priority 1..99 of the executor thread that takes the torque commands "
+           "(0: normal scheduling)"),
     _Param("substeps", int(_DEFAULTS.substeps), "physics sub-steps per 1 ms control period"),
     _Param("dob_enabled", bool(_DEFAULTS.dob_enabled), "SEA disturbance observer on"),
     _Param("encoder_quantization", bool(_DEFAULTS.encoder_quantization), "quantise encoder readings"),
@@ -322,16 +325,18 @@ class SeaDriverNode(Node):
             pacer.run(self._paced_tick, self._stop.is_set)
             return
         while not self._stop.is_set():
-            if self.lockstep:
-                with self._cmd_cv:
-                    want = self._state_stamp_ns()
-                    deadline = time.monotonic() + self.lockstep_timeout_s
-                    while self._last_cmd_stamp_ns != want and not self._stop.is_set():
-                        left = deadline - time.monotonic()
-                        if left <= 0.0:
-                            self.counters["lockstep_timeouts"] += 1
-                            break
-                        self._cmd_cv.wait(min(left, 0.05))
+            if not self.lockstep:
+                self._paced_tick()  # as fast as possible, still holding for a late tracker
+                continue
+            with self._cmd_cv:
+                want = self._state_stamp_ns()
+                deadline = time.monotonic() + self.lockstep_timeout_s
+                while self._last_cmd_stamp_ns != want and not self._stop.is_set():
+                    left = deadline - time.monotonic()
+                    if left <= 0.0:
+                        self.counters["lockstep_timeouts"] += 1
+                        break
+                    self._cmd_cv.wait(min(left, 0.05))
             self._tick()
 
     def _paced_tick(self) -> None:
@@ -421,6 +426,12 @@ def main(args: list[str] | None = None) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         node.start()
+        if node.clock_mode == "realtime":
+            exec_priority = int(node.get_parameter("executor_priority").value)
+            outcome = set_realtime_priority(exec_priority)  # this (main) thread spins the executor
+            if exec_priority > 0:
+                log = node.get_logger()
+                (log.warning if "refused" in outcome else log.info)(f"executor thread: {outcome}")
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

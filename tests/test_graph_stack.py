@@ -1,6 +1,7 @@
 """End to end: ``scripts/run_stack.py --sim-time`` starts driver, tracker and planner as processes,
-plans a task with the real planner, executes it on the simulated SEA arm (faster than real time)
-and exits 0 with every process gone. Domain ids 52 and 53: no cross-talk with other tests."""
+plans a task with the real planner, executes it on the simulated SEA arm (simulated time, the
+driver paced by the wall clock) and exits 0 with every process gone; the Ctrl-C test runs the
+deterministic ``--lockstep`` mode. Domain ids 52-55: no cross-talk with other tests."""
 
 from __future__ import annotations
 
@@ -57,6 +58,7 @@ def test_strong_task_end_to_end_reaches_the_target(tmp_path):
     assert s["executed_duration_s"] == pytest.approx(s["planned_duration_s"], abs=0.05)
     assert s["samples_in_execution"] > 0.9 * s["planned_duration_s"] * 1000  # 1 kHz states seen
     assert s["rms_tracking_error_rad"] < 0.1
+    assert s["clock"] == "sim" and s["real_time_factor"] > 0.0 and "real-time factor" in out
     # torques measured on the SEA springs follow the plan's (peak within 30 %, joint 1)
     assert s["measured_peak_abs_torque_nm"][0] == pytest.approx(s["planned_peak_abs_torque_nm"][0], rel=0.3)
     assert "summary of strong" in out and "final EE error" in out
@@ -98,7 +100,7 @@ def test_ctrl_c_during_execution_stops_everything_and_finalises_the_bag(tmp_path
     import signal
 
     log = tmp_path / "out.txt"
-    cmd = [sys.executable, str(REPO / "scripts" / "run_stack.py"), "--sim-time", "--domain-id", "55",
+    cmd = [sys.executable, str(REPO / "scripts" / "run_stack.py"), "--lockstep", "--domain-id", "55",
            "--task", "strong", "--bag", str(tmp_path / "bag"), "--log-dir", str(tmp_path / "logs")]
     with open(log, "w") as out:
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
@@ -121,3 +123,4 @@ def test_ctrl_c_during_execution_stops_everything_and_finalises_the_bag(tmp_path
     _assert_no_process_left({"pids": pids})
     assert "exit codes: driver 0, tracker 0, planner 0, recorder 0" in text  # all stopped by SIGINT
     assert (tmp_path / "bag" / "metadata.yaml").exists()
+    assert "lockstep:=true" in text  # the deterministic mode started

@@ -107,7 +107,8 @@ def test_singular_pose_force_radius_huge_velocity_radius_tiny(q, lost, free):
     # the arm is straight, so |J_free| = sum of the lever arms (0.86, 0.51, 0.21 m)
     lever = np.cumsum(LENGTHS_M[::-1])[::-1]
     a_free = float(alpha_np(J, free)[0])
-    np.testing.assert_allclose(a_free, np.linalg.norm(lever), rtol=1e-5)
+    # the regularised alpha is within 1e-3 relative of the exact one (smoothing of 1/alpha)
+    np.testing.assert_allclose(a_free, np.linalg.norm(lever), rtol=2e-3)
     np.testing.assert_allclose(float(beta_np(J, free)[0]), 1 / np.linalg.norm(lever), rtol=1e-5)
 
 

@@ -35,8 +35,7 @@ def plans(planner):
 def test_reference_task_converges_dynamically_consistent(plans, task):
     plan = plans[task]
     assert plan.ok, plan.message
-    assert plan.passes[0]["solver"] == "ipopt" and plan.passes[0]["success"]
-    assert [p["solver"] for p in plan.passes] == ["ipopt", "sqp"]
+    assert [p["solver"] for p in plan.passes] == ["ipopt"] and plan.passes[0]["success"]
     assert plan.max_constraint_violation < 1e-5
     assert plan.interval_error_q_rad <= MAX_INTERVAL_ERROR_Q_RAD
     assert plan.interval_error_qd_rad_s <= MAX_INTERVAL_ERROR_QD_RAD_S
@@ -132,6 +131,16 @@ def test_plan_json_matches_schema_and_dense_is_1ms(plans):
     idx = np.searchsorted(dense["t"], t_knot[:-1] - 1e-12)
     close = np.abs(np.array(dense["t"])[idx] - t_knot[:-1]) < 1e-9
     np.testing.assert_allclose(np.array(dense["q"])[idx[close]], np.array(doc["q"])[:-1][close], atol=1e-9)
+
+
+def test_two_pass_ipopt_then_sqp_polishes_the_strong_plan(plans):
+    planner = Planner(options=PlannerOptions(passes=("ipopt", "sqp")))
+    plan = planner.plan(PlanRequest(task="strong"))
+    assert plan.ok, plan.message
+    assert [p["solver"] for p in plan.passes] == ["ipopt", "sqp"]
+    assert all(p["success"] for p in plan.passes)
+    # warm-started from IPOPT's optimum the SQP pass stays there
+    assert plan.metrics["duration_s"] == pytest.approx(plans["strong"].metrics["duration_s"], rel=1e-3)
 
 
 def test_warm_started_resolve_with_moved_target(planner, plans):

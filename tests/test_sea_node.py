@@ -149,8 +149,11 @@ def test_realtime_driver_publishes_rejects_nan_falls_back_and_exits_cleanly(clie
         msgs_json.validate("sea_diagnostics", client.diags[-1])
         assert client.diags[-1]["mode"] == "zero_torque"
         # --- a NaN command is rejected and counted, never applied
+        # (spaced: the driver's command reader keeps only the newest 2, as only the latest counts)
         client.command([math.nan, 0.0, 0.0])
+        client.spin_for(0.05)
         client.command([1.0, 2.0])
+        client.spin_for(0.05)
         client.command([0.0, 0.0, 0.0], names=["joint1", "joint2", "wrist"])
         assert client.spin_until(lambda: client.diags[-1]["counters"]["commands_rejected"] >= 3, 3.0)
         assert client.diags[-1]["counters"]["commands_accepted"] == 0
@@ -212,5 +215,45 @@ def test_sim_lockstep_waits_for_the_matching_command(client: Client):
         # --- SIGTERM: clean exit too
         assert drv.interrupt(signal.SIGTERM) == 0, drv.output()
         assert "Traceback" not in drv.output(), drv.output()
+    finally:
+        drv.kill()
+
+
+def test_sim_paced_runs_on_without_the_tracker_and_never_faster_than_its_speed(client: Client):
+    # paced at 0.5x real time: the wall clock bounds the step count from above whatever the load
+    drv = Driver("clock_mode:=sim", "sim_speed:=0.5", "sim_max_delay_ticks:=2", "payload_kg:=6.0")
+
+    def reply(msg: Any) -> None:
+        client.command([0.0, 0.0, 0.0], stamp=msg.header.stamp)
+
+    client.on_state = reply
+    try:
+        assert client.spin_until(lambda: len(client.states) >= 200, 30.0), drv.output()
+        t0, n0 = time.monotonic(), len(client.states)
+        client.spin_for(1.0)
+        wall_s, n1 = time.monotonic() - t0, len(client.states)
+        assert n1 - n0 <= 0.5 * 1000 * wall_s + 20   # never faster than 0.5 x real time (+ the queue)
+        stamps = [_ns(m.header.stamp) for m in client.states]
+        # sim time in 1 ms steps (the first states went before discovery; like the realtime test,
+        # a loaded test process may lose a few samples even with reliable keep-last 100)
+        steps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+        assert all(s > 0 and s % 1_000_000 == 0 for s in steps), sorted(set(steps))[:10]
+        assert sum(s == 1_000_000 for s in steps) >= 0.9 * len(steps), sorted(set(steps))[:10]
+        assert len(client.clocks) > 0
+        assert client.spin_until(lambda: bool(client.diags) and client.diags[-1]["mode"] == "tracking", 5.0)
+        # --- the tracker goes silent: unlike lockstep the driver holds each step only briefly, the
+        # watchdog (in sim time) drops to zero torque and simulated time runs on
+        client.on_state = None
+        client.spin_for(0.5)
+        n = len(client.states)
+        assert client.spin_until(lambda: len(client.states) >= n + 100, 20.0), drv.output()
+        assert client.spin_until(lambda: client.diags[-1]["mode"] == "zero_torque", 5.0), client.diags[-1]
+        counters = client.diags[-1]["counters"]
+        assert counters["watchdog_trips"] == 1 and counters["lockstep_timeouts"] > 0
+        assert drv.interrupt() == 0, drv.output()
+        out = drv.output()
+        assert "Traceback" not in out, out
+        # the exit line reports the achieved real-time factor and the command delay
+        assert "real-time factor" in out and "command delay mean" in out, out
     finally:
         drv.kill()

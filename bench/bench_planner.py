@@ -1,0 +1,101 @@
+"""Planner benchmark: solve time, iterations and the paper's figures for each reference task.
+
+    python bench/bench_planner.py [--runs 5] [--tasks strong,fast,blend] [--grid 20] [--degree 5]
+
+Prints one table row per task: compile time (once per problem structure, cached by the
+planner), median / min cold solve time over ``--runs`` (both passes), iterations, the warm
+re-solve after moving the target by 2 cm (fast: start pose moved by 0.02 rad), and the plan's
+accuracy and metrics. Timings on a shared 2-core machine are noisy: compare ratios measured in
+the same run, not absolutes across runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from purpose_planner.planner import Planner  # noqa: E402
+from purpose_planner.tasks import PlannerOptions, PlanRequest  # noqa: E402
+
+
+def resolve_pair(req: PlanRequest) -> tuple[PlanRequest, PlanRequest]:
+    """A problem near ``req`` and the same problem moved by 2 cm (fast: start moved 0.02 rad).
+
+    The upright target is at full reach, where a 2 cm move leaves the workspace, so the
+    strong/blend pair is (0, 0.84) -> (0.02, 0.84).
+    """
+    if req.task == "fast":
+        q = req.start_q_rad
+        return req, PlanRequest(task="fast", grid=req.grid, start_q_rad=(q[0] + 0.02, q[1], q[2]))
+    return (PlanRequest(task=req.task, grid=req.grid, target_m=(0.0, 0.84)),
+            PlanRequest(task=req.task, grid=req.grid, target_m=(0.02, 0.84)))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--tasks", default="strong,fast,blend")
+    ap.add_argument("--grid", type=int, default=20)
+    ap.add_argument("--degree", type=int, default=5)
+    args = ap.parse_args()
+    planner = Planner(options=PlannerOptions(degree=args.degree))
+    rows = []
+    for task in args.tasks.split(","):
+        req = PlanRequest(task=task, grid=args.grid)
+        t0 = time.perf_counter()
+        planner.warm_up([req])
+        build = time.perf_counter() - t0
+        times, plan = [], None
+        for _ in range(args.runs):
+            plan = planner.plan(req)
+            times.append(plan.solve_time_s)
+        assert plan is not None
+        # warm re-solve: first a cold solve of the moved problem's structure, timed separately
+        near, target = resolve_pair(req)
+        planner.warm_up([near])
+        base = planner.plan(near)
+        warm_times, warm = [], None
+        for _ in range(args.runs):
+            warm = planner.plan(target, warm_start=base)
+            warm_times.append(warm.solve_time_s)
+        assert warm is not None
+        m = plan.metrics
+        rows.append({
+            "task": task,
+            "status": plan.status,
+            "compile_s": build,
+            "median_s": statistics.median(times),
+            "min_s": min(times),
+            "iters": plan.iterations,
+            "ipopt_s": plan.passes[0]["time_s"],
+            "sqp_s": plan.passes[1]["time_s"] if len(plan.passes) > 1 else 0.0,
+            "warm_median_s": statistics.median(warm_times),
+            "warm_iters": warm.iterations,
+            "warm_status": warm.status,
+            "err_q": plan.interval_error_q_rad,
+            "err_qd": plan.interval_error_qd_rad_s,
+            "T": m["duration_s"],
+            "peak_u1": m["peak_abs_torque_nm"][0],
+            "rms": m["rms_torque_nm"],
+            "speed": m["ee_final_speed_mps"],
+        })
+    print(f"grid {args.grid}, degree {args.degree}, {args.runs} runs per task")
+    head = ("| task | status | compile s | cold median s | cold min s | iters | ipopt s | sqp s | warm median s "
+            "| warm iters | interval err rad, rad/s | duration s | peak u1 Nm | RMS Nm | final EE speed m/s |")
+    print(head)
+    print("|" + "|".join(["---"] * (head.count("|") - 1)) + "|")
+    for r in rows:
+        print(f"| {r['task']} | {r['status']} | {r['compile_s']:.1f} | {r['median_s']:.2f} | {r['min_s']:.2f} | "
+              f"{r['iters']} | {r['ipopt_s']:.2f} | {r['sqp_s']:.3f} | {r['warm_median_s']:.3f} "
+              f"({r['warm_status']}) | {r['warm_iters']} | {r['err_q']:.1e}, {r['err_qd']:.1e} | {r['T']:.2f} | "
+              f"{r['peak_u1']:.1f} | {r['rms']:.1f} | {r['speed']:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
