@@ -107,6 +107,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="simulated time (/clock), the driver paced at --sim-speed x real time and applying the "
         "latest command (1-3 ticks late)",
     )
+    p.set_defaults(sim_time=False)  # --realtime is the default (its store_false would default to True)
     p.add_argument(
         "--lockstep",
         action="store_true",
