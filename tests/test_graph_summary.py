@@ -95,6 +95,10 @@ def test_request_from_options_and_file(tmp_path):
     cmds = run_stack.child_commands(run_stack.parse_args(["--sim-time", "--task", "fast"]), {"task": "fast"})
     assert "clock_mode:=sim" in cmds["driver"] and "payload_kg:=2.0" in cmds["driver"]
     assert "use_sim_time:=true" in cmds["tracker"]
+    # real time is the default (README's main command); --sim-time and --lockstep opt out
+    default = run_stack.child_commands(run_stack.parse_args([]), {"task": "strong"})
+    assert "clock_mode:=realtime" in default["driver"] and "use_sim_time:=false" in default["tracker"]
+    assert run_stack.parse_args(["--lockstep"]).sim_time is True
 
 
 def test_stop_group_escalates_to_sigkill_and_leaves_no_process(tmp_path):
