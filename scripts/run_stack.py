@@ -107,6 +107,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="simulated time (/clock), the driver paced at --sim-speed x real time and applying the "
         "latest command (1-3 ticks late)",
     )
+    p.add_argument("--target-tolerance", type=float, default=0.02, metavar="M",
+                   help="strong/blend: fail (exit 1) if the arm ends farther than this from the target (m)")
     p.set_defaults(sim_time=False)  # --realtime is the default (its store_false would default to True)
     p.add_argument(
         "--lockstep",
@@ -791,6 +793,11 @@ def run(args: argparse.Namespace) -> int:
         rc = subprocess.run(cmd, env=localhost.child_env(args.domain_id), check=False, timeout=300).returncode
         if rc != 0:
             print(f"warning: analyze_bag.py exited with {rc}", file=sys.stderr)
+    if code == EXIT_OK and summary is not None:
+        failure = outcome_failure(summary, args.target_tolerance)
+        if failure:
+            print(f"error: {failure}", file=sys.stderr)
+            code = EXIT_FAILED
     if code != EXIT_OK or keep_logs:
         print(f"logs of the nodes: {log_dir}", file=sys.stderr)
     else:
@@ -798,6 +805,20 @@ def run(args: argparse.Namespace) -> int:
             p.unlink()
         log_dir.rmdir()
     return code
+
+
+def outcome_failure(summary: dict[str, Any], target_tolerance_m: float) -> str | None:
+    """Why a run that went through every step still failed its task, or None.
+
+    strong / blend: the arm must end within ``target_tolerance_m`` of the target after settling.
+    (fast: the release undershoots the planned speed where the motors' back-EMF limits joint 1,
+    as the paper reports for its own fast run, so no pass/fail threshold is applied.)
+    """
+    err = summary.get("measured_final_ee_error_m")
+    if err is not None and not err <= target_tolerance_m:
+        return (f"the arm ended {err:.3f} m from the target, more than --target-tolerance "
+                f"{target_tolerance_m} m (see the tracking error and deadline misses above)")
+    return None
 
 
 def _json_default(x: Any) -> Any:

@@ -101,6 +101,13 @@ def test_request_from_options_and_file(tmp_path):
     assert run_stack.parse_args(["--lockstep"]).sim_time is True
 
 
+def test_a_run_that_misses_the_target_fails():
+    assert run_stack.outcome_failure({"measured_final_ee_error_m": 0.0007}, 0.02) is None
+    assert "0.423 m" in run_stack.outcome_failure({"measured_final_ee_error_m": 0.423}, 0.02)
+    assert run_stack.outcome_failure({"measured_final_ee_error_m": float("nan")}, 0.02)
+    assert run_stack.outcome_failure({"ee_release_speed_mps": 4.4}, 0.02) is None  # fast: no threshold
+
+
 def test_stop_group_escalates_to_sigkill_and_leaves_no_process(tmp_path):
     # A child that ignores SIGINT and SIGTERM, with a grandchild in its process group.
     code = ("import signal, subprocess, sys, time\n"
