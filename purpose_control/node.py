@@ -29,17 +29,17 @@ import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from purpose_ros import localhost
+from purpose_ros.params import Param, declare_all
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS
 
 import rclpy  # noqa: E402
-from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -68,32 +68,25 @@ QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=R
 _T = TrackerOptions()
 
 
-@dataclass(frozen=True)
-class _Param:
-    name: str
-    default: Any
-    description: str
-
-
 # Every parameter, declared once, with its unit; defaults come from the core's options.
-PARAMETERS: tuple[_Param, ...] = (
-    _Param("payload_kg", float(_T.payload_kg), "nominal payload of the tracker's model (kg, >= 0)"),
-    _Param("q_position", [float(v) for v in _T.lqr.q_position],
+PARAMETERS: tuple[Param, ...] = (
+    Param("payload_kg", float(_T.payload_kg), "nominal payload of the tracker's model (kg, >= 0)"),
+    Param("q_position", [float(v) for v in _T.lqr.q_position],
            "TV-LQR weight on position error per joint (1/rad^2, per 1 ms step)"),
-    _Param("q_velocity", [float(v) for v in _T.lqr.q_velocity],
+    Param("q_velocity", [float(v) for v in _T.lqr.q_velocity],
            "TV-LQR weight on velocity error per joint (1/(rad/s)^2, per step)"),
-    _Param("r_torque", [float(v) for v in _T.lqr.r_torque],
+    Param("r_torque", [float(v) for v in _T.lqr.r_torque],
            "TV-LQR weight on torque per joint (1/Nm^2, per step)"),
-    _Param("stale_state_timeout_s", float(_T.stale_state_timeout_s),
+    Param("stale_state_timeout_s", float(_T.stale_state_timeout_s),
            "wall-clock gap without /joint_states before fault (s)"),
-    _Param("start_tolerance_rad", float(_T.validation.start_tolerance_rad),
+    Param("start_tolerance_rad", float(_T.validation.start_tolerance_rad),
            "largest |q_ref(0) - q_measured| per joint to accept a trajectory (rad)"),
-    _Param("status_rate_hz", 50.0, "rate of /tracker/status (Hz; plus one on every change)"),
-    _Param("stale_check_rate_hz", 50.0, "rate of the staleness check (Hz, steady clock)"),
-    _Param("realtime_priority", 0,
+    Param("status_rate_hz", 50.0, "rate of /tracker/status (Hz; plus one on every change)"),
+    Param("stale_check_rate_hz", 50.0, "rate of the staleness check (Hz, steady clock)"),
+    Param("realtime_priority", 0,
            "SCHED_FIFO priority 1..99 of the executor thread that answers the states (0: normal "
            "scheduling; refused without CAP_SYS_NICE: a warning, not a failure)"),
-    _Param("late_period_s", 1.5e-3,
+    Param("late_period_s", 1.5e-3,
            "a state arriving this long (wall clock) after the previous one is a late tick (s; not "
            "counted with use_sim_time)"),
 )
@@ -111,8 +104,7 @@ class TrackerNode(Node):
 
     def __init__(self) -> None:
         super().__init__("tracker")
-        for p in PARAMETERS:
-            self.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.description))
+        declare_all(self, PARAMETERS)
         g = self.get_parameter
 
         def floats3(name: str) -> tuple[float, float, float]:

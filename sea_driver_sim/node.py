@@ -29,16 +29,15 @@ import math
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any
 
 from purpose_ros import localhost
+from purpose_ros.params import Param, declare_all
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS (idempotent)
 
 import rclpy  # noqa: E402
 from builtin_interfaces.msg import Time as TimeMsg  # noqa: E402
-from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -75,49 +74,42 @@ _DEFAULTS = SimConfig()
 RTF_WINDOW_S = 1.0  # wall-clock window of the achieved real-time factor counter
 
 
-@dataclass(frozen=True)
-class _Param:
-    name: str
-    default: Any
-    description: str
-
-
 # Every parameter, declared once: name, default, description with unit.
-PARAMETERS: tuple[_Param, ...] = (
-    _Param("payload_kg", float(_DEFAULTS.payload_kg), "point mass at the end effector (kg, >= 0)"),
-    _Param("initial_q_rad", [float(v) for v in _DEFAULTS.q0_rad], "initial link angles, 3 floats (rad)"),
-    _Param("watchdog_timeout_s", 0.05,
+PARAMETERS: tuple[Param, ...] = (
+    Param("payload_kg", float(_DEFAULTS.payload_kg), "point mass at the end effector (kg, >= 0)"),
+    Param("initial_q_rad", [float(v) for v in _DEFAULTS.q0_rad], "initial link angles, 3 floats (rad)"),
+    Param("watchdog_timeout_s", 0.05,
            "no fresh command for this long -> zero-torque mode (s; sim time in sim mode)"),
-    _Param("zero_torque_damping_nms_rad", 5.0, "joint damping rendered in zero-torque mode (Nm per rad/s)"),
-    _Param("clock_mode", "realtime", "'realtime' (1 kHz against the wall clock) or 'sim' (publish /clock)"),
-    _Param("lockstep", False, "sim mode: wait for the command stamped like the last state before stepping"),
-    _Param("sim_speed", SIM_SPEED_DEFAULT,
+    Param("zero_torque_damping_nms_rad", 5.0, "joint damping rendered in zero-torque mode (Nm per rad/s)"),
+    Param("clock_mode", "realtime", "'realtime' (1 kHz against the wall clock) or 'sim' (publish /clock)"),
+    Param("lockstep", False, "sim mode: wait for the command stamped like the last state before stepping"),
+    Param("sim_speed", SIM_SPEED_DEFAULT,
            "sim mode without lockstep: target real-time factor of the wall-clock pacing (0: as fast as "
            "possible)"),
-    _Param("sim_max_delay_ticks", SIM_MAX_DELAY_TICKS_DEFAULT,
+    Param("sim_max_delay_ticks", SIM_MAX_DELAY_TICKS_DEFAULT,
            "sim pacing: while commands flow, hold a step until the latest command answers a state at "
            "most this many ticks old (ticks, >= 0; -1: never wait)"),
-    _Param("sim_wait_timeout_s", 0.02,
+    Param("sim_wait_timeout_s", 0.02,
            "sim pacing: longest wall-time hold of one step for a command (s; counted as a lockstep timeout)"),
-    _Param("sim_max_lag_s", 0.005,
+    Param("sim_max_lag_s", 0.005,
            "sim pacing: wall-clock backlog above which the pacing restarts instead of bursting (s)"),
-    _Param("lockstep_timeout_s", 1.0,
+    Param("lockstep_timeout_s", 1.0,
            "sim lockstep: longest wall-time wait for a command before stepping (s)"),
-    _Param("diagnostics_rate_hz", 100.0, "rate of /sea/diagnostics (Hz, divides 1 kHz)"),
-    _Param("max_lag_s", 0.1, "realtime: backlog above which the tick schedule restarts (s)"),
-    _Param("realtime_priority", 0,
+    Param("diagnostics_rate_hz", 100.0, "rate of /sea/diagnostics (Hz, divides 1 kHz)"),
+    Param("max_lag_s", 0.1, "realtime: backlog above which the tick schedule restarts (s)"),
+    Param("realtime_priority", 0,
            "realtime: SCHED_FIFO priority 1..99 of the stepping thread (0: normal scheduling)"),
-    _Param("executor_priority", 0,
+    Param("executor_priority", 0,
            "realtime: SCHED_FIFO priority 1..99 of the executor thread that takes the torque commands "
            "(0: normal scheduling)"),
-    _Param("substeps", int(_DEFAULTS.substeps), "physics sub-steps per 1 ms control period"),
-    _Param("dob_enabled", bool(_DEFAULTS.dob_enabled), "SEA disturbance observer on"),
-    _Param("encoder_quantization", bool(_DEFAULTS.encoder_quantization), "quantise encoder readings"),
-    _Param("soft_limit_margin_rad", float(_DEFAULTS.soft_limit_margin_rad),
+    Param("substeps", int(_DEFAULTS.substeps), "physics sub-steps per 1 ms control period"),
+    Param("dob_enabled", bool(_DEFAULTS.dob_enabled), "SEA disturbance observer on"),
+    Param("encoder_quantization", bool(_DEFAULTS.encoder_quantization), "quantise encoder readings"),
+    Param("soft_limit_margin_rad", float(_DEFAULTS.soft_limit_margin_rad),
            "soft-limit wall starts this far outside the joint range (rad)"),
-    _Param("soft_limit_stiffness_nm_rad", float(_DEFAULTS.soft_limit_stiffness_nm_rad),
+    Param("soft_limit_stiffness_nm_rad", float(_DEFAULTS.soft_limit_stiffness_nm_rad),
            "soft-limit wall stiffness (Nm/rad)"),
-    _Param("soft_limit_damping_nms_rad", float(_DEFAULTS.soft_limit_damping_nms_rad),
+    Param("soft_limit_damping_nms_rad", float(_DEFAULTS.soft_limit_damping_nms_rad),
            "soft-limit wall damping (Nm per rad/s)"),
 )
 
@@ -135,8 +127,7 @@ class SeaDriverNode(Node):
 
     def __init__(self) -> None:
         super().__init__("sea_driver_sim")
-        for p in PARAMETERS:
-            self.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.description))
+        declare_all(self, PARAMETERS)
         g = self._get
         self.clock_mode = str(g("clock_mode"))
         if self.clock_mode not in ("realtime", "sim"):
