@@ -26,6 +26,7 @@ with Ubar = u / u_max.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,10 +39,9 @@ from purpose_planner.workspace import radius_normaliser
 from purpose_robot.description import Robot
 from purpose_robot.model import arm_model
 
-SPEED_CHECKS_PER_INTERVAL = 24  # interior points per interval where the speed caps are enforced
-RANGE_CHECKS_PER_INTERVAL = 24  # ... and where the joint range is
-# qrqp can spin in singular steps on a degenerate active set: cap each QP (the pass is a polish).
-QP_MAX_ITER = 10
+QP_MAX_ITER = 100       # HPIPM iterations per QP of the SQP pass
+WARM_MU_INIT = 1e-4     # fatrop warm start: initial barrier parameter ...
+WARM_BOUND_PUSH = 1e-2  # ... and how far the start is pushed inside the bounds
 OBJECTIVE_SCALE = 1e-3  # the Table I costs are O(1e4); IPOPT converges better near O(10)
 N_PARAM = 2 + 1 + 2 + 7  # target (2), payload (1), force direction (2), weights (7)
 
@@ -62,11 +62,23 @@ class Transcription:
     funcs: dict[str, ca.Function]
     options: PlannerOptions
     nlp: dict[str, Any]
+    structure: dict[str, Any]    # stage structure: N, nx, nu, ng per stage, equality per row of g
+    order: np.ndarray            # z = w[order]: the solver's stage-wise layout from w
+
+    def to_nlp(self, w: np.ndarray) -> np.ndarray:
+        """The planner's layout w -> the solver's stage-wise z (the duration copied per stage)."""
+        return np.asarray(w, dtype=float)[self.order]
+
+    def from_nlp(self, z: np.ndarray) -> np.ndarray:
+        """The solver's z -> w (the duration from the last stage; all copies agree when feasible)."""
+        w = np.empty(self.n_w)
+        w[self.order] = np.asarray(z, dtype=float).ravel()
+        return w
 
     def solver(self, name: str) -> Any:
         """The compiled solver of pass ``name`` (built on first use, then cached)."""
         if name not in self.solvers:
-            self.solvers[name] = make_solver(name, self.nlp, self.options)
+            self.solvers[name] = make_solver(name, self.nlp, self.options, self.structure)
         return self.solvers[name]
 
     # --- layout of w ---------------------------------------------------------------
@@ -95,13 +107,13 @@ class Transcription:
 EXPAND = True
 
 
-def _lagrange(tau: np.ndarray, r: int, s: float) -> float:
-    """Lagrange basis polynomial r of the points tau, at s."""
-    out = 1.0
-    for m in range(len(tau)):
-        if m != r:
-            out *= (s - tau[m]) / (tau[r] - tau[m])
-    return out
+def bernstein_matrix(tau: np.ndarray) -> np.ndarray:
+    """V[r, k] = b_k(tau[r]): the Bernstein basis of degree len(tau) - 1 at the points tau."""
+    d = len(tau) - 1
+    k = np.arange(d + 1)
+    binom = np.array([math.comb(d, int(i)) for i in k], dtype=float)
+    s = np.asarray(tau, dtype=float)[:, None]
+    return binom * s**k * (1.0 - s) ** (d - k)
 
 
 def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: bool,
@@ -131,34 +143,42 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     payload, fdir = par[2], par[3:5]
     R_u, R_pf, R_pv = par[6:9], par[10], par[11]
 
-    # Extra points inside each interval where the speed caps and the joint range are enforced
-    # too: the polynomial between collocation points would otherwise overshoot them (~5 %).
-    # Speeds peak sharply and need a fine comb; angles are smoother and need few points.
-    s_speed = np.linspace(0.0, 1.0, SPEED_CHECKS_PER_INTERVAL + 2)[1:-1]
-    s_range = np.linspace(0.0, 1.0, RANGE_CHECKS_PER_INTERVAL + 2)[1:-1]
-    basis_speed = np.array([[_lagrange(tau, r, s) for r in range(d + 1)] for s in s_speed])
-    basis_range = np.array([[_lagrange(tau, r, s) for r in range(d + 1)] for s in s_range])
+    # Between collocation points the state polynomial can overshoot the limits (~5 %). Its
+    # Bernstein coefficients bound it on the whole interval (convex hull property), and they
+    # are linear in the point values: limits on the d - 1 interior coefficients (the end ones
+    # are the knots) hold the polynomial within the limits everywhere, exactly, with few rows.
+    to_bernstein = np.linalg.inv(bernstein_matrix(tau))[1:d]   # (d-1, d+1)
 
-    # --- one interval as a small SX function, mapped over the grid --------------------
-    xk = ca.SX.sym("xk", 6)
-    xc = ca.SX.sym("xc", 6, d)
-    ub = ca.SX.sym("ub", 3)
-    xn = ca.SX.sym("xn", 6)
-    T = ca.SX.sym("T")
+    # --- one interval (stage) as a small SX function ---------------------------------
+    # Stage k's variables: the knot state x_k = [q, qd, T] (the duration rides along as a
+    # state, T_k+1 = T_k, so every constraint couples only neighbouring stages) and its
+    # "controls" [Xc_k (d points x 6), Ubar_k]. The motion direction v_m points from the knot to
+    # the polynomial's end, which equals the next knot at any feasible point.
+    xk = ca.SX.sym("xk", 7)
+    uk = ca.SX.sym("uk", 6 * d + 3)
+    q_k, T = xk[0:6], xk[6]
+    xc = ca.reshape(uk[: 6 * d], 6, d)
+    ub = uk[6 * d:]
     h = T / N
     normaliser = radius_normaliser(robot) if task == "blend" else None
     u = ub * u_max
-    pts = [xk] + [xc[:, j] for j in range(d)]
-    dp = model.fk(xn[0:3]) - model.fk(xk[0:3])
-    v_m = dp / ca.sqrt(ca.dot(dp, dp) + options.direction_eps_m**2)   # motion direction, knot -> next
+    pts = [q_k] + [xc[:, j] for j in range(d)]
     x_end = sum(D[r] * pts[r] for r in range(d + 1))
-    g_int = [xn - x_end]
+    dp = model.fk(x_end[0:3]) - model.fk(q_k[0:3])
+    v_m = dp / ca.sqrt(ca.dot(dp, dp) + options.direction_eps_m**2)   # motion direction, knot -> next
+    if normaliser is not None:
+        # The relative radii divide by the neighbourhood maximum at each grid point (the knot),
+        # as in the paper, and that factor serves the interval's collocation points.
+        p_knot = model.fk(q_k[0:3])
+        alpha_max = ca.exp(normaliser.log_max_radius("alpha", p_knot, v_m))
+        beta_max = ca.exp(normaliser.log_max_radius("beta", p_knot, fdir))
+    path = []
     cost = 0
     for j in range(1, d + 1):
         xdot = sum(C[r, j] * pts[r] for r in range(d + 1)) / h
         q_j, qd_j = pts[j][0:3], pts[j][3:6]
-        g_int.append(xdot[0:3] - qd_j)
-        g_int.append(model.rnea(q_j, qd_j, xdot[3:6], payload) - u)
+        path.append(xdot[0:3] - qd_j)
+        path.append(model.rnea(q_j, qd_j, xdot[3:6], payload) - u)
         L = ca.dot(R_u * u, u)
         qdbar = qd_j / qd_max
         Jq = model.jac(q_j)
@@ -167,64 +187,81 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         elif task == "fast":
             L += R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m)
         else:
-            assert normaliser is not None
-            p_j = model.fk(q_j)
             # 1 / alpha_bar = alpha_max(p, v) / alpha(q, v); the same for beta
-            L += R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m) * ca.exp(
-                normaliser.log_max_radius("alpha", p_j, v_m))
-            L += R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * ca.exp(
-                normaliser.log_max_radius("beta", p_j, fdir))
+            L += R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m) * alpha_max
+            L += R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * beta_max
         cost = cost + h * B[j] * L
-    x_checks = [sum(basis_speed[i, r] * pts[r][3:6] for r in range(d + 1)) for i in range(len(s_speed))]
-    x_checks += [sum(basis_range[i, r] * pts[r][0:3] for r in range(d + 1)) for i in range(len(s_range))]
-    interval = ca.Function(
-        "interval", [xk, xc, ub, xn, T, par],
-        [ca.vertcat(*g_int), cost, ca.vertcat(*x_checks)],
-    )
-    n_eq = 6 + 6 * d
+    n_eq = 6 * d
+    path += [sum(to_bernstein[k, r] * pts[r] for r in range(d + 1)) for k in range(d - 1)]
+    stage = ca.Function("stage", [xk, uk, par], [ca.vertcat(x_end, T), ca.vertcat(*path), cost])
 
-    # --- the NLP over the grid (MX, mapped interval function) ---------------------------
-    Tm = ca.MX.sym("T")
-    X = ca.MX.sym("X", 6, N + 1)
-    Xc = ca.MX.sym("Xc", 6, N * d)
-    Ub = ca.MX.sym("Ub", 3, N)
+    # --- the NLP, stage by stage: [x_0, u_0, x_1, u_1, ..., x_N] and, per stage, the
+    # gap-closing rows x_k+1 - F(x_k, u_k) followed by the stage's path rows. This is the
+    # layout structure-exploiting solvers (fatrop) detect; IPOPT does not mind it.
     pm = ca.MX.sym("par", N_PARAM)
-    g_all, cost_all, checks = interval.map(N, "serial")(X[:, :N], Xc, Ub, X[:, 1:], Tm, pm)
-    g_list: list[Any] = [ca.vec(g_all)]
-    lbg: list[float] = [0.0] * (n_eq * N)
-    ubg: list[float] = [0.0] * (n_eq * N)
+    xs = [ca.MX.sym(f"x{k}", 7) for k in range(N + 1)]
+    us = [ca.MX.sym(f"u{k}", 6 * d + 3) for k in range(N)]
     xlo, xhi = state_box(robot, options)
-    g_list.append(ca.vec(checks))
-    per_interval_lo = np.concatenate([np.tile(xlo[3:], len(s_speed)), np.tile(xlo[:3], len(s_range))])
-    per_interval_hi = np.concatenate([np.tile(xhi[3:], len(s_speed)), np.tile(xhi[:3], len(s_range))])
-    lbg += np.tile(per_interval_lo, N).tolist()
-    ubg += np.tile(per_interval_hi, N).tolist()
-    J_cost = pm[5] * Tm + ca.sum2(cost_all)
-
-    q_F, qd_F = X[0:3, N], X[3:6, N]
-    fk_f = model.fk
+    bern_lo, bern_hi = np.tile(xlo, d - 1), np.tile(xhi, d - 1)
+    g_list: list[Any] = []
+    lbg: list[float] = []
+    ubg: list[float] = []
+    equality: list[bool] = []
+    J_cost: Any = 0
+    for k in range(N):
+        F, g_path, c_k = stage(xs[k], us[k], pm)
+        g_list += [xs[k + 1] - F, g_path]
+        lbg += [0.0] * 7 + [0.0] * n_eq + bern_lo.tolist()
+        ubg += [0.0] * 7 + [0.0] * n_eq + bern_hi.tolist()
+        equality += [True] * (7 + n_eq) + [False] * len(bern_lo)
+        J_cost = J_cost + c_k
+    x_F = xs[N]
+    q_F, qd_F, T_F = x_F[0:3], x_F[3:6], x_F[6]
+    J_cost = J_cost + pm[5] * T_F
     if task == "fast":
         pd_F = model.jac(q_F) @ qd_F
         J_cost = J_cost + pm[9] / (ca.dot(pd_F, pd_F) + options.speed_eps_m2_s2)
         g_list += [pd_F[0] - pd_F[1], pd_F[0]]     # 45 deg: pd_x = pd_y > 0
         lbg += [0.0, 0.0]
         ubg += [0.0, ca.inf]
+        equality += [True, False]
     elif not fixed_final_pose:
-        g_list.append(fk_f(q_F) - pm[0:2])
+        g_list.append(model.fk(q_F) - pm[0:2])
         lbg += [0.0, 0.0]
         ubg += [0.0, 0.0]
-    # (rest at the end, qd_F = 0, and a fixed final pose are bounds on w, see bounds())
+        equality += [True, True]
+    # (the start, rest at the end and a fixed final pose are bounds on w, see bounds())
 
-    w = ca.vertcat(Tm, ca.vec(X), ca.vec(Xc), ca.vec(Ub))
-    # vec() is column-major: X columns are knots, matching Transcription.unpack's (N+1, 6) rows
+    parts: list[Any] = []
+    for k in range(N):
+        parts += [xs[k], us[k]]
+    parts.append(xs[N])
+    z = ca.vertcat(*parts)
     g = ca.vertcat(*g_list)
     f = OBJECTIVE_SCALE * J_cost
-    nlp = {"x": w, "p": pm, "f": f, "g": g}
-
+    nlp = {"x": z, "p": pm, "f": f, "g": g}
     solvers: dict[str, Any] = {}
-    funcs = {"g": ca.Function("g", [w, pm], [g]), "f": ca.Function("f", [w, pm], [f / OBJECTIVE_SCALE])}
-    return Transcription(task, N, d, fixed_final_pose, tau, solvers, int(w.numel()),
-                         np.array(lbg), np.array(ubg), funcs, options, nlp)
+    funcs = {"g": ca.Function("g", [z, pm], [g]), "f": ca.Function("f", [z, pm], [f / OBJECTIVE_SCALE])}
+    return Transcription(task, N, d, fixed_final_pose, tau, solvers, 1 + (N + 1) * 6 + N * (d * 6 + 3),
+                         np.array(lbg), np.array(ubg), funcs, options, nlp,
+                         {"N": N, "nx": [7] * (N + 1), "nu": [6 * d + 3] * N + [0],
+                          "ng": [n_eq + len(bern_lo)] * N + [len(lbg) - N * (7 + n_eq + len(bern_lo))],
+                          "equality": np.array(equality)},
+                         _nlp_order(N, d))
+
+
+def _nlp_order(N: int, d: int) -> np.ndarray:
+    """z[i] = w[order[i]]: the solver's stage-wise vector z from the planner's layout w."""
+    i_X = 1
+    i_Xc = i_X + (N + 1) * 6
+    i_U = i_Xc + N * d * 6
+    order: list[int] = []
+    for k in range(N + 1):
+        order += list(range(i_X + 6 * k, i_X + 6 * k + 6)) + [0]       # q, qd, T
+        if k < N:
+            order += list(range(i_Xc + 6 * d * k, i_Xc + 6 * d * (k + 1)))  # d points x 6
+            order += list(range(i_U + 3 * k, i_U + 3 * k + 3))
+    return np.array(order)
 
 
 def state_box(robot: Robot, options: PlannerOptions) -> tuple[np.ndarray, np.ndarray]:
@@ -246,8 +283,11 @@ def bounds(tr: Transcription, robot: Robot, start_q: np.ndarray, final_q: np.nda
         Xlo[N, 3:] = Xhi[N, 3:] = 0.0
         if final_q is not None:
             Xlo[N, :3] = Xhi[N, :3] = final_q
-    Xclo = np.tile(xlo, (N, d, 1))
-    Xchi = np.tile(xhi, (N, d, 1))
+    # The collocation values are bounded through the Bernstein rows of g; boxing them as well
+    # would make the active constraints of a polynomial resting on a limit linearly dependent
+    # (unbounded multipliers, IPOPT stalls).
+    Xclo = np.full((N, d, 6), -np.inf)
+    Xchi = np.full((N, d, 6), np.inf)
     Ulo = -np.ones((N, 3))
     Uhi = np.ones((N, 3))
     lbw = tr.pack(min_duration_s, Xlo, Xclo, Ulo)
@@ -255,8 +295,15 @@ def bounds(tr: Transcription, robot: Robot, start_q: np.ndarray, final_q: np.nda
     return lbw, ubw
 
 
-def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions) -> Any:
-    """One solver pass: "ipopt" (cold), "ipopt_warm" (warm-started re-solve) or "sqp"."""
+def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structure: dict[str, Any]) -> Any:
+    """One solver pass.
+
+    "fatrop" / "fatrop_warm": interior point exploiting the stage structure (Riccati-based
+    linear algebra, the default first pass; warm: small initial barrier and bound push);
+    "ipopt" / "ipopt_warm": interior point with MUMPS (the fallback when fatrop fails);
+    "sqp": CasADi's sqpmethod with the structure-exploiting QP solver HPIPM, warm-started
+    from the previous pass, at most ``options.sqp_max_iter`` iterations (the paper's second pass).
+    """
     ipopt_common: dict[str, Any] = {
         "print_level": 0, "sb": "yes", "max_iter": options.ipopt_max_iter, "tol": options.tol,
         "acceptable_tol": 1e-5, "linear_solver": "mumps",
@@ -274,14 +321,25 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions) -> Any:
                       "warm_start_slack_bound_push": 1e-6, "warm_start_slack_bound_frac": 1e-6,
                       "warm_start_bound_frac": 1e-6},
         })
+    if name in ("fatrop", "fatrop_warm"):
+        fatrop_opts: dict[str, Any] = {"print_level": 0, "max_iter": options.ipopt_max_iter, "tol": options.tol}
+        if name == "fatrop_warm":
+            # fatrop takes no initial multipliers: start close to the (primal) solution instead
+            fatrop_opts.update({"mu_init": WARM_MU_INIT, "bound_push": WARM_BOUND_PUSH,
+                                "bound_frac": WARM_BOUND_PUSH})
+        return ca.nlpsol(name + "_pass", "fatrop", nlp, {
+            "expand": EXPAND, "print_time": False, "structure_detection": "auto",
+            "equality": [bool(e) for e in structure["equality"]], "fatrop": fatrop_opts,
+        })
     if name == "sqp":
         return ca.nlpsol("sqp_pass", "sqpmethod", nlp, {
             "expand": EXPAND, "print_time": False, "print_header": False,
             "print_iteration": False, "print_status": False,
             "max_iter": options.sqp_max_iter, "tol_pr": 1e-7, "tol_du": 1e-5,
-            "convexify_strategy": "regularize", "qpsol": "qrqp",
-            "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False,
-                              "max_iter": QP_MAX_ITER},
+            "convexify_strategy": "regularize", "qpsol": "hpipm",
+            "qpsol_options": {"error_on_fail": False, "N": structure["N"], "nx": structure["nx"],
+                              "nu": structure["nu"], "ng": structure["ng"],
+                              "hpipm": {"iter_max": QP_MAX_ITER, "warm_start": 0}},
             "error_on_fail": False,
         })
     raise ValueError(f"unknown solver pass {name!r}")

@@ -25,7 +25,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from purpose_planner.collocation import Transcription, bounds, build_transcription
+from purpose_planner.collocation import OBJECTIVE_SCALE, Transcription, bounds, build_transcription
 from purpose_planner.errors import InvalidRequest
 from purpose_planner.plan import Plan
 from purpose_planner.tasks import PlannerOptions, PlanRequest
@@ -79,50 +79,40 @@ class Planner:
         par = self._parameters(req)
         passes: list[dict[str, Any]] = []
         lam_x = lam_g = None
+        guess = np.clip(self._initial_guess(tr, req, final_q), lbw, ubw)
+        first = self.options.passes[0]
         if warm_start is not None and warm_start.ok and warm_start.colloc_q.shape[:2] == (tr.grid, tr.degree + 1):
-            w0 = self._pack_plan(tr, warm_start)
-            w0 = np.clip(w0, lbw, ubw)
-            sequence = ["ipopt_warm"]
+            w0 = np.clip(self._pack_plan(tr, warm_start), lbw, ubw)
+            sequence = [first + "_warm" if first in ("fatrop", "ipopt") else first]
         else:
-            w0 = self._initial_guess(tr, req, final_q)
-            w0 = np.clip(w0, lbw, ubw)
+            w0 = guess
             sequence = list(self.options.passes)
-        for name in sequence:  # compile outside the timed solve (once per structure)
+        fallback = self.options.fallback
+        for name in sequence:  # compile outside the timed solve (the rare fallback compiles when used)
             tr.solver(name)
         t_start = time.perf_counter()
         w = w0
         best_ok = False
-        for name in sequence:
+        for i, name in enumerate(sequence):
             if name == "sqp" and not best_ok:
                 # The SQP pass polishes a converged interior-point solution; from a failed one
                 # (an infeasible problem) it only burns time in its QP subproblems.
                 passes.append({"solver": name, "status": "skipped: the previous pass did not converge",
                                "success": False, "iterations": 0, "time_s": 0.0})
                 continue
-            solver = tr.solver(name)
-            args: dict[str, Any] = {"x0": w, "p": par, "lbx": lbw, "ubx": ubw, "lbg": tr.lbg, "ubg": tr.ubg}
-            if lam_x is not None and name != "ipopt":
-                args["lam_x0"], args["lam_g0"] = lam_x, lam_g
-            t_pass = time.perf_counter()
-            sol = solver(**args)
-            stats = solver.stats()
-            w_new = np.asarray(sol["x"]).ravel()
-            viol = self._violation(tr, w_new, par, lbw, ubw)
-            converged = bool(stats.get("success", False)) and viol < CONSTRAINT_TOL
-            passes.append({
-                "solver": name,
-                "status": str(stats.get("return_status", "unknown")),
-                "success": converged,
-                "iterations": int(stats.get("iter_count", 0)),
-                "time_s": time.perf_counter() - t_pass,
-                "objective": float(sol["f"]) / 1e-3,
-                "constraint_violation": viol,
-            })
-            # A later pass only replaces the solution if it is at least as good.
-            if converged or not best_ok:
-                w = w_new
-                lam_x, lam_g = np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()
-                best_ok = best_ok or converged
+            attempts = [(name, w)]
+            if i == 0 and fallback and fallback != name:
+                attempts.append((fallback, guess))   # only run when the first pass fails
+            for solver_name, start in attempts:
+                if solver_name != name and best_ok:
+                    break
+                result = self._solve_pass(tr, solver_name, start, par, lbw, ubw,
+                                          (lam_x, lam_g) if name == "sqp" else None)
+                passes.append(result["report"])
+                # A later pass only replaces the solution if it is at least as good.
+                if result["converged"] or not best_ok:
+                    w, lam_x, lam_g = result["w"], result["lam_x"], result["lam_g"]
+                    best_ok = best_ok or result["converged"]
         solve_time = time.perf_counter() - t_start
         plan = self._make_plan(tr, req, w, par, lbw, ubw)
         plan.solve_time_s = solve_time
@@ -151,6 +141,32 @@ class Planner:
         return plan
 
     # --- internals ------------------------------------------------------------------
+    def _solve_pass(self, tr: Transcription, name: str, w0: np.ndarray, par: np.ndarray, lbw: np.ndarray,
+                    ubw: np.ndarray, multipliers: tuple[Any, Any] | None) -> dict[str, Any]:
+        """Run one solver pass from ``w0`` (planner layout); its report and solution."""
+        solver = tr.solver(name)
+        args: dict[str, Any] = {"x0": tr.to_nlp(w0), "p": par, "lbx": tr.to_nlp(lbw), "ubx": tr.to_nlp(ubw),
+                                "lbg": tr.lbg, "ubg": tr.ubg}
+        if multipliers is not None and multipliers[0] is not None:
+            args["lam_x0"], args["lam_g0"] = multipliers
+        t_pass = time.perf_counter()
+        sol = solver(**args)
+        stats = solver.stats()
+        w_new = tr.from_nlp(np.asarray(sol["x"]).ravel())
+        viol = self._violation(tr, w_new, par, lbw, ubw)
+        converged = bool(stats.get("success", False)) and viol < CONSTRAINT_TOL
+        report = {
+            "solver": name,
+            "status": _return_status(name, stats),
+            "success": converged,
+            "iterations": int(stats.get("iter_count", 0)),
+            "time_s": time.perf_counter() - t_pass,
+            "objective": float(sol["f"]) / OBJECTIVE_SCALE,
+            "constraint_violation": viol,
+        }
+        return {"report": report, "converged": converged, "w": w_new,
+                "lam_x": np.asarray(sol["lam_x"]).ravel(), "lam_g": np.asarray(sol["lam_g"]).ravel()}
+
     def _structure(self, req: PlanRequest) -> tuple[Any, ...]:
         degree = req.degree or self.options.degree
         fixed = req.task != "fast" and self._at_full_reach(req.target)
@@ -238,7 +254,7 @@ class Planner:
 
     def _violation(self, tr: Transcription, w: np.ndarray, par: np.ndarray,
                    lbw: np.ndarray, ubw: np.ndarray) -> float:
-        g = np.asarray(tr.funcs["g"](w, par)).ravel()
+        g = np.asarray(tr.funcs["g"](tr.to_nlp(w), par)).ravel()
         vg = np.maximum(tr.lbg - g, 0.0).max(initial=0.0) + 0.0
         vg = max(vg, np.maximum(g - tr.ubg, 0.0).max(initial=0.0))
         vx = max(np.maximum(lbw - w, 0.0).max(), np.maximum(w - ubw, 0.0).max())
@@ -270,6 +286,14 @@ class Planner:
         plan.limit_violation, self._limit_where = limit_excess(dense, self.robot)
         plan.metrics = compute_metrics(plan, dense, req, self.robot)
         return plan
+
+
+def _return_status(name: str, stats: dict[str, Any]) -> str:
+    """The solver's return status as text (fatrop reports a number: 0 is success)."""
+    status = str(stats.get("return_status", "unknown"))
+    if name.startswith("fatrop"):
+        return "Solve_Succeeded" if status == "0" else f"fatrop return flag {status}"
+    return status
 
 
 def interval_error(plan: Plan, robot: Robot = REFERENCE_ROBOT,

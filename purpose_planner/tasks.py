@@ -55,13 +55,15 @@ class PlannerOptions:
         degree: Legendre collocation degree per interval (state polynomial of that degree,
             torque constant per interval). 5 keeps the 20-interval plans within 0.01 rad and
             0.1 rad/s of the true dynamics (see README).
-        passes: solver passes in order. Default: "ipopt" (interior point, MUMPS) alone.
-            ("ipopt", "sqp") adds the paper's second pass, CasADi's sqpmethod with qrqp
-            warm-started from the first; it polishes the reference tasks in 0 iterations but
-            on other problems (e.g. strong to (0, 0.80)) qrqp spins in singular steps for
-            minutes, so it is opt-in until a robust QP solver is available here.
-        ipopt_max_iter, sqp_max_iter: iteration caps per pass.
-        tol: IPOPT convergence tolerance.
+        passes: solver passes in order. Default ("fatrop", "sqp"): the interior-point pass
+            (fatrop, which exploits the stage structure of the collocation NLP with a Riccati
+            recursion; IPOPT's algorithm, 3-5x faster than IPOPT + MUMPS here), then the paper's
+            second pass, CasADi's SQP with the structure-exploiting QP solver HPIPM,
+            warm-started from the first (it stops at once when the first pass converged to
+            ``tol``; capped at ``sqp_max_iter`` iterations). ("ipopt", "sqp") uses IPOPT first.
+        fallback: pass run from the initial guess when the first pass fails (None: none).
+        ipopt_max_iter, sqp_max_iter: iteration caps of the interior-point and SQP passes.
+        tol: interior-point convergence tolerance.
         min_duration_s, max_duration_s: bounds on the free duration tF - t0.
         speed_eps_m2_s2: regulariser of R_v / (pd' pd + eps) in eq. (7) (finite at rest).
         direction_eps_m: regulariser of the motion-direction normalisation (m).
@@ -76,9 +78,10 @@ class PlannerOptions:
     """
 
     degree: int = 5
-    passes: tuple[str, ...] = ("ipopt",)
+    passes: tuple[str, ...] = ("fatrop", "sqp")
+    fallback: str | None = "ipopt"
     ipopt_max_iter: int = 3000
-    sqp_max_iter: int = 2
+    sqp_max_iter: int = 5
     tol: float = 1e-7
     min_duration_s: float = 0.3
     max_duration_s: float = 6.0

@@ -35,7 +35,8 @@ def plans(planner):
 def test_reference_task_converges_dynamically_consistent(plans, task):
     plan = plans[task]
     assert plan.ok, plan.message
-    assert [p["solver"] for p in plan.passes] == ["ipopt"] and plan.passes[0]["success"]
+    assert [p["solver"] for p in plan.passes] == ["fatrop", "sqp"] and plan.passes[0]["success"]
+    assert plan.passes[1]["status"]  # the SQP pass reports what it did
     assert plan.max_constraint_violation < 1e-5
     assert plan.interval_error_q_rad <= MAX_INTERVAL_ERROR_Q_RAD
     assert plan.interval_error_qd_rad_s <= MAX_INTERVAL_ERROR_QD_RAD_S
@@ -133,14 +134,27 @@ def test_plan_json_matches_schema_and_dense_is_1ms(plans):
     np.testing.assert_allclose(np.array(dense["q"])[idx[close]], np.array(doc["q"])[:-1][close], atol=1e-9)
 
 
-def test_two_pass_ipopt_then_sqp_polishes_the_strong_plan(plans):
+def test_ipopt_first_pass_finds_the_same_strong_optimum(plans):
+    """IPOPT + MUMPS and fatrop solve the same NLP: the same local optimum of the strong task."""
     planner = Planner(options=PlannerOptions(passes=("ipopt", "sqp")))
     plan = planner.plan(PlanRequest(task="strong"))
     assert plan.ok, plan.message
     assert [p["solver"] for p in plan.passes] == ["ipopt", "sqp"]
-    assert all(p["success"] for p in plan.passes)
-    # warm-started from IPOPT's optimum the SQP pass stays there
+    assert plan.passes[0]["success"]
     assert plan.metrics["duration_s"] == pytest.approx(plans["strong"].metrics["duration_s"], rel=1e-3)
+    assert plan.passes[0]["objective"] == pytest.approx(plans["strong"].passes[0]["objective"], rel=1e-4)
+
+
+def test_sqp_pass_polishes_a_loosely_converged_interior_point_solution():
+    """With a loose interior-point tolerance the SQP pass (HPIPM QPs) takes real steps: it lowers
+    the constraint violation and does not worsen the objective, in bounded time."""
+    planner = Planner(options=PlannerOptions(tol=1e-3, sqp_max_iter=4))
+    plan = planner.plan(PlanRequest(task="strong", target_m=(0.0, 0.80)))
+    ip, sqp = plan.passes
+    assert (ip["solver"], sqp["solver"]) == ("fatrop", "sqp")
+    assert sqp["iterations"] >= 1
+    assert sqp["constraint_violation"] < ip["constraint_violation"]
+    assert sqp["objective"] <= ip["objective"] * (1 + 1e-6)
 
 
 def test_warm_started_resolve_with_moved_target(planner, plans):
@@ -148,7 +162,8 @@ def test_warm_started_resolve_with_moved_target(planner, plans):
     assert base.ok, base.message
     moved = planner.plan(PlanRequest(task="strong", target_m=(0.02, 0.80)), warm_start=base)
     assert moved.ok, moved.message
-    assert moved.passes[0]["solver"] == "ipopt_warm"
+    assert moved.passes[0]["solver"] == "fatrop_warm"
+    assert moved.iterations < base.iterations  # the warm start pays
     assert moved.metrics["target_error_m"] < 1e-4
     assert moved.interval_error_qd_rad_s <= MAX_INTERVAL_ERROR_QD_RAD_S
 
@@ -190,3 +205,9 @@ def test_failed_optimisation_is_never_ok():
     assert not plan.ok
     assert plan.status in ("solver_failed", "limit_violation")
     assert plan.message
+    if plan.status == "solver_failed":
+        # fatrop failed, so the IPOPT fallback ran from the same initial guess; the SQP polish
+        # of a failed solve is skipped, and every pass says why
+        assert [p["solver"] for p in plan.passes] == ["fatrop", "ipopt", "sqp"]
+        assert not any(p["success"] for p in plan.passes)
+        assert "fatrop" in plan.message and "ipopt" in plan.message
