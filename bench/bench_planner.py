@@ -3,7 +3,9 @@
     python bench/bench_planner.py [--runs 5] [--tasks strong,fast,blend] [--grid 20] [--degree 5]
 
 Prints one table row per task: compile time (once per problem structure, cached by the
-planner), median / min cold solve time over ``--runs`` (both passes), iterations, the warm
+planner), median / min cold solve time over ``--runs`` (both passes: fatrop, then SQP), the
+same median with IPOPT + MUMPS as the first pass (measured in the same run, and the ratio),
+iterations, the warm
 re-solve after moving the target by 2 cm (fast: start pose moved by 0.02 rad), and the plan's
 accuracy and metrics. Timings on a shared 2-core machine are noisy: compare ratios measured in
 the same run, not absolutes across runs.
@@ -44,6 +46,8 @@ def main() -> int:
     ap.add_argument("--degree", type=int, default=5)
     args = ap.parse_args()
     planner = Planner(options=PlannerOptions(degree=args.degree))
+    # the same NLP with IPOPT + MUMPS as the interior-point pass, timed in the same run
+    ipopt_planner = Planner(options=PlannerOptions(degree=args.degree, passes=("ipopt", "sqp")))
     rows = []
     for task in args.tasks.split(","):
         req = PlanRequest(task=task, grid=args.grid)
@@ -55,6 +59,8 @@ def main() -> int:
             plan = planner.plan(req)
             times.append(plan.solve_time_s)
         assert plan is not None
+        ipopt_planner.warm_up([req])
+        ipopt_times = [ipopt_planner.plan(req).solve_time_s for _ in range(args.runs)]
         # warm re-solve: first a cold solve of the moved problem's structure, timed separately
         near, target = resolve_pair(req)
         planner.warm_up([near])
@@ -71,8 +77,9 @@ def main() -> int:
             "compile_s": build,
             "median_s": statistics.median(times),
             "min_s": min(times),
+            "ipopt_median_s": statistics.median(ipopt_times),
             "iters": plan.iterations,
-            "ipopt_s": plan.passes[0]["time_s"],
+            "ip_s": plan.passes[0]["time_s"],
             "sqp_s": plan.passes[1]["time_s"] if len(plan.passes) > 1 else 0.0,
             "warm_median_s": statistics.median(warm_times),
             "warm_iters": warm.iterations,
@@ -85,13 +92,15 @@ def main() -> int:
             "speed": m["ee_final_speed_mps"],
         })
     print(f"grid {args.grid}, degree {args.degree}, {args.runs} runs per task")
-    head = ("| task | status | compile s | cold median s | cold min s | iters | ipopt s | sqp s | warm median s "
+    head = ("| task | status | compile s | cold median s | cold min s | IPOPT cold median s (ratio) | iters "
+            "| interior-point pass s | sqp s | warm median s "
             "| warm iters | interval err rad, rad/s | duration s | peak u1 Nm | RMS Nm | final EE speed m/s |")
     print(head)
     print("|" + "|".join(["---"] * (head.count("|") - 1)) + "|")
     for r in rows:
         print(f"| {r['task']} | {r['status']} | {r['compile_s']:.1f} | {r['median_s']:.2f} | {r['min_s']:.2f} | "
-              f"{r['iters']} | {r['ipopt_s']:.2f} | {r['sqp_s']:.3f} | {r['warm_median_s']:.3f} "
+              f"{r['ipopt_median_s']:.2f} ({r['ipopt_median_s'] / r['median_s']:.1f}x) | "
+              f"{r['iters']} | {r['ip_s']:.2f} | {r['sqp_s']:.3f} | {r['warm_median_s']:.3f} "
               f"({r['warm_status']}) | {r['warm_iters']} | {r['err_q']:.1e}, {r['err_qd']:.1e} | {r['T']:.2f} | "
               f"{r['peak_u1']:.1f} | {r['rms']:.1f} | {r['speed']:.2f} |")
     return 0

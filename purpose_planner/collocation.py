@@ -10,15 +10,22 @@ state x = [q, qd] is a polynomial of degree ``d`` through the knot and ``d`` Leg
 
 The left side is evaluated by recursive Newton-Euler (``purpose_robot.model.rnea``).
 
-The implicit form keeps every constraint a short polynomial of sin/cos terms, so IPOPT's exact
-derivatives are cheap and sparse. Joint range and speed limits hold at every knot and
-collocation point (box bounds), the torque bound on every interval.
+The implicit form keeps every constraint a short polynomial of sin/cos terms, so the exact
+derivatives are cheap and sparse. Joint range and speed limits hold on the whole interval, not
+only at points: the state polynomial lies in the convex hull of its Bernstein coefficients, so
+bounding the d - 1 interior coefficients (linear in the point values; the end ones are the
+knots) bounds the polynomial everywhere. The torque bound holds on every interval.
 
 Costs are integrated with the collocation quadrature. Pose terms ("request pose on demand"):
 
     strong  R_pf ubar'ubar / beta(x, v_f)               v_f: gravity + external force
     fast    R_pv qdbar'qdbar / alpha(x, v_m)            v_m: this knot -> next knot
-    blend   both, with the relative radii alpha_bar, beta_bar (workspace.RadiusNormaliser)
+    blend   both, with the relative radii alpha_bar, beta_bar (workspace.RadiusNormaliser),
+            the neighbourhood maximum taken at each grid point (knot) as in the paper
+
+The solvers see the NLP stage by stage (see ``build_transcription``), the layout fatrop's
+Riccati-based linear algebra exploits; the planner works in the layout below and converts at
+the solver boundary (``Transcription.to_nlp`` / ``from_nlp``).
 
 Decision vector ``w`` (all scaled ~1): [T, X (grid+1, 6), Xc (grid, d, 6), Ubar (grid, 3)]
 with Ubar = u / u_max.
@@ -107,12 +114,11 @@ class Transcription:
 EXPAND = True
 
 
-def bernstein_matrix(tau: np.ndarray) -> np.ndarray:
-    """V[r, k] = b_k(tau[r]): the Bernstein basis of degree len(tau) - 1 at the points tau."""
-    d = len(tau) - 1
+def bernstein_matrix(s: np.ndarray, d: int) -> np.ndarray:
+    """V[r, k] = b_k(s[r]): the Bernstein basis of degree d at the points s in [0, 1]."""
     k = np.arange(d + 1)
     binom = np.array([math.comb(d, int(i)) for i in k], dtype=float)
-    s = np.asarray(tau, dtype=float)[:, None]
+    s = np.asarray(s, dtype=float)[:, None]
     return binom * s**k * (1.0 - s) ** (d - k)
 
 
@@ -147,7 +153,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     # Bernstein coefficients bound it on the whole interval (convex hull property), and they
     # are linear in the point values: limits on the d - 1 interior coefficients (the end ones
     # are the knots) hold the polynomial within the limits everywhere, exactly, with few rows.
-    to_bernstein = np.linalg.inv(bernstein_matrix(tau))[1:d]   # (d-1, d+1)
+    to_bernstein = np.linalg.inv(bernstein_matrix(tau, d))[1:d]   # (d-1, d+1)
 
     # --- one interval (stage) as a small SX function ---------------------------------
     # Stage k's variables: the knot state x_k = [q, qd, T] (the duration rides along as a
@@ -266,7 +272,7 @@ def _nlp_order(N: int, d: int) -> np.ndarray:
 
 def state_box(robot: Robot, options: PlannerOptions) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of x = [q, qd] used in the NLP: the joint range, and the speed caps shrunk by
-    ``options.speed_margin`` so the polynomial between constrained points stays within the caps."""
+    ``options.speed_margin`` (headroom for the tracker's feedback on top of the plan)."""
     qd_cap = robot.qd_max * (1.0 - options.speed_margin)
     return np.concatenate([robot.q_min, -qd_cap]), np.concatenate([robot.q_max, qd_cap])
 

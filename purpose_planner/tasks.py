@@ -57,7 +57,7 @@ class PlannerOptions:
             0.1 rad/s of the true dynamics (see README).
         passes: solver passes in order. Default ("fatrop", "sqp"): the interior-point pass
             (fatrop, which exploits the stage structure of the collocation NLP with a Riccati
-            recursion; IPOPT's algorithm, 3-5x faster than IPOPT + MUMPS here), then the paper's
+            recursion; IPOPT's algorithm, 1.1-4x faster than IPOPT + MUMPS here), then the paper's
             second pass, CasADi's SQP with the structure-exploiting QP solver HPIPM,
             warm-started from the first (it stops at once when the first pass converged to
             ``tol``; capped at ``sqp_max_iter`` iterations). ("ipopt", "sqp") uses IPOPT first.
@@ -73,8 +73,8 @@ class PlannerOptions:
             rad for the joint range).
         max_interval_error_q_rad, max_interval_error_qd_rad_s: a plan whose interval error
             (RK4 of the true dynamics vs the next knot) exceeds these is "inaccurate", not "ok".
-        speed_margin: the NLP keeps speeds within (1 - speed_margin) of the caps at its
-            constrained points, so the polynomials in between stay within the caps.
+        speed_margin: the NLP keeps the planned speeds within (1 - speed_margin) of the caps
+            (headroom for the tracker's feedback).
     """
 
     degree: int = 5
