@@ -328,7 +328,7 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
                       "warm_start_bound_frac": 1e-6},
         })
     if name in ("fatrop", "fatrop_warm"):
-        fatrop_opts: dict[str, Any] = {"print_level": 0, "max_iter": options.ipopt_max_iter, "tol": options.tol}
+        fatrop_opts: dict[str, Any] = {"print_level": 0, "max_iter": options.fatrop_max_iter, "tol": options.tol}
         if name == "fatrop_warm":
             # fatrop takes no initial multipliers: start close to the (primal) solution instead
             fatrop_opts.update({"mu_init": WARM_MU_INIT, "bound_push": WARM_BOUND_PUSH,

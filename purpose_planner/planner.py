@@ -292,7 +292,7 @@ def _return_status(name: str, stats: dict[str, Any]) -> str:
     """The solver's return status as text (fatrop reports a number: 0 is success)."""
     status = str(stats.get("return_status", "unknown"))
     if name.startswith("fatrop"):
-        return "Solve_Succeeded" if status == "0" else f"fatrop return flag {status}"
+        return "Solve_Succeeded" if status == "0" else f"not converged (return flag {status})"
     return status
 
 

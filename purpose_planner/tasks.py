@@ -62,7 +62,9 @@ class PlannerOptions:
             warm-started from the first (it stops at once when the first pass converged to
             ``tol``; capped at ``sqp_max_iter`` iterations). ("ipopt", "sqp") uses IPOPT first.
         fallback: pass run from the initial guess when the first pass fails (None: none).
-        ipopt_max_iter, sqp_max_iter: iteration caps of the interior-point and SQP passes.
+        fatrop_max_iter, ipopt_max_iter, sqp_max_iter: iteration caps per pass. fatrop's is low
+            (the reference tasks take 50-75 iterations) so that, where it stalls, the IPOPT
+            fallback starts after seconds, not after 3000 iterations.
         tol: interior-point convergence tolerance.
         min_duration_s, max_duration_s: bounds on the free duration tF - t0.
         speed_eps_m2_s2: regulariser of R_v / (pd' pd + eps) in eq. (7) (finite at rest).
@@ -80,6 +82,7 @@ class PlannerOptions:
     degree: int = 5
     passes: tuple[str, ...] = ("fatrop", "sqp")
     fallback: str | None = "ipopt"
+    fatrop_max_iter: int = 400
     ipopt_max_iter: int = 3000
     sqp_max_iter: int = 5
     tol: float = 1e-7

@@ -200,7 +200,7 @@ def test_bad_requests_raise_named_errors(planner, fields, error, word):
 
 def test_failed_optimisation_is_never_ok():
     """20 kg at full reach upright exceeds what the torque limits can lift: status says so."""
-    planner = Planner(options=PlannerOptions(ipopt_max_iter=150, sqp_max_iter=3))
+    planner = Planner(options=PlannerOptions(fatrop_max_iter=150, ipopt_max_iter=150, sqp_max_iter=3))
     plan = planner.plan(PlanRequest(task="strong", payload_kg=20.0, grid=6))
     assert not plan.ok
     assert plan.status in ("solver_failed", "limit_violation")
