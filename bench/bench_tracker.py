@@ -4,7 +4,7 @@
 
 ``--tracking`` also solves the strong plan and prints the closed-loop comparison (TV-LQR vs
 feedforward-only vs PD-only on the SEA simulator with +10 % payload), the table of the docs.
-The in-graph period statistics over 60 s come from the counters of ``/tracker/status``.
+The in-graph period statistics over 60 s: ``bench/bench_graph_timing.py``.
 """
 
 from __future__ import annotations
@@ -25,12 +25,11 @@ from purpose_ros import localhost  # noqa: E402
 
 localhost.configure()  # message classes below; no node is created
 
-from sensor_msgs.msg import JointState  # noqa: E402
-
 from purpose_control import tvlqr  # noqa: E402
 from purpose_control.evaluation import quintic_reference  # noqa: E402
 from purpose_control.tracker import Tracker, TrackerOptions, prepare  # noqa: E402
 from purpose_robot.description import JOINT_NAMES  # noqa: E402
+from purpose_ros.fast_io import JointStateEncoder, decode_joint_state  # noqa: E402
 
 
 def bench_gains(repeats: int) -> list[tuple[str, float, float]]:
@@ -78,25 +77,23 @@ def bench_ticks(n_ticks: int) -> list[tuple[str, float, float, float, float, flo
         n_ref = ref.n_points
         times = np.empty(n_ticks)
         cpu = np.empty(n_ticks)
-        msg_in = JointState()
-        msg_in.name = list(JOINT_NAMES)
+        state_cdr = JointStateEncoder(JOINT_NAMES)
+        cmd_cdr = JointStateEncoder(JOINT_NAMES, with_position=False, with_velocity=False)
         for i in range(n_ticks):
             k = min(i, n_ref - 1)
             t_s = 1e-3 * i
-            if with_messages:
-                msg_in.position = (ref.q[k] + noise[i, :3]).tolist()
-                msg_in.velocity = (ref.qd[k] + noise[i, 3:]).tolist()
+            if with_messages:  # what the node's 1 kHz thread does between take and publish
+                raw = state_cdr.encode(i * 1_000_000, (ref.q[k] + noise[i, :3]).tolist(),
+                                       (ref.qd[k] + noise[i, 3:]).tolist(), [0.0, 0.0, 0.0])
                 c0 = time.thread_time()
                 t0 = time.perf_counter()
-                pos, vel = msg_in.position, msg_in.velocity
+                msg = decode_joint_state(raw)
+                pos, vel = msg.position, msg.velocity
                 q = np.array([pos[0], pos[1], pos[2]])
                 qd = np.array([vel[0], vel[1], vel[2]])
-                cmd = tr.tick(t_s, q, qd)
-                out = JointState()
-                out.header.stamp = msg_in.header.stamp
-                out.name = list(JOINT_NAMES)
+                cmd = tr.tick(msg.stamp_ns * 1e-9, q, qd)
                 assert cmd.tau_nm is not None
-                out.effort = [float(cmd.tau_nm[0]), float(cmd.tau_nm[1]), float(cmd.tau_nm[2])]
+                cmd_cdr.encode(msg.stamp_ns, None, None, cmd.tau_nm.tolist())
                 times[i] = time.perf_counter() - t0
                 cpu[i] = time.thread_time() - c0
             else:
@@ -110,7 +107,7 @@ def bench_ticks(n_ticks: int) -> list[tuple[str, float, float, float, float, flo
         return times * 1e6, cpu * 1e6
 
     rows = []
-    cases = (("Tracker.tick (core)", False), ("tick + JointState in/out (node path, no DDS)", True))
+    cases = (("Tracker.tick (core)", False), ("tick + CDR decode/encode (node path, no DDS)", True))
     for name, flag in cases:
         us, cpu_us = run(flag)
         rows.append((name, float(np.percentile(us, 50)), float(np.percentile(us, 99)), float(us.max()),

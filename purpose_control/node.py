@@ -3,9 +3,10 @@
 Topics (``docs/architecture.md``):
 
 - ``/joint_states`` (sub, ``sensor_msgs/JointState``, 1 kHz, reliable, keep-last **2** on this
-  reader: the freshest state matters, a backlog would only add delay): every message taken is
-  answered by exactly one tick (event-driven: the driver is the clock master, as on
-  a real-time bus), so real time and simulated time (``use_sim_time``, lockstep) work alike.
+  reader: the freshest state matters, a backlog would only add delay): taken by the node's own
+  1 kHz thread (no executor on this path, ``purpose_ros.fast_io``); the newest state waiting is
+  answered by exactly one tick (event-driven: the driver is the clock master, as on a real-time
+  bus), so real time and simulated time (``use_sim_time``, lockstep) work alike.
 - ``/sea/torque_command`` (pub, ``sensor_msgs/JointState``, name + effort Nm): one per state,
   ``header.stamp`` = the stamp of the state it answers. Nothing is sent in fault.
 - ``/planner/trajectory`` (sub, ``trajectory_msgs/JointTrajectory``, reliable, transient-local,
@@ -15,7 +16,9 @@ Topics (``docs/architecture.md``):
   at ``status_rate_hz`` and on every change of state or reason, and on every rejection.
 
 Two steady-clock timers (they run whatever the ROS clock does): the staleness check and the
-status. The node only translates messages: the state machine and control law are in
+status; they, the trajectory intake and the statuses on change run on the executor (main)
+thread, the 1 kHz path on its own thread (``tracker_1khz``), the two sharing the tracker under a
+lock. The node only translates messages: the state machine and control law are in
 :mod:`purpose_control.tracker`.
 """
 
@@ -25,8 +28,10 @@ import json
 import math
 import multiprocessing
 import os
+import sys
 import threading
 import time
+from array import array
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
@@ -35,6 +40,13 @@ from typing import Any
 import numpy as np
 
 from purpose_ros import localhost
+from purpose_ros.fast_io import (
+    CdrError,
+    JointStateEncoder,
+    PolledSubscription,
+    decode_joint_state,
+    raise_dds_threads,
+)
 from purpose_ros.params import Param, declare_all
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS
@@ -82,17 +94,31 @@ PARAMETERS: tuple[Param, ...] = (
     Param("start_tolerance_rad", float(_T.validation.start_tolerance_rad),
            "largest |q_ref(0) - q_measured| per joint to accept a trajectory (rad)"),
     Param("status_rate_hz", 50.0, "rate of /tracker/status (Hz; plus one on every change)"),
-    Param("stale_check_rate_hz", 50.0, "rate of the staleness check (Hz, steady clock)"),
+    Param("stale_check_rate_hz", 50.0,
+           "rate of the staleness check while no state arrives (Hz, steady clock; the 1 kHz thread's "
+           "longest wait)"),
     Param("realtime_priority", 0,
-           "SCHED_FIFO priority 1..99 of the executor thread that answers the states (0: normal "
+           "SCHED_FIFO priority 1..99 of the 1 kHz thread that answers the states (0: normal "
            "scheduling; refused without CAP_SYS_NICE: a warning, not a failure)"),
+    Param("dds_thread_priority", 0,
+           "SCHED_FIFO priority 1..99 of this process's Fast DDS threads, which deliver the states "
+           "(0: normal scheduling)"),
+    Param("timing_record_path", "",
+           "if set: record every answered state (take and publish wall time, stamp) and write them to "
+           "this .npz file at exit (bench/bench_graph_timing.py; '' = off)"),
+    Param("timing_record_max_ticks", 1_200_000, "timing record: ticks kept at most (ticks, 20 min at 1 kHz)"),
     Param("late_period_s", 1.5e-3,
            "a state arriving this long (wall clock) after the previous one is a late tick (s; not "
            "counted with use_sim_time)"),
 )
 
 STATUS_SCHEMA = "tracker_status"
-VALIDATE_EVERY_S = 1.0  # periodic statuses are schema-checked once per second (~0.5 ms each)
+# Periodic statuses are schema-checked by the executor thread every 10 s (~0.5 ms of Python each,
+# which delays a state waiting for the GIL: every second cost 0.1 % of the deadlines).
+VALIDATE_EVERY_S = 10.0
+# GIL switch interval (s) while the 1 kHz thread runs: the executor thread hands the GIL over
+# within this (Python's default 5 ms would delay a state by up to 5 ms).
+SWITCH_INTERVAL_S = 0.0002
 
 
 def _vec(a: np.ndarray) -> list[float]:
@@ -129,6 +155,12 @@ class TrackerNode(Node):
         self._count_late = not bool(g("use_sim_time").value)
         self.tracker = Tracker(self.options)
         self._lock = threading.Lock()
+        self._tick_lock = threading.Lock()  # the tracker and the timing figures: 1 kHz thread vs executor
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._record_path = str(g("timing_record_path").value)
+        self._record_max = int(g("timing_record_max_ticks").value) if self._record_path else 0
+        self._rec_take, self._rec_pub, self._rec_stamp = array("d"), array("d"), array("q")
         self._ready: PreparedTrajectory | gain_worker.Rejection | None = None
         self._latest_id = 0
         self._computing_id: int | None = None
@@ -148,21 +180,32 @@ class TrackerNode(Node):
         self._sum_cpu_s = 0.0
         self._n_compute = 0
         self._last_state_key: tuple[str, str] = (self.tracker.mode.value, self.tracker.reason)
-        self._last_validated = 0.0
+        self._requested_key = self._last_state_key  # the last change the 1 kHz path asked a status for
         self._stamp_s = 0.0
 
         self.pool = self._start_pool()
 
         self.pub_cmd = self.create_publisher(JointState, "/sea/torque_command", QOS_1KHZ)
-        self._out = JointState()
-        self._out.name = list(JOINT_NAMES)
+        self._cmd_cdr = JointStateEncoder(JOINT_NAMES, with_position=False, with_velocity=False)
         self.pub_status = self.create_publisher(String, "/tracker/status", QOS_STATUS)
-        self.create_subscription(JointState, "/joint_states", self._on_state, QOS_STATE_IN)
+        self.state_in = PolledSubscription(self, JointState, "/joint_states", QOS_STATE_IN)
+        # statuses asked for by the 1 kHz path are published by the executor thread (schema check)
+        self._status_gc = self.create_guard_condition(lambda: self._publish_status(force=True))
         self.create_subscription(JointTrajectory, "/planner/trajectory", self._on_trajectory, QOS_TRAJECTORY,
                                  raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(1.0 / float(g("stale_check_rate_hz").value), self._check_stale, clock=steady)
-        self.create_timer(1.0 / float(g("status_rate_hz").value), self._publish_status, clock=steady)
+        # No 50 Hz timers on the executor: each executor wake-up holds the GIL for ~0.3 ms of Python
+        # and made the 1 kHz thread miss a deadline every 20 ms (docs/graph.md). The 1 kHz thread
+        # checks staleness itself whenever it waited this long for a state.
+        self._state_wait_s = 1.0 / float(g("stale_check_rate_hz").value)
+        # Periodic statuses: published by the 1 kHz thread right after it answered a state (the
+        # slack before the next one) or after a wait without one, so the executor thread does not
+        # take the GIL from the 1 kHz path while a state waits; this timer schema-checks one every
+        # VALIDATE_EVERY_S.
+        self._status_period_s = 1.0 / float(g("status_rate_hz").value)
+        self._last_periodic = 0.0  # monotonic time of the last periodic status
+        self._unvalidated: dict[str, Any] | None = None
+        self.create_timer(VALIDATE_EVERY_S, self._validate_status, clock=steady)
         self.get_logger().info(
             f"tracker: payload {payload} kg, stale timeout {self.options.stale_state_timeout_s} s, "
             f"start tolerance {self.options.validation.start_tolerance_rad} rad; gain worker starting")
@@ -221,18 +264,69 @@ class TrackerNode(Node):
     def _reject(self, traj_id: int, code: str, message: str) -> None:
         self._last_rejection = {"trajectory_id": traj_id, "reason": code, "message": message}
         self.get_logger().warning(f"trajectory {traj_id} rejected ({code}): {message}")
-        self._publish_status(force=True)
+        self._status_gc.trigger()  # published by the executor thread
 
     # ---------------------------------------------------------------------------- 1 kHz path
-    def _on_state(self, msg: JointState) -> None:
+    def start(self) -> None:
+        """Start the 1 kHz thread (it takes /joint_states itself; the executor never does)."""
+        self._thread = threading.Thread(target=self._state_loop, name="tracker_1khz", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the 1 kHz thread; write the timing record if asked for."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        if self._record_path:
+            np.savez(self._record_path, take_s=np.frombuffer(self._rec_take, dtype=np.float64),
+                     publish_s=np.frombuffer(self._rec_pub, dtype=np.float64),
+                     stamp_ns=np.frombuffer(self._rec_stamp, dtype=np.int64))
+
+    def _state_loop(self) -> None:
+        priority = int(self.get_parameter("realtime_priority").value)
+        refused = set_thread_priority(priority)
+        if refused is not None:
+            self.get_logger().warning(f"SCHED_FIFO {priority} refused ({refused}); normal scheduling")
+        elif priority > 0:
+            self.get_logger().info(f"1 kHz thread: SCHED_FIFO priority {priority}")
+        dds_priority = int(self.get_parameter("dds_thread_priority").value)
+        if dds_priority > 0:
+            outcome = raise_dds_threads(dds_priority)
+            (self.get_logger().warning if "refused" in outcome else self.get_logger().info)(outcome)
+        sub = self.state_in
+        while not self._stop.is_set():
+            raw, _ = sub.take_latest()  # older states waiting are skipped (counted in missed_stamps)
+            try:
+                if raw is None:
+                    if not sub.wait(self._state_wait_s):
+                        self._check_stale()
+                else:
+                    self._on_state(raw)
+                if time.monotonic() - self._last_periodic >= self._status_period_s:
+                    self._publish_status()
+            except Exception as exc:  # noqa: BLE001 - a dead 1 kHz thread would leave the arm unanswered
+                if self._stop.is_set() or not self.context.ok():
+                    return  # publishing raced with shutdown
+                self.get_logger().error(f"1 kHz path failed: {type(exc).__name__}: {exc}",
+                                        throttle_duration_sec=1.0)
+
+    def _on_state(self, raw: bytes) -> None:
+        with self._tick_lock:
+            self._answer(raw)
+
+    def _answer(self, raw: bytes) -> None:
         t_start = time.perf_counter()
         c_start = time.thread_time()
         wall = time.monotonic()
-        stamp = msg.header.stamp
-        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        try:
+            msg = decode_joint_state(raw)
+        except CdrError:
+            self.counters["bad_states"] += 1
+            return
+        stamp_ns = msg.stamp_ns
         t_s = stamp_ns * 1e-9
-        names = tuple(msg.name)
-        if names != self._names:
+        names = msg.name
+        if names != self._names or len(msg.position) != 3 or len(msg.velocity) != 3:
             if sorted(names) != sorted(JOINT_NAMES) or len(msg.position) != 3 or len(msg.velocity) != 3:
                 self.counters["bad_states"] += 1
                 return
@@ -257,11 +351,12 @@ class TrackerNode(Node):
 
         cmd = self.tracker.tick(t_s, q, qd, wall_s=wall)
         if cmd.tau_nm is not None:
-            out = self._out  # reused: names set once (publish serialises it at once)
-            out.header.stamp = stamp
-            out.effort = cmd.tau_nm.tolist()
-            self.pub_cmd.publish(out)
+            self.pub_cmd.publish(self._cmd_cdr.encode(stamp_ns, None, None, cmd.tau_nm.tolist()))
             self.counters["commands"] += 1
+            if len(self._rec_take) < self._record_max:
+                self._rec_take.append(wall)
+                self._rec_pub.append(time.monotonic())
+                self._rec_stamp.append(stamp_ns)
         if self._ready is not None:
             # Activated after answering this state: the start is checked against it and the new
             # trajectory's t = 0 is its stamp, so the next state reads the trajectory at 1 ms.
@@ -275,8 +370,9 @@ class TrackerNode(Node):
         self._sum_compute_s += dt
         self._n_compute += 1
         key = (self.tracker.mode.value, self.tracker.reason)
-        if key != self._last_state_key:
-            self._publish_status(force=True)
+        if key != self._requested_key:
+            self._requested_key = key
+            self._status_gc.trigger()  # published by the executor thread (schema check ~0.5 ms)
 
     def _take(self, ready: PreparedTrajectory | gain_worker.Rejection, t_s: float, wall: float) -> None:
         if isinstance(ready, gain_worker.Rejection):
@@ -293,8 +389,10 @@ class TrackerNode(Node):
 
     # ------------------------------------------------------------------------------- timers
     def _check_stale(self) -> None:
-        if self.tracker.check_stale(time.monotonic()):
-            self._publish_status(force=True)
+        with self._tick_lock:
+            stale = self.tracker.check_stale(time.monotonic())
+        if stale:
+            self._status_gc.trigger()  # the fault status, schema-checked by the executor thread
 
     def status(self) -> dict[str, Any]:
         tr = self.tracker
@@ -338,9 +436,29 @@ class TrackerNode(Node):
             out["gains"]["norm"] = float(np.linalg.norm(tr.last_gain))
         return out
 
+    def _validate_status(self) -> None:
+        """Executor thread, every ``VALIDATE_EVERY_S``: schema-check the latest periodic status."""
+        pending = self._unvalidated
+        if pending is not None:
+            self._unvalidated = None
+            try:
+                msgs_json.validate(STATUS_SCHEMA, pending)
+            except msgs_json.MessageError as exc:
+                self.get_logger().error(f"status does not match its schema: {exc}", throttle_duration_sec=10.0)
+
     def _publish_status(self, force: bool = False) -> None:
-        status = self.status()
-        key = (self.tracker.mode.value, self.tracker.reason)
+        """Publish a status: periodic (``force`` False; either thread; ``json.dumps``, checked later
+        by :meth:`_status_timer`) or on a change (executor thread; schema-checked at once)."""
+        with self._tick_lock:
+            status = self.status()
+            key = (self.tracker.mode.value, self.tracker.reason)
+            if not force:  # timing figures are per status period
+                self._max_period_s = 0.0
+                self._max_compute_s = 0.0
+                self._sum_compute_s = 0.0
+                self._sum_cpu_s = 0.0
+                self._n_compute = 0
+                self._last_periodic = time.monotonic()
         if key != self._last_state_key:
             # (rclpy fixes a call site's severity: one call site per severity)
             if self.tracker.mode == Mode.FAULT:
@@ -348,19 +466,12 @@ class TrackerNode(Node):
             else:
                 self.get_logger().info(f"{key[0]}: {key[1]}")
             self._last_state_key = key
-        now = time.monotonic()
-        if force or now - self._last_validated >= VALIDATE_EVERY_S:
+        if force:
             text = msgs_json.encode(STATUS_SCHEMA, status)
-            self._last_validated = now
         else:
             text = json.dumps(status, allow_nan=False, separators=(",", ":"))
+            self._unvalidated = status
         self.pub_status.publish(String(data=text))
-        if not force:  # timing figures are per status period
-            self._max_period_s = 0.0
-            self._max_compute_s = 0.0
-            self._sum_compute_s = 0.0
-            self._sum_cpu_s = 0.0
-            self._n_compute = 0
 
     def shutdown(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
@@ -389,12 +500,8 @@ def main(args: list[str] | None = None) -> int:
     node = TrackerNode()
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    priority = int(node.get_parameter("realtime_priority").value)
-    refused = set_thread_priority(priority)  # this (main) thread runs the executor
-    if refused is not None:
-        node.get_logger().warning(f"SCHED_FIFO {priority} refused ({refused}); normal scheduling")
-    elif priority > 0:
-        node.get_logger().info(f"executor thread: SCHED_FIFO priority {priority}")
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    node.start()  # the 1 kHz thread; this (main) thread runs the executor for everything else
     try:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -408,6 +515,7 @@ def main(args: list[str] | None = None) -> int:
         if rclpy.ok():
             raise
     finally:
+        node.stop()
         node.shutdown()
         executor.shutdown()
         node.destroy_node()

@@ -64,8 +64,13 @@ RECORDER_START_TIMEOUT_S = 20.0
 # command), so it does not change the physics; the tracker's wall-clock staleness timeout must be
 # longer than such stalls or every stall of the loaded machine ends in a stale-state fault.
 SIM_STALE_STATE_TIMEOUT_S = 2.0
+# Sim-time modes: /clock rate (Hz of simulated time). Every state is stamped and the tracker runs on
+# the stamps; /clock only drives the ROS clocks of the nodes (logs, pending-trajectory stamps), and
+# each /clock message costs the tracker an executor callback (~0.2 ms CPU at 1 kHz): 100 Hz.
+SIM_CLOCK_RATE_HZ = 100.0
 POLL_S = 0.05
 PROGRESS_PERIOD_S = 1.0  # progress line period when stderr is not a terminal
+STREAM_POLL_S = 0.005  # the monitor takes the 1 kHz streams every 5 ms (keep-last 1000 readers)
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NETWORK, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -222,16 +227,17 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
     tracker = ["-p", f"use_sim_time:={sim}", "-p", f"payload_kg:={payload_kg!r}"]
     if args.sim_time:
         tracker += ["-p", f"stale_state_timeout_s:={SIM_STALE_STATE_TIMEOUT_S!r}"]
+        driver += ["-p", f"clock_rate_hz:={SIM_CLOCK_RATE_HZ!r}"]
         driver += ["-p", f"sim_speed:={float(getattr(args, 'sim_speed', SIM_SPEED_DEFAULT))!r}",
                    "-p", f"sim_max_delay_ticks:={int(getattr(args, 'sim_max_delay', SIM_MAX_DELAY_TICKS_DEFAULT))}"]
     else:
         prio = int(getattr(args, "rt_priority", REALTIME_PRIORITY_DEFAULT))
-        # The driver loop above everything; the two threads that carry each command (the tracker's
-        # executor, the driver's command reader) one below it (docs/graph.md: the loop alone at
-        # SCHED_FIFO starved the command path and the tracker faulted on stale states).
+        # The driver loop (which also takes the commands) above everything, the tracker's 1 kHz
+        # thread one below it; their executors (parameters, statuses, trajectories) stay normal.
         low = max(prio - 1, 0) if prio > 0 else 0
-        driver += ["-p", f"realtime_priority:={prio}", "-p", f"executor_priority:={low}"]
-        tracker += ["-p", f"realtime_priority:={low}"]
+        # Fast DDS's receive threads carry every state and command: one below the driver loop too.
+        driver += ["-p", f"realtime_priority:={prio}", "-p", f"dds_thread_priority:={low}"]
+        tracker += ["-p", f"realtime_priority:={low}", "-p", f"dds_thread_priority:={low}"]
     return {
         "driver": [py, "-m", "sea_driver_sim", "--ros-args", *driver],
         "tracker": [py, "-m", "purpose_control", "--ros-args", *tracker],
@@ -290,12 +296,35 @@ def make_monitor(rclpy: Any) -> Any:
             self.create_subscription(String, "/sea/diagnostics", self._on_diag, status_qos)
 
         def start_streams(self) -> None:
-            """Subscribe to the 1 kHz streams (only for the execution: their Python callbacks cost
-            CPU the planner needs while it solves)."""
+            """Subscribe to the 1 kHz streams (only for the execution, they cost CPU the planner
+            needs while it solves). No executor on this path: a thread drains both every
+            ``STREAM_POLL_S`` (raw takes, 14 us a message; the executor cost ~0.3 ms a message,
+            which took a third core's worth from the graph, docs/graph.md)."""
+            from purpose_ros.fast_io import PolledSubscription
+
             self.record_streams = True
             qos = self._stream_qos
-            self.create_subscription(JointState, "/joint_states", self._on_joint, qos, raw=True)
-            self.create_subscription(JointState, "/sea/torque_command", self._on_cmd, qos, raw=True)
+            subs = ((PolledSubscription(self, JointState, "/joint_states", qos), self.joint_raw),
+                    (PolledSubscription(self, JointState, "/sea/torque_command", qos), self.cmd_raw))
+            self._stream_stop = threading.Event()
+
+            def drain() -> None:
+                while not self._stream_stop.wait(STREAM_POLL_S):
+                    for sub, out in subs:
+                        while (raw := sub.take()) is not None:
+                            if self.record_streams:
+                                out.append(raw)
+
+            self._stream_thread = threading.Thread(target=drain, name="streams", daemon=True)
+            self._stream_thread.start()
+
+        def stop_streams(self) -> None:
+            """Stop recording the 1 kHz streams (and the thread taking them)."""
+            self.record_streams = False
+            stop = getattr(self, "_stream_stop", None)
+            if stop is not None:
+                stop.set()
+                self._stream_thread.join(timeout=5.0)
 
         @property
         def now_s(self) -> float | None:
@@ -339,14 +368,6 @@ def make_monitor(rclpy: Any) -> Any:
                 return
             self.diagnostics_last = d
             self.diag_count += 1
-
-        def _on_joint(self, data: bytes) -> None:
-            if self.record_streams:
-                self.joint_raw.append(data)
-
-        def _on_cmd(self, data: bytes) -> None:
-            if self.record_streams:
-                self.cmd_raw.append(data)
 
         def joint_samples(self) -> dict[str, np.ndarray]:
             """Recorded /joint_states as arrays: t_s (n,), q, qd, effort (n, 3), sorted by stamp."""
@@ -572,7 +593,9 @@ def format_summary(s: dict[str, Any]) -> str:
             f"(peak {g('measured_peak_ee_speed_mps', ' m/s')})"
         )
     if "clock" in s:
-        clock = {"sim": f"simulated, paced at {_fmt(s.get('sim_speed_target'))}x",
+        paced = (f"paced at {_fmt(s.get('sim_speed_target'))}x" if s.get("sim_speed_target") != 0
+                 else "unpaced (as fast as possible)")
+        clock = {"sim": f"simulated, {paced}",
                  "lockstep": "simulated, lockstep", "realtime": "real time"}.get(s["clock"], s["clock"])
         line = f"  clock              {clock}: achieved real-time factor {g('real_time_factor')}"
         if "command_delay_mean_ticks" in s:
@@ -750,6 +773,7 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # finish the shutdown even on a second Ctrl-C
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         codes = stack.stop()
+        monitor.stop_streams()
         executor.shutdown()
         spinner.join(timeout=5.0)  # a daemon thread left inside rclpy aborts the interpreter at exit
         monitor.destroy_node()
@@ -972,7 +996,7 @@ def _run_steps(
         lambda el: f"settling... {(monitor.now_s or 0.0) - settle_from:.1f}/{args.settle} s",
     )
     stack.check_alive()
-    monitor.record_streams = False
+    monitor.stop_streams()
     joints = monitor.joint_samples()
     cmds = monitor.command_samples()
     if t0 is None:

@@ -7,8 +7,8 @@ rad/s, effort = measured spring torque Nm), ``/sea/diagnostics`` (JSON, schema
 ``{"q_rad": [3], "payload_kg": x}``).
 
 Clock modes: ``realtime`` steps every due 1 ms tick against the wall clock on a dedicated
-thread (:class:`~sea_driver_sim.realtime.RealtimeTicker`); ``sim`` publishes ``/clock`` with every
-state and either
+thread (:class:`~sea_driver_sim.realtime.RealtimeTicker`); ``sim`` publishes ``/clock`` (at
+``clock_rate_hz``, default with every state) and either
 
 - paces the steps by the wall clock at ``sim_speed`` times real time (``sim_speed = 0``: as fast
   as it can), applying the latest command received (it answers an earlier state: the command
@@ -17,6 +17,11 @@ state and either
   state's stamp (up to ``lockstep_timeout_s`` of wall time): deterministic, but each step costs
   a DDS round trip. In lockstep it publishes nothing until a ``/joint_states`` subscriber has
   matched.
+
+The stepping thread takes the torque commands itself (raw CDR, non-blocking at every tick, or a
+bounded wait-set wait while it holds a step; ``purpose_ros.fast_io``) and publishes the states as
+raw CDR: no executor on the 1 kHz path (an executor cost ~0.3 ms of CPU per message). The
+executor on the main thread serves ``/sea/reset`` and the parameter services.
 
 The node only translates messages and owns the loop: physics is in :mod:`sea_driver_sim.sim`,
 input checks in :mod:`sea_driver_sim.commands`, the watchdog in :mod:`sea_driver_sim.watchdog`.
@@ -29,15 +34,25 @@ import math
 import sys
 import threading
 import time
+from array import array
+from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from purpose_ros import localhost
+from purpose_ros.fast_io import (
+    CdrError,
+    JointStateEncoder,
+    PolledSubscription,
+    decode_joint_state,
+    raise_dds_threads,
+)
 from purpose_ros.params import Param, declare_all
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS (idempotent)
 
 import rclpy  # noqa: E402
-from builtin_interfaces.msg import Time as TimeMsg  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -62,8 +77,9 @@ from sea_driver_sim.watchdog import TRACKING, Watchdog  # noqa: E402
 # 1 kHz streams: reliable, keep-last 100 (a stall over 10 ms loses messages at depth 10).
 QOS_1KHZ = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
 # The driver's reader of /sea/torque_command keeps only the newest commands: only the latest is
-# applied, and a backlog (the executor thread losing the GIL to the stepping loop) would apply
-# commands tens of ticks late. Lockstep is unaffected: one command is outstanding at a time.
+# applied, and after a stall a backlog would apply commands tens of ticks late. Lockstep is
+# unaffected: one command is outstanding at a time. The stepping loop takes them itself
+# (purpose_ros.fast_io.PolledSubscription), no executor in between.
 QOS_COMMAND_IN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2, reliability=ReliabilityPolicy.RELIABLE)
 QOS_REQUEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
@@ -99,9 +115,16 @@ PARAMETERS: tuple[Param, ...] = (
     Param("max_lag_s", 0.1, "realtime: backlog above which the tick schedule restarts (s)"),
     Param("realtime_priority", 0,
            "realtime: SCHED_FIFO priority 1..99 of the stepping thread (0: normal scheduling)"),
-    Param("executor_priority", 0,
-           "realtime: SCHED_FIFO priority 1..99 of the executor thread that takes the torque commands "
-           "(0: normal scheduling)"),
+    Param("dds_thread_priority", 0,
+           "realtime: SCHED_FIFO priority 1..99 of this process's Fast DDS threads, which deliver the "
+           "commands (0: normal scheduling)"),
+    Param("clock_rate_hz", 1000.0,
+           "sim mode: rate of /clock in simulated time (Hz, 1 kHz divided by an integer; every state "
+           "is stamped anyway, /clock only drives the other nodes' ROS clocks)"),
+    Param("timing_record_path", "",
+           "if set: record every tick (wall time, lateness, command delay) and write them to this .npz "
+           "file at exit (bench/bench_graph_timing.py; '' = off)"),
+    Param("timing_record_max_ticks", 1_200_000, "timing record: ticks kept at most (ticks, 20 min at 1 kHz)"),
     Param("substeps", int(_DEFAULTS.substeps), "physics sub-steps per 1 ms control period"),
     Param("dob_enabled", bool(_DEFAULTS.dob_enabled), "SEA disturbance observer on"),
     Param("encoder_quantization", bool(_DEFAULTS.encoder_quantization), "quantise encoder readings"),
@@ -112,14 +135,6 @@ PARAMETERS: tuple[Param, ...] = (
     Param("soft_limit_damping_nms_rad", float(_DEFAULTS.soft_limit_damping_nms_rad),
            "soft-limit wall damping (Nm per rad/s)"),
 )
-
-
-def _stamp(ns: int) -> TimeMsg:
-    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def _stamp_ns(stamp: TimeMsg) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 class SeaDriverNode(Node):
@@ -146,6 +161,10 @@ class SeaDriverNode(Node):
         if not rate > 0.0 or rate * period_s > 1.0:
             raise InvalidConfig(f"diagnostics_rate_hz must be in (0, {1.0 / period_s}] Hz, got {rate}")
         self._diag_every = max(1, round(1.0 / (rate * period_s)))
+        clock_rate = float(g("clock_rate_hz"))
+        if not clock_rate > 0.0 or clock_rate * period_s > 1.0:
+            raise InvalidConfig(f"clock_rate_hz must be in (0, {1.0 / period_s}] Hz, got {clock_rate}")
+        self._clock_every = max(1, round(1.0 / (clock_rate * period_s)))
         self.config = SimConfig(
             payload_kg=float(g("payload_kg")),
             q0_rad=tuple(float(v) for v in g("initial_q_rad")),  # type: ignore[arg-type]
@@ -161,23 +180,33 @@ class SeaDriverNode(Node):
         self.watchdog = Watchdog(float(g("watchdog_timeout_s")), float(g("zero_torque_damping_nms_rad")))
         self.counters = {k: 0 for k in ALL_COUNTER_NAMES}
         self.last_rejection: str | None = None
-        self._lock = threading.Lock()
-        self._cmd_cv = threading.Condition(self._lock)
+        self._lock = threading.Lock()  # sim, watchdog, counters: the loop thread vs /sea/reset
         self._last_cmd_stamp_ns: int | None = None
         self._tick_offset = 0  # ticks before the last reset: published time never goes back
         self._wall_t0_ns = time.time_ns()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._ticker: RealtimeTicker | None = None
+        self._ticker: RealtimeTicker | None = None  # real time: its misses are the deadline misses
+        self._pacer: RealtimeTicker | None = None  # the running schedule (real time or paced sim)
         self._diag_validated = False
         self._loop_t0: float | None = None  # wall (monotonic) start of the stepping loop, s
         self._rtf_window: tuple[float, int] | None = None  # (wall s, steps) at the window start
 
+        # Timing record (bench/bench_graph_timing.py): per tick, wall start (monotonic s), lateness
+        # (s) and the command delay (ticks; -1 = no fresh command).
+        self._record_path = str(g("timing_record_path"))
+        self._record_max = int(g("timing_record_max_ticks")) if self._record_path else 0
+        self._rec_t, self._rec_late, self._rec_delay = array("d"), array("d"), array("i")
+        self._rec_pub = array("d")  # wall time (monotonic s) when the tick's state was published
+        self._rec_stamp = array("q")  # the stamp of that state (ns)
+
         self.pub_joint = self.create_publisher(JointState, "/joint_states", QOS_1KHZ)
+        self._js = JointStateEncoder(JOINT_NAMES)  # states go out as CDR bytes (no message object)
         self.pub_diag = self.create_publisher(String, "/sea/diagnostics", QOS_DIAGNOSTICS)
         self.pub_clock = (self.create_publisher(Clock, "/clock", QOS_1KHZ)
                           if self.clock_mode == "sim" else None)
-        self.create_subscription(JointState, "/sea/torque_command", self._on_command, QOS_COMMAND_IN)
+        self._clock_msg = Clock()
+        self.cmd_in = PolledSubscription(self, JointState, "/sea/torque_command", QOS_COMMAND_IN)
         self.create_subscription(String, "/sea/reset", self._on_reset, QOS_REQUEST)
         self.get_logger().info(
             f"SEA driver: clock_mode={self.clock_mode} lockstep={self.lockstep} "
@@ -195,33 +224,60 @@ class SeaDriverNode(Node):
         base = 0 if self.clock_mode == "sim" else self._wall_t0_ns
         return base + ticks * self.period_ns
 
-    # ----------------------------------------------------------------- callbacks
-    def _on_command(self, msg: JointState) -> None:
-        try:
-            tau = parse_torque_command(list(msg.name), list(msg.effort))
-        except InvalidCommand as exc:
-            with self._lock:
+    # ----------------------------------------------------------------- command intake (loop thread)
+    def _intake(self) -> int:
+        """Take every waiting torque command (non-blocking; keep-last 2), check each, feed the newest
+        valid one to the watchdog. Called by the loop thread with ``_lock`` held.
+
+        Returns:
+            the number of commands taken.
+        """
+        n = 0
+        take = self.cmd_in.take
+        while True:
+            raw = take()
+            if raw is None:
+                return n
+            n += 1
+            try:
+                msg = decode_joint_state(raw)
+                tau = parse_torque_command(msg.name, msg.effort)
+            except (CdrError, InvalidCommand) as exc:
                 self.counters["commands_rejected"] += 1
                 self.last_rejection = f"command: {exc}"
-            self.get_logger().warning(f"rejected torque command: {exc}", throttle_duration_sec=1.0)
-            return
-        stamp_ns = _stamp_ns(msg.header.stamp)
-        with self._cmd_cv:
+                self.get_logger().warning(f"rejected torque command: {exc}", throttle_duration_sec=1.0)
+                continue
             self.counters["commands_accepted"] += 1
             self.watchdog.feed(self.sim.t_s, tau)
-            self._last_cmd_stamp_ns = stamp_ns
-            self._cmd_cv.notify_all()
+            self._last_cmd_stamp_ns = msg.stamp_ns
 
+    def _wait_for_command(self, done: Any, timeout_s: float) -> bool:
+        """Take commands until ``done()`` (checked with ``_lock`` held) or ``timeout_s`` of wall time.
+
+        Returns:
+            False if it timed out (or the node is stopping).
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._lock:
+                self._intake()
+                if done():
+                    return True
+            left = deadline - time.monotonic()
+            if left <= 0.0 or self._stop.is_set():
+                return False
+            self.cmd_in.wait(min(left, 0.02))  # blocks without CPU; 20 ms chunks to see a stop
+
+    # ----------------------------------------------------------------- callbacks (executor thread)
     def _on_reset(self, msg: String) -> None:
         try:
             q, payload = parse_reset(msg.data)
-            with self._cmd_cv:
+            with self._lock:
                 self._tick_offset += self.sim.steps
                 self.sim.reset(q, payload)
                 self.watchdog.reset()
                 self._last_cmd_stamp_ns = None
                 self.counters["resets"] += 1
-                self._cmd_cv.notify_all()
         except InvalidReset as exc:
             with self._lock:
                 self.counters["resets_rejected"] += 1
@@ -232,18 +288,27 @@ class SeaDriverNode(Node):
 
     # ----------------------------------------------------------------- loop
     def _tick(self) -> None:
-        """Step the sim one period under the watchdog's command and publish the new state."""
+        """Take the waiting commands, step the sim one period under the watchdog's command and
+        publish the new state."""
         with self._lock:
+            self._intake()
             tau = self.watchdog.command(self.sim.t_s, self.sim.velocity_rad_s())
+            delay = -1
             if self.watchdog.mode == TRACKING and self._last_cmd_stamp_ns is not None:
                 # ticks between the state this command answered and the state it is applied to
                 delay = max(0, round((self._state_stamp_ns() - self._last_cmd_stamp_ns) / self.period_ns))
                 self.counters["commanded_steps"] += 1
                 self.counters["command_delay_ticks_sum"] += delay
                 self.counters["command_delay_ticks_max"] = max(self.counters["command_delay_ticks_max"], delay)
+            if len(self._rec_t) < self._record_max:
+                self._rec_t.append(time.monotonic())
+                self._rec_late.append(self._pacer.last_late_s if self._pacer is not None else 0.0)
+                self._rec_delay.append(delay)
             self.sim.step(tau)
             m = self.sim.measure()
             stamp_ns = self._state_stamp_ns()
+            if len(self._rec_stamp) < len(self._rec_t):
+                self._rec_stamp.append(stamp_ns)
             self.counters["steps"] += 1
             self.counters["watchdog_trips"] = self.watchdog.trips
             if bool(m.saturated.any()):
@@ -251,9 +316,14 @@ class SeaDriverNode(Node):
             if self._ticker is not None:
                 self.counters["deadline_misses"] = self._ticker.stats.deadline_misses
             self._update_rate()
-            publish_diag = self.sim.steps % self._diag_every == 0
-            diag = self._diagnostics(m, stamp_ns) if publish_diag else None
-        self._publish(m, stamp_ns, diag)
+            steps = self.sim.steps
+        self._publish_state(m, stamp_ns, clock=steps % self._clock_every == 0)
+        if len(self._rec_pub) < len(self._rec_t):
+            self._rec_pub.append(time.monotonic())
+        if steps % self._diag_every == 0:  # after the state: its ~0.1 ms must not delay the tracker
+            with self._lock:
+                diag = self._diagnostics(m, stamp_ns)
+            self._publish_diagnostics(diag)
 
     def _update_rate(self) -> None:
         """Wall time of the loop and the real-time factor achieved over the last window."""
@@ -270,23 +340,20 @@ class SeaDriverNode(Node):
             self.counters["real_time_factor_permille"] = int(round(1e3 * rtf))
             self._rtf_window = (now, steps)
 
-    def _publish(self, m: Measurement, stamp_ns: int, diag: dict[str, Any] | None) -> None:
-        if self.pub_clock is not None:
-            self.pub_clock.publish(Clock(clock=_stamp(stamp_ns)))
-        js = JointState()
-        js.header.stamp = _stamp(stamp_ns)
-        js.name = list(JOINT_NAMES)
-        js.position = m.q_rad.tolist()
-        js.velocity = m.qd_rad_s.tolist()
-        js.effort = m.tau_nm.tolist()
-        self.pub_joint.publish(js)
-        if diag is not None:
-            # Schema validation costs ~2.5 ms (jsonschema): it runs on the first report and in the
-            # tests; the 100 Hz stream is only serialised (non-finite numbers still refused).
-            if not self._diag_validated:
-                msgs_json.validate("sea_diagnostics", diag)
-                self._diag_validated = True
-            self.pub_diag.publish(String(data=json.dumps(diag, allow_nan=False, separators=(",", ":"))))
+    def _publish_state(self, m: Measurement, stamp_ns: int, clock: bool = True) -> None:
+        self.pub_joint.publish(self._js.encode(stamp_ns, m.q_rad.tolist(), m.qd_rad_s.tolist(), m.tau_nm.tolist()))
+        if self.pub_clock is not None and clock:
+            c = self._clock_msg.clock
+            c.sec, c.nanosec = stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000
+            self.pub_clock.publish(self._clock_msg)
+
+    def _publish_diagnostics(self, diag: dict[str, Any]) -> None:
+        # Schema validation costs ~2.5 ms (jsonschema): it runs on the first report and in the
+        # tests; the 100 Hz stream is only serialised (non-finite numbers still refused).
+        if not self._diag_validated:
+            msgs_json.validate("sea_diagnostics", diag)
+            self._diag_validated = True
+        self.pub_diag.publish(String(data=json.dumps(diag, allow_nan=False, separators=(",", ":"))))
 
     def _diagnostics(self, m: Measurement, stamp_ns: int) -> dict[str, Any]:
         return diagnostics(m, stamp_s=stamp_ns * 1e-9, mode=self.watchdog.mode, clock_mode=self.clock_mode,
@@ -303,7 +370,11 @@ class SeaDriverNode(Node):
             self.get_logger().warning(f"real-time loop: {outcome}")
         else:
             self.get_logger().info(f"real-time loop: {outcome}")
-        self._ticker = RealtimeTicker(self.config.control_period_s, max_lag_s=self.max_lag_s)
+        dds_priority = int(self._get("dds_thread_priority"))
+        if dds_priority > 0:
+            outcome = raise_dds_threads(dds_priority)
+            (self.get_logger().warning if "refused" in outcome else self.get_logger().info)(outcome)
+        self._ticker = self._pacer = RealtimeTicker(self.config.control_period_s, max_lag_s=self.max_lag_s)
         self._ticker.run(self._tick, self._stop.is_set)
 
     def _run_sim(self) -> None:
@@ -312,22 +383,21 @@ class SeaDriverNode(Node):
             # (sim time does not have to catch up with the wall clock) instead of bursting steps
             # the tracker could not answer in time.
             period_s = self.config.control_period_s / self.sim_speed
-            pacer = RealtimeTicker(period_s, max_lag_s=max(self.sim_max_lag_s, period_s))
-            pacer.run(self._paced_tick, self._stop.is_set)
+            self._pacer = RealtimeTicker(period_s, max_lag_s=max(self.sim_max_lag_s, period_s))
+            self._pacer.run(self._paced_tick, self._stop.is_set)
             return
         while not self._stop.is_set():
             if not self.lockstep:
                 self._paced_tick()  # as fast as possible, still holding for a late tracker
                 continue
-            with self._cmd_cv:
+            with self._lock:
                 want = self._state_stamp_ns()
-                deadline = time.monotonic() + self.lockstep_timeout_s
-                while self._last_cmd_stamp_ns != want and not self._stop.is_set():
-                    left = deadline - time.monotonic()
-                    if left <= 0.0:
-                        self.counters["lockstep_timeouts"] += 1
-                        break
-                    self._cmd_cv.wait(min(left, 0.05))
+            if not self._wait_for_command(lambda w=want: self._last_cmd_stamp_ns == w,
+                                          self.lockstep_timeout_s):
+                if self._stop.is_set():
+                    return
+                with self._lock:
+                    self.counters["lockstep_timeouts"] += 1
             self._tick()
 
     def _paced_tick(self) -> None:
@@ -335,17 +405,18 @@ class SeaDriverNode(Node):
         most ``sim_max_delay_ticks`` old, so a slow tracker slows the simulation instead of being
         answered later and later."""
         if self.sim_max_delay_ticks >= 0:
-            with self._cmd_cv:
-                if self.watchdog.mode == TRACKING:
-                    oldest_ns = self._state_stamp_ns() - self.sim_max_delay_ticks * self.period_ns
-                    deadline = time.monotonic() + self.sim_wait_timeout_s
-                    while (self._last_cmd_stamp_ns is not None and self._last_cmd_stamp_ns < oldest_ns
-                           and not self._stop.is_set()):
-                        left = deadline - time.monotonic()
-                        if left <= 0.0:
-                            self.counters["lockstep_timeouts"] += 1
-                            break
-                        self._cmd_cv.wait(left)
+            with self._lock:
+                self._intake()
+                oldest_ns = self._state_stamp_ns() - self.sim_max_delay_ticks * self.period_ns
+                hold = (self.watchdog.mode == TRACKING and self._last_cmd_stamp_ns is not None
+                        and self._last_cmd_stamp_ns < oldest_ns)
+            if hold and not self._wait_for_command(
+                    lambda: self._last_cmd_stamp_ns is None or self._last_cmd_stamp_ns >= oldest_ns,
+                    self.sim_wait_timeout_s):
+                if self._stop.is_set():
+                    return
+                with self._lock:
+                    self.counters["lockstep_timeouts"] += 1
         self._tick()
 
     def _loop(self) -> None:
@@ -360,7 +431,8 @@ class SeaDriverNode(Node):
                 m = self.sim.measure()
                 stamp_ns = self._state_stamp_ns()
                 diag = self._diagnostics(m, stamp_ns)
-            self._publish(m, stamp_ns, diag)  # the state at t = 0
+            self._publish_state(m, stamp_ns)  # the state at t = 0
+            self._publish_diagnostics(diag)
             self._loop_t0 = time.monotonic()
             if self.clock_mode == "sim":
                 self._run_sim()
@@ -389,17 +461,34 @@ class SeaDriverNode(Node):
         return (f"{c['steps']} steps in {wall_s:.1f} s wall (real-time factor {rtf:.2f}, process CPU "
                 f"{cpu_us:.0f} us per step), command delay "
                 f"mean {mean:.2f} / max {c['command_delay_ticks_max']} ticks over {c['commanded_steps']} "
-                f"commanded steps, {c['deadline_misses']} deadline misses, {c['watchdog_trips']} watchdog trips")
+                f"commanded steps, {c['deadline_misses']} deadline misses, {c['lockstep_timeouts']} lockstep timeouts, "
+                f"{c['watchdog_trips']} watchdog trips")
 
     def stop(self) -> None:
         """Stop the stepping thread and release the simulator."""
         self._stop.set()
-        with self._cmd_cv:
-            self._cmd_cv.notify_all()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         self.sim.close()
         print(f"sea_driver_sim: {self.timing_summary()}", file=sys.stderr, flush=True)
+        if self._record_path:
+            self.write_timing_record(Path(self._record_path))
+
+    def write_timing_record(self, path: Path) -> None:
+        """The per-tick timing record as ``.npz``: ``t_s`` (wall start of each tick, CLOCK_MONOTONIC
+        s, comparable across processes), ``late_s`` (start minus deadline, s; 0 in lockstep and
+        unpaced sim), ``delay_ticks`` (command delay; -1 = no fresh command), ``publish_s`` (when
+        the tick's state was published, monotonic s), ``stamp_ns`` (the stamp of each tick's state)
+        and ``period_s``."""
+        period = self.config.control_period_s
+        if self.clock_mode == "sim" and not self.lockstep and self.sim_speed > 0.0:
+            period /= self.sim_speed
+        np.savez(path, t_s=np.frombuffer(self._rec_t, dtype=np.float64),
+                 late_s=np.frombuffer(self._rec_late, dtype=np.float64),
+                 delay_ticks=np.frombuffer(self._rec_delay, dtype=np.int32), period_s=np.float64(period),
+                 publish_s=np.frombuffer(self._rec_pub, dtype=np.float64),
+                 stamp_ns=np.frombuffer(self._rec_stamp, dtype=np.int64),
+                 clock_mode=np.str_(self.clock_mode))
 
     @property
     def failed(self) -> bool:
@@ -417,13 +506,7 @@ def main(args: list[str] | None = None) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         node.start()
-        if node.clock_mode == "realtime":
-            exec_priority = int(node.get_parameter("executor_priority").value)
-            outcome = set_realtime_priority(exec_priority)  # this (main) thread spins the executor
-            if exec_priority > 0:
-                log = node.get_logger()
-                (log.warning if "refused" in outcome else log.info)(f"executor thread: {outcome}")
-        executor.spin()
+        executor.spin()  # /sea/reset and the parameter services; the loop thread takes the commands
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (InvalidConfig, InvalidReset) as exc:

@@ -93,6 +93,7 @@ class RealtimeTicker:
         self.clock = clock
         self.sleep = sleep
         self.stats = TickStats()
+        self.last_late_s = 0.0  # lateness of the tick running now (s), for the tick function to record
 
     def run(self, tick_fn: Callable[[], None], should_stop: Callable[[], bool],
             max_ticks: int | None = None) -> TickStats:
@@ -118,6 +119,7 @@ class RealtimeTicker:
                 late = 0.0
             elif late > period:
                 st.deadline_misses += 1
+            self.last_late_s = late
             tick_fn()
             st.ticks += 1
             if self.record:

@@ -11,8 +11,10 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -92,11 +94,14 @@ class FakeGraph(Node):
 Graph = tuple[subprocess.Popen[bytes], FakeGraph, SingleThreadedExecutor]
 
 
+RECORD = Path(tempfile.mkdtemp(prefix="tracker_test_")) / "tracker_timing.npz"
+
+
 @pytest.fixture(scope="module")
 def graph() -> Iterator[Graph]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "purpose_control", "--ros-args", "-p", f"stale_state_timeout_s:={STALE_S}",
-         "-p", "status_rate_hz:=20.0"],
+         "-p", "status_rate_hz:=20.0", "-p", f"timing_record_path:={RECORD}"],
         env=child_env(domain_id=DOMAIN_ID), stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     rclpy.init(domain_id=DOMAIN_ID)
     node = FakeGraph()
@@ -221,3 +226,12 @@ def test_tracker_node_end_to_end(graph: Graph) -> None:
     assert rc == 0, out
     assert "Traceback" not in out, out
     print(out)
+
+    # 6. the timing record written at exit (bench/bench_graph_timing.py): one row per command sent,
+    #    stamped like the state it answered, published after the state was taken
+    rec = np.load(RECORD)
+    stamps = rec["stamp_ns"].tolist()
+    assert set(stamps) >= {stamp for stamp, _ in node.commands}
+    assert set(stamps) <= node.sent and len(stamps) == len(set(stamps))
+    assert stamps == sorted(stamps)
+    assert np.all(rec["publish_s"] >= rec["take_s"]) and np.all(np.diff(rec["take_s"]) >= 0.0)

@@ -153,3 +153,31 @@ def test_socket_check_flags_sockets_outside_loopback(tmp_path, address, flagged)
     finally:
         _graph.stop_group([child], sigint_grace_s=2.0)
 
+
+
+def test_child_commands_set_the_priorities_and_the_sim_clock_rate():
+    def params(argv: list[str]) -> dict[str, dict[str, str]]:
+        args = run_stack.parse_args(argv)
+        cmds = run_stack.child_commands(args, run_stack.build_request(args, "r"))
+        return {name: dict(a.split(":=", 1) for a in cmd if ":=" in a) for name, cmd in cmds.items()}
+
+    rt = params([])  # real time, --rt-priority 10: driver loop 10; tracker 1 kHz thread and DDS threads 9
+    assert rt["driver"]["clock_mode"] == "realtime" and rt["driver"]["realtime_priority"] == "10"
+    assert rt["driver"]["dds_thread_priority"] == "9"
+    assert rt["tracker"]["realtime_priority"] == "9" and rt["tracker"]["dds_thread_priority"] == "9"
+    assert "executor_priority" not in rt["driver"] and "clock_rate_hz" not in rt["driver"]
+    normal = params(["--rt-priority", "0"])
+    assert normal["driver"]["realtime_priority"] == normal["tracker"]["realtime_priority"] == "0"
+    assert normal["tracker"]["dds_thread_priority"] == "0"
+    sim = params(["--sim-time"])
+    assert sim["driver"]["clock_mode"] == "sim" and sim["driver"]["clock_rate_hz"] == "100.0"
+    assert sim["tracker"]["use_sim_time"] == "true" and "realtime_priority" not in sim["driver"]
+
+
+def test_summary_prints_the_achieved_real_time_factor():
+    base = {"task": "strong", "request_id": "r", "n_points": 3, "deadline_misses": {}}
+    text = run_stack.format_summary({**base, "clock": "sim", "sim_speed_target": 2.0, "real_time_factor": 1.8532,
+                                     "command_delay_mean_ticks": 1.21, "command_delay_max_ticks": 5})
+    assert "simulated, paced at 2x: achieved real-time factor 1.85, command delay mean 1.2 / max 5 ticks" in text
+    text = run_stack.format_summary({**base, "clock": "sim", "sim_speed_target": 0.0, "real_time_factor": 1.97})
+    assert "unpaced (as fast as possible): achieved real-time factor 1.97" in text

@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 import msgs_json
@@ -185,8 +186,10 @@ def test_realtime_driver_publishes_rejects_nan_falls_back_and_exits_cleanly(clie
         drv.kill()
 
 
-def test_sim_lockstep_waits_for_the_matching_command(client: Client):
-    drv = Driver("clock_mode:=sim", "lockstep:=true", "lockstep_timeout_s:=10.0", "payload_kg:=6.0")
+def test_sim_lockstep_waits_for_the_matching_command(client: Client, tmp_path: Path):
+    record = tmp_path / "driver_timing.npz"
+    drv = Driver("clock_mode:=sim", "lockstep:=true", "lockstep_timeout_s:=10.0", "payload_kg:=6.0",
+                 "clock_rate_hz:=100.0", f"timing_record_path:={record}")
     replying = [True]
 
     def reply(msg: Any) -> None:
@@ -199,6 +202,8 @@ def test_sim_lockstep_waits_for_the_matching_command(client: Client):
         stamps = [_ns(m.header.stamp) for m in client.states]
         assert stamps[:300] == [k * 1_000_000 for k in range(300)]   # sim time from 0, no gaps
         assert len(client.clocks) > 0 and _ns(client.clocks[-1].clock) <= stamps[-1] + 1_000_000
+        # /clock at clock_rate_hz = 100 Hz of simulated time: every 10th state
+        assert all(_ns(c.clock) % 10_000_000 == 0 for c in client.clocks), [_ns(c.clock) for c in client.clocks[:5]]
         # --- stop answering: the driver holds (lockstep timeout 10 s) instead of running on
         replying[0] = False
         client.spin_for(0.3)
@@ -207,14 +212,21 @@ def test_sim_lockstep_waits_for_the_matching_command(client: Client):
         assert len(client.states) == n
         assert client.diags and client.diags[-1]["counters"]["lockstep_timeouts"] == 0
         assert client.diags[-1]["mode"] == "tracking" and client.diags[-1]["clock_mode"] == "sim"
-        # --- answering again resumes it
-        reply(client.states[-1])
+        # --- answering again resumes it (at once: no lockstep timeout)
         replying[0] = True
+        reply(client.states[-1])
         assert client.spin_until(lambda: len(client.states) >= n + 100, 10.0), (
             n, len(client.states), _ns(client.states[-1].header.stamp), client.diags[-1], drv.output())
         # --- SIGTERM: clean exit too
         assert drv.interrupt(signal.SIGTERM) == 0, drv.output()
         assert "Traceback" not in drv.output(), drv.output()
+        assert " 0 lockstep timeouts" in drv.output(), drv.output()
+        # --- the timing record written at exit: in lockstep every commanded tick applies the
+        # command answering the state it steps from (delay 0); before the first one, none (-1)
+        rec = np.load(record)
+        delay = rec["delay_ticks"]
+        assert len(delay) >= n + 100 - 1 and set(delay.tolist()) <= {-1, 0}, (np.nonzero(delay), drv.output())
+        assert int(np.sum(delay == 0)) >= 300 and np.all(np.diff(rec["t_s"]) >= 0.0)
     finally:
         drv.kill()
 
