@@ -1,7 +1,7 @@
 """End to end: ``scripts/run_stack.py --sim-time`` starts driver, tracker and planner as processes,
 plans a task with the real planner, executes it on the simulated SEA arm (simulated time, the
 driver paced by the wall clock) and exits 0 with every process gone; the Ctrl-C test runs the
-deterministic ``--lockstep`` mode. Domain ids 52-55: no cross-talk with other tests."""
+deterministic ``--lockstep`` mode. Domain ids 52-56: no cross-talk with other tests."""
 
 from __future__ import annotations
 
@@ -69,6 +69,18 @@ def test_strong_task_end_to_end_reaches_the_target(tmp_path):
         assert topics[name]["count"] > 0, name
     for name in ("/planner/request", "/planner/result", "/planner/trajectory"):  # one request, one plan
         assert topics[name]["count"] == 1, name
+
+
+@pytest.mark.graph
+def test_blend_task_end_to_end_reaches_the_target(tmp_path):
+    rc, s, out = _run(tmp_path, 56, "--task", "blend")
+    assert rc == 0, out
+    assert s["exit_codes"] == {"driver": 0, "tracker": 0, "planner": 0}, out
+    _assert_no_process_left(s)
+    assert s["measured_final_ee_error_m"] < TARGET_TOLERANCE_M, out
+    assert s["executed_duration_s"] == pytest.approx(s["planned_duration_s"], abs=0.05)
+    assert s["rms_tracking_error_rad"] < 0.1
+    assert "summary of blend" in out
 
 
 @pytest.mark.graph
