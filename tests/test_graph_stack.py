@@ -48,16 +48,26 @@ def _assert_no_process_left(summary: dict) -> None:
             pytest.fail(f"process {pid} still alive after run_stack exited")
 
 
+def _assert_clean_exit(rc: int, s: dict, out: str, *extra_children: str) -> None:
+    """run_stack exited 0, every child exited 0 and no process is left."""
+    assert rc == 0, out
+    assert s["exit_codes"] == dict.fromkeys(("driver", "tracker", "planner", *extra_children), 0), out
+    _assert_no_process_left(s)
+
+
+def _assert_at_target(s: dict, out: str) -> None:
+    """The arm ended at the target, on the plan's schedule, tracking closely."""
+    assert s["measured_final_ee_error_m"] < TARGET_TOLERANCE_M, out
+    assert s["executed_duration_s"] == pytest.approx(s["planned_duration_s"], abs=0.05)
+    assert s["rms_tracking_error_rad"] < 0.1
+
+
 @pytest.mark.graph
 def test_strong_task_end_to_end_reaches_the_target(tmp_path):
     rc, s, out = _run(tmp_path, 52, "--task", "strong", "--bag", str(tmp_path / "bag"), "--no-analyze")
-    assert rc == 0, out
-    assert s["exit_codes"] == {"driver": 0, "tracker": 0, "planner": 0, "recorder": 0}, out
-    _assert_no_process_left(s)
-    assert s["measured_final_ee_error_m"] < TARGET_TOLERANCE_M, out
-    assert s["executed_duration_s"] == pytest.approx(s["planned_duration_s"], abs=0.05)
+    _assert_clean_exit(rc, s, out, "recorder")
+    _assert_at_target(s, out)
     assert s["samples_in_execution"] > 0.9 * s["planned_duration_s"] * 1000  # 1 kHz states seen
-    assert s["rms_tracking_error_rad"] < 0.1
     assert s["clock"] == "sim" and s["real_time_factor"] > 0.0 and "real-time factor" in out
     # torques measured on the SEA springs follow the plan's (peak within 30 %, joint 1)
     assert s["measured_peak_abs_torque_nm"][0] == pytest.approx(s["planned_peak_abs_torque_nm"][0], rel=0.3)
@@ -74,21 +84,15 @@ def test_strong_task_end_to_end_reaches_the_target(tmp_path):
 @pytest.mark.graph
 def test_blend_task_end_to_end_reaches_the_target(tmp_path):
     rc, s, out = _run(tmp_path, 56, "--task", "blend")
-    assert rc == 0, out
-    assert s["exit_codes"] == {"driver": 0, "tracker": 0, "planner": 0}, out
-    _assert_no_process_left(s)
-    assert s["measured_final_ee_error_m"] < TARGET_TOLERANCE_M, out
-    assert s["executed_duration_s"] == pytest.approx(s["planned_duration_s"], abs=0.05)
-    assert s["rms_tracking_error_rad"] < 0.1
+    _assert_clean_exit(rc, s, out)
+    _assert_at_target(s, out)
     assert "summary of blend" in out
 
 
 @pytest.mark.graph
 def test_fast_task_end_to_end_reaches_the_planned_speed(tmp_path):
     rc, s, out = _run(tmp_path, 53, "--task", "fast")
-    assert rc == 0, out
-    assert s["exit_codes"] == {"driver": 0, "tracker": 0, "planner": 0}, out
-    _assert_no_process_left(s)
+    _assert_clean_exit(rc, s, out)
     planned = s["planned_final_ee_speed_mps"]
     assert planned > 2.0  # a throw, not a creep
     assert s["measured_final_ee_speed_mps"] == pytest.approx(planned, rel=SPEED_TOLERANCE_REL), out
