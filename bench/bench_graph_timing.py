@@ -120,8 +120,8 @@ def format_table(d: dict[str, Any], tr: dict[str, Any], info: dict[str, Any]) ->
     n = d["expected"]
     rows = [
         f"window {info['window_s']:.1f} s, real time, "
-        + (f"SCHED_FIFO {info['priority']} (driver loop; tracker 1 kHz thread and Fast DDS threads "
-           f"{max(info['priority'] - 1, 1)})" if info["priority"] > 0 else "normal scheduling")
+        + (f"SCHED_FIFO {info['priority']} (driver loop; Fast DDS threads {max(info['priority'] - 1, 1)}, "
+           f"tracker 1 kHz thread {max(info['priority'] - 2, 1)})" if info["priority"] > 0 else "normal scheduling")
         + f", load {info['load_start']} -> {info['load_end']}, {info['trajectory']}, {info.get('pinned')}",
         "",
         "| loop | delivered / expected | period p50 / p99 / p99.9 / max [ms] | deadline misses | notes |",

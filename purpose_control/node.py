@@ -295,20 +295,29 @@ class TrackerNode(Node):
             (self.get_logger().warning if "refused" in outcome else self.get_logger().info)(outcome)
         sub = self.state_in
         while not self._stop.is_set():
-            raw, _ = sub.take_latest()  # older states waiting are skipped (counted in missed_stamps)
             try:
-                if raw is None:
-                    if not sub.wait(self._state_wait_s):
-                        self._check_stale()
-                else:
-                    self._on_state(raw)
-                if time.monotonic() - self._last_periodic >= self._status_period_s:
-                    self._publish_status()
+                self._serve_once(sub)
             except Exception as exc:  # noqa: BLE001 - a dead 1 kHz thread would leave the arm unanswered
                 if self._stop.is_set() or not self.context.ok():
                     return  # publishing raced with shutdown
                 self.get_logger().error(f"1 kHz path failed: {type(exc).__name__}: {exc}",
                                         throttle_duration_sec=1.0)
+
+    def _serve_once(self, sub: Any) -> None:
+        """One pass of the 1 kHz thread: answer the newest state, or wait for one.
+
+        A due status goes out only after an answer (in the slack before the next state) or after
+        a wait without one: publishing it between a state's arrival and its answer (~0.3 ms) made
+        the command miss the driver's next tick (traced with perf sched events)."""
+        raw, _ = sub.take_latest()  # older states waiting are skipped (counted in missed_stamps)
+        if raw is None:
+            if sub.wait(self._state_wait_s):
+                return  # a state is waiting: answer it before any status work
+            self._check_stale()
+        else:
+            self._on_state(raw)
+        if time.monotonic() - self._last_periodic >= self._status_period_s:
+            self._publish_status()
 
     def _on_state(self, raw: bytes) -> None:
         with self._tick_lock:

@@ -141,9 +141,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=int,
         default=REALTIME_PRIORITY_DEFAULT,
         metavar="N",
-        help=f"--realtime: SCHED_FIFO priority of the driver loop, N - 1 for the driver's command reader "
-        f"and the tracker's executor thread (default {REALTIME_PRIORITY_DEFAULT}; 0 = normal scheduling; "
-        "a refusal is a warning)",
+        help=f"--realtime: SCHED_FIFO priority N of the driver loop, N - 1 of both processes' Fast DDS "
+        f"threads, N - 2 of the tracker's 1 kHz thread (at least 1; default {REALTIME_PRIORITY_DEFAULT}; "
+        "0 = normal scheduling; a refusal is a warning)",
     )
     p.add_argument(
         "--domain-id", type=int, default=localhost.DEFAULT_DOMAIN_ID, help="ROS_DOMAIN_ID (default 42)"
@@ -232,12 +232,15 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
                    "-p", f"sim_max_delay_ticks:={int(getattr(args, 'sim_max_delay', SIM_MAX_DELAY_TICKS_DEFAULT))}"]
     else:
         prio = int(getattr(args, "rt_priority", REALTIME_PRIORITY_DEFAULT))
-        # The driver loop (which also takes the commands) above everything, the tracker's 1 kHz
-        # thread one below it; their executors (parameters, statuses, trajectories) stay normal.
-        low = max(prio - 1, 0) if prio > 0 else 0
-        # Fast DDS's receive threads carry every state and command: one below the driver loop too.
-        driver += ["-p", f"realtime_priority:={prio}", "-p", f"dds_thread_priority:={low}"]
-        tracker += ["-p", f"realtime_priority:={low}", "-p", f"dds_thread_priority:={low}"]
+        # The driver loop (which also takes the commands) above everything; Fast DDS's receive
+        # threads, which carry every state and command, one below; the tracker's 1 kHz thread
+        # below those, so the driver's receive thread can preempt it to take a command it just
+        # published (at equal FIFO priority it waited for the tracker to block: a traced miss).
+        # Their executors (parameters, statuses, trajectories) stay normal.
+        dds = max(prio - 1, 1) if prio > 0 else 0
+        loop = max(prio - 2, 1) if prio > 0 else 0
+        driver += ["-p", f"realtime_priority:={prio}", "-p", f"dds_thread_priority:={dds}"]
+        tracker += ["-p", f"realtime_priority:={loop}", "-p", f"dds_thread_priority:={dds}"]
     return {
         "driver": [py, "-m", "sea_driver_sim", "--ros-args", *driver],
         "tracker": [py, "-m", "purpose_control", "--ros-args", *tracker],

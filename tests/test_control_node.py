@@ -235,3 +235,39 @@ def test_tracker_node_end_to_end(graph: Graph) -> None:
     assert set(stamps) <= node.sent and len(stamps) == len(set(stamps))
     assert stamps == sorted(stamps)
     assert np.all(rec["publish_s"] >= rec["take_s"]) and np.all(np.diff(rec["take_s"]) >= 0.0)
+
+
+class _ScriptedSubscription:
+    """take_latest / wait as the 1 kHz thread sees them, from a script; records the calls."""
+
+    def __init__(self, script: list[Any], calls: list[str]) -> None:
+        self.script, self.calls = script, calls
+
+    def take_latest(self) -> tuple[bytes | None, int]:
+        raw = self.script.pop(0)
+        return raw, int(raw is not None)
+
+    def wait(self, timeout_s: float) -> bool:
+        self.calls.append("wait")
+        return bool(self.script.pop(0))
+
+
+def test_1khz_thread_answers_a_waiting_state_before_a_due_status():
+    """A status that falls due while the thread waits must not delay the state that ended the
+    wait: answer first, publish the status after (it costs ~0.3 ms of the 0.67 ms slack)."""
+    from types import SimpleNamespace
+
+    from purpose_control.node import TrackerNode as Node1kHz
+
+    calls: list[str] = []
+    fake = SimpleNamespace(
+        _state_wait_s=0.01, _last_periodic=-1e9, _status_period_s=0.02,
+        _on_state=lambda raw: calls.append(f"answer {raw!r}"),
+        _publish_status=lambda: calls.append("status"),
+        _check_stale=lambda: calls.append("stale check"),
+    )
+    # no state -> wait ends because one arrived -> take it; then a wait that times out
+    sub = _ScriptedSubscription([None, True, b"s1", None, False], calls)
+    for _ in range(3):
+        Node1kHz._serve_once(fake, sub)
+    assert calls == ["wait", "answer b's1'", "status", "wait", "stale check", "status"]

@@ -161,10 +161,12 @@ def test_child_commands_set_the_priorities_and_the_sim_clock_rate():
         cmds = run_stack.child_commands(args, run_stack.build_request(args, "r"))
         return {name: dict(a.split(":=", 1) for a in cmd if ":=" in a) for name, cmd in cmds.items()}
 
-    rt = params([])  # real time, --rt-priority 10: driver loop 10; tracker 1 kHz thread and DDS threads 9
+    rt = params([])  # real time, --rt-priority 10: driver loop 10, DDS threads 9, tracker 1 kHz thread 8
     assert rt["driver"]["clock_mode"] == "realtime" and rt["driver"]["realtime_priority"] == "10"
     assert rt["driver"]["dds_thread_priority"] == "9"
-    assert rt["tracker"]["realtime_priority"] == "9" and rt["tracker"]["dds_thread_priority"] == "9"
+    assert rt["tracker"]["realtime_priority"] == "8" and rt["tracker"]["dds_thread_priority"] == "9"
+    low = params(["--rt-priority", "1"])  # never below 1 once real-time priorities are asked for
+    assert low["driver"]["realtime_priority"] == "1" and low["tracker"]["realtime_priority"] == "1"
     assert "executor_priority" not in rt["driver"] and "clock_rate_hz" not in rt["driver"]
     normal = params(["--rt-priority", "0"])
     assert normal["driver"]["realtime_priority"] == normal["tracker"]["realtime_priority"] == "0"
