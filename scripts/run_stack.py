@@ -68,6 +68,12 @@ SIM_STALE_STATE_TIMEOUT_S = 2.0
 # the stamps; /clock only drives the ROS clocks of the nodes (logs, pending-trajectory stamps), and
 # each /clock message costs the tracker an executor callback (~0.2 ms CPU at 1 kHz): 100 Hz.
 SIM_CLOCK_RATE_HZ = 100.0
+# Real time: physics sub-steps per 1 ms tick. The driver's step (0.35 ms at 10 sub-steps) eats the
+# slack the command has to come back in; 5 sub-steps (0.2 ms) cut the 60 s deadline misses from
+# 0.07-0.24 % to 0.04-0.05 % (bench/bench_graph_timing.py) and change the reference run by
+# 6.7e-4 rad / 0.23 Nm against 10 (within the documented sub-step tolerance, tests/test_sea_sim.py).
+# Simulated time has no deadline and keeps the driver's default (10).
+REALTIME_SUBSTEPS = 5
 POLL_S = 0.05
 PROGRESS_PERIOD_S = 1.0  # progress line period when stderr is not a terminal
 STREAM_POLL_S = 0.005  # the monitor takes the 1 kHz streams every 5 ms (keep-last 1000 readers)
@@ -146,6 +152,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "0 = normal scheduling; a refusal is a warning)",
     )
     p.add_argument(
+        "--substeps",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"physics sub-steps per 1 ms tick of the driver (default: {REALTIME_SUBSTEPS} in real time, "
+        "to leave the command its slack; the driver's 10 in simulated time)",
+    )
+    p.add_argument(
         "--domain-id", type=int, default=localhost.DEFAULT_DOMAIN_ID, help="ROS_DOMAIN_ID (default 42)"
     )
     p.add_argument(
@@ -171,6 +185,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--sim-speed must be >= 0")
     if not 0 <= args.rt_priority <= 99:
         p.error("--rt-priority must be in [0, 99]")
+    if args.substeps is not None and not 1 <= args.substeps <= 100:
+        p.error("--substeps must be in [1, 100]")
     if args.lockstep:
         args.sim_time = True
     return args
@@ -241,6 +257,11 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
         loop = max(prio - 2, 1) if prio > 0 else 0
         driver += ["-p", f"realtime_priority:={prio}", "-p", f"dds_thread_priority:={dds}"]
         tracker += ["-p", f"realtime_priority:={loop}", "-p", f"dds_thread_priority:={dds}"]
+    substeps = getattr(args, "substeps", None)
+    if substeps is None and not args.sim_time:
+        substeps = REALTIME_SUBSTEPS
+    if substeps is not None:
+        driver += ["-p", f"substeps:={int(substeps)}"]
     return {
         "driver": [py, "-m", "sea_driver_sim", "--ros-args", *driver],
         "tracker": [py, "-m", "purpose_control", "--ros-args", *tracker],

@@ -168,12 +168,15 @@ def test_child_commands_set_the_priorities_and_the_sim_clock_rate():
     low = params(["--rt-priority", "1"])  # never below 1 once real-time priorities are asked for
     assert low["driver"]["realtime_priority"] == "1" and low["tracker"]["realtime_priority"] == "1"
     assert "executor_priority" not in rt["driver"] and "clock_rate_hz" not in rt["driver"]
+    assert rt["driver"]["substeps"] == "5"  # real time: a cheaper step leaves the command its slack
+    assert params(["--substeps", "10"])["driver"]["substeps"] == "10"
     normal = params(["--rt-priority", "0"])
     assert normal["driver"]["realtime_priority"] == normal["tracker"]["realtime_priority"] == "0"
     assert normal["tracker"]["dds_thread_priority"] == "0"
     sim = params(["--sim-time"])
     assert sim["driver"]["clock_mode"] == "sim" and sim["driver"]["clock_rate_hz"] == "100.0"
     assert sim["tracker"]["use_sim_time"] == "true" and "realtime_priority" not in sim["driver"]
+    assert "substeps" not in sim["driver"]  # simulated time keeps the driver's 10 sub-steps
 
 
 def test_summary_prints_the_achieved_real_time_factor():
