@@ -4,10 +4,12 @@
     plan = planner.plan(PlanRequest(task="strong"))
     plan.ok, plan.metrics, plan.dense()
 
-Solver passes (paper sec. II-C): IPOPT from the paper's initial guess (a straight line in joint
-space from the start to the upright pose, zero speeds and torques), then a CasADi SQP pass
-warm-started from it. ``planner.plan(request, warm_start=previous_plan)`` skips the cold pass
-and re-solves with a warm-started IPOPT (receding-horizon use).
+Solver passes (paper sec. II-C, ``PlannerOptions.passes``): an interior-point pass (fatrop, or
+IPOPT as the fallback when fatrop fails) from the paper's initial guess (a straight line in
+joint space from the start to the upright pose, zero speeds and torques; a wind-up for the fast
+task), then a CasADi SQP pass (HPIPM QPs) warm-started from it.
+``planner.plan(request, warm_start=previous_plan)`` skips the cold pass and re-solves with a
+warm-started interior-point pass (receding-horizon use).
 
 A plan is "ok" only if a pass converged, the NLP constraints hold, the plan is dynamically
 consistent (interval error within tolerance) and the 1 ms dense plan respects every joint, speed
