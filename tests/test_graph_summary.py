@@ -65,6 +65,11 @@ def test_summary_of_a_perfect_run_matches_the_plan():
     assert s["measured_rms_torque_nm"] == pytest.approx(rms, rel=1e-3)
     assert s["measured_final_ee_error_m"] == pytest.approx(0.0, abs=1e-9)
     assert s["executed_duration_s"] == pytest.approx(2.0)
+    # reached = the first sample after the last one farther than the tolerance from the target,
+    # recomputed here with the CasADi forward kinematics on the same 1 ms samples
+    p_model = np.array([np.asarray(forward_kinematics(qi)).ravel() for qi in q])
+    far = np.nonzero(np.linalg.norm(p_model - np.array(target), axis=1) > s["target_tolerance_m"])[0]
+    assert s["measured_time_to_target_s"] == pytest.approx(tt[far[-1] + 1], abs=1e-9)
     assert 1.5 < s["measured_time_to_target_s"] <= 2.0
     assert s["deadline_misses"] == {"driver.deadline_misses": 3, "driver.watchdog_trips": 0,
                                     "tracker.late_ticks": 1, "tracker.missed_stamps": 2}
