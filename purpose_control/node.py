@@ -48,6 +48,7 @@ from purpose_ros.fast_io import (
     raise_dds_threads,
 )
 from purpose_ros.params import Param, declare_all
+from purpose_ros.shutdown import stopping_by_signal
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS
 
@@ -516,12 +517,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
-        # A SIGINT/SIGTERM landing inside rclpy's take_message surfaces as a RuntimeError ("Unable
-        # to convert call argument") just before the signal handler shuts the context down.
-        deadline = time.monotonic() + 0.5
-        while rclpy.ok() and time.monotonic() < deadline:
-            time.sleep(0.01)
-        if rclpy.ok():
+        if not stopping_by_signal():  # a signal inside rclpy's take_message raises this
             raise
     finally:
         node.stop()

@@ -40,6 +40,16 @@ def ellipse_outline(shape: np.ndarray, centre: np.ndarray, scale: float = ELLIPS
     return (centre[:, None] + evecs @ (radii[:, None] * circle)).T
 
 
+def style_workspace_axes(ax: Any, lim_m: float) -> None:
+    """Square workspace axes of half-width ``lim_m`` (m), equal scale, light grid, labelled."""
+    ax.set_xlim(-lim_m, lim_m)
+    ax.set_ylim(-lim_m, lim_m)
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+
+
 def draw_arm(ax: Any, q: np.ndarray, robot: Robot = REFERENCE_ROBOT, alpha: float = 1.0,
              ellipses: bool = True, colour: Any = "k") -> None:
     """Draw the arm at q with its velocity (blue, J J') and force (red, (J J')^-1) ellipses."""
@@ -102,13 +112,7 @@ def plot_plan(plan: Plan, path: str | Path, robot: Robot = REFERENCE_ROBOT, n_fr
         v = np.array(m["ee_final_velocity_mps"])
         ax_arm.arrow(ee[-1, 0], ee[-1, 1], 0.05 * v[0], 0.05 * v[1], width=0.005, color="m",
                      label=f"final EE velocity {np.hypot(*v):.2f} m/s")
-    lim = robot.reach_m + 0.15
-    ax_arm.set_xlim(-lim, lim)
-    ax_arm.set_ylim(-lim, lim)
-    ax_arm.set_aspect("equal")
-    ax_arm.grid(alpha=0.3)
-    ax_arm.set_xlabel("x (m)")
-    ax_arm.set_ylabel("y (m)")
+    style_workspace_axes(ax_arm, robot.reach_m + 0.15)
     ax_arm.legend(loc="lower right", fontsize=8)
     ax_arm.set_title(f"frames 1-{n_frames} (light to dark), ellipses at the EE", fontsize=9)
     fig.tight_layout()

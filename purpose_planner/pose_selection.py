@@ -295,7 +295,13 @@ def plot_pose_selection(ex: KinematicExample, path: str | Path,
                         candidate_waypoint: int = EXAMPLE_CANDIDATE_WAYPOINT,
                         robot: Robot = REFERENCE_ROBOT) -> Path:
     """Fig. 2: samples, path, neighbours, directions and two candidates (left); sequences (right)."""
-    from purpose_planner.plotting import FORCE_COLOUR, VELOCITY_COLOUR, arm_points, draw_arm
+    from purpose_planner.plotting import (
+        FORCE_COLOUR,
+        VELOCITY_COLOUR,
+        arm_points,
+        draw_arm,
+        style_workspace_axes,
+    )
 
     plt = _pyplot()
 
@@ -341,12 +347,7 @@ def plot_pose_selection(ex: KinematicExample, path: str | Path,
                      fontsize=10)
     for ax in axes:
         ax.plot(0, 0, "ks", ms=6)
-        ax.set_xlim(-lim, lim)
-        ax.set_ylim(-lim, lim)
-        ax.set_aspect("equal")
-        ax.grid(alpha=0.3)
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
+        style_workspace_axes(ax, lim)
     fig.suptitle(f"Kinematic pose selection (seed Fig. 2), {ex.samples.q.shape[0]} joint-space samples, "
                  f"k = {sel.neighbour_idx.shape[1]}", fontsize=11)
     fig.tight_layout()

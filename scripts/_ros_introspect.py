@@ -13,6 +13,7 @@ Import this module only after ``purpose_ros.localhost.configure()`` (it imports 
 from __future__ import annotations
 
 import importlib
+import sys
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -38,6 +39,31 @@ class UnknownTopicError(ToolError):
 
 class UnknownTypeError(ToolError):
     """The topic's message type cannot be imported in this Python environment."""
+
+
+def run_command(tool: str, args: Any, commands: dict[str, Any]) -> int:
+    """Run ``commands[args.command](node, args)`` on a fresh, uniquely named node; its exit code.
+
+    A :class:`ToolError` prints ``error: ...`` and exits 1; Ctrl-C or an external shutdown exits 0.
+    """
+    import os
+
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init()
+    node = rclpy.create_node(f"_{tool}_{args.command}_{os.getpid()}")
+    code = 0
+    try:
+        code = commands[args.command](node, args)
+    except ToolError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
 
 
 def hidden(name: str) -> bool:

@@ -116,28 +116,10 @@ def main() -> int:
         if new_state != state or k % 20 == 0:
             state = new_state
             put("/tracker/status", t_ns, Str(data=json.dumps({"state": state})))
-        put(
-            "/joint_states",
-            t_ns,
-            JS(
-                header=H(stamp=_stamp(t_ns), frame_id=""),
-                name=names,
-                position=q.copy(),
-                velocity=qd.copy(),
-                effort=tau_meas.copy(),
-            ),
-        )
-        put(
-            "/sea/torque_command",
-            t_ns,
-            JS(
-                header=H(stamp=_stamp(t_ns), frame_id=""),
-                name=names,
-                position=np.zeros(0),
-                velocity=np.zeros(0),
-                effort=u,
-            ),
-        )
+        none = np.zeros(0)
+        for topic, pos, vel, eff in (("/joint_states", q, qd, tau_meas), ("/sea/torque_command", none, none, u)):
+            put(topic, t_ns, JS(header=H(stamp=_stamp(t_ns), frame_id=""), name=names,
+                                position=pos.copy(), velocity=vel.copy(), effort=eff.copy()))
         tau_meas = tau_meas + DT_S / TORQUE_LAG_S * (u - tau_meas)
         q, qd = rk4_step(model, q, qd, tau_meas, payload, DT_S)
     writer.close()

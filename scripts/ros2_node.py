@@ -12,7 +12,6 @@ An unknown node is an error (message, exit code 1) after the discovery wait.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -24,8 +23,6 @@ from purpose_ros import localhost  # noqa: E402
 localhost.configure()
 
 import _ros_introspect as ri  # noqa: E402
-import rclpy  # noqa: E402
-from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 
@@ -85,20 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("info", help="a node's publishers, subscribers and services")
     p.add_argument("node", help="node name, e.g. /demo_publisher")
     args = parser.parse_args(argv)
-    rclpy.init()
-    node = rclpy.create_node(f"_ros2_node_{args.command}_{os.getpid()}")
-    code = 0
-    try:
-        code = {"list": cmd_list, "info": cmd_info}[args.command](node, args)
-    except ri.ToolError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 0
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return ri.run_command("ros2_node", args, {"list": cmd_list, "info": cmd_info})
 
 
 if __name__ == "__main__":

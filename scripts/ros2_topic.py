@@ -29,7 +29,7 @@ localhost.configure()
 
 import _ros_introspect as ri  # noqa: E402
 import rclpy  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
 HZ_WINDOW = 10000  # messages in the rate window (ros2 topic hz's default)
@@ -194,20 +194,7 @@ COMMANDS = {"list": cmd_list, "info": cmd_info, "echo": cmd_echo, "hz": cmd_hz}
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    rclpy.init()
-    node = rclpy.create_node(f"_ros2_topic_{args.command}_{__import__('os').getpid()}")
-    code = 0
-    try:
-        code = COMMANDS[args.command](node, args)
-    except ri.ToolError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 0
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return ri.run_command("ros2_topic", args, COMMANDS)
 
 
 if __name__ == "__main__":

@@ -49,6 +49,7 @@ from purpose_ros.fast_io import (
     raise_dds_threads,
 )
 from purpose_ros.params import Param, declare_all
+from purpose_ros.shutdown import stopping_by_signal
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS (idempotent)
 
@@ -513,13 +514,8 @@ def main(args: list[str] | None = None) -> int:
         print(f"sea_driver_sim: invalid parameter: {exc}", file=sys.stderr)
         code = 2
     except Exception:
-        # SIGINT/SIGTERM during start-up invalidates the context mid-construction, and one that
-        # lands inside rclpy's take_message surfaces as a RuntimeError ("Unable to convert call
-        # argument") just before the signal handler shuts the context down: both are a clean stop.
-        deadline = time.monotonic() + 0.5
-        while rclpy.ok() and time.monotonic() < deadline:
-            time.sleep(0.01)
-        if rclpy.ok():
+        # a signal during start-up (mid-construction) or inside rclpy's take_message
+        if not stopping_by_signal():
             raise
     finally:
         if node is not None:

@@ -16,6 +16,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from purpose_robot.description import REFERENCE_ROBOT
+from purpose_robot.model import arm_model
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = REPO / "scripts"
@@ -237,8 +238,6 @@ def test_start_falls_back_to_the_first_torque_command(tmp_path: Path) -> None:
     rec = analyze_bag.build_recording(analyze_bag.read_bag(path))
     assert rec.start_source == "first_torque_command"
     assert rec.t_origin_ns == START_NS and rec.t_start_s == 0.0
-    from purpose_robot.model import arm_model
-
     m = ba.compute_metrics(rec, arm_model())
     np.testing.assert_allclose(m["tracking_rms_rad"], np.abs(OFFSET_RAD), atol=1e-9)
 
@@ -249,8 +248,6 @@ def test_receive_latency_does_not_shift_the_alignment(tmp_path: Path) -> None:
     write_bag(path, latency_ns=700_000)
     rec = analyze_bag.build_recording(analyze_bag.read_bag(path))
     assert rec.start_source == "tracker_status" and rec.t_origin_ns == START_NS
-    from purpose_robot.model import arm_model
-
     m = ba.compute_metrics(rec, arm_model())
     np.testing.assert_allclose(m["tracking_rms_rad"], np.abs(OFFSET_RAD), atol=1e-9)
 
@@ -262,8 +259,6 @@ def test_start_from_the_trackers_own_stamp_and_time_into_the_plan(tmp_path: Path
     rec = analyze_bag.build_recording(analyze_bag.read_bag(path))
     assert rec.start_source == "tracker_status.stamp_s-trajectory.t_s"
     assert abs(rec.t_origin_ns - START_NS) < 1_000  # float seconds since the epoch: < 1 us
-    from purpose_robot.model import arm_model
-
     m = ba.compute_metrics(rec, arm_model())
     np.testing.assert_allclose(m["tracking_rms_rad"], np.abs(OFFSET_RAD), atol=1e-5)
 
@@ -281,8 +276,6 @@ def test_misaligned_start_shows_up_as_tracking_error(bag: tuple[Path, dict[str, 
     path, _ = bag
     rec = analyze_bag.build_recording(analyze_bag.read_bag(path))
     rec.t_start_s += 0.1
-    from purpose_robot.model import arm_model
-
     m = ba.compute_metrics(rec, arm_model())
     assert max(m["tracking_rms_rad"]) > 0.05
 
