@@ -26,6 +26,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import signal
 import sys
 import tempfile
@@ -849,10 +850,14 @@ def run(args: argparse.Namespace) -> int:
     if code != EXIT_OK or keep_logs:
         print(f"logs of the nodes: {log_dir}", file=sys.stderr)
     else:
-        for p in log_dir.glob("*.log"):
-            p.unlink()
-        log_dir.rmdir()
+        remove_temporary_log_dir(log_dir)
     return code
+
+
+def remove_temporary_log_dir(log_dir: Path) -> None:
+    """Delete run_stack's own temporary log folder after a successful run: the nodes' logs and
+    whatever else the run left there (the recorder's summary with ``--bag``)."""
+    shutil.rmtree(log_dir)
 
 
 def outcome_failure(summary: dict[str, Any], target_tolerance_m: float) -> str | None:

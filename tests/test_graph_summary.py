@@ -191,3 +191,13 @@ def test_summary_prints_the_achieved_real_time_factor():
     assert "simulated, paced at 2x: achieved real-time factor 1.85, command delay mean 1.2 / max 5 ticks" in text
     text = run_stack.format_summary({**base, "clock": "sim", "sim_speed_target": 0.0, "real_time_factor": 1.97})
     assert "unpaced (as fast as possible): achieved real-time factor 1.97" in text
+
+
+def test_a_successful_run_removes_its_temporary_log_folder_with_everything_in_it(tmp_path):
+    """With --bag the recorder's summary lands next to the nodes' logs; the folder still goes."""
+    log_dir = tmp_path / "run_stack_x"
+    log_dir.mkdir()
+    for name in ("driver.log", "tracker.log", "record_summary.json"):
+        (log_dir / name).write_text("x")
+    run_stack.remove_temporary_log_dir(log_dir)
+    assert not log_dir.exists()
