@@ -16,12 +16,19 @@ only at points: the state polynomial lies in the convex hull of its Bernstein co
 bounding the d - 1 interior coefficients (linear in the point values; the end ones are the
 knots) bounds the polynomial everywhere. The torque bound holds on every interval.
 
-Costs are integrated with the collocation quadrature. Pose terms ("request pose on demand"):
+Costs: R_t T plus, per interval, h u'R_u u (exact: the torque is constant on the interval)
+and the pose term ("request pose on demand") evaluated at the interval's grid point (knot) with
+the interval's torque, h R_p(x_k, u_k) / G(x_k), the rectangle rule on the paper's grid:
 
     strong  R_pf ubar'ubar / beta(x, v_f)               v_f: gravity + external force
     fast    R_pv qdbar'qdbar / alpha(x, v_m)            v_m: this knot -> next knot
     blend   both, with the relative radii alpha_bar, beta_bar (workspace.RadiusNormaliser),
             the neighbourhood maximum taken at each grid point (knot) as in the paper
+
+The pose terms are weights that steer the pose, not a physical quantity. Integrated at the d
+collocation points instead (measured, reference tasks): strong and fast end at the same plans
+(2.961 s; 1.387 vs 1.386 s), blend at another of its many local optima, and the blend solve
+takes 1.5x as long (d pose and normaliser evaluations per interval instead of one).
 
 The solvers see the NLP stage by stage (see ``build_transcription``), the layout fatrop's
 Riccati-based linear algebra exploits; the planner works in the layout below and converts at
@@ -130,7 +137,6 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     tau = np.append(0.0, ca.collocation_points(d, "legendre"))
     C = np.zeros((d + 1, d + 1))  # C[r, j]: derivative of basis r at point j
     D = np.zeros(d + 1)           # D[r]: basis r at s = 1
-    B = np.zeros(d + 1)           # B[j]: quadrature weight of point j
     for r in range(d + 1):
         coeff = np.poly1d([1.0])
         for m in range(d + 1):
@@ -140,7 +146,6 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         dcoeff = np.polyder(coeff)
         for j in range(d + 1):
             C[r, j] = dcoeff(tau[j])
-        B[r] = np.polyint(coeff)(1.0)
 
     u_max = robot.u_max
     qd_max = robot.qd_max
@@ -174,29 +179,31 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     v_m = dp / ca.sqrt(ca.dot(dp, dp) + options.direction_eps_m**2)   # motion direction, knot -> next
     if normaliser is not None:
         # The relative radii divide by the neighbourhood maximum at each grid point (the knot),
-        # as in the paper, and that factor serves the interval's collocation points.
+        # as in the paper.
         p_knot = model.fk(q_k[0:3])
-        alpha_max = ca.exp(normaliser.log_max_radius("alpha", p_knot, v_m))
-        beta_max = ca.exp(normaliser.log_max_radius("beta", p_knot, fdir))
+        log_alpha_max, log_beta_max = normaliser.log_max_radii(p_knot, v_m, fdir)
+        alpha_max, beta_max = ca.exp(log_alpha_max), ca.exp(log_beta_max)
     path = []
-    cost = 0
     for j in range(1, d + 1):
         xdot = sum(C[r, j] * pts[r] for r in range(d + 1)) / h
         q_j, qd_j = pts[j][0:3], pts[j][3:6]
         path.append(xdot[0:3] - qd_j)
         path.append(model.rnea(q_j, qd_j, xdot[3:6], payload) - u)
-        L = ca.dot(R_u * u, u)
-        qdbar = qd_j / qd_max
-        Jq = model.jac(q_j)
-        if task == "strong":
-            L += R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir)
-        elif task == "fast":
-            L += R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m)
-        else:
-            # 1 / alpha_bar = alpha_max(p, v) / alpha(q, v); the same for beta
-            L += R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m) * alpha_max
-            L += R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * beta_max
-        cost = cost + h * B[j] * L
+    # Torque cost: exact (the torque is constant on the interval). Pose terms: at the grid point
+    # (the knot) with the interval's torque, h * R_p(x_k, u_k) / G(x_k), as the paper evaluates
+    # them "for each grid point"; a heuristic weight needs no higher-order quadrature, and one
+    # evaluation per interval instead of d keeps the Hessian cheap.
+    cost = h * ca.dot(R_u * u, u)
+    qdbar = q_k[3:6] / qd_max
+    Jq = model.jac(q_k[0:3])
+    if task == "strong":
+        cost += h * R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir)
+    elif task == "fast":
+        cost += h * R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m)
+    else:
+        # 1 / alpha_bar = alpha_max(p, v) / alpha(q, v); the same for beta
+        cost += h * R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m) * alpha_max
+        cost += h * R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * beta_max
     n_eq = 6 * d
     path += [sum(to_bernstein[k, r] * pts[r] for r in range(d + 1)) for k in range(d - 1)]
     stage = ca.Function("stage", [xk, uk, par], [ca.vertcat(x_end, T), ca.vertcat(*path), cost])

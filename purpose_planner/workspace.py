@@ -15,7 +15,8 @@ regular workspace grid and makes it smooth in between and across directions:
 2. Fit log(max radius) at each node with a Fourier series in 2*theta (harmonics 0..3): the
    terms cos(2k theta), sin(2k theta) are polynomials of the unit vector v, so no atan2 and no
    wrap-around.
-3. Interpolate the 7 Fourier coefficients over the grid with CasADi cubic B-splines.
+3. Interpolate the 7 Fourier coefficients of alpha and the 7 of beta over the grid with one
+   CasADi cubic B-spline of 14 outputs (one evaluation per grid point serves both radii).
 
 The result, ``log_max_radius(p, v)``, is C2 in p and smooth in v; exp of it is positive, so the
 relative radius never divides by zero. Its error against the literal kNN maximum is measured in
@@ -116,15 +117,23 @@ class RadiusNormaliser:
             coef, *_ = np.linalg.lstsq(feats, np.log(rmax).T, rcond=None)                   # (7, m)
             coef = coef.T.reshape(len(self.grid_x), len(self.grid_y), -1)
             self._coef[name] = coef
-            # CasADi wants the values flattened column-major over the grid, outputs fastest.
-            values = np.transpose(coef, (2, 0, 1)).reshape(coef.shape[2], -1, order="F").T.ravel()
-            self._interp[name] = ca.interpolant(
-                f"log_{name}_max_coef", "bspline", [self.grid_x, self.grid_y], values.tolist()
-            )
+        both = np.concatenate([self._coef["alpha"], self._coef["beta"]], axis=2)
+        # CasADi wants the values flattened column-major over the grid, outputs fastest.
+        values = np.transpose(both, (2, 0, 1)).reshape(both.shape[2], -1, order="F").T.ravel()
+        self._both = ca.interpolant("log_max_radius_coef", "bspline", [self.grid_x, self.grid_y], values.tolist())
+
+    def log_max_radii(self, p: Any, v_alpha: Any, v_beta: Any) -> tuple[Any, Any]:
+        """log of the smoothed kNN-maximum alpha along v_alpha and beta along v_beta at p
+        (one B-spline evaluation for both)."""
+        coef = self._both(ca.vertcat(p[0], p[1]))
+        n = 2 * N_HARMONICS + 1
+        fa, fb = _harmonics_ca(v_alpha), _harmonics_ca(v_beta)
+        return (sum(coef[i] * fa[i] for i in range(n)), sum(coef[n + i] * fb[i] for i in range(n)))
 
     def log_max_radius(self, name: str, p: Any, v: Any) -> Any:
         """log of the (smoothed) kNN-maximum radius ``name`` ("alpha"|"beta") at p along v."""
-        coef = self._interp[name](ca.vertcat(p[0], p[1]))
+        n = 2 * N_HARMONICS + 1
+        coef = self._both(ca.vertcat(p[0], p[1]))[(0 if name == "alpha" else n):][:n]
         feats = _harmonics_ca(v)
         return sum(coef[i] * feats[i] for i in range(len(feats)))
 

@@ -201,3 +201,18 @@ def test_relative_radius_gradient_finite_including_singular_poses(normaliser):
         vals = [np.asarray(x, dtype=float) for x in f(ca.DM(q[i]), ca.DM(v[i]))]
         assert all(np.all(np.isfinite(x)) for x in vals), (q[i], v[i], vals)
         assert vals[0].item() > 0 and vals[2].item() > 0
+
+
+def test_joint_evaluation_of_both_normalisers_equals_each_alone(normaliser):
+    """The planner evaluates alpha's and beta's normaliser with one B-spline call
+    (log_max_radii); it must give exactly what each one alone gives."""
+    q, v = _random_poses(20, seed=9)
+    p = fk_np(q, LENGTHS_M)
+    for i in range(len(q)):
+        v_beta = np.array([0.6, -0.8])
+        pi, va, vb = ca.DM(p[i]), ca.DM(v[i]), ca.DM(v_beta)
+        la, lb = normaliser.log_max_radii(pi, va, vb)
+        assert float(la) == pytest.approx(float(normaliser.log_max_radius("alpha", pi, va)), abs=1e-12)
+        assert float(lb) == pytest.approx(float(normaliser.log_max_radius("beta", pi, vb)), abs=1e-12)
+        # and the beta factor is the beta fit, not alpha's (the two differ by orders of magnitude)
+        assert abs(float(la) - float(lb)) > 1e-3
