@@ -1,6 +1,7 @@
 """Command line of the planning core (no ROS graph needed).
 
     python -m purpose_planner plan --task strong [--payload KG] [--target X Y] [--grid N]
+                                   [--guess-end Q1 Q2 Q3] [--guess-bend B2 B3] [--guess-duration S]
                                    [--out plan.json] [--plot plan.png]
     python -m purpose_planner poses [--plot-dir DIR]      # kinematic pose selection, Figs. 2-3
 
@@ -45,6 +46,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--degree", type=int, default=None, help="collocation degree (default 5)")
     p.add_argument("--force", type=_finite_float, nargs=2, default=None, metavar=("FX", "FY"),
                    help="expected external EE force in N (sets the strong-pose force direction)")
+    p.add_argument("--guess-end", type=_finite_float, nargs=3, default=None, metavar=("Q1", "Q2", "Q3"),
+                   help="initial guess: end of its joint-space path, rad (default: upright 3.14 0 0; "
+                        "-3.14 0 0 swings the other way)")
+    p.add_argument("--guess-bend", type=_finite_float, nargs=2, default=None, metavar=("B2", "B3"),
+                   help="initial guess: extra bend of joints 2, 3 at mid-path, rad (default 0 0)")
+    p.add_argument("--guess-duration", type=_finite_float, default=None, metavar="S",
+                   help="initial guess: duration, s (default 3; fast 2)")
     p.add_argument("--out", type=Path, default=None, help="write the plan JSON here")
     p.add_argument("--plot", type=Path, default=None, help="write a PNG of the plan here")
     k = sub.add_parser("poses", help="kinematic pose selection of sec. II-A (Figs. 2 and 3)")
@@ -95,6 +103,10 @@ def _plan(args: argparse.Namespace) -> int:
         fields["degree"] = args.degree
     if args.force is not None:
         fields["external_force_n"] = list(args.force)
+    guess = {key: value for key, value in (("final_q_rad", args.guess_end), ("bend_rad", args.guess_bend),
+                                           ("duration_s", args.guess_duration)) if value is not None}
+    if guess:
+        fields["initial_guess"] = {k: list(v) if isinstance(v, list) else v for k, v in guess.items()}
     try:
         request = PlanRequest.from_dict(fields).validated()
         plan = Planner().plan(request)

@@ -30,7 +30,7 @@ import numpy as np
 from purpose_planner.collocation import OBJECTIVE_SCALE, Transcription, bounds, build_transcription
 from purpose_planner.errors import InvalidRequest
 from purpose_planner.plan import Plan
-from purpose_planner.tasks import PlannerOptions, PlanRequest
+from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
 from purpose_robot.description import REFERENCE_ROBOT, Robot
 from purpose_robot.model import arm_model
 
@@ -185,11 +185,15 @@ class Planner:
         return float(np.hypot(*target)) >= self.robot.reach_m - self.options.full_reach_tol_m
 
     def _final_pose(self, req: PlanRequest) -> np.ndarray:
-        """The extended pose pointing at a full-reach target (the only pose that reaches it)."""
+        """The extended pose pointing at a full-reach target (the only pose that reaches it, up
+        to a full turn of joint 1: the turn nearest the initial guess's end, default +pi)."""
         x, y = req.target
         q1 = math.atan2(x, -y)
-        if q1 < self.robot.q_min[0]:
-            q1 += 2 * math.pi
+        guess = req.initial_guess
+        near = guess.final_q_rad[0] if guess is not None and guess.final_q_rad is not None else q1
+        turns = [q1 + 2 * math.pi * n for n in (-1, 0, 1)]
+        inside = [t for t in turns if self.robot.q_min[0] - 1e-9 <= t <= self.robot.q_max[0] + 1e-9]
+        q1 = min(inside, key=lambda t: (abs(t - near), -t))
         return np.array([q1, 0.0, 0.0])
 
     def _parameters(self, req: PlanRequest) -> np.ndarray:
@@ -209,20 +213,32 @@ class Planner:
         the guess is a wind-up instead: joint 1 swings to the extended throwing pose
         (``FAST_RELEASE_Q``, EE velocity along +45 deg when every joint turns negative) while
         joints 2 and 3 bend up to ``FAST_WINDUP_RAD`` and unbend to 0, with the matching speeds.
+        ``req.initial_guess`` overrides the end pose, the bend and the duration.
         """
         N = tr.grid
         q0 = np.array(req.start_q_rad)
+        g = req.initial_guess or InitialGuess()
         if req.task == "fast":
-            q_end, windup, T0 = np.array(FAST_RELEASE_Q), FAST_WINDUP_RAD, FAST_GUESS_DURATION_S
+            q_end = np.array(g.final_q_rad or FAST_RELEASE_Q)
+            bend = np.array(g.bend_rad or (FAST_WINDUP_RAD, FAST_WINDUP_RAD))
+            T0 = g.duration_s or FAST_GUESS_DURATION_S
         else:
-            q_end = final_q if final_q is not None else self._ik_guess(np.array(req.target))
-            windup, T0 = 0.0, 3.0
+            if final_q is not None:
+                q_end = final_q
+            elif g.final_q_rad is not None:
+                q_end = np.array(g.final_q_rad)
+            else:
+                q_end = self._ik_guess(np.array(req.target))
+            bend = np.array(g.bend_rad or (0.0, 0.0))
+            T0 = g.duration_s or self.options.initial_duration_s
+        bend3 = np.array([0.0, bend[0], bend[1]])
 
         def state(s: np.ndarray) -> np.ndarray:
-            bump = np.sin(np.pi * s)[:, None] * np.array([0.0, windup, windup])
-            dbump = (np.pi * np.cos(np.pi * s))[:, None] * np.array([0.0, windup, windup])
+            bump = np.sin(np.pi * s)[:, None] * bend3
+            dbump = (np.pi * np.cos(np.pi * s))[:, None] * bend3
             q = q0 + np.outer(s, q_end - q0) + bump
-            qd = (np.tile(q_end - q0, (len(s), 1)) + dbump) / T0 if windup else np.zeros_like(q)
+            # the paper's guess for strong and blend rests; the fast wind-up moves at its path's speed
+            qd = (np.tile(q_end - q0, (len(s), 1)) + dbump) / T0 if req.task == "fast" else np.zeros_like(q)
             return np.hstack([q, qd])
 
         X = state(np.linspace(0.0, 1.0, N + 1))

@@ -15,6 +15,7 @@ TASKS = ("strong", "fast", "blend")
 GRID_MIN, GRID_MAX = 3, 80          # above 80 intervals a solve takes tens of seconds
 PAYLOAD_MAX_KG = 20.0               # beyond this the arm cannot even hold itself
 DEGREE_MIN, DEGREE_MAX = 2, 8
+GUESS_DURATION_RANGE_S = (0.3, 30.0)  # an initial guess's duration (the solver bounds it further)
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,8 @@ class PlannerOptions:
             (RK4 of the true dynamics vs the next knot) exceeds these is "inaccurate", not "ok".
         speed_margin: the NLP keeps the planned speeds within (1 - speed_margin) of the caps
             (headroom for the tracker's feedback).
+        initial_duration_s: duration of the strong / blend initial guess (s); other values
+            find other local optima (``bench/bench_blend_vs_strong.py``).
     """
 
     degree: int = 5
@@ -95,6 +98,72 @@ class PlannerOptions:
     max_interval_error_q_rad: float = 0.01
     max_interval_error_qd_rad_s: float = 0.1
     speed_margin: float = 0.01
+    initial_duration_s: float = 3.0
+
+
+@dataclass(frozen=True)
+class InitialGuess:
+    """The first pass's initial guess, a path in joint space (None fields: the task's default).
+
+    q(s) = start + s (final_q - start) + sin(pi s) [0, b2, b3], s in [0, 1], over duration_s.
+    Speeds: zero for strong and blend (the paper's guess), the path's own for fast; torques zero.
+
+    Attributes:
+        final_q_rad: where the path ends. Default: strong, blend: the upright pose [pi, 0, 0] for
+            the upright target (a pose reaching the target otherwise); fast: the release pose.
+            At a full-reach target the end pose is fixed (extended): its joint 1 angle is then
+            the extended one nearest final_q_rad[0] (pi or -pi for the upright target).
+        bend_rad: (b2, b3), extra bend of joints 2 and 3 at mid-path. Default (0, 0); fast
+            (1.5, 1.5), a wind-up.
+        duration_s: duration of the guess. Default ``PlannerOptions.initial_duration_s``
+            (strong, blend), 2 s (fast).
+
+    The costs have several local optima; other guesses find other ones (see README, "What the
+    plans show", and ``bench/bench_blend_vs_strong.py``).
+    """
+
+    final_q_rad: tuple[float, float, float] | None = None
+    bend_rad: tuple[float, float] | None = None
+    duration_s: float | None = None
+
+    def validated(self, robot: Robot) -> InitialGuess:
+        lo, hi = GUESS_DURATION_RANGE_S
+        if self.final_q_rad is not None:
+            q = _vector("initial_guess.final_q_rad", self.final_q_rad, 3)
+            # a guess is clipped into the bounds anyway; the tolerance admits a rounded pi
+            if np.any(q < robot.q_min - 1e-3) or np.any(q > robot.q_max + 1e-3):
+                raise InvalidRequest(f"initial_guess.final_q_rad: {q.tolist()} is outside the joint range "
+                                     f"[{robot.q_min.tolist()}, {robot.q_max.tolist()}]")
+        if self.bend_rad is not None:
+            b = _vector("initial_guess.bend_rad", self.bend_rad, 2)
+            if np.any(np.abs(b) > math.pi):
+                raise InvalidRequest(f"initial_guess.bend_rad: {b.tolist()} exceeds pi in magnitude")
+        if self.duration_s is not None:
+            _finite("initial_guess.duration_s", self.duration_s)
+            if not lo <= self.duration_s <= hi:
+                raise InvalidRequest(f"initial_guess.duration_s: {self.duration_s} s is outside [{lo}, {hi}] s")
+        return self
+
+    @staticmethod
+    def from_dict(d: Any) -> InitialGuess:
+        if not isinstance(d, dict):
+            raise InvalidRequest("initial_guess: expected an object")
+        unknown = sorted(set(d) - {"final_q_rad", "bend_rad", "duration_s"})
+        if unknown:
+            raise InvalidRequest(f"initial_guess.{unknown[0]}: unknown field")
+        kw: dict[str, Any] = {}
+        if d.get("final_q_rad") is not None:
+            kw["final_q_rad"] = tuple(_vector("initial_guess.final_q_rad", d["final_q_rad"], 3).tolist())
+        if d.get("bend_rad") is not None:
+            kw["bend_rad"] = tuple(_vector("initial_guess.bend_rad", d["bend_rad"], 2).tolist())
+        if d.get("duration_s") is not None:
+            kw["duration_s"] = _finite("initial_guess.duration_s", d["duration_s"])
+        return InitialGuess(**kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"final_q_rad": None if self.final_q_rad is None else list(map(float, self.final_q_rad)),
+                "bend_rad": None if self.bend_rad is None else list(map(float, self.bend_rad)),
+                "duration_s": self.duration_s}
 
 
 @dataclass(frozen=True)
@@ -112,6 +181,8 @@ class PlanRequest:
         weights: cost weights; default Table I for the task.
         max_duration_s: upper bound of the free duration.
         degree: collocation degree (None: PlannerOptions default).
+        initial_guess: the first pass's initial guess (None: the task's default, see
+            :class:`InitialGuess`).
     """
 
     task: str = "strong"
@@ -123,6 +194,7 @@ class PlanRequest:
     weights: Weights | None = None
     max_duration_s: float | None = None
     degree: int | None = None
+    initial_guess: InitialGuess | None = None
 
     @property
     def payload(self) -> float:
@@ -160,6 +232,10 @@ class PlanRequest:
             _finite("max_duration_s", self.max_duration_s)
             if not 0.5 <= self.max_duration_s <= 30.0:
                 raise InvalidRequest(f"max_duration_s: {self.max_duration_s} s is outside [0.5, 30] s")
+        if self.initial_guess is not None:
+            if not isinstance(self.initial_guess, InitialGuess):
+                raise InvalidRequest("initial_guess: expected an InitialGuess")
+            self.initial_guess.validated(robot)
         w = self.task_weights
         for name, value in asdict(w).items():
             for x in np.atleast_1d(value):
@@ -182,7 +258,7 @@ class PlanRequest:
         if not isinstance(d, dict):
             raise InvalidRequest(f"request: expected an object, got {type(d).__name__}")
         known = {"task", "payload_kg", "start_q_rad", "target_m", "grid", "external_force_n",
-                 "weights", "max_duration_s", "degree", "request_id"}
+                 "weights", "max_duration_s", "degree", "initial_guess", "request_id"}
         unknown = sorted(set(d) - known)
         if unknown:
             raise InvalidRequest(f"{unknown[0]}: unknown field")
@@ -195,6 +271,8 @@ class PlanRequest:
         for key in ("payload_kg", "max_duration_s"):
             if key in kw and kw[key] is not None:
                 kw[key] = _finite(key, kw[key])
+        if kw.get("initial_guess") is not None:
+            kw["initial_guess"] = InitialGuess.from_dict(kw["initial_guess"])
         if "weights" in kw and kw["weights"] is not None:
             wd = kw["weights"]
             if not isinstance(wd, dict):
@@ -222,6 +300,7 @@ class PlanRequest:
             "weights": asdict(self.task_weights),
             "max_duration_s": self.max_duration_s,
             "degree": self.degree,
+            "initial_guess": None if self.initial_guess is None else self.initial_guess.to_dict(),
         }
 
 

@@ -9,7 +9,7 @@ import pytest
 from msgs_json import validate
 from purpose_planner.errors import InfeasibleTarget, InvalidRequest, PlanningError
 from purpose_planner.planner import Planner, interval_error, limit_excess, max_ee_speed_along
-from purpose_planner.tasks import PlannerOptions, PlanRequest
+from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
 from purpose_robot.description import REFERENCE_ROBOT
 from purpose_robot.model import arm_model, rk4_step
 
@@ -190,6 +190,11 @@ def test_arbitrary_start_target_payload_and_grid(planner):
     ({"task": "strong", "start_q_rad": [0.0, -1.0, 0.0]}, InvalidRequest, "start_q_rad"),
     ({"task": "strong", "weights": {"R_pf": -5}}, InvalidRequest, "weights.R_pf"),
     ({"task": "strong", "speed": 3}, InvalidRequest, "speed"),
+    ({"task": "blend", "initial_guess": {"final_q_rad": [9.0, 0.0, 0.0]}}, InvalidRequest, "initial_guess.final_q_rad"),
+    ({"task": "blend", "initial_guess": {"bend_rad": [0.0, math.nan]}}, InvalidRequest, "initial_guess.bend_rad[1]"),
+    ({"task": "blend", "initial_guess": {"duration_s": -1.0}}, InvalidRequest, "initial_guess.duration_s"),
+    ({"task": "blend", "initial_guess": {"start": 1}}, InvalidRequest, "initial_guess.start"),
+    ({"task": "blend", "initial_guess": [1, 2]}, InvalidRequest, "initial_guess"),
 ])
 def test_bad_requests_raise_named_errors(planner, fields, error, word):
     with pytest.raises(error) as info:
@@ -211,3 +216,37 @@ def test_failed_optimisation_is_never_ok():
         assert [p["solver"] for p in plan.passes] == ["fatrop", "ipopt", "sqp"]
         assert not any(p["success"] for p in plan.passes)
         assert "fatrop" in plan.message and "ipopt" in plan.message
+
+
+def test_initial_guess_picks_the_homotopy_class(planner, plans):
+    """The mirrored guess (joint 1 to -pi) ends at the other turn of the upright pose and finds
+    another local optimum, which costs more than the paper's guess (+pi) finds; the request and
+    its guess round-trip through JSON and the request schema."""
+    fields = {"request_id": "r1", "task": "strong", "initial_guess": {"final_q_rad": [-3.1416, 0.0, 0.0],
+                                                                      "bend_rad": [0.0, 0.0], "duration_s": 3.0}}
+    validate("planning_request", fields)
+    req = PlanRequest.from_dict(fields)
+    assert req.initial_guess == InitialGuess(final_q_rad=(-3.1416, 0.0, 0.0), bend_rad=(0.0, 0.0), duration_s=3.0)
+    assert PlanRequest.from_dict({**req.to_dict(), "request_id": "r1"}).initial_guess == req.initial_guess
+    mirrored = planner.plan(req)
+    assert mirrored.ok, mirrored.message
+    assert mirrored.q[-1, 0] == pytest.approx(-math.pi, abs=1e-9)
+    assert plans["strong"].q[-1, 0] == pytest.approx(math.pi, abs=1e-9)
+    assert mirrored.metrics["target_error_m"] < 1e-4
+    assert mirrored.passes[0]["objective"] > plans["strong"].passes[0]["objective"]
+    assert mirrored.request["initial_guess"]["final_q_rad"] == [-3.1416, 0.0, 0.0]
+
+
+def test_initial_guess_path_bend_and_duration():
+    """The guess is the documented path: start + s (end - start) + sin(pi s) [0, b2, b3] over
+    duration_s, at rest for strong and blend."""
+    pl = Planner()
+    req = PlanRequest(task="blend", target_m=(0.3, 0.5), grid=8,
+                      initial_guess=InitialGuess(final_q_rad=(1.0, 0.5, 0.4), bend_rad=(0.7, -0.2), duration_s=2.5))
+    tr = pl._transcription(req.validated())
+    parts = tr.unpack(pl._initial_guess(tr, req, None))
+    s = np.linspace(0.0, 1.0, 9)[:, None]
+    expected = s * np.array([1.0, 0.5, 0.4]) + np.sin(np.pi * s) * np.array([0.0, 0.7, -0.2])
+    np.testing.assert_allclose(parts["X"][:, :3], expected, atol=1e-12)
+    np.testing.assert_array_equal(parts["X"][:, 3:], 0.0)
+    assert parts["T"] == 2.5
