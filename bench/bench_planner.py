@@ -6,8 +6,8 @@ Prints one table row per task: compile time (once per problem structure, cached 
 planner), median / min cold solve time over ``--runs`` (both passes: fatrop, then SQP), the
 same median with IPOPT + MUMPS as the first pass (measured in the same run, and the ratio),
 iterations, the warm
-re-solve after moving the target by 2 cm (fast: start pose moved by 0.02 rad), and the plan's
-accuracy and metrics. Timings on a shared 2-core machine are noisy: compare ratios measured in
+re-solves after moving the target by 2 cm in four directions (fast: start pose moved by
+0.02 rad), and the plan's accuracy and metrics. Timings on a shared 2-core machine are noisy: compare ratios measured in
 the same run, not absolutes across runs.
 """
 
@@ -25,17 +25,20 @@ from purpose_planner.planner import Planner  # noqa: E402
 from purpose_planner.tasks import PlannerOptions, PlanRequest  # noqa: E402
 
 
-def resolve_pair(req: PlanRequest) -> tuple[PlanRequest, PlanRequest]:
-    """A problem near ``req`` and the same problem moved by 2 cm (fast: start moved 0.02 rad).
+def resolve_moves(req: PlanRequest) -> tuple[PlanRequest, list[PlanRequest]]:
+    """A problem near ``req`` and four moves of it by 2 cm (fast: start pose moved 0.02 rad), in
+    different directions: receding-horizon re-planning sees all of them.
 
-    The upright target is at full reach, where a 2 cm move leaves the workspace, so the
-    strong/blend pair is (0, 0.84) -> (0.02, 0.84).
+    The upright target is at full reach, where a move outward leaves the workspace, so the
+    strong/blend base is (0, 0.84), moved to (+-0.02, 0.84), (0, 0.82) and (0.014, 0.826).
     """
     if req.task == "fast":
         q = req.start_q_rad
-        return req, PlanRequest(task="fast", grid=req.grid, start_q_rad=(q[0] + 0.02, q[1], q[2]))
+        moves = [(0.02, 0.0), (-0.02, 0.0), (0.0, 0.02), (0.014, 0.014)]
+        return req, [PlanRequest(task="fast", grid=req.grid, start_q_rad=(q[0] + a, q[1] + b, q[2])) for a, b in moves]
+    moves = [(0.02, 0.0), (-0.02, 0.0), (0.0, -0.02), (0.014, -0.014)]
     return (PlanRequest(task=req.task, grid=req.grid, target_m=(0.0, 0.84)),
-            PlanRequest(task=req.task, grid=req.grid, target_m=(0.02, 0.84)))
+            [PlanRequest(task=req.task, grid=req.grid, target_m=(dx, 0.84 + dy)) for dx, dy in moves])
 
 
 def main() -> int:
@@ -61,15 +64,17 @@ def main() -> int:
         assert plan is not None
         ipopt_planner.warm_up([req])
         ipopt_times = [ipopt_planner.plan(req).solve_time_s for _ in range(args.runs)]
-        # warm re-solve: first a cold solve of the moved problem's structure, timed separately
-        near, target = resolve_pair(req)
+        # warm re-solves: first a cold solve of the moved problems' structure, timed separately
+        near, moved = resolve_moves(req)
         planner.warm_up([near])
         base = planner.plan(near)
-        warm_times, warm = [], None
+        warm_times, warm_iters, warm_ok = [], [], 0
         for _ in range(args.runs):
-            warm = planner.plan(target, warm_start=base)
-            warm_times.append(warm.solve_time_s)
-        assert warm is not None
+            for target in moved:
+                warm = planner.plan(target, warm_start=base)
+                warm_times.append(warm.solve_time_s)
+                warm_iters.append(warm.iterations)
+                warm_ok += warm.ok
         m = plan.metrics
         rows.append({
             "task": task,
@@ -82,8 +87,9 @@ def main() -> int:
             "ip_s": plan.passes[0]["time_s"],
             "sqp_s": plan.passes[1]["time_s"] if len(plan.passes) > 1 else 0.0,
             "warm_median_s": statistics.median(warm_times),
-            "warm_iters": warm.iterations,
-            "warm_status": warm.status,
+            "warm_max_s": max(warm_times),
+            "warm_iters": statistics.median(warm_iters),
+            "warm_status": f"{warm_ok}/{len(warm_times)} ok",
             "err_q": plan.interval_error_q_rad,
             "err_qd": plan.interval_error_qd_rad_s,
             "T": m["duration_s"],
@@ -93,15 +99,16 @@ def main() -> int:
         })
     print(f"grid {args.grid}, degree {args.degree}, {args.runs} runs per task")
     head = ("| task | status | compile s | cold median s | cold min s | IPOPT cold median s (ratio) | iters "
-            "| interior-point pass s | sqp s | warm median s "
-            "| warm iters | interval err rad, rad/s | duration s | peak u1 Nm | RMS Nm | final EE speed m/s |")
+            "| interior-point pass s | sqp s | warm median s (max) "
+            "| warm median iters | interval err rad, rad/s | duration s | peak u1 Nm | RMS Nm | final EE speed m/s |")
     print(head)
     print("|" + "|".join(["---"] * (head.count("|") - 1)) + "|")
     for r in rows:
         print(f"| {r['task']} | {r['status']} | {r['compile_s']:.1f} | {r['median_s']:.2f} | {r['min_s']:.2f} | "
               f"{r['ipopt_median_s']:.2f} ({r['ipopt_median_s'] / r['median_s']:.1f}x) | "
               f"{r['iters']} | {r['ip_s']:.2f} | {r['sqp_s']:.3f} | {r['warm_median_s']:.3f} "
-              f"({r['warm_status']}) | {r['warm_iters']} | {r['err_q']:.1e}, {r['err_qd']:.1e} | {r['T']:.2f} | "
+              f"({r['warm_max_s']:.3f}; {r['warm_status']}) | {r['warm_iters']:g} | "
+              f"{r['err_q']:.1e}, {r['err_qd']:.1e} | {r['T']:.2f} | "
               f"{r['peak_u1']:.1f} | {r['rms']:.1f} | {r['speed']:.2f} |")
     return 0
 
