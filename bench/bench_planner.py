@@ -1,14 +1,15 @@
 """Planner benchmark: solve time, iterations and the paper's figures for each reference task.
 
-    python bench/bench_planner.py [--runs 5] [--tasks strong,fast,blend] [--grid 20] [--degree 5]
+    python bench/bench_planner.py [--runs 5] [--tasks strong,fast,blend] [--grid 20] [--degree 5] [--compiled]
 
 Prints one table row per task: compile time (once per problem structure, cached by the
 planner), median / min cold solve time over ``--runs`` (both passes: fatrop, then SQP), the
-same median with IPOPT + MUMPS as the first pass (measured in the same run, and the ratio),
-iterations, the warm
-re-solves after moving the target by 2 cm in four directions (fast: start pose moved by
-0.02 rad), and the plan's accuracy and metrics. Timings on a shared 2-core machine are noisy: compare ratios measured in
-the same run, not absolutes across runs.
+same median with IPOPT + MUMPS as the first pass (with ``--compiled``: with the solver
+uncompiled), measured in the same run, and the ratio; iterations, the warm re-solves after
+moving the target by 2 cm in four directions (fast: start pose moved by 0.02 rad), and the
+plan's accuracy and metrics. Timings on a shared 2-core machine are noisy: compare ratios
+measured in the same run, not absolutes across runs. ``--compiled`` compiles each structure's
+fatrop passes once (minutes, cached in ~/.cache/purpose): run it once before timing.
 """
 
 from __future__ import annotations
@@ -47,10 +48,17 @@ def main() -> int:
     ap.add_argument("--tasks", default="strong,fast,blend")
     ap.add_argument("--grid", type=int, default=20)
     ap.add_argument("--degree", type=int, default=5)
+    ap.add_argument("--compiled", action="store_true",
+                    help="fatrop passes compiled to C (PlannerOptions.compiled); the compile column is then "
+                         "the one-off compile, or the load from the cache on later runs")
     args = ap.parse_args()
-    planner = Planner(options=PlannerOptions(degree=args.degree))
+    planner = Planner(options=PlannerOptions(degree=args.degree, compiled=args.compiled))
     # the same NLP with IPOPT + MUMPS as the interior-point pass, timed in the same run
-    ipopt_planner = Planner(options=PlannerOptions(degree=args.degree, passes=("ipopt", "sqp")))
+    # the comparison, timed in the same run: the same NLP with IPOPT + MUMPS as the interior-point
+    # pass, or (--compiled) the same solver uncompiled
+    ref_name = "uncompiled" if args.compiled else "IPOPT"
+    ipopt_planner = Planner(options=PlannerOptions(degree=args.degree) if args.compiled
+                            else PlannerOptions(degree=args.degree, passes=("ipopt", "sqp")))
     rows = []
     for task in args.tasks.split(","):
         req = PlanRequest(task=task, grid=args.grid)
@@ -66,7 +74,7 @@ def main() -> int:
         ipopt_times = [ipopt_planner.plan(req).solve_time_s for _ in range(args.runs)]
         # warm re-solves: first a cold solve of the moved problems' structure, timed separately
         near, moved = resolve_moves(req)
-        planner.warm_up([near])
+        planner.warm_up([near], warm_start_pass=True)
         base = planner.plan(near)
         warm_times, warm_iters, warm_ok = [], [], 0
         for _ in range(args.runs):
@@ -97,8 +105,9 @@ def main() -> int:
             "rms": m["rms_torque_nm"],
             "speed": m["ee_final_speed_mps"],
         })
-    print(f"grid {args.grid}, degree {args.degree}, {args.runs} runs per task")
-    head = ("| task | status | compile s | cold median s | cold min s | IPOPT cold median s (ratio) | iters "
+    print(f"grid {args.grid}, degree {args.degree}, {args.runs} runs per task"
+          + (", fatrop passes compiled to C" if args.compiled else ""))
+    head = (f"| task | status | compile s | cold median s | cold min s | {ref_name} cold median s (ratio) | iters "
             "| interior-point pass s | sqp s | warm median s (max) "
             "| warm median iters | interval err rad, rad/s | duration s | peak u1 Nm | RMS Nm | final EE speed m/s |")
     print(head)

@@ -53,6 +53,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="initial guess: extra bend of joints 2, 3 at mid-path, rad (default 0 0)")
     p.add_argument("--guess-duration", type=_finite_float, default=None, metavar="S",
                    help="initial guess: duration, s (default 3; fast 2)")
+    p.add_argument("--compiled", action="store_true",
+                   help="compile the solver to C with gcc (minutes the first time per problem structure, "
+                        "cached in ~/.cache/purpose; then about 1.6x faster solves)")
     p.add_argument("--out", type=Path, default=None, help="write the plan JSON here")
     p.add_argument("--plot", type=Path, default=None, help="write a PNG of the plan here")
     k = sub.add_parser("poses", help="kinematic pose selection of sec. II-A (Figs. 2 and 3)")
@@ -90,7 +93,7 @@ def _summary(plan: object) -> str:
 def _plan(args: argparse.Namespace) -> int:
     from purpose_planner.errors import PlanningError
     from purpose_planner.planner import Planner
-    from purpose_planner.tasks import PlanRequest
+    from purpose_planner.tasks import PlannerOptions, PlanRequest
 
     fields: dict[str, object] = {"task": args.task, "grid": args.grid}
     if args.payload is not None:
@@ -109,7 +112,7 @@ def _plan(args: argparse.Namespace) -> int:
         fields["initial_guess"] = {k: list(v) if isinstance(v, list) else v for k, v in guess.items()}
     try:
         request = PlanRequest.from_dict(fields).validated()
-        plan = Planner().plan(request)
+        plan = Planner(options=PlannerOptions(compiled=args.compiled)).plan(request)
     except PlanningError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

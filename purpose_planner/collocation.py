@@ -40,8 +40,14 @@ with Ubar = u / u_max.
 
 from __future__ import annotations
 
+import gzip
+import hashlib
 import math
+import os
+import tempfile
+import warnings
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -56,6 +62,7 @@ from purpose_robot.model import arm_model
 QP_MAX_ITER = 100       # HPIPM iterations per QP of the SQP pass
 WARM_MU_INIT = 1e-4     # fatrop warm start: initial barrier parameter ...
 WARM_BOUND_PUSH = 1e-2  # ... and how far the start is pushed inside the bounds
+JIT_FLAGS = ("-O1",)     # -O1: 4-5x faster than CasADi's virtual machine; -O2 compiles far longer
 OBJECTIVE_SCALE = 1e-3  # the Table I costs are O(1e4); IPOPT converges better near O(10)
 N_PARAM = 2 + 1 + 2 + 7  # target (2), payload (1), force direction (2), weights (7)
 
@@ -340,10 +347,15 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
             # fatrop takes no initial multipliers: start close to the (primal) solution instead
             fatrop_opts.update({"mu_init": WARM_MU_INIT, "bound_push": WARM_BOUND_PUSH,
                                 "bound_frac": WARM_BOUND_PUSH})
-        return ca.nlpsol(name + "_pass", "fatrop", nlp, {
-            "expand": EXPAND, "print_time": False, "structure_detection": "auto",
-            "equality": [bool(e) for e in structure["equality"]], "fatrop": fatrop_opts,
-        })
+        solver_opts: dict[str, Any] = {"expand": EXPAND, "print_time": False, "structure_detection": "auto",
+                                       "equality": [bool(e) for e in structure["equality"]], "fatrop": fatrop_opts}
+        if options.compiled:
+            try:
+                return compiled_solver(name + "_pass", "fatrop", nlp, solver_opts, options.cache_dir)
+            except RuntimeError as exc:   # no C compiler, or it failed: the same solver, uncompiled
+                warnings.warn(f"compiling the {name} solver failed, using CasADi's virtual machine: "
+                              f"{str(exc).strip().splitlines()[-1][:200]}", RuntimeWarning, stacklevel=2)
+        return ca.nlpsol(name + "_pass", "fatrop", nlp, solver_opts)
     if name == "sqp":
         return ca.nlpsol("sqp_pass", "sqpmethod", nlp, {
             "expand": EXPAND, "print_time": False, "print_header": False,
@@ -356,3 +368,59 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
             "error_on_fail": False,
         })
     raise ValueError(f"unknown solver pass {name!r}")
+
+
+def solver_cache_path(name: str, plugin: str, nlp: dict[str, Any], solver_opts: dict[str, Any],
+                      cache_dir: str | None) -> Path:
+    """Where the compiled solver of this exact NLP and these options is cached: the key hashes
+    the CasADi version, the solver, its options, the compiler flags and the serialised NLP, so a
+    change anywhere in the transcription makes a new entry."""
+    digest = hashlib.sha256()
+    for part in (ca.CasadiMeta.version(), plugin, name, repr(sorted(solver_opts.items())), " ".join(JIT_FLAGS)):
+        digest.update(part.encode())
+    digest.update(ca.Function("nlp", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).serialize().encode())
+    folder = Path(cache_dir or os.environ.get("PURPOSE_CACHE_DIR") or Path.home() / ".cache" / "purpose")
+    return folder / f"{name}-{digest.hexdigest()[:20]}.casadi.gz"
+
+
+def compiled_solver(name: str, plugin: str, nlp: dict[str, Any], solver_opts: dict[str, Any],
+                    cache_dir: str | None) -> Any:
+    """The solver with its NLP functions compiled to C (gcc, ``JIT_FLAGS``), loaded from the disk
+    cache when this NLP was compiled before; otherwise compiled (minutes: the expanded Hessian is
+    megabytes of C) and saved, gzipped (~8-15 MB), with the binary embedded. Raises RuntimeError
+    if compiling fails (no C compiler)."""
+    path = solver_cache_path(name, plugin, nlp, solver_opts, cache_dir)
+    if path.exists():
+        try:
+            return _load_function(gzip.decompress(path.read_bytes()))
+        except (RuntimeError, OSError, EOFError):
+            path.unlink(missing_ok=True)   # truncated or from another build: compile anew
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cwd = os.getcwd()
+    with tempfile.TemporaryDirectory(prefix="purpose-jit-") as work:
+        os.chdir(work)  # CasADi's shell compiler writes its sources and objects to the working folder
+        try:
+            solver = ca.nlpsol(name, plugin, nlp, {
+                **solver_opts, "jit": True, "compiler": "shell", "jit_serialize": "embed",
+                "jit_options": {"flags": list(JIT_FLAGS), "verbose": False, "compiler": "gcc"},
+            })
+            solver.save("solver.casadi")          # embeds the compiled library
+            del solver
+            data = Path("solver.casadi").read_bytes()
+        finally:
+            os.chdir(cwd)
+    partial = path.with_suffix(f".{os.getpid()}.part")
+    partial.write_bytes(gzip.compress(data, compresslevel=1))
+    partial.replace(path)   # atomic: a concurrent planner never loads half a file
+    return _load_function(data)
+
+
+def _load_function(data: bytes) -> Any:
+    """A CasADi Function from the bytes ``Function.save`` wrote (``load`` reads only files)."""
+    with tempfile.TemporaryDirectory(prefix="purpose-load-") as work:
+        file = Path(work) / "solver.casadi"
+        file.write_bytes(data)
+        solver = ca.Function.load(str(file))
+    if solver.is_null():
+        raise RuntimeError("the cached solver did not load")
+    return solver

@@ -56,12 +56,16 @@ class Planner:
     _limit_where: str = field(default="", repr=False)
 
     # --- public API -----------------------------------------------------------------
-    def warm_up(self, requests: list[PlanRequest] | None = None) -> float:
-        """Compile the transcriptions of ``requests`` (default: the three reference tasks); s."""
+    def warm_up(self, requests: list[PlanRequest] | None = None, warm_start_pass: bool = False) -> float:
+        """Compile the transcriptions of ``requests`` (default: the three reference tasks) and
+        their solver passes (with ``warm_start_pass`` also the warm re-solve's); s."""
         t0 = time.perf_counter()
+        names = list(self.options.passes)
+        if warm_start_pass and names[0] in ("fatrop", "ipopt"):
+            names.append(names[0] + "_warm")
         for req in requests or [PlanRequest(task=t) for t in ("strong", "fast", "blend")]:
             tr = self._transcription(req.validated(self.robot))
-            for name in self.options.passes:
+            for name in names:
                 tr.solver(name)
         return time.perf_counter() - t0
 

@@ -78,6 +78,11 @@ class PlannerOptions:
             (RK4 of the true dynamics vs the next knot) exceeds these is "inaccurate", not "ok".
         speed_margin: the NLP keeps the planned speeds within (1 - speed_margin) of the caps
             (headroom for the tracker's feedback).
+        compiled: compile the fatrop passes' NLP functions to C with gcc and cache the solvers
+            on disk (``cache_dir``, default ``$PURPOSE_CACHE_DIR`` or ``~/.cache/purpose``): each
+            iteration 1.5-2x faster; the first use of a problem structure compiles for 2-4 min,
+            later processes load it in about a second. Off by default (needs gcc).
+        cache_dir: folder of the compiled solvers (None: the default above).
         initial_duration_s: duration of the strong / blend initial guess (s); other values
             find other local optima (``bench/bench_blend_vs_strong.py``).
     """
@@ -99,6 +104,8 @@ class PlannerOptions:
     max_interval_error_qd_rad_s: float = 0.1
     speed_margin: float = 0.01
     initial_duration_s: float = 3.0
+    compiled: bool = False
+    cache_dir: str | None = None
 
 
 @dataclass(frozen=True)
