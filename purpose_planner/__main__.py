@@ -109,7 +109,7 @@ def _plan(args: argparse.Namespace) -> int:
     guess = {key: value for key, value in (("final_q_rad", args.guess_end), ("bend_rad", args.guess_bend),
                                            ("duration_s", args.guess_duration)) if value is not None}
     if guess:
-        fields["initial_guess"] = {k: list(v) if isinstance(v, list) else v for k, v in guess.items()}
+        fields["initial_guess"] = guess
     try:
         request = PlanRequest.from_dict(fields).validated()
         plan = Planner(options=PlannerOptions(compiled=args.compiled)).plan(request)

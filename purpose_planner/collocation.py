@@ -398,7 +398,9 @@ def compiled_solver(name: str, plugin: str, nlp: dict[str, Any], solver_opts: di
     path.parent.mkdir(parents=True, exist_ok=True)
     cwd = os.getcwd()
     with tempfile.TemporaryDirectory(prefix="purpose-jit-") as work:
-        os.chdir(work)  # CasADi's shell compiler writes its sources and objects to the working folder
+        # CasADi writes the generated source to the working folder whatever its options say (its
+        # shell compiler's "directory" moves only the objects), so compile from a scratch folder
+        os.chdir(work)
         try:
             solver = ca.nlpsol(name, plugin, nlp, {
                 **solver_opts, "jit": True, "compiler": "shell", "jit_serialize": "embed",

@@ -111,7 +111,6 @@ class RadiusNormaliser:
         J = self.samples.J[idx]                                      # (m, k, 2, 3)
         feats = _harmonics_np(dirs)                                  # (d, 7)
         self._coef: dict[str, np.ndarray] = {}
-        self._interp: dict[str, ca.Function] = {}
         for name, radius in (("alpha", alpha_np), ("beta", beta_np)):
             rmax = np.stack([radius(J, d[None, None, :]).max(axis=1) for d in dirs], axis=1)  # (m, d)
             coef, *_ = np.linalg.lstsq(feats, np.log(rmax).T, rcond=None)                   # (7, m)
@@ -132,10 +131,8 @@ class RadiusNormaliser:
 
     def log_max_radius(self, name: str, p: Any, v: Any) -> Any:
         """log of the (smoothed) kNN-maximum radius ``name`` ("alpha"|"beta") at p along v."""
-        n = 2 * N_HARMONICS + 1
-        coef = self._both(ca.vertcat(p[0], p[1]))[(0 if name == "alpha" else n):][:n]
-        feats = _harmonics_ca(v)
-        return sum(coef[i] * feats[i] for i in range(len(feats)))
+        log_alpha, log_beta = self.log_max_radii(p, v, v)
+        return log_alpha if name == "alpha" else log_beta
 
     def max_radius_np(self, name: str, p: np.ndarray, v: np.ndarray) -> float:
         """Numeric smoothed maximum radius at one point p (2,) along unit v (2,)."""

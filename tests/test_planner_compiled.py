@@ -9,12 +9,14 @@ from purpose_planner import collocation
 from purpose_planner.planner import Planner
 from purpose_planner.tasks import PlannerOptions, PlanRequest
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="compiling the solver needs gcc")
+# Only the test that compiles needs gcc (CI's machine has it); the other two run everywhere.
+needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="compiling the solver needs gcc")
 
 # a small problem keeps the one-off compile short (the reference grid takes minutes)
 REQUEST = PlanRequest(task="strong", grid=5, target_m=(0.3, 0.5), payload_kg=2.0)
 
 
+@needs_gcc
 def test_compiled_solver_reaches_the_same_optimum_and_is_loaded_from_the_cache(tmp_path, monkeypatch):
     options = dict(passes=("fatrop",), fallback=None)
     reference = Planner(options=PlannerOptions(**options)).plan(REQUEST)
