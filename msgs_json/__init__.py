@@ -83,7 +83,24 @@ def encode(name: str, obj: Any) -> str:
     try:
         return json.dumps(obj, allow_nan=False, separators=(",", ":"))
     except ValueError as exc:
-        raise MessageError(name, "$", f"contains a non-finite number: {exc}") from exc
+        raise MessageError(name, _non_finite_path(obj) or "$", "non-finite number (NaN or infinity)") from exc
+
+
+def _non_finite_path(obj: Any, path: str = "$") -> str | None:
+    """JSON path of the first non-finite float in ``obj`` (None if there is none)."""
+    if isinstance(obj, float):
+        return None if math.isfinite(obj) else path
+    if isinstance(obj, dict):
+        items: Any = ((f"{path}.{k}", v) for k, v in obj.items())
+    elif isinstance(obj, (list, tuple)):
+        items = ((f"{path}[{i}]", v) for i, v in enumerate(obj))
+    else:
+        return None
+    for sub_path, value in items:
+        found = _non_finite_path(value, sub_path)
+        if found is not None:
+            return found
+    return None
 
 
 def is_finite_tree(obj: Any) -> bool:

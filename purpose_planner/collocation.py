@@ -45,6 +45,7 @@ import hashlib
 import math
 import os
 import tempfile
+import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -336,7 +337,7 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
     if name == "ipopt_warm":
         return ca.nlpsol("ipopt_warm_pass", "ipopt", nlp, {
             "expand": EXPAND, "print_time": False,
-            "ipopt": {**ipopt_common, "warm_start_init_point": "yes", "mu_init": 1e-5,
+            "ipopt": {**ipopt_common, "tol": options.warm_tol, "warm_start_init_point": "yes", "mu_init": 1e-5,
                       "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
                       "warm_start_slack_bound_push": 1e-6, "warm_start_slack_bound_frac": 1e-6,
                       "warm_start_bound_frac": 1e-6},
@@ -346,7 +347,8 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
         if name == "fatrop_warm":
             # fatrop takes no initial multipliers: start close to the (primal) solution instead
             fatrop_opts.update({"mu_init": WARM_MU_INIT, "bound_push": WARM_BOUND_PUSH,
-                                "bound_frac": WARM_BOUND_PUSH})
+                                "bound_frac": WARM_BOUND_PUSH, "tol": options.warm_tol,
+                                "max_iter": options.warm_max_iter})
         solver_opts: dict[str, Any] = {"expand": EXPAND, "print_time": False, "structure_detection": "auto",
                                        "equality": [bool(e) for e in structure["equality"]], "fatrop": fatrop_opts}
         if options.compiled:
@@ -392,7 +394,7 @@ def compiled_solver(name: str, plugin: str, nlp: dict[str, Any], solver_opts: di
     path = solver_cache_path(name, plugin, nlp, solver_opts, cache_dir)
     if path.exists():
         try:
-            return _load_function(gzip.decompress(path.read_bytes()))
+            return _load_function(gzip.decompress(path.read_bytes()), path.parent / "load")
         except (RuntimeError, OSError, EOFError):
             path.unlink(missing_ok=True)   # truncated or from another build: compile anew
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -414,15 +416,24 @@ def compiled_solver(name: str, plugin: str, nlp: dict[str, Any], solver_opts: di
     partial = path.with_suffix(f".{os.getpid()}.part")
     partial.write_bytes(gzip.compress(data, compresslevel=1))
     partial.replace(path)   # atomic: a concurrent planner never loads half a file
-    return _load_function(data)
+    return _load_function(data, path.parent / "load")
 
 
-def _load_function(data: bytes) -> Any:
-    """A CasADi Function from the bytes ``Function.save`` wrote (``load`` reads only files)."""
-    with tempfile.TemporaryDirectory(prefix="purpose-load-") as work:
-        file = Path(work) / "solver.casadi"
-        file.write_bytes(data)
+def _load_function(data: bytes, work: Path) -> Any:
+    """A CasADi Function from the bytes ``Function.save`` wrote (``load`` reads only files).
+
+    Loading an embedded JIT library makes a jit_tmp*.c in the working folder (removed by CasADi
+    with the solver), so it loads from ``work`` (the cache's ``load`` folder), not the user's."""
+    work.mkdir(parents=True, exist_ok=True)
+    file = work / f"solver-{os.getpid()}-{time.monotonic_ns()}.casadi"
+    file.write_bytes(data)
+    cwd = os.getcwd()
+    os.chdir(work)
+    try:
         solver = ca.Function.load(str(file))
+    finally:
+        os.chdir(cwd)
+        file.unlink(missing_ok=True)
     if solver.is_null():
         raise RuntimeError("the cached solver did not load")
     return solver

@@ -61,6 +61,7 @@ LOG = logging.getLogger("purpose_planner.node")
 DEFAULT_QUEUE_DEPTH = 4  # requests waiting behind the one being solved; more are refused "busy"
 DEFAULT_STATUS_PERIOD_S = 0.5  # /planner/status period, s
 DEFAULT_WARM_UP_TASKS: tuple[str, ...] = ("strong", "fast", "blend")  # solvers built at start
+DEFAULT_COMPILED_SOLVER = False  # compiled fatrop passes (needs gcc, compiles once per machine)
 WORKER_POLL_S = 0.1  # worker wakes this often to notice a stop request, s
 
 REQUEST_SCHEMA = "planning_request"
@@ -171,6 +172,7 @@ class _Job:
     request_id: str
     request: Any  # PlanRequest
     received_s: float
+    warm_start: bool = False
 
 
 @dataclass
@@ -178,13 +180,19 @@ class PlannerService:
     """Validation, bounded queue and the solve loop, without ROS.
 
     Args:
-        planner: object with ``plan(request) -> Plan`` (and optionally ``warm_up(requests)``).
+        planner: object with ``plan(request, warm_start=None) -> Plan`` (and optionally
+            ``warm_up(requests, warm_start_pass=True)``).
         publish_result: called with each result dict (already schema-valid).
         publish_trajectory: called with ``(request_id, trajectory_arrays(plan))`` for accepted plans.
         parse_request: request dict (without ``request_id``) -> PlanRequest; raises
             :class:`purpose_planner.errors.InvalidRequest` naming the field.
         queue_depth: requests that may wait behind the one being solved.
         clock: monotonic time source, s (injected in tests).
+
+    Re-planning: a request with ``"warm_start": true`` is solved warm-started from the last ok
+    plan of the same task, grid and degree (receding horizon: the target or start moved a
+    little); without one (or if the planner declines it) it is solved cold. The result's
+    ``warm_started`` says which.
     """
 
     planner: Any
@@ -211,6 +219,7 @@ class PlannerService:
         self._lock = threading.Lock()  # guards counters/state between executor and worker
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._last_ok_plan: dict[tuple[Any, ...], Any] = {}  # (task, grid, degree) -> Plan (worker only)
 
     # -- executor side ---------------------------------------------------------------------
 
@@ -227,6 +236,7 @@ class PlannerService:
         except msgs_json.MessageError as exc:
             return self._refuse(_request_id_of(text), "invalid_request", str(exc), field_path=exc.field)
         request_id = d.pop("request_id")
+        warm_start = bool(d.pop("warm_start", False))  # the service's option, not the problem's
         try:
             request = self.parse_request(d)
         except PlanningError as exc:  # InvalidRequest, InfeasibleTarget found at parse time
@@ -236,7 +246,7 @@ class PlannerService:
         with self._lock:
             full = self._outstanding >= self.queue_depth + 1
             if not full:
-                self._queue.put_nowait(_Job(request_id, request, self.clock()))
+                self._queue.put_nowait(_Job(request_id, request, self.clock(), warm_start))
                 self._outstanding += 1
         if full:
             return self._refuse(
@@ -285,8 +295,8 @@ class PlannerService:
         self._set_state("warming_up")
         t0 = self.clock()
         warm = getattr(self.planner, "warm_up", None)
-        if warm is not None and tasks:
-            warm([self.parse_request({"task": t}) for t in tasks])
+        if warm is not None and tasks:  # with the warm re-solve's pass: re-plans pay no build
+            warm([self.parse_request({"task": t}) for t in tasks], warm_start_pass=True)
         self.warm_up_s = self.clock() - t0
         self._set_state("ready")
 
@@ -324,9 +334,13 @@ class PlannerService:
         task = getattr(job.request, "task", None)
         if isinstance(task, str):
             result["task"] = task
+        key = _warm_start_key(job.request)
+        previous = self._last_ok_plan.get(key) if job.warm_start else None
+        result["warm_started"] = False
         t0 = self.clock()
         try:
-            plan = self.planner.plan(job.request)
+            plan = (self.planner.plan(job.request) if previous is None
+                    else self.planner.plan(job.request, warm_start=previous))
         except PlanningError as exc:
             result.update(status=exc.status, message=str(exc), solve_time_s=self.clock() - t0)
             return self._finish(result)
@@ -336,6 +350,8 @@ class PlannerService:
                           solve_time_s=self.clock() - t0)
             return self._finish(result)
         solve_s = float(getattr(plan, "solve_time_s", 0.0) or 0.0)
+        # the planner may decline a warm start (another grid, a singular end): it says so
+        result["warm_started"] = previous is not None and bool(getattr(plan, "warm_started", False))
         result["plan_wall_s"] = self.clock() - t0
         result.update(
             status=str(plan.status), message=str(plan.message) or plan.status,
@@ -352,6 +368,7 @@ class PlannerService:
                 result.update(status="error", message=f"plan not publishable: {exc}")
                 return self._finish(result)
             self.publish_trajectory(job.request_id, arrays)
+            self._last_ok_plan[key] = plan
             result.update(ok=True, n_points=len(arrays["t_s"]), trajectory_build_s=self.clock() - t_build)
         return self._finish(result)
 
@@ -393,6 +410,11 @@ class PlannerService:
             return True
         self._thread.join(timeout_s)
         return not self._thread.is_alive()
+
+
+def _warm_start_key(request: Any) -> tuple[Any, ...]:
+    """Plans that can warm-start each other: same task, grid and degree (same NLP shape)."""
+    return tuple(getattr(request, name, None) for name in ("task", "grid", "degree"))
 
 
 def _strip_none(metrics: dict[str, Any]) -> dict[str, Any]:
@@ -438,16 +460,24 @@ class PlannerNode(Node):
         queue_depth (int, default 4): requests that may wait behind the running solve.
         status_period_s (float, s, default 0.5): /planner/status period.
         warm_up_tasks (string[], default [strong, fast, blend]): solvers built at start; [""] for none.
+        compiled_solver (bool, default false): solve with the compiled fatrop passes
+            (``PlannerOptions.compiled``: 1.5-2x faster per iteration; the first start on a
+            machine compiles for 2-4 min per pass, later starts load them from the cache).
+        solver_cache_dir (string, default ""): folder of the compiled solvers ("" : the default,
+            ``$PURPOSE_CACHE_DIR`` or ``~/.cache/purpose``).
     """
 
-    def __init__(self, planner: Any, parse_request: Callable[[dict[str, Any]], Any],
-                 node_name: str = "planner") -> None:
+    def __init__(self, make_planner: Callable[[bool, str | None], Any],
+                 parse_request: Callable[[dict[str, Any]], Any], node_name: str = "planner") -> None:
         super().__init__(node_name)
         depth = int(self.declare_parameter("queue_depth", DEFAULT_QUEUE_DEPTH).value)
         period_s = float(self.declare_parameter("status_period_s", DEFAULT_STATUS_PERIOD_S).value)
         tasks = [t for t in self.declare_parameter("warm_up_tasks", list(DEFAULT_WARM_UP_TASKS)).value if t]
+        compiled = bool(self.declare_parameter("compiled_solver", DEFAULT_COMPILED_SOLVER).value)
+        cache_dir = str(self.declare_parameter("solver_cache_dir", "").value) or None
         if depth < 0 or not period_s > 0:
             raise ValueError(f"queue_depth must be >= 0 and status_period_s > 0 (got {depth}, {period_s})")
+        planner = make_planner(compiled, cache_dir)
         self._t0_s = time.monotonic()
         self._result_pub = self.create_publisher(String, "/planner/result", LATCHED_QOS)
         self._traj_pub = self.create_publisher(JointTrajectory, "/planner/trajectory", LATCHED_QOS)
@@ -462,7 +492,8 @@ class PlannerNode(Node):
         self.create_timer(period_s, self._publish_status)
         self._closing = False
         self.service.start(tasks)
-        self.get_logger().info(f"planner node up: queue depth {depth}, warming up {tasks}")
+        self.get_logger().info(f"planner node up: queue depth {depth}, warming up {tasks}"
+                               + (" (compiled solvers: minutes on a machine's first start)" if compiled else ""))
 
     def _on_request(self, msg: String) -> None:
         self.service.submit(msg.data)  # an immediate refusal is published and logged by _publish_result
@@ -508,17 +539,17 @@ def _default_parse_request(d: dict[str, Any]) -> Any:
     return PlanRequest.from_dict(d).validated()
 
 
-def _default_planner() -> Any:
-    from purpose_planner.planner import Planner
+def _default_planner(compiled: bool, cache_dir: str | None) -> Any:
+    from purpose_planner.planner import Planner, PlannerOptions
 
-    return Planner()
+    return Planner(options=PlannerOptions(compiled=compiled, cache_dir=cache_dir))
 
 
 def main(args: list[str] | None = None) -> int:
     """Spin the planner node until SIGINT/SIGTERM, then shut down cleanly (exit code 0)."""
     logging.basicConfig(level=logging.INFO, format="[planner] %(levelname)s %(message)s")
     rclpy.init(args=args)
-    node = PlannerNode(_default_planner(), _default_parse_request)
+    node = PlannerNode(_default_planner, _default_parse_request)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     stopped = True

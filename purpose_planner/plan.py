@@ -32,6 +32,7 @@ class Plan:
         solve_time_s: wall time of all solver passes (not the one-off solver build).
         iterations: total solver iterations.
         passes: one dict per solver pass (solver, status, iterations, time, objective).
+        warm_started: the solve started from a previous plan (``Planner.plan(..., warm_start=)``).
         max_constraint_violation: largest violation of the NLP constraints at the solution.
         limit_violation: largest violation of joint, speed and torque limits on the 1 ms dense plan.
         interval_error_q_rad, interval_error_qd_rad_s: largest gap, over all intervals, between
@@ -54,6 +55,7 @@ class Plan:
     solve_time_s: float = 0.0
     iterations: int = 0
     passes: list[dict[str, Any]] = field(default_factory=list)
+    warm_started: bool = False
     max_constraint_violation: float = float("nan")
     limit_violation: float = float("nan")
     interval_error_q_rad: float = float("nan")

@@ -9,7 +9,9 @@ IPOPT as the fallback when fatrop fails) from the paper's initial guess (a strai
 joint space from the start to the upright pose, zero speeds and torques; a wind-up for the fast
 task), then a CasADi SQP pass (HPIPM QPs) warm-started from it.
 ``planner.plan(request, warm_start=previous_plan)`` skips the cold pass and re-solves with a
-warm-started interior-point pass (receding-horizon use).
+warm-started interior-point pass (receding-horizon use); if that fails (a start the new problem
+linearises badly, e.g. the fully extended end of an upright plan for a target just inside it),
+the cold pass and then the fallback run from the initial guess.
 
 A plan is "ok" only if a pass converged, the NLP constraints hold, the plan is dynamically
 consistent (interval error within tolerance) and the 1 ms dense plan respects every joint, speed
@@ -87,12 +89,16 @@ class Planner:
         lam_x = lam_g = None
         guess = np.clip(self._initial_guess(tr, req, final_q), lbw, ubw)
         first = self.options.passes[0]
-        if warm_start is not None and warm_start.ok and warm_start.colloc_q.shape[:2] == (tr.grid, tr.degree + 1):
+        unusable = None if warm_start is None else self._warm_start_unusable(tr, req, warm_start)
+        if warm_start is not None and unusable is None:
             w0 = np.clip(self._pack_plan(tr, warm_start), lbw, ubw)
             sequence = [first + "_warm" if first in ("fatrop", "ipopt") else first]
         else:
             w0 = guess
             sequence = list(self.options.passes)
+            if unusable is not None:
+                passes.append({"solver": first + "_warm", "status": f"skipped: {unusable}; solved cold",
+                               "success": False, "iterations": 0, "time_s": 0.0})
         fallback = self.options.fallback
         for name in sequence:  # compile outside the timed solve (the rare fallback compiles when used)
             tr.solver(name)
@@ -106,9 +112,11 @@ class Planner:
                 passes.append({"solver": name, "status": "skipped: the previous pass did not converge",
                                "success": False, "iterations": 0, "time_s": 0.0})
                 continue
-            attempts = [(name, w)]
-            if i == 0 and fallback and fallback != name:
-                attempts.append((fallback, guess))   # only run when the first pass fails
+            attempts = [(name, w)]  # the later ones only run when the ones before fail
+            if i == 0 and name != first:
+                attempts.append((first, guess))      # a warm start that fails: the cold pass
+            if i == 0 and fallback and fallback not in (name, first):
+                attempts.append((fallback, guess))
             for solver_name, start in attempts:
                 if solver_name != name and best_ok:
                     break
@@ -123,6 +131,7 @@ class Planner:
         plan = self._make_plan(tr, req, w, par, lbw, ubw)
         plan.solve_time_s = solve_time
         plan.passes = passes
+        plan.warm_started = sequence[0].endswith("_warm")
         plan.iterations = sum(p["iterations"] for p in passes)
         if not best_ok:
             last = passes[-1]
@@ -172,6 +181,19 @@ class Planner:
         }
         return {"report": report, "converged": converged, "w": w_new,
                 "lam_x": np.asarray(sol["lam_x"]).ravel(), "lam_g": np.asarray(sol["lam_g"]).ravel()}
+
+    def _warm_start_unusable(self, tr: Transcription, req: PlanRequest, plan: Plan) -> str | None:
+        """Why ``plan`` cannot warm-start ``req`` (None: it can)."""
+        if not plan.ok:
+            return f"the warm-start plan is not ok ({plan.status})"
+        if plan.colloc_q.shape[:2] != (tr.grid, tr.degree + 1):
+            return "the warm-start plan has another grid or degree"
+        end = plan.metrics.get("ee_final_position_m")
+        if not tr.fixed_final_pose and req.task != "fast" and end is not None and self._at_full_reach(end):
+            # Measured: fatrop fails from such a start (4 of 4 targets 2-5 cm inside full reach)
+            return ("the warm-start plan ends fully extended, a singular pose at which this target's "
+                    "end-point constraint cannot be linearised")
+        return None
 
     def _structure(self, req: PlanRequest) -> tuple[Any, ...]:
         degree = req.degree or self.options.degree

@@ -67,6 +67,12 @@ class PlannerOptions:
             (the reference tasks take 50-75 iterations) so that, where it stalls, the IPOPT
             fallback starts after seconds, not after 3000 iterations.
         tol: interior-point convergence tolerance.
+        warm_tol: the warm re-solve's tolerance. Looser than ``tol``: re-planning takes 15-25 %
+            fewer iterations at 1e-5 than at 1e-7 and the objective moves by about 1e-5 relative
+            (measured on the bench's 2 cm moves); constraints, accuracy and limits are checked
+            as for every plan.
+        warm_max_iter: iteration cap of the warm re-solve (the bench's take 10-26): a warm
+            start that has not converged by then is a bad start, and the cold pass runs instead.
         min_duration_s, max_duration_s: bounds on the free duration tF - t0.
         speed_eps_m2_s2: regulariser of R_v / (pd' pd + eps) in eq. (7) (finite at rest).
         direction_eps_m: regulariser of the motion-direction normalisation (m).
@@ -94,6 +100,8 @@ class PlannerOptions:
     ipopt_max_iter: int = 3000
     sqp_max_iter: int = 5
     tol: float = 1e-7
+    warm_tol: float = 1e-5
+    warm_max_iter: int = 60
     min_duration_s: float = 0.3
     max_duration_s: float = 6.0
     speed_eps_m2_s2: float = 1e-2

@@ -55,6 +55,7 @@ from sea_driver_sim.realtime import (  # noqa: E402
 
 # Timeouts and tolerances (s, m), each the default of an option below.
 STARTUP_TIMEOUT_S = 120.0  # every node up and the planner's solvers built
+COMPILED_STARTUP_TIMEOUT_S = 1200.0  # ... compiled: a machine's first run compiles them (minutes)
 PLAN_TIMEOUT_S = 240.0  # the planner's answer
 EXECUTION_START_TIMEOUT_S = 30.0  # tracker in "executing" after the plan was published
 SETTLE_S = 1.0  # measured time (sim or real) after the tracker holds, before measuring the final pose
@@ -170,7 +171,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="S",
         help=f"time after the tracker holds before the final measurement, s (default {SETTLE_S})",
     )
-    p.add_argument("--startup-timeout", type=float, default=STARTUP_TIMEOUT_S, metavar="S")
+    p.add_argument(
+        "--compiled-planner",
+        action="store_true",
+        help="the planner solves with compiled solvers (1.5-2x faster); the first run on a machine "
+        f"compiles them for 2-4 min per solver pass (start-up timeout then {COMPILED_STARTUP_TIMEOUT_S:.0f} s), "
+        "later runs load them from ~/.cache/purpose",
+    )
+    p.add_argument("--startup-timeout", type=float, default=None, metavar="S",
+                   help=f"default {STARTUP_TIMEOUT_S:.0f} s "
+                   f"({COMPILED_STARTUP_TIMEOUT_S:.0f} s with --compiled-planner)")
     p.add_argument("--plan-timeout", type=float, default=PLAN_TIMEOUT_S, metavar="S")
     p.add_argument(
         "--log-dir", type=Path, help="children's logs (default: a temporary folder, kept on failure)"
@@ -190,6 +200,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--substeps must be in [1, 100]")
     if args.lockstep:
         args.sim_time = True
+    if args.startup_timeout is None:
+        args.startup_timeout = COMPILED_STARTUP_TIMEOUT_S if args.compiled_planner else STARTUP_TIMEOUT_S
     return args
 
 
@@ -266,7 +278,8 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
     return {
         "driver": [py, "-m", "sea_driver_sim", "--ros-args", *driver],
         "tracker": [py, "-m", "purpose_control", "--ros-args", *tracker],
-        "planner": [py, "-m", "purpose_planner.node", "--ros-args", "-p", f"warm_up_tasks:=[{task}]"],
+        "planner": [py, "-m", "purpose_planner.node", "--ros-args", "-p", f"warm_up_tasks:=[{task}]",
+                    "-p", f"compiled_solver:={'true' if getattr(args, 'compiled_planner', False) else 'false'}"],
     }
 
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from msgs_json import validate
 from purpose_planner.errors import InfeasibleTarget, InvalidRequest
 from purpose_planner.node import PlannerService, decode_request, to_joint_trajectory, trajectory_arrays
 from purpose_planner.plan import Plan
@@ -46,18 +47,24 @@ def linear_plan(duration_s=0.1, grid=5, status="ok"):
 class FakePlanner:
     def __init__(self):
         self.calls = []
+        self.warm_starts = []
+        self.returned = []
         self.warmed = None
+        self.warmed_warm_pass = None
 
-    def warm_up(self, tasks):
+    def warm_up(self, tasks, warm_start_pass=False):
         self.warmed = tasks
+        self.warmed_warm_pass = warm_start_pass
 
-    def plan(self, req):
+    def plan(self, req, warm_start=None):
         self.calls.append(req)
+        self.warm_starts.append(warm_start)
         if req.target_m[1] > 0.86:
             raise InfeasibleTarget(f"target_m {list(req.target_m)} is outside the 0.86 m reach")
-        if req.task == "blend":
-            return linear_plan(status="solver_failed")
-        return linear_plan()
+        plan = linear_plan(status="solver_failed") if req.task == "blend" else linear_plan()
+        plan.warm_started = warm_start is not None
+        self.returned.append(plan)
+        return plan
 
 
 def make_service(depth=2):
@@ -85,6 +92,39 @@ def test_valid_request_is_queued_then_solved_and_published():
     assert svc.counters == {"received": 1, "ok": 1, "failed": 0, "invalid": 0, "refused_busy": 0}
 
 
+def test_warm_start_request_resolves_from_the_last_ok_plan_of_its_task():
+    svc, results, _ = make_service(depth=4)
+    svc.submit('{"request_id": "w0", "task": "strong", "warm_start": true}')  # nothing to start from
+    svc.submit('{"request_id": "c", "task": "strong"}')
+    svc.submit('{"request_id": "w1", "task": "strong", "target_m": [0.02, 0.84], "warm_start": true}')
+    svc.submit('{"request_id": "wf", "task": "fast", "warm_start": true}')  # other task: no plan yet
+    for _ in range(4):
+        svc.process_one()
+    by_id = {r["request_id"]: r for r in results}
+    assert [by_id[r]["warm_started"] for r in ("w0", "c", "w1", "wf")] == [False, False, True, False]
+    starts = svc.planner.warm_starts
+    assert starts[0] is None and starts[1] is None and starts[3] is None
+    assert starts[2] is svc.planner.returned[1]  # the newest ok strong plan: c's
+    assert svc.planner.calls[2].target_m == (0.02, 0.84)
+    for r in results:
+        validate("planning_result", r)
+
+
+def test_failed_plans_never_become_warm_starts():
+    svc, results, _ = make_service(depth=4)
+    svc.submit('{"request_id": "b0", "task": "blend"}')  # the fake planner fails blend
+    svc.submit('{"request_id": "b1", "task": "blend", "warm_start": true}')
+    svc.process_one()
+    svc.process_one()
+    assert results[1]["warm_started"] is False and svc.planner.warm_starts == [None, None]
+
+
+def test_warm_up_builds_the_warm_resolve_pass_too():
+    svc, _, _ = make_service()
+    svc.warm_up(["strong"])
+    assert svc.planner.warmed_warm_pass is True
+
+
 @pytest.mark.parametrize(
     ("text", "rid", "status", "needle"),
     [
@@ -95,6 +135,7 @@ def test_valid_request_is_queued_then_solved_and_published():
         ('{"request_id": "g", "grid": 100000}', "g", "invalid_request", "$.grid"),
         ('{"request_id": "p", "payload_kg": 30}', "p", "invalid_request", "payload_kg"),
         ('{"task": "strong"}', "", "invalid_request", "request_id"),
+        ('{"request_id": "w", "warm_start": "yes"}', "w", "invalid_request", "$.warm_start"),
     ],
 )
 def test_bad_requests_are_answered_at_once_naming_the_field(text, rid, status, needle):
@@ -320,9 +361,65 @@ def test_planner_node_answers_bad_requests_then_serves_a_valid_one(planner_proce
 
 
 @pytest.mark.graph
+def test_planner_node_replans_warm_started_from_its_last_plan(planner_process, tmp_path):
+    """Through ``scripts/plan_request.py``, the command-line client (a service call)."""
+    import subprocess
+    import sys
+
+    from purpose_robot.model import forward_kinematics
+    from purpose_ros import localhost
+
+    proc, client = planner_process  # after the test above: its "good" strong plan is the last ok one
+
+    def replan(rid, target):
+        out = tmp_path / f"{rid}.json"
+        cmd = [sys.executable, "scripts/plan_request.py", "--task", "strong", "--target", *map(str, target),
+               "--warm-start", "--id", rid, "--out", str(out)]
+        done = subprocess.run(cmd, env=localhost.child_env(DOMAIN_ID), capture_output=True, text=True,
+                              timeout=SOLVE_TIMEOUT_S)
+        assert done.returncode == 0, done.stderr
+        res = json.loads(done.stdout.strip().splitlines()[-1])
+        assert json.loads(out.read_text()) == res and res["ok"], res
+        return res
+
+    # "good" ends fully extended (singular): the planner declines it as a start for a target inside
+    first = replan("replan-1", (0.02, 0.84))
+    assert first["warm_started"] is False
+    second = replan("replan-2", (0.0, 0.82))  # from replan-1's plan
+    assert second["warm_started"] is True
+    assert second["iterations"] < first["iterations"]  # started from the plan, not the paper's guess
+    client.spin_until(lambda: len(client.trajectories) >= 3, 30.0, proc)
+    p_end = np.asarray(forward_kinematics(np.array(client.trajectories[-1].points[-1].positions))).ravel()
+    np.testing.assert_allclose(p_end, [0.0, 0.82], atol=1e-3)
+
+
+@pytest.mark.graph
 def test_planner_node_exits_cleanly_on_sigint(planner_process):
     import signal
 
     proc, client = planner_process
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=15) == 0
+
+
+def test_node_parameters_choose_the_compiled_solver_and_its_cache(tmp_path):
+    from purpose_planner.node import _default_planner
+
+    assert _default_planner(False, None).options.compiled is False
+    compiled = _default_planner(True, str(tmp_path))
+    assert compiled.options.compiled is True and compiled.options.cache_dir == str(tmp_path)
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--grid", "1000"], "$.grid"),
+    (["--payload", "nan"], "payload_kg"),
+])
+def test_plan_request_refuses_a_bad_request_before_sending(argv, needle):
+    import subprocess
+    import sys
+
+    from purpose_ros import localhost
+
+    done = subprocess.run([sys.executable, "scripts/plan_request.py", *argv], env=localhost.child_env(DOMAIN_ID),
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and needle in done.stderr and "Traceback" not in done.stderr

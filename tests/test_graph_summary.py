@@ -104,6 +104,12 @@ def test_request_from_options_and_file(tmp_path):
     default = run_stack.child_commands(run_stack.parse_args([]), {"task": "strong"})
     assert "clock_mode:=realtime" in default["driver"] and "use_sim_time:=false" in default["tracker"]
     assert run_stack.parse_args(["--lockstep"]).sim_time is True
+    # the planner's solvers: uncompiled by default; compiled on request, with time to compile them
+    assert "compiled_solver:=false" in default["planner"]
+    compiled_args = run_stack.parse_args(["--compiled-planner"])
+    assert "compiled_solver:=true" in run_stack.child_commands(compiled_args, {"task": "strong"})["planner"]
+    assert compiled_args.startup_timeout == run_stack.COMPILED_STARTUP_TIMEOUT_S > run_stack.STARTUP_TIMEOUT_S
+    assert run_stack.parse_args(["--compiled-planner", "--startup-timeout", "30"]).startup_timeout == 30
 
 
 def test_a_run_that_misses_the_target_fails():

@@ -66,6 +66,9 @@ def test_nan_and_malformed_json_are_refused():
         msgs_json.decode("planning_request", '{"request_id": "a", "payload_kg": NaN}')
     with pytest.raises(msgs_json.MessageError, match="not valid JSON"):
         msgs_json.decode("planning_request", '{"request_id": ')
+    with pytest.raises(msgs_json.MessageError, match=r"\$\.target_m\[1\]: non-finite") as err:
+        msgs_json.encode("planning_request", {"request_id": "a", "target_m": [0.0, float("inf")]})
+    assert err.value.field == "$.target_m[1]"
 
 
 def test_result_and_status_schemas():

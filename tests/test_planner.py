@@ -162,10 +162,42 @@ def test_warm_started_resolve_with_moved_target(planner, plans):
     assert base.ok, base.message
     moved = planner.plan(PlanRequest(task="strong", target_m=(0.02, 0.80)), warm_start=base)
     assert moved.ok, moved.message
-    assert moved.passes[0]["solver"] == "fatrop_warm"
+    assert moved.passes[0]["solver"] == "fatrop_warm" and moved.warm_started
     assert moved.iterations < base.iterations  # the warm start pays
     assert moved.metrics["target_error_m"] < 1e-4
     assert moved.interval_error_qd_rad_s <= MAX_INTERVAL_ERROR_QD_RAD_S
+
+
+def test_warm_resolve_tolerance_trades_little_optimality(planner):
+    """The warm re-solve runs at ``warm_tol`` (1e-5), not ``tol`` (1e-7): the objective it reaches
+    is the tight one to 1e-4 relative, in fewer iterations."""
+    base = planner.plan(PlanRequest(task="strong", target_m=(0.0, 0.80)))
+    moved_req = PlanRequest(task="strong", target_m=(0.02, 0.80))
+    loose = planner.plan(moved_req, warm_start=base)
+    tight = Planner(options=PlannerOptions(warm_tol=1e-7)).plan(moved_req, warm_start=base)
+    assert loose.ok and tight.ok, (loose.message, tight.message)
+    f_loose, f_tight = loose.passes[0]["objective"], tight.passes[0]["objective"]
+    assert f_tight <= f_loose <= f_tight * (1 + 1e-4)
+    assert loose.iterations < tight.iterations
+    assert abs(loose.metrics["duration_s"] - tight.metrics["duration_s"]) < 5e-3
+
+
+def test_a_full_reach_plan_is_declined_as_warm_start_for_a_target_inside(planner, plans):
+    """The upright plan ends fully extended (singular), where an end-point constraint inside the
+    reach cannot be linearised: the planner says so and solves cold."""
+    moved = planner.plan(PlanRequest(task="strong", target_m=(0.0, 0.82)), warm_start=plans["strong"])
+    assert moved.ok and not moved.warm_started
+    assert moved.passes[0]["status"].startswith("skipped") and "fully extended" in moved.passes[0]["status"]
+    assert moved.passes[1]["solver"] == "fatrop"
+
+
+def test_a_failed_warm_resolve_falls_back_to_the_cold_pass(planner):
+    base = planner.plan(PlanRequest(task="strong", target_m=(0.0, 0.80)))
+    capped = Planner(options=PlannerOptions(warm_max_iter=1))  # the warm pass cannot converge
+    moved = capped.plan(PlanRequest(task="strong", target_m=(0.02, 0.80)), warm_start=base)
+    assert moved.ok, moved.message
+    assert [p["solver"] for p in moved.passes] == ["fatrop_warm", "fatrop"]
+    assert not moved.passes[0]["success"] and moved.passes[1]["success"]
 
 
 def test_arbitrary_start_target_payload_and_grid(planner):

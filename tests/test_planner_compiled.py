@@ -34,8 +34,12 @@ def test_compiled_solver_reaches_the_same_optimum_and_is_loaded_from_the_cache(t
         raise AssertionError("the compiled solver was rebuilt instead of loaded")
 
     monkeypatch.setattr(collocation.ca, "nlpsol", no_build)
+    user_folder = tmp_path / "user"
+    user_folder.mkdir()
+    monkeypatch.chdir(user_folder)
     again = Planner(options=PlannerOptions(compiled=True, cache_dir=str(tmp_path), **options)).plan(REQUEST)
     assert again.ok
+    assert list(user_folder.iterdir()) == []  # loading leaves nothing in the working folder
     assert again.passes[0]["objective"] == pytest.approx(reference.passes[0]["objective"], rel=1e-9)
 
 
