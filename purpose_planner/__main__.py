@@ -53,6 +53,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="initial guess: extra bend of joints 2, 3 at mid-path, rad (default 0 0)")
     p.add_argument("--guess-duration", type=_finite_float, default=None, metavar="S",
                    help="initial guess: duration, s (default 3; fast 2)")
+    p.add_argument("--weight", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a Table I weight of the task (R_t, R_v, R_pf, R_pv; R_u=A,B,C); repeatable")
     p.add_argument("--compiled", action="store_true",
                    help="compile the solver to C with gcc (minutes the first time per problem structure, "
                         "cached in ~/.cache/purpose; then about 1.6x faster solves)")
@@ -111,6 +113,8 @@ def _plan(args: argparse.Namespace) -> int:
     if guess:
         fields["initial_guess"] = guess
     try:
+        if args.weight:
+            fields["weights"] = _weights(args.weight)
         request = PlanRequest.from_dict(fields).validated()
         plan = Planner(options=PlannerOptions(compiled=args.compiled)).plan(request)
     except PlanningError as exc:
@@ -130,6 +134,25 @@ def _plan(args: argparse.Namespace) -> int:
 
         print(f"  plot written to {plot_plan(plan, args.plot)}")
     return EXIT_OK if plan.ok else EXIT_FAILED
+
+
+def _weights(items: list[str]) -> dict[str, object]:
+    """``["R_t=50", "R_u=5,5,5"]`` -> the request's ``weights`` object (InvalidRequest if malformed)."""
+    from purpose_planner.errors import InvalidRequest
+
+    weights: dict[str, object] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name:
+            raise InvalidRequest(f"--weight {item}: expected NAME=VALUE")
+        try:
+            values = [_finite_float(v) for v in text.split(",")]
+        except argparse.ArgumentTypeError as exc:
+            raise InvalidRequest(f"--weight {item}: {exc}") from exc
+        if name != "R_u" and len(values) != 1:
+            raise InvalidRequest(f"--weight {item}: {name} takes one value")
+        weights[name] = values if name == "R_u" else values[0]
+    return weights
 
 
 def _poses(args: argparse.Namespace) -> int:
