@@ -32,7 +32,9 @@ class Plan:
         solve_time_s: wall time of all solver passes (not the one-off solver build).
         iterations: total solver iterations.
         passes: one dict per solver pass (solver, status, iterations, time, objective).
-        warm_started: the solve started from a previous plan (``Planner.plan(..., warm_start=)``).
+        warm_started: the plan is the warm re-solve's, started from a previous plan
+            (``Planner.plan(..., warm_start=)``); False if it was declined or failed and a cold
+            pass solved it.
         max_constraint_violation: largest violation of the NLP constraints at the solution.
         limit_violation: largest violation of joint, speed and torque limits on the 1 ms dense plan.
         interval_error_q_rad, interval_error_qd_rad_s: largest gap, over all intervals, between

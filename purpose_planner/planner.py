@@ -131,7 +131,8 @@ class Planner:
         plan = self._make_plan(tr, req, w, par, lbw, ubw)
         plan.solve_time_s = solve_time
         plan.passes = passes
-        plan.warm_started = sequence[0].endswith("_warm")
+        # warm-started: the accepted solution came from the warm pass (not from a cold fallback)
+        plan.warm_started = any(p["success"] and p["solver"].endswith("_warm") for p in passes)
         plan.iterations = sum(p["iterations"] for p in passes)
         if not best_ok:
             last = passes[-1]

@@ -198,6 +198,7 @@ def test_a_failed_warm_resolve_falls_back_to_the_cold_pass(planner):
     assert moved.ok, moved.message
     assert [p["solver"] for p in moved.passes] == ["fatrop_warm", "fatrop"]
     assert not moved.passes[0]["success"] and moved.passes[1]["success"]
+    assert not moved.warm_started  # the plan is the cold pass's
 
 
 def test_arbitrary_start_target_payload_and_grid(planner):
