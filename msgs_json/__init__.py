@@ -105,10 +105,4 @@ def _non_finite_path(obj: Any, path: str = "$") -> str | None:
 
 def is_finite_tree(obj: Any) -> bool:
     """True if every number in a nested structure is finite."""
-    if isinstance(obj, float):
-        return math.isfinite(obj)
-    if isinstance(obj, dict):
-        return all(is_finite_tree(v) for v in obj.values())
-    if isinstance(obj, list | tuple):
-        return all(is_finite_tree(v) for v in obj)
-    return True
+    return _non_finite_path(obj) is None

@@ -29,6 +29,7 @@ from purpose_ros import localhost  # noqa: E402
 localhost.configure()
 
 import rclpy  # noqa: E402
+import run_stack  # noqa: E402  (its request building: the same options, the same checks)
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
@@ -48,7 +49,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--warm-start", action="store_true",
                    help="re-plan from the node's last ok plan of the same task and grid")
     p.add_argument("--request", type=Path, metavar="FILE",
-                   help="the request as JSON (planning_request schema, request_id optional); overrides the above")
+                   help="the request as JSON (planning_request schema, request_id optional); "
+                   "overrides the options above but --warm-start")
     p.add_argument("--id", dest="request_id", help="request_id (default: unique per call)")
     p.add_argument("--timeout", type=float, default=300.0, metavar="S", help="wait for the result (default 300 s)")
     p.add_argument("--out", type=Path, metavar="FILE", help="also write the result JSON here")
@@ -57,21 +59,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def build_request(args: argparse.Namespace) -> dict[str, Any]:
     """The request dict, schema-checked (raises msgs_json.MessageError naming the field)."""
-    request_id = args.request_id or f"plan_request-{os.getpid()}-{time.time_ns()}"
-    if args.request is not None:
-        req = json.loads(args.request.read_text())
-        if not isinstance(req, dict):
-            raise msgs_json.MessageError("planning_request", "$", "the request file must hold a JSON object")
-        req.setdefault("request_id", request_id)
-    else:
-        req = {"request_id": request_id, "task": args.task}
-        for key, value in (("payload_kg", args.payload), ("grid", args.grid),
-                           ("target_m", None if args.target is None else list(args.target))):
-            if value is not None:
-                req[key] = value
-        if args.warm_start:
-            req["warm_start"] = True
-    msgs_json.encode("planning_request", req)  # validates, refuses NaN
+    req = run_stack.build_request(args, args.request_id or f"plan_request-{os.getpid()}-{time.time_ns()}")
+    if args.warm_start:
+        req["warm_start"] = True
     return req
 
 
@@ -119,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         req = build_request(args)
-    except (msgs_json.MessageError, OSError, json.JSONDecodeError) as exc:
+    except (msgs_json.MessageError, OSError) as exc:
         print(f"plan_request: bad request: {exc}", file=sys.stderr)
         return 2
     result = call(req, args.timeout)
