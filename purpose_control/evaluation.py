@@ -146,12 +146,15 @@ def variants(ref: Reference, options: TrackerOptions) -> dict[str, PreparedTraje
 
 
 def run(plant: Plant, prepared: PreparedTrajectory, options: TrackerOptions, hold_s: float = 0.5,
-        name: str = "tvlqr", delay_ticks: int = 0) -> RunResult:
+        name: str = "tvlqr", delay_ticks: int | None = None) -> RunResult:
     """Execute ``prepared`` from the plant's current state, then hold for ``hold_s``.
 
-    ``delay_ticks`` > 0 applies each command that many periods late (the graph's transport
-    delay: over DDS a command usually reaches the driver one or two ticks after its state).
+    ``delay_ticks`` > 0 applies each command that many periods late, as the graph's loop does
+    (``None``: the tracker's designed ``options.command_delay_ticks``; a larger value emulates a
+    late command).
     """
+    if delay_ticks is None:
+        delay_ticks = options.command_delay_ticks
     pipeline = [np.zeros(3)] * delay_ticks
     tracker = Tracker(options)
     m = plant.measure()

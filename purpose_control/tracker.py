@@ -42,7 +42,7 @@ import numpy as np
 from purpose_control.errors import NoCurrentState, StartMismatch
 from purpose_control.reference import Reference, ValidationOptions, validate_reference
 from purpose_control.tvlqr import GainSchedule, LqrOptions, compute_gains
-from purpose_robot.description import REFERENCE_ROBOT, TASK_PAYLOAD_KG, Robot
+from purpose_robot.description import COMMAND_DELAY_TICKS, REFERENCE_ROBOT, TASK_PAYLOAD_KG, Robot
 
 
 class Mode(enum.StrEnum):
@@ -62,13 +62,24 @@ class TrackerOptions:
         validation: tolerances of trajectory validation (incl. ``start_tolerance_rad``).
         lqr: TV-LQR weights and period.
         robot: the arm (limits, geometry).
+        command_delay_ticks: the loop's designed delay (control periods, 0..5): a command computed
+            for the state at tick k acts from tick k + d (``purpose_robot.description``).
+        delay_compensation: predict the state d ticks ahead with the gain schedule's discrete
+            model and the commands already sent, and answer for that time (the reference, gain
+            and feedforward of tick k + d). False: answer for tick k as if there were no delay.
     """
 
     payload_kg: float = TASK_PAYLOAD_KG["strong"]
     stale_state_timeout_s: float = 0.2
+    command_delay_ticks: int = COMMAND_DELAY_TICKS
+    delay_compensation: bool = True
     validation: ValidationOptions = field(default_factory=ValidationOptions)
     lqr: LqrOptions = field(default_factory=LqrOptions)
     robot: Robot = REFERENCE_ROBOT
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.command_delay_ticks, int) and 0 <= self.command_delay_ticks <= 5):
+            raise ValueError(f"command_delay_ticks must be an integer 0..5, got {self.command_delay_ticks!r}")
 
 
 @dataclass(frozen=True)
@@ -182,6 +193,9 @@ class Tracker:
         self._zero = np.zeros(3)
         self._no_sat = np.zeros(3, dtype=bool)
         self._u_min = -self._u_max
+        # commands sent for the last d states, oldest first: they act over the next d ticks
+        self._predict_ticks = options.command_delay_ticks if options.delay_compensation else 0
+        self._in_flight: list[np.ndarray] = []
 
     # ------------------------------------------------------------------------------ transitions
     def _set_mode(self, mode: Mode, reason: str) -> None:
@@ -296,22 +310,27 @@ class Tracker:
         mode = self.mode
         if mode == Mode.FAULT:
             self.last_saturated = self._no_sat
+            self._in_flight.clear()  # nothing sent: what acts is the driver's, not known here
             return Command(None, mode, self._no_sat)
         if mode == Mode.IDLE:
             self.last_tau = self._zero
             self.last_saturated = self._no_sat
+            self._sent(self._zero)
             return Command(self._zero, mode, self._no_sat)
 
         active = self.active
         assert active is not None
         gains = active.gains
+        n = gains.n_steps
+        k = n  # the step of the state: n = holding
         if mode == Mode.EXECUTING:
             tt = t_s - self._start_s
             s = tt / gains.dt_s
             k = int(math.floor(s + 1e-6))
-            if k >= gains.n_steps:
+            if k >= n:
                 self._set_mode(Mode.HOLDING, f"trajectory {active.traj_id} finished; holding its final state")
                 mode = Mode.HOLDING
+                k = n
             else:
                 if k < 0:
                     k, a = 0, 0.0
@@ -320,16 +339,29 @@ class Tracker:
                 row = active.table[k] if a < 1e-9 else active.table[k] + a * active.delta[k]
                 self.last_x_ref = row[:6]
                 self.last_u_ff = row[6:]
-                K = gains.feedback[k]
                 self.last_progress = tt / active.duration_s
                 self.last_traj_time_s = tt
         if mode == Mode.HOLDING:
             self.last_x_ref = gains.x_hold
             self.last_u_ff = gains.u_hold
-            K = gains.feedback[-1]
             self.last_progress = 1.0
             self.last_traj_time_s = t_s - self._start_s
-        tau = self.last_u_ff + K @ (x - self.last_x_ref)
+        dx = x - self.last_x_ref
+        u_ff = self.last_u_ff
+        d = self._predict_ticks
+        if d and gains.a_d is not None and gains.b_d is not None:
+            # The command answers for tick k + d, when it will act: predict the error there from
+            # the commands already in flight (eq. 9 on the predicted state; with an exact model
+            # this is the LQR of the delayed system).
+            flight = self._in_flight
+            for j in range(d):
+                kj = min(k + j, n)
+                u_j = flight[j - d + len(flight)] if j - d + len(flight) >= 0 else self._ff_at(active, kj)
+                dx = gains.a_d[kj] @ dx + gains.b_d[kj] @ (u_j - self._ff_at(active, kj))
+            k = min(k + d, n)
+            u_ff = self._ff_at(active, k)
+        K = gains.feedback[k]
+        tau = u_ff + K @ dx
         tau_c = np.minimum(np.maximum(tau, self._u_min), self._u_max)
         sat = tau_c != tau
         if sat.any():
@@ -337,4 +369,16 @@ class Tracker:
         self.last_tau = tau_c
         self.last_saturated = sat
         self.last_gain = K
+        self._sent(tau_c)
         return Command(tau_c, mode, sat)
+
+    def _sent(self, tau: np.ndarray) -> None:
+        if self._predict_ticks:
+            self._in_flight.append(tau)
+            if len(self._in_flight) > self._predict_ticks:
+                del self._in_flight[0]
+
+    @staticmethod
+    def _ff_at(active: PreparedTrajectory, k: int) -> np.ndarray:
+        """Feedforward torque of step ``k`` (the hold torque from the last step on)."""
+        return active.table[k, 6:] if k < active.gains.n_steps else active.gains.u_hold

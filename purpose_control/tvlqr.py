@@ -90,6 +90,10 @@ class GainSchedule:
         x_hold: (6,) held state ``[q_N, 0]``; u_hold: (3,) its static torque ``g(q_N)``, Nm.
         payload_kg: the nominal payload of the linearisation.
         compute_time_s: wall time of linearisation + Riccati pass.
+        a_d: (N + 1, 6, 6) and b_d: (N + 1, 6, 3): the discrete error model
+            ``dx_{k+1} = A_k dx_k + B_k du_k`` of every step, the last row the hold point's; the
+            tracker predicts the state one loop delay ahead with it. None (constant schedules):
+            no prediction.
         feedback: (N + 1, 3, 6) eq. (9) gains ``K := -K_lqr``; the last row is the hold gain.
     """
 
@@ -100,6 +104,8 @@ class GainSchedule:
     u_hold: np.ndarray
     payload_kg: float
     compute_time_s: float = 0.0
+    a_d: np.ndarray | None = None
+    b_d: np.ndarray | None = None
     feedback: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -266,7 +272,9 @@ def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOp
     Qf = options.Qf()
     K, _ = riccati_backward(A_d, B_d, Q, R, P_hold if Qf is None else Qf)
     return GainSchedule(dt_s=dt, k_lqr=K, k_hold_lqr=K_hold, x_hold=x_hold, u_hold=u_hold,
-                        payload_kg=float(payload_kg), compute_time_s=time.perf_counter() - t0)
+                        payload_kg=float(payload_kg), compute_time_s=time.perf_counter() - t0,
+                        a_d=np.ascontiguousarray(np.concatenate([A_d, Ah[None]])),
+                        b_d=np.ascontiguousarray(np.concatenate([B_d, Bh[None]])))
 
 
 def _on_grid(t_s: np.ndarray, dt_s: float) -> bool:

@@ -196,5 +196,9 @@ TASK_PAYLOAD_KG = {"strong": 6.0, "fast": 2.0, "blend": 6.0}
 
 # q = 0 hangs down: the start of every reference task, EE at (0, -0.86).
 HANGING_Q = (0.0, 0.0, 0.0)
+# The 1 kHz loop's designed command delay, in control periods: the command answering the state
+# measured at tick k acts from tick k + 1 on (as on a real fieldbus, where it goes out with the
+# next cycle's frame). The driver applies commands this late; the tracker predicts across it.
+COMMAND_DELAY_TICKS = 1
 # The upright target of the strong and blend tasks.
 UPRIGHT_TARGET_M = (0.0, 0.86)

@@ -14,7 +14,8 @@ from purpose_control.tracker import Mode, PreparedTrajectory, Tracker, TrackerOp
 from purpose_control.tvlqr import GainSchedule
 from purpose_robot.model import arm_model
 
-OPTS = TrackerOptions(payload_kg=6.0, stale_state_timeout_s=0.2)
+# the control law as eq. (9) writes it: no loop delay to predict across (tested separately below)
+OPTS = TrackerOptions(payload_kg=6.0, stale_state_timeout_s=0.2, command_delay_ticks=0)
 # the tests that jump the state time by more than the stale timeout use this one
 NO_STALE = replace(OPTS, stale_state_timeout_s=1e9)
 DT = 1e-3
