@@ -32,6 +32,7 @@ import sys
 import threading
 import time
 from array import array
+from collections.abc import Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
@@ -108,6 +109,12 @@ PARAMETERS: tuple[Param, ...] = (
            "if set: record every answered state (take and publish wall time, stamp) and write them to "
            "this .npz file at exit (bench/bench_graph_timing.py; '' = off)"),
     Param("timing_record_max_ticks", 1_200_000, "timing record: ticks kept at most (ticks, 20 min at 1 kHz)"),
+    Param("command_delay_ticks", int(_T.command_delay_ticks),
+           "the loop's designed command delay (control periods, 0..5; the driver's parameter of the same "
+           "name): a command answering the state of tick k acts from tick k + d"),
+    Param("delay_compensation", bool(_T.delay_compensation),
+           "predict the state command_delay_ticks ahead (the gain schedule's discrete model and the "
+           "commands in flight) and answer for that time; false: answer for the state's own time"),
     Param("late_period_s", 1.5e-3,
            "a state arriving this long (wall clock) after the previous one is a late tick (s; not "
            "counted with use_sim_time)"),
@@ -127,10 +134,17 @@ def _vec(a: np.ndarray) -> list[float]:
 
 
 class TrackerNode(Node):
-    """The tracker node; see the module docstring."""
+    """The tracker node; see the module docstring.
 
-    def __init__(self) -> None:
+    Args:
+        in_process: the states come from the driver's stepping thread in this process
+            (:meth:`answer_state`, ``purpose_control.rt_host``): no ``/joint_states``
+            subscription and no 1 kHz thread of its own.
+    """
+
+    def __init__(self, in_process: bool = False) -> None:
         super().__init__("tracker")
+        self.in_process = in_process
         declare_all(self, PARAMETERS)
         g = self.get_parameter
 
@@ -146,6 +160,8 @@ class TrackerNode(Node):
         self.options = TrackerOptions(
             payload_kg=payload,
             stale_state_timeout_s=float(g("stale_state_timeout_s").value),
+            command_delay_ticks=int(g("command_delay_ticks").value),
+            delay_compensation=bool(g("delay_compensation").value),
             validation=replace(ValidationOptions(),
                                start_tolerance_rad=float(g("start_tolerance_rad").value)),
             lqr=LqrOptions(q_position=floats3("q_position"), q_velocity=floats3("q_velocity"),
@@ -169,6 +185,7 @@ class TrackerNode(Node):
         self._last_rejection: dict[str, Any] | None = None
         self._worker_ready = False
         self._worker_rejected = 0
+        self._superseded_rejected = 0  # rejections no tick took (a newer trajectory came first)
         self._names: tuple[str, ...] = ()
         self._order: list[int] = [0, 1, 2]
         self._last_stamp_ns: int | None = None
@@ -179,6 +196,7 @@ class TrackerNode(Node):
         self._max_compute_s = 0.0
         self._sum_compute_s = 0.0
         self._sum_cpu_s = 0.0
+        self._n_cpu = 0  # ticks whose CPU time was sampled
         self._n_compute = 0
         self._last_state_key: tuple[str, str] = (self.tracker.mode.value, self.tracker.reason)
         self._requested_key = self._last_state_key  # the last change the 1 kHz path asked a status for
@@ -189,7 +207,8 @@ class TrackerNode(Node):
         self.pub_cmd = self.create_publisher(JointState, "/sea/torque_command", QOS_1KHZ)
         self._cmd_cdr = JointStateEncoder(JOINT_NAMES, with_position=False, with_velocity=False)
         self.pub_status = self.create_publisher(String, "/tracker/status", QOS_STATUS)
-        self.state_in = PolledSubscription(self, JointState, "/joint_states", QOS_STATE_IN)
+        self.state_in = (None if in_process else
+                         PolledSubscription(self, JointState, "/joint_states", QOS_STATE_IN))
         # statuses asked for by the 1 kHz path are published by the executor thread (schema check)
         self._status_gc = self.create_guard_condition(lambda: self._publish_status(force=True))
         self.create_subscription(JointTrajectory, "/planner/trajectory", self._on_trajectory, QOS_TRAJECTORY,
@@ -254,8 +273,12 @@ class TrackerNode(Node):
         else:
             result = fut.result()
         with self._lock:
-            if result.traj_id < self._latest_id:
-                return  # superseded by a newer trajectory while computing
+            if result.traj_id < self._latest_id:  # superseded by a newer trajectory while computing
+                if isinstance(result, gain_worker.Rejection):
+                    self._superseded_rejected += 1  # never shown as last_rejection, counted all the same
+                return
+            if isinstance(self._ready, gain_worker.Rejection):
+                self._superseded_rejected += 1  # replaced before a tick took it
             self._ready = result
             self._computing_id = None
             if isinstance(result, PreparedTrajectory):
@@ -269,7 +292,10 @@ class TrackerNode(Node):
 
     # ---------------------------------------------------------------------------- 1 kHz path
     def start(self) -> None:
-        """Start the 1 kHz thread (it takes /joint_states itself; the executor never does)."""
+        """Start the 1 kHz thread (it takes /joint_states itself; the executor never does); in
+        process, the driver's thread calls :meth:`answer_state` instead."""
+        if self.in_process:
+            return
         self._thread = threading.Thread(target=self._state_loop, name="tracker_1khz", daemon=True)
         self._thread.start()
 
@@ -295,6 +321,7 @@ class TrackerNode(Node):
             outcome = raise_dds_threads(dds_priority)
             (self.get_logger().warning if "refused" in outcome else self.get_logger().info)(outcome)
         sub = self.state_in
+        assert sub is not None
         while not self._stop.is_set():
             try:
                 self._serve_once(sub)
@@ -325,16 +352,12 @@ class TrackerNode(Node):
             self._answer(raw)
 
     def _answer(self, raw: bytes) -> None:
-        t_start = time.perf_counter()
-        c_start = time.thread_time()
         wall = time.monotonic()
         try:
             msg = decode_joint_state(raw)
         except CdrError:
             self.counters["bad_states"] += 1
             return
-        stamp_ns = msg.stamp_ns
-        t_s = stamp_ns * 1e-9
         names = msg.name
         if names != self._names or len(msg.position) != 3 or len(msg.velocity) != 3:
             if sorted(names) != sorted(JOINT_NAMES) or len(msg.position) != 3 or len(msg.velocity) != 3:
@@ -343,8 +366,30 @@ class TrackerNode(Node):
             self._names = names
             self._order = [names.index(j) for j in JOINT_NAMES]
         pos, vel, o = msg.position, msg.velocity, self._order
-        q = np.array([pos[o[0]], pos[o[1]], pos[o[2]]])
-        qd = np.array([vel[o[0]], vel[o[1]], vel[o[2]]])
+        self._respond(msg.stamp_ns, (pos[o[0]], pos[o[1]], pos[o[2]]), (vel[o[0]], vel[o[1]], vel[o[2]]), wall)
+
+    def answer_state(self, stamp_ns: int, q_rad: Sequence[float], qd_rad_s: Sequence[float],
+                     _tau_nm: Sequence[float] = ()) -> list[float] | None:
+        """The in-process path (``purpose_control.rt_host``): answer the state measured at
+        ``stamp_ns`` (joints in ``JOINT_NAMES`` order) with the torque command (Nm), or None in
+        fault. Also published on ``/sea/torque_command``, for everyone else."""
+        with self._tick_lock:
+            return self._respond(stamp_ns, q_rad, qd_rad_s, time.monotonic())
+
+    def publish_due_status(self) -> None:
+        """The in-process path, after the answer: the periodic status if one is due."""
+        if time.monotonic() - self._last_periodic >= self._status_period_s:
+            self._publish_status()
+
+    def _respond(self, stamp_ns: int, q_rad: Sequence[float], qd_rad_s: Sequence[float],
+                 wall: float) -> list[float] | None:
+        t_start = time.perf_counter()
+        # the thread's CPU clock is a system call (~30 us on this VM): sampled every 64th tick
+        sample_cpu = (self.counters["ticks"] & 63) == 0
+        c_start = time.thread_time() if sample_cpu else 0.0
+        t_s = stamp_ns * 1e-9
+        q = np.array(q_rad, dtype=float)
+        qd = np.array(qd_rad_s, dtype=float)
         self.counters["ticks"] += 1
         if self._last_wall is not None:
             period = wall - self._last_wall
@@ -360,8 +405,10 @@ class TrackerNode(Node):
         self._stamp_s = t_s
 
         cmd = self.tracker.tick(t_s, q, qd, wall_s=wall)
+        tau: list[float] | None = None
         if cmd.tau_nm is not None:
-            self.pub_cmd.publish(self._cmd_cdr.encode(stamp_ns, None, None, cmd.tau_nm.tolist()))
+            tau = cmd.tau_nm.tolist()
+            self.pub_cmd.publish(self._cmd_cdr.encode(stamp_ns, None, None, tau))
             self.counters["commands"] += 1
             if len(self._rec_take) < self._record_max:
                 self._rec_take.append(wall)
@@ -375,7 +422,9 @@ class TrackerNode(Node):
             if ready is not None:
                 self._take(ready, t_s, wall)
         dt = time.perf_counter() - t_start
-        self._sum_cpu_s += time.thread_time() - c_start
+        if sample_cpu:
+            self._sum_cpu_s += time.thread_time() - c_start
+            self._n_cpu += 1
         self._max_compute_s = max(self._max_compute_s, dt)
         self._sum_compute_s += dt
         self._n_compute += 1
@@ -383,6 +432,7 @@ class TrackerNode(Node):
         if key != self._requested_key:
             self._requested_key = key
             self._status_gc.trigger()  # published by the executor thread (schema check ~0.5 ms)
+        return tau
 
     def _take(self, ready: PreparedTrajectory | gain_worker.Rejection, t_s: float, wall: float) -> None:
         if isinstance(ready, gain_worker.Rejection):
@@ -426,12 +476,12 @@ class TrackerNode(Node):
                            "saturated_ticks": tr.counters.saturated_ticks},
             "last_rejection": self._last_rejection,
             "counters": dict(self.counters, accepted=tr.counters.accepted,
-                             rejected=tr.counters.rejected + self._worker_rejected,
+                             rejected=tr.counters.rejected + self._worker_rejected + self._superseded_rejected,
                              replaced=tr.counters.replaced, faults=tr.counters.faults,
                              saturated_ticks=tr.counters.saturated_ticks),
             "timing": {"max_period_ms": 1e3 * self._max_period_s, "max_compute_us": 1e6 * self._max_compute_s,
                        "mean_compute_us": 1e6 * self._sum_compute_s / max(1, self._n_compute),
-                       "mean_compute_cpu_us": 1e6 * self._sum_cpu_s / max(1, self._n_compute)},
+                       "mean_compute_cpu_us": 1e6 * self._sum_cpu_s / max(1, self._n_cpu)},
         }
         if running:
             assert tr.active is not None
@@ -467,6 +517,7 @@ class TrackerNode(Node):
                 self._max_compute_s = 0.0
                 self._sum_compute_s = 0.0
                 self._sum_cpu_s = 0.0
+                self._n_cpu = 0
                 self._n_compute = 0
                 self._last_periodic = time.monotonic()
         if key != self._last_state_key:

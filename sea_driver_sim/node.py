@@ -35,6 +35,8 @@ import sys
 import threading
 import time
 from array import array
+from collections import deque
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -62,7 +64,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 import msgs_json  # noqa: E402
-from purpose_robot.description import JOINT_NAMES  # noqa: E402
+from purpose_robot.description import COMMAND_DELAY_TICKS, JOINT_NAMES  # noqa: E402
 from sea_driver_sim.commands import parse_reset, parse_torque_command  # noqa: E402
 from sea_driver_sim.errors import InvalidCommand, InvalidConfig, InvalidReset  # noqa: E402
 from sea_driver_sim.realtime import (  # noqa: E402
@@ -127,6 +129,10 @@ PARAMETERS: tuple[Param, ...] = (
            "file at exit (bench/bench_graph_timing.py; '' = off)"),
     Param("timing_record_max_ticks", 1_200_000, "timing record: ticks kept at most (ticks, 20 min at 1 kHz)"),
     Param("substeps", int(_DEFAULTS.substeps), "physics sub-steps per 1 ms control period"),
+    Param("command_delay_ticks", COMMAND_DELAY_TICKS,
+           "designed command delay (control periods, 0..5): the command answering the state of tick k "
+           "is applied from tick k + d on, like a fieldbus that sends it with the next cycle; an older "
+           "command applied instead is a late command"),
     Param("dob_enabled", bool(_DEFAULTS.dob_enabled), "SEA disturbance observer on"),
     Param("encoder_quantization", bool(_DEFAULTS.encoder_quantization), "quantise encoder readings"),
     Param("soft_limit_margin_rad", float(_DEFAULTS.soft_limit_margin_rad),
@@ -139,9 +145,15 @@ PARAMETERS: tuple[Param, ...] = (
 
 
 class SeaDriverNode(Node):
-    """The simulated SEA driver. Call :meth:`start` after adding it to an executor."""
+    """The simulated SEA driver. Call :meth:`start` after adding it to an executor.
 
-    def __init__(self) -> None:
+    Args:
+        in_process_controller: the commands come from :attr:`controller`, called by the stepping
+            thread with every new state (the rt host, ``purpose_control.rt_host``), instead of
+            from ``/sea/torque_command`` (which is then not subscribed).
+    """
+
+    def __init__(self, in_process_controller: bool = False) -> None:
         super().__init__("sea_driver_sim")
         declare_all(self, PARAMETERS)
         g = self._get
@@ -182,7 +194,19 @@ class SeaDriverNode(Node):
         self.counters = {k: 0 for k in ALL_COUNTER_NAMES}
         self.last_rejection: str | None = None
         self._lock = threading.Lock()  # sim, watchdog, counters: the loop thread vs /sea/reset
-        self._last_cmd_stamp_ns: int | None = None
+        self._last_cmd_stamp_ns: int | None = None  # stamp of the newest command received
+        # Commands received, oldest first, until their turn: the command answering state k is
+        # applied at the step from state k + d (d = command_delay_ticks).
+        self.command_delay_ticks = int(g("command_delay_ticks"))
+        if not 0 <= self.command_delay_ticks <= 5:
+            raise InvalidConfig(f"command_delay_ticks must be 0..5, got {self.command_delay_ticks}")
+        self._cmd_queue: deque[tuple[int, list[float]]] = deque(maxlen=16)
+        self._applied_stamp_ns: int | None = None  # stamp of the command applied last
+        # In-process controller (the rt host): called with every new state, its answer is queued
+        # like a received command; None = commands come over /sea/torque_command.
+        self.controller: Callable[[int, Sequence[float], Sequence[float], Sequence[float]],
+                                  Sequence[float] | None] | None = None
+        self.post_tick: Callable[[], None] | None = None  # the controller's slack work (statuses)
         self._tick_offset = 0  # ticks before the last reset: published time never goes back
         self._wall_t0_ns = time.time_ns()
         self._stop = threading.Event()
@@ -207,7 +231,9 @@ class SeaDriverNode(Node):
         self.pub_clock = (self.create_publisher(Clock, "/clock", QOS_1KHZ)
                           if self.clock_mode == "sim" else None)
         self._clock_msg = Clock()
-        self.cmd_in = PolledSubscription(self, JointState, "/sea/torque_command", QOS_COMMAND_IN)
+        self.cmd_in: PolledSubscription | None = (
+            None if in_process_controller else
+            PolledSubscription(self, JointState, "/sea/torque_command", QOS_COMMAND_IN))
         self.create_subscription(String, "/sea/reset", self._on_reset, QOS_REQUEST)
         self.get_logger().info(
             f"SEA driver: clock_mode={self.clock_mode} lockstep={self.lockstep} "
@@ -234,6 +260,7 @@ class SeaDriverNode(Node):
             the number of commands taken.
         """
         n = 0
+        assert self.cmd_in is not None
         take = self.cmd_in.take
         while True:
             raw = take()
@@ -248,9 +275,40 @@ class SeaDriverNode(Node):
                 self.last_rejection = f"command: {exc}"
                 self.get_logger().warning(f"rejected torque command: {exc}", throttle_duration_sec=1.0)
                 continue
-            self.counters["commands_accepted"] += 1
-            self.watchdog.feed(self.sim.t_s, tau)
-            self._last_cmd_stamp_ns = msg.stamp_ns
+            self._queue_command(msg.stamp_ns, tau)
+
+    def _queue_command(self, stamp_ns: int, tau: list[float]) -> None:
+        """Queue an accepted command for the step it is due at (``_lock`` held).
+
+        The stamp says which state the command answers. A stamp later than the current state's,
+        or one older than a command already queued or applied (a hand-sent command stamped 0, a
+        late answer), is taken as answering the current state; a second command for the same
+        state replaces the first."""
+        self.counters["commands_accepted"] += 1
+        now_ns = self._state_stamp_ns()
+        stamp_ns = min(int(stamp_ns), now_ns)
+        queue = self._cmd_queue
+        newest = queue[-1][0] if queue else self._applied_stamp_ns
+        if newest is not None and (stamp_ns < newest or (not queue and stamp_ns == newest)):
+            stamp_ns = now_ns
+        if queue and stamp_ns == queue[-1][0]:
+            queue[-1] = (stamp_ns, tau)
+        else:
+            queue.append((stamp_ns, tau))
+        self._last_cmd_stamp_ns = stamp_ns
+
+    def _select_command(self, state_stamp_ns: int) -> None:
+        """Feed the watchdog with the newest queued command due for the step from the current
+        state: the one answering the state ``command_delay_ticks`` ticks ago, or an older one if
+        that is late (``_lock`` held)."""
+        due_ns = state_stamp_ns - self.command_delay_ticks * self.period_ns
+        queue = self._cmd_queue
+        chosen = None
+        while queue and queue[0][0] <= due_ns:
+            chosen = queue.popleft()
+        if chosen is not None:
+            self._applied_stamp_ns = chosen[0]
+            self.watchdog.feed(self.sim.t_s, chosen[1])
 
     def _wait_for_command(self, done: Any, timeout_s: float) -> bool:
         """Take commands until ``done()`` (checked with ``_lock`` held) or ``timeout_s`` of wall time.
@@ -259,6 +317,9 @@ class SeaDriverNode(Node):
             False if it timed out (or the node is stopping).
         """
         deadline = time.monotonic() + timeout_s
+        if self.cmd_in is None:  # the in-process controller has answered already, or will not
+            with self._lock:
+                return bool(done())
         while True:
             with self._lock:
                 self._intake()
@@ -278,6 +339,8 @@ class SeaDriverNode(Node):
                 self.sim.reset(q, payload)
                 self.watchdog.reset()
                 self._last_cmd_stamp_ns = None
+                self._applied_stamp_ns = None
+                self._cmd_queue.clear()
                 self.counters["resets"] += 1
         except InvalidReset as exc:
             with self._lock:
@@ -292,39 +355,57 @@ class SeaDriverNode(Node):
         """Take the waiting commands, step the sim one period under the watchdog's command and
         publish the new state."""
         with self._lock:
-            self._intake()
+            if self.cmd_in is not None:
+                self._intake()
+            self._select_command(self._state_stamp_ns())
             tau = self.watchdog.command(self.sim.t_s, self.sim.velocity_rad_s())
             delay = -1
-            if self.watchdog.mode == TRACKING and self._last_cmd_stamp_ns is not None:
+            if self.watchdog.mode == TRACKING and self._applied_stamp_ns is not None:
                 # ticks between the state this command answered and the state it is applied to
-                delay = max(0, round((self._state_stamp_ns() - self._last_cmd_stamp_ns) / self.period_ns))
-                self.counters["commanded_steps"] += 1
-                self.counters["command_delay_ticks_sum"] += delay
-                self.counters["command_delay_ticks_max"] = max(self.counters["command_delay_ticks_max"], delay)
+                delay = max(0, round((self._state_stamp_ns() - self._applied_stamp_ns) / self.period_ns))
+                c = self.counters
+                c["commanded_steps"] += 1
+                c["command_delay_ticks_sum"] += delay
+                if delay > c["command_delay_ticks_max"]:
+                    c["command_delay_ticks_max"] = delay
+                if delay > self.command_delay_ticks:
+                    c["late_commands"] += 1
             if len(self._rec_t) < self._record_max:
                 self._rec_t.append(time.monotonic())
                 self._rec_late.append(self._pacer.last_late_s if self._pacer is not None else 0.0)
                 self._rec_delay.append(delay)
             self.sim.step(tau)
-            m = self.sim.measure()
+            q, qd, tau_meas = self.sim.sensor_values()
             stamp_ns = self._state_stamp_ns()
             if len(self._rec_stamp) < len(self._rec_t):
                 self._rec_stamp.append(stamp_ns)
             self.counters["steps"] += 1
             self.counters["watchdog_trips"] = self.watchdog.trips
-            if bool(m.saturated.any()):
+            if self.sim.saturated_any():
                 self.counters["saturated_steps"] += 1
             if self._ticker is not None:
                 self.counters["deadline_misses"] = self._ticker.stats.deadline_misses
             self._update_rate()
             steps = self.sim.steps
-        self._publish_state(m, stamp_ns, clock=steps % self._clock_every == 0)
+        self._publish_values(stamp_ns, q, qd, tau_meas, clock=steps % self._clock_every == 0)
         if len(self._rec_pub) < len(self._rec_t):
             self._rec_pub.append(time.monotonic())
+        if self.controller is not None:
+            self._control(stamp_ns, q, qd, tau_meas)
         if steps % self._diag_every == 0:  # after the state: its ~0.1 ms must not delay the tracker
             with self._lock:
-                diag = self._diagnostics(m, stamp_ns)
+                diag = self._diagnostics(self.sim.measure(), stamp_ns)
             self._publish_diagnostics(diag)
+        if self.post_tick is not None:
+            self.post_tick()
+
+    def _control(self, stamp_ns: int, q: list[float], qd: list[float], tau: list[float]) -> None:
+        """Ask the in-process controller for the answer to this state and queue it."""
+        assert self.controller is not None
+        cmd = self.controller(stamp_ns, q, qd, tau)
+        if cmd is not None:
+            with self._lock:
+                self._queue_command(stamp_ns, list(cmd))
 
     def _update_rate(self) -> None:
         """Wall time of the loop and the real-time factor achieved over the last window."""
@@ -342,7 +423,11 @@ class SeaDriverNode(Node):
             self._rtf_window = (now, steps)
 
     def _publish_state(self, m: Measurement, stamp_ns: int, clock: bool = True) -> None:
-        self.pub_joint.publish(self._js.encode(stamp_ns, m.q_rad.tolist(), m.qd_rad_s.tolist(), m.tau_nm.tolist()))
+        self._publish_values(stamp_ns, m.q_rad.tolist(), m.qd_rad_s.tolist(), m.tau_nm.tolist(), clock)
+
+    def _publish_values(self, stamp_ns: int, q: list[float], qd: list[float], tau: list[float],
+                        clock: bool = True) -> None:
+        self.pub_joint.publish(self._js.encode(stamp_ns, q, qd, tau))
         if self.pub_clock is not None and clock:
             c = self._clock_msg.clock
             c.sec, c.nanosec = stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000
@@ -433,6 +518,8 @@ class SeaDriverNode(Node):
                 stamp_ns = self._state_stamp_ns()
                 diag = self._diagnostics(m, stamp_ns)
             self._publish_state(m, stamp_ns)  # the state at t = 0
+            if self.controller is not None:
+                self._control(stamp_ns, m.q_rad.tolist(), m.qd_rad_s.tolist(), m.tau_nm.tolist())
             self._publish_diagnostics(diag)
             self._loop_t0 = time.monotonic()
             if self.clock_mode == "sim":

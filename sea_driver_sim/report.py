@@ -15,11 +15,13 @@ COUNTER_NAMES = ("steps", "commands_accepted", "commands_rejected", "resets", "r
 # Timing counters (all integers):
 #   commanded_steps: steps that applied a fresh command (watchdog "tracking");
 #   command_delay_ticks_sum / _max: over those steps, ticks between the state a command answered
-#     and the state it was applied to (0 in lockstep; mean = sum / commanded_steps);
+#     and the state it was applied to (the designed command_delay_ticks when on time; mean = sum /
+#     commanded_steps);
+#   late_commands: commanded steps whose command was older than the designed delay;
 #   loop_wall_time_ms: wall time since the stepping loop started (ms);
 #   real_time_factor_permille: simulated / wall time over the last second, x 1000.
 TIMING_COUNTER_NAMES = ("commanded_steps", "command_delay_ticks_sum", "command_delay_ticks_max",
-                        "loop_wall_time_ms", "real_time_factor_permille")
+                        "late_commands", "loop_wall_time_ms", "real_time_factor_permille")
 ALL_COUNTER_NAMES = COUNTER_NAMES + TIMING_COUNTER_NAMES
 
 

@@ -145,6 +145,10 @@ def check_torque(tau_cmd_nm: object) -> list[float]:
     Accepts a flat sequence of 3 real numbers (bools and strings are refused) or a numeric
     array of shape (3,).
     """
+    if type(tau_cmd_nm) is list and len(tau_cmd_nm) == N_JOINTS and all(type(v) is float for v in tau_cmd_nm):
+        if not all(math.isfinite(v) for v in tau_cmd_nm):  # the common case, cheaply
+            raise InvalidCommand(f"torque command has a non-finite value: {tau_cmd_nm}")
+        return list(tau_cmd_nm)
     if isinstance(tau_cmd_nm, np.ndarray):
         if tau_cmd_nm.shape != (N_JOINTS,):
             raise InvalidCommand(f"torque command must have shape ({N_JOINTS},), got {tau_cmd_nm.shape}")
@@ -286,6 +290,7 @@ class SeaArmSim:
         self._lock_q = list(q0)
         self.t_s = 0.0
         self.steps = 0
+        self._sensed: tuple[int, list[float], list[float], list[float]] | None = None
         self.loop.reset()
         self._sat = [False] * N_JOINTS
         self._soft = [False] * N_JOINTS
@@ -319,8 +324,15 @@ class SeaArmSim:
         return q, th
 
     def _measured_torque(self) -> tuple[list[float], list[float], list[float]]:
+        """(measured spring torque, link encoders, motor encoders); read once per state (the
+        1 kHz path asks for it twice: the state it publishes, the torque loop's next input)."""
+        cached = self._sensed
+        if cached is not None and cached[0] == self.steps:
+            return cached[1], cached[2], cached[3]
         q, th = self._encoders()
-        return [self._k[i] * (th[i] - q[i]) for i in range(N_JOINTS)], q, th
+        tau = [self._k[i] * (th[i] - q[i]) for i in range(N_JOINTS)]
+        self._sensed = (self.steps, tau, q, th)
+        return tau, q, th
 
     # ------------------------------------------------------------------ stepping
     def step(self, tau_cmd_nm: object) -> None:
@@ -436,6 +448,16 @@ class SeaArmSim:
             motor_torque_nm=np.array(self._um_mean),
             soft_limit_active=np.array(self._soft, dtype=bool),
         )
+
+    def sensor_values(self) -> tuple[list[float], list[float], list[float]]:
+        """What ``/joint_states`` carries, as plain lists (cheap, for the 1 kHz path): encoder link
+        angles (rad), link velocities (rad/s), measured spring torque (Nm)."""
+        tau, q_enc, _ = self._measured_torque()
+        return q_enc, list(self._qd), tau
+
+    def saturated_any(self) -> bool:
+        """Some joint's command or motor was at a limit during the last period."""
+        return True in self._sat
 
     def velocity_rad_s(self) -> list[float]:
         """Link velocities (3,) rad/s as a list (cheap; what the velocity sensor reads)."""

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 import msgs_json
+from purpose_robot.description import COMMAND_DELAY_TICKS
 from purpose_ros.localhost import child_env
 
 pytestmark = pytest.mark.graph
@@ -222,11 +223,13 @@ def test_sim_lockstep_waits_for_the_matching_command(client: Client, tmp_path: P
         assert "Traceback" not in drv.output(), drv.output()
         assert " 0 lockstep timeouts" in drv.output(), drv.output()
         # --- the timing record written at exit: in lockstep every commanded tick applies the
-        # command answering the state it steps from (delay 0); before the first one, none (-1)
+        # command answering the state the designed delay before it (1 tick); before the first
+        # one, none (-1)
         rec = np.load(record)
         delay = rec["delay_ticks"]
-        assert len(delay) >= n + 100 - 1 and set(delay.tolist()) <= {-1, 0}, (np.nonzero(delay), drv.output())
-        assert int(np.sum(delay == 0)) >= 300 and np.all(np.diff(rec["t_s"]) >= 0.0)
+        d = COMMAND_DELAY_TICKS
+        assert len(delay) >= n + 100 - 1 and set(delay.tolist()) <= {-1, d}, (np.nonzero(delay), drv.output())
+        assert int(np.sum(delay == d)) >= 300 and np.all(np.diff(rec["t_s"]) >= 0.0)
     finally:
         drv.kill()
 

@@ -1,0 +1,86 @@
+"""The real-time host: the SEA driver and the tracker in one process, one 1 kHz loop.
+
+    python -m purpose_control.rt_host --ros-args -p payload_kg:=6.0 -p realtime_priority:=10
+
+As ros2_control runs the hardware interface and its controllers in one real-time loop (and the
+paper ran its torque loops and the TV-LQR in one Simulink Real-Time model at 1 kHz), the
+driver's stepping thread steps the arm, publishes ``/joint_states`` and hands the same state to
+the tracker by a function call; the tracker's answer is queued for the step the designed delay
+later (``command_delay_ticks``) and published on ``/sea/torque_command`` for everyone else.
+Across two processes every tick cost two DDS hand-overs and four thread wake-ups, about
+0.3 ms of CPU per message in the middleware and a command deadline that the scheduler decided
+(``docs/graph.md``, "Where the CPU goes").
+
+Both stay ROS nodes (``sea_driver_sim`` and ``tracker``) with their topics, parameters, statuses
+and diagnostics; one executor on the main thread serves both. Parameters are those of the two
+nodes; ``-p name:=value`` sets a name on both (``payload_kg``, ``command_delay_ticks``,
+``use_sim_time``), ``-p sea_driver_sim:name:=value`` or ``-p tracker:name:=value`` one of them.
+The driver's ``realtime_priority`` applies to the one loop thread; the Fast DDS threads carry no
+1 kHz input here and keep normal scheduling.
+
+The driver then takes no commands from ``/sea/torque_command`` (its tracker is the only source);
+``python -m sea_driver_sim`` and ``python -m purpose_control`` remain for a graph of separate
+processes (``run_stack.py --separate-loops``).
+"""
+
+from __future__ import annotations
+
+import sys
+
+from purpose_ros import localhost
+from purpose_ros.shutdown import stopping_by_signal
+
+localhost.configure()  # before rclpy is imported: loopback-only DDS
+
+import rclpy  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+
+from purpose_control.node import SWITCH_INTERVAL_S, TrackerNode  # noqa: E402
+from sea_driver_sim.errors import InvalidConfig, InvalidReset  # noqa: E402
+from sea_driver_sim.node import SeaDriverNode  # noqa: E402
+
+
+def main(args: list[str] | None = None) -> int:
+    """Spin both nodes until SIGINT/SIGTERM; exit 0, 2 on a bad parameter, 1 if the loop failed."""
+    rclpy.init(args=args)
+    driver: SeaDriverNode | None = None
+    tracker: TrackerNode | None = None
+    executor = SingleThreadedExecutor()
+    code = 0
+    try:
+        tracker = TrackerNode(in_process=True)
+        driver = SeaDriverNode(in_process_controller=True)
+        driver.controller = tracker.answer_state
+        driver.post_tick = tracker.publish_due_status
+        executor.add_node(driver)
+        executor.add_node(tracker)
+        # the executor thread must hand the GIL to the loop quickly when a tick is due
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        driver.start()
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (InvalidConfig, InvalidReset, ValueError) as exc:
+        print(f"rt_host: invalid parameter: {exc}", file=sys.stderr)
+        code = 2
+    except Exception:
+        if not stopping_by_signal():  # a signal inside rclpy's take_message raises
+            raise
+    finally:
+        if driver is not None:
+            driver.stop()
+            if driver.failed:
+                code = 1
+        if tracker is not None:
+            tracker.stop()
+            tracker.shutdown()
+        executor.shutdown()
+        for node in (driver, tracker):
+            if node is not None:
+                node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
