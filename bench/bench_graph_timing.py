@@ -83,29 +83,31 @@ def driver_stats(rec: dict[str, np.ndarray], t0: float, t1: float) -> dict[str, 
     """Figures of the driver's per-tick record inside the window [t0, t1) (monotonic s)."""
     t, late, delay = rec["t_s"], rec["late_s"], rec["delay_ticks"]
     period = float(rec["period_s"])
+    d = int(rec["command_delay_ticks"]) if "command_delay_ticks" in rec else 0  # designed delay
     inw = (t >= t0) & (t < t1)
     tw, lw, dw = t[inw], late[inw], delay[inw]
     expected = int(round((t1 - t0) / period))
     gaps = np.diff(tw)
     late_ticks = int(np.sum(lw > period))
     never_run = max(expected - len(tw), 0)
-    cmd_miss = int(np.sum(dw != 0)) + never_run
+    cmd_miss = int(np.sum(dw != d)) + never_run
     return {
         "ticks": len(tw), "expected": expected, "period_ms": 1e3 * gaps,
         "late_ms": 1e3 * lw, "loop_misses": late_ticks + never_run,
-        "late_ticks": late_ticks, "never_run": never_run,
-        "cmd_on_time": int(np.sum(dw == 0)), "cmd_late_1": int(np.sum(dw == 1)),
-        "cmd_late_more": int(np.sum(dw >= 2)), "cmd_none": int(np.sum(dw < 0)), "cmd_misses": cmd_miss,
+        "late_ticks": late_ticks, "never_run": never_run, "designed_delay": d,
+        "cmd_on_time": int(np.sum(dw == d)), "cmd_late_1": int(np.sum(dw == d + 1)),
+        "cmd_late_more": int(np.sum(dw >= d + 2)), "cmd_none": int(np.sum(dw < 0)), "cmd_misses": cmd_miss,
     }
 
 
-def tracker_stats(rec: dict[str, np.ndarray], t0: float, t1: float) -> dict[str, Any]:
-    """Figures of the tracker's per-command record inside the window (by publish time)."""
+def tracker_stats(rec: dict[str, np.ndarray], t0: float, t1: float, period_s: float = PERIOD_S) -> dict[str, Any]:
+    """Figures of the tracker's per-command record inside the window (by publish time); ``period_s``
+    is the wall-clock period of the driver's ticks (1 ms / sim speed in paced simulated time)."""
     take, pub, stamp = rec["take_s"], rec["publish_s"], rec["stamp_ns"]
     inw = (pub >= t0) & (pub < t1)
     stamps = stamp[inw]
     skipped = int(np.sum(np.maximum(np.diff(stamps) // 1_000_000 - 1, 0))) if len(stamps) > 1 else 0
-    return {"commands": int(inw.sum()), "expected": int(round((t1 - t0) / PERIOD_S)),
+    return {"commands": int(inw.sum()), "expected": int(round((t1 - t0) / period_s)),
             "period_ms": 1e3 * np.diff(pub[inw]), "compute_ms": 1e3 * (pub[inw] - take[inw]),
             "skipped_stamps": skipped}
 
@@ -118,11 +120,16 @@ def _ms(x: np.ndarray) -> str:
 
 def format_table(d: dict[str, Any], tr: dict[str, Any], info: dict[str, Any]) -> str:
     n = d["expected"]
+    prio = info["priority"]
+    if info["layout"] == "rt_host":
+        sched = f"SCHED_FIFO {prio} (the rt host's loop thread)" if prio > 0 else "normal scheduling"
+    else:
+        sched = (f"SCHED_FIFO {prio} (driver loop; Fast DDS threads {max(prio - 1, 1)}, tracker 1 kHz thread "
+                 f"{max(prio - 2, 1)})" if prio > 0 else "normal scheduling")
     rows = [
-        f"window {info['window_s']:.1f} s, real time, "
-        + (f"SCHED_FIFO {info['priority']} (driver loop; Fast DDS threads {max(info['priority'] - 1, 1)}, "
-           f"tracker 1 kHz thread {max(info['priority'] - 2, 1)})" if info["priority"] > 0 else "normal scheduling")
-        + f", load {info['load_start']} -> {info['load_end']}, {info['trajectory']}, {info.get('pinned')}",
+        f"{info['date']}: window {info['window_s']:.1f} s, {info['layout']}, {info['clock']}, {sched}, "
+        f"designed command delay {d['designed_delay']} tick(s), recorder {'on' if info['bag'] else 'off'}, "
+        f"load {info['load_start']} -> {info['load_end']}, {info['trajectory']}, {info.get('pinned')}",
         "",
         "| loop | delivered / expected | period p50 / p99 / p99.9 / max [ms] | deadline misses | notes |",
         "|---|---|---|---|---|",
@@ -134,12 +141,33 @@ def format_table(d: dict[str, Any], tr: dict[str, Any], info: dict[str, Any]) ->
         f"{tr['skipped_stamps']} states skipped | state taken -> command published p50 / p99 / max "
         f"{_pct(tr['compute_ms'], 50):.3f} / {_pct(tr['compute_ms'], 99):.3f} / "
         f"{float(np.max(tr['compute_ms'])) if len(tr['compute_ms']) else float('nan'):.1f} ms |",
-        f"| command deadline (state -> command -> driver, 1 ms) | {d['cmd_on_time']} on time / {n} | – | "
-        f"**{d['cmd_misses']} ({100 * d['cmd_misses'] / max(n, 1):.2f} %)** | 1 tick late {d['cmd_late_1']}, "
-        f">= 2 late {d['cmd_late_more']}, no fresh command {d['cmd_none']}, tick never run {d['never_run']} |",
+        f"| command deadline (applied {d['designed_delay']} tick(s) after its state) | {d['cmd_on_time']} on time / "
+        f"{n} | – | **{d['cmd_misses']} ({100 * d['cmd_misses'] / max(n, 1):.2f} %)** | 1 tick late "
+        f"{d['cmd_late_1']}, >= 2 late {d['cmd_late_more']}, no fresh command {d['cmd_none']}, tick never run "
+        f"{d['never_run']} |",
         "",
         "CPU over the window (cores): " + ", ".join(f"{k} {v:.2f}" for k, v in info["cpu_cores"].items()),
     ]
+    if info.get("recorder"):
+        rows.append(f"recorder: {info['recorder']}")
+    return "\n".join(rows)
+
+
+def summary_table(runs: list[dict[str, Any]]) -> str:
+    """One row per run: what the README quotes (every run, not the best)."""
+    rows = ["| run | date (UTC) | layout | clock | recorder | load | CPU loops (cores) | CPU per process | "
+            "command deadline missed | loop ticks late |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    for i, r in enumerate(runs, 1):
+        info, d = r["info"], r["driver"]
+        n = max(d["expected"], 1)
+        cpu = info["cpu_cores"]
+        loops = sum(v for k, v in cpu.items() if k in ("rt_host", "driver", "tracker"))
+        rows.append(
+            f"| {i} | {info['date']} | {info['layout']} | {info['clock']} | {'on' if info['bag'] else 'off'} | "
+            f"{info['load_start']} | {loops:.2f} | " + ", ".join(f"{k} {v:.2f}" for k, v in cpu.items()) + " | "
+            f"{d['cmd_misses']} ({100 * d['cmd_misses'] / n:.3f} %) | {d['loop_misses']} "
+            f"({100 * d['loop_misses'] / n:.3f} %) |")
     return "\n".join(rows)
 
 
@@ -176,32 +204,25 @@ def trajectory_from_plan_json(path: Path) -> Any:
     return msg
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seconds", type=float, default=WINDOW_S, help="measurement window (s, default 60)")
-    p.add_argument("--rt-priority", type=int, default=REALTIME_PRIORITY_DEFAULT,
-                   help=f"as run_stack --rt-priority (default {REALTIME_PRIORITY_DEFAULT}; 0 = normal)")
-    p.add_argument("--trajectory", type=Path, metavar="PLAN_JSON",
-                   help="publish this saved plan's dense samples instead of asking the planner")
-    p.add_argument("--domain-id", type=int, default=DOMAIN_ID)
-    p.add_argument("--log-dir", type=Path, help="children's logs and timing records (default: temporary)")
-    p.add_argument("--json", type=Path, help="also write the figures as JSON")
-    p.add_argument("--pin", action="store_true",
-                   help="pin the driver to the last CPU and the tracker to the one before (taskset -a), "
-                        "the other processes stay free")
-    a = p.parse_args(argv)
-
-    args = run_stack.parse_args(["--realtime", "--rt-priority", str(a.rt_priority), "--domain-id",
-                                 str(a.domain_id)])
+def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
+    """Start the graph, execute the plan, measure the window, stop; the figures of the run."""
+    argv = ["--sim-time", "--sim-speed", str(a.sim_speed)] if a.sim_time else ["--realtime"]
+    argv += ["--rt-priority", str(a.rt_priority), "--domain-id", str(a.domain_id)]
+    if a.separate_loops:
+        argv.append("--separate-loops")
+    args = run_stack.parse_args(argv)
     req = run_stack.build_request(args, f"bench_graph_timing-{os.getpid()}")
-    log_dir = a.log_dir or Path(tempfile.mkdtemp(prefix="bench_graph_timing_"))
     log_dir.mkdir(parents=True, exist_ok=True)
     rec = {"driver": log_dir / "driver_timing.npz", "tracker": log_dir / "tracker_timing.npz"}
     for f in rec.values():
         f.unlink(missing_ok=True)
     cmds = run_stack.child_commands(args, req)
-    for name in ("driver", "tracker"):
-        cmds[name] += ["-p", f"timing_record_path:={rec[name]}"]
+    if a.separate_loops:
+        for name in ("driver", "tracker"):
+            cmds[name] += ["-p", f"timing_record_path:={rec[name]}"]
+    else:
+        cmds["rt_host"] += ["-p", f"sea_driver_sim:timing_record_path:={rec['driver']}",
+                            "-p", f"tracker:timing_record_path:={rec['tracker']}"]
 
     localhost.configure(a.domain_id)
     import rclpy
@@ -216,7 +237,12 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_node(monitor)
     spinner = threading.Thread(target=ex.spin, daemon=True)
     spinner.start()
-    info: dict[str, Any] = {"priority": a.rt_priority, "window_s": a.seconds}
+    info: dict[str, Any] = {"priority": a.rt_priority, "window_s": a.seconds,
+                            "layout": "separate driver + tracker" if a.separate_loops else "rt_host",
+                            "clock": f"sim time x{a.sim_speed:g}" if a.sim_time else "real time",
+                            "bag": a.bag, "date": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
+    rec_summary = log_dir / "record_summary.json"
+    rec_summary.unlink(missing_ok=True)
     try:
         for name, cmd in cmds.items():
             stack.start(name, cmd)
@@ -225,6 +251,12 @@ def main(argv: list[str] | None = None) -> int:
             and monitor.tracker_last is not None and monitor.count_publishers("/joint_states") > 0
             and monitor.count_subscribers("/planner/trajectory") > 1), args.startup_timeout)
         run_stack.check_loopback(_graph.group_pids([c.pid for c in stack.children]) + [os.getpid()])
+        if a.bag:
+            before = monitor.count_subscribers("/joint_states")
+            stack.start("recorder", [_graph.PYTHON, str(REPO / "scripts" / "record.py"), "--out",
+                                     str(log_dir / "bag"), "--summary-json", str(rec_summary)])
+            stack.wait_for("the recorder", lambda: monitor.count_subscribers("/joint_states") > before, 60.0)
+            time.sleep(0.5)
         info["pinned"] = _pin(stack) if a.pin else "not pinned"
         n_before = len(monitor.tracker_status)
         if a.trajectory is not None:
@@ -271,16 +303,61 @@ def main(argv: list[str] | None = None) -> int:
     print("exit codes: " + ", ".join(f"{k} {v}" for k, v in codes.items()), file=sys.stderr)
     for name, f in rec.items():
         if not f.exists():
-            print(f"error: no timing record from the {name} ({f}); logs in {log_dir}", file=sys.stderr)
-            return 1
+            raise _graph.GraphError(f"no timing record from the {name} ({f}); logs in {log_dir}")
+    if a.bag and rec_summary.exists():
+        info["recorder"] = _recorder_line(json.loads(rec_summary.read_text()))
     d = driver_stats(dict(np.load(rec["driver"])), t0, t1)
-    tr = tracker_stats(dict(np.load(rec["tracker"])), t0, t1)
-    print(format_table(d, tr, info))
-    print(f"tracker state at the end: {info['tracker_state_at_end']}; logs and records in {log_dir}")
+    tr = tracker_stats(dict(np.load(rec["tracker"])), t0, t1, float(np.load(rec["driver"])["period_s"]))
+    return {"info": info, "driver": d, "tracker": tr, "codes": codes}
+
+
+def _recorder_line(summary: dict[str, Any]) -> str:
+    """The recorder's loss check, one line (its summary JSON, scripts/record.py)."""
+    topics = summary.get("topics", {})
+    parts = []
+    for name in ("/joint_states", "/sea/torque_command"):
+        t = topics.get(name, {})
+        parts.append(f"{name} {t.get('count', '?')} recorded, lost {t.get('lost', t.get('gaps', '?'))}")
+    loss = summary.get("loss")
+    return "; ".join(parts) + (f"; loss check: {loss}" if loss is not None else "")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seconds", type=float, default=WINDOW_S, help="measurement window (s, default 60)")
+    p.add_argument("--runs", type=int, default=1, help="runs in a row (each a new graph; all are reported)")
+    p.add_argument("--rt-priority", type=int, default=REALTIME_PRIORITY_DEFAULT,
+                   help=f"as run_stack --rt-priority (default {REALTIME_PRIORITY_DEFAULT}; 0 = normal)")
+    p.add_argument("--separate-loops", action="store_true",
+                   help="driver and tracker as two processes (run_stack --separate-loops) instead of the rt host")
+    p.add_argument("--bag", action="store_true", help="run the recorder too (scripts/record.py), as --bag does")
+    p.add_argument("--sim-time", action="store_true", help="simulated time, paced at --sim-speed")
+    p.add_argument("--sim-speed", type=float, default=2.0, help="real-time factor of the paced sim time (default 2)")
+    p.add_argument("--trajectory", type=Path, metavar="PLAN_JSON",
+                   help="publish this saved plan's dense samples instead of asking the planner")
+    p.add_argument("--domain-id", type=int, default=DOMAIN_ID)
+    p.add_argument("--log-dir", type=Path, help="children's logs and timing records (default: temporary)")
+    p.add_argument("--json", type=Path, help="also write the figures as JSON")
+    p.add_argument("--pin", action="store_true",
+                   help="pin the driver to the last CPU and the tracker to the one before (taskset -a), "
+                        "the other processes stay free")
+    a = p.parse_args(argv)
+    base = a.log_dir or Path(tempfile.mkdtemp(prefix="bench_graph_timing_"))
+    runs = []
+    for i in range(a.runs):
+        r = one_run(a, base / f"run{i + 1}")
+        runs.append(r)
+        print(format_table(r["driver"], r["tracker"], r["info"]))
+        print(f"tracker state at the end: {r['info']['tracker_state_at_end']}; logs and records in {base}/run{i + 1}\n",
+              flush=True)
+    print(summary_table(runs))
     if a.json is not None:
-        flat = {"info": info, **{f"driver.{k}": v for k, v in d.items() if not isinstance(v, np.ndarray)},
-                **{f"tracker.{k}": v for k, v in tr.items() if not isinstance(v, np.ndarray)}}
-        a.json.write_text(json.dumps(flat, indent=2))
+        def scalars(prefix: str, d: dict[str, Any]) -> dict[str, Any]:
+            return {f"{prefix}.{k}": v for k, v in d.items() if not isinstance(v, np.ndarray)}
+
+        flat = [{"info": r["info"], **scalars("driver", r["driver"]), **scalars("tracker", r["tracker"])}
+                for r in runs]
+        a.json.write_text(json.dumps(flat, indent=2, default=str))
     return 0
 
 

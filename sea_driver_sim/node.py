@@ -260,7 +260,8 @@ class SeaDriverNode(Node):
             the number of commands taken.
         """
         n = 0
-        assert self.cmd_in is not None
+        if self.cmd_in is None:  # the in-process controller queues its commands itself
+            return n
         take = self.cmd_in.take
         while True:
             raw = take()
@@ -355,8 +356,7 @@ class SeaDriverNode(Node):
         """Take the waiting commands, step the sim one period under the watchdog's command and
         publish the new state."""
         with self._lock:
-            if self.cmd_in is not None:
-                self._intake()
+            self._intake()
             self._select_command(self._state_stamp_ns())
             tau = self.watchdog.command(self.sim.t_s, self.sim.velocity_rad_s())
             delay = -1
@@ -566,8 +566,8 @@ class SeaDriverNode(Node):
         """The per-tick timing record as ``.npz``: ``t_s`` (wall start of each tick, CLOCK_MONOTONIC
         s, comparable across processes), ``late_s`` (start minus deadline, s; 0 in lockstep and
         unpaced sim), ``delay_ticks`` (command delay; -1 = no fresh command), ``publish_s`` (when
-        the tick's state was published, monotonic s), ``stamp_ns`` (the stamp of each tick's state)
-        and ``period_s``."""
+        the tick's state was published, monotonic s), ``stamp_ns`` (the stamp of each tick's state),
+        ``period_s`` and ``command_delay_ticks`` (the designed delay: a larger one is a late command)."""
         period = self.config.control_period_s
         if self.clock_mode == "sim" and not self.lockstep and self.sim_speed > 0.0:
             period /= self.sim_speed
@@ -576,7 +576,7 @@ class SeaDriverNode(Node):
                  delay_ticks=np.frombuffer(self._rec_delay, dtype=np.int32), period_s=np.float64(period),
                  publish_s=np.frombuffer(self._rec_pub, dtype=np.float64),
                  stamp_ns=np.frombuffer(self._rec_stamp, dtype=np.int64),
-                 clock_mode=np.str_(self.clock_mode))
+                 clock_mode=np.str_(self.clock_mode), command_delay_ticks=np.int32(self.command_delay_ticks))
 
     @property
     def failed(self) -> bool:
