@@ -42,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import _graph  # noqa: E402
+import _netns  # noqa: E402  (--split-hosts)
 from _graph import Child, GraphError  # noqa: E402
 
 import msgs_json  # noqa: E402
@@ -89,6 +90,9 @@ class Interrupted(Exception):
 
 class LoopbackViolation(GraphError):
     """A process of the graph has a DDS socket bound outside 127.0.0.1."""
+
+
+_SPLIT: dict[str, Any] = {}  # --split-hosts: "placement" (scripts/_netns.py), set by run()
 
 
 # --------------------------------------------------------------------------------------------
@@ -187,6 +191,29 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--summary-json", type=Path, metavar="FILE", help="also write the summary as JSON")
     p.add_argument("--no-analyze", action="store_true", help="do not run analyze_bag.py on the bag")
+    p.add_argument("--separate-loops", action="store_true",
+                   help="run the driver and the tracker as two processes whose 1 kHz loops talk over DDS "
+                   "(default: one real-time host process, purpose_control.rt_host, whose one loop steps the "
+                   "arm and calls the tracker: half the CPU, no command deadline across processes)")
+    p.add_argument("--command-delay", type=int, choices=range(0, 6), metavar="TICKS",
+                   help="designed command delay of the loop in 1 ms ticks (default 1: the command answering a "
+                   "state acts from the next tick, as on a fieldbus)")
+    p.add_argument("--no-delay-compensation", action="store_true",
+                   help="the tracker answers each state for its own time instead of predicting across the delay")
+    p.add_argument("--split-hosts", action="store_true",
+                   help="two emulated hosts (root, iproute2): the planner and this orchestrator in network "
+                   "namespace purpose_ws, driver, tracker (and recorder) in purpose_rt, joined by a veth pair "
+                   "(10.213.7.1/2), unicast DDS discovery; created and removed by the run (scripts/_netns.py)")
+    p.add_argument("--start", nargs="+", metavar="Q",
+                   help='start of the plan: "current" (the measured pose, at rest: the planner node reads '
+                   '/joint_states; refused with arm_moving if the arm moves) or three joint angles, rad '
+                   "(default: the planner's, hanging [0, 0, 0]; the driver starts there either way)")
+    p.add_argument("--restart-failed", action="store_true",
+                   help="restart a tracker or planner that dies mid-run (same command, log <name>.2.log, ...) "
+                   "while the driver holds the arm; after a tracker restart re-plan from the measured state "
+                   '("current") to the original target and execute; after a planner restart send the '
+                   "unanswered request again (unless the restarted planner got it replayed). A dead driver "
+                   "(or recorder) is not restarted: exit 1 as without the flag (scripts/_restart.py)")
     args = p.parse_args(argv)
     if not 0 <= args.domain_id <= 232:
         p.error(f"--domain-id must be in [0, 232], got {args.domain_id}")
@@ -224,8 +251,24 @@ def build_request(args: argparse.Namespace, request_id: str) -> dict[str, Any]:
             req["target_m"] = list(args.target)
         if args.grid is not None:
             req["grid"] = args.grid
+        if getattr(args, "start", None) is not None:
+            req["start_q_rad"] = _start_arg(args.start)
     msgs_json.encode("planning_request", req)  # validates, refuses NaN
     return req
+
+
+def _start_arg(values: list[str]) -> str | list[float]:
+    """``--start current`` or ``--start Q1 Q2 Q3`` (rad) -> the request's ``start_q_rad``."""
+    if values == ["current"]:
+        return "current"
+    try:
+        q = [float(v) for v in values]
+    except ValueError:
+        q = []
+    if len(q) != 3:
+        raise msgs_json.MessageError("planning_request", "$.start_q_rad",
+                                     f"--start takes 'current' or three angles in rad, got {' '.join(values)!r}")
+    return q
 
 
 def _load_json(path: Path) -> dict[str, Any]:
@@ -248,6 +291,8 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
     task = req.get("task", "strong")
     payload_kg = float(req.get("payload_kg", TASK_PAYLOAD_KG[task]))
     start_q = req.get("start_q_rad", list(HANGING_Q))
+    if isinstance(start_q, str):  # "current": the driver starts where it always does
+        start_q = list(HANGING_Q)
     py = _graph.PYTHON
     sim = "true" if args.sim_time else "false"
     lockstep = "true" if getattr(args, "lockstep", False) else "false"
@@ -259,28 +304,54 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
         driver += ["-p", f"clock_rate_hz:={SIM_CLOCK_RATE_HZ!r}"]
         driver += ["-p", f"sim_speed:={float(getattr(args, 'sim_speed', SIM_SPEED_DEFAULT))!r}",
                    "-p", f"sim_max_delay_ticks:={int(getattr(args, 'sim_max_delay', SIM_MAX_DELAY_TICKS_DEFAULT))}"]
-    else:
+    separate = bool(getattr(args, "separate_loops", False))
+    if not args.sim_time:
         prio = int(getattr(args, "rt_priority", REALTIME_PRIORITY_DEFAULT))
-        # The driver loop (which also takes the commands) above everything; Fast DDS's receive
-        # threads, which carry every state and command, one below; the tracker's 1 kHz thread
-        # below those, so the driver's receive thread can preempt it to take a command it just
-        # published (at equal FIFO priority it waited for the tracker to block: a traced miss).
-        # Their executors (parameters, statuses, trajectories) stay normal.
-        dds = max(prio - 1, 1) if prio > 0 else 0
-        loop = max(prio - 2, 1) if prio > 0 else 0
-        driver += ["-p", f"realtime_priority:={prio}", "-p", f"dds_thread_priority:={dds}"]
-        tracker += ["-p", f"realtime_priority:={loop}", "-p", f"dds_thread_priority:={dds}"]
+        if separate:
+            # The driver loop (which also takes the commands) above everything; Fast DDS's receive
+            # threads, which carry every state and command, one below; the tracker's 1 kHz thread
+            # below those, so the driver's receive thread can preempt it to take a command it just
+            # published (at equal FIFO priority it waited for the tracker to block: a traced miss).
+            # Their executors (parameters, statuses, trajectories) stay normal.
+            dds = max(prio - 1, 1) if prio > 0 else 0
+            loop = max(prio - 2, 1) if prio > 0 else 0
+            driver += ["-p", f"realtime_priority:={prio}", "-p", f"dds_thread_priority:={dds}"]
+            tracker += ["-p", f"realtime_priority:={loop}", "-p", f"dds_thread_priority:={dds}"]
+        else:  # one loop thread; no 1 kHz input crosses DDS, its threads stay normal
+            driver += ["-p", f"realtime_priority:={prio}"]
     substeps = getattr(args, "substeps", None)
     if substeps is None and not args.sim_time:
         substeps = REALTIME_SUBSTEPS
     if substeps is not None:
         driver += ["-p", f"substeps:={int(substeps)}"]
+    delay = getattr(args, "command_delay", None)
+    if delay is not None:
+        driver += ["-p", f"command_delay_ticks:={int(delay)}"]
+        tracker += ["-p", f"command_delay_ticks:={int(delay)}"]
+    if getattr(args, "no_delay_compensation", False):
+        tracker += ["-p", "delay_compensation:=false"]
+    planner = [py, "-m", "purpose_planner.node", "--ros-args", "-p", f"warm_up_tasks:=[{task}]",
+               "-p", f"compiled_solver:={'true' if getattr(args, 'compiled_planner', False) else 'false'}"]
+    if separate:
+        return {
+            "driver": [py, "-m", "sea_driver_sim", "--ros-args", *driver],
+            "tracker": [py, "-m", "purpose_control", "--ros-args", *tracker],
+            "planner": planner,
+        }
+    # The rt host: both nodes in one process, each -p scoped to its node.
     return {
-        "driver": [py, "-m", "sea_driver_sim", "--ros-args", *driver],
-        "tracker": [py, "-m", "purpose_control", "--ros-args", *tracker],
-        "planner": [py, "-m", "purpose_planner.node", "--ros-args", "-p", f"warm_up_tasks:=[{task}]",
-                    "-p", f"compiled_solver:={'true' if getattr(args, 'compiled_planner', False) else 'false'}"],
+        "rt_host": [py, "-m", "purpose_control.rt_host", "--ros-args", *_scoped("sea_driver_sim", driver),
+               *_scoped("tracker", tracker)],
+        "planner": planner,
     }
+
+
+def _scoped(node: str, ros_args: list[str]) -> list[str]:
+    """``-p name:=value`` pairs rewritten as ``-p node:name:=value`` (a parameter of that node only)."""
+    out = []
+    for a in ros_args:
+        out.append(a if a == "-p" else f"{node}:{a}")
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -470,6 +541,7 @@ def _rms_torque_nm(t_s: np.ndarray, u: np.ndarray) -> float:
 # Counters that say a deadline was missed: (source, counter, realtime only) -> meaning.
 DEADLINE_COUNTERS = {
     ("driver", "deadline_misses", True): "real-time ticks run more than one period late",
+    ("driver", "late_commands", False): "steps that applied a command older than the designed delay",
     ("driver", "lockstep_timeouts", False): "sim: steps taken after a hold for the tracker's command timed out",
     ("driver", "watchdog_trips", False): "no fresh command within the watchdog time",
     ("tracker", "late_ticks", True): "states arriving more than 1.5 ms apart (wall clock)",
@@ -709,22 +781,29 @@ def _reference_time_s(st: dict[str, Any]) -> float | None:
 class Stack:
     """Starts, watches and stops the children; every wait checks that they are alive."""
 
+    placement: Any = None  # --split-hosts: scripts/_netns.py Placement (host of each child)
+
     def __init__(self, args: argparse.Namespace, log_dir: Path) -> None:
         self.args = args
         self.log_dir = log_dir
         self.env = localhost.child_env(args.domain_id)
         self.children: list[Child] = []
         self.progress = Progress()
+        self.restarter: Any = None  # --restart-failed: scripts/_restart.py's Restarter
 
     def start(self, name: str, cmd: list[str]) -> Child:
-        c = _graph.start_child(name, cmd, self.env, self.log_dir)
+        placement = getattr(self, "placement", None)
+        run_cmd, env = placement.place(name, cmd) if placement is not None else (cmd, self.env)
+        c = _graph.start_child(name, run_cmd, env, self.log_dir)
         self.children.append(c)
         print(f"started {name} (pid {c.pid}): {' '.join(cmd[1:])}", file=sys.stderr)
         return c
 
     def check_alive(self) -> None:
-        for c in self.children:
+        for c in list(self.children):
             if not c.alive():
+                if self.restarter is not None and self.restarter.handle(self, c):
+                    continue  # restarted and recovered (--restart-failed)
                 raise GraphError(f"{c.name} died (exit code {c.proc.returncode}); last output:\n{c.tail()}")
 
     def wait_for(
@@ -737,6 +816,8 @@ class Stack:
         t0 = time.monotonic()
         while not cond():
             self.check_alive()
+            if getattr(self, "placement", None) is not None:
+                self.placement.check_link(what)  # --split-hosts: the link to the real-time host
             elapsed = time.monotonic() - t0
             if elapsed > timeout_s:
                 self.progress.done()
@@ -757,7 +838,8 @@ class Stack:
 def run(args: argparse.Namespace) -> int:
     try:
         localhost.check_profile()
-    except localhost.LoopbackProfileError as exc:
+        split = _netns.workstation(args.domain_id) if getattr(args, "split_hosts", False) else None
+    except (localhost.LoopbackProfileError, _netns.NetnsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_NETWORK
     request_id = f"run_stack-{os.getpid()}-{int(time.time())}"
@@ -778,7 +860,10 @@ def run(args: argparse.Namespace) -> int:
     keep_logs = args.log_dir is not None
     log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="run_stack_"))
 
-    localhost.configure(args.domain_id)
+    if split is not None:
+        split.configure()
+    else:
+        localhost.configure(args.domain_id)
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -790,8 +875,13 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_term)
 
     stack = Stack(args, log_dir)
+    stack.placement = _SPLIT["placement"] = split  # --split-hosts: children on their hosts
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     monitor = make_monitor(rclpy)()
+    if args.restart_failed:
+        import _restart
+
+        stack.restarter = _restart.Restarter(args, monitor, req)
     executor = SingleThreadedExecutor()
     executor.add_node(monitor)
     spinner = threading.Thread(target=executor.spin, name="spin", daemon=True)
@@ -831,6 +921,8 @@ def run(args: argparse.Namespace) -> int:
     if summary is not None:
         print(format_summary(summary))
         summary["exit_codes"] = codes
+        if stack.restarter is not None:
+            summary["restarts"] = stack.restarter.events
         summary["pids"] = {c.name: c.pid for c in stack.children}
         if args.summary_json is not None:
             args.summary_json.write_text(
@@ -1078,6 +1170,9 @@ def command_delay(start: dict[str, Any] | None, end: dict[str, Any] | None) -> d
 def check_loopback(pids: list[int]) -> None:
     """Fail unless every UDP socket of ``pids`` is bound to 127.0.0.1 (shared/docs/ros2-from-pip.md §3)."""
     try:
+        if _SPLIT.get("placement") is not None:  # --split-hosts: 127.0.0.1 or the host's veth address
+            print(_SPLIT["placement"].check_sockets(pids, LoopbackViolation), file=sys.stderr)
+            return
         bad = _graph.nonlocal_udp_sockets(pids)
         n = _graph.udp_socket_count(pids)
     except GraphError as exc:
@@ -1089,7 +1184,10 @@ def check_loopback(pids: list[int]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run(parse_args(argv))
+    args = parse_args(argv)
+    if args.split_hosts and not _netns.inside_workstation():  # create the hosts, run this again in purpose_ws
+        return _netns.run_outside(sys.argv[1:] if argv is None else argv, Path(__file__).resolve())
+    return run(args)
 
 
 if __name__ == "__main__":
