@@ -916,8 +916,17 @@ def run(args: argparse.Namespace) -> int:
     if recorder is not None:
         print(f"recorder output:\n{recorder.tail(40)}", file=sys.stderr)
         rec_json = log_dir / "record_summary.json"
-        if summary is not None and rec_json.exists():
-            summary["recorder"] = json.loads(rec_json.read_text())
+        if rec_json.exists():
+            rec_summary = json.loads(rec_json.read_text())
+            if summary is not None:
+                summary["recorder"] = rec_summary
+            if rec_summary.get("lost"):  # the bag misses messages of a 1 kHz stream (record.py)
+                lost = "; ".join(f"{c['topic']}: {c['lost']} of {c['published']} lost ({c['counter']})"
+                                 for c in rec_summary.get("counter_checks", []) if c.get("lost", 0) > 0)
+                counts = ", ".join(f"{t} {e.get('count')}" for t, e in sorted(rec_summary["topics"].items()))
+                print(f"error: the recording lost messages: {lost}\nrecorded: {counts}", file=sys.stderr)
+                if code == EXIT_OK:
+                    code = EXIT_FAILED
     if summary is not None:
         print(format_summary(summary))
         summary["exit_codes"] = codes
