@@ -70,7 +70,7 @@ from purpose_control.tracker import Mode, PreparedTrajectory, Tracker, TrackerOp
 from purpose_control.tvlqr import LqrOptions  # noqa: E402
 from purpose_robot.description import JOINT_NAMES  # noqa: E402
 
-QOS_1KHZ = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+QOS_1KHZ = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # The tracker's own reader of /joint_states keeps only the newest states: a controller answers
 # the freshest state; after a stall a 100-deep backlog would be answered up to 100 ms late.
 # (Lockstep is unaffected: there is one outstanding state at a time.)

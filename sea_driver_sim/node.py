@@ -78,7 +78,7 @@ from sea_driver_sim.sim import Measurement, SeaArmSim, SimConfig  # noqa: E402
 from sea_driver_sim.watchdog import TRACKING, Watchdog  # noqa: E402
 
 # 1 kHz streams: reliable, keep-last 100 (a stall over 10 ms loses messages at depth 10).
-QOS_1KHZ = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+QOS_1KHZ = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # The driver's reader of /sea/torque_command keeps only the newest commands: only the latest is
 # applied, and after a stall a backlog would apply commands tens of ticks late. Lockstep is
 # unaffected: one command is outstanding at a time. The stepping loop takes them itself
