@@ -195,8 +195,6 @@ class TrackerNode(Node):
         self._max_period_s = 0.0
         self._max_compute_s = 0.0
         self._sum_compute_s = 0.0
-        self._sum_cpu_s = 0.0
-        self._n_cpu = 0  # ticks whose CPU time was sampled
         self._n_compute = 0
         self._last_state_key: tuple[str, str] = (self.tracker.mode.value, self.tracker.reason)
         self._requested_key = self._last_state_key  # the last change the 1 kHz path asked a status for
@@ -383,10 +381,9 @@ class TrackerNode(Node):
 
     def _respond(self, stamp_ns: int, q_rad: Sequence[float], qd_rad_s: Sequence[float],
                  wall: float) -> list[float] | None:
+        # (no CPU clock here: reading it took up to 3.4 ms in a node process with Fast DDS's threads;
+        # the benches take the CPU from /proc)
         t_start = time.perf_counter()
-        # the thread's CPU clock is a system call (~30 us on this VM): sampled every 64th tick
-        sample_cpu = (self.counters["ticks"] & 63) == 0
-        c_start = time.thread_time() if sample_cpu else 0.0
         t_s = stamp_ns * 1e-9
         q = np.array(q_rad, dtype=float)
         qd = np.array(qd_rad_s, dtype=float)
@@ -422,9 +419,6 @@ class TrackerNode(Node):
             if ready is not None:
                 self._take(ready, t_s, wall)
         dt = time.perf_counter() - t_start
-        if sample_cpu:
-            self._sum_cpu_s += time.thread_time() - c_start
-            self._n_cpu += 1
         self._max_compute_s = max(self._max_compute_s, dt)
         self._sum_compute_s += dt
         self._n_compute += 1
@@ -481,7 +475,8 @@ class TrackerNode(Node):
                              saturated_ticks=tr.counters.saturated_ticks),
             "timing": {"max_period_ms": 1e3 * self._max_period_s, "max_compute_us": 1e6 * self._max_compute_s,
                        "mean_compute_us": 1e6 * self._sum_compute_s / max(1, self._n_compute),
-                       "mean_compute_cpu_us": 1e6 * self._sum_cpu_s / max(1, self._n_cpu)},
+                       "command_delay_ticks": self.options.command_delay_ticks,
+                       "delay_compensation": self.options.delay_compensation},
         }
         if running:
             assert tr.active is not None
@@ -516,8 +511,6 @@ class TrackerNode(Node):
                 self._max_period_s = 0.0
                 self._max_compute_s = 0.0
                 self._sum_compute_s = 0.0
-                self._sum_cpu_s = 0.0
-                self._n_cpu = 0
                 self._n_compute = 0
                 self._last_periodic = time.monotonic()
         if key != self._last_state_key:
