@@ -30,9 +30,20 @@ class MessageError(ValueError):
 
     def __init__(self, schema: str, field: str, reason: str):
         self.schema = schema
-        self.field = field
-        self.reason = reason
-        super().__init__(f"{schema}: field {field}: {reason}")
+        self.field = _clip(field)
+        self.reason = _clip(reason)  # a bad value is quoted in the reason: never a megabyte of it
+        super().__init__(f"{schema}: field {self.field}: {self.reason}")
+
+
+# Longest JSON text decode() parses (characters, or bytes): every message of the project is a few
+# kB; a longer one is refused before json.loads, so no peer can make a node hold and parse
+# megabytes (a planning request is under 2 kB).
+MAX_TEXT_CHARS = 1 << 20
+MAX_REASON_CHARS = 300  # field paths and reasons are clipped to this in MessageError
+
+
+def _clip(text: str, limit: int = MAX_REASON_CHARS) -> str:
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
 def schema_names() -> list[str]:
@@ -56,7 +67,10 @@ def _path(error: jsonschema.ValidationError) -> str:
 
 def validate(name: str, obj: Any) -> Any:
     """Check ``obj`` against schema ``name``; return it, or raise :class:`MessageError`."""
-    errors = sorted(_validator(name).iter_errors(obj), key=lambda e: (len(list(e.absolute_path)), e.path))
+    try:
+        errors = sorted(_validator(name).iter_errors(obj), key=lambda e: (len(list(e.absolute_path)), e.path))
+    except RecursionError as exc:  # nested deeper than the validator (or a repr in its message) can go
+        raise MessageError(name, "$", "nested too deeply to validate") from exc
     if errors:
         err = errors[0]
         raise MessageError(name, _path(err), err.message)
@@ -68,12 +82,20 @@ def _reject_constant(token: str) -> float:
     raise ValueError(f"non-finite number {token}")
 
 
-def decode(name: str, text: str | bytes) -> Any:
-    """Parse JSON text (NaN/Infinity rejected) and validate it against schema ``name``."""
+def decode(name: str, text: str | bytes, max_chars: int = MAX_TEXT_CHARS) -> Any:
+    """Parse JSON text (NaN/Infinity rejected) and validate it against schema ``name``.
+
+    Text longer than ``max_chars`` is refused unparsed; nesting deeper than Python's recursion
+    limit (``json`` raises RecursionError, not ValueError) is refused as invalid JSON.
+    """
+    if len(text) > max_chars:
+        raise MessageError(name, "$", f"message of {len(text)} characters is longer than the {max_chars} allowed")
     try:
         obj = json.loads(text, parse_constant=_reject_constant)
     except (ValueError, TypeError) as exc:
         raise MessageError(name, "$", f"not valid JSON: {exc}") from exc
+    except RecursionError as exc:
+        raise MessageError(name, "$", "not valid JSON: nested too deeply") from exc
     return validate(name, obj)
 
 

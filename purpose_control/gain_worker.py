@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import signal
+import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -18,9 +19,14 @@ from typing import Any
 
 import numpy as np
 
-from purpose_control.errors import ControlError, TrajectoryRejected
-from purpose_control.reference import Reference
+from purpose_control.errors import ControlError, JointNameMismatch, MalformedTrajectory, TrajectoryRejected
+from purpose_control.reference import MAX_POINTS, Reference
 from purpose_control.tracker import PreparedTrajectory, TrackerOptions, prepare
+
+# Largest serialised trajectory read: MAX_POINTS full 1 ms points are ~8 MB of CDR.
+MAX_TRAJECTORY_BYTES = 16 << 20
+MAX_JOINT_NAMES = 64  # more names than this are refused before they are read
+MAX_MESSAGE_CHARS = 500  # a rejection's message is clipped to this (it goes out in every status)
 
 
 @dataclass(frozen=True)
@@ -56,6 +62,53 @@ def warm_up() -> float:
     return 0.0
 
 
+def check_serialised(raw: bytes) -> int:
+    """Check a serialised ``JointTrajectory``'s size and point count before it is deserialised.
+
+    Deserialising costs ~15 us and ~1 kB per point even for empty points (a 10 MB message of
+    them: 4 s and 300 MB in the worker), so the count is read from the CDR first: header stamp,
+    ``frame_id``, ``joint_names``, then the points' sequence length.
+
+    Returns:
+        the number of points.
+
+    Raises:
+        MalformedTrajectory: too large, not CDR, truncated, or more than ``MAX_POINTS`` points;
+        JointNameMismatch: more than ``MAX_JOINT_NAMES`` names.
+    """
+    if len(raw) > MAX_TRAJECTORY_BYTES:
+        raise MalformedTrajectory(f"message of {len(raw)} bytes is larger than the {MAX_TRAJECTORY_BYTES} accepted")
+    if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
+        raise MalformedTrajectory(f"not a CDR message (encapsulation {bytes(raw[:4])!r})")
+    u32 = struct.Struct("<I" if raw[1] else ">I")
+    base = 4  # CDR alignment counts from the end of the encapsulation header
+
+    def read_u32(off: int) -> tuple[int, int]:
+        off = base + ((off - base + 3) & ~3)
+        return u32.unpack_from(raw, off)[0], off + 4
+
+    try:
+        n_frame, off = read_u32(base + 8)  # after header.stamp (sec, nanosec)
+        n_names, off = read_u32(off + n_frame)
+        if n_names > MAX_JOINT_NAMES:
+            raise JointNameMismatch(f"{n_names} joint names are more than the {MAX_JOINT_NAMES} accepted")
+        for _ in range(n_names):
+            n_chars, off = read_u32(off)
+            off += n_chars
+        n_points, off = read_u32(off)
+    except struct.error as exc:
+        raise MalformedTrajectory(f"truncated JointTrajectory ({len(raw)} bytes)") from exc
+    if n_points > MAX_POINTS:
+        raise MalformedTrajectory(f"{n_points} points are more than the {MAX_POINTS} accepted")
+    return int(n_points)
+
+
+def _clip(message: str) -> str:
+    if len(message) <= MAX_MESSAGE_CHARS:
+        return message
+    return f"{message[:MAX_MESSAGE_CHARS]}... ({len(message)} characters)"
+
+
 def decode_trajectory(raw: bytes) -> Any:
     from rclpy.serialization import deserialize_message
     from trajectory_msgs.msg import JointTrajectory
@@ -67,11 +120,13 @@ def prepare_message(raw: bytes, options: TrackerOptions, traj_id: int,
                     q_now_rad: np.ndarray | None) -> PreparedTrajectory | Rejection:
     """Serialised ``JointTrajectory`` -> prepared trajectory, or the reason it is rejected."""
     try:
+        check_serialised(raw)
         ref = Reference.from_joint_trajectory(decode_trajectory(raw))
         return prepare(ref, options, q_now_rad=q_now_rad, traj_id=traj_id)
     except TrajectoryRejected as exc:
-        return Rejection(traj_id, exc.code, str(exc))
+        return Rejection(traj_id, exc.code, _clip(str(exc)))
     except ControlError as exc:
-        return Rejection(traj_id, exc.code, str(exc))
+        return Rejection(traj_id, exc.code, _clip(str(exc)))
     except Exception as exc:  # noqa: BLE001 - a malformed message must never kill the node
-        return Rejection(traj_id, "malformed", f"could not read the trajectory: {type(exc).__name__}: {exc}")
+        return Rejection(traj_id, "malformed",
+                         _clip(f"could not read the trajectory: {type(exc).__name__}: {exc}"))

@@ -43,6 +43,18 @@ from purpose_control.errors import (
 )
 from purpose_robot.description import JOINT_NAMES, N_JOINTS, REFERENCE_ROBOT, Robot
 
+# Largest trajectory accepted: a minute of 1 ms points (the planner's longest plan is 30 s). More
+# points are refused before any array is allocated; a longer duration before it is resampled
+# (two points a day apart would be 86 million 1 ms samples and gains).
+MAX_POINTS = 60_000
+MAX_DURATION_S = 60.0
+MAX_SHOWN_CHARS = 200  # a rejection quotes at most this much of the offending value
+
+
+def _shown(values: Any) -> str:
+    text = repr(values)
+    return text if len(text) <= MAX_SHOWN_CHARS else f"{text[:MAX_SHOWN_CHARS]}... ({len(text)} characters)"
+
 
 def duration_to_s(d: Any) -> float:
     """A ``builtin_interfaces/Duration`` or ``Time`` (``sec``, ``nanosec``) or a number, in s."""
@@ -142,9 +154,11 @@ class Reference:
         """
         names = list(msg.joint_names)
         if len(set(names)) != len(names) or set(names) != set(robot_joint_names):
-            raise JointNameMismatch(f"joint_names {names} must be the robot's joints "
+            raise JointNameMismatch(f"joint_names {_shown(names)} must be the robot's joints "
                                     f"{list(robot_joint_names)} (any order, each once)")
         order = [names.index(j) for j in robot_joint_names]
+        if len(msg.points) > MAX_POINTS:
+            raise MalformedTrajectory(f"{len(msg.points)} points are more than the {MAX_POINTS} accepted")
         points = list(msg.points)
         if len(points) < 2:
             raise MalformedTrajectory(f"a trajectory needs at least 2 points, got {len(points)}")
@@ -212,12 +226,14 @@ class ValidationOptions:
         speed_tolerance_rad_s: allowed excess over the planning speed cap.
         torque_tolerance_nm: allowed excess of ``effort`` over the continuous torque.
         start_tolerance_rad: largest |q_ref(0) - q_measured| per joint at acceptance.
+        max_duration_s: longest time_from_start of the last point (s).
     """
 
     position_tolerance_rad: float = 0.01
     speed_tolerance_rad_s: float = 0.05
     torque_tolerance_nm: float = 0.5
     start_tolerance_rad: float = 0.05
+    max_duration_s: float = MAX_DURATION_S
 
 
 def _first_violation(values: np.ndarray, bound: np.ndarray, above: bool) -> tuple[int, int] | None:
@@ -232,7 +248,8 @@ def validate_reference(ref: Reference, robot: Robot = REFERENCE_ROBOT, q_now_rad
                        options: ValidationOptions = ValidationOptions()) -> None:
     """Check ``ref`` before it is executed; return None or raise the first problem found.
 
-    Checks, in order: all numbers finite; times start at >= 0 and strictly increase; positions
+    Checks, in order: all numbers finite; times start at >= 0 and strictly increase, the last at
+    most ``max_duration_s``, at most ``MAX_POINTS`` points; positions
     within the joint range, speeds within the caps, feedforward within the torque limits (each
     with its tolerance); and, if ``q_now_rad`` (3,) is given, the first point within
     ``start_tolerance_rad`` of it.
@@ -255,6 +272,9 @@ def validate_reference(ref: Reference, robot: Robot = REFERENCE_ROBOT, q_now_rad
         k = int(np.argmax(dt <= 0.0))
         raise NonIncreasingTime(f"time_from_start not strictly increasing at point {k + 1}: "
                                 f"{t[k + 1]:.6f} s after {t[k]:.6f} s")
+    if t[-1] > options.max_duration_s or len(t) > MAX_POINTS:
+        raise MalformedTrajectory(f"{len(t)} points over {t[-1]:.6g} s: longer than the "
+                                  f"{options.max_duration_s:.6g} s / {MAX_POINTS} points accepted")
     tol = options
     checks: list[tuple[type[Exception], np.ndarray, np.ndarray, bool, str, str]] = [
         (PositionLimitViolation, ref.q, robot.q_min - tol.position_tolerance_rad, False, "position", "rad"),

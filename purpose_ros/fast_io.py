@@ -29,6 +29,10 @@ from typing import Any
 ENCAPSULATION_CDR_LE = b"\x00\x01\x00\x00"
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")
+# Longest sequence and joint name decode_joint_state unpacks: the graph's JointStates carry 3 joints;
+# a peer's million-element sequence is refused before it is unpacked (CPU and memory on a 1 kHz path).
+MAX_SEQUENCE_ITEMS = 64
+MAX_NAME_BYTES = 256
 
 
 class CdrError(ValueError):
@@ -58,6 +62,8 @@ def _doubles(data: bytes | memoryview, off: int) -> tuple[tuple[float, ...], int
     off += 4
     if n == 0:
         return (), off
+    if n > MAX_SEQUENCE_ITEMS:
+        raise CdrError(f"sequence of {n} doubles is longer than the {MAX_SEQUENCE_ITEMS} accepted")
     off = (off + 7) & ~7
     end = off + 8 * n
     if end > len(data):
@@ -69,7 +75,8 @@ def decode_joint_state(data: bytes) -> JointStateData:
     """Decode the raw bytes of a ``sensor_msgs/JointState`` (as a raw subscription takes them).
 
     Raises:
-        CdrError: not little-endian CDR, or truncated.
+        CdrError: not little-endian CDR, truncated, or a sequence longer than ``MAX_SEQUENCE_ITEMS`` or
+            a name longer than ``MAX_NAME_BYTES`` (refused before anything is unpacked).
     """
     if data[:2] != ENCAPSULATION_CDR_LE[:2]:
         raise CdrError(f"not little-endian CDR (encapsulation {bytes(data[:4])!r})")
@@ -81,6 +88,8 @@ def decode_joint_state(data: bytes) -> JointStateData:
         off = (off + 3) & ~3
         (n_names,) = _U32.unpack_from(body, off)
         off += 4
+        if n_names > MAX_SEQUENCE_ITEMS:
+            raise CdrError(f"{n_names} names are more than the {MAX_SEQUENCE_ITEMS} accepted")
         names = []
         for _ in range(n_names):
             off = (off + 3) & ~3
@@ -88,6 +97,8 @@ def decode_joint_state(data: bytes) -> JointStateData:
             off += 4
             if n_chars == 0 or off + n_chars > len(body):
                 raise CdrError("bad string in name")
+            if n_chars > MAX_NAME_BYTES + 1:
+                raise CdrError(f"joint name of {n_chars - 1} bytes is longer than the {MAX_NAME_BYTES} accepted")
             names.append(bytes(body[off:off + n_chars - 1]).decode("utf-8"))
             off += n_chars
         position, off = _doubles(body, off)
