@@ -4,6 +4,7 @@ Usage (from the repo root, with a planner node up, e.g. ``python -m purpose_plan
 
     python scripts/plan_request.py --task strong
     python scripts/plan_request.py --task strong --target 0.02 0.84 --warm-start   # re-plan
+    python scripts/plan_request.py --task strong --start current   # from where the arm is now
     python scripts/plan_request.py --request my_request.json --out result.json
 
 Publishes a ``planning_request`` on ``/planner/request`` (``request_id`` added), waits for the
@@ -46,6 +47,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--payload", type=float, metavar="KG")
     p.add_argument("--target", type=float, nargs=2, metavar=("X", "Y"), help="EE target, m (strong, blend)")
     p.add_argument("--grid", type=int, help="collocation intervals (default: the planner's, 20)")
+    p.add_argument("--start", nargs="+", metavar="Q",
+                   help='"current" (plan from the arm\'s measured pose, at rest: the planner reads '
+                   "/joint_states; result no_current_state / arm_moving otherwise) or three joint angles, rad")
     p.add_argument("--warm-start", action="store_true",
                    help="re-plan from the node's last ok plan of the same task and grid")
     p.add_argument("--request", type=Path, metavar="FILE",
