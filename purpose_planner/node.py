@@ -11,6 +11,16 @@ Topics (docs/architecture.md, docs/graph.md):
 - ``/planner/status`` (pub, ``std_msgs/String``, JSON ``node_status.schema.json``): periodic and on
   every change; ``state`` is ``warming_up`` while the solvers are built, then ``ready``/``busy``.
 
+Start "current" (``"start_q_rad": "current"``): the plan starts from the newest measured
+``/joint_states``, at rest. The node keeps no standing subscription to the 1 kHz stream: the
+worker, when it begins such a request, creates a raw keep-last-1 subscription, waits at most
+``current_state_timeout_s`` (default 0.5 s) for one state, decodes it
+(:func:`purpose_ros.fast_io.decode_joint_state`) and destroys the subscription. No state in time:
+result status ``no_current_state``; any measured ``|qd|`` above ``current_state_max_speed_rad_s``
+(default 0.05 rad/s): status ``arm_moving`` (the plans are rest-to-rest, so the node refuses
+rather than plan from rest at a pose the arm is leaving). The resolved start is checked like any
+other (joint range) when the worker takes the request, so it is the state of that moment.
+
 Concurrency: requests are validated on the executor thread (schema, then
 ``PlanRequest.from_dict(d).validated()``: ranges and reach) and answered at once when invalid;
 valid ones go into a bounded FIFO queue (``queue_depth``, default 4) served by ONE worker
@@ -30,6 +40,7 @@ import logging
 import math
 import os
 import queue
+import struct
 import sys
 import threading
 import time
@@ -63,10 +74,16 @@ DEFAULT_STATUS_PERIOD_S = 0.5  # /planner/status period, s
 DEFAULT_WARM_UP_TASKS: tuple[str, ...] = ("strong", "fast", "blend")  # solvers built at start
 DEFAULT_COMPILED_SOLVER = False  # compiled fatrop passes (needs gcc, compiles once per machine)
 WORKER_POLL_S = 0.1  # worker wakes this often to notice a stop request, s
+DEFAULT_CURRENT_STATE_TIMEOUT_S = 0.5  # start "current": longest wait for a measured state, s
+# start "current": largest measured |qd| per joint taken as "at rest" (the plans start at rest;
+# a held arm measures ~1e-4 rad/s), rad/s
+DEFAULT_CURRENT_STATE_MAX_SPEED_RAD_S = 0.05
+START_CURRENT = "current"  # the value of start_q_rad that asks for the measured state
 
 REQUEST_SCHEMA = "planning_request"
 RESULT_SCHEMA = "planning_result"
 STATUS_SCHEMA = "node_status"
+MAX_REQUEST_ID_CHARS = 128  # planning_request.schema.json's maxLength of request_id
 
 
 # --------------------------------------------------------------------------------------------
@@ -92,13 +109,40 @@ def _first_non_finite(obj: Any, path: str = "$") -> str | None:
 
 
 def _request_id_of(text: str) -> str:
-    """Best-effort request_id of a request that failed validation ("" if none)."""
+    """Best-effort request_id of a request that failed validation ("" if none, too long to be
+    parsed, or not a valid id: the result echoes it)."""
+    if len(text) > msgs_json.MAX_TEXT_CHARS:
+        return ""
     try:
         obj = json.loads(text)
-    except (ValueError, TypeError):
+    except (ValueError, TypeError, RecursionError):
         return ""
     rid = obj.get("request_id") if isinstance(obj, dict) else None
-    return rid if isinstance(rid, str) else ""
+    return rid if isinstance(rid, str) and 0 < len(rid) <= MAX_REQUEST_ID_CHARS else ""
+
+
+def request_text(raw: bytes, max_chars: int = msgs_json.MAX_TEXT_CHARS) -> str:
+    """The ``data`` of a serialised ``std_msgs/String`` (CDR bytes, as a raw subscription takes them).
+
+    The node takes requests raw so that bytes rclpy could not turn into a String (truncated CDR,
+    which the middleware drops unseen, or a megabyte string) are refused and counted like any other
+    bad request; the length is checked before anything is decoded.
+
+    Raises:
+        msgs_json.MessageError: not CDR, truncated, longer than ``max_chars``, or not UTF-8.
+    """
+    if len(raw) < 8 or raw[0] != 0 or raw[1] not in (0, 1):  # encapsulation: CDR big / little endian
+        raise msgs_json.MessageError(REQUEST_SCHEMA, "$", f"not a CDR std_msgs/String ({len(raw)} bytes)")
+    (n,) = struct.unpack_from("<I" if raw[1] else ">I", raw, 4)  # length including the final NUL
+    if n > max_chars + 1:
+        raise msgs_json.MessageError(REQUEST_SCHEMA, "$", f"message of {n - 1} bytes is longer than the "
+                                     f"{max_chars} allowed")
+    if n == 0 or 8 + n > len(raw) or raw[7 + n] != 0:
+        raise msgs_json.MessageError(REQUEST_SCHEMA, "$", f"truncated std_msgs/String ({len(raw)} bytes)")
+    try:
+        return raw[8:7 + n].decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise msgs_json.MessageError(REQUEST_SCHEMA, "$", f"not UTF-8: {exc}") from exc
 
 
 def decode_request(text: str) -> dict[str, Any]:
@@ -114,7 +158,7 @@ def decode_request(text: str) -> dict[str, Any]:
         if exc.field == "$" and "non-finite" in exc.reason:
             try:
                 path = _first_non_finite(json.loads(text))
-            except ValueError:
+            except (ValueError, RecursionError):
                 path = None
             if path:
                 raise msgs_json.MessageError(
@@ -167,12 +211,25 @@ def trajectory_arrays(plan: Any) -> dict[str, np.ndarray]:
     return out
 
 
+class NoCurrentState(PlanningError):
+    """Start "current": no measured /joint_states arrived within the timeout."""
+
+    status = "no_current_state"
+
+
+class ArmMoving(PlanningError):
+    """Start "current": the measured joint speed is above the at-rest threshold."""
+
+    status = "arm_moving"
+
+
 @dataclass
 class _Job:
     request_id: str
     request: Any  # PlanRequest
     received_s: float
     warm_start: bool = False
+    current_fields: dict[str, Any] | None = None  # start "current": the fields, start resolved later
 
 
 @dataclass
@@ -188,6 +245,9 @@ class PlannerService:
             :class:`purpose_planner.errors.InvalidRequest` naming the field.
         queue_depth: requests that may wait behind the one being solved.
         clock: monotonic time source, s (injected in tests).
+        current_state: start "current": returns the measured ``(q, qd)`` (rad, rad/s; (3,) each)
+            or raises :class:`NoCurrentState`; None: such requests are invalid.
+        max_start_speed_rad_s: start "current": largest measured ``|qd|`` accepted as at rest.
 
     Re-planning: a request with ``"warm_start": true`` is solved warm-started from the last ok
     plan of the same task, grid and degree (receding horizon: the target or start moved a
@@ -202,6 +262,8 @@ class PlannerService:
     queue_depth: int = DEFAULT_QUEUE_DEPTH
     clock: Callable[[], float] = time.monotonic
     on_change: Callable[[], None] = lambda: None
+    current_state: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None
+    max_start_speed_rad_s: float = DEFAULT_CURRENT_STATE_MAX_SPEED_RAD_S
     state: str = "starting"
     current_request_id: str | None = None
     warm_up_s: float = 0.0
@@ -223,6 +285,16 @@ class PlannerService:
 
     # -- executor side ---------------------------------------------------------------------
 
+    def submit_raw(self, raw: bytes) -> dict[str, Any] | None:
+        """:meth:`submit` for the CDR bytes of a ``std_msgs/String`` (see :func:`request_text`)."""
+        try:
+            text = request_text(raw)
+        except msgs_json.MessageError as exc:
+            with self._lock:
+                self.counters["received"] += 1
+            return self._refuse("", "invalid_request", str(exc), field_path=exc.field)
+        return self.submit(text)
+
     def submit(self, text: str) -> dict[str, Any] | None:
         """Validate a request; queue it, or return the immediate error/busy result (also published).
 
@@ -237,6 +309,14 @@ class PlannerService:
             return self._refuse(_request_id_of(text), "invalid_request", str(exc), field_path=exc.field)
         request_id = d.pop("request_id")
         warm_start = bool(d.pop("warm_start", False))  # the service's option, not the problem's
+        current_fields = None
+        if d.get("start_q_rad") == START_CURRENT:  # resolved by the worker; the rest checked now
+            if self.current_state is None:
+                return self._refuse(request_id, "invalid_request",
+                                    "start_q_rad: 'current' needs the planner node (measured /joint_states)",
+                                    field_path="$.start_q_rad")
+            current_fields = dict(d)
+            d = {k: v for k, v in d.items() if k != "start_q_rad"}
         try:
             request = self.parse_request(d)
         except PlanningError as exc:  # InvalidRequest, InfeasibleTarget found at parse time
@@ -246,7 +326,7 @@ class PlannerService:
         with self._lock:
             full = self._outstanding >= self.queue_depth + 1
             if not full:
-                self._queue.put_nowait(_Job(request_id, request, self.clock(), warm_start))
+                self._queue.put_nowait(_Job(request_id, request, self.clock(), warm_start, current_fields))
                 self._outstanding += 1
         if full:
             return self._refuse(
@@ -334,6 +414,15 @@ class PlannerService:
         task = getattr(job.request, "task", None)
         if isinstance(task, str):
             result["task"] = task
+        if job.current_fields is not None:
+            try:
+                job.request = self._resolve_current(job.current_fields)
+            except PlanningError as exc:
+                result.update(status=exc.status, message=str(exc))
+                return self._finish(result)
+            except (ValueError, TypeError, KeyError) as exc:
+                result.update(status="invalid_request", message=f"{type(exc).__name__}: {exc}")
+                return self._finish(result)
         key = _warm_start_key(job.request)
         previous = self._last_ok_plan.get(key) if job.warm_start else None
         result["warm_started"] = False
@@ -371,6 +460,27 @@ class PlannerService:
             self._last_ok_plan[key] = plan
             result.update(ok=True, n_points=len(arrays["t_s"]), trajectory_build_s=self.clock() - t_build)
         return self._finish(result)
+
+    def _resolve_current(self, fields: dict[str, Any]) -> Any:
+        """The request with start "current" replaced by the measured pose (at rest), validated.
+
+        Raises:
+            NoCurrentState: no measured state (from ``current_state``).
+            ArmMoving: a measured joint speed above ``max_start_speed_rad_s``.
+            InvalidRequest: the measured pose is outside the joint range (from ``parse_request``).
+        """
+        assert self.current_state is not None
+        q, qd = self.current_state()
+        q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
+        speed = float(np.max(np.abs(qd)))
+        if not speed <= self.max_start_speed_rad_s:  # NaN is moving too
+            j = int(np.nanargmax(np.abs(qd))) if np.any(np.isfinite(qd)) else 0
+            raise ArmMoving(
+                f"start_q_rad 'current': the arm is moving (|qd| of joint{j + 1} = {speed:.3g} rad/s > "
+                f"{self.max_start_speed_rad_s:g} rad/s at rest); the plans start at rest: retry when it holds")
+        if not np.all(np.isfinite(q)):
+            raise NoCurrentState("start_q_rad 'current': the measured position is not finite")
+        return self.parse_request({**fields, "start_q_rad": [float(v) for v in q]})
 
     def _finish(self, result: dict[str, Any]) -> dict[str, Any]:
         result["metrics"] = _strip_none(result["metrics"])
@@ -432,6 +542,9 @@ def _strip_none(metrics: dict[str, Any]) -> dict[str, Any]:
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# start "current": a short-lived reader of the 1 kHz /joint_states; best effort, so the driver's
+# reliable writer never waits on or resends to it; the newest state only.
+CURRENT_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 def to_joint_trajectory(arrays: dict[str, np.ndarray]) -> JointTrajectory:
@@ -465,6 +578,10 @@ class PlannerNode(Node):
             machine compiles for 2-4 min per pass, later starts load them from the cache).
         solver_cache_dir (string, default ""): folder of the compiled solvers ("" : the default,
             ``$PURPOSE_CACHE_DIR`` or ``~/.cache/purpose``).
+        current_state_timeout_s (float, s, default 0.5): start "current": longest wait for a
+            measured /joint_states (then ``no_current_state``).
+        current_state_max_speed_rad_s (float, rad/s, default 0.05): start "current": largest
+            measured |qd| per joint taken as at rest (above: ``arm_moving``).
     """
 
     def __init__(self, make_planner: Callable[[bool, str | None], Any],
@@ -475,6 +592,13 @@ class PlannerNode(Node):
         tasks = [t for t in self.declare_parameter("warm_up_tasks", list(DEFAULT_WARM_UP_TASKS)).value if t]
         compiled = bool(self.declare_parameter("compiled_solver", DEFAULT_COMPILED_SOLVER).value)
         cache_dir = str(self.declare_parameter("solver_cache_dir", "").value) or None
+        self._current_timeout_s = float(self.declare_parameter(
+            "current_state_timeout_s", DEFAULT_CURRENT_STATE_TIMEOUT_S).value)
+        max_speed = float(self.declare_parameter(
+            "current_state_max_speed_rad_s", DEFAULT_CURRENT_STATE_MAX_SPEED_RAD_S).value)
+        if not (self._current_timeout_s > 0 and max_speed >= 0):
+            raise ValueError("current_state_timeout_s must be > 0 and current_state_max_speed_rad_s >= 0 "
+                             f"(got {self._current_timeout_s}, {max_speed})")
         if depth < 0 or not period_s > 0:
             raise ValueError(f"queue_depth must be >= 0 and status_period_s > 0 (got {depth}, {period_s})")
         planner = make_planner(compiled, cache_dir)
@@ -487,16 +611,52 @@ class PlannerNode(Node):
             planner=planner, publish_result=self._publish_result,
             publish_trajectory=self._publish_trajectory, parse_request=parse_request,
             queue_depth=depth, on_change=self._publish_status,
+            current_state=self._measure_current_state, max_start_speed_rad_s=max_speed,
         )
-        self.create_subscription(String, "/planner/request", self._on_request, LATCHED_QOS)
+        # raw: every message reaches submit_raw, even bytes rclpy could not deserialise
+        self.create_subscription(String, "/planner/request", self._on_request, LATCHED_QOS, raw=True)
         self.create_timer(period_s, self._publish_status)
         self._closing = False
         self.service.start(tasks)
         self.get_logger().info(f"planner node up: queue depth {depth}, warming up {tasks}"
                                + (" (compiled solvers: minutes on a machine's first start)" if compiled else ""))
 
-    def _on_request(self, msg: String) -> None:
-        self.service.submit(msg.data)  # an immediate refusal is published and logged by _publish_result
+    def _measure_current_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The newest measured (q, qd) from /joint_states, through a subscription that lives only
+        for this call (worker thread; no executor takes it). Raises :class:`NoCurrentState`."""
+        from sensor_msgs.msg import JointState
+
+        from purpose_ros.fast_io import CdrError, PolledSubscription, decode_joint_state
+
+        t0 = time.monotonic()
+        sub = PolledSubscription(self, JointState, "/joint_states", CURRENT_STATE_QOS)
+        try:
+            raw = None
+            deadline = t0 + self._current_timeout_s
+            while raw is None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise NoCurrentState(
+                        f"start_q_rad 'current': no /joint_states within {self._current_timeout_s:g} s "
+                        "(is the driver running?)")
+                if sub.wait(min(left, 0.05)):
+                    raw, _ = sub.take_latest()
+        finally:
+            self.destroy_subscription(sub.sub)
+        try:
+            st = decode_joint_state(raw)
+            idx = [st.name.index(j) for j in JOINT_NAMES]
+            q = np.array([st.position[i] for i in idx])
+            qd = np.array([st.velocity[i] for i in idx]) if len(st.velocity) == len(st.name) else np.zeros(3)
+        except (CdrError, ValueError, IndexError) as exc:
+            raise NoCurrentState(f"start_q_rad 'current': unusable /joint_states: {exc}") from exc
+        LOG.info("start 'current': q=%s rad, |qd|max=%.2g rad/s (stamp %.3f s, %.1f ms to get it)",
+                 np.round(q, 4).tolist(), float(np.max(np.abs(qd))), st.stamp_ns * 1e-9,
+                 (time.monotonic() - t0) * 1e3)
+        return q, qd
+
+    def _on_request(self, raw: bytes) -> None:
+        self.service.submit_raw(raw)  # an immediate refusal is published and logged by _publish_result
 
     def _publish(self, pub: Any, msg: Any) -> None:
         with self._pub_lock:
