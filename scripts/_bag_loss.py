@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,31 +102,39 @@ class CounterCheck:
 
 
 def counter_check(
-    reports: list[tuple[float, dict[str, int]]], stamps_ns: list[int] | np.ndarray, counter: str = "steps"
+    reports: list[tuple[float, dict[str, int]]], stamps_ns: Sequence[int] | np.ndarray, counter: str = "steps"
 ) -> CounterCheck | None:
     """Compare ``counter`` of periodic reports with the recorded stream's stamps.
 
     The driver publishes a report right after the joint state of the same tick, stamped with
     that state's stamp and with ``counters.steps`` = states published so far, so the states
-    published between two reports are exactly those stamped in (first, last]. Stamps are
-    matched to half a nominal period (report stamps are float seconds).
+    published between two reports are exactly those stamped in (first, last]. (The tracker's
+    ``/tracker/status`` does the same with ``counters.commands`` and its torque commands.)
+    Stamps are matched to half a nominal period (report stamps are float seconds).
+
+    Only reports stamped within the recorded stream count: the report and the stream topics are
+    matched at different times when a recording starts and leave in either order when it stops,
+    so a report before the first (or after the last) recorded message says nothing about loss.
 
     Returns:
-        None with fewer than 2 reports carrying ``counter`` or fewer than 2 stamps.
+        None with fewer than 2 such reports carrying ``counter`` or fewer than 2 stamps.
     """
-    rep = [(t, c) for t, c in reports if counter in c]
     s = np.sort(np.asarray(stamps_ns, dtype=np.int64))
-    if len(rep) < 2 or len(s) < 2:
+    if len(s) < 2:
+        return None
+    half_ns = 0.5 * float(np.median(np.diff(s)))
+    first, last = float(s[0]) - half_ns, float(s[-1]) + half_ns
+    rep = [(t, c) for t, c in reports if counter in c and first <= t * 1e9 <= last]
+    if len(rep) < 2:
         return None
     (t0, c0), (t1, c1) = rep[0], rep[-1]
-    half_ns = 0.5 * float(np.median(np.diff(s))) if len(s) > 1 else 0.0
     lo, hi = round(t0 * 1e9 + half_ns), round(t1 * 1e9 + half_ns)
     recorded = int(np.count_nonzero((s > lo) & (s <= hi)))
     others = {k: c1[k] - c0[k] for k in c1 if k != counter and k in c0}
     return CounterCheck(published=c1[counter] - c0[counter], recorded=recorded, other_increases=others)
 
 
-def sequence_gaps(values: np.ndarray | list[int], step: float | None = None) -> GapReport | None:
+def sequence_gaps(values: np.ndarray | Sequence[int], step: float | None = None) -> GapReport | None:
     """Gaps in ``values`` (stamps in ns, or sequence numbers with ``step=1``).
 
     Args:

@@ -13,7 +13,9 @@ Publishes, on loopback DDS:
 
 With ``--count N`` it publishes exactly N joint states (after a subscriber of /joint_states has
 matched, with ``--wait-subscriber``), prints ``published /joint_states N`` and keeps the node
-alive (the latched trajectory stays available) until SIGINT/SIGTERM.
+alive (the latched trajectory stays available) until SIGINT/SIGTERM. SIGUSR1 prints
+``count /joint_states K``: the joint states published so far (printed within 0.1 s, at the next
+executor wake-up; K is counted when the line is printed).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 import threading
 import time
@@ -53,11 +56,12 @@ def _time(t_ns: int) -> Time:
 class DemoPublisher(Node):
     """The publishers above; the 1 kHz stream runs in its own thread, stepping every due tick."""
 
-    def __init__(self, rate_hz: float, count: int | None, wait_subscriber: bool) -> None:
+    def __init__(self, rate_hz: float, count: int | None, wait_subscriber: bool, start_delay_s: float = 0.0) -> None:
         super().__init__("demo_publisher")
         self.period_ns = int(round(1e9 / rate_hz))
         self.count = count
         self.wait_subscriber = wait_subscriber
+        self.start_delay_s = start_delay_s
         stream_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         latched_qos = QoSProfile(
             depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
@@ -97,6 +101,8 @@ class DemoPublisher(Node):
             self.wait_subscriber and not self.stop.is_set() and self.joint_pub.get_subscription_count() == 0
         ):
             time.sleep(0.01)
+        if self.start_delay_s > 0 and self.stop.wait(self.start_delay_s):
+            return
         msg = JointState(name=JOINT_NAMES)
         start_ns = time.time_ns()
         next_ns = time.monotonic_ns()
@@ -111,7 +117,12 @@ class DemoPublisher(Node):
             msg.position = [math.sin(t_s), math.cos(t_s), 0.5 * math.sin(2 * t_s)]
             msg.velocity = [math.cos(t_s), -math.sin(t_s), math.cos(2 * t_s)]
             msg.effort = [float(k), 0.0, -1.0]
-            self.joint_pub.publish(msg)
+            try:
+                self.joint_pub.publish(msg)
+            except Exception:  # noqa: BLE001 - SIGINT shut the context down under this thread
+                if self.stop.is_set() or not self.context.ok():
+                    return
+                raise
             k += 1
             self.published = k
             if k % DIAG_EVERY == 0:
@@ -132,9 +143,14 @@ def main() -> None:
     parser.add_argument(
         "--wait-subscriber", action="store_true", help="start the joint states once a subscriber has matched"
     )
+    parser.add_argument(
+        "--start-delay", type=float, default=0.0, metavar="S",
+        help="start the joint states S seconds later (after the subscriber matched, with --wait-subscriber)",
+    )
     args = parser.parse_args()
     rclpy.init()
-    node = DemoPublisher(args.rate_hz, args.count, args.wait_subscriber)
+    node = DemoPublisher(args.rate_hz, args.count, args.wait_subscriber, args.start_delay)
+    signal.signal(signal.SIGUSR1, lambda *_: print(f"count /joint_states {node.published}", flush=True))
     print("ready", flush=True)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
