@@ -158,7 +158,7 @@ def run(plant: Plant, prepared: PreparedTrajectory, options: TrackerOptions, hol
     pipeline = [np.zeros(3)] * delay_ticks
     tracker = Tracker(options)
     m = plant.measure()
-    tracker.tick(m.t_s, m.q_rad, m.qd_rad_s)  # a first state (idle answers zero)
+    tracker.tick(m.t_s, m.q_rad, m.qd_rad_s)  # a first state (idle: no command yet)
     tracker.activate(prepared, m.t_s)
     n = int(round((prepared.duration_s + hold_s) / options.lqr.dt_s))
     ts = np.empty(n)

@@ -190,8 +190,8 @@ class TrackerNode(Node):
         self._order: list[int] = [0, 1, 2]
         self._last_stamp_ns: int | None = None
         self._last_wall: float | None = None
-        self.counters = {"ticks": 0, "commands": 0, "late_ticks": 0, "missed_stamps": 0, "bad_states": 0,
-                         "trajectories_received": 0}
+        self.counters = {"ticks": 0, "commands": 0, "abstentions": 0, "late_ticks": 0, "missed_stamps": 0,
+                         "bad_states": 0, "trajectories_received": 0}
         self._max_period_s = 0.0
         self._max_compute_s = 0.0
         self._sum_compute_s = 0.0
@@ -204,6 +204,10 @@ class TrackerNode(Node):
 
         self.pub_cmd = self.create_publisher(JointState, "/sea/torque_command", QOS_1KHZ)
         self._cmd_cdr = JointStateEncoder(JOINT_NAMES, with_position=False, with_velocity=False)
+        # idle or fault: the answer "no command" (names, no effort), so that a lockstep driver steps on
+        # (holding the arm) instead of waiting for a command that will not come
+        self._abstain_cdr = JointStateEncoder(JOINT_NAMES, with_position=False, with_velocity=False,
+                                              with_effort=False)
         self.pub_status = self.create_publisher(String, "/tracker/status", QOS_STATUS)
         self.state_in = (None if in_process else
                          PolledSubscription(self, JointState, "/joint_states", QOS_STATE_IN))
@@ -411,6 +415,9 @@ class TrackerNode(Node):
                 self._rec_take.append(wall)
                 self._rec_pub.append(time.monotonic())
                 self._rec_stamp.append(stamp_ns)
+        elif not self.in_process:
+            self.pub_cmd.publish(self._abstain_cdr.encode(stamp_ns, None, None, None))
+            self.counters["abstentions"] += 1
         if self._ready is not None:
             # Activated after answering this state: the start is checked against it and the new
             # trajectory's t = 0 is its stamp, so the next state reads the trajectory at 1 ms.

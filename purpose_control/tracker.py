@@ -14,9 +14,12 @@ Per tick (one per measured state, ``tick(t_s, q, qd)``):
   ``floor(tau_t / dt)`` (``K := -K_lqr``: the LQR's ``du = -K_lqr dx``). At the end the tracker
   switches to holding.
 * **holding**: ``tau = u_hold + K_hold (x - x_hold)`` with ``x_hold = [q_N, 0]``, ``u_hold = g(q_N)``.
-* **idle**: zero torque (answered, so a lockstep driver keeps running; the SEAs render zero torque).
-* **fault**: no command at all (``tick`` returns ``tau_nm = None``): the driver's watchdog renders
-  zero torque. Entered when no state arrived for ``stale_state_timeout_s`` (wall clock,
+* **idle**: no command (``tick`` returns ``tau_nm = None``): before its first trajectory (a tracker
+  just started, or restarted while the arm is up) the tracker does not know what the arm should
+  do, and the driver's watchdog holds it (``safe_mode`` hold: gravity compensation of the pose it
+  is in). A zero-torque command would override that hold and drop the payload.
+* **fault**: no command at all (``tau_nm = None``): the driver's watchdog holds the arm. Entered
+  when no state arrived for ``stale_state_timeout_s`` (wall clock,
   :meth:`Tracker.check_stale` or the next tick), or on a non-finite or backwards-stamped state.
   Left only by accepting a new trajectory.
 
@@ -313,10 +316,9 @@ class Tracker:
             self._in_flight.clear()  # nothing sent: what acts is the driver's, not known here
             return Command(None, mode, self._no_sat)
         if mode == Mode.IDLE:
-            self.last_tau = self._zero
             self.last_saturated = self._no_sat
-            self._sent(self._zero)
-            return Command(self._zero, mode, self._no_sat)
+            self._in_flight.clear()  # nothing sent: the driver's hold acts
+            return Command(None, mode, self._no_sat)
 
         active = self.active
         assert active is not None

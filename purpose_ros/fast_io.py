@@ -116,11 +116,13 @@ class JointStateEncoder:
 
     Args:
         names: joint names, in the order of the values.
-        with_position, with_velocity: whether position / velocity carry one value per name
-            (else they are empty, as in a torque command); effort always does.
+        with_position, with_velocity, with_effort: whether position / velocity / effort carry one
+            value per name (else they are empty: a torque command has no position and velocity; the
+            tracker's "no command" answer has no effort either).
     """
 
-    def __init__(self, names: Sequence[str], with_position: bool = True, with_velocity: bool = True):
+    def __init__(self, names: Sequence[str], with_position: bool = True, with_velocity: bool = True,
+                 with_effort: bool = True):
         n = len(names)
         self.n = n
         body = bytearray()
@@ -138,7 +140,7 @@ class JointStateEncoder:
             raw = name.encode("utf-8") + b"\x00"
             body += _U32.pack(len(raw)) + raw
         self._offsets: list[int | None] = []
-        for present in (with_position, with_velocity, True):
+        for present in (with_position, with_velocity, with_effort):
             align(4)
             body += _U32.pack(n if present else 0)
             if present and n:
@@ -151,7 +153,7 @@ class JointStateEncoder:
         self._values = struct.Struct(f"<{n}d")
 
     def encode(self, stamp_ns: int, position: Sequence[float] | None, velocity: Sequence[float] | None,
-               effort: Sequence[float]) -> bytes:
+               effort: Sequence[float] | None) -> bytes:
         """The message bytes; ``position`` / ``velocity`` are ignored where the layout has none."""
         buf = self._buf
         _STAMP.pack_into(buf, 4, stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
@@ -161,7 +163,7 @@ class JointStateEncoder:
             pack(buf, p_off, *position)
         if v_off is not None and velocity is not None:
             pack(buf, v_off, *velocity)
-        if e_off is not None:
+        if e_off is not None and effort is not None:
             pack(buf, e_off, *effort)
         return bytes(buf)
 

@@ -346,6 +346,14 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
     }
 
 
+def recorder_priority(args: argparse.Namespace) -> int:
+    """SCHED_FIFO priority of the recorder's polling and DDS threads: below the 1 kHz loop (and in
+    simulated time too, where the loop runs normal: a starved recorder loses the writers' history),
+    0 with --rt-priority 0."""
+    prio = int(getattr(args, "rt_priority", REALTIME_PRIORITY_DEFAULT))
+    return max(prio - 5, 1) if prio > 0 else 0
+
+
 def _scoped(node: str, ros_args: list[str]) -> list[str]:
     """``-p name:=value`` pairs rewritten as ``-p node:name:=value`` (a parameter of that node only)."""
     out = []
@@ -1038,7 +1046,8 @@ def _run_steps(
         stack.start(
             "recorder",
             [_graph.PYTHON, str(Path(__file__).resolve().parent / "record.py"), "--out", str(args.bag),
-             "--summary-json", str(stack.log_dir / "record_summary.json")],
+             "--summary-json", str(stack.log_dir / "record_summary.json"),
+             "--rt-priority", str(recorder_priority(args))],
         )
         stack.wait_for(
             "the recorder to subscribe",

@@ -65,6 +65,7 @@ class FakeGraph(Node):
         self.pub_state = self.create_publisher(JointState, "/joint_states", QOS_1KHZ)
         self.pub_traj = self.create_publisher(JointTrajectory, "/planner/trajectory", QOS_TRAJ)
         self.commands: list[tuple[int, list[float]]] = []
+        self.abstentions: list[int] = []  # stamps answered with "no command" (names, no effort)
         self.statuses: list[dict[str, Any]] = []
         self.create_subscription(JointState, "/sea/torque_command", self._on_cmd, QOS_1KHZ)
         self.create_subscription(String, "/tracker/status", self._on_status, 10)
@@ -73,7 +74,11 @@ class FakeGraph(Node):
 
     def _on_cmd(self, msg: JointState) -> None:
         assert list(msg.name) == NAMES
-        self.commands.append((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, list(msg.effort)))
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        if len(msg.effort) == 0:
+            self.abstentions.append(stamp)
+        else:
+            self.commands.append((stamp, list(msg.effort)))
 
     def _on_status(self, msg: String) -> None:
         self.statuses.append(msgs_json.decode("tracker_status", msg.data))
@@ -157,15 +162,15 @@ def test_tracker_node_end_to_end(graph: Graph) -> None:
     assert pump(node, ex, 20.0, states=False, until=up), "tracker did not start"
     assert last_status(node)["state"] == "idle"
 
-    # 1. idle, in lockstep like a simulated-time driver: each state is answered by one zero-torque
-    #    command stamped like the state it answers
+    # 1. idle, in lockstep like a simulated-time driver: each state is answered by one "no command"
+    #    (names, no effort) stamped like the state it answers, so the driver steps on and holds
     for _ in range(200):
-        n = len(node.commands)
+        n = len(node.abstentions)
         node.publish_state()
-        assert pump(node, ex, 5.0, states=False, until=lambda n=n: len(node.commands) > n)  # type: ignore[misc]
-        assert node.commands[-1][0] == max(node.sent)
-    assert [s for s, _ in node.commands] == sorted(node.sent)
-    assert all(effort == [0.0, 0.0, 0.0] for _, effort in node.commands)
+        assert pump(node, ex, 5.0, states=False, until=lambda n=n: len(node.abstentions) > n)  # type: ignore[misc]
+        assert node.abstentions[-1] == max(node.sent)
+    assert node.abstentions == sorted(node.sent)
+    assert node.commands == []
 
     # 2. a valid trajectory from the measured pose: gains computed, executing
     node.pub_traj.publish(good)

@@ -41,12 +41,15 @@ def started(prepared: PreparedTrajectory, t0: float = 10.0, options: TrackerOpti
     return tr
 
 
-def test_idle_answers_zero_torque() -> None:
+def test_idle_sends_no_command() -> None:
+    """Before its first trajectory the tracker leaves the arm to the driver's hold: a zero-torque
+    command would override it and drop the payload (a tracker restarted with the arm up)."""
     tr = Tracker(OPTS)
     cmd = tr.tick(0.0, Z, Z)
-    assert tr.mode == Mode.IDLE and cmd.tau_nm is not None
-    np.testing.assert_array_equal(cmd.tau_nm, 0.0)
+    assert tr.mode == Mode.IDLE and cmd.tau_nm is None
     assert not cmd.saturated.any()
+    cmd = tr.tick(0.001, np.array([1.0, 0.5, 0.2]), Z)
+    assert tr.mode == Mode.IDLE and cmd.tau_nm is None
 
 
 def test_control_law_is_eq9_with_k_equal_minus_lqr_gain(traj_a: PreparedTrajectory) -> None:
@@ -183,7 +186,7 @@ def test_future_start_stamp_waits_then_starts_on_time(traj_a: PreparedTrajectory
                                gains=traj_a.gains)
     tr.activate(later, 1.0)
     assert tr.mode == Mode.IDLE and tr.pending is later
-    assert np.all(tr.tick(1.2, Z, Z).tau_nm == 0.0)
+    assert tr.tick(1.2, Z, Z).tau_nm is None  # still idle: no command until it starts
     tr.tick(1.55, traj_a.reference.q[50], Z)
     assert tr.mode == Mode.EXECUTING
     np.testing.assert_allclose(tr.last_x_ref[:3], traj_a.reference.q[50], atol=1e-12)

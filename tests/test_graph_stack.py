@@ -48,10 +48,14 @@ def _assert_no_process_left(summary: dict) -> None:
             pytest.fail(f"process {pid} still alive after run_stack exited")
 
 
-def _assert_clean_exit(rc: int, s: dict, out: str, *extra_children: str) -> None:
+RT_HOST = ("rt_host", "planner")  # the default: driver and tracker in one process
+SEPARATE = ("driver", "tracker", "planner")  # --separate-loops
+
+
+def _assert_clean_exit(rc: int, s: dict, out: str, *extra_children: str, layout: tuple[str, ...] = RT_HOST) -> None:
     """run_stack exited 0, every child exited 0 and no process is left."""
     assert rc == 0, out
-    assert s["exit_codes"] == dict.fromkeys(("driver", "tracker", "planner", *extra_children), 0), out
+    assert s["exit_codes"] == dict.fromkeys((*layout, *extra_children), 0), out
     _assert_no_process_left(s)
 
 
@@ -82,9 +86,9 @@ def test_strong_task_end_to_end_reaches_the_target(tmp_path):
 
 
 @pytest.mark.graph
-def test_blend_task_end_to_end_reaches_the_target(tmp_path):
-    rc, s, out = _run(tmp_path, 56, "--task", "blend")
-    _assert_clean_exit(rc, s, out)
+def test_blend_task_end_to_end_reaches_the_target_with_separate_loops(tmp_path):
+    rc, s, out = _run(tmp_path, 56, "--task", "blend", "--separate-loops")
+    _assert_clean_exit(rc, s, out, layout=SEPARATE)
     _assert_at_target(s, out)
     assert "summary of blend" in out
 

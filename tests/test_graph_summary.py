@@ -58,7 +58,7 @@ def test_summary_of_a_perfect_run_matches_the_plan():
               "metrics": {"duration_s": 2.0, "peak_abs_torque_nm": np.abs(ref["u"]).max(axis=0).tolist(),
                           "rms_torque_nm": rms, "ee_final_velocity_mps": [0.0, 0.0], "target_error_m": 0.0}}
     s = run_stack.summarise("strong", {"target_m": target}, result, ref, joints, joints, t0, t0 + 2.0,
-                            {"counters": {"deadline_misses": 3, "watchdog_trips": 0}},
+                            {"counters": {"deadline_misses": 3, "watchdog_trips": 0, "late_commands": 4}},
                             {"counters": {"late_ticks": 1, "missed_stamps": 2}})
     assert s["rms_tracking_error_rad"] == pytest.approx(0.0, abs=1e-12)
     np.testing.assert_allclose(s["measured_peak_abs_torque_nm"], result["metrics"]["peak_abs_torque_nm"])
@@ -72,7 +72,7 @@ def test_summary_of_a_perfect_run_matches_the_plan():
     assert s["measured_time_to_target_s"] == pytest.approx(tt[far[-1] + 1], abs=1e-9)
     assert 1.5 < s["measured_time_to_target_s"] <= 2.0
     assert s["deadline_misses"] == {"driver.deadline_misses": 3, "driver.watchdog_trips": 0,
-                                    "tracker.late_ticks": 1, "tracker.missed_stamps": 2}
+                                    "driver.late_commands": 4, "tracker.late_ticks": 1, "tracker.missed_stamps": 2}
     text = run_stack.format_summary(s)
     assert "final EE error" in text and "deadline misses" in text
 
@@ -97,12 +97,17 @@ def test_request_from_options_and_file(tmp_path):
     f.write_text('{"task": "fast", "grid": 1200}')
     with pytest.raises(run_stack.msgs_json.MessageError, match="grid"):
         run_stack.build_request(run_stack.parse_args(["--request", str(f)]), "z")
-    cmds = run_stack.child_commands(run_stack.parse_args(["--sim-time", "--task", "fast"]), {"task": "fast"})
+    cmds = run_stack.child_commands(run_stack.parse_args(["--sim-time", "--task", "fast", "--separate-loops"]),
+                                    {"task": "fast"})
     assert "clock_mode:=sim" in cmds["driver"] and "payload_kg:=2.0" in cmds["driver"]
     assert "use_sim_time:=true" in cmds["tracker"]
-    # real time is the default (README's main command); --sim-time and --lockstep opt out
+    # real time is the default (README's main command); --sim-time and --lockstep opt out; by
+    # default driver and tracker are one process, each parameter scoped to its node
     default = run_stack.child_commands(run_stack.parse_args([]), {"task": "strong"})
-    assert "clock_mode:=realtime" in default["driver"] and "use_sim_time:=false" in default["tracker"]
+    assert set(default) == {"rt_host", "planner"}
+    assert default["rt_host"][:3] == [run_stack._graph.PYTHON, "-m", "purpose_control.rt_host"]
+    assert "sea_driver_sim:clock_mode:=realtime" in default["rt_host"]
+    assert "tracker:use_sim_time:=false" in default["rt_host"]
     assert run_stack.parse_args(["--lockstep"]).sim_time is True
     # the planner's solvers: uncompiled by default; compiled on request, with time to compile them
     assert "compiled_solver:=false" in default["planner"]
@@ -166,28 +171,47 @@ def test_socket_check_flags_sockets_outside_loopback(tmp_path, address, flagged)
 
 
 
-def test_child_commands_set_the_priorities_and_the_sim_clock_rate():
-    def params(argv: list[str]) -> dict[str, dict[str, str]]:
-        args = run_stack.parse_args(argv)
-        cmds = run_stack.child_commands(args, run_stack.build_request(args, "r"))
-        return {name: dict(a.split(":=", 1) for a in cmd if ":=" in a) for name, cmd in cmds.items()}
+def _params(argv: list[str]) -> dict[str, dict[str, str]]:
+    """Each node's ``-p name:=value`` pairs; the rt host's scoped ones split by node."""
+    args = run_stack.parse_args(argv)
+    out: dict[str, dict[str, str]] = {}
+    for name, cmd in run_stack.child_commands(args, run_stack.build_request(args, "r")).items():
+        for a in cmd:
+            if ":=" not in a:
+                continue
+            key, value = a.split(":=", 1)
+            node, _, param = key.rpartition(":")
+            node = {"sea_driver_sim": "driver", "tracker": "tracker", "": name}[node]
+            out.setdefault(node, {})[param] = value
+    return out
 
-    rt = params([])  # real time, --rt-priority 10: driver loop 10, DDS threads 9, tracker 1 kHz thread 8
+
+def test_child_commands_set_the_priorities_and_the_sim_clock_rate():
+    params = _params
+    rt = params(["--separate-loops"])  # real time, --rt-priority 10: driver loop 10, DDS threads 9, tracker 8
     assert rt["driver"]["clock_mode"] == "realtime" and rt["driver"]["realtime_priority"] == "10"
     assert rt["driver"]["dds_thread_priority"] == "9"
     assert rt["tracker"]["realtime_priority"] == "8" and rt["tracker"]["dds_thread_priority"] == "9"
-    low = params(["--rt-priority", "1"])  # never below 1 once real-time priorities are asked for
+    low = params(["--rt-priority", "1", "--separate-loops"])  # never below 1 once real-time is asked for
     assert low["driver"]["realtime_priority"] == "1" and low["tracker"]["realtime_priority"] == "1"
     assert "executor_priority" not in rt["driver"] and "clock_rate_hz" not in rt["driver"]
     assert rt["driver"]["substeps"] == "5"  # real time: a cheaper step leaves the command its slack
     assert params(["--substeps", "10"])["driver"]["substeps"] == "10"
-    normal = params(["--rt-priority", "0"])
+    normal = params(["--rt-priority", "0", "--separate-loops"])
     assert normal["driver"]["realtime_priority"] == normal["tracker"]["realtime_priority"] == "0"
     assert normal["tracker"]["dds_thread_priority"] == "0"
     sim = params(["--sim-time"])
     assert sim["driver"]["clock_mode"] == "sim" and sim["driver"]["clock_rate_hz"] == "100.0"
     assert sim["tracker"]["use_sim_time"] == "true" and "realtime_priority" not in sim["driver"]
     assert "substeps" not in sim["driver"]  # simulated time keeps the driver's 10 sub-steps
+    # the rt host (default): one loop thread at the priority; no 1 kHz input crosses DDS there
+    host = params([])
+    assert host["driver"]["realtime_priority"] == "10" and "dds_thread_priority" not in host["driver"]
+    assert "realtime_priority" not in host["tracker"]
+    # the designed delay and its compensation reach both nodes
+    delayed = params(["--command-delay", "2", "--no-delay-compensation"])
+    assert delayed["driver"]["command_delay_ticks"] == delayed["tracker"]["command_delay_ticks"] == "2"
+    assert delayed["tracker"]["delay_compensation"] == "false"
 
 
 def test_summary_prints_the_achieved_real_time_factor():
