@@ -62,6 +62,9 @@ EXECUTION_START_TIMEOUT_S = 30.0  # tracker in "executing" after the plan was pu
 SETTLE_S = 1.0  # measured time (sim or real) after the tracker holds, before measuring the final pose
 TARGET_TOLERANCE_M = 0.02  # "at the target" for the time-to-target figure
 RECORDER_START_TIMEOUT_S = 20.0
+# A node died: the others keep running this long (wall s) before the ordered shutdown, so the bag
+# shows what the arm did meanwhile (the driver holds it in its safe mode once commands stop).
+DEAD_CHILD_HOLD_S = 2.0
 # Sim-time modes: a wall-clock stall of the machine stops simulated time too (the paced driver
 # restarts its pacing, the lockstep driver waits up to its lockstep_timeout_s of 1 s for each
 # command), so it does not change the physics; the tracker's wall-clock staleness timeout must be
@@ -191,6 +194,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--summary-json", type=Path, metavar="FILE", help="also write the summary as JSON")
     p.add_argument("--no-analyze", action="store_true", help="do not run analyze_bag.py on the bag")
+    p.add_argument("--dead-child-hold", type=float, default=DEAD_CHILD_HOLD_S, metavar="S",
+                   help="when a node dies, keep the others running (the driver holding, the bag recording) "
+                   f"for S wall seconds before stopping them (default {DEAD_CHILD_HOLD_S}; 0 = at once)")
     p.add_argument("--separate-loops", action="store_true",
                    help="run the driver and the tracker as two processes whose 1 kHz loops talk over DDS "
                    "(default: one real-time host process, purpose_control.rt_host, whose one loop steps the "
@@ -219,6 +225,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--domain-id must be in [0, 232], got {args.domain_id}")
     if args.settle < 0:
         p.error("--settle must be >= 0")
+    if not (math.isfinite(args.dead_child_hold) and args.dead_child_hold >= 0):
+        p.error("--dead-child-hold must be >= 0")
     if not (math.isfinite(args.sim_speed) and args.sim_speed >= 0):
         p.error("--sim-speed must be >= 0")
     if not 0 <= args.rt_priority <= 99:
@@ -812,7 +820,16 @@ class Stack:
             if not c.alive():
                 if self.restarter is not None and self.restarter.handle(self, c):
                     continue  # restarted and recovered (--restart-failed)
+                self._hold_after_death(c)
                 raise GraphError(f"{c.name} died (exit code {c.proc.returncode}); last output:\n{c.tail()}")
+
+    def _hold_after_death(self, dead: Child) -> None:
+        """Keep the live children running ``--dead-child-hold`` s before the ordered shutdown."""
+        hold_s = float(getattr(self.args, "dead_child_hold", DEAD_CHILD_HOLD_S))
+        if hold_s > 0.0 and any(c.alive() for c in self.children):
+            print(f"{dead.name} died: the other nodes keep running for {hold_s:g} s before the shutdown",
+                  file=sys.stderr)
+            time.sleep(hold_s)
 
     def wait_for(
         self,
@@ -943,7 +960,7 @@ def run(args: argparse.Namespace) -> int:
         summary["pids"] = {c.name: c.pid for c in stack.children}
         if args.summary_json is not None:
             args.summary_json.write_text(
-                json.dumps(summary, indent=2, allow_nan=False, default=_json_default)
+                json.dumps(_nan_to_none(summary), indent=2, allow_nan=False, default=_json_default)
             )
     if (
         code == EXIT_OK
@@ -994,6 +1011,19 @@ def outcome_failure(summary: dict[str, Any], target_tolerance_m: float) -> str |
         return (f"the arm ended {err:.3f} m from the target, more than --target-tolerance "
                 f"{target_tolerance_m} m (see the tracking error and deadline misses above)")
     return None
+
+
+def _nan_to_none(x: Any) -> Any:
+    """A figure that could not be measured (NaN, e.g. after a restart cut the streams) is null in JSON."""
+    if isinstance(x, dict):
+        return {k: _nan_to_none(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_nan_to_none(v) for v in x]
+    if isinstance(x, float | np.floating) and not math.isfinite(float(x)):
+        return None
+    if isinstance(x, np.ndarray):
+        return _nan_to_none(x.tolist())
+    return x
 
 
 def _json_default(x: Any) -> Any:

@@ -290,12 +290,12 @@ def test_a_killed_tracker_without_the_flag_fails_the_run_naming_it(tmp_path):
 
 
 @pytest.mark.graph
-@pytest.mark.xfail(run=False, reason="needs the driver's hold safe mode, and a restarted tracker whose idle "
-                   "state sends no command: today it answers with zero torque, which overrides the driver's "
-                   "hold, and the arm falls and swings (docs/graph.md 'Restarting failed nodes')")
 def test_a_killed_tracker_is_restarted_and_the_run_reaches_the_target(tmp_path):
+    """The driver holds while the tracker is down (idle: no command), the restarted tracker
+    executes a re-plan from the measured state, and the arm reaches the target."""
     rc, err, summary, _ = run_and_kill(tmp_path, "--restart-failed")
     assert rc == 0, err[-3000:]
     assert (tmp_path / "logs" / "tracker.2.log").exists()
     assert summary is not None and summary["restarts"][0]["child"] == "tracker"
-    assert summary["measured_final_ee_error_m"] < 0.02
+    assert summary["restarts"][0]["replan_attempts"] >= 1
+    assert summary["measured_final_ee_error_m"] < 0.005
