@@ -156,8 +156,8 @@ def format_table(d: dict[str, Any], tr: dict[str, Any], info: dict[str, Any]) ->
 def summary_table(runs: list[dict[str, Any]]) -> str:
     """One row per run: what the README quotes (every run, not the best)."""
     rows = ["| run | date (UTC) | layout | clock | recorder | load | CPU loops (cores) | CPU per process | "
-            "command deadline missed | loop ticks late |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+            "command deadline missed | loop ticks late | recorder lost |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for i, r in enumerate(runs, 1):
         info, d = r["info"], r["driver"]
         n = max(d["expected"], 1)
@@ -167,7 +167,7 @@ def summary_table(runs: list[dict[str, Any]]) -> str:
             f"| {i} | {info['date']} | {info['layout']} | {info['clock']} | {'on' if info['bag'] else 'off'} | "
             f"{info['load_start']} | {loops:.2f} | " + ", ".join(f"{k} {v:.2f}" for k, v in cpu.items()) + " | "
             f"{d['cmd_misses']} ({100 * d['cmd_misses'] / n:.3f} %) | {d['loop_misses']} "
-            f"({100 * d['loop_misses'] / n:.3f} %) |")
+            f"({100 * d['loop_misses'] / n:.3f} %) | {info.get('recorder_lost', '–')} |")
     return "\n".join(rows)
 
 
@@ -254,7 +254,8 @@ def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
         if a.bag:
             before = monitor.count_subscribers("/joint_states")
             stack.start("recorder", [_graph.PYTHON, str(REPO / "scripts" / "record.py"), "--out",
-                                     str(log_dir / "bag"), "--summary-json", str(rec_summary)])
+                                     str(log_dir / "bag"), "--summary-json", str(rec_summary),
+                                     "--rt-priority", str(run_stack.recorder_priority(args))])
             stack.wait_for("the recorder", lambda: monitor.count_subscribers("/joint_states") > before, 60.0)
             time.sleep(0.5)
         info["pinned"] = _pin(stack) if a.pin else "not pinned"
@@ -305,21 +306,20 @@ def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
         if not f.exists():
             raise _graph.GraphError(f"no timing record from the {name} ({f}); logs in {log_dir}")
     if a.bag and rec_summary.exists():
-        info["recorder"] = _recorder_line(json.loads(rec_summary.read_text()))
+        rs = json.loads(rec_summary.read_text())
+        info["recorder"] = _recorder_line(rs)
+        info["recorder_lost"] = ", ".join(f"{c['lost']} of {c['published']}" for c in rs.get("counter_checks", []))
     d = driver_stats(dict(np.load(rec["driver"])), t0, t1)
     tr = tracker_stats(dict(np.load(rec["tracker"])), t0, t1, float(np.load(rec["driver"])["period_s"]))
     return {"info": info, "driver": d, "tracker": tr, "codes": codes}
 
 
 def _recorder_line(summary: dict[str, Any]) -> str:
-    """The recorder's loss check, one line (its summary JSON, scripts/record.py)."""
-    topics = summary.get("topics", {})
-    parts = []
-    for name in ("/joint_states", "/sea/torque_command"):
-        t = topics.get(name, {})
-        parts.append(f"{name} {t.get('count', '?')} recorded, lost {t.get('lost', t.get('gaps', '?'))}")
-    loss = summary.get("loss")
-    return "; ".join(parts) + (f"; loss check: {loss}" if loss is not None else "")
+    """The recorder's loss check, one line (its summary JSON, scripts/record.py): per 1 kHz topic,
+    published (the publisher's own counter) vs recorded between its first and last report."""
+    parts = [f"{c['topic']} {c['recorded']} of {c['published']} recorded, {c['lost']} lost ({c['counter']})"
+             for c in summary.get("counter_checks", [])]
+    return "; ".join(parts) if parts else "no counter check (no reports recorded)"
 
 
 def main(argv: list[str] | None = None) -> int:
