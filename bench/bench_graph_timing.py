@@ -1,6 +1,9 @@
-"""Period statistics of the running graph's 1 kHz loop (issue 4), over a window of --seconds.
+"""Period statistics and CPU of the running graph's 1 kHz loop, over a window of --seconds.
 
     .venv/bin/python bench/bench_graph_timing.py                       # real time, SCHED_FIFO 10, 60 s
+    .venv/bin/python bench/bench_graph_timing.py --runs 5 --bag        # five runs with the recorder
+    .venv/bin/python bench/bench_graph_timing.py --sim-time --bag      # simulated time, paced at 2x
+    .venv/bin/python bench/bench_graph_timing.py --separate-loops      # driver and tracker as 2 processes
     .venv/bin/python bench/bench_graph_timing.py --rt-priority 0       # normal scheduling
     .venv/bin/python bench/bench_graph_timing.py --trajectory out/strong.json   # replay a saved plan
 
@@ -19,11 +22,12 @@ Rows of the table:
   plus ticks never run (dropped after a stall).
 - **tracker commands**: commands published vs expected, period between publishes, and the
   callback's wall time (state taken to command published).
-- **command deadline** (the loop as a whole): a tick misses its deadline when the command
-  answering the previous state has not reached the driver by the time the tick applies it (the
-  tick's 1 ms budget: publish state, tracker answers, driver takes), or when no fresh command
-  exists (skipped states, watchdog); measured by the driver, one verdict per tick. Goal: under
-  0.1 % (issue 4).
+- **command deadline** (the loop as a whole): a tick misses its deadline when the command it
+  applies is not the one designed for it, the answer to the state ``command_delay_ticks`` (1)
+  before (late over DDS, skipped states, watchdog), or when the tick itself started more than
+  one period late (then the right command still reached the arm late in wall time: the rt
+  host's only way to miss); measured by the driver, one verdict per tick. Goal: at most 0.1 %
+  (issue 12).
 
 Also the CPU each process used over the window and the load average. Timing depends on the
 machine and its load: say which when quoting (run it under ``flock /tmp/cpu.lock``).
@@ -90,7 +94,10 @@ def driver_stats(rec: dict[str, np.ndarray], t0: float, t1: float) -> dict[str, 
     gaps = np.diff(tw)
     late_ticks = int(np.sum(lw > period))
     never_run = max(expected - len(tw), 0)
-    cmd_miss = int(np.sum(dw != d)) + never_run
+    # A tick misses the command deadline if the command it applies is not the one designed for it
+    # (a late command, none at all) or if it started more than one period late: then, in wall time,
+    # that command reached the arm late even when it answered the right state (the rt host).
+    cmd_miss = int(np.sum((dw != d) | (lw > period))) + never_run
     return {
         "ticks": len(tw), "expected": expected, "period_ms": 1e3 * gaps,
         "late_ms": 1e3 * lw, "loop_misses": late_ticks + never_run,
@@ -143,8 +150,8 @@ def format_table(d: dict[str, Any], tr: dict[str, Any], info: dict[str, Any]) ->
         f"{float(np.max(tr['compute_ms'])) if len(tr['compute_ms']) else float('nan'):.1f} ms |",
         f"| command deadline (applied {d['designed_delay']} tick(s) after its state) | {d['cmd_on_time']} on time / "
         f"{n} | – | **{d['cmd_misses']} ({100 * d['cmd_misses'] / max(n, 1):.2f} %)** | 1 tick late "
-        f"{d['cmd_late_1']}, >= 2 late {d['cmd_late_more']}, no fresh command {d['cmd_none']}, tick never run "
-        f"{d['never_run']} |",
+        f"{d['cmd_late_1']}, >= 2 late {d['cmd_late_more']}, no fresh command {d['cmd_none']}, tick started > 1 "
+        f"period late {d['late_ticks']}, never run {d['never_run']} |",
         "",
         "CPU over the window (cores): " + ", ".join(f"{k} {v:.2f}" for k, v in info["cpu_cores"].items()),
     ]
