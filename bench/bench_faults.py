@@ -592,13 +592,16 @@ def arm_cell(r: CellResult) -> str:
     if not b.readable:
         return "n/a (bag unreadable)"
     if b.ee_drift_m is None:
-        return "no /joint_states after the fault in the bag" + (f" ({b.note})" if b.note else "")
+        return "no /joint_states after the fault in the bag" + (f" ({b.note})" if b.note else "") + (
+            " (the graph went down with run_stack)" if r.cell.process == "run_stack" and r.cell.fault == "kill" else "")
     txt = (f"EE drift max {b.ee_drift_m * 1e3:.2f} mm (end {(b.ee_drift_end_m or 0.0) * 1e3:.2f} mm) over "
-           f"{b.window_s or 0.0:.1f} s; peak \\|tau\\| {b.peak_torque_nm or 0.0:.1f} Nm")
+           f"{b.window_s or 0.0:.2f} s; peak \\|tau\\| {b.peak_torque_nm or 0.0:.1f} Nm")
     if b.peak_torque_before_nm is not None:
         txt += f" (before {b.peak_torque_before_nm:.1f})"
     if b.target_error_end_m is not None and r.cell.phase != "planning":
         txt += f"; end {b.target_error_end_m * 1e3:.1f} mm from the target"
+    if r.cell.process == "run_stack" and r.cell.fault == "kill":
+        txt += " (the graph went down with run_stack)"
     return txt
 
 
