@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from purpose_ros import localhost
+from purpose_ros import localhost, parent_watch
 from purpose_ros.fast_io import (
     CdrError,
     JointStateEncoder,
@@ -374,9 +374,15 @@ class TrackerNode(Node):
                      _tau_nm: Sequence[float] = ()) -> list[float] | None:
         """The in-process path (``purpose_control.rt_host``): answer the state measured at
         ``stamp_ns`` (joints in ``JOINT_NAMES`` order) with the torque command (Nm), or None in
-        fault. Also published on ``/sea/torque_command``, for everyone else."""
+        fault. Also published on ``/sea/torque_command``, for everyone else.
+
+        In simulated time the states' own clock is the staleness clock: the loop that steps the arm
+        is the one that calls here, so a stalled process (a debugger, SIGSTOP) froze the arm too
+        and must not fault the tracker when it resumes. In real time the wall clock stays: a stall
+        there is a missed deadline of the real arm."""
+        wall = time.monotonic() if self._count_late else stamp_ns * 1e-9
         with self._tick_lock:
-            return self._respond(stamp_ns, q_rad, qd_rad_s, time.monotonic())
+            return self._respond(stamp_ns, q_rad, qd_rad_s, wall)
 
     def publish_due_status(self) -> None:
         """The in-process path, after the answer: the periodic status if one is due."""
@@ -557,6 +563,7 @@ def set_thread_priority(priority: int) -> str | None:
 
 def main(args: list[str] | None = None) -> int:
     """Spin the tracker until SIGINT/SIGTERM, then shut down cleanly (exit code 0)."""
+    parent_watch.start_from_env("tracker")  # started by run_stack: stop when it dies
     rclpy.init(args=args)
     node = TrackerNode()
     executor = SingleThreadedExecutor()

@@ -51,7 +51,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from purpose_ros import localhost  # noqa: E402
+from purpose_ros import localhost, parent_watch  # noqa: E402
 
 localhost.configure()
 
@@ -500,6 +500,8 @@ def summary(bag: BagWriter) -> dict[str, Any]:
         entry: dict[str, Any] = {"type": st.type_name, "count": st.count}
         if st.stamps_ns and (rep := loss.sequence_gaps(st.stamps_ns)) is not None:
             entry["stamp_gaps"] = {"step_ms": rep.step / 1e6, "gaps": rep.gaps, "missing": rep.missing}
+        if st.stamps_ns:  # for a check against the publisher's last word (a lost tail shows no gap)
+            entry["first_stamp_ns"], entry["last_stamp_ns"] = int(min(st.stamps_ns)), int(max(st.stamps_ns))
         if st.seqs and (rep := loss.sequence_gaps(st.seqs, step=1)) is not None:
             entry["seq_gaps"] = {
                 "first": st.seqs[0],
@@ -540,6 +542,7 @@ class _Stop(Exception):
 
 
 def main(argv: list[str] | None = None) -> int:
+    parent_watch.start_from_env("record.py")  # started by run_stack: stop when it dies
     parser = argparse.ArgumentParser(prog="record.py", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", "-o", type=Path, required=True, help="bag directory to create")
     parser.add_argument("--topics", nargs="+", default=None, help="record only these (default: all)")

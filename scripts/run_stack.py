@@ -354,6 +354,23 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
     }
 
 
+# A bag whose last /joint_states is older than the driver's last diagnostics by more than this
+# lost its tail (the recorder stalled at the end): diagnostics come every 10 ms.
+TAIL_SLACK_S = 0.05
+
+
+def lost_tail(rec_summary: dict[str, Any], last_diagnostics: dict[str, Any] | None) -> int:
+    """States the driver published after the bag's last /joint_states (1 ms each), as far as
+    run_stack's last diagnostics show; 0 if the bag reaches them (within ``TAIL_SLACK_S``)."""
+    entry = rec_summary.get("topics", {}).get("/joint_states", {})
+    last_ns = entry.get("last_stamp_ns")
+    stamp_s = (last_diagnostics or {}).get("stamp_s")
+    if not isinstance(last_ns, int) or not isinstance(stamp_s, int | float):
+        return 0
+    behind_s = float(stamp_s) - last_ns * 1e-9
+    return int(round(behind_s * 1e3)) if behind_s > TAIL_SLACK_S else 0
+
+
 def recorder_priority(args: argparse.Namespace) -> int:
     """SCHED_FIFO priority of the recorder's polling and DDS threads: below the 1 kHz loop (and in
     simulated time too, where the loop runs normal: a starved recorder loses the writers' history),
@@ -945,6 +962,12 @@ def run(args: argparse.Namespace) -> int:
             rec_summary = json.loads(rec_json.read_text())
             if summary is not None:
                 summary["recorder"] = rec_summary
+            tail = lost_tail(rec_summary, monitor.diagnostics_last)
+            if tail:  # the counter checks compare reports the bag holds: a lost tail has none
+                rec_summary.setdefault("lost", {})["/joint_states (tail)"] = tail
+                rec_summary.setdefault("counter_checks", []).append(
+                    {"topic": "/joint_states (tail)", "lost": tail, "published": tail,
+                     "counter": "the driver's last /sea/diagnostics stamp seen by run_stack"})
             if rec_summary.get("lost"):  # the bag misses messages of a 1 kHz stream (record.py)
                 lost = "; ".join(f"{c['topic']}: {c['lost']} of {c['published']} lost ({c['counter']})"
                                  for c in rec_summary.get("counter_checks", []) if c.get("lost", 0) > 0)
@@ -1094,6 +1117,10 @@ def _run_steps(
     )
     rid = req["request_id"]
     t_req = time.monotonic()
+    # statuses from here on count: a late result (this process stalled while planning) must not
+    # hide an execution that already started
+    n_status_at_request = len(monitor.tracker_status)
+    rejected_at_request = _counter(monitor.tracker_last, "rejected")
     monitor.send(req)
     print(f"sent request {json.dumps(req)}", file=sys.stderr)
     stack.wait_for(
@@ -1124,8 +1151,8 @@ def _run_steps(
     def state_now() -> str | None:
         return _tracker_state(monitor.tracker_last)
 
-    n_status_before = len(monitor.tracker_status)
-    rejected_before = _counter(monitor.tracker_last, "rejected")
+    n_status_before = n_status_at_request
+    rejected_before = rejected_at_request
 
     def executing_seen() -> bool:
         # A fault before this trajectory (e.g. a stale state at start-up) is left on accepting it;

@@ -231,3 +231,14 @@ def test_a_successful_run_removes_its_temporary_log_folder_with_everything_in_it
         (log_dir / name).write_text("x")
     run_stack.remove_temporary_log_dir(log_dir)
     assert not log_dir.exists()
+
+
+def test_a_bag_that_stops_before_the_driver_lost_its_tail():
+    """The recorder's counter checks compare reports inside the bag: a bag that ends early (the
+    recorder stalled at the end of the run) shows no gap; run_stack compares the bag's last state
+    with the driver's last diagnostics it saw itself."""
+    bag = {"topics": {"/joint_states": {"count": 5000, "first_stamp_ns": 1_000_000_000,
+                                        "last_stamp_ns": 5_999_000_000}}}
+    assert run_stack.lost_tail(bag, {"stamp_s": 6.0}) == 0          # within the 50 ms slack
+    assert run_stack.lost_tail(bag, {"stamp_s": 9.999}) == 4000      # 4 s of states after the bag's last
+    assert run_stack.lost_tail(bag, None) == 0 and run_stack.lost_tail({"topics": {}}, {"stamp_s": 9.0}) == 0
