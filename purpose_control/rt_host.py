@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import sys
 
-from purpose_ros import localhost
+from purpose_ros import localhost, parent_watch
 from purpose_ros.shutdown import stopping_by_signal
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS
@@ -42,6 +42,7 @@ from sea_driver_sim.node import SeaDriverNode  # noqa: E402
 
 def main(args: list[str] | None = None) -> int:
     """Spin both nodes until SIGINT/SIGTERM; exit 0, 2 on a bad parameter, 1 if the loop failed."""
+    parent_watch.start_from_env("rt_host")  # started by run_stack: stop when it dies
     rclpy.init(args=args)
     driver: SeaDriverNode | None = None
     tracker: TrackerNode | None = None

@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from purpose_ros import localhost
+from purpose_ros import localhost, parent_watch
 
 localhost.configure()  # before rclpy: this process's DDS stays on loopback (keeps ROS_DOMAIN_ID)
 
@@ -686,7 +686,7 @@ class PlannerNode(Node):
         """Stop publishing and the worker (2 s wait); False if a solve was still running."""
         with self._pub_lock:
             self._closing = True
-        stopped = self.service.stop()
+        stopped = self.service.stop(parent_watch.orphan_grace_s(2.0))  # run_stack dead: 0.2 s
         if not stopped:  # python logging: the rosout publisher may already be gone
             LOG.warning("a solve was still running at shutdown; abandoning it")
         return stopped
@@ -707,6 +707,7 @@ def _default_planner(compiled: bool, cache_dir: str | None) -> Any:
 
 def main(args: list[str] | None = None) -> int:
     """Spin the planner node until SIGINT/SIGTERM, then shut down cleanly (exit code 0)."""
+    parent_watch.start_from_env("planner")  # started by run_stack: stop when it dies
     logging.basicConfig(level=logging.INFO, format="[planner] %(levelname)s %(message)s")
     rclpy.init(args=args)
     node = PlannerNode(_default_planner, _default_parse_request)

@@ -7,16 +7,17 @@ cleaning Fast DDS shared-memory leftovers, and the end-effector kinematics the s
 
 from __future__ import annotations
 
+import ctypes
 import os
 import re
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 
@@ -68,13 +69,42 @@ class Child:
         return "\n".join(f"    [{self.name}] {line}" for line in lines[-n_lines:])
 
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+PARENT_DEATH_SIGNAL = signal.SIGTERM  # rclpy: a clean context shutdown, and a second one is harmless
+PARENT_PID_ENV = "PURPOSE_PARENT_PID"  # read by purpose_ros.parent_watch in every node main
+_prctl: Any = None
+
+
+def _die_with_parent(parent_pid: int) -> Callable[[], None]:
+    """A ``preexec_fn``: the child gets SIGTERM when the parent dies (``PR_SET_PDEATHSIG``).
+
+    The kernel sends it when the *thread* that forked the child exits: start children from the
+    main thread (run_stack does) or from a thread that lives as long as they should. ``prctl`` is
+    looked up here, in the parent, so the forked child only makes the call.
+    """
+    global _prctl
+    if _prctl is None:
+        _prctl = ctypes.CDLL(None, use_errno=True).prctl
+
+    def preexec() -> None:
+        _prctl(PR_SET_PDEATHSIG, int(PARENT_DEATH_SIGNAL), 0, 0, 0)
+        if os.getppid() != parent_pid:  # the parent died before the prctl: no signal will come
+            os._exit(1)
+
+    return preexec
+
+
 def start_child(name: str, cmd: Sequence[str], env: dict[str, str], log_dir: Path) -> Child:
     """Start ``cmd`` in its own session (Ctrl-C on the terminal reaches only the orchestrator,
-    which then stops the children in order); output goes to ``log_dir/<name>.log``."""
+    which then stops the children in order); output goes to ``log_dir/<name>.log``.
+
+    The child does not outlive this process: it gets SIGTERM when this process dies, SIGKILL
+    included (``PR_SET_PDEATHSIG``), and ``PURPOSE_PARENT_PID`` tells its node main to watch
+    the parent as well (``purpose_ros.parent_watch``)."""
     log_dir.mkdir(parents=True, exist_ok=True)
     log_path = log_dir / f"{name}.log"
     log = open(log_path, "wb")  # noqa: SIM115 - closed in stop_children
-    env = {**env, "PYTHONUNBUFFERED": "1"}
+    env = {**env, "PYTHONUNBUFFERED": "1", PARENT_PID_ENV: str(os.getpid())}
     proc = subprocess.Popen(
         list(cmd),
         cwd=REPO,
@@ -83,6 +113,7 @@ def start_child(name: str, cmd: Sequence[str], env: dict[str, str], log_dir: Pat
         stdout=log,
         stderr=subprocess.STDOUT,
         start_new_session=True,
+        preexec_fn=_die_with_parent(os.getpid()),  # noqa: PLW1509 - one prctl call, no locks
     )
     return Child(name, list(cmd), proc, log_path, _log=log)
 
