@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from purpose_ros import localhost
+from purpose_ros import localhost, parent_watch
 from purpose_ros.fast_io import (
     CdrError,
     JointStateEncoder,
@@ -75,7 +75,15 @@ from sea_driver_sim.realtime import (  # noqa: E402
 )
 from sea_driver_sim.report import ALL_COUNTER_NAMES, diagnostics  # noqa: E402
 from sea_driver_sim.sim import Measurement, SeaArmSim, SimConfig  # noqa: E402
-from sea_driver_sim.watchdog import TRACKING, Watchdog  # noqa: E402
+from sea_driver_sim.watchdog import (  # noqa: E402
+    HOLD,
+    HOLD_BLEND_S,
+    HOLD_DAMPING_NMS_RAD,
+    HOLD_STIFFNESS_NM_RAD,
+    TRACKING,
+    GravityTorque,
+    Watchdog,
+)
 
 # 1 kHz streams: reliable, keep-last 100 (a stall over 10 ms loses messages at depth 10).
 QOS_1KHZ = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -98,8 +106,19 @@ PARAMETERS: tuple[Param, ...] = (
     Param("payload_kg", float(_DEFAULTS.payload_kg), "point mass at the end effector (kg, >= 0)"),
     Param("initial_q_rad", [float(v) for v in _DEFAULTS.q0_rad], "initial link angles, 3 floats (rad)"),
     Param("watchdog_timeout_s", 0.05,
-           "no fresh command for this long -> zero-torque mode (s; sim time in sim mode)"),
+           "no fresh command for this long -> the safe mode, safe_mode (s; sim time in sim mode)"),
     Param("zero_torque_damping_nms_rad", 5.0, "joint damping rendered in zero-torque mode (Nm per rad/s)"),
+    Param("safe_mode", HOLD,
+           "what the watchdog renders without a fresh command: 'hold' (gravity compensation of the model "
+           "with this driver's payload, plus K_p towards the position where the hold began and damping) "
+           "or 'zero_torque' (damped zero torque: the arm falls)"),
+    Param("hold_stiffness_nm_rad", list(HOLD_STIFFNESS_NM_RAD),
+           "hold: K_p per joint towards the position where the hold began (Nm/rad, 3 floats >= 0)"),
+    Param("hold_damping_nms_rad", list(HOLD_DAMPING_NMS_RAD),
+           "hold: joint damping per joint (Nm per rad/s, 3 floats >= 0; above ~35 on joints 1-2 or ~9 on "
+           "joint 3 the SEA loop buzzes)"),
+    Param("hold_blend_s", HOLD_BLEND_S,
+           "hold: blend from the last command to the hold torque over this time after a watchdog trip (s)"),
     Param("clock_mode", "realtime", "'realtime' (1 kHz against the wall clock) or 'sim' (publish /clock)"),
     Param("lockstep", False, "sim mode: wait for the command stamped like the last state before stepping"),
     Param("sim_speed", SIM_SPEED_DEFAULT,
@@ -190,7 +209,13 @@ class SeaDriverNode(Node):
         )
         self.period_ns = round(period_s * 1e9)
         self.sim = SeaArmSim(self.config)
-        self.watchdog = Watchdog(float(g("watchdog_timeout_s")), float(g("zero_torque_damping_nms_rad")))
+        safe_mode = str(g("safe_mode"))
+        self.watchdog = Watchdog(float(g("watchdog_timeout_s")), float(g("zero_torque_damping_nms_rad")),
+                                 safe_mode=safe_mode,
+                                 hold_torque=GravityTorque(lambda: self.sim.payload_kg) if safe_mode == HOLD else None,
+                                 hold_stiffness_nm_rad=[float(v) for v in g("hold_stiffness_nm_rad")],
+                                 hold_damping_nms_rad=[float(v) for v in g("hold_damping_nms_rad")],
+                                 blend_s=float(g("hold_blend_s")))
         self.counters = {k: 0 for k in ALL_COUNTER_NAMES}
         self.last_rejection: str | None = None
         self._lock = threading.Lock()  # sim, watchdog, counters: the loop thread vs /sea/reset
@@ -270,6 +295,13 @@ class SeaDriverNode(Node):
             n += 1
             try:
                 msg = decode_joint_state(raw)
+                if _is_abstention(msg.name, msg.position, msg.velocity, msg.effort):
+                    # the tracker's "no command" (idle, fault): the state is answered (a lockstep
+                    # wait ends), the watchdog is not fed, so the safe mode holds the arm
+                    self.counters["abstentions"] += 1
+                    self._last_cmd_stamp_ns = max(self._last_cmd_stamp_ns or 0,
+                                                  min(msg.stamp_ns, self._state_stamp_ns()))
+                    continue
                 tau = parse_torque_command(msg.name, msg.effort)
             except (CdrError, InvalidCommand) as exc:
                 self.counters["commands_rejected"] += 1
@@ -358,7 +390,7 @@ class SeaDriverNode(Node):
         with self._lock:
             self._intake()
             self._select_command(self._state_stamp_ns())
-            tau = self.watchdog.command(self.sim.t_s, self.sim.velocity_rad_s())
+            tau = self.watchdog.command(self.sim.t_s, self.sim.velocity_rad_s(), self.sim.sensor_values()[0])
             delay = -1
             if self.watchdog.mode == TRACKING and self._applied_stamp_ns is not None:
                 # ticks between the state this command answered and the state it is applied to
@@ -583,8 +615,15 @@ class SeaDriverNode(Node):
         return bool(getattr(self, "_failed", False))
 
 
+def _is_abstention(names: Sequence[str], position: Sequence[float], velocity: Sequence[float],
+                   effort: Sequence[float]) -> bool:
+    """A command message that says "no command": the joint names and nothing else."""
+    return not effort and not position and not velocity and sorted(names) == sorted(JOINT_NAMES)
+
+
 def main(args: list[str] | None = None) -> int:
     """Entry point: configure loopback DDS, spin, exit 0 on SIGINT/SIGTERM."""
+    parent_watch.start_from_env("sea_driver_sim")  # started by run_stack: stop when it dies
     localhost.configure()
     rclpy.init(args=args)
     node: SeaDriverNode | None = None

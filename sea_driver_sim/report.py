@@ -18,10 +18,11 @@ COUNTER_NAMES = ("steps", "commands_accepted", "commands_rejected", "resets", "r
 #     and the state it was applied to (the designed command_delay_ticks when on time; mean = sum /
 #     commanded_steps);
 #   late_commands: commanded steps whose command was older than the designed delay;
+#   abstentions: "no command" answers taken (the tracker idle or in fault);
 #   loop_wall_time_ms: wall time since the stepping loop started (ms);
 #   real_time_factor_permille: simulated / wall time over the last second, x 1000.
 TIMING_COUNTER_NAMES = ("commanded_steps", "command_delay_ticks_sum", "command_delay_ticks_max",
-                        "late_commands", "loop_wall_time_ms", "real_time_factor_permille")
+                        "late_commands", "abstentions", "loop_wall_time_ms", "real_time_factor_permille")
 ALL_COUNTER_NAMES = COUNTER_NAMES + TIMING_COUNTER_NAMES
 
 

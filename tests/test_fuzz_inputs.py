@@ -261,7 +261,9 @@ def bad_commands(rng: random.Random, n: int, huge: int = N_HUGE) -> list[Any]:
     while len(out) < n:
         kind = kinds[len(out) % len(kinds)]
         if kind == "length":
-            msg: Any = js(rng.choice([NAMES, []]), [0.5] * rng.choice([0, 1, 2, 4, 5, 7]))
+            names = rng.choice([NAMES, []])
+            # (the joint names with no effort at all is the tracker's valid "no command" answer)
+            msg: Any = js(names, [0.5] * rng.choice([1, 2, 4, 5, 7] if names else [0, 1, 2, 4, 5, 7]))
         elif kind == "non_finite":
             e = [0.1, -0.2, 0.3]
             e[rng.randrange(3)] = rng.choice([math.nan, math.inf, -math.inf])
@@ -318,7 +320,7 @@ def test_driver_command_fuzz(nodes: dict[str, NodeProcess]) -> None:
         paced_send(c, pub, messages, lambda: counter("commands_rejected"), window=2)
         assert counter("commands_rejected") - rej0 == len(messages)
         assert counter("commands_accepted") == acc0
-        assert diags[-1]["mode"] == "zero_torque"
+        assert diags[-1]["mode"] == "hold"  # nothing accepted: the safe mode holds the arm
         last = diags[-1]["last_rejection"]
         assert last.startswith("command: ") and len(last) < 1000, last
         assert all(len(d["last_rejection"] or "") < 1000 for d in diags)

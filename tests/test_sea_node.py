@@ -146,10 +146,10 @@ def test_realtime_driver_publishes_rejects_nan_falls_back_and_exits_cleanly(clie
         assert sum(s == 1_000_000 for s in steps) >= 0.9 * len(steps), sorted(set(steps))[:10]
         assert list(msgs[-1].name) == ["joint1", "joint2", "joint3"]
         assert len(msgs[-1].position) == len(msgs[-1].velocity) == len(msgs[-1].effort) == 3
-        # --- no command yet: zero-torque mode, reported with a schema-valid report
+        # --- no command yet: the safe mode (hold by default), reported with a schema-valid report
         assert client.spin_until(lambda: len(client.diags) > 0, 2.0)
         msgs_json.validate("sea_diagnostics", client.diags[-1])
-        assert client.diags[-1]["mode"] == "zero_torque"
+        assert client.diags[-1]["mode"] == "hold"
         # --- a NaN command is rejected and counted, never applied
         # (spaced: the driver's command reader keeps only the newest 2, as only the latest counts)
         client.command([math.nan, 0.0, 0.0])
@@ -159,15 +159,15 @@ def test_realtime_driver_publishes_rejects_nan_falls_back_and_exits_cleanly(clie
         client.command([0.0, 0.0, 0.0], names=["joint1", "joint2", "wrist"])
         assert client.spin_until(lambda: client.diags[-1]["counters"]["commands_rejected"] >= 3, 3.0)
         assert client.diags[-1]["counters"]["commands_accepted"] == 0
-        assert client.diags[-1]["mode"] == "zero_torque"
+        assert client.diags[-1]["mode"] == "hold"
         assert "unknown joint names" in (client.diags[-1]["last_rejection"] or ""), client.diags[-1]
-        # --- fresh commands: tracking; then silence: back to zero torque (one watchdog trip)
+        # --- fresh commands: tracking; then silence: back to the hold (one watchdog trip)
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
             client.command([0.0, 0.0, 0.0])
             client.spin_for(0.005)
         assert any(d["mode"] == "tracking" for d in client.diags[-30:])
-        assert client.spin_until(lambda: client.diags[-1]["mode"] == "zero_torque", 2.0)
+        assert client.spin_until(lambda: client.diags[-1]["mode"] == "hold", 2.0)
         assert client.diags[-1]["counters"]["watchdog_trips"] >= 1
         # --- reset to a pose and payload
         first = len(client.states)
@@ -175,7 +175,7 @@ def test_realtime_driver_publishes_rejects_nan_falls_back_and_exits_cleanly(clie
         assert client.spin_until(lambda: client.diags[-1]["counters"]["resets"] == 1, 3.0)
         assert client.diags[-1]["payload_kg"] == 2.0
 
-        def at_reset_pose() -> bool:  # the arm then falls (zero torque): look for the first states
+        def at_reset_pose() -> bool:  # (the hold keeps it there; look for the first states)
             return any(max(abs(a - b) for a, b in zip(m.position, (0.5, 0.6, 0.7), strict=True)) < 0.01
                        for m in client.states[first:])
 
@@ -257,12 +257,12 @@ def test_sim_paced_runs_on_without_the_tracker_and_never_faster_than_its_speed(c
         assert len(client.clocks) > 0
         assert client.spin_until(lambda: bool(client.diags) and client.diags[-1]["mode"] == "tracking", 5.0)
         # --- the tracker goes silent: unlike lockstep the driver holds each step only briefly, the
-        # watchdog (in sim time) drops to zero torque and simulated time runs on
+        # watchdog (in sim time) drops to the hold and simulated time runs on
         client.on_state = None
         client.spin_for(0.5)
         n = len(client.states)
         assert client.spin_until(lambda: len(client.states) >= n + 100, 20.0), drv.output()
-        assert client.spin_until(lambda: client.diags[-1]["mode"] == "zero_torque", 5.0), client.diags[-1]
+        assert client.spin_until(lambda: client.diags[-1]["mode"] == "hold", 5.0), client.diags[-1]
         counters = client.diags[-1]["counters"]
         assert counters["watchdog_trips"] == 1 and counters["lockstep_timeouts"] > 0
         assert drv.interrupt() == 0, drv.output()
@@ -270,5 +270,29 @@ def test_sim_paced_runs_on_without_the_tracker_and_never_faster_than_its_speed(c
         assert "Traceback" not in out, out
         # the exit line reports the achieved real-time factor and the command delay
         assert "real-time factor" in out and "command delay mean" in out, out
+    finally:
+        drv.kill()
+
+
+def test_sim_lockstep_steps_on_no_command_answers_and_holds(client: Client):
+    """The tracker idle or in fault answers "no command" (names, no effort): a lockstep driver
+    takes it as the state's answer, steps on at once, and its safe mode holds the arm."""
+    drv = Driver("clock_mode:=sim", "lockstep:=true", "lockstep_timeout_s:=10.0", "payload_kg:=6.0",
+                 "initial_q_rad:=[1.0,0.8,0.4]", "clock_rate_hz:=100.0")
+
+    def abstain(msg: Any) -> None:
+        client.command([], stamp=msg.header.stamp)
+
+    client.on_state = abstain
+    try:
+        # a 10 s lockstep timeout: without the answer 300 steps would take 50 minutes
+        assert client.spin_until(lambda: len(client.states) >= 300, 30.0), drv.output()
+        assert client.spin_until(lambda: bool(client.diags) and client.diags[-1]["counters"]["abstentions"] > 200,
+                                 10.0), drv.output()
+        last = client.diags[-1]
+        assert last["counters"]["lockstep_timeouts"] == 0 and last["counters"]["commands_rejected"] == 0
+        assert last["counters"]["commands_accepted"] == 0
+        assert last["mode"] != "tracking"  # the safe mode acts (hold by default)
+        assert drv.interrupt(signal.SIGTERM) == 0, drv.output()
     finally:
         drv.kill()
