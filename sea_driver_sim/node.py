@@ -539,9 +539,10 @@ class SeaDriverNode(Node):
 
     def _loop(self) -> None:
         try:
-            if self.clock_mode == "sim" and self.lockstep:
+            if self.clock_mode == "sim" and self.lockstep and self.controller is None:
                 # The state at t = 0 must reach the tracker, or lockstep waits for an answer to a
-                # message nobody received: hold until a /joint_states reader has matched.
+                # message nobody received: hold until a /joint_states reader has matched (an
+                # in-process controller gets it by a call).
                 self.get_logger().info("lockstep: waiting for a /joint_states subscriber")
                 while self.pub_joint.get_subscription_count() == 0 and not self._stop.wait(0.01):
                     pass

@@ -139,8 +139,8 @@ def test_ctrl_c_during_execution_stops_everything_and_finalises_the_bag(tmp_path
     assert rc == 130, text
     assert "interrupted" in text
     pids = {name: int(pid) for name, pid in re.findall(r"started (\w+) \(pid (\d+)\)", text)}
-    assert set(pids) == {"driver", "tracker", "planner", "recorder"}
+    assert set(pids) == {"rt_host", "planner", "recorder"}
     _assert_no_process_left({"pids": pids})
-    assert "exit codes: driver 0, tracker 0, planner 0, recorder 0" in text  # all stopped by SIGINT
+    assert "exit codes: rt_host 0, planner 0, recorder 0" in text  # all stopped by SIGINT
     assert (tmp_path / "bag" / "metadata.yaml").exists()
     assert "lockstep:=true" in text  # the deterministic mode started
