@@ -115,6 +115,9 @@ PARAMETERS: tuple[Param, ...] = (
     Param("delay_compensation", bool(_T.delay_compensation),
            "predict the state command_delay_ticks ahead (the gain schedule's discrete model and the "
            "commands in flight) and answer for that time; false: answer for the state's own time"),
+    Param("accept_trajectories_from_before_start", False,
+           "execute a trajectory published before this tracker started (the latched topic replays the last "
+           "plan to a late or restarted tracker); false: reject it as stale_trajectory"),
     Param("late_period_s", 1.5e-3,
            "a state arriving this long (wall clock) after the previous one is a late tick (s; not "
            "counted with use_sim_time)"),
@@ -168,6 +171,8 @@ class TrackerNode(Node):
                            r_torque=floats3("r_torque")),
         )
         self.late_period_s = float(g("late_period_s").value)
+        self._accept_old = bool(g("accept_trajectories_from_before_start").value)
+        self._started_ns = time.time_ns()  # the publishers' source timestamps are wall-clock ns
         # in simulated time the driver's pace is not the wall clock's: late ticks are not counted
         self._count_late = not bool(g("use_sim_time").value)
         self.tracker = Tracker(self.options)
@@ -246,11 +251,22 @@ class TrackerNode(Node):
         else:
             self.get_logger().error(f"gain worker failed: {fut.exception()}")
 
-    def _on_trajectory(self, raw: bytes) -> None:
+    def _on_trajectory(self, raw: bytes, info: dict[str, Any]) -> None:  # (two arguments: rclpy passes the info)
         self.counters["trajectories_received"] += 1
         with self._lock:
             self._latest_id += 1
             traj_id = self._latest_id
+        # The topic is transient-local: a tracker started (or restarted, --restart-failed) after a
+        # plan was published still receives it, and would run it again from its start.
+        sent_ns = info.get("source_timestamp") if isinstance(info, dict) else None
+        if not self._accept_old and isinstance(sent_ns, int) and 0 < sent_ns < self._started_ns:
+            self._worker_rejected += 1
+            self._reject(traj_id, "stale_trajectory",
+                         f"published {1e-9 * (self._started_ns - sent_ns):.1f} s before this tracker started "
+                         "(replayed by the latched topic); publish it again to execute it, or set "
+                         "accept_trajectories_from_before_start")
+            return
+        with self._lock:
             self._computing_id = traj_id
             self._gains_info = {"state": "computing", "trajectory_id": traj_id, "compute_time_s": None}
         q_now = self.tracker.last_state_q

@@ -64,7 +64,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E
 
 import msgs_json  # noqa: E402
 from purpose_planner.errors import PlanningError  # noqa: E402
-from purpose_robot.description import JOINT_NAMES  # noqa: E402
+from purpose_robot.description import JOINT_NAMES, REFERENCE_ROBOT  # noqa: E402
 
 LOG = logging.getLogger("purpose_planner.node")
 
@@ -79,6 +79,9 @@ DEFAULT_CURRENT_STATE_TIMEOUT_S = 0.5  # start "current": longest wait for a mea
 # a held arm measures ~1e-4 rad/s), rad/s
 DEFAULT_CURRENT_STATE_MAX_SPEED_RAD_S = 0.05
 START_CURRENT = "current"  # the value of start_q_rad that asks for the measured state
+# start "current": a measured pose this close outside the joint range (the hold's and the
+# encoders' error at a limit, e.g. the upright pose q1 = pi) is taken at the limit, rad
+CURRENT_RANGE_SLACK_RAD = 0.01
 
 REQUEST_SCHEMA = "planning_request"
 RESULT_SCHEMA = "planning_result"
@@ -480,6 +483,10 @@ class PlannerService:
                 f"{self.max_start_speed_rad_s:g} rad/s at rest); the plans start at rest: retry when it holds")
         if not np.all(np.isfinite(q)):
             raise NoCurrentState("start_q_rad 'current': the measured position is not finite")
+        lim = REFERENCE_ROBOT.limits
+        lo, hi = np.asarray(lim.q_min_rad, dtype=float), np.asarray(lim.q_max_rad, dtype=float)
+        near = (q >= lo - CURRENT_RANGE_SLACK_RAD) & (q <= hi + CURRENT_RANGE_SLACK_RAD)
+        q = np.where(near, np.clip(q, lo, hi), q)  # farther outside: refused by parse_request
         return self.parse_request({**fields, "start_q_rad": [float(v) for v in q]})
 
     def _finish(self, result: dict[str, Any]) -> dict[str, Any]:

@@ -105,9 +105,27 @@ def setup() -> None:
             _ip("-n", h.netns, "addr", "add", f"{h.address}/{split_hosts.PREFIX_LEN}", "dev", h.veth)
             _ip("-n", h.netns, "link", "set", "lo", "up")
             _ip("-n", h.netns, "link", "set", h.veth, "up")
+        _wait_for_carrier()
     except (NetnsError, OSError, subprocess.SubprocessError) as exc:
         teardown()
         raise NetnsError(f"--split-hosts: cannot create the network namespaces: {exc}") from exc
+
+
+CARRIER_TIMEOUT_S = 5.0  # a new veth pair takes about 1 s to report carrier here
+
+
+def _wait_for_carrier() -> None:
+    """Until both veth ends are operationally up: Fast DDS started before that filters its one
+    whitelisted interface out ("All whitelist interfaces were filtered out") and never talks."""
+    deadline = time.monotonic() + CARRIER_TIMEOUT_S
+    while True:
+        states = [_ip("-n", h.netns, "-br", "link", "show", "dev", h.veth).stdout.split()[1:2]
+                  for h in (WORKSTATION, REALTIME)]
+        if all(st == ["UP"] for st in states):
+            return
+        if time.monotonic() > deadline:
+            raise NetnsError(f"the veth pair has no carrier after {CARRIER_TIMEOUT_S} s: {states}")
+        time.sleep(0.05)
 
 
 def teardown() -> list[str]:

@@ -35,7 +35,9 @@ def test_driver_stats_count_every_kind_of_miss():
     assert d["never_run"] == 5 and d["late_ticks"] == 2 and d["loop_misses"] == 7
     assert (d["cmd_late_1"], d["cmd_late_more"], d["cmd_none"]) == (10, 3, 2)
     assert d["cmd_on_time"] == 1995 - 15
-    assert d["cmd_misses"] == 15 + 5  # late, missing and never-run ticks
+    # late or missing commands, never-run ticks, and the two ticks that started more than a
+    # period late (their command reached the arm late in wall time)
+    assert d["cmd_misses"] == 15 + 5 + 2
     # periods: 1 ms almost everywhere, the stall's 6 ms gap is the max
     assert abs(float(np.median(d["period_ms"])) - 1.0) < 1e-6
     assert abs(float(np.max(d["period_ms"])) - 6.0) < 1e-9
@@ -61,9 +63,21 @@ def test_table_names_every_row():
     stamps = np.arange(2000, dtype=np.int64) * 1_000_000
     tr = bgt.tracker_stats({"take_s": 100.0 + stamps * 1e-9, "publish_s": 100.0001 + stamps * 1e-9,
                             "stamp_ns": stamps}, 100.0, 102.0)
-    text = bgt.format_table(d, tr, {"window_s": 2.0, "priority": 10, "load_start": "1.0 1.0 1.0",
-                                    "load_end": "1.1 1.0 1.0", "trajectory": "synthetic",
-                                    "cpu_cores": {"driver": 0.5}})
+    info = {"window_s": 2.0, "priority": 10, "load_start": "1.0 1.0 1.0", "load_end": "1.1 1.0 1.0",
+            "trajectory": "synthetic", "cpu_cores": {"rt_host": 0.4, "planner": 0.01}, "layout": "rt_host",
+            "clock": "real time", "bag": False, "date": "2026-12-18 12:00"}
+    text = bgt.format_table(d, tr, info)
     for row in ("driver loop", "tracker commands", "command deadline"):
         assert row in text
-    assert "20 (1.00 %)" in text  # the command deadline misses of the record
+    assert "22 (1.10 %)" in text  # the command deadline misses of the record
+    table = bgt.summary_table([{"info": info, "driver": d}])
+    assert "| 1 | 2026-12-18 12:00 | rt_host | real time | off |" in table and "| 0.40 |" in table
+
+
+def test_with_a_designed_delay_of_one_tick_a_one_tick_delay_is_on_time():
+    rec = _driver_record()
+    rec["delay_ticks"] = np.where(rec["delay_ticks"] >= 0, rec["delay_ticks"] + 1, -1).astype(np.int32)
+    rec["command_delay_ticks"] = np.int32(1)
+    d = bgt.driver_stats(rec, 100.0 - 0.5e-3, 102.0 - 0.5e-3)
+    assert d["designed_delay"] == 1 and d["cmd_on_time"] == 1995 - 15
+    assert (d["cmd_late_1"], d["cmd_late_more"], d["cmd_none"]) == (10, 3, 2)

@@ -299,3 +299,5 @@ def test_a_killed_tracker_is_restarted_and_the_run_reaches_the_target(tmp_path):
     assert summary is not None and summary["restarts"][0]["child"] == "tracker"
     assert summary["restarts"][0]["replan_attempts"] >= 1
     assert summary["measured_final_ee_error_m"] < 0.005
+    # the latched topic replays the first plan to the new tracker: refused, not run again from its start
+    assert "stale_trajectory" in (tmp_path / "logs" / "tracker.2.log").read_text()

@@ -54,13 +54,17 @@ def _cut(seconds: float) -> None:
     try:
         time.sleep(seconds)
     finally:
-        subprocess.run(["ip", "netns", "exec", "purpose_rt", "ip", "link", "set", "veth-rt", "up"], check=True)
+        # (a run that failed on the cut may have removed its namespaces already: nothing to bring up)
+        if "purpose_rt" in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout:
+            subprocess.run(["ip", "netns", "exec", "purpose_rt", "ip", "link", "set", "veth-rt", "up"], check=True)
 
 
-def _wait_for_text(path: Path, text: str, proc: subprocess.Popen[str], timeout_s: float) -> bool:
+def _wait_for_text(paths: list[Path], text: str, proc: subprocess.Popen[str], timeout_s: float) -> bool:
+    """Until ``text`` is in one of the logs (the tracker logs to rt_host.log in the default layout,
+    to tracker.log with --separate-loops)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and proc.poll() is None:
-        if path.exists() and text in path.read_text(errors="replace"):
+        if any(p.exists() and text in p.read_text(errors="replace") for p in paths):
             return True
         time.sleep(0.02)
     return False
@@ -93,7 +97,7 @@ def test_strong_task_across_the_link_survives_a_cut_during_execution(tmp_path, n
     proc, out, logs = _start_run(tmp_path, "--task", "strong", "--bag", str(bag), "--no-analyze")
     try:
         # Execution starts when the tracker activates the trajectory: cut the link for 2 s then.
-        accepted = _wait_for_text(logs / "tracker.log", "accepted", proc, RUN_TIMEOUT_S)
+        accepted = _wait_for_text([logs / "rt_host.log", logs / "tracker.log"], "accepted", proc, RUN_TIMEOUT_S)
         if accepted:
             _cut(CUT_S)
     finally:
@@ -128,7 +132,7 @@ def test_strong_task_across_the_link_survives_a_cut_during_execution(tmp_path, n
 def test_a_cut_during_planning_stops_the_run_naming_the_link(tmp_path, netns_clean):
     proc, out, logs = _start_run(tmp_path, "--task", "strong")
     try:
-        sent = _wait_for_text(out, "sent request", proc, RUN_TIMEOUT_S)
+        sent = _wait_for_text([out], "sent request", proc, RUN_TIMEOUT_S)
         if sent:
             _cut(CUT_S)
     finally:
