@@ -97,13 +97,20 @@ def driver_stats(rec: dict[str, np.ndarray], t0: float, t1: float) -> dict[str, 
     # A tick misses the command deadline if the command it applies is not the one designed for it
     # (a late command, none at all) or if it started more than one period late: then, in wall time,
     # that command reached the arm late even when it answered the right state (the rt host).
-    cmd_miss = int(np.sum((dw != d) | (lw > period))) + never_run
+    sim = str(rec.get("clock_mode", "realtime")) == "sim"
+    if sim:  # paced simulated time has no wall-clock deadline: only the command's own timeliness
+        cmd_miss = int(np.sum(dw != d))
+    else:
+        cmd_miss = int(np.sum((dw != d) | (lw > period))) + never_run
     return {
         "ticks": len(tw), "expected": expected, "period_ms": 1e3 * gaps,
         "late_ms": 1e3 * lw, "loop_misses": late_ticks + never_run,
         "late_ticks": late_ticks, "never_run": never_run, "designed_delay": d,
         "cmd_on_time": int(np.sum(dw == d)), "cmd_late_1": int(np.sum(dw == d + 1)),
         "cmd_late_more": int(np.sum(dw >= d + 2)), "cmd_none": int(np.sum(dw < 0)), "cmd_misses": cmd_miss,
+        "sim": sim,
+        # simulated / wall time over the window (1 ms per tick run)
+        "real_time_factor": 1e-3 * len(tw) / max(t1 - t0, 1e-9),
     }
 
 
@@ -155,6 +162,9 @@ def format_table(d: dict[str, Any], tr: dict[str, Any], info: dict[str, Any]) ->
         "",
         "CPU over the window (cores): " + ", ".join(f"{k} {v:.2f}" for k, v in info["cpu_cores"].items()),
     ]
+    if d.get("sim"):
+        rows.append(f"simulated time: achieved real-time factor {d['real_time_factor']:.2f} over the window "
+                    "(a paced tick has no wall-clock deadline: only late or missing commands count)")
     if info.get("recorder"):
         rows.append(f"recorder: {info['recorder']}")
     return "\n".join(rows)
@@ -162,16 +172,17 @@ def format_table(d: dict[str, Any], tr: dict[str, Any], info: dict[str, Any]) ->
 
 def summary_table(runs: list[dict[str, Any]]) -> str:
     """One row per run: what the README quotes (every run, not the best)."""
-    rows = ["| run | date (UTC) | layout | clock | recorder | load | CPU loops (cores) | CPU per process | "
-            "command deadline missed | loop ticks late | recorder lost |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| run | date (UTC) | layout | clock | real-time factor | recorder | load | CPU loops (cores) | "
+            "CPU per process | command deadline missed | loop ticks late | recorder lost |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for i, r in enumerate(runs, 1):
         info, d = r["info"], r["driver"]
         n = max(d["expected"], 1)
         cpu = info["cpu_cores"]
         loops = sum(v for k, v in cpu.items() if k in ("rt_host", "driver", "tracker"))
         rows.append(
-            f"| {i} | {info['date']} | {info['layout']} | {info['clock']} | {'on' if info['bag'] else 'off'} | "
+            f"| {i} | {info['date']} | {info['layout']} | {info['clock']} | {d.get('real_time_factor', 1.0):.2f} | "
+            f"{'on' if info['bag'] else 'off'} | "
             f"{info['load_start']} | {loops:.2f} | " + ", ".join(f"{k} {v:.2f}" for k, v in cpu.items()) + " | "
             f"{d['cmd_misses']} ({100 * d['cmd_misses'] / n:.3f} %) | {d['loop_misses']} "
             f"({100 * d['loop_misses'] / n:.3f} %) | {info.get('recorder_lost', '–')} |")

@@ -74,11 +74,11 @@ SIM_STALE_STATE_TIMEOUT_S = 2.0
 # the stamps; /clock only drives the ROS clocks of the nodes (logs, pending-trajectory stamps), and
 # each /clock message costs the tracker an executor callback (~0.2 ms CPU at 1 kHz): 100 Hz.
 SIM_CLOCK_RATE_HZ = 100.0
-# Real time: physics sub-steps per 1 ms tick. The driver's step (0.35 ms at 10 sub-steps) eats the
-# slack the command has to come back in; 5 sub-steps (0.2 ms) cut the 60 s deadline misses from
-# 0.07-0.24 % to 0.04-0.05 % (bench/bench_graph_timing.py) and change the reference run by
-# 6.7e-4 rad / 0.23 Nm against 10 (within the documented sub-step tolerance, tests/test_sea_sim.py).
-# Simulated time has no deadline and keeps the driver's default (10).
+# Physics sub-steps per 1 ms tick in the graph. The driver's step costs 0.35 ms at 10 sub-steps and
+# 0.2 ms at 5, which change the reference run by 6.7e-4 rad / 0.23 Nm against 10 (within the
+# documented sub-step tolerance, tests/test_sea_sim.py). Real time: the cheaper step leaves the
+# loop its slack. Simulated time too: at 10 the rt host's loop (0.9 core) could not keep the
+# default 2x pace with the recorder running (bench/bench_graph_timing.py --sim-time, 2026-12-18).
 REALTIME_SUBSTEPS = 5
 POLL_S = 0.05
 PROGRESS_PERIOD_S = 1.0  # progress line period when stderr is not a terminal
@@ -165,8 +165,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=int,
         default=None,
         metavar="N",
-        help=f"physics sub-steps per 1 ms tick of the driver (default: {REALTIME_SUBSTEPS} in real time, "
-        "to leave the command its slack; the driver's 10 in simulated time)",
+        help=f"physics sub-steps per 1 ms tick of the driver (default: {REALTIME_SUBSTEPS}, in real and "
+        "simulated time; the driver's own default is 10)",
     )
     p.add_argument(
         "--domain-id", type=int, default=localhost.DEFAULT_DOMAIN_ID, help="ROS_DOMAIN_ID (default 42)"
@@ -328,7 +328,7 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
         else:  # one loop thread; no 1 kHz input crosses DDS, its threads stay normal
             driver += ["-p", f"realtime_priority:={prio}"]
     substeps = getattr(args, "substeps", None)
-    if substeps is None and not args.sim_time:
+    if substeps is None:
         substeps = REALTIME_SUBSTEPS
     if substeps is not None:
         driver += ["-p", f"substeps:={int(substeps)}"]

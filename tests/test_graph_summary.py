@@ -203,7 +203,7 @@ def test_child_commands_set_the_priorities_and_the_sim_clock_rate():
     sim = params(["--sim-time"])
     assert sim["driver"]["clock_mode"] == "sim" and sim["driver"]["clock_rate_hz"] == "100.0"
     assert sim["tracker"]["use_sim_time"] == "true" and "realtime_priority" not in sim["driver"]
-    assert "substeps" not in sim["driver"]  # simulated time keeps the driver's 10 sub-steps
+    assert sim["driver"]["substeps"] == "5"  # simulated time too: 2x needs the cheaper step
     # the rt host (default): one loop thread at the priority; no 1 kHz input crosses DDS there
     host = params([])
     assert host["driver"]["realtime_priority"] == "10" and "dds_thread_priority" not in host["driver"]

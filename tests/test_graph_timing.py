@@ -71,7 +71,7 @@ def test_table_names_every_row():
         assert row in text
     assert "22 (1.10 %)" in text  # the command deadline misses of the record
     table = bgt.summary_table([{"info": info, "driver": d}])
-    assert "| 1 | 2026-12-18 12:00 | rt_host | real time | off |" in table and "| 0.40 |" in table
+    assert "| 1 | 2026-12-18 12:00 | rt_host | real time |" in table and "| 0.40 |" in table
 
 
 def test_with_a_designed_delay_of_one_tick_a_one_tick_delay_is_on_time():
