@@ -130,7 +130,8 @@ PARAMETERS: tuple[Param, ...] = (
     Param("sim_wait_timeout_s", 0.02,
            "sim pacing: longest wall-time hold of one step for a command (s; counted as a lockstep timeout)"),
     Param("sim_max_lag_s", 0.005,
-           "sim pacing: wall-clock backlog above which the pacing restarts instead of bursting (s)"),
+           "sim pacing: wall-clock backlog above which the pacing restarts instead of bursting (s; with an "
+           "in-process controller, the rt host, max_lag_s applies instead: its tracker answers every burst step)"),
     Param("lockstep_timeout_s", 1.0,
            "sim lockstep: longest wall-time wait for a command before stepping (s)"),
     Param("diagnostics_rate_hz", 100.0, "rate of /sea/diagnostics (Hz, divides 1 kHz)"),
@@ -499,9 +500,12 @@ class SeaDriverNode(Node):
         if not self.lockstep and self.sim_speed > 0.0:
             # Paced by the wall clock at sim_speed x real time; after a stall the pacing restarts
             # (sim time does not have to catch up with the wall clock) instead of bursting steps
-            # the tracker could not answer in time.
+            # a tracker in another process could not answer in time. An in-process tracker answers
+            # every step whatever the burst: there the pacing catches up (up to max_lag_s, as in
+            # real time), so the achieved factor is the one asked for.
             period_s = self.config.control_period_s / self.sim_speed
-            self._pacer = RealtimeTicker(period_s, max_lag_s=max(self.sim_max_lag_s, period_s))
+            lag_s = self.max_lag_s if self.controller is not None else self.sim_max_lag_s
+            self._pacer = RealtimeTicker(period_s, max_lag_s=max(lag_s, period_s))
             self._pacer.run(self._paced_tick, self._stop.is_set)
             return
         while not self._stop.is_set():
