@@ -71,11 +71,14 @@ class Child:
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 PARENT_DEATH_SIGNAL = signal.SIGTERM  # rclpy: a clean context shutdown, and a second one is harmless
+# ... except for children with nothing to finish whose Python may not run for seconds: the planner
+# holds the GIL through a solve (0.2-2.9 s measured before it saw the SIGTERM), so it gets SIGKILL
+KILL_ON_PARENT_DEATH = frozenset({"planner"})
 PARENT_PID_ENV = "PURPOSE_PARENT_PID"  # read by purpose_ros.parent_watch in every node main
 _prctl: Any = None
 
 
-def _die_with_parent(parent_pid: int) -> Callable[[], None]:
+def _die_with_parent(parent_pid: int, sig: int = int(PARENT_DEATH_SIGNAL)) -> Callable[[], None]:
     """A ``preexec_fn``: the child gets SIGTERM when the parent dies (``PR_SET_PDEATHSIG``).
 
     The kernel sends it when the *thread* that forked the child exits: start children from the
@@ -87,7 +90,7 @@ def _die_with_parent(parent_pid: int) -> Callable[[], None]:
         _prctl = ctypes.CDLL(None, use_errno=True).prctl
 
     def preexec() -> None:
-        _prctl(PR_SET_PDEATHSIG, int(PARENT_DEATH_SIGNAL), 0, 0, 0)
+        _prctl(PR_SET_PDEATHSIG, sig, 0, 0, 0)
         if os.getppid() != parent_pid:  # the parent died before the prctl: no signal will come
             os._exit(1)
 
@@ -98,8 +101,9 @@ def start_child(name: str, cmd: Sequence[str], env: dict[str, str], log_dir: Pat
     """Start ``cmd`` in its own session (Ctrl-C on the terminal reaches only the orchestrator,
     which then stops the children in order); output goes to ``log_dir/<name>.log``.
 
-    The child does not outlive this process: it gets SIGTERM when this process dies, SIGKILL
-    included (``PR_SET_PDEATHSIG``), and ``PURPOSE_PARENT_PID`` tells its node main to watch
+    The child does not outlive this process: it gets SIGTERM (the planner SIGKILL: it has nothing
+    to save and may not run Python for seconds) when this process dies, SIGKILL included
+    (``PR_SET_PDEATHSIG``), and ``PURPOSE_PARENT_PID`` tells its node main to watch
     the parent as well (``purpose_ros.parent_watch``)."""
     log_dir.mkdir(parents=True, exist_ok=True)
     log_path = log_dir / f"{name}.log"
@@ -113,7 +117,8 @@ def start_child(name: str, cmd: Sequence[str], env: dict[str, str], log_dir: Pat
         stdout=log,
         stderr=subprocess.STDOUT,
         start_new_session=True,
-        preexec_fn=_die_with_parent(os.getpid()),  # noqa: PLW1509 - one prctl call, no locks
+        preexec_fn=_die_with_parent(  # noqa: PLW1509 - one prctl call, no locks
+            os.getpid(), int(signal.SIGKILL if name in KILL_ON_PARENT_DEATH else PARENT_DEATH_SIGNAL)),
     )
     return Child(name, list(cmd), proc, log_path, _log=log)
 

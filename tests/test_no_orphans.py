@@ -10,10 +10,9 @@ check that ``fastdds shm clean`` leaves no shared-memory file of theirs behind.
 Measured on the shared 2-core VM (other engineers' tests running, load 5-7): every process but
 the planner 0.1-1.6 s after the SIGKILL (default layout rt host + planner 0.3-1.0 s; with
 --separate-loops --bag, four Python processes tearing down at once, up to 1.6 s); the bound is
-2.5 s. The planner stops in 0.2-0.4 s when idle, but a running CasADi solve (its warm-up, or the
-request run_stack sends right after "graph up") keeps the GIL until it returns, and no Python code
-of the planner runs until then, neither its shutdown nor its parent watch: measured 0.2-2.9 s,
-bounded by PLANNER_BOUND_S.
+2.5 s. The planner gets SIGKILL instead of SIGTERM (``_graph.KILL_ON_PARENT_DEATH``): a running
+CasADi solve keeps the GIL until it returns, and with SIGTERM no Python code of the planner ran
+until then (0.2-2.9 s measured); it has nothing to save, so the kernel ends it at once.
 """
 
 from __future__ import annotations
@@ -39,7 +38,7 @@ from purpose_ros import localhost, parent_watch  # noqa: E402
 
 DOMAIN_ID = 73
 GONE_BOUND_S = 2.5  # measured up to 1.6 s on the loaded VM; the goal is 1 s on an idle one
-PLANNER_BOUND_S = 8.0  # a solve in progress runs to its end first (strong: 1.3-2.5 s under load)
+PLANNER_BOUND_S = 1.0  # SIGKILL from the kernel: no solve runs to its end first
 STARTUP_TIMEOUT_S = 240.0
 
 
