@@ -10,13 +10,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import queue
 import re
 import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -24,6 +22,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+from _child_lines import ChildLines
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
@@ -45,48 +44,12 @@ N_HOGGED = 4000  # joint states published at 1 kHz while two busy loops compete 
 HOG_NICE = ["nice", "-n", "-5"]
 
 
-class _Lines:
-    """A child's stdout, line by line, readable with a timeout."""
-
-    def __init__(self, proc: subprocess.Popen[str]) -> None:
-        self.proc = proc
-        self.lines: queue.Queue[str] = queue.Queue()
-        self.seen: list[str] = []
-        threading.Thread(target=self._pump, daemon=True).start()
-
-    def _pump(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.put(line)
-
-    def wait_for(self, text: str, timeout_s: float) -> str:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            try:
-                line = self.lines.get(timeout=0.1)
-            except queue.Empty:
-                if self.proc.poll() is not None and self.lines.empty():
-                    break
-                continue
-            self.seen.append(line)
-            if text in line:
-                return line
-        raise AssertionError(f"no {text!r} within {timeout_s} s; got {self.seen!r}")
-
-    def rest(self, timeout_s: float = 0.5) -> str:
-        while True:
-            try:
-                self.seen.append(self.lines.get(timeout=timeout_s))
-            except queue.Empty:
-                return "".join(self.seen)
-
-
-def _start(args: list[str], domain: int, nice: list[str] | None = None) -> tuple[subprocess.Popen[str], _Lines]:
+def _start(args: list[str], domain: int, nice: list[str] | None = None) -> tuple[subprocess.Popen[str], ChildLines]:
     proc = subprocess.Popen(
         [*(nice or []), PY, *args], cwd=REPO, env=localhost.child_env(domain_id=domain),
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
-    return proc, _Lines(proc)
+    return proc, ChildLines(proc)
 
 
 def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGINT, timeout_s: float = 10.0) -> int:

@@ -12,7 +12,6 @@ import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+from _child_lines import ChildLines
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
@@ -36,34 +36,7 @@ RECORD_DOMAIN = 67
 N_RECORDED = 3000  # joint states published at 1 kHz during the recording test
 
 
-class _Lines:
-    """A child's stdout, line by line, readable with a timeout."""
-
-    def __init__(self, proc: subprocess.Popen[str]) -> None:
-        self.proc = proc
-        self.lines: queue.Queue[str] = queue.Queue()
-        self.seen: list[str] = []
-        threading.Thread(target=self._pump, daemon=True).start()
-
-    def _pump(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.put(line)
-
-    def wait_for(self, text: str, timeout_s: float) -> str:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            try:
-                line = self.lines.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            self.seen.append(line)
-            if text in line:
-                return line
-        raise AssertionError(f"no {text!r} within {timeout_s} s; got {self.seen!r}")
-
-
-def _start(args: list[str], domain: int) -> tuple[subprocess.Popen[str], _Lines]:
+def _start(args: list[str], domain: int) -> tuple[subprocess.Popen[str], ChildLines]:
     proc = subprocess.Popen(
         [PY, *args],
         cwd=REPO,
@@ -72,7 +45,7 @@ def _start(args: list[str], domain: int) -> tuple[subprocess.Popen[str], _Lines]
         stderr=subprocess.STDOUT,
         text=True,
     )
-    return proc, _Lines(proc)
+    return proc, ChildLines(proc)
 
 
 def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGINT, timeout_s: float = 10.0) -> int:
