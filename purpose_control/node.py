@@ -218,8 +218,9 @@ class TrackerNode(Node):
                          PolledSubscription(self, JointState, "/joint_states", QOS_STATE_IN))
         # statuses asked for by the 1 kHz path are published by the executor thread (schema check)
         self._status_gc = self.create_guard_condition(lambda: self._publish_status(force=True))
-        self.create_subscription(JointTrajectory, "/planner/trajectory", self._on_trajectory, QOS_TRAJECTORY,
-                                 raw=True)
+        # (a two-argument callback gets the message info too: rclpy's annotation knows only one)
+        self.create_subscription(JointTrajectory, "/planner/trajectory", self._on_trajectory,  # type: ignore[arg-type]
+                                 QOS_TRAJECTORY, raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         # No 50 Hz timers on the executor: each executor wake-up holds the GIL for ~0.3 ms of Python
         # and made the 1 kHz thread miss a deadline every 20 ms (docs/graph.md). The 1 kHz thread
