@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import queue
+import signal
 import subprocess
 import threading
 import time
@@ -42,3 +43,15 @@ class ChildLines:
                 self.seen.append(self.lines.get(timeout=timeout_s))
             except queue.Empty:
                 return "".join(self.seen)
+
+
+def stop_child(proc: subprocess.Popen[str], sig: int = signal.SIGINT, timeout_s: float = 10.0) -> int:
+    """Signal ``proc`` (if it still runs) and wait for its exit code; SIGKILL after ``timeout_s``."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        return proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        raise

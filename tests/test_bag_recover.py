@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import yaml
 from _child_lines import ChildLines
+from _child_lines import stop_child as _stop
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
@@ -50,17 +51,6 @@ def _start(args: list[str], domain: int, nice: list[str] | None = None) -> tuple
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     return proc, ChildLines(proc)
-
-
-def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGINT, timeout_s: float = 10.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(sig)
-    try:
-        return proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-        raise
 
 
 def _tool(script: str, *args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import queue
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ import numpy as np
 import pytest
 import yaml
 from _child_lines import ChildLines
+from _child_lines import stop_child as _stop
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
@@ -46,17 +46,6 @@ def _start(args: list[str], domain: int) -> tuple[subprocess.Popen[str], ChildLi
         text=True,
     )
     return proc, ChildLines(proc)
-
-
-def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGINT, timeout_s: float = 10.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(sig)
-    try:
-        return proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-        raise
 
 
 def tool(
