@@ -96,8 +96,10 @@ def test_strong_task_across_the_link_survives_a_cut_during_execution(tmp_path, n
     bag = tmp_path / "bag"  # recorded on the real-time host: complete even while the link is cut
     proc, out, logs = _start_run(tmp_path, "--task", "strong", "--bag", str(bag), "--no-analyze")
     try:
-        # Execution starts when the tracker activates the trajectory: cut the link for 2 s then.
-        accepted = _wait_for_text([logs / "rt_host.log", logs / "tracker.log"], "accepted", proc, RUN_TIMEOUT_S)
+        # Cut the link for 2 s once run_stack has seen the execution start (its "executing t=" line):
+        # cut at the tracker's own "accepted", the status saying so may not have crossed yet, and
+        # run_stack rightly fails a wait for it on a dead link.
+        accepted = _wait_for_text([out], "executing t=", proc, RUN_TIMEOUT_S)
         if accepted:
             _cut(CUT_S)
     finally:
