@@ -23,14 +23,20 @@ class LoopbackProfileError(RuntimeError):
     """The loopback-only DDS profile is missing or does not restrict traffic to 127.0.0.1."""
 
 
+def parse_profile(path: Path, error: type[Exception], what: str) -> ET.Element:
+    """The root of the Fast DDS profile at ``path``, or ``error`` saying it is missing or does not
+    parse (Fast DDS itself only logs that and falls back to all interfaces)."""
+    if not path.is_file():
+        raise error(f"{what} missing: {path}")
+    try:
+        return ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise error(f"{what} does not parse: {path}: {exc}") from exc
+
+
 def check_profile(path: Path = PROFILE_PATH) -> None:
     """Raise :class:`LoopbackProfileError` unless ``path`` parses and whitelists only 127.0.0.1."""
-    if not path.is_file():
-        raise LoopbackProfileError(f"DDS loopback profile missing: {path}")
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise LoopbackProfileError(f"DDS loopback profile does not parse: {path}: {exc}") from exc
+    root = parse_profile(path, LoopbackProfileError, "DDS loopback profile")
     addresses = [el.text for el in root.iter() if el.tag.endswith("address")]
     if not addresses or any(a != "127.0.0.1" for a in addresses):
         raise LoopbackProfileError(f"DDS profile {path} names addresses other than 127.0.0.1: {addresses}")

@@ -32,6 +32,8 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
+from purpose_ros import localhost
+
 # Test addresses that exist only on the veth pair inside the two namespaces (a /30: two hosts).
 PREFIX_LEN = 30
 ANNOUNCEMENT_PERIOD_NS = 250_000_000
@@ -125,12 +127,7 @@ def check_profile(path: Path, host: Host) -> None:
     the host's own address; the metatraffic unicast locator is that address; no multicast locator
     list; initial peers only the two hosts' addresses (nothing else is ever addressed).
     """
-    if not path.is_file():
-        raise SplitHostsProfileError(f"split-hosts DDS profile missing: {path}")
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise SplitHostsProfileError(f"split-hosts DDS profile does not parse: {path}: {exc}") from exc
+    root = localhost.parse_profile(path, SplitHostsProfileError, "split-hosts DDS profile")
 
     def texts(tag: str, under: ET.Element = root) -> list[str]:
         return [(el.text or "").strip() for el in under.iter() if el.tag.rsplit("}", 1)[-1] == tag]
