@@ -48,16 +48,18 @@ from purpose_ros.fast_io import (
     decode_joint_state,
     raise_dds_threads,
 )
+from purpose_ros.loop_publisher import LoopPublisher
 from purpose_ros.params import Param, declare_all
 from purpose_ros.shutdown import stopping_by_signal
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS
 
 import rclpy  # noqa: E402
-from rclpy.clock import Clock, ClockType  # noqa: E402
+from rclpy.clock import Clock, ClockType, ROSClock  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.time import Time  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
@@ -143,12 +145,22 @@ class TrackerNode(Node):
         in_process: the states come from the driver's stepping thread in this process
             (:meth:`answer_state`, ``purpose_control.rt_host``): no ``/joint_states``
             subscription and no 1 kHz thread of its own.
+        context: the rclpy context (default: the global one).
     """
 
-    def __init__(self, in_process: bool = False) -> None:
-        super().__init__("tracker")
+    def __init__(self, in_process: bool = False, context: Any = None) -> None:
+        super().__init__("tracker", context=context)
         self.in_process = in_process
+        # in process: the rt host's sending thread for the command and periodic statuses (observers only)
+        self.offload: LoopPublisher | None = None
         declare_all(self, PARAMETERS)
+        if in_process:
+            # The driver in this process sets the ROS clock (follow_clock) whenever it publishes
+            # /clock: the subscription would cost an executor wake-up per message, which takes
+            # the GIL from the 1 kHz thread (docs/graph.md, "Where the CPU goes").
+            for sub in list(self.subscriptions):
+                if sub.topic_name == "/clock":
+                    self.destroy_subscription(sub)
         g = self.get_parameter
 
         def floats3(name: str) -> tuple[float, float, float]:
@@ -175,6 +187,8 @@ class TrackerNode(Node):
         self._started_ns = time.time_ns()  # the publishers' source timestamps are wall-clock ns
         # in simulated time the driver's pace is not the wall clock's: late ticks are not counted
         self._count_late = not bool(g("use_sim_time").value)
+        clock = self.get_clock()
+        self._sim_clock = clock if (in_process and not self._count_late and isinstance(clock, ROSClock)) else None
         self.tracker = Tracker(self.options)
         self._lock = threading.Lock()
         self._tick_lock = threading.Lock()  # the tracker and the timing figures: 1 kHz thread vs executor
@@ -318,6 +332,11 @@ class TrackerNode(Node):
         self._thread = threading.Thread(target=self._state_loop, name="tracker_1khz", daemon=True)
         self._thread.start()
 
+    def follow_clock(self, stamp_ns: int) -> None:
+        """In process: the driver's simulated time now (what it just published on /clock)."""
+        if self._sim_clock is not None:
+            self._sim_clock.set_ros_time_override(Time(nanoseconds=stamp_ns))
+
     def stop(self) -> None:
         """Stop the 1 kHz thread; write the timing record if asked for."""
         self._stop.set()
@@ -432,7 +451,11 @@ class TrackerNode(Node):
         tau: list[float] | None = None
         if cmd.tau_nm is not None:
             tau = cmd.tau_nm.tolist()
-            self.pub_cmd.publish(self._cmd_cdr.encode(stamp_ns, None, None, tau))
+            data = self._cmd_cdr.encode(stamp_ns, None, None, tau)
+            if self.offload is None:
+                self.pub_cmd.publish(data)
+            else:  # in process the driver has it already: the topic is for observers
+                self.offload.send(self.pub_cmd.publish, data)
             self.counters["commands"] += 1
             if len(self._rec_take) < self._record_max:
                 self._rec_take.append(wall)
@@ -551,11 +574,16 @@ class TrackerNode(Node):
                 self.get_logger().info(f"{key[0]}: {key[1]}")
             self._last_state_key = key
         if force:
-            text = msgs_json.encode(STATUS_SCHEMA, status)
+            self.pub_status.publish(String(data=msgs_json.encode(STATUS_SCHEMA, status)))
+            return
+        self._unvalidated = status
+        if self.offload is None:
+            self._send_status(status)
         else:
-            text = json.dumps(status, allow_nan=False, separators=(",", ":"))
-            self._unvalidated = status
-        self.pub_status.publish(String(data=text))
+            self.offload.send(self._send_status, status)
+
+    def _send_status(self, status: dict[str, Any]) -> None:
+        self.pub_status.publish(String(data=json.dumps(status, allow_nan=False, separators=(",", ":"))))
 
     def shutdown(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)

@@ -36,6 +36,7 @@ import rclpy  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 
 from purpose_control.node import SWITCH_INTERVAL_S, TrackerNode  # noqa: E402
+from purpose_ros.loop_publisher import LoopPublisher  # noqa: E402
 from sea_driver_sim.errors import InvalidConfig, InvalidReset  # noqa: E402
 from sea_driver_sim.node import SeaDriverNode  # noqa: E402
 
@@ -46,6 +47,7 @@ def main(args: list[str] | None = None) -> int:
     rclpy.init(args=args)
     driver: SeaDriverNode | None = None
     tracker: TrackerNode | None = None
+    offload: LoopPublisher | None = None
     executor = SingleThreadedExecutor()
     code = 0
     try:
@@ -53,6 +55,11 @@ def main(args: list[str] | None = None) -> int:
         driver = SeaDriverNode(in_process_controller=True)
         driver.controller = tracker.answer_state
         driver.post_tick = tracker.publish_due_status
+        driver.clock_follower = tracker.follow_clock  # sim time without a /clock subscription
+        # Every 1 kHz message of this process goes to observers only: one thread sends them, just
+        # below the loop's priority (purpose_ros.loop_publisher).
+        offload = LoopPublisher("rt_publisher", priority=max(driver.loop_priority - 1, 0))
+        driver.offload = tracker.offload = offload
         executor.add_node(driver)
         executor.add_node(tracker)
         # the executor thread must hand the GIL to the loop quickly when a tick is due
@@ -75,6 +82,8 @@ def main(args: list[str] | None = None) -> int:
         if tracker is not None:
             tracker.stop()
             tracker.shutdown()
+        if offload is not None and not offload.close():
+            print("rt_host: the sending thread did not finish", file=sys.stderr)
         executor.shutdown()
         for node in (driver, tracker):
             if node is not None:

@@ -156,8 +156,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=int,
         default=REALTIME_PRIORITY_DEFAULT,
         metavar="N",
-        help=f"--realtime: SCHED_FIFO priority N of the driver loop, N - 1 of both processes' Fast DDS "
-        f"threads, N - 2 of the tracker's 1 kHz thread (at least 1; default {REALTIME_PRIORITY_DEFAULT}; "
+        help=f"SCHED_FIFO priority N of the 1 kHz loop (real time, and paced --sim-time), N - 1 of the rt "
+        "host's sending thread; with --separate-loops (real time) N - 1 of both processes' Fast DDS "
+        f"threads and N - 2 of the tracker's 1 kHz thread (at least 1; default {REALTIME_PRIORITY_DEFAULT}; "
         "0 = normal scheduling; a refusal is a warning)",
     )
     p.add_argument(
@@ -327,6 +328,11 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
             tracker += ["-p", f"realtime_priority:={loop}", "-p", f"dds_thread_priority:={dds}"]
         else:  # one loop thread; no 1 kHz input crosses DDS, its threads stay normal
             driver += ["-p", f"realtime_priority:={prio}"]
+    elif not separate:
+        # paced sim time sleeps between steps like the real-time loop: the same priority keeps
+        # other processes from slowing it below --sim-speed (lockstep and unpaced never sleep:
+        # the driver leaves those at normal scheduling)
+        driver += ["-p", f"realtime_priority:={int(getattr(args, 'rt_priority', REALTIME_PRIORITY_DEFAULT))}"]
     substeps = getattr(args, "substeps", None)
     if substeps is None:
         substeps = REALTIME_SUBSTEPS
@@ -372,9 +378,9 @@ def lost_tail(rec_summary: dict[str, Any], last_diagnostics: dict[str, Any] | No
 
 
 def recorder_priority(args: argparse.Namespace) -> int:
-    """SCHED_FIFO priority of the recorder's polling and DDS threads: below the 1 kHz loop (and in
-    simulated time too, where the loop runs normal: a starved recorder loses the writers' history),
-    0 with --rt-priority 0."""
+    """SCHED_FIFO priority of the recorder's polling and DDS threads: below the 1 kHz loop and its
+    sending thread (in simulated time too: a starved recorder loses the writers' history), 0 with
+    --rt-priority 0."""
     prio = int(getattr(args, "rt_priority", REALTIME_PRIORITY_DEFAULT))
     return max(prio - 5, 1) if prio > 0 else 0
 

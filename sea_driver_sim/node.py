@@ -50,6 +50,7 @@ from purpose_ros.fast_io import (
     decode_joint_state,
     raise_dds_threads,
 )
+from purpose_ros.loop_publisher import LoopPublisher
 from purpose_ros.params import Param, declare_all
 from purpose_ros.shutdown import stopping_by_signal
 
@@ -137,7 +138,8 @@ PARAMETERS: tuple[Param, ...] = (
     Param("diagnostics_rate_hz", 100.0, "rate of /sea/diagnostics (Hz, divides 1 kHz)"),
     Param("max_lag_s", 0.1, "realtime: backlog above which the tick schedule restarts (s)"),
     Param("realtime_priority", 0,
-           "realtime: SCHED_FIFO priority 1..99 of the stepping thread (0: normal scheduling)"),
+           "realtime and paced sim time: SCHED_FIFO priority 1..99 of the stepping thread (0: normal "
+           "scheduling; lockstep and unpaced sim time never sleep and keep normal scheduling)"),
     Param("dds_thread_priority", 0,
            "realtime: SCHED_FIFO priority 1..99 of this process's Fast DDS threads, which deliver the "
            "commands (0: normal scheduling)"),
@@ -183,6 +185,9 @@ class SeaDriverNode(Node):
         self.lockstep = bool(g("lockstep"))
         self.lockstep_timeout_s = float(g("lockstep_timeout_s"))
         self.sim_speed = float(g("sim_speed"))
+        paced = self.clock_mode == "realtime" or (not self.lockstep and self.sim_speed > 0.0)
+        # the stepping thread's SCHED_FIFO priority (a loop that never sleeps must not have one)
+        self.loop_priority = max(0, int(g("realtime_priority"))) if paced else 0
         if not (math.isfinite(self.sim_speed) and self.sim_speed >= 0.0):
             raise InvalidConfig(f"sim_speed must be a real-time factor >= 0, got {self.sim_speed!r}")
         self.sim_max_lag_s = float(g("sim_max_lag_s"))
@@ -233,6 +238,10 @@ class SeaDriverNode(Node):
         self.controller: Callable[[int, Sequence[float], Sequence[float], Sequence[float]],
                                   Sequence[float] | None] | None = None
         self.post_tick: Callable[[], None] | None = None  # the controller's slack work (statuses)
+        self.clock_follower: Callable[[int], None] | None = None  # told each /clock stamp (in process)
+        # The rt host's sending thread (purpose_ros.loop_publisher): the states, /clock and the
+        # diagnostics go to observers only there, so the loop hands them over instead of sending.
+        self.offload: LoopPublisher | None = None
         self._tick_offset = 0  # ticks before the last reset: published time never goes back
         self._wall_t0_ns = time.time_ns()
         self._stop = threading.Event()
@@ -256,7 +265,6 @@ class SeaDriverNode(Node):
         self.pub_diag = self.create_publisher(String, "/sea/diagnostics", QOS_DIAGNOSTICS)
         self.pub_clock = (self.create_publisher(Clock, "/clock", QOS_1KHZ)
                           if self.clock_mode == "sim" else None)
-        self._clock_msg = Clock()
         self.cmd_in: PolledSubscription | None = (
             None if in_process_controller else
             PolledSubscription(self, JointState, "/sea/torque_command", QOS_COMMAND_IN))
@@ -428,9 +436,14 @@ class SeaDriverNode(Node):
         if steps % self._diag_every == 0:  # after the state: its ~0.1 ms must not delay the tracker
             with self._lock:
                 diag = self._diagnostics(self.sim.measure(), stamp_ns)
-            self._publish_diagnostics(diag)
+            if self.offload is None:
+                self._publish_diagnostics(diag)
+            else:
+                self.offload.send(self._publish_diagnostics, diag)  # json.dumps there too
         if self.post_tick is not None:
             self.post_tick()
+        if self.offload is not None:
+            self.offload.flush()
 
     def _control(self, stamp_ns: int, q: list[float], qd: list[float], tau: list[float]) -> None:
         """Ask the in-process controller for the answer to this state and queue it."""
@@ -460,11 +473,24 @@ class SeaDriverNode(Node):
 
     def _publish_values(self, stamp_ns: int, q: list[float], qd: list[float], tau: list[float],
                         clock: bool = True) -> None:
-        self.pub_joint.publish(self._js.encode(stamp_ns, q, qd, tau))
-        if self.pub_clock is not None and clock:
-            c = self._clock_msg.clock
-            c.sec, c.nanosec = stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000
-            self.pub_clock.publish(self._clock_msg)
+        data = self._js.encode(stamp_ns, q, qd, tau)
+        out = self.offload
+        if out is None:
+            self.pub_joint.publish(data)
+            if self.pub_clock is not None and clock:
+                self._send_clock(stamp_ns)
+        else:
+            out.send(self.pub_joint.publish, data)
+            if self.pub_clock is not None and clock:
+                out.send(self._send_clock, stamp_ns)
+
+    def _send_clock(self, stamp_ns: int) -> None:
+        assert self.pub_clock is not None
+        msg = Clock()  # a new message: with an offload the previous one may still be queued
+        msg.clock.sec, msg.clock.nanosec = stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000
+        self.pub_clock.publish(msg)
+        if self.clock_follower is not None:
+            self.clock_follower(stamp_ns)
 
     def _publish_diagnostics(self, diag: dict[str, Any]) -> None:
         # Schema validation costs ~2.5 ms (jsonschema): it runs on the first report and in the
@@ -479,16 +505,19 @@ class SeaDriverNode(Node):
                            lockstep=self.lockstep, payload_kg=self.sim.payload_kg, counters=self.counters,
                            last_rejection=self.last_rejection)
 
-    def _run_realtime(self) -> None:
-        priority = int(self._get("realtime_priority"))
+    def _raise_loop_priority(self) -> None:
+        priority = self.loop_priority
         if priority > 0:
             # The executor thread must hand the GIL back quickly when the loop wakes up.
             sys.setswitchinterval(0.0005)
         outcome = set_realtime_priority(priority)
         if priority > 0 and "refused" in outcome:
-            self.get_logger().warning(f"real-time loop: {outcome}")
+            self.get_logger().warning(f"{self.clock_mode} loop: {outcome}")
         else:
-            self.get_logger().info(f"real-time loop: {outcome}")
+            self.get_logger().info(f"{self.clock_mode} loop: {outcome}")
+
+    def _run_realtime(self) -> None:
+        self._raise_loop_priority()
         dds_priority = int(self._get("dds_thread_priority"))
         if dds_priority > 0:
             outcome = raise_dds_threads(dds_priority)
@@ -503,6 +532,7 @@ class SeaDriverNode(Node):
             # a tracker in another process could not answer in time. An in-process tracker answers
             # every step whatever the burst: there the pacing catches up (up to max_lag_s, as in
             # real time), so the achieved factor is the one asked for.
+            self._raise_loop_priority()  # paced: it sleeps between steps like the real-time loop
             period_s = self.config.control_period_s / self.sim_speed
             lag_s = self.max_lag_s if self.controller is not None else self.sim_max_lag_s
             self._pacer = RealtimeTicker(period_s, max_lag_s=max(lag_s, period_s))
