@@ -56,10 +56,14 @@ def main(args: list[str] | None = None) -> int:
         driver.controller = tracker.answer_state
         driver.post_tick = tracker.publish_due_status
         driver.clock_follower = tracker.follow_clock  # sim time without a /clock subscription
-        # Every 1 kHz message of this process goes to observers only: one thread sends them, just
-        # below the loop's priority (purpose_ros.loop_publisher).
-        offload = LoopPublisher("rt_publisher", priority=max(driver.loop_priority - 1, 0))
-        driver.offload = tracker.offload = offload
+        if driver.clock_mode == "sim":
+            # Every 1 kHz message of this process goes to observers only: in simulated time, where
+            # the loop's throughput sets the real-time factor, one thread sends them, just below
+            # the loop's priority (purpose_ros.loop_publisher). Not in real time: there the loop
+            # has 0.75 ms of slack per tick to send them itself, and handing the GIL back and forth
+            # with a sending thread made more tick starts late (docs/graph.md, "Where the CPU goes").
+            offload = LoopPublisher("rt_publisher", priority=max(driver.loop_priority - 1, 0))
+            driver.offload = tracker.offload = offload
         executor.add_node(driver)
         executor.add_node(tracker)
         # the executor thread must hand the GIL to the loop quickly when a tick is due

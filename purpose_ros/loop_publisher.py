@@ -9,6 +9,14 @@ inside the write, so a second thread can do it on the other core while the loop 
 next tick; the loop only appends to a deque. This is ros2_control's answer too
 (``realtime_tools::RealtimePublisher``: the control loop never blocks on the middleware).
 
+The rt host uses it in simulated time, where the loop's throughput is the real-time factor.
+Paced at 2x with the recorder, side by side under the same load (2026-12-18): the loop thread
+took 0.55-0.61 core with it against 0.74-0.90 core sending itself (the process 0.81-0.90 against
+0.75-0.80 core: the hand-over costs a little in all). Both reached 2.00x at SCHED_FIFO; what
+made earlier runs fall to 1.2-1.7x was the paced loop running at normal priority. Not in real
+time: there the loop has the slack to send, and the GIL going back and forth with the sending
+thread made more tick starts late (0.22 / 0.45 % against 0.07 / 0.21 %, side by side).
+
 Nothing is dropped: when the backlog reaches ``max_backlog`` (the sending thread starved) the
 loop sends the message itself, slower but complete, and counts it in ``direct``. ``close``
 sends whatever is still queued before it returns, so the last state and the last diagnostics

@@ -157,7 +157,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         default=REALTIME_PRIORITY_DEFAULT,
         metavar="N",
         help=f"SCHED_FIFO priority N of the 1 kHz loop (real time, and paced --sim-time), N - 1 of the rt "
-        "host's sending thread; with --separate-loops (real time) N - 1 of both processes' Fast DDS "
+        "host's sending thread (sim time); with --separate-loops (real time) N - 1 of both processes' Fast DDS "
         f"threads and N - 2 of the tracker's 1 kHz thread (at least 1; default {REALTIME_PRIORITY_DEFAULT}; "
         "0 = normal scheduling; a refusal is a warning)",
     )
