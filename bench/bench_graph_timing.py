@@ -135,8 +135,13 @@ def _ms(x: np.ndarray) -> str:
 def format_table(d: dict[str, Any], tr: dict[str, Any], info: dict[str, Any]) -> str:
     n = d["expected"]
     prio = info["priority"]
+    applied = info.get("scheduling")
     if info["layout"] == "rt_host":
-        sched = f"SCHED_FIFO {prio} (the rt host's loop thread)" if prio > 0 else "normal scheduling"
+        sched = f"loop thread: {applied or ('SCHED_FIFO ' + str(prio) if prio > 0 else 'normal scheduling')}"
+        if info["clock"] != "real time" and prio > 0:
+            sched += f", its sending thread SCHED_FIFO {max(prio - 1, 1)}"
+    elif applied is not None and "SCHED_FIFO" not in applied:
+        sched = f"driver loop: {applied}"
     else:
         sched = (f"SCHED_FIFO {prio} (driver loop; Fast DDS threads {max(prio - 1, 1)}, tracker 1 kHz thread "
                  f"{max(prio - 2, 1)})" if prio > 0 else "normal scheduling")
@@ -327,9 +332,22 @@ def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
         rs = json.loads(rec_summary.read_text())
         info["recorder"] = _recorder_line(rs)
         info["recorder_lost"] = ", ".join(f"{c['lost']} of {c['published']}" for c in rs.get("counter_checks", []))
+    info["scheduling"] = applied_scheduling(log_dir)
     d = driver_stats(dict(np.load(rec["driver"])), t0, t1)
     tr = tracker_stats(dict(np.load(rec["tracker"])), t0, t1, float(np.load(rec["driver"])["period_s"]))
     return {"info": info, "driver": d, "tracker": tr, "codes": codes}
+
+
+def applied_scheduling(log_dir: Path) -> str | None:
+    """What the driver's loop thread got, as it logged it ("realtime loop: SCHED_FIFO priority
+    10", "sim loop: normal scheduling"); None if no log says."""
+    for name in ("rt_host.log", "driver.log"):
+        f = log_dir / name
+        if f.exists():
+            for line in f.read_text(errors="replace").splitlines():
+                if "] [sea_driver_sim]: " in line and " loop: " in line:
+                    return line.split(" loop: ", 1)[1].strip()
+    return None
 
 
 def _recorder_line(summary: dict[str, Any]) -> str:

@@ -81,3 +81,11 @@ def test_with_a_designed_delay_of_one_tick_a_one_tick_delay_is_on_time():
     d = bgt.driver_stats(rec, 100.0 - 0.5e-3, 102.0 - 0.5e-3)
     assert d["designed_delay"] == 1 and d["cmd_on_time"] == 1995 - 15
     assert (d["cmd_late_1"], d["cmd_late_more"], d["cmd_none"]) == (10, 3, 2)
+
+
+def test_the_table_says_the_scheduling_the_driver_logged(tmp_path):
+    (tmp_path / "rt_host.log").write_text(
+        "[INFO] [1.0] [tracker]: tracker: payload 6.0 kg\n"
+        "[WARN] [1.1] [sea_driver_sim]: sim loop: SCHED_FIFO 10 refused ([Errno 1] not permitted); normal scheduling\n")
+    assert bgt.applied_scheduling(tmp_path) == "SCHED_FIFO 10 refused ([Errno 1] not permitted); normal scheduling"
+    assert bgt.applied_scheduling(tmp_path / "nowhere") is None
