@@ -87,6 +87,9 @@ from sea_driver_sim.watchdog import (  # noqa: E402
 )
 
 # 1 kHz streams: reliable, keep-last 100 (a stall over 10 ms loses messages at depth 10).
+# Paced sim time with the in-process tracker (the rt host): the longest stall the pacing catches up
+# (s of wall time); longer, it restarts its schedule (the steps are counted as never run).
+IN_PROCESS_SIM_MAX_LAG_S = 1.0
 QOS_1KHZ = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # The driver's reader of /sea/torque_command keeps only the newest commands: only the latest is
 # applied, and after a stall a backlog would apply commands tens of ticks late. Lockstep is
@@ -132,7 +135,8 @@ PARAMETERS: tuple[Param, ...] = (
            "sim pacing: longest wall-time hold of one step for a command (s; counted as a lockstep timeout)"),
     Param("sim_max_lag_s", 0.005,
            "sim pacing: wall-clock backlog above which the pacing restarts instead of bursting (s; with an "
-           "in-process controller, the rt host, max_lag_s applies instead: its tracker answers every burst step)"),
+           "in-process controller, the rt host, the larger of max_lag_s and 1 s applies instead: its tracker "
+           "answers every burst step)"),
     Param("lockstep_timeout_s", 1.0,
            "sim lockstep: longest wall-time wait for a command before stepping (s)"),
     Param("diagnostics_rate_hz", 100.0, "rate of /sea/diagnostics (Hz, divides 1 kHz)"),
@@ -530,11 +534,13 @@ class SeaDriverNode(Node):
             # Paced by the wall clock at sim_speed x real time; after a stall the pacing restarts
             # (sim time does not have to catch up with the wall clock) instead of bursting steps
             # a tracker in another process could not answer in time. An in-process tracker answers
-            # every step whatever the burst: there the pacing catches up (up to max_lag_s, as in
-            # real time), so the achieved factor is the one asked for.
+            # every step whatever the burst: there the pacing catches up a stall of up to
+            # IN_PROCESS_SIM_MAX_LAG_S, so the achieved factor is the one asked for (a 0.2 s stall
+            # of the whole VM cost a run 400 steps with real time's 0.1 s).
             self._raise_loop_priority()  # paced: it sleeps between steps like the real-time loop
             period_s = self.config.control_period_s / self.sim_speed
-            lag_s = self.max_lag_s if self.controller is not None else self.sim_max_lag_s
+            lag_s = (max(self.max_lag_s, IN_PROCESS_SIM_MAX_LAG_S) if self.controller is not None
+                     else self.sim_max_lag_s)
             self._pacer = RealtimeTicker(period_s, max_lag_s=max(lag_s, period_s))
             self._pacer.run(self._paced_tick, self._stop.is_set)
             return
