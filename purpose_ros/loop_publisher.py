@@ -17,8 +17,9 @@ made earlier runs fall to 1.2-1.7x was the paced loop running at normal priority
 time: there the loop has the slack to send, and the GIL going back and forth with the sending
 thread made more tick starts late (0.22 / 0.45 % against 0.07 / 0.21 %, side by side).
 
-Nothing is dropped: when the backlog reaches ``max_backlog`` (the sending thread starved) the
-loop sends the message itself, slower but complete, and counts it in ``direct``. ``close``
+Nothing is dropped and the order is kept: when the backlog reaches ``max_backlog`` (the sending
+thread starved) the loop sends the backlog and the message itself, slower but complete, and
+counts them in ``direct``. ``close``
 sends whatever is still queued before it returns, so the last state and the last diagnostics
 reach the recorder before the publishers are destroyed.
 
@@ -60,6 +61,8 @@ class LoopPublisher:
         self.last_error: str | None = None
         self.priority_outcome = ""
         self._queue: deque[tuple[Callable[[Any], Any], Any]] = deque()
+        # held for each take-and-send, so that a loop sending the backlog itself keeps the order
+        self._order = threading.Lock()
         self._wake = threading.Event()
         self._closed = False
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
@@ -70,8 +73,10 @@ class LoopPublisher:
         """Have ``fn(arg)`` run by the sending thread, in order (call :meth:`flush` after a tick's
         messages). Runs it now instead when the backlog is full or the publisher is closed."""
         if self._closed or len(self._queue) >= self.max_backlog:
-            self.direct += 1
-            self._call(fn, arg)
+            with self._order:
+                self._drain_here()
+                self.direct += 1
+                self._call(fn, arg)
             return
         self._queue.append((fn, arg))
 
@@ -95,29 +100,37 @@ class LoopPublisher:
     def _run(self) -> None:
         self.priority_outcome = set_realtime_priority(self.priority)
         queue, wake = self._queue, self._wake
+        order = self._order
         while True:
             wake.wait()
             wake.clear()
             while queue:
-                fn, arg = queue.popleft()
-                self._call(fn, arg)
-                self.sent += 1
+                with order:
+                    if not queue:
+                        break
+                    fn, arg = queue.popleft()
+                    self._call(fn, arg)
+                    self.sent += 1
             if self._closed:
                 return
+
+    def _drain_here(self) -> None:
+        """Send the backlog from the calling thread (``_order`` held)."""
+        while self._queue:
+            fn, arg = self._queue.popleft()
+            self.direct += 1
+            self._call(fn, arg)
 
     def close(self, timeout_s: float = 5.0) -> bool:
         """Send what is queued, stop the thread; later sends run directly.
 
         Returns:
-            False if the thread did not finish within ``timeout_s``; what is left is sent here.
+            False if the thread did not finish within ``timeout_s`` (what is queued is sent here
+            all the same).
         """
         self._closed = True
         self._wake.set()
         self._thread.join(timeout_s)
-        finished = not self._thread.is_alive()
-        if finished:
-            while self._queue:  # appended between the thread's last look and _closed
-                fn, arg = self._queue.popleft()
-                self.direct += 1
-                self._call(fn, arg)
-        return finished
+        with self._order:  # appended between the thread's last look and _closed, or left by it
+            self._drain_here()
+        return not self._thread.is_alive()

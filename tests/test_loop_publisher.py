@@ -3,7 +3,6 @@ in-process tracker follows the driver's clock without a /clock subscription."""
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 
@@ -34,13 +33,20 @@ def test_a_full_backlog_is_sent_by_the_caller_not_dropped():
     out.send(lambda _: gate.wait(5.0), None)  # the thread blocks in its first call
     out.flush()
     time.sleep(0.05)
-    for k in range(30):
+    for k in range(10):
         out.send(got.append, k)
-    assert out.direct == 20 and out.backlog == 10  # ten queued, twenty sent by the caller at once
+    assert out.backlog == 10 and out.direct == 0
+    # the next send finds the backlog full: its caller waits for the call in progress (the order),
+    # then sends the backlog and its own message itself
+    sender = threading.Thread(target=lambda: [out.send(got.append, k) for k in range(10, 30)])
+    sender.start()
+    time.sleep(0.05)
+    assert got == []  # nothing overtook the blocked call
     gate.set()
+    sender.join(5.0)
     out.flush()
     assert out.close()
-    assert sorted(got) == list(range(30)) and len(got) == 30
+    assert got == list(range(30)) and out.direct >= 11
 
 
 def test_a_failing_call_is_counted_and_the_stream_goes_on():
