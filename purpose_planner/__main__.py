@@ -86,9 +86,12 @@ def _summary(plan: object) -> str:
         if "target_error_m" in m:
             lines.append(f"  target error {1000 * m['target_error_m']:.2f} mm; naive horizontal hold "
                          f"{m['naive_horizontal_hold_torque_nm']:.1f} Nm at joint 1")
-        if "speed_cap_limit_mps" in m:
-            lines.append(f"  {100 * m['ee_final_speed_mps'] / m['speed_cap_limit_mps']:.1f} % of the "
-                         f"{m['speed_cap_limit_mps']:.2f} m/s the speed caps allow")
+        if "release" in m:
+            r = m["release"]
+            lines.append(f"  release at t = {r['time_s']:.3f} s: {r['speed_mps']:.2f} m/s at {r['angle_deg']:.1f} deg, "
+                         f"{100 * r['speed_mps'] / m['release_speed_bound_mps']:.1f} % of the "
+                         f"{m['release_speed_bound_mps']:.2f} m/s the speed caps and the actuator envelope allow "
+                         f"({m['release_pose_speed_limit_mps']:.2f} m/s at the release pose); then braking to rest")
     return "\n".join(lines)
 
 
@@ -132,7 +135,7 @@ def _plan(args: argparse.Namespace) -> int:
     if args.plot is not None and plan.metrics:
         from purpose_planner.plotting import plot_plan
 
-        print(f"  plot written to {plot_plan(plan, args.plot)}")
+        print(f"  plot written to {plot_plan(plan, args.plot, margin=PlannerOptions().envelope_margin)}")
     return EXIT_OK if plan.ok else EXIT_FAILED
 
 

@@ -58,6 +58,7 @@ from purpose_planner import manipulability as mp
 from purpose_planner.tasks import PlannerOptions
 from purpose_planner.workspace import radius_normaliser
 from purpose_robot.description import Robot
+from purpose_robot.envelope import envelope_rows, slope_nm_s
 from purpose_robot.model import arm_model
 
 QP_MAX_ITER = 100       # HPIPM iterations per QP of the SQP pass
@@ -66,14 +67,20 @@ WARM_BOUND_PUSH = 1e-2  # ... and how far the start is pushed inside the bounds
 JIT_FLAGS = ("-O1",)     # -O1: 4-5x faster than CasADi's virtual machine; -O2 compiles far longer
 OBJECTIVE_SCALE = 1e-3  # the Table I costs are O(1e4); IPOPT converges better near O(10)
 N_PARAM = 2 + 1 + 2 + 7  # target (2), payload (1), force direction (2), weights (7)
+TORQUE_INTERPOLATIONS = ("linear", "constant")
+# The SQP pass stops at once on a converged interior-point solution: its primal tolerance is
+# the planner's acceptance (CONSTRAINT_TOL 1e-5) / 5, not fatrop's scaled 1e-7, which fatrop's
+# fast-task solutions miss by 1e-6 (measured: 5 SQP iterations, 0.5 s each, that change nothing).
+SQP_TOL_PR = 2e-6
 
 
 @dataclass
 class Transcription:
-    """A compiled NLP of one problem structure (task, grid, degree, end condition)."""
+    """A compiled NLP of one problem structure (task, grid, degree, end condition, torque
+    interpolation, braking phase)."""
 
     task: str
-    grid: int
+    grid: int                    # all intervals, N = sum(phase_grid)
     degree: int
     fixed_final_pose: bool
     tau: np.ndarray              # (d+1,) collocation points in [0, 1], 0 first
@@ -86,13 +93,61 @@ class Transcription:
     nlp: dict[str, Any]
     structure: dict[str, Any]    # stage structure: N, nx, nu, ng per stage, equality per row of g
     order: np.ndarray            # z = w[order]: the solver's stage-wise layout from w
+    torque: str = "linear"       # "linear" (first-order hold between knots) or "constant" per interval
+    phase_grid: tuple[int, ...] = ()   # intervals per phase: (grid,), fast with braking (grid, brake_grid)
+
+    def __post_init__(self) -> None:
+        if not self.phase_grid:
+            self.phase_grid = (self.grid,)
+
+    @property
+    def n_phases(self) -> int:
+        return len(self.phase_grid)
+
+    @property
+    def release_knot(self) -> int | None:
+        """Knot index of the fast task's release (the end of the throw phase); None otherwise."""
+        return self.phase_grid[0] if self.task == "fast" else None
+
+    @property
+    def n_torque_knots(self) -> int:
+        return self.grid + 1 if self.torque == "linear" else self.grid
+
+    def phase_of(self, k: int) -> int:
+        """Phase of interval k."""
+        return 0 if k < self.phase_grid[0] else 1
+
+    def knot_times(self, durations: np.ndarray) -> np.ndarray:
+        """(N + 1,) knot times of the phases' durations (equal intervals within each phase)."""
+        t = [np.zeros(1)]
+        start = 0.0
+        for n, T in zip(self.phase_grid, np.atleast_1d(durations), strict=True):
+            t.append(start + np.linspace(0.0, float(T), n + 1)[1:])
+            start += float(T)
+        return np.concatenate(t)
 
     def to_nlp(self, w: np.ndarray) -> np.ndarray:
-        """The planner's layout w -> the solver's stage-wise z (the duration copied per stage)."""
+        """The planner's layout w -> the solver's stage-wise z (the durations copied per stage)."""
         return np.asarray(w, dtype=float)[self.order]
 
+    def bounds_to_nlp(self, lbw: np.ndarray, ubw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Box bounds of w in the solver's layout. A variable with copies in z (the durations in
+        every stage, a knot torque as the state of its stage and the control of the stage before)
+        is bounded on one copy only: bounds active on two copies tied by an equality are linearly
+        dependent (unbounded multipliers; fatrop stalls)."""
+        lbz, ubz = self.to_nlp(lbw), self.to_nlp(ubw)
+        first = np.zeros(len(self.order), dtype=bool)
+        seen: set[int] = set()
+        for i, j in enumerate(self.order):
+            if int(j) not in seen:
+                seen.add(int(j))
+                first[i] = True
+        lbz[~first] = -np.inf
+        ubz[~first] = np.inf
+        return lbz, ubz
+
     def from_nlp(self, z: np.ndarray) -> np.ndarray:
-        """The solver's z -> w (the duration from the last stage; all copies agree when feasible)."""
+        """The solver's z -> w (the durations from the last stage; all copies agree when feasible)."""
         w = np.empty(self.n_w)
         w[self.order] = np.asarray(z, dtype=float).ravel()
         return w
@@ -105,25 +160,32 @@ class Transcription:
 
     # --- layout of w ---------------------------------------------------------------
     def index(self) -> dict[str, Any]:
-        N, d = self.grid, self.degree
-        i_T = 0
-        i_X = 1
-        i_Xc = i_X + (N + 1) * 6
-        i_U = i_Xc + N * d * 6
-        return {"T": i_T, "X": i_X, "Xc": i_Xc, "U": i_U, "end": i_U + N * 3}
+        return _layout(self.grid, self.degree, self.n_phases, self.n_torque_knots)
 
     def unpack(self, w: np.ndarray) -> dict[str, Any]:
         ix = self.index()
         N, d = self.grid, self.degree
+        T = np.asarray(w[ix["T"]:ix["X"]], dtype=float)
         return {
-            "T": float(w[ix["T"]]),
+            "T": float(T.sum()),
+            "durations": T,
             "X": w[ix["X"]:ix["Xc"]].reshape(N + 1, 6),
             "Xc": w[ix["Xc"]:ix["U"]].reshape(N, d, 6),
-            "Ubar": w[ix["U"]:ix["end"]].reshape(N, 3),
+            "Ubar": w[ix["U"]:ix["end"]].reshape(self.n_torque_knots, 3),
         }
 
-    def pack(self, T: float, X: np.ndarray, Xc: np.ndarray, Ubar: np.ndarray) -> np.ndarray:
-        return np.concatenate([[T], np.ravel(X), np.ravel(Xc), np.ravel(Ubar)])
+    def pack(self, T: float | np.ndarray, X: np.ndarray, Xc: np.ndarray, Ubar: np.ndarray) -> np.ndarray:
+        """w from the phases' durations (a number: one duration for every phase), the knots, the
+        collocation values and the torques (n_torque_knots, 3)."""
+        durations = np.broadcast_to(np.asarray(T, dtype=float).ravel(), (self.n_phases,))
+        return np.concatenate([durations, np.ravel(X), np.ravel(Xc), np.ravel(Ubar)])
+
+
+def _layout(N: int, d: int, n_phases: int, n_uk: int) -> dict[str, int]:
+    i_X = n_phases
+    i_Xc = i_X + (N + 1) * 6
+    i_U = i_Xc + N * d * 6
+    return {"T": 0, "X": i_X, "Xc": i_Xc, "U": i_U, "end": i_U + n_uk * 3}
 
 
 EXPAND = True
@@ -137,11 +199,35 @@ def bernstein_matrix(s: np.ndarray, d: int) -> np.ndarray:
     return binom * s**k * (1.0 - s) ** (d - k)
 
 
+def envelope_bounds(robot: Robot, options: PlannerOptions) -> np.ndarray:
+    """(3,) bound b of the envelope rows |u + B a + c w| <= b per joint (``purpose_robot.envelope``),
+    less the planner's headroom ``options.envelope_margin`` (a fraction of the peak torque)."""
+    return np.array([envelope_rows(a, options.envelope_margin * a.peak_torque_nm)[0, 3] for a in robot.actuators])
+
+
+def phase_grid_of(task: str, grid: int, options: PlannerOptions) -> tuple[int, ...]:
+    """Intervals per phase: the throw and its braking for the fast task (``options.brake_grid`` > 0),
+    else one phase."""
+    if task == "fast" and options.brake_grid > 0:
+        return (grid, options.brake_grid)
+    return (grid,)
+
+
 def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: bool,
                         robot: Robot, options: PlannerOptions) -> Transcription:
-    """Build and compile the NLP; parameters are set per solve (see :data:`N_PARAM`)."""
+    """Build and compile the NLP; parameters are set per solve (see :data:`N_PARAM`).
+
+    ``grid`` is the number of intervals of the task's motion (the fast task's throw, to its
+    release); the fast task's braking adds ``options.brake_grid`` intervals of its own duration.
+    """
+    if options.torque_interpolation not in TORQUE_INTERPOLATIONS:
+        raise ValueError(f"torque_interpolation must be one of {TORQUE_INTERPOLATIONS}, "
+                         f"got {options.torque_interpolation!r}")
+    linear = options.torque_interpolation == "linear"
     model = arm_model(robot)
-    N, d = grid, degree
+    phases = phase_grid_of(task, grid, options)
+    P = len(phases)
+    N, d = sum(phases), degree
     tau = np.append(0.0, ca.collocation_points(d, "legendre"))
     C = np.zeros((d + 1, d + 1))  # C[r, j]: derivative of basis r at point j
     D = np.zeros(d + 1)           # D[r]: basis r at s = 1
@@ -166,91 +252,158 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     # Bernstein coefficients bound it on the whole interval (convex hull property), and they
     # are linear in the point values: limits on the d - 1 interior coefficients (the end ones
     # are the knots) hold the polynomial within the limits everywhere, exactly, with few rows.
-    to_bernstein = np.linalg.inv(bernstein_matrix(tau, d))[1:d]   # (d-1, d+1)
+    to_bernstein_all = np.linalg.inv(bernstein_matrix(tau, d))    # (d+1, d+1)
+    to_bernstein = to_bernstein_all[1:d]                          # (d-1, d+1)
 
-    # --- one interval (stage) as a small SX function ---------------------------------
-    # Stage k's variables: the knot state x_k = [q, qd, T] (the duration rides along as a
-    # state, T_k+1 = T_k, so every constraint couples only neighbouring stages) and its
-    # "controls" [Xc_k (d points x 6), Ubar_k]. The motion direction v_m points from the knot to
-    # the polynomial's end, which equals the next knot at any feasible point.
-    xk = ca.SX.sym("xk", 7)
-    uk = ca.SX.sym("uk", 6 * d + 3)
-    q_k, T = xk[0:6], xk[6]
+    # Actuator envelope (purpose_robot.envelope, rows (3)): per joint |u + B a + c_v w| <= b and
+    # |u + B a + (c_v + slope) w| <= b, with a = qdd and w = qd + u'/k (the motor turns the link
+    # and winds the spring). Along an interval e(s) = u(s) + B qdd(s) + c w(s) is a polynomial of
+    # degree d (qd has degree d, qdd d - 1, u is linear), so its values at the knot and the d
+    # collocation points fix it, and bounding its d + 1 Bernstein coefficients bounds it on the
+    # whole interval, like the state limits.
+    acts = robot.actuators
+    inertia = ca.DM([a.reflected_inertia_kgm2 for a in acts])
+    visc = ca.DM([a.gear_viscous_nms_rad for a in acts])
+    slope = ca.DM([slope_nm_s(a) for a in acts])
+    stiffness = ca.DM([a.spring_stiffness_nm_rad for a in acts])
+    env_b = envelope_bounds(robot, options)
+
+    # --- one interval (stage) as a small SX function per phase --------------------------
+    # Stage k's variables: the knot state x_k = [q, qd, T_1..T_P, (ubar_k)] (the durations ride
+    # along as states, T_k+1 = T_k, so every constraint couples only neighbouring stages; with
+    # linear torque the knot torque too) and its "controls" [Xc_k (d points x 6), ubar] with
+    # ubar the torque at the interval's end (linear) or on the interval (constant). The motion
+    # direction v_m points from the knot to the polynomial's end, which equals the next knot at
+    # any feasible point.
+    nx = 6 + P + (3 if linear else 0)
+    nu = 6 * d + 3
+    xk = ca.SX.sym("xk", nx)
+    uk = ca.SX.sym("uk", nu)
+    q_k = xk[0:6]
     xc = ca.reshape(uk[: 6 * d], 6, d)
-    ub = uk[6 * d:]
-    h = T / N
+    ub1 = uk[6 * d:]
+    ub0 = xk[6 + P: 6 + P + 3] if linear else ub1
     normaliser = radius_normaliser(robot) if task == "blend" else None
-    u = ub * u_max
     pts = [q_k] + [xc[:, j] for j in range(d)]
     x_end = sum(D[r] * pts[r] for r in range(d + 1))
     dp = model.fk(x_end[0:3]) - model.fk(q_k[0:3])
     v_m = dp / ca.sqrt(ca.dot(dp, dp) + options.direction_eps_m**2)   # motion direction, knot -> next
-    if normaliser is not None:
-        # The relative radii divide by the neighbourhood maximum at each grid point (the knot),
-        # as in the paper.
-        p_knot = model.fk(q_k[0:3])
-        log_alpha_max, log_beta_max = normaliser.log_max_radii(p_knot, v_m, fdir)
-        alpha_max, beta_max = ca.exp(log_alpha_max), ca.exp(log_beta_max)
-    path = []
-    for j in range(1, d + 1):
-        xdot = sum(C[r, j] * pts[r] for r in range(d + 1)) / h
-        q_j, qd_j = pts[j][0:3], pts[j][3:6]
-        path.append(xdot[0:3] - qd_j)
-        path.append(model.rnea(q_j, qd_j, xdot[3:6], payload) - u)
-    # Torque cost: exact (the torque is constant on the interval). Pose terms: at the grid point
-    # (the knot) with the interval's torque, h * R_p(x_k, u_k) / G(x_k), as the paper evaluates
-    # them "for each grid point"; a heuristic weight needs no higher-order quadrature, and one
-    # evaluation per interval instead of d keeps the Hessian cheap.
-    cost = h * ca.dot(R_u * u, u)
-    qdbar = q_k[3:6] / qd_max
-    Jq = model.jac(q_k[0:3])
-    if task == "strong":
-        cost += h * R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir)
-    elif task == "fast":
-        cost += h * R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m)
-    else:
-        # 1 / alpha_bar = alpha_max(p, v) / alpha(q, v); the same for beta
-        cost += h * R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m) * alpha_max
-        cost += h * R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * beta_max
+    stages = []
     n_eq = 6 * d
-    path += [sum(to_bernstein[k, r] * pts[r] for r in range(d + 1)) for k in range(d - 1)]
-    stage = ca.Function("stage", [xk, uk, par], [ca.vertcat(x_end, T), ca.vertcat(*path), cost])
+    n_env = 2 * 3 * (d + 1)
+    for p in range(P):
+        h = xk[6 + p] / phases[p]
+        u0, u1 = ub0 * u_max, ub1 * u_max
+        udot = (u1 - u0) / h if linear else ca.DM.zeros(3)
+        path = []
+        env_vals = []
+        for j in range(d + 1):
+            xdot = sum(C[r, j] * pts[r] for r in range(d + 1)) / h
+            q_j, qd_j = pts[j][0:3], pts[j][3:6]
+            u_j = u0 + tau[j] * (u1 - u0) if linear else u1
+            if j > 0:
+                path.append(xdot[0:3] - qd_j)
+                path.append(model.rnea(q_j, qd_j, xdot[3:6], payload) - u_j)
+            w_j = qd_j + udot / stiffness
+            base = u_j + inertia * xdot[3:6] + visc * w_j
+            env_vals.append(ca.vertcat(base, base + slope * w_j))
+        env = [sum(to_bernstein_all[k, r] * env_vals[r] for r in range(d + 1)) for k in range(d + 1)]
+        # Torque cost: exact for the interpolation (linear: h/3 (u0'R u0 + u0'R u1 + u1'R u1)).
+        if linear:
+            cost = h / 3.0 * (ca.dot(R_u * u0, u0) + ca.dot(R_u * u0, u1) + ca.dot(R_u * u1, u1))
+        else:
+            cost = h * ca.dot(R_u * u1, u1)
+        if p == 0:
+            # Pose terms: at the grid point (the knot) with the knot's torque, h * R_p(x_k, u_k) /
+            # G(x_k), as the paper evaluates them "for each grid point"; a heuristic weight needs
+            # no higher-order quadrature, and one evaluation per interval instead of d keeps the
+            # Hessian cheap. (The fast task's braking phase has no pose term: it only stops.)
+            ub = ub0
+            qdbar = q_k[3:6] / qd_max
+            Jq = model.jac(q_k[0:3])
+            if normaliser is not None:
+                # The relative radii divide by the neighbourhood maximum at each grid point (the
+                # knot), as in the paper.
+                log_alpha_max, log_beta_max = normaliser.log_max_radii(model.fk(q_k[0:3]), v_m, fdir)
+                alpha_max, beta_max = ca.exp(log_alpha_max), ca.exp(log_beta_max)
+            if task == "strong":
+                cost += h * R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir)
+            elif task == "fast":
+                cost += h * R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m)
+            else:
+                # 1 / alpha_bar = alpha_max(p, v) / alpha(q, v); the same for beta
+                cost += h * R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m) * alpha_max
+                cost += h * R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * beta_max
+        path += [sum(to_bernstein[k, r] * pts[r] for r in range(d + 1)) for k in range(d - 1)]
+        path += env
+        nxt = [x_end, xk[6:6 + P]] + ([ub1] if linear else [])
+        stages.append(ca.Function(f"stage{p}", [xk, uk, par], [ca.vertcat(*nxt), ca.vertcat(*path), cost]))
 
     # --- the NLP, stage by stage: [x_0, u_0, x_1, u_1, ..., x_N] and, per stage, the
     # gap-closing rows x_k+1 - F(x_k, u_k) followed by the stage's path rows. This is the
     # layout structure-exploiting solvers (fatrop) detect; IPOPT does not mind it.
     pm = ca.MX.sym("par", N_PARAM)
-    xs = [ca.MX.sym(f"x{k}", 7) for k in range(N + 1)]
-    us = [ca.MX.sym(f"u{k}", 6 * d + 3) for k in range(N)]
+    xs = [ca.MX.sym(f"x{k}", nx) for k in range(N + 1)]
+    us = [ca.MX.sym(f"u{k}", nu) for k in range(N)]
     xlo, xhi = state_box(robot, options)
     bern_lo, bern_hi = np.tile(xlo, d - 1), np.tile(xhi, d - 1)
+    env_hi = np.tile(np.concatenate([env_b, env_b]), d + 1)
+    n_path = n_eq + len(bern_lo) + n_env
     g_list: list[Any] = []
     lbg: list[float] = []
     ubg: list[float] = []
     equality: list[bool] = []
+    ng = [n_path] * N + [0]
     J_cost: Any = 0
+    release = phases[0] if task == "fast" else None
+
+    def release_rows(k: int) -> None:
+        """The fast task's release at knot k: EE velocity along 45 deg, pd_x = pd_y > 0, and the
+        final-speed cost R_v / (pd'pd + eps) of eq. (7)."""
+        nonlocal J_cost
+        pd_r = model.jac(xs[k][0:3]) @ xs[k][3:6]
+        J_cost = J_cost + pm[9] / (ca.dot(pd_r, pd_r) + options.speed_eps_m2_s2)
+        g_list.append(ca.vertcat(pd_r[0] - pd_r[1], pd_r[0]))
+        lbg.extend([0.0, 0.0])
+        ubg.extend([0.0, ca.inf])
+        equality.extend([True, False])
+        ng[k] += 2
+
     for k in range(N):
-        F, g_path, c_k = stage(xs[k], us[k], pm)
+        p = 0 if k < phases[0] else 1
+        F, g_path, c_k = stages[p](xs[k], us[k], pm)
         g_list += [xs[k + 1] - F, g_path]
-        lbg += [0.0] * 7 + [0.0] * n_eq + bern_lo.tolist()
-        ubg += [0.0] * 7 + [0.0] * n_eq + bern_hi.tolist()
-        equality += [True] * (7 + n_eq) + [False] * len(bern_lo)
+        lbg += [0.0] * nx + [0.0] * n_eq + bern_lo.tolist() + (-env_hi).tolist()
+        ubg += [0.0] * nx + [0.0] * n_eq + bern_hi.tolist() + env_hi.tolist()
+        equality += [True] * (nx + n_eq) + [False] * (len(bern_lo) + n_env)
         J_cost = J_cost + c_k
+        if release is not None and k == release and release < N:
+            release_rows(k)
     x_F = xs[N]
-    q_F, qd_F, T_F = x_F[0:3], x_F[3:6], x_F[6]
-    J_cost = J_cost + pm[5] * T_F
-    if task == "fast":
-        pd_F = model.jac(q_F) @ qd_F
-        J_cost = J_cost + pm[9] / (ca.dot(pd_F, pd_F) + options.speed_eps_m2_s2)
-        g_list += [pd_F[0] - pd_F[1], pd_F[0]]     # 45 deg: pd_x = pd_y > 0
-        lbg += [0.0, 0.0]
-        ubg += [0.0, ca.inf]
-        equality += [True, False]
-    elif not fixed_final_pose:
+    q_F = x_F[0:3]
+    J_cost = J_cost + pm[5] * ca.sum1(x_F[6:6 + P])
+    if release == N:
+        release_rows(N)      # fast without braking: the plan ends at the release
+    elif task != "fast" and not fixed_final_pose:
         g_list.append(model.fk(q_F) - pm[0:2])
         lbg += [0.0, 0.0]
         ubg += [0.0, 0.0]
         equality += [True, True]
+        ng[N] += 2
+    if linear and options.end_torque_weight > 0.0:
+        # The hold before the plan applies g(q_0), the hold after it g(q_N): the plan's torque
+        # starts at the one and, where it ends at rest, ends at the other, so neither hand-over
+        # steps. As costs, not constraints: with a joint riding its range bound (the strong task
+        # keeps q2 = q3 = 0 at both ends) fixed end torques make the active constraints linearly
+        # dependent (fatrop's multipliers diverge).
+        zero = ca.DM.zeros(3)
+
+        def hold_gap(x: Any) -> Any:
+            return x[6 + P: 6 + P + 3] - model.rnea(x[0:3], zero, zero, pm[2]) / u_max
+
+        J_cost = J_cost + options.end_torque_weight * ca.sumsqr(hold_gap(xs[0]))
+        if release != N:
+            J_cost = J_cost + options.end_torque_weight * ca.sumsqr(hold_gap(x_F))
     # (the start, rest at the end and a fixed final pose are bounds on w, see bounds())
 
     parts: list[Any] = []
@@ -263,25 +416,28 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     nlp = {"x": z, "p": pm, "f": f, "g": g}
     solvers: dict[str, Any] = {}
     funcs = {"g": ca.Function("g", [z, pm], [g]), "f": ca.Function("f", [z, pm], [f / OBJECTIVE_SCALE])}
-    return Transcription(task, N, d, fixed_final_pose, tau, solvers, 1 + (N + 1) * 6 + N * (d * 6 + 3),
+    n_uk = N + 1 if linear else N
+    lay = _layout(N, d, P, n_uk)
+    return Transcription(task, N, d, fixed_final_pose, tau, solvers, lay["end"],
                          np.array(lbg), np.array(ubg), funcs, options, nlp,
-                         {"N": N, "nx": [7] * (N + 1), "nu": [6 * d + 3] * N + [0],
-                          "ng": [n_eq + len(bern_lo)] * N + [len(lbg) - N * (7 + n_eq + len(bern_lo))],
+                         {"N": N, "nx": [nx] * (N + 1), "nu": [nu] * N + [0], "ng": ng,
                           "equality": np.array(equality)},
-                         _nlp_order(N, d))
+                         _nlp_order(N, d, P, linear), options.torque_interpolation, phases)
 
 
-def _nlp_order(N: int, d: int) -> np.ndarray:
+def _nlp_order(N: int, d: int, P: int, linear: bool) -> np.ndarray:
     """z[i] = w[order[i]]: the solver's stage-wise vector z from the planner's layout w."""
-    i_X = 1
-    i_Xc = i_X + (N + 1) * 6
-    i_U = i_Xc + N * d * 6
+    lay = _layout(N, d, P, N + 1 if linear else N)
+    i_X, i_Xc, i_U = lay["X"], lay["Xc"], lay["U"]
     order: list[int] = []
     for k in range(N + 1):
-        order += list(range(i_X + 6 * k, i_X + 6 * k + 6)) + [0]       # q, qd, T
+        order += list(range(i_X + 6 * k, i_X + 6 * k + 6)) + list(range(P))    # q, qd, durations
+        if linear:
+            order += list(range(i_U + 3 * k, i_U + 3 * k + 3))                # knot torque
         if k < N:
-            order += list(range(i_Xc + 6 * d * k, i_Xc + 6 * d * (k + 1)))  # d points x 6
-            order += list(range(i_U + 3 * k, i_U + 3 * k + 3))
+            order += list(range(i_Xc + 6 * d * k, i_Xc + 6 * d * (k + 1)))     # d points x 6
+            j = k + 1 if linear else k
+            order += list(range(i_U + 3 * j, i_U + 3 * j + 3))
     return np.array(order)
 
 
@@ -293,14 +449,16 @@ def state_box(robot: Robot, options: PlannerOptions) -> tuple[np.ndarray, np.nda
 
 
 def bounds(tr: Transcription, robot: Robot, start_q: np.ndarray, final_q: np.ndarray | None,
-           min_duration_s: float, max_duration_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Box bounds on w: limits, the fixed start at rest, rest (and pose) at the end."""
+           min_duration_s: float, max_duration_s: float, payload_kg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Box bounds on w: limits, the fixed start at rest, rest (and pose) at the end; the fast
+    task's braking phase lasts within ``options.brake_duration_s``. (``payload_kg``: unused,
+    kept for callers.)"""
     N, d = tr.grid, tr.degree
     xlo, xhi = state_box(robot, tr.options)
     Xlo = np.tile(xlo, (N + 1, 1))
     Xhi = np.tile(xhi, (N + 1, 1))
     Xlo[0] = Xhi[0] = np.concatenate([start_q, np.zeros(3)])
-    if tr.task != "fast":
+    if tr.task != "fast" or tr.n_phases > 1:
         Xlo[N, 3:] = Xhi[N, 3:] = 0.0
         if final_q is not None:
             Xlo[N, :3] = Xhi[N, :3] = final_q
@@ -309,10 +467,12 @@ def bounds(tr: Transcription, robot: Robot, start_q: np.ndarray, final_q: np.nda
     # (unbounded multipliers, IPOPT stalls).
     Xclo = np.full((N, d, 6), -np.inf)
     Xchi = np.full((N, d, 6), np.inf)
-    Ulo = -np.ones((N, 3))
-    Uhi = np.ones((N, 3))
-    lbw = tr.pack(min_duration_s, Xlo, Xclo, Ulo)
-    ubw = tr.pack(max_duration_s, Xhi, Xchi, Uhi)
+    Ulo = -np.ones((tr.n_torque_knots, 3))
+    Uhi = np.ones((tr.n_torque_knots, 3))
+    T_lo = [min_duration_s] + [tr.options.brake_duration_s[0]] * (tr.n_phases - 1)
+    T_hi = [max_duration_s] + [tr.options.brake_duration_s[1]] * (tr.n_phases - 1)
+    lbw = tr.pack(np.array(T_lo), Xlo, Xclo, Ulo)
+    ubw = tr.pack(np.array(T_hi), Xhi, Xchi, Uhi)
     return lbw, ubw
 
 
@@ -362,7 +522,7 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
         return ca.nlpsol("sqp_pass", "sqpmethod", nlp, {
             "expand": EXPAND, "print_time": False, "print_header": False,
             "print_iteration": False, "print_status": False,
-            "max_iter": options.sqp_max_iter, "tol_pr": 1e-7, "tol_du": 1e-5,
+            "max_iter": options.sqp_max_iter, "tol_pr": SQP_TOL_PR, "tol_du": 1e-5,
             "convexify_strategy": "regularize", "qpsol": "hpipm",
             "qpsol_options": {"error_on_fail": False, "N": structure["N"], "nx": structure["nx"],
                               "nu": structure["nu"], "ng": structure["ng"],

@@ -1,10 +1,12 @@
 """The planner's result: knots, the transcription's interpolant, diagnostics and metrics.
 
 Shapes: ``t: (n_knot,)`` s, ``q, qd: (n_knot, 3)`` rad, rad/s, ``u: (n_knot, 3)`` Nm where
-``n_knot = grid + 1``. The torque is piecewise constant per interval (``u[k]`` acts on
-``[t[k], t[k+1])``; the last row repeats the last interval's torque so every knot has one).
-Inside an interval the state is the collocation polynomial of that interval, which is what
-:meth:`Plan.sample` evaluates.
+``n_knot = grid + 1`` (the fast task's braking adds its intervals). The torque is, by
+``torque_interpolation``, "linear": continuous, ``u[k]`` at knot k and linear between knots (a
+first-order hold), or "constant": ``u[k]`` acts on ``[t[k], t[k+1])`` and the last row repeats
+the last interval's torque so every knot has one. Inside an interval the state is the
+collocation polynomial of that interval, which is what :meth:`Plan.sample` evaluates. Knots may
+be unevenly spaced (the fast task's throw and braking have their own interval lengths).
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ class Plan:
             the next knot and an RK4 (0.5 ms) integration of the true dynamics from this knot
             under the planned torque.
         metrics: the paper's figures (see :func:`compute_metrics`).
+        torque_interpolation: "linear" or "constant", see the module docstring.
+        release_index: the fast task's release knot (t[release_index] is the release), or None.
     """
 
     status: str
@@ -64,6 +68,8 @@ class Plan:
     interval_error_qd_rad_s: float = float("nan")
     metrics: dict[str, Any] = field(default_factory=dict)
     request: dict[str, Any] = field(default_factory=dict)
+    torque_interpolation: str = "constant"
+    release_index: int | None = None
     _dense_cache: dict[float, dict[str, np.ndarray]] = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -96,13 +102,27 @@ class Plan:
         t_s = np.clip(np.asarray(t_s, dtype=float), self.t[0], self.t[-1])
         k = np.clip(np.searchsorted(self.t, t_s, side="right") - 1, 0, len(self.t) - 2)
         h = self.t[k + 1] - self.t[k]
-        w, dw = self._basis((t_s - self.t[k]) / h)
+        s = (t_s - self.t[k]) / h
+        w, dw = self._basis(s)
+        if self.torque_interpolation == "linear":
+            u = self.u[k] + s[:, None] * (self.u[k + 1] - self.u[k])
+        else:
+            u = self.u[k].copy()
         return {
             "q": np.einsum("mj,mji->mi", w, self.colloc_q[k]),
             "qd": np.einsum("mj,mji->mi", w, self.colloc_qd[k]),
             "qdd": np.einsum("mj,mji->mi", dw, self.colloc_qd[k]) / h[:, None],
-            "u": self.u[k].copy(),
+            "u": u,
         }
+
+    def torque_rate_many(self, t_s: np.ndarray) -> np.ndarray:
+        """du/dt (m, 3) at the times ``t_s`` (Nm/s; at a knot the rate of the interval it starts;
+        0 for piecewise-constant torque, whose steps have no rate)."""
+        t_s = np.clip(np.asarray(t_s, dtype=float), self.t[0], self.t[-1])
+        k = np.clip(np.searchsorted(self.t, t_s, side="right") - 1, 0, len(self.t) - 2)
+        if self.torque_interpolation != "linear":
+            return np.zeros((len(t_s), 3))
+        return (self.u[k + 1] - self.u[k]) / (self.t[k + 1] - self.t[k])[:, None]
 
     def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(q, qd, qdd, u) at time ``t_s`` from the collocation interpolant (clamped to the plan)."""
@@ -135,6 +155,8 @@ class Plan:
             "q": _fin(self.q),
             "qd": _fin(self.qd),
             "u": _fin(self.u),
+            "torque_interpolation": self.torque_interpolation,
+            "release_index": self.release_index,
             "solve_time_s": self.solve_time_s,
             "iterations": self.iterations,
             "passes": self.passes,

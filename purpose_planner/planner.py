@@ -34,6 +34,7 @@ from purpose_planner.errors import InvalidRequest
 from purpose_planner.plan import Plan
 from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
 from purpose_robot.description import REFERENCE_ROBOT, Robot
+from purpose_robot.envelope import envelope_excess, slope_nm_s
 from purpose_robot.model import arm_model
 
 INTERVAL_CHECK_DT_S = 5e-4  # RK4 step of the dynamic-consistency check
@@ -41,11 +42,17 @@ CONSTRAINT_TOL = 1e-5       # NLP constraint violation accepted as converged
 # Between constrained points a polynomial may dip past a range bound it touches (the strong task
 # rides q2 = q3 = 0): up to 2 mrad (0.11 deg) is accepted, far below encoder-level accuracy.
 RANGE_TOL_RAD = 2e-3
-# Fast-task initial guess: release fully extended pointing up-left (q1 = -135 deg), where
-# turning every joint negative moves the EE along +45 deg with the longest lever arms.
-FAST_RELEASE_Q = (-0.75 * math.pi, 0.0, 0.0)
-FAST_WINDUP_RAD = 1.5
-FAST_GUESS_DURATION_S = 2.0
+# Fast-task initial guess: an underhand throw. Joint 1 swings back (to about -1.6 rad) and then
+# forward through the hanging pose to the release at q1 = 45 deg, nearly extended, where turning
+# every joint positive moves the EE along +45 deg. (The overhand throw of the speed-cap-limited
+# plans, released at q1 = -135 deg, lifts the arm against gravity all the way and must brake
+# joints 2 and 3 at their range bound 0: under the actuator envelope it reached 4.24 m/s, the
+# underhand 4.76 m/s, from three guesses of 2-3 s with 1.5-2.5 rad of backswing.)
+FAST_RELEASE_Q = (0.25 * math.pi, 0.3, 0.3)
+FAST_WINDUP_RAD = 0.0
+FAST_BACKSWING_RAD = 2.0
+FAST_GUESS_DURATION_S = 2.5
+FAST_GUESS_BRAKE_S = 0.3
 
 
 @dataclass
@@ -83,7 +90,7 @@ class Planner:
         final_q = self._final_pose(req) if tr.fixed_final_pose else None
         max_T = req.max_duration_s or self.options.max_duration_s
         lbw, ubw = bounds(tr, self.robot, np.array(req.start_q_rad), final_q,
-                          self.options.min_duration_s, max_T)
+                          self.options.min_duration_s, max_T, req.payload)
         par = self._parameters(req)
         passes: list[dict[str, Any]] = []
         lam_x = lam_g = None
@@ -161,7 +168,8 @@ class Planner:
                     ubw: np.ndarray, multipliers: tuple[Any, Any] | None) -> dict[str, Any]:
         """Run one solver pass from ``w0`` (planner layout); its report and solution."""
         solver = tr.solver(name)
-        args: dict[str, Any] = {"x0": tr.to_nlp(w0), "p": par, "lbx": tr.to_nlp(lbw), "ubx": tr.to_nlp(ubw),
+        lbz, ubz = tr.bounds_to_nlp(lbw, ubw)
+        args: dict[str, Any] = {"x0": tr.to_nlp(w0), "p": par, "lbx": lbz, "ubx": ubz,
                                 "lbg": tr.lbg, "ubg": tr.ubg}
         if multipliers is not None and multipliers[0] is not None:
             args["lam_x0"], args["lam_g0"] = multipliers
@@ -187,7 +195,7 @@ class Planner:
         """Why ``plan`` cannot warm-start ``req`` (None: it can)."""
         if not plan.ok:
             return f"the warm-start plan is not ok ({plan.status})"
-        if plan.colloc_q.shape[:2] != (tr.grid, tr.degree + 1):
+        if plan.colloc_q.shape[:2] != (tr.grid, tr.degree + 1) or plan.release_index != tr.release_knot:
             return "the warm-start plan has another grid or degree"
         end = plan.metrics.get("ee_final_position_m")
         if not tr.fixed_final_pose and req.task != "fast" and end is not None and self._at_full_reach(end):
@@ -237,18 +245,23 @@ class Planner:
         strong, blend: the paper's, a joint-space line from the start to the final pose (upright
         for the reference tasks), zero speed and torque.
         fast: the paper's line converges to a bent-arm throw at ~82 % of the reachable speed, so
-        the guess is a wind-up instead: joint 1 swings to the extended throwing pose
-        (``FAST_RELEASE_Q``, EE velocity along +45 deg when every joint turns negative) while
-        joints 2 and 3 bend up to ``FAST_WINDUP_RAD`` and unbend to 0, with the matching speeds.
-        ``req.initial_guess`` overrides the end pose, the bend and the duration.
+        the guess is an underhand swing instead: joint 1 swings back by ``FAST_BACKSWING_RAD``
+        (a -sin(pi s) bump) and forward to the release pose ``FAST_RELEASE_Q`` (q1 = 45 deg,
+        joints 2 and 3 bent 0.3 rad), with the path's speeds; then (braking phase) every joint
+        slows uniformly to rest over ``FAST_GUESS_BRAKE_S``.
+        ``req.initial_guess`` overrides the end pose (the release pose for fast; the backswing
+        is then off), the bend and the duration.
         """
-        N = tr.grid
+        N1 = tr.phase_grid[0]
         q0 = np.array(req.start_q_rad)
         g = req.initial_guess or InitialGuess()
+        backswing = 0.0
         if req.task == "fast":
             q_end = np.array(g.final_q_rad or FAST_RELEASE_Q)
             bend = np.array(g.bend_rad or (FAST_WINDUP_RAD, FAST_WINDUP_RAD))
             T0 = g.duration_s or FAST_GUESS_DURATION_S
+            if g.final_q_rad is None:
+                backswing = FAST_BACKSWING_RAD
         else:
             if final_q is not None:
                 q_end = final_q
@@ -258,7 +271,7 @@ class Planner:
                 q_end = self._ik_guess(np.array(req.target))
             bend = np.array(g.bend_rad or (0.0, 0.0))
             T0 = g.duration_s or self.options.initial_duration_s
-        bend3 = np.array([0.0, bend[0], bend[1]])
+        bend3 = np.array([-backswing, bend[0], bend[1]])
 
         def state(s: np.ndarray) -> np.ndarray:
             bump = np.sin(np.pi * s)[:, None] * bend3
@@ -268,9 +281,24 @@ class Planner:
             qd = (np.tile(q_end - q0, (len(s), 1)) + dbump) / T0 if req.task == "fast" else np.zeros_like(q)
             return np.hstack([q, qd])
 
-        X = state(np.linspace(0.0, 1.0, N + 1))
-        Xc = np.stack([state((k + tr.tau[1:]) / N) for k in range(N)])
-        return tr.pack(T0, X, Xc, np.zeros((N, 3)))
+        X = state(np.linspace(0.0, 1.0, N1 + 1))
+        Xc = np.stack([state((k + tr.tau[1:]) / N1) for k in range(N1)])
+        durations = [T0]
+        if tr.n_phases > 1:
+            # braking: every joint slows down uniformly from its release speed to rest, within range
+            N2 = tr.phase_grid[1]
+            T2 = FAST_GUESS_BRAKE_S
+            x_r = X[-1]
+
+            def brake(s: np.ndarray) -> np.ndarray:
+                q = x_r[:3] + np.outer(T2 * (s - s**2 / 2), x_r[3:])
+                q = np.clip(q, self.robot.q_min, self.robot.q_max)
+                return np.hstack([q, np.outer(1.0 - s, x_r[3:])])
+
+            X = np.vstack([X, brake(np.linspace(0.0, 1.0, N2 + 1))[1:]])
+            Xc = np.concatenate([Xc, np.stack([brake((k + tr.tau[1:]) / N2) for k in range(N2)])])
+            durations.append(T2)
+        return tr.pack(np.array(durations), X, Xc, np.zeros((tr.n_torque_knots, 3)))
 
     def _ik_guess(self, target: np.ndarray) -> np.ndarray:
         """A pose reaching ``target``: equal bends of joints 2 and 3, joint 1 aimed at it."""
@@ -294,8 +322,13 @@ class Planner:
     def _pack_plan(self, tr: Transcription, plan: Plan) -> np.ndarray:
         X = np.hstack([plan.q, plan.qd])
         Xc = np.concatenate([plan.colloc_q[:, 1:, :], plan.colloc_qd[:, 1:, :]], axis=2)
-        Ubar = plan.u[:-1] / self.robot.u_max
-        return tr.pack(plan.duration_s, X, Xc, Ubar)
+        Ubar = (plan.u if tr.torque == "linear" else plan.u[:-1]) / self.robot.u_max
+        if tr.n_phases > 1 and plan.release_index is not None:
+            T1 = float(plan.t[plan.release_index] - plan.t[0])
+            durations = np.array([T1, plan.duration_s - T1])
+        else:
+            durations = np.array([plan.duration_s])
+        return tr.pack(durations, X, Xc, Ubar)
 
     def _violation(self, tr: Transcription, w: np.ndarray, par: np.ndarray,
                    lbw: np.ndarray, ubw: np.ndarray) -> float:
@@ -309,17 +342,16 @@ class Planner:
     def _make_plan(self, tr: Transcription, req: PlanRequest, w: np.ndarray, par: np.ndarray,
                    lbw: np.ndarray, ubw: np.ndarray) -> Plan:
         parts = tr.unpack(w)
-        N = tr.grid
-        T = parts["T"]
+        T = parts["durations"]
         X, Xc = parts["X"], parts["Xc"]
         u = parts["Ubar"] * self.robot.u_max
-        t = np.linspace(0.0, T, N + 1)
+        t = tr.knot_times(T)
         colloc = np.concatenate([X[:-1, None, :], Xc], axis=1)        # (N, d+1, 6)
         plan = Plan(
             status="pending", message="", task=req.task, payload_kg=req.payload,
-            t=t, q=X[:, :3].copy(), qd=X[:, 3:].copy(), u=np.vstack([u, u[-1:]]),
+            t=t, q=X[:, :3].copy(), qd=X[:, 3:].copy(), u=u if tr.torque == "linear" else np.vstack([u, u[-1:]]),
             colloc_tau=tr.tau.copy(), colloc_q=colloc[:, :, :3].copy(), colloc_qd=colloc[:, :, 3:].copy(),
-            request=req.to_dict(),
+            request=req.to_dict(), torque_interpolation=tr.torque, release_index=tr.release_knot,
         )
         plan.max_constraint_violation = self._violation(tr, w, par, lbw, ubw)
         if not np.all(np.isfinite(w)):
@@ -328,7 +360,8 @@ class Planner:
             return plan
         plan.interval_error_q_rad, plan.interval_error_qd_rad_s = interval_error(plan, self.robot)
         dense = plan.dense()
-        plan.limit_violation, self._limit_where = limit_excess(dense, self.robot)
+        plan.limit_violation, self._limit_where = limit_excess(
+            {**dense, "udot": plan.torque_rate_many(dense["t"] + plan.t[0])}, self.robot)
         plan.metrics = compute_metrics(plan, dense, req, self.robot)
         return plan
 
@@ -345,9 +378,9 @@ def interval_error(plan: Plan, robot: Robot = REFERENCE_ROBOT,
                    dt_s: float = INTERVAL_CHECK_DT_S) -> tuple[float, float]:
     """Largest knot-to-knot gap between the plan and RK4 of the true dynamics (rad, rad/s).
 
-    Every interval is integrated from its own knot under its constant planned torque, with
-    the step ``h / ceil(h / dt_s)``; all intervals advance together (one mapped CasADi call
-    per step).
+    Every interval is integrated from its own knot under its planned torque (linear between
+    the knots or constant, as the plan's ``torque_interpolation``), with the step
+    ``h / ceil(h / dt_s)``; all intervals advance together (one mapped CasADi call per step).
     """
     model = arm_model(robot)
     N = len(plan.t) - 1
@@ -355,23 +388,29 @@ def interval_error(plan: Plan, robot: Robot = REFERENCE_ROBOT,
     n_steps = int(np.ceil(h.max() / dt_s))
     step = h / n_steps
     x = ca.SX.sym("x", 6)
-    uu = ca.SX.sym("u", 3)
+    u0 = ca.SX.sym("u0", 3)
+    du = ca.SX.sym("du", 3)      # torque rate, Nm/s
     dt = ca.SX.sym("dt")
     m = ca.SX.sym("m")
 
-    def f(xx: Any) -> Any:
+    def f(xx: Any, uu: Any) -> Any:
         return ca.vertcat(xx[3:], model.forward_dynamics(xx[:3], xx[3:], uu, m))
 
-    k1 = f(x)
-    k2 = f(x + dt / 2 * k1)
-    k3 = f(x + dt / 2 * k2)
-    k4 = f(x + dt * k3)
-    rk4 = ca.Function("rk4", [x, uu, dt, m], [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)]).expand()
+    k1 = f(x, u0)
+    k2 = f(x + dt / 2 * k1, u0 + dt / 2 * du)
+    k3 = f(x + dt / 2 * k2, u0 + dt / 2 * du)
+    k4 = f(x + dt * k3, u0 + dt * du)
+    rk4 = ca.Function("rk4", [x, u0, du, dt, m], [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)]).expand()
     rk4_map = rk4.map(N)
     xs = np.hstack([plan.q[:-1], plan.qd[:-1]]).T           # (6, N)
-    us = plan.u[:-1].T
+    us = plan.u[:-1].T.copy()
+    if plan.torque_interpolation == "linear":
+        rate = (np.diff(plan.u, axis=0) / h[:, None]).T
+    else:
+        rate = np.zeros_like(us)
     for _ in range(n_steps):
-        xs = np.asarray(rk4_map(xs, us, step[None, :], plan.payload_kg))
+        xs = np.asarray(rk4_map(xs, us, rate, step[None, :], plan.payload_kg))
+        us = us + rate * step[None, :]
     target = np.hstack([plan.q[1:], plan.qd[1:]]).T
     err = np.abs(xs - target)
     if not np.all(np.isfinite(err)):
@@ -384,17 +423,31 @@ def limit_violation(dense: dict[str, np.ndarray], robot: Robot = REFERENCE_ROBOT
     return limit_excess(dense, robot)[0]
 
 
+def motor_speed(dense: dict[str, np.ndarray], robot: Robot = REFERENCE_ROBOT) -> np.ndarray:
+    """Joint-side motor speed of dense samples, w = qd + u'/k (the spring winds at the torque rate
+    ``dense["udot"]``; without it, w = qd)."""
+    if "udot" not in dense:
+        return np.asarray(dense["qd"], dtype=float)
+    k = np.array([a.spring_stiffness_nm_rad for a in robot.actuators])
+    return np.asarray(dense["qd"], dtype=float) + np.asarray(dense["udot"], dtype=float) / k
+
+
 def limit_excess(dense: dict[str, np.ndarray], robot: Robot = REFERENCE_ROBOT) -> tuple[float, str]:
     """Largest excess over a limit and which one ("joint 2 speed at t = 1.234 s").
 
     Joint range excess is in rad beyond ``RANGE_TOL_RAD`` (relative to 1 rad); speed and
-    torque excess relative to their caps.
+    torque excess relative to their caps; the actuator envelope (``purpose_robot.envelope``, at
+    the motor speed :func:`motor_speed` and the acceleration qdd) relative to the peak torque.
     """
+    peak = np.array([a.peak_torque_nm for a in robot.actuators])
     checks = {
         "range": np.maximum(dense["q"] - robot.q_max, robot.q_min - dense["q"]) - RANGE_TOL_RAD,
         "speed": np.abs(dense["qd"]) / robot.qd_max - 1.0,
         "torque": np.abs(dense["u"]) / robot.u_max - 1.0,
     }
+    if "qdd" in dense:
+        checks["actuator envelope"] = envelope_excess(robot, dense["u"], motor_speed(dense, robot),
+                                                      dense["qdd"]) / peak
     worst, where = 0.0, ""
     for name, excess in checks.items():
         if not np.all(np.isfinite(excess)):
@@ -405,13 +458,28 @@ def limit_excess(dense: dict[str, np.ndarray], robot: Robot = REFERENCE_ROBOT) -
     return worst, where
 
 
+def _torque_rms(plan: Plan) -> np.ndarray:
+    """(3,) RMS over the plan of its torque as interpolated (exact for linear and constant)."""
+    u0, h = plan.u[:-1], np.diff(plan.t)
+    if plan.torque_interpolation == "linear":
+        u1 = plan.u[1:]
+        sq = (u0**2 + u0 * u1 + u1**2) / 3.0
+    else:
+        sq = u0**2
+    return np.sqrt((h[:, None] * sq).sum(axis=0) / plan.duration_s)
+
+
 def compute_metrics(plan: Plan, dense: dict[str, np.ndarray], req: PlanRequest, robot: Robot) -> dict[str, Any]:
-    """The paper's figures of a plan (units in the key names)."""
+    """The paper's figures of a plan (units in the key names).
+
+    Fast task: ``release`` = {time_s, speed_mps, angle_deg} of the EE at the release knot, next
+    to two bounds computed without the solver: ``speed_cap_limit_mps`` (the speed caps alone)
+    and ``release_speed_bound_mps`` (the caps and the actuator envelope,
+    :func:`release_speed_bound`); ``ee_final_*`` is where the plan ends (at rest after braking).
+    """
     model = arm_model(robot)
-    u = plan.u[:-1]
-    h = np.diff(plan.t)
     T = plan.duration_s
-    rms_joint = np.sqrt((h[:, None] * u**2).sum(axis=0) / T)
+    rms_joint = _torque_rms(plan)
     p_F = np.asarray(model.fk(plan.q[-1])).ravel()
     pd_F = np.asarray(model.ee_velocity(plan.q[-1], plan.qd[-1])).ravel()
     # Smallest singular value of J along the plan: ~0 where the arm passes a singular pose.
@@ -420,7 +488,7 @@ def compute_metrics(plan: Plan, dense: dict[str, np.ndarray], req: PlanRequest, 
     naive_hold = float(abs(np.asarray(model.gravity(hold_q, req.payload)).ravel()[0]))
     metrics: dict[str, Any] = {
         "duration_s": T,
-        "peak_abs_torque_nm": np.abs(u).max(axis=0).tolist(),
+        "peak_abs_torque_nm": np.abs(plan.u).max(axis=0).tolist(),
         "rms_torque_nm": float(np.sqrt(np.mean(rms_joint**2))),
         "rms_torque_per_joint_nm": rms_joint.tolist(),
         "ee_final_position_m": p_F.tolist(),
@@ -433,7 +501,16 @@ def compute_metrics(plan: Plan, dense: dict[str, np.ndarray], req: PlanRequest, 
     if req.task != "fast":
         metrics["target_error_m"] = float(np.hypot(*(p_F - np.array(req.target))))
     else:
-        metrics["speed_cap_limit_mps"] = max_ee_speed_along((1 / math.sqrt(2), 1 / math.sqrt(2)), robot)
+        k = len(plan.t) - 1 if plan.release_index is None else plan.release_index
+        pd_r = np.asarray(model.ee_velocity(plan.q[k], plan.qd[k])).ravel()
+        metrics["release"] = {"time_s": float(plan.t[k] - plan.t[0]), "speed_mps": float(np.hypot(*pd_r)),
+                              "angle_deg": float(math.degrees(math.atan2(pd_r[1], pd_r[0]))),
+                              "position_m": np.asarray(model.fk(plan.q[k])).ravel().tolist(),
+                              "velocity_mps": pd_r.tolist()}
+        direction = (1 / math.sqrt(2), 1 / math.sqrt(2))
+        metrics["speed_cap_limit_mps"] = max_ee_speed_along(direction, robot)
+        metrics["release_speed_bound_mps"] = release_speed_bound(direction, robot)
+        metrics["release_pose_speed_limit_mps"] = pose_speed_limit(direction, plan.q[k], robot)
         metrics["ee_final_direction_deg"] = float(math.degrees(math.atan2(pd_F[1], pd_F[0])))
     return metrics
 
@@ -448,5 +525,30 @@ def max_ee_speed_along(v: tuple[float, float], robot: Robot = REFERENCE_ROBOT) -
     return float(np.sum(lever * robot.qd_max))
 
 
+def release_speed_bound(v: tuple[float, float], robot: Robot = REFERENCE_ROBOT) -> float:
+    """Largest EE speed along unit v that the speed caps and the actuator envelope allow, over
+    all poses: sum_i lever_i min(qd_max_i, w0_i), computed without the solver.
+
+    w0_i is the speed at which the envelope (``purpose_robot.envelope``, rows (3)) leaves joint i
+    no motoring torque at all, (peak - Coulomb) / (viscous + peak / no_load): beyond it the motor
+    can only brake, so no joint of this arm is driven faster in a plan that respects the envelope
+    (3.81 / 3.81 / 6.12 rad/s here). As :func:`max_ee_speed_along`, a kinematic relaxation: the
+    envelope bounds torque at speed, and since w0 lies above every cap it does not lower the
+    caps' 5.16 m/s. What it costs is dynamic (where the arm can be at its caps), which no
+    pointwise bound sees; ``compute_metrics`` adds ``release_pose_speed_limit_mps``, the caps'
+    limit at the plan's own release pose.
+    """
+    lever = np.cumsum(robot.lengths_m[::-1])[::-1]
+    w0 = np.array([(a.peak_torque_nm - a.gear_coulomb_nm) / (a.gear_viscous_nms_rad + slope_nm_s(a))
+                   for a in robot.actuators])
+    return float(np.sum(lever * np.minimum(robot.qd_max, w0)))
+
+
+def pose_speed_limit(v: tuple[float, float], q: np.ndarray, robot: Robot = REFERENCE_ROBOT) -> float:
+    """Largest EE speed along unit v the speed caps allow at the pose q: sum_i |v.J_i(q)| qd_max_i."""
+    J = np.asarray(arm_model(robot).jac(q))
+    return float(np.sum(np.abs(np.asarray(v) @ J) * robot.qd_max))
+
+
 __all__ = ["Planner", "PlanRequest", "PlannerOptions", "InvalidRequest", "interval_error",
-           "limit_violation", "compute_metrics", "max_ee_speed_along"]
+           "limit_violation", "compute_metrics", "max_ee_speed_along", "release_speed_bound", "pose_speed_limit"]

@@ -1,4 +1,5 @@
-"""Figures like the paper's: joint trajectories and the arm with its ellipses (Figs. 2, 3, 5-7)."""
+"""Figures like the paper's: joint trajectories and the arm with its ellipses (Figs. 2, 3, 5-7),
+and each joint's plan on the torque-speed plane inside its actuator envelope."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import numpy as np  # noqa: E402
 from purpose_planner.manipulability import fk_np, jacobian_np  # noqa: E402
 from purpose_planner.plan import Plan  # noqa: E402
 from purpose_robot.description import REFERENCE_ROBOT, Robot  # noqa: E402
+from purpose_robot.envelope import link_torque_interval, motor_torque_limits, motor_torque_needed  # noqa: E402
 
 VELOCITY_COLOUR = "tab:blue"
 FORCE_COLOUR = "tab:red"
@@ -63,12 +65,63 @@ def draw_arm(ax: Any, q: np.ndarray, robot: Robot = REFERENCE_ROBOT, alpha: floa
                 color=FORCE_COLOUR, alpha=alpha, lw=1)
 
 
-def plot_plan(plan: Plan, path: str | Path, robot: Robot = REFERENCE_ROBOT, n_frames: int = 7) -> Path:
-    """Joint angles, speeds and torques against time, and the arm at ``n_frames`` instants."""
+def draw_envelope(ax: Any, plan: Plan, joint: int, robot: Robot = REFERENCE_ROBOT,
+                  measured: dict[str, np.ndarray] | None = None, margin: float | None = None) -> None:
+    """Joint ``joint``'s plan on the torque-speed plane (x: motor speed qd + u'/k, joint side).
+
+    Black: the drive's motor-torque limits (``purpose_robot.envelope.motor_torque_limits``, the
+    simulator's). Grey: the link torques the envelope leaves at steady speed (motor rows less the
+    gear friction, and the continuous torque); dashed: less the planner's margin. Coloured: the
+    planned link torque u (the command) and, dotted, the motor torque it needs (u + rotor inertia
+    x qdd + gear friction), which must stay inside the black lines. ``measured`` (``t_s``,
+    ``qd_rad_s``, ``tau_nm`` (n, 3)): a run's measured speed and spring torque, drawn in red.
+    """
+    act = robot.actuators[joint]
+    dense = plan.dense()
+    w = dense["qd"][:, joint] + plan.torque_rate_many(dense["t"] + plan.t[0])[:, joint] / act.spring_stiffness_nm_rad
+    u = dense["u"][:, joint]
+    tau_m = motor_torque_needed(act, u, w, dense["qdd"][:, joint])
+    span = 1.15 * max(float(robot.qd_max[joint]), float(np.abs(w).max()))
+    ws = np.linspace(-span, span, 301)
+    m_lo, m_hi = motor_torque_limits(act, ws)
+    lo, hi = link_torque_interval(act, ws)
+    ax.fill_between(ws, lo, hi, color="0.85", label="envelope (link torque, steady speed)")
+    if margin:
+        lo_m, hi_m = link_torque_interval(act, ws, margin_nm=margin * act.peak_torque_nm)
+        ax.plot(ws, hi_m, "--", color="0.5", lw=0.8, label=f"less the planner's {100 * margin:g} % margin")
+        ax.plot(ws, lo_m, "--", color="0.5", lw=0.8)
+    ax.plot(ws, m_hi, "k-", lw=1.2, label="drive limit (motor torque)")
+    ax.plot(ws, m_lo, "k-", lw=1.2)
+    for x in (-robot.qd_max[joint], robot.qd_max[joint]):
+        ax.axvline(x, color="0.4", ls=":", lw=0.8)
+    colour = f"C{joint}"
+    ax.plot(w, u, color=colour, lw=1.5, label="planned link torque u")
+    ax.plot(w, tau_m, color=colour, ls=":", lw=1.2, label="motor torque it needs")
+    if plan.release_index is not None:
+        k = int(np.argmin(np.abs(dense["t"] - (plan.t[plan.release_index] - plan.t[0]))))
+        ax.plot(w[k], u[k], "m*", ms=10, label="release")
+    if measured is not None:
+        ax.plot(measured["qd_rad_s"][:, joint], measured["tau_nm"][:, joint], color="tab:red", lw=0.8,
+                alpha=0.7, label="measured spring torque")
+    ax.set_xlim(-span, span)
+    ax.set_ylim(-1.1 * act.peak_torque_nm, 1.1 * act.peak_torque_nm)
+    ax.grid(alpha=0.3)
+    ax.set_xlabel(f"joint {joint + 1} motor speed (rad/s, joint side)")
+    ax.set_ylabel("torque (Nm)")
+    ax.set_title(f"joint {joint + 1}: peak {act.peak_torque_nm:g} Nm, no-load {act.no_load_speed_rad_s:g} rad/s, "
+                 f"continuous {act.continuous_torque_nm:g} Nm", fontsize=8)
+
+
+def plot_plan(plan: Plan, path: str | Path, robot: Robot = REFERENCE_ROBOT, n_frames: int = 7,
+              measured: dict[str, np.ndarray] | None = None, margin: float | None = None) -> Path:
+    """Joint angles, speeds and torques against time, the arm at ``n_frames`` instants, and each
+    joint's plan in its actuator envelope (:func:`draw_envelope`; ``measured`` and ``margin`` are
+    passed on)."""
     dense = plan.dense()
     t = dense["t"]
-    fig = plt.figure(figsize=(13, 8))
-    grid = fig.add_gridspec(3, 2, width_ratios=[1.0, 1.15])
+    fig = plt.figure(figsize=(13, 12))
+    outer = fig.add_gridspec(2, 1, height_ratios=[3.0, 1.25], hspace=0.25)
+    grid = outer[0].subgridspec(3, 2, width_ratios=[1.0, 1.15])
     labels = ["q1", "q2", "q3"]
     ax_q = fig.add_subplot(grid[0, 0])
     ax_qd = fig.add_subplot(grid[1, 0], sharex=ax_q)
@@ -82,6 +135,10 @@ def plot_plan(plan: Plan, path: str | Path, robot: Robot = REFERENCE_ROBOT, n_fr
         ax_qd.axhline(-robot.qd_max[i], color=c, ls=":", lw=0.8)
         ax_u.axhline(robot.u_max[i], color=c, ls=":", lw=0.8)
         ax_u.axhline(-robot.u_max[i], color=c, ls=":", lw=0.8)
+    if plan.release_index is not None:
+        t_r = plan.t[plan.release_index] - plan.t[0]
+        for ax in (ax_q, ax_qd, ax_u):
+            ax.axvline(t_r, color="m", lw=0.8, ls="--")
     ax_q.plot(plan.t, plan.q, "k.", ms=3)
     ax_q.set_ylabel("joint angle (rad)")
     ax_qd.set_ylabel("joint speed (rad/s)")
@@ -91,6 +148,7 @@ def plot_plan(plan: Plan, path: str | Path, robot: Robot = REFERENCE_ROBOT, n_fr
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8, ncol=3)
     m = plan.metrics
+    ax_u.plot(plan.t, plan.u, "k.", ms=3)
     ax_q.set_title(
         f"{plan.task}: {plan.payload_kg:g} kg, {plan.duration_s:.2f} s, peak |u| "
         f"{np.round(m.get('peak_abs_torque_nm', [np.nan] * 3), 1).tolist()} Nm, "
@@ -108,14 +166,21 @@ def plot_plan(plan: Plan, path: str | Path, robot: Robot = REFERENCE_ROBOT, n_fr
     ax_arm.plot(ee[:, 0], ee[:, 1], "--", color="grey", lw=1, label="EE path")
     ax_arm.plot([], [], color=VELOCITY_COLOUR, label="velocity ellipse (J J')")
     ax_arm.plot([], [], color=FORCE_COLOUR, label="force ellipse ((J J')^-1)")
-    if plan.task == "fast" and "ee_final_velocity_mps" in m:
-        v = np.array(m["ee_final_velocity_mps"])
-        ax_arm.arrow(ee[-1, 0], ee[-1, 1], 0.05 * v[0], 0.05 * v[1], width=0.005, color="m",
-                     label=f"final EE velocity {np.hypot(*v):.2f} m/s")
+    if plan.task == "fast" and "release" in m:
+        r = m["release"]
+        p_r, v = np.array(r["position_m"]), np.array(r["velocity_mps"])
+        ax_arm.arrow(p_r[0], p_r[1], 0.05 * v[0], 0.05 * v[1], width=0.005, color="m",
+                     label=f"release {r['speed_mps']:.2f} m/s at {r['angle_deg']:.0f} deg, t = {r['time_s']:.2f} s "
+                           f"(bound {m['release_speed_bound_mps']:.2f})")
     style_workspace_axes(ax_arm, robot.reach_m + 0.15)
     ax_arm.legend(loc="lower right", fontsize=8)
     ax_arm.set_title(f"frames 1-{n_frames} (light to dark), ellipses at the EE", fontsize=9)
-    fig.tight_layout()
+    env_grid = outer[1].subgridspec(1, 3, wspace=0.3)
+    for j in range(3):
+        ax_env = fig.add_subplot(env_grid[0, j])
+        draw_envelope(ax_env, plan, j, robot, measured, margin)
+        if j == 0:
+            ax_env.legend(loc="lower left", fontsize=6)
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

@@ -54,8 +54,8 @@ class PlannerOptions:
 
     Attributes:
         degree: Legendre collocation degree per interval (state polynomial of that degree,
-            torque constant per interval). 5 keeps the 20-interval plans within 0.01 rad and
-            0.1 rad/s of the true dynamics (see README).
+            torque linear or constant per interval, see ``torque_interpolation``). 5 keeps the
+            20-interval plans within 0.01 rad and 0.1 rad/s of the true dynamics (see README).
         passes: solver passes in order. Default ("fatrop", "sqp"): the interior-point pass
             (fatrop, which exploits the stage structure of the collocation NLP with a Riccati
             recursion; IPOPT's algorithm, 1.1-4x faster than IPOPT + MUMPS here), then the paper's
@@ -73,7 +73,13 @@ class PlannerOptions:
             as for every plan.
         warm_max_iter: iteration cap of the warm re-solve (the bench's take 10-26): a warm
             start that has not converged by then is a bad start, and the cold pass runs instead.
-        min_duration_s, max_duration_s: bounds on the free duration tF - t0.
+        min_duration_s, max_duration_s: bounds on the free duration tF - t0 (the fast task's
+            throw). 3.5 s: with the torque linear between knots strong's and blend's costs fall
+            slowly with the duration, and on 20 intervals plans of 5 s (0.25 s intervals) rode a
+            range bound or the upright pose between collocation points, missing the true dynamics
+            by 1.5-2 rad/s over an interval ("inaccurate"), while fatrop often stalled on the flat
+            cost (measured, docs/planner.md). A request's ``max_duration_s`` overrides it (with
+            a finer grid for longer plans).
         speed_eps_m2_s2: regulariser of R_v / (pd' pd + eps) in eq. (7) (finite at rest).
         direction_eps_m: regulariser of the motion-direction normalisation (m).
         full_reach_tol_m: a target this close to full reach is taken as the extended pose
@@ -91,6 +97,20 @@ class PlannerOptions:
         cache_dir: folder of the compiled solvers (None: the default above).
         initial_duration_s: duration of the strong / blend initial guess (s); other values
             find other local optima (``bench/bench_blend_vs_strong.py``).
+        torque_interpolation: "linear" (default): the torque is continuous, linear between the
+            knots (a first-order hold), starting from the hold torque g(q_0) and, at rest at the
+            end, ending at g(q_N); "constant": one torque per interval (steps at the knots).
+            Chosen by measurement on the simulated SEA arm (``docs/planner.md``).
+        envelope_margin: headroom below the actuators' torque-speed envelope
+            (``purpose_robot.envelope``) as a fraction of each joint's peak torque, for the
+            tracker's feedback on top of the plan (0.05: 6 / 6 / 3.5 Nm).
+        brake_grid: intervals of the fast task's braking after the release (0: the plan ends
+            at the release, at full speed, as the paper's).
+        brake_duration_s: bounds (s) of the braking phase's free duration.
+        end_torque_weight: with linear torque, cost per (u / u_max)^2 of the difference between
+            the plan's first torque and the hold torque g(q_0), and (plans ending at rest)
+            between its last torque and g(q_N): the hand-over to and from the hold without a
+            step (1e4: a 1 Nm step costs about as much as 0.5 s of the duration weight).
     """
 
     degree: int = 5
@@ -103,7 +123,7 @@ class PlannerOptions:
     warm_tol: float = 1e-5
     warm_max_iter: int = 60
     min_duration_s: float = 0.3
-    max_duration_s: float = 6.0
+    max_duration_s: float = 3.5
     speed_eps_m2_s2: float = 1e-2
     direction_eps_m: float = 1e-3
     full_reach_tol_m: float = 1e-3
@@ -114,6 +134,11 @@ class PlannerOptions:
     initial_duration_s: float = 3.0
     compiled: bool = False
     cache_dir: str | None = None
+    torque_interpolation: str = "linear"
+    envelope_margin: float = 0.05
+    brake_grid: int = 6
+    brake_duration_s: tuple[float, float] = (0.1, 1.0)
+    end_torque_weight: float = 1e4
 
 
 @dataclass(frozen=True)
@@ -128,10 +153,10 @@ class InitialGuess:
             the upright target (a pose reaching the target otherwise); fast: the release pose.
             At a full-reach target the end pose is fixed (extended): its joint 1 angle is then
             the extended one nearest final_q_rad[0] (pi or -pi for the upright target).
-        bend_rad: (b2, b3), extra bend of joints 2 and 3 at mid-path. Default (0, 0); fast
-            (1.5, 1.5), a wind-up.
+        bend_rad: (b2, b3), extra bend of joints 2 and 3 at mid-path. Default (0, 0). (The
+            fast task's default guess adds a backswing of joint 1, see ``Planner._initial_guess``.)
         duration_s: duration of the guess. Default ``PlannerOptions.initial_duration_s``
-            (strong, blend), 2 s (fast).
+            (strong, blend), 2.5 s (fast, its throw).
 
     The costs have several local optima; other guesses find other ones (see README, "What the
     plans show", and ``bench/bench_blend_vs_strong.py``).

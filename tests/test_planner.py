@@ -11,6 +11,7 @@ from purpose_planner.errors import InfeasibleTarget, InvalidRequest, PlanningErr
 from purpose_planner.planner import Planner, interval_error, limit_excess, max_ee_speed_along
 from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
 from purpose_robot.description import REFERENCE_ROBOT
+from purpose_robot.envelope import envelope_excess, motor_torque_limits, motor_torque_needed
 from purpose_robot.model import arm_model, rk4_step
 
 # robot-model.md: largest EE speed along 45 deg the speed caps allow, and the naive hold torque.
@@ -40,7 +41,9 @@ def test_reference_task_converges_dynamically_consistent(plans, task):
     assert plan.max_constraint_violation < 1e-5
     assert plan.interval_error_q_rad <= MAX_INTERVAL_ERROR_Q_RAD
     assert plan.interval_error_qd_rad_s <= MAX_INTERVAL_ERROR_QD_RAD_S
-    assert len(plan.t) == 21  # the paper's 20-interval grid
+    # the paper's 20-interval grid; the fast task's braking adds its own intervals
+    assert len(plan.t) == 21 + (PlannerOptions().brake_grid if task == "fast" else 0)
+    assert plan.torque_interpolation == "linear"
     for key in ("t", "q", "qd", "u"):
         assert np.all(np.isfinite(getattr(plan, key)))
 
@@ -57,7 +60,8 @@ def test_ok_plans_respect_every_limit_on_the_dense_plan(plans, task):
 
 
 def test_interval_error_is_an_independent_forward_simulation(plans):
-    """Recompute the interval error for the strong plan with a plain numpy RK4 at 0.25 ms."""
+    """Recompute the interval error for the strong plan with a plain numpy RK4 at 0.25 ms, the
+    torque linear between the knots (held at each step's midpoint value)."""
     plan = plans["strong"]
     model = arm_model()
     worst_q = worst_qd = 0.0
@@ -65,8 +69,9 @@ def test_interval_error_is_an_independent_forward_simulation(plans):
         h = plan.t[k + 1] - plan.t[k]
         n = int(np.ceil(h / 2.5e-4))
         q, qd = plan.q[k].copy(), plan.qd[k].copy()
-        for _ in range(n):
-            q, qd = rk4_step(model, q, qd, plan.u[k], plan.payload_kg, h / n)
+        for i in range(n):
+            u = plan.u[k] + (i + 0.5) / n * (plan.u[k + 1] - plan.u[k])
+            q, qd = rk4_step(model, q, qd, u, plan.payload_kg, h / n)
         worst_q = max(worst_q, np.abs(q - plan.q[k + 1]).max())
         worst_qd = max(worst_qd, np.abs(qd - plan.qd[k + 1]).max())
     assert worst_q == pytest.approx(plan.interval_error_q_rad, rel=0.05, abs=1e-5)
@@ -102,16 +107,99 @@ def test_strong_reaches_upright_at_rest_with_low_torque_through_singular_poses(p
     assert min(sigma) < 0.5 * typical
 
 
-def test_fast_throws_at_45_degrees_near_the_speed_cap_limit(plans):
+def test_fast_throws_at_45_degrees_then_brakes_to_rest(plans):
+    """Throw then brake: the release (metrics["release"], at the release knot) is along 45 deg at
+    the speed caps' limit of its pose, underhand (q1 about +45 deg, every joint turning positive);
+    the plan continues, brakes to rest within the limits and ends where it holds (its last torque
+    the gravity torque there)."""
     plan = plans["fast"]
     m = plan.metrics
     assert max_ee_speed_along((1 / math.sqrt(2), 1 / math.sqrt(2))) == pytest.approx(SPEED_CAP_LIMIT_MPS, abs=0.005)
-    vx, vy = m["ee_final_velocity_mps"]
-    assert vx > 0 and vy == pytest.approx(vx, abs=1e-5)
-    assert m["ee_final_speed_mps"] >= 0.95 * SPEED_CAP_LIMIT_MPS
-    # a wind-up: joints 2 and 3 bend before they unbend into the throw
-    assert plan.q[:, 1].max() > 0.5 and plan.q[:, 2].max() > 0.5
-    assert plan.q[-1, 1] < 0.05 and plan.q[-1, 2] < 0.05
+    assert m["speed_cap_limit_mps"] == pytest.approx(SPEED_CAP_LIMIT_MPS, abs=0.005)
+    # the envelope's zero-torque speeds (3.81, 3.81, 6.12 rad/s) are above the caps: its bound is theirs
+    assert m["release_speed_bound_mps"] == pytest.approx(SPEED_CAP_LIMIT_MPS, abs=0.005)
+    rel = m["release"]
+    k = plan.release_index
+    assert k == 20 and rel["time_s"] == pytest.approx(plan.t[k])
+    vx, vy = rel["velocity_mps"]
+    assert vx > 0 and vy == pytest.approx(vx, abs=1e-5) and rel["angle_deg"] == pytest.approx(45.0, abs=1e-4)
+    model = arm_model()
+    pd = np.asarray(model.ee_velocity(plan.q[k], plan.qd[k])).ravel()
+    assert rel["speed_mps"] == pytest.approx(float(np.hypot(*pd)), rel=1e-9)
+    # at the caps (less the 1 % planning margin) on every joint, so at 98 % of what its pose allows
+    cap = REFERENCE_ROBOT.qd_max * (1 - PlannerOptions().speed_margin)
+    assert np.all(plan.qd[k] > 0.95 * cap)
+    assert rel["speed_mps"] >= 0.97 * m["release_pose_speed_limit_mps"]
+    assert rel["speed_mps"] >= 0.9 * m["release_speed_bound_mps"]
+    # underhand: joint 1 past the hanging pose, below the base on the right, every joint turning positive
+    assert 0.0 < plan.q[k, 0] < math.pi / 2 and rel["position_m"][0] > 0 > rel["position_m"][1]
+    assert np.all(plan.qd[k] > 0)
+    # then it brakes: at rest at the end, within range and caps (limit check), after a short stop
+    assert np.allclose(plan.qd[-1], 0.0) and np.all(np.isfinite(plan.u))
+    assert 0.1 <= plan.duration_s - rel["time_s"] <= 1.05
+    assert np.hypot(*m["ee_final_velocity_mps"]) < 1e-9
+    hold = np.asarray(model.gravity(plan.q[-1], plan.payload_kg)).ravel()
+    assert np.abs(plan.u[-1] - hold).max() < 2.0
+    assert np.abs(plan.u[0]).max() < 2.0   # and starts from the hanging hold (no torque)
+
+
+def test_dense_plan_and_trajectory_effort_are_within_the_simulators_actuators(plans):
+    """The 1 ms plan as the trajectory message carries it (positions, velocities, accelerations,
+    effort) asks of every motor no more than the simulator's drive gives: the motor torque (2)
+    of purpose_robot.envelope with the simulator's friction model, at the motor speed qd + du/dt / k
+    (du/dt from the effort's 1 ms differences), against the drive's limits as SeaArmSim.step
+    applies them, with 0.05 Nm tolerance. The same check flags the fast plan with 10 Nm more
+    motoring torque."""
+    from purpose_control.reference import Reference
+    from purpose_planner.node import to_joint_trajectory, trajectory_arrays
+    from sea_driver_sim.sim import SimConfig
+
+    smooth = SimConfig().friction_smoothing_rad_s
+    k_s = np.array([a.spring_stiffness_nm_rad for a in REFERENCE_ROBOT.actuators])
+
+    def worst_excess(ref: Reference) -> float:
+        udot = np.gradient(ref.u_ff, ref.t_s, axis=0)
+        w = ref.qd + udot / k_s
+        worst = -np.inf
+        for j, a in enumerate(REFERENCE_ROBOT.actuators):
+            tau_m = motor_torque_needed(a, ref.u_ff[:, j], w[:, j], ref.qdd[:, j], smooth)
+            lo, hi = motor_torque_limits(a, w[:, j])
+            worst = max(worst, float(np.max(tau_m - hi)), float(np.max(lo - tau_m)),
+                        float(np.max(np.abs(ref.u_ff[:, j]) - a.continuous_torque_nm)))
+        return worst
+
+    for task in ("strong", "fast", "blend"):
+        plan = plans[task]
+        msg = to_joint_trajectory(trajectory_arrays(plan))
+        ref = Reference.from_joint_trajectory(msg)
+        dense = plan.dense()
+        np.testing.assert_allclose(ref.u_ff, dense["u"], atol=1e-9)
+        assert worst_excess(ref) <= 0.05, task
+        # 10 Nm more motoring torque (in the direction of motion) would not be executable
+        pushed = Reference(t_s=ref.t_s, q=ref.q, qd=ref.qd, qdd=ref.qdd, u_ff=ref.u_ff + 10.0 * np.sign(ref.qd))
+        if task == "fast":
+            assert worst_excess(pushed) > 1.0
+        # the planner's own check: at least the 5 % headroom (margin) below the envelope's rows
+        w = dense["qd"] + plan.torque_rate_many(dense["t"]) / k_s
+        excess = envelope_excess(REFERENCE_ROBOT, dense["u"], w, dense["qdd"])
+        peak = np.array([a.peak_torque_nm for a in REFERENCE_ROBOT.actuators])
+        assert np.all(excess.max(axis=0) <= -0.05 * peak + 0.05), (task, excess.max(axis=0))
+
+
+def test_torque_is_continuous_and_linear_between_knots(plans):
+    """First-order hold: the dense torque has no step bigger than the 1 ms change of its steepest
+    interval, and at the knots equals plan.u (the tracker reads it exactly on its 1 kHz grid)."""
+    for task in ("strong", "fast", "blend"):
+        plan = plans[task]
+        d = plan.dense()
+        rate = np.abs(np.diff(plan.u, axis=0) / np.diff(plan.t)[:, None]).max()
+        assert np.abs(np.diff(d["u"], axis=0)).max() <= rate * 1e-3 * (1 + 1e-9)
+        mid = 0.5 * (plan.t[3] + plan.t[4])
+        np.testing.assert_allclose(plan.sample(mid)[3], 0.5 * (plan.u[3] + plan.u[4]), atol=1e-12)
+        # rest-to-rest tasks hand over to the hold without a step: g(q_N) at the end (within 2 Nm)
+        if task != "fast":
+            hold = np.asarray(arm_model().gravity(plan.q[-1], plan.payload_kg)).ravel()
+            assert np.abs(plan.u[-1] - hold).max() < 2.0
 
 
 def test_blend_costs_more_torque_than_strong(plans):
@@ -119,8 +207,12 @@ def test_blend_costs_more_torque_than_strong(plans):
 
 
 def test_plan_json_matches_schema_and_dense_is_1ms(plans):
+    fast = json.loads(json.dumps(plans["fast"].to_json()))
+    validate("plan", fast)
+    assert fast["release_index"] == 20 and fast["metrics"]["release"]["angle_deg"] == pytest.approx(45.0)
     doc = plans["strong"].to_json()
     validate("plan", json.loads(json.dumps(doc)))
+    assert doc["torque_interpolation"] == "linear" and doc["release_index"] is None
     dense = doc["dense"]
     dt = np.diff(dense["t"])
     assert np.allclose(dt[:-1], 1e-3) and 0 < dt[-1] <= 1e-3 + 1e-12
