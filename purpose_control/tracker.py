@@ -23,8 +23,11 @@ Per tick (one per measured state, ``tick(t_s, q, qd)``):
   :meth:`Tracker.check_stale` or the next tick), or on a non-finite or backwards-stamped state.
   Left only by accepting a new trajectory.
 
-The command is clipped to ``+-u_max`` (``purpose_robot.description``); clipped joints are
-reported in :attr:`Command.saturated` and counted.
+The command is clipped to what the actuator can deliver at the measured speed: the continuous
+torque ``+-u_max`` and the motor's torque-speed envelope (``purpose_robot.envelope``, the model
+the planner plans within and the simulator's drive applies; at zero acceleration, which the
+tracker does not measure). Clipped joints are reported in :attr:`Command.saturated` and
+counted.
 
 **Replacement.** A trajectory accepted while another executes or holds replaces it *from now*,
 as in ``joint_trajectory_controller``: with ``start_stamp_s = 0`` its ``t = 0`` is the time of
@@ -46,6 +49,7 @@ from purpose_control.errors import NoCurrentState, StartMismatch
 from purpose_control.reference import Reference, ValidationOptions, validate_reference
 from purpose_control.tvlqr import GainSchedule, LqrOptions, compute_gains
 from purpose_robot.description import COMMAND_DELAY_TICKS, REFERENCE_ROBOT, TASK_PAYLOAD_KG, Robot
+from purpose_robot.envelope import envelope_rows
 
 
 class Mode(enum.StrEnum):
@@ -146,7 +150,7 @@ class Command:
     Attributes:
         tau_nm: (3,) torque to send, Nm, or None (fault: send nothing).
         mode: mode after the tick.
-        saturated: (3,) True where the command was clipped to +-u_max.
+        saturated: (3,) True where the command was clipped to the actuator's limits.
     """
 
     tau_nm: np.ndarray | None
@@ -196,6 +200,13 @@ class Tracker:
         self._zero = np.zeros(3)
         self._no_sat = np.zeros(3, dtype=bool)
         self._u_min = -self._u_max
+        # The envelope's motor rows (purpose_robot.envelope, a = 0): u + cv w <= b and
+        # u + (cv + k) w <= b with their mirror images; at speed w the bounds are
+        # hi = b - max(cv w, ckw w), lo = -b - min(cv w, ckw w) (scalar-cheap on the 1 kHz path).
+        rows = [envelope_rows(a) for a in options.robot.actuators]
+        self._env_b = np.array([r[0, 3] for r in rows])
+        self._env_cv = np.array([r[0, 1] for r in rows])
+        self._env_ck = np.array([r[2, 1] for r in rows])
         # commands sent for the last d states, oldest first: they act over the next d ticks
         self._predict_ticks = options.command_delay_ticks if options.delay_compensation else 0
         self._in_flight: list[np.ndarray] = []
@@ -364,7 +375,11 @@ class Tracker:
             u_ff = self._ff_at(active, k)
         K = gains.feedback[k]
         tau = u_ff + K @ dx
-        tau_c = np.minimum(np.maximum(tau, self._u_min), self._u_max)
+        cvw = self._env_cv * x[3:]
+        ckw = self._env_ck * x[3:]
+        hi = np.minimum(self._u_max, self._env_b - np.maximum(cvw, ckw))
+        lo = np.maximum(self._u_min, -self._env_b - np.minimum(cvw, ckw))
+        tau_c = np.minimum(np.maximum(tau, lo), hi)
         sat = tau_c != tau
         if sat.any():
             self.counters.saturated_ticks += 1

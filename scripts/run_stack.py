@@ -46,7 +46,14 @@ import _netns  # noqa: E402  (--split-hosts)
 from _graph import Child, GraphError  # noqa: E402
 
 import msgs_json  # noqa: E402
-from purpose_robot.description import HANGING_Q, JOINT_NAMES, TASK_PAYLOAD_KG, UPRIGHT_TARGET_M  # noqa: E402
+from purpose_robot.description import (  # noqa: E402
+    HANGING_Q,
+    JOINT_NAMES,
+    REFERENCE_ROBOT,
+    TASK_PAYLOAD_KG,
+    UPRIGHT_TARGET_M,
+)
+from purpose_robot.envelope import envelope_excess  # noqa: E402
 from purpose_ros import localhost  # noqa: E402
 from sea_driver_sim.realtime import (  # noqa: E402
     REALTIME_PRIORITY_DEFAULT,
@@ -679,6 +686,28 @@ def summarise(
         )
         summary["measured_time_to_target_s"] = None if reached is None else float(reached)
         summary["target_tolerance_m"] = tol_m
+    if len(p_all):
+        # The measured spring torque against the actuators' torque-speed envelope at the measured
+        # speed (zero acceleration), over the execution and the settling after it (a braking spike
+        # at the end shows here): the largest excess per joint, Nm and % of the continuous torque.
+        robot = REFERENCE_ROBOT
+        excess = envelope_excess(robot, joints["effort"][after], joints["qd"][after], np.zeros(3))
+        worst = np.maximum(excess.max(axis=0), 0.0)
+        summary["envelope_excess_max_nm"] = worst.tolist()
+        summary["envelope_excess_max_pct"] = (100.0 * worst / robot.u_max).tolist()
+        summary["measured_peak_abs_torque_with_settling_nm"] = np.abs(joints["effort"][after]).max(axis=0).tolist()
+    release = m.get("release")
+    if task == "fast" and len(tj) and isinstance(release, dict) and release.get("time_s") is not None:
+        # a throw that brakes after the release: measured at the planned release time
+        tr_s = float(release["time_s"])
+        v_all = _graph.ee_velocity_mps(joints["q"][after], joints["qd"][after])
+        i_rel = int(np.argmin(np.abs(t_all - tr_s)))
+        summary["planned_release"] = {k: release.get(k) for k in ("time_s", "speed_mps", "angle_deg")}
+        summary["measured_release_speed_mps"] = float(np.linalg.norm(v_all[i_rel]))
+        summary["measured_release_angle_deg"] = math.degrees(math.atan2(v_all[i_rel, 1], v_all[i_rel, 0]))
+        summary["measured_release_sample_offset_s"] = float(t_all[i_rel] - tr_s)
+        if m.get("release_speed_bound_mps") is not None:
+            summary["release_speed_bound_mps"] = m.get("release_speed_bound_mps")
     if task == "fast" and len(tj):
         v = _graph.ee_velocity_mps(qj, qdj)
         speed = np.linalg.norm(v, axis=1)
@@ -733,7 +762,22 @@ def format_summary(s: dict[str, Any]) -> str:
             f"(at plan end {g('measured_ee_error_at_plan_end_m', ' m')}), "
             f"within {s['target_tolerance_m']} m after {g('measured_time_to_target_s', ' s')}"
         )
-    if "measured_final_ee_speed_mps" in s:
+    if "measured_release_speed_mps" in s:
+        rel = s.get("planned_release") or {}
+        lines.append(
+            f"  release            planned {_fmt(rel.get('speed_mps'), ' m/s')} "
+            f"at {_fmt(rel.get('angle_deg'), ' deg')} "
+            f"(t = {_fmt(rel.get('time_s'), ' s')}; envelope bound {g('release_speed_bound_mps', ' m/s')})   "
+            f"measured {g('measured_release_speed_mps', ' m/s')} at {g('measured_release_angle_deg', ' deg')}"
+        )
+    if "envelope_excess_max_nm" in s:
+        lines.append(
+            f"  torque envelope    largest excess of the measured spring torque "
+            f"{g('envelope_excess_max_nm', ' Nm', 2)} "
+            f"({g('envelope_excess_max_pct', ' %', 1)} of the continuous torque), peak |torque| with settling "
+            f"{g('measured_peak_abs_torque_with_settling_nm', ' Nm', 1)}"
+        )
+    if "measured_final_ee_speed_mps" in s and "measured_release_speed_mps" not in s:
         lines.append(
             f"  final EE speed     planned {g('planned_final_ee_speed_mps', ' m/s')} "
             f"at {g('planned_final_ee_direction_deg', ' deg')}   "

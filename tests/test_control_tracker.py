@@ -194,7 +194,9 @@ def test_future_start_stamp_waits_then_starts_on_time(traj_a: PreparedTrajectory
 
 def test_rigid_closed_loop_with_payload_mismatch_tracks_and_holds_with_the_predicted_offset() -> None:
     # The rigid model carrying +10 % payload (6.6 kg), the tracker's model 6 kg.
-    prepared = prepare(quintic_reference(np.array([2.0, 1.0, 0.5]), 2.0, 6.0), OPTS)
+    # (a motion within the motors' torque-speed envelope, which the tracker clips to: to 2.0 rad
+    # on joint 1 the feedforward alone asks 2.5 Nm more than the envelope at 1.9 rad/s)
+    prepared = prepare(quintic_reference(np.array([1.5, 1.0, 0.5]), 2.0, 6.0), OPTS)
     res = run(RigidArmPlant(6.6, np.zeros(3)), prepared, OPTS, hold_s=1.5)
     assert np.degrees(res.max_q_err_rad).max() < 1.5
     # Without integral action the hold settles where gravity of the true payload balances the
@@ -218,3 +220,22 @@ def test_rigid_closed_loop_with_payload_mismatch_tracks_and_holds_with_the_predi
     res_ff = run(RigidArmPlant(6.6, np.zeros(3)), PreparedTrajectory(9, prepared.reference, ff), OPTS,
                  hold_s=0.0)
     assert res_ff.rms_q_err_rad.max() > 10 * res.rms_q_err_rad.max()
+
+
+def test_at_speed_the_command_is_clipped_to_the_motor_envelope_not_only_the_continuous_torque(
+        traj_a: PreparedTrajectory) -> None:
+    # joint 1 moving at +3 rad/s asked for a large positive torque (motoring): the drive can give
+    # peak - coulomb - (viscous + peak/no-load) * 3 = 120 - 2 - 31 * 3 = 25 Nm, not 65
+    from purpose_robot.envelope import link_torque_interval
+
+    tr = started(traj_a, 0.0)
+    ref = traj_a.reference
+    qd = ref.qd[50] + np.array([3.0 - ref.qd[50][0], 0.0, 0.0])
+    cmd = tr.tick(0.05, ref.q[50] + np.array([-1.0, 0.0, 0.0]), qd)
+    assert cmd.tau_nm is not None and cmd.saturated[0]
+    act = OPTS.robot.actuators[0]
+    lo, hi = link_torque_interval(act, 3.0)
+    assert cmd.tau_nm[0] == pytest.approx(float(hi)) and cmd.tau_nm[0] == pytest.approx(25.0)
+    # braking at that speed keeps the continuous torque: -65 Nm is within the drive's reach
+    cmd = tr.tick(0.051, ref.q[51] + np.array([1.0, 0.0, 0.0]), qd)
+    assert cmd.tau_nm is not None and cmd.tau_nm[0] == pytest.approx(-65.0) and float(lo) <= -65.0
