@@ -774,8 +774,8 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(
             f"  torque envelope    largest excess of the measured spring torque "
             f"{g('envelope_excess_max_nm', ' Nm', 2)} "
-            f"({g('envelope_excess_max_pct', ' %', 1)} of the continuous torque), peak |torque| with settling "
-            f"{g('measured_peak_abs_torque_with_settling_nm', ' Nm', 1)}"
+            f"({g('envelope_excess_max_pct', ' %', 2)} of the continuous torque), peak |torque| with settling "
+            f"{g('measured_peak_abs_torque_with_settling_nm', ' Nm')}"
         )
     if "measured_final_ee_speed_mps" in s and "measured_release_speed_mps" not in s:
         lines.append(
