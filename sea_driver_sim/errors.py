@@ -20,3 +20,10 @@ class InvalidReset(SeaDriverError, ValueError):
 
 class InvalidConfig(SeaDriverError, ValueError):
     """A simulator or node parameter is out of range; the message names it."""
+
+
+class InvalidSimInput(SeaDriverError, ValueError):
+    """A simulated-world input (external force, push, payload change) is malformed or out of range.
+
+    It is never applied; the message says why.
+    """

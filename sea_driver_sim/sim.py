@@ -19,9 +19,19 @@ torque is the high-level command (clipped to the continuous torque) plus the sof
 walls; a zero command is the zero-torque mode. Sensors are the hardware's: a motor-side and a
 link-side encoder (quantised), measured torque = k * encoder deflection.
 
+World inputs (the simulated world, not the robot's sensors): an external force on the end
+effector, planar (x, y) N in the world frame, held (a pull) or for a duration (a push), applied
+by PyBullet at the EE point (``applyExternalForce`` on the payload link, world frame, every
+sub-step: checked against M qdd + h = u + J^T f in ``tests/test_estimation.py``); and the payload
+changed at run time (``changeDynamics`` of the payload link: no URDF reload, cheap enough for the
+1 kHz loop).
+
     sim = SeaArmSim(SimConfig(payload_kg=6.0, q0_rad=(0.0, 0.0, 0.0)))
     sim.step(tau_cmd_nm)        # (3,) Nm, one control period
     m = sim.measure()           # Measurement
+    sim.set_external_force((20.0, 0.0))                  # held from the next step on (N, world)
+    sim.set_external_force((30.0, 0.0), duration_s=0.2)  # a push on top of it, for 0.2 s
+    sim.set_payload(7.5)                                  # kg, from the next step on
 """
 
 from __future__ import annotations
@@ -37,9 +47,18 @@ import numpy as np
 import pybullet
 
 from purpose_robot.description import N_JOINTS, REFERENCE_ROBOT, Robot
-from purpose_robot.urdf import urdf_text
-from sea_driver_sim.errors import InvalidCommand, InvalidConfig, InvalidReset
+from purpose_robot.urdf import _OFF_PLANE_INERTIA_KGM2, urdf_text
+from sea_driver_sim.errors import InvalidCommand, InvalidConfig, InvalidReset, InvalidSimInput
 from sea_driver_sim.torque_loop import TorqueLoop
+
+# Bounds of the world inputs (larger values are refused as InvalidSimInput, never applied). The
+# arm's joints carry 65/65/36 Nm continuous: 200 N at the end effector is far beyond what it can
+# resist anywhere, a payload of 20 kg too (it lifts 6-7.5 kg).
+MAX_EXTERNAL_FORCE_N = 200.0      # norm of the planar force
+MAX_PUSH_DURATION_S = 60.0
+MAX_SIM_PAYLOAD_KG = 20.0
+# The payload link of the URDF (purpose_robot.urdf: link3 -> payload on the fixed joint payload_mount)
+PAYLOAD_LINK = 3
 
 
 @dataclass(frozen=True)
@@ -169,6 +188,42 @@ def check_torque(tau_cmd_nm: object) -> list[float]:
     return vals
 
 
+def check_external_force(force_n: object) -> tuple[float, float]:
+    """A planar force (fx, fy) N, finite, norm <= MAX_EXTERNAL_FORCE_N, or :class:`InvalidSimInput`."""
+    try:
+        arr = np.asarray(force_n, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise InvalidSimInput(f"external force must be 2 numbers (fx, fy) in N: {exc}") from exc
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+        raise InvalidSimInput(f"external force must be 2 finite numbers (fx, fy) in N, got {force_n!r}")
+    norm = float(math.hypot(arr[0], arr[1]))
+    if norm > MAX_EXTERNAL_FORCE_N:
+        raise InvalidSimInput(f"external force of {norm:.1f} N is above the {MAX_EXTERNAL_FORCE_N:.0f} N accepted")
+    return (float(arr[0]), float(arr[1]))
+
+
+def check_push_duration(duration_s: object) -> float:
+    """A push duration in (0, MAX_PUSH_DURATION_S] s, or :class:`InvalidSimInput`."""
+    try:
+        d = float(duration_s)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise InvalidSimInput(f"push duration must be a number of s: {exc}") from exc
+    if not (math.isfinite(d) and 0.0 < d <= MAX_PUSH_DURATION_S):
+        raise InvalidSimInput(f"push duration must be in (0, {MAX_PUSH_DURATION_S:.0f}] s, got {duration_s!r}")
+    return d
+
+
+def check_sim_payload(payload_kg: object) -> float:
+    """A run-time payload in [0, MAX_SIM_PAYLOAD_KG] kg, or :class:`InvalidSimInput`."""
+    try:
+        m = float(payload_kg)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise InvalidSimInput(f"payload must be a number of kg: {exc}") from exc
+    if not (math.isfinite(m) and 0.0 <= m <= MAX_SIM_PAYLOAD_KG):
+        raise InvalidSimInput(f"payload must be a finite mass in [0, {MAX_SIM_PAYLOAD_KG:.0f}] kg, got {payload_kg!r}")
+    return m
+
+
 def _sim_urdf(robot: Robot, hard_stop_margin_rad: float | None) -> str:
     """The project URDF with its joint limits moved out to the simulator's end stops.
 
@@ -246,6 +301,7 @@ class SeaArmSim:
         self._payload_loaded: float | None = None
         self._joints = list(range(N_JOINTS))
         self._disturbance = [0.0] * N_JOINTS
+        self._lengths = [lk.length_m for lk in self.robot.links]
         self.reset(cfg.q0_rad, cfg.payload_kg)
 
     # ------------------------------------------------------------------ setup
@@ -297,6 +353,10 @@ class SeaArmSim:
         self._tau_ref = [0.0] * N_JOINTS
         self._um_mean = [0.0] * N_JOINTS
         self._ts_mean = [0.0] * N_JOINTS
+        # world inputs: a reset starts a fresh experiment without external force
+        self._held_force = (0.0, 0.0)
+        self._push_force = (0.0, 0.0)
+        self._push_end_step = 0  # the push acts in the steps before this one
 
     def close(self) -> None:
         """Disconnect the PyBullet client (the object is unusable afterwards)."""
@@ -313,6 +373,49 @@ class SeaArmSim:
     def set_motor_disturbance(self, tau_nm: object) -> None:
         """Joint-side disturbance torque (3,) Nm acting on the motors from now on (test input)."""
         self._disturbance = check_torque(tau_nm)
+
+    # ------------------------------------------------------------------ world inputs
+    def set_external_force(self, force_n: object, duration_s: float | None = None) -> None:
+        """An external force (fx, fy) N on the end effector, in the world frame, from the next step.
+
+        Without ``duration_s`` it is the held force (a pull), until replaced; (0, 0) ends it. With
+        ``duration_s`` it is a push, added to the held force for that long (rounded to whole
+        control periods, at least one) of simulated time; a new push replaces a running one.
+
+        Raises:
+            InvalidSimInput: not 2 finite numbers, a norm above ``MAX_EXTERNAL_FORCE_N``, or a
+                duration outside (0, ``MAX_PUSH_DURATION_S``]; nothing changes.
+        """
+        f = check_external_force(force_n)
+        if duration_s is None:
+            self._held_force = f
+            return
+        d = check_push_duration(duration_s)
+        self._push_force = f
+        self._push_end_step = self.steps + max(1, round(d / self.config.control_period_s))
+
+    def external_force_n(self) -> tuple[float, float]:
+        """The external force (fx, fy) N the next step applies (held plus a running push)."""
+        fx, fy = self._held_force
+        if self.steps < self._push_end_step:
+            fx += self._push_force[0]
+            fy += self._push_force[1]
+        return (fx, fy)
+
+    def set_payload(self, payload_kg: object) -> None:
+        """Change the payload (kg, point mass at the end effector) from the next step on, keeping
+        the motion (``changeDynamics`` of the payload link; no reload, no reset).
+
+        Raises:
+            InvalidSimInput: not a finite mass in [0, ``MAX_SIM_PAYLOAD_KG``] kg; nothing changes.
+        """
+        m = check_sim_payload(payload_kg)
+        # the inertia the URDF gives the point mass (purpose_robot.urdf), or PyBullet invents one
+        off = _OFF_PLANE_INERTIA_KGM2
+        pybullet.changeDynamics(self._body, PAYLOAD_LINK, mass=m, localInertiaDiagonal=[off, off, 0.0],
+                                physicsClientId=self._cid)
+        self.payload_kg = m
+        self._payload_loaded = m
 
     # ------------------------------------------------------------------ sensors
     def _encoders(self) -> tuple[list[float], list[float]]:
@@ -385,6 +488,11 @@ class SeaArmSim:
         torque_mode = pybullet.TORQUE_CONTROL
         tanh = math.tanh
         rng = range(n)
+        fx, fy = self.external_force_n()
+        has_force = fx != 0.0 or fy != 0.0
+        apply_force, world_frame = pybullet.applyExternalForce, pybullet.WORLD_FRAME
+        sin, cos = math.sin, math.cos
+        l1, l2, l3 = self._lengths
         for _ in range(cfg.substeps):
             for i in rng:
                 w = thd[i]
@@ -413,6 +521,13 @@ class SeaArmSim:
             if locked:
                 continue
             set_torques(body, joints, torque_mode, forces=tau_link, physicsClientId=cid)
+            if has_force:  # at the EE point, world frame; PyBullet clears it after every step
+                a1 = q[0]
+                a2 = a1 + q[1]
+                a3 = a2 + q[2]
+                px = l1 * sin(a1) + l2 * sin(a2) + l3 * sin(a3)
+                py = -(l1 * cos(a1) + l2 * cos(a2) + l3 * cos(a3))
+                apply_force(body, PAYLOAD_LINK, [fx, fy, 0.0], [px, py, 0.0], world_frame, physicsClientId=cid)
             step_sim(physicsClientId=cid)
             for i, st in enumerate(get_states(body, joints, physicsClientId=cid)):
                 q[i] = st[0]
@@ -465,7 +580,9 @@ class SeaArmSim:
 
     def true_state(self) -> dict[str, np.ndarray]:
         """Exact internal state, for tests (not a sensor): q, qd, motor angle and speed (joint side),
-        and the spring torque on the link averaged over the last period (damping included)."""
+        the spring torque on the link averaged over the last period (damping included), and the
+        external force the next step applies (world frame, N)."""
         return {"q_rad": np.array(self._q), "qd_rad_s": np.array(self._qd),
                 "motor_q_rad": np.array(self._th), "motor_qd_rad_s": np.array(self._thd),
-                "spring_torque_mean_nm": np.array(self._ts_mean)}
+                "spring_torque_mean_nm": np.array(self._ts_mean),
+                "external_force_n": np.array(self.external_force_n())}

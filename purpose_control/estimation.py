@@ -1,0 +1,371 @@
+"""External end-effector force and payload from what an SEA arm measures (issue 14, item 1). ROS-free.
+
+Measured at 1 kHz: link angles q, link velocities qd and the spring torques tau (the SEA's
+deflection times its stiffness: the torque the actuator puts on the link). Estimated: the planar
+force f (N, world frame) something outside the arm applies at the end effector, and the payload
+(kg, the point mass at the end effector the model carries).
+
+**Method: the generalized-momentum observer** (De Luca and Mattone 2003; Haddadin et al. 2017),
+on the rigid model of ``purpose_robot.model`` with the nominal payload m0. With
+p = M(q) qd and beta(q, qd) = g(q) - C(q, qd)^T qd = g(q) - dT/dq (T = qd' M qd / 2, so no
+Christoffel factorisation is needed), the link dynamics M qdd + C qd + g = tau + J^T f give
+dp/dt = tau - beta + J^T f, and
+
+    r = K_o (p(t) - p(0) - integral(tau - beta + r) dt)      ->      dr/dt = K_o (J^T f - r)
+
+a first-order low-pass (time constant 1/K_o) of the generalized external torque, without
+acceleration and without inverting M. Discretised exactly for the filter and with the trapezoid
+for tau - beta between two states (any step dt: the separate tracker process may skip states):
+
+    y_k = (p_k - p_{k-1}) / dt - ((tau - beta)_k + (tau - beta)_{k-1}) / 2     (~ J^T f over the step)
+    r_k = a r_{k-1} + (1 - a) y_k,    a = exp(-K_o dt).
+
+Why not the torque residual tau - (M qdd + C qd + g): it needs qdd, i.e. a second derivative
+of the encoders, filtered; the observer gets the same first-order response from p alone.
+
+**Force** f = (J^T)^+ r with the pseudo-inverse P = (J J^T + lambda^2 I)^-1 J (J the 2 x 3
+planar EE Jacobian): the least-squares force of the three joint residuals. The low-pass runs in
+task space, f_k = a f_{k-1} + (1 - a) P_k y_k (the same filter, the same noise): a force fixed
+in the world is not a fixed J^T f while the arm moves, and filtering in joint space then mapping
+with the current J lagged by J's change over 1/K_o (0.3 N of 30 N at 0.3 rad/s, measured). At a
+stretched pose (hanging, upright) J loses rank and a force along the arm produces no joint torque
+at all (the structure carries it): there the damping lambda (only below a smaller singular value
+s of ``damping_below_m``) makes the estimate fade to the part the joints can sense instead of
+blowing up, and ``observability`` = s^2 / (s^2 + lambda^2) says how much of the weakest
+direction is seen (1 = all of it, 0 = none). A restart (first state, gap, jump) sets r = 0: the
+integral starts there, right whatever the arm is doing.
+
+**Payload.** The payload enters the model linearly: p = p_0 + m p_1, beta = beta_0 + m beta_1
+(p_1 = J^T J qd, beta_1 = J^T (0, g) - d(|J qd|^2 / 2)/dq). The same filter on (p_1, beta_1)
+gives psi ~ the low-passed (g + a_EE) in task space: the force one more kilogram at the end
+effector takes. The nominal model's total EE force is then f_0 = f - dm psi with dm = payload -
+m0. A point mass at the end effector acts only through the end effector, so at any instant a
+payload is indistinguishable from an external force; what tells them apart is time and
+direction: a payload's force is dm (g + a_EE(t)) with dm constant. The payload is the recursive
+least squares (exponential forgetting, time constant ``payload_time_constant_s``) fit of dm to
+the vertical component, -f_0,y = dm psi_y (the vertical only: no horizontal push or pull, with
+the arm's horizontal accelerations in psi_x, ever counts as payload), and the external force is
+what remains, f = f_0 + dm psi. Consequences (documented, tested): a horizontal force is force; a
+payload change first shows as a vertical force and is relabelled payload within about the
+payload time constant; a held vertical force is, to this arm's sensors, a payload, and becomes
+one at that same pace; a short vertical push moves the payload estimate by about its duration
+over that time constant. Where the vertical is not observable (hanging, upright) psi_y -> 0 and
+the payload estimate holds its last value. ``estimate_payload=False`` freezes it (the payload
+known).
+
+Cost: the model terms, both filters, the pseudo-inverse and the payload fit are one CasADi SX
+function evaluated through its preallocated buffer (``Function.buffer``, as the driver's
+``GravityTorque``): about 7 us per call from Python (``python -m purpose_control.estimation``
+measures it), so it runs on every 1 kHz state.
+
+    est = ExternalForceEstimator(EstimatorOptions(payload_kg=6.0))
+    est.update(t_s, q, qd, tau)       # every state, in order
+    est.force_n, est.payload_kg, est.observability
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from array import array
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import casadi as ca
+
+from purpose_robot.description import REFERENCE_ROBOT, Robot
+from purpose_robot.model import arm_model
+
+# Layout of the observer's state vector (one flat array, carried between calls).
+_Q, _QD, _P0, _P1, _V0, _V1, _R0 = (slice(3 * i, 3 * i + 3) for i in range(7))
+_F0, _PSI = slice(21, 23), slice(23, 25)
+_DM, _INFO, _INIT = 25, 26, 27
+N_STATE = 28
+# Outputs: force (2), payload (1), observability (1), total EE force of the nominal model (2),
+# re-initialised this call (1), the joint-space residual r_0 (3).
+N_OUT = 10
+N_PAR = 9
+MAX_PAYLOAD_ESTIMATE_KG = 50.0
+
+
+@dataclass(frozen=True)
+class EstimatorOptions:
+    """Tuning of :class:`ExternalForceEstimator` (units in the names).
+
+    Attributes:
+        payload_kg: nominal payload m0 of the model (the tracker's); the payload estimate starts here.
+        observer_gain_per_s: K_o, the momentum observer's bandwidth (rad/s): a step of force
+            reaches 63 % after 1/K_o (20 ms at 50/s). Higher is faster and passes more of the
+            measurement noise and of the model's errors in fast motion.
+        damping_m: largest lambda of the damped pseudo-inverse (m, the unit of J's singular
+            values; ours are 0.1-0.9 m away from stretched poses).
+        damping_below_m: the damping acts only where J's smaller singular value s is below this,
+            growing from 0 there to ``damping_m`` at s = 0 (lambda^2 = damping_m^2 (1 - s^2 /
+            damping_below_m^2)): elsewhere the pseudo-inverse is exact (a constant lambda of 3 cm
+            cost 2.4 % of the force in a bent pose).
+        payload_time_constant_s: forgetting time of the payload fit: the estimate follows a
+            payload change within about this long.
+        estimate_payload: fit the payload (False: it stays at ``payload_kg`` and everything the
+            observer sees is external force).
+        max_gap_s: a step between two states longer than this (or not positive) restarts the
+            observer from the new state (the payload estimate is kept).
+        max_jump_rad: a state farther than this from where the previous one and the mean
+            velocity put it (a reset of the arm) restarts the observer too.
+        min_payload_info: floor of the payload fit's information (sum of psi . psi, (m/s^2)^2):
+            bounds the gain after a long time without excitation. The default is a tenth of what
+            1 s at rest in a bent pose gathers: the first second moves the estimate 10x faster.
+    """
+
+    payload_kg: float = 0.0
+    observer_gain_per_s: float = 50.0
+    damping_m: float = 0.03
+    damping_below_m: float = 0.1
+    payload_time_constant_s: float = 1.0
+    estimate_payload: bool = True
+    max_gap_s: float = 0.05
+    max_jump_rad: float = 0.01
+    min_payload_info: float = 9.81**2 * 100.0
+
+    def validated(self) -> EstimatorOptions:
+        """Itself, or ValueError naming the field out of range."""
+        checks = {
+            "payload_kg": self.payload_kg >= 0.0, "observer_gain_per_s": self.observer_gain_per_s > 0.0,
+            "damping_m": self.damping_m > 0.0, "damping_below_m": self.damping_below_m > 0.0,
+            "payload_time_constant_s": self.payload_time_constant_s > 0.0,
+            "max_gap_s": self.max_gap_s > 0.0, "max_jump_rad": self.max_jump_rad > 0.0,
+            "min_payload_info": self.min_payload_info > 0.0,
+        }
+        for name, ok in checks.items():
+            value = getattr(self, name)
+            if not (math.isfinite(value) and ok):
+                raise ValueError(f"estimator option {name} out of range: {value!r}")
+        return self
+
+
+@dataclass(frozen=True)
+class ForceEstimate:
+    """One estimate, JSON-ready through :meth:`as_dict`.
+
+    Attributes:
+        t_s: time of the state it belongs to (s).
+        force_n: external EE force (fx, fy), world frame (N).
+        payload_kg: estimated payload (kg).
+        observability: s^2 / (s^2 + lambda^2) of the weakest EE direction (0..1).
+        total_force_n: what the nominal model cannot explain, as an EE force (N): external force
+            plus the weight and inertia of the payload's deviation from nominal.
+    """
+
+    t_s: float
+    force_n: tuple[float, float]
+    payload_kg: float
+    observability: float
+    total_force_n: tuple[float, float]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"force_n": list(self.force_n), "payload_kg": self.payload_kg,
+                "observability": self.observability, "t_s": self.t_s}
+
+
+@lru_cache(maxsize=4)
+def observer_function(robot: Robot = REFERENCE_ROBOT) -> ca.Function:
+    """The observer step as one CasADi function (see the module docstring):
+    ``step(meas[9] = q, qd, tau; dt; x[28]; par[9]) -> (x_next[28], out[10])`` with
+    ``par = [m0, K_o, lambda^2, payload forgetting factor, max_gap_s, max_jump_rad,
+    min_payload_info, estimate_payload, damping_below_m^2]``."""
+    model = arm_model(robot)
+    meas = ca.SX.sym("meas", 9)
+    dt = ca.SX.sym("dt")
+    x = ca.SX.sym("x", N_STATE)
+    par = ca.SX.sym("par", N_PAR)
+    q, qd, tau = meas[0:3], meas[3:6], meas[6:9]
+    m0, k_o, lam2, forget, max_gap, max_jump, min_info, fit, s2_damp = (par[i] for i in range(N_PAR))
+    m = ca.SX.sym("m")
+    mass = model.mass(q, m)
+    p = mass @ qd
+    beta = model.gravity(q, m) - ca.gradient(0.5 * ca.dot(qd, p), q)
+    p1 = ca.jacobian(p, m)        # exactly linear in the payload
+    beta1 = ca.jacobian(beta, m)
+    p0 = ca.substitute(p, m, m0)
+    beta0 = ca.substitute(beta, m, m0)
+    p1 = ca.substitute(p1, m, m0)
+    beta1 = ca.substitute(beta1, m, m0)
+    v0 = tau - beta0              # nominal dp/dt without external force
+    v1 = beta1                    # per kg of payload: what the joints must add
+    jac = model.jac(q)
+
+    # restart: first call, a gap, a time step back, or a jump of the state (reset of the arm)
+    q_pred = x[_Q] + 0.5 * dt * (qd + x[_QD])
+    jump = ca.mmax(ca.fabs(q - q_pred))
+    restart = ca.logic_or(ca.logic_or(x[_INIT] < 0.5, dt <= 0), ca.logic_or(dt > max_gap, jump > max_jump))
+    dt_s = ca.if_else(restart, 1e-3, dt)  # (no division by a non-positive step in the dead branch)
+    a = ca.exp(-k_o * dt_s)
+    y0 = (p0 - x[_P0]) / dt_s - 0.5 * (v0 + x[_V0])
+    y1 = (p1 - x[_P1]) / dt_s + 0.5 * (v1 + x[_V1])
+
+    jjt = jac @ jac.T
+    tr = jjt[0, 0] + jjt[1, 1]
+    det = jjt[0, 0] * jjt[1, 1] - jjt[0, 1] * jjt[1, 0]
+    s2_min = 0.5 * tr - ca.sqrt(ca.fmax(0.25 * tr * tr - det, 0))   # smaller eigenvalue of J J^T
+    # damping only near a singular pose (Nakamura's variable damping): exact where s >= s_damp
+    damp2 = lam2 * ca.fmax(0, 1 - s2_min / s2_damp)
+    a11, a12, a22 = jjt[0, 0] + damp2, jjt[0, 1], jjt[1, 1] + damp2
+    inv_det = 1 / ca.fmax(a11 * a22 - a12 * a12, 1e-12)   # >= (s2_min + damp2)^2 > 0
+    ainv = ca.vertcat(ca.horzcat(a22, -a12), ca.horzcat(-a12, a11)) * inv_det
+    pinv = ainv @ jac
+    # The low-pass in task space (the force is constant in the world, J^T f is not while the arm
+    # moves: filtered in joint space and mapped with today's J it lagged by J's change over 1/K_o,
+    # 0.3 N of a 30 N force at 0.3 rad/s). Restart: r = 0, i.e. p(0) = p and the integral starts
+    # now (right whatever the arm's motion; the static residual would assume it at rest).
+    r0 = ca.if_else(restart, 0, a * x[_R0] + (1 - a) * y0)        # joint space (diagnostics)
+    f_tot = ca.if_else(restart, 0, a * x[_F0] + (1 - a) * (pinv @ y0))
+    psi = ca.if_else(restart, 0, a * x[_PSI] + (1 - a) * (pinv @ y1))
+    observability = s2_min / (s2_min + damp2)
+
+    # payload: recursive least squares of -f_tot_y = dm psi_y with forgetting; the vertical only,
+    # so that no horizontal force (a push or pull along x, with the arm's horizontal accelerations
+    # in psi_x) ever counts as payload
+    first = x[_INIT] < 0.5
+    dm_prev = ca.if_else(first, 0, x[_DM])
+    info_prev = ca.if_else(first, min_info, x[_INFO])
+    info = ca.fmax(forget * info_prev + psi[1] * psi[1], min_info)
+    dm_fit = dm_prev + psi[1] * (-f_tot[1] - dm_prev * psi[1]) / info
+    dm_fit = ca.fmin(ca.fmax(dm_fit, -m0), MAX_PAYLOAD_ESTIMATE_KG - m0)
+    dm = ca.if_else(fit > 0.5, dm_fit, 0)
+    info = ca.if_else(fit > 0.5, info, info_prev)
+    force = f_tot + dm * psi
+
+    x_next = ca.vertcat(q, qd, p0, p1, v0, v1, r0, f_tot, psi, dm, info, 1)
+    out = ca.vertcat(force, m0 + dm, observability, f_tot, restart, r0)
+    return ca.Function("ee_force_observer", [meas, dt, x, par], [x_next, out],
+                       ["meas", "dt", "x", "par"], ["x_next", "out"])
+
+
+class ExternalForceEstimator:
+    """The momentum observer with the payload fit (module docstring), for one stream of states.
+
+    Not thread-safe (one caller: the tracker's 1 kHz path, under its tick lock).
+
+    Args:
+        options: tuning (validated).
+        robot: the arm (default the reference robot).
+
+    Raises:
+        ValueError: an option out of range.
+    """
+
+    def __init__(self, options: EstimatorOptions | None = None, robot: Robot = REFERENCE_ROBOT) -> None:
+        self.options = (options if options is not None else EstimatorOptions()).validated()
+        opt = self.options
+        self._fn = observer_function(robot)
+        self._meas = array("d", [0.0] * 9)
+        self._dt = array("d", [0.0])
+        self._x = array("d", [0.0] * N_STATE)
+        self._x_next = array("d", [0.0] * N_STATE)
+        self._par = array("d", [0.0] * N_PAR)
+        self._out = array("d", [0.0] * N_OUT)
+        buf, self._eval = self._fn.buffer()
+        # (the stubs ask for a size argument; the SWIG binding takes it from the buffer itself)
+        buf.set_arg(0, memoryview(self._meas))  # type: ignore[call-arg]
+        buf.set_arg(1, memoryview(self._dt))  # type: ignore[call-arg]
+        buf.set_arg(2, memoryview(self._x))  # type: ignore[call-arg]
+        buf.set_arg(3, memoryview(self._par))  # type: ignore[call-arg]
+        buf.set_res(0, memoryview(self._x_next))  # type: ignore[call-arg]
+        buf.set_res(1, memoryview(self._out))  # type: ignore[call-arg]
+        self._buf = buf  # keeps the buffer alive
+        self._par[:] = array("d", [opt.payload_kg, opt.observer_gain_per_s, opt.damping_m**2, 0.0,
+                                   opt.max_gap_s, opt.max_jump_rad, opt.min_payload_info,
+                                   1.0 if opt.estimate_payload else 0.0, opt.damping_below_m**2])
+        self._forget_dt = -1.0  # the step the forgetting factor in par was computed for
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything (the payload estimate goes back to nominal)."""
+        self._x[:] = array("d", [0.0] * N_STATE)
+        self._out[:] = array("d", [0.0] * N_OUT)
+        self._out[2] = self.options.payload_kg
+        self._t_prev: float | None = None
+        self.t_s = math.nan
+        self.updates = 0      # states taken
+        self.restarts = 0     # observer restarts (first state, gaps, jumps)
+        self.rejected = 0     # states refused (non-finite values)
+
+    def update(self, t_s: float, q: Sequence[float], qd: Sequence[float], tau: Sequence[float]) -> bool:
+        """Take the state measured at ``t_s`` (s): link angles (rad), velocities (rad/s) and spring
+        torques (Nm), joints in order. States must come in time order; a gap or a jump restarts
+        the observer (``restarts``).
+
+        Returns:
+            False if the state was refused (a non-finite value; nothing changes).
+        """
+        m = self._meas
+        m[0], m[1], m[2] = q[0], q[1], q[2]
+        m[3], m[4], m[5] = qd[0], qd[1], qd[2]
+        m[6], m[7], m[8] = tau[0], tau[1], tau[2]
+        if not math.isfinite(m[0] + m[1] + m[2] + m[3] + m[4] + m[5] + m[6] + m[7] + m[8]):
+            self.rejected += 1
+            return False
+        dt = 0.0 if self._t_prev is None else t_s - self._t_prev
+        self._dt[0] = dt
+        if dt > 0.0 and dt != self._forget_dt:  # (exp only when the step changes)
+            self._forget_dt = dt
+            self._par[3] = math.exp(-dt / self.options.payload_time_constant_s)
+        self._eval()
+        self._x[:] = self._x_next
+        self._t_prev = t_s
+        self.t_s = t_s
+        self.updates += 1
+        if self._out[6] > 0.5:
+            self.restarts += 1
+        return True
+
+    # ------------------------------------------------------------------ results
+    @property
+    def force_n(self) -> tuple[float, float]:
+        """External EE force (fx, fy), world frame, N."""
+        return (self._out[0], self._out[1])
+
+    @property
+    def payload_kg(self) -> float:
+        return self._out[2]
+
+    @property
+    def observability(self) -> float:
+        return self._out[3]
+
+    @property
+    def total_force_n(self) -> tuple[float, float]:
+        """External force plus the payload's deviation from nominal, as the nominal model sees it (N)."""
+        return (self._out[4], self._out[5])
+
+    @property
+    def residual_nm(self) -> tuple[float, float, float]:
+        """The nominal model's generalized residual r (joint space, low-passed; Nm per joint)."""
+        return (self._out[7], self._out[8], self._out[9])
+
+    def estimate(self) -> ForceEstimate:
+        return ForceEstimate(self.t_s, self.force_n, self.payload_kg, self.observability, self.total_force_n)
+
+
+def measure_cost(n: int = 20000) -> dict[str, float]:
+    """Cost of one :meth:`ExternalForceEstimator.update` (us): median and lower quartile of 50 batches."""
+    est = ExternalForceEstimator(EstimatorOptions(payload_kg=6.0))
+    q, qd, tau = [1.0, 0.8, 0.4], [0.1, -0.2, 0.3], [20.0, 10.0, 3.0]
+    batches = []
+    per = max(1, n // 50)
+    t = 0.0
+    for _ in range(50):
+        t0 = time.perf_counter()
+        for _ in range(per):
+            t += 1e-3
+            est.update(t, q, qd, tau)
+        batches.append((time.perf_counter() - t0) / per * 1e6)
+    batches.sort()
+    return {"median_us": batches[len(batches) // 2], "lower_quartile_us": batches[len(batches) // 4]}
+
+
+if __name__ == "__main__":
+    cost = measure_cost()
+    print(f"ExternalForceEstimator.update: median {cost['median_us']:.2f} us, lower quartile "
+          f"{cost['lower_quartile_us']:.2f} us per call")
