@@ -113,8 +113,11 @@ def main(argv: list[str] | None = None) -> int:
         t_s = stamp * 1e-9
         core = per_call_us(lambda: tracker.tracker.tick(t_s, qa, qda, wall_s=time.monotonic()), n)
         rows.append(("tracker: eq. 9 control law with the delay prediction (purpose_control.tracker)", core))
-        answer = per_call_us(lambda: tracker.answer_state(stamp, q, qd), n)
+        answer = per_call_us(lambda: tracker.answer_state(stamp, q, qd), n)   # (no torques: no estimate)
         rows.append(("tracker node: bookkeeping, CDR encode + raw publish /sea/torque_command", answer - core))
+        estimated = per_call_us(lambda: tracker.answer_state(stamp, q, qd, tq), n)
+        rows.append(("estimator: EE force + payload (purpose_control.estimation; /estimated_ee_wrench at 100 Hz "
+                     "not included, ~2 us per tick)", estimated - answer))
         diag = per_call_us(lambda: driver._publish_diagnostics(driver._diagnostics(sim.measure(), stamp)), n // 10)
         rows.append(("diagnostics: measure, JSON, publish (100 Hz, per tick)", diag / driver._diag_every))
         status = per_call_us(tracker._publish_status, n // 20)

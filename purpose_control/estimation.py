@@ -239,7 +239,7 @@ def observer_function(robot: Robot = REFERENCE_ROBOT) -> ca.Function:
     x_next = ca.vertcat(q, qd, p0, p1, v0, v1, r0, f_tot, psi, dm, info, 1)
     out = ca.vertcat(force, m0 + dm, observability, f_tot, restart, r0)
     return ca.Function("ee_force_observer", [meas, dt, x, par], [x_next, out],
-                       ["meas", "dt", "x", "par"], ["x_next", "out"])
+                       ["meas", "dt", "x", "par"], ["x_next", "out"], {"cse": True})  # 852 instructions
 
 
 class ExternalForceEstimator:

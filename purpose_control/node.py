@@ -13,7 +13,13 @@ Topics (``docs/architecture.md``):
   depth 10), taken as raw bytes and handed to a worker process (decode, validate, TV-LQR gains);
   the result is activated at the next tick (start re-checked against that state).
 - ``/tracker/status`` (pub, ``std_msgs/String`` JSON ``msgs_json/tracker_status.schema.json``):
-  at ``status_rate_hz`` and on every change of state or reason, and on every rejection.
+  at ``status_rate_hz`` and on every change of state or reason, and on every rejection; its
+  ``estimate`` carries the estimator's latest force, payload and observability.
+- ``/estimated_ee_wrench`` (pub, ``geometry_msgs/WrenchStamped``, ``estimated_wrench_rate_hz`` of
+  the states' time, default 100 Hz): the external end-effector force the momentum observer
+  (:mod:`purpose_control.estimation`) estimates from every state answered (q, qd and the
+  spring torques in effort), world frame (``frame_id`` "world"), stamped with the state's stamp;
+  force.z and torque are 0. Sent in the slack after the answer, like the periodic status.
 
 Two steady-clock timers (they run whatever the ROS clock does): the staleness check and the
 status; they, the trajectory intake and the statuses on change run on the executor (main)
@@ -45,6 +51,7 @@ from purpose_ros.fast_io import (
     CdrError,
     JointStateEncoder,
     PolledSubscription,
+    WrenchStampedEncoder,
     decode_joint_state,
     raise_dds_threads,
 )
@@ -55,6 +62,7 @@ from purpose_ros.shutdown import stopping_by_signal
 localhost.configure()  # before rclpy is imported: loopback-only DDS
 
 import rclpy  # noqa: E402
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.clock import Clock, ClockType, ROSClock  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -67,6 +75,7 @@ from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 import msgs_json  # noqa: E402
 from purpose_control import gain_worker  # noqa: E402
 from purpose_control.errors import NoCurrentState, StartMismatch  # noqa: E402
+from purpose_control.estimation import EstimatorOptions, ExternalForceEstimator  # noqa: E402
 from purpose_control.reference import ValidationOptions  # noqa: E402
 from purpose_control.tracker import Mode, PreparedTrajectory, Tracker, TrackerOptions  # noqa: E402
 from purpose_control.tvlqr import LqrOptions  # noqa: E402
@@ -82,6 +91,7 @@ QOS_TRAJECTORY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliabili
 QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 _T = TrackerOptions()
+_E = EstimatorOptions()
 
 
 # Every parameter, declared once, with its unit; defaults come from the core's options.
@@ -123,6 +133,15 @@ PARAMETERS: tuple[Param, ...] = (
     Param("late_period_s", 1.5e-3,
            "a state arriving this long (wall clock) after the previous one is a late tick (s; not "
            "counted with use_sim_time)"),
+    Param("estimated_wrench_rate_hz", 100.0,
+           "rate of /estimated_ee_wrench in the states' time (Hz, at most 1000; 0: not published, the "
+           "estimator still runs and the status carries its estimate)"),
+    Param("estimator_gain_per_s", float(_E.observer_gain_per_s),
+           "momentum observer bandwidth K_o (1/s): a force step shows 63 % after 1/K_o"),
+    Param("estimator_payload_time_constant_s", float(_E.payload_time_constant_s),
+           "forgetting time of the payload fit (s): the payload estimate follows a change within about this"),
+    Param("estimate_payload", bool(_E.estimate_payload),
+           "fit the payload (false: it stays at payload_kg and the observer reports everything as external force)"),
 )
 
 STATUS_SCHEMA = "tracker_status"
@@ -183,6 +202,20 @@ class TrackerNode(Node):
                            r_torque=floats3("r_torque")),
         )
         self.late_period_s = float(g("late_period_s").value)
+        # The external EE force and payload from every state answered (issue 14), ~7 us a state.
+        self.estimator = ExternalForceEstimator(EstimatorOptions(
+            payload_kg=payload, observer_gain_per_s=float(g("estimator_gain_per_s").value),
+            payload_time_constant_s=float(g("estimator_payload_time_constant_s").value),
+            estimate_payload=bool(g("estimate_payload").value)), self.options.robot)
+        self.estimator_no_torque = 0  # states without 3 efforts (no spring torque: not estimated)
+        wrench_rate = float(g("estimated_wrench_rate_hz").value)
+        if not (math.isfinite(wrench_rate) and 0.0 <= wrench_rate <= 1000.0):
+            raise ValueError(f"parameter estimated_wrench_rate_hz must be in [0, 1000] Hz, got {wrench_rate}")
+        # one wrench per slot of this many stamp ns (the first state in each: 100 Hz on average even
+        # when the separate tracker skips states)
+        self._wrench_every_ns = round(1e9 / wrench_rate) if wrench_rate > 0.0 else -1
+        self._wrench_slot: int | None = None
+        self._wrench_due: tuple[int, float, float] | None = None  # (stamp ns, fx, fy) not yet sent
         self._accept_old = bool(g("accept_trajectories_from_before_start").value)
         self._started_ns = time.time_ns()  # the publishers' source timestamps are wall-clock ns
         # in simulated time the driver's pace is not the wall clock's: late ticks are not counted
@@ -228,6 +261,9 @@ class TrackerNode(Node):
         self._abstain_cdr = JointStateEncoder(JOINT_NAMES, with_position=False, with_velocity=False,
                                               with_effort=False)
         self.pub_status = self.create_publisher(String, "/tracker/status", QOS_STATUS)
+        self.pub_wrench = self.create_publisher(WrenchStamped, "/estimated_ee_wrench", QOS_STATUS)
+        self._wrench_cdr = WrenchStampedEncoder("world")
+        self.counters["wrenches"] = 0
         self.state_in = (None if in_process else
                          PolledSubscription(self, JointState, "/joint_states", QOS_STATE_IN))
         # statuses asked for by the 1 kHz path are published by the executor thread (schema check)
@@ -382,6 +418,7 @@ class TrackerNode(Node):
             self._check_stale()
         else:
             self._on_state(raw)
+            self._publish_due_wrench()
         if time.monotonic() - self._last_periodic >= self._status_period_s:
             self._publish_status()
 
@@ -403,14 +440,17 @@ class TrackerNode(Node):
                 return
             self._names = names
             self._order = [names.index(j) for j in JOINT_NAMES]
-        pos, vel, o = msg.position, msg.velocity, self._order
-        self._respond(msg.stamp_ns, (pos[o[0]], pos[o[1]], pos[o[2]]), (vel[o[0]], vel[o[1]], vel[o[2]]), wall)
+        pos, vel, eff, o = msg.position, msg.velocity, msg.effort, self._order
+        tau = (eff[o[0]], eff[o[1]], eff[o[2]]) if len(eff) == 3 else ()
+        self._respond(msg.stamp_ns, (pos[o[0]], pos[o[1]], pos[o[2]]), (vel[o[0]], vel[o[1]], vel[o[2]]), wall,
+                      tau)
 
     def answer_state(self, stamp_ns: int, q_rad: Sequence[float], qd_rad_s: Sequence[float],
-                     _tau_nm: Sequence[float] = ()) -> list[float] | None:
+                     tau_nm: Sequence[float] = ()) -> list[float] | None:
         """The in-process path (``purpose_control.rt_host``): answer the state measured at
         ``stamp_ns`` (joints in ``JOINT_NAMES`` order) with the torque command (Nm), or None in
-        fault. Also published on ``/sea/torque_command``, for everyone else.
+        fault. Also published on ``/sea/torque_command``, for everyone else. The measured spring
+        torques ``tau_nm`` feed the estimator (none: not estimated).
 
         In simulated time the states' own clock is the staleness clock: the loop that steps the arm
         is the one that calls here, so a stalled process (a debugger, SIGSTOP) froze the arm too
@@ -418,15 +458,49 @@ class TrackerNode(Node):
         there is a missed deadline of the real arm."""
         wall = time.monotonic() if self._count_late else stamp_ns * 1e-9
         with self._tick_lock:
-            return self._respond(stamp_ns, q_rad, qd_rad_s, wall)
+            return self._respond(stamp_ns, q_rad, qd_rad_s, wall, tau_nm)
 
     def publish_due_status(self) -> None:
-        """The in-process path, after the answer: the periodic status if one is due."""
+        """The in-process path, after the answer: the estimated wrench and the periodic status if due."""
+        self._publish_due_wrench()
         if time.monotonic() - self._last_periodic >= self._status_period_s:
             self._publish_status()
 
+    def _publish_due_wrench(self) -> None:
+        """After an answer (the slack before the next state): ``/estimated_ee_wrench`` if one is due,
+        through the rt host's sending thread when there is one (like the command and the status)."""
+        due = self._wrench_due
+        if due is None:
+            return
+        self._wrench_due = None
+        self.counters["wrenches"] += 1
+        if self.offload is None:
+            self._send_wrench(due)
+        else:
+            self.offload.send(self._send_wrench, due)
+
+    def _send_wrench(self, due: tuple[int, float, float]) -> None:
+        stamp_ns, fx, fy = due
+        self.pub_wrench.publish(self._wrench_cdr.encode(stamp_ns, (fx, fy, 0.0)))
+
+    def _estimate(self, stamp_ns: int, t_s: float, q_rad: Sequence[float], qd_rad_s: Sequence[float],
+                  tau_nm: Sequence[float]) -> None:
+        """Feed the estimator (after the command went out: it never delays it) and mark a wrench
+        due every ``estimated_wrench_rate_hz`` of the states' time."""
+        if len(tau_nm) != 3:
+            self.estimator_no_torque += 1
+            return
+        est = self.estimator
+        if not est.update(t_s, q_rad, qd_rad_s, tau_nm) or self._wrench_every_ns < 0:
+            return
+        slot = stamp_ns // self._wrench_every_ns
+        if slot != self._wrench_slot:
+            self._wrench_slot = slot
+            fx, fy = est.force_n
+            self._wrench_due = (stamp_ns, fx, fy)
+
     def _respond(self, stamp_ns: int, q_rad: Sequence[float], qd_rad_s: Sequence[float],
-                 wall: float) -> list[float] | None:
+                 wall: float, tau_nm: Sequence[float] = ()) -> list[float] | None:
         # (no CPU clock here: reading it took up to 3.4 ms in a node process with Fast DDS's threads;
         # the benches take the CPU from /proc)
         t_start = time.perf_counter()
@@ -464,6 +538,7 @@ class TrackerNode(Node):
         elif not self.in_process:
             self.pub_cmd.publish(self._abstain_cdr.encode(stamp_ns, None, None, None))
             self.counters["abstentions"] += 1
+        self._estimate(stamp_ns, t_s, q_rad, qd_rad_s, tau_nm)
         if self._ready is not None:
             # Activated after answering this state: the start is checked against it and the new
             # trajectory's t = 0 is its stamp, so the next state reads the trajectory at 1 ms.
@@ -526,6 +601,7 @@ class TrackerNode(Node):
                              rejected=tr.counters.rejected + self._worker_rejected + self._superseded_rejected,
                              replaced=tr.counters.replaced, faults=tr.counters.faults,
                              saturated_ticks=tr.counters.saturated_ticks),
+            "estimate": self._estimate_status(),
             "timing": {"max_period_ms": 1e3 * self._max_period_s, "max_compute_us": 1e6 * self._max_compute_s,
                        "mean_compute_us": 1e6 * self._sum_compute_s / max(1, self._n_compute),
                        "command_delay_ticks": self.options.command_delay_ticks,
@@ -543,6 +619,18 @@ class TrackerNode(Node):
             out["gains"]["in_use"] = "tvlqr" if mode == Mode.EXECUTING else "hold"
             out["gains"]["norm"] = float(np.linalg.norm(tr.last_gain))
         return out
+
+    def _estimate_status(self) -> dict[str, Any] | None:
+        """The status's ``estimate`` (``msgs_json/tracker_status.schema.json``); None before the first."""
+        est = self.estimator
+        if est.updates == 0:
+            return None
+        fx, fy = est.force_n
+        return {"stamp_s": float(est.t_s), "force_n": [float(fx), float(fy)], "payload_kg": float(est.payload_kg),
+                "nominal_payload_kg": float(est.options.payload_kg),
+                "observability": float(min(max(est.observability, 0.0), 1.0)),
+                "counters": {"updates": est.updates, "restarts": est.restarts, "rejected": est.rejected,
+                             "no_torque": self.estimator_no_torque}}
 
     def _validate_status(self) -> None:
         """Executor thread, every ``VALIDATE_EVERY_S``: schema-check the latest periodic status."""

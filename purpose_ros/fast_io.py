@@ -168,6 +168,29 @@ class JointStateEncoder:
         return bytes(buf)
 
 
+class WrenchStampedEncoder:
+    """Encodes ``geometry_msgs/WrenchStamped`` with a fixed ``frame_id`` into CDR bytes (a template
+    with the stamp and the six doubles packed in place: no message object on a 1 kHz thread)."""
+
+    def __init__(self, frame_id: str = ""):
+        body = bytearray(_STAMP.pack(0, 0))
+        raw = frame_id.encode("utf-8") + b"\x00"
+        body += _U32.pack(len(raw)) + raw
+        while len(body) % 8:
+            body.append(0)
+        self._offset = 4 + len(body)
+        body += bytes(48)
+        self._buf = bytearray(ENCAPSULATION_CDR_LE) + body
+        self._values = struct.Struct("<6d")
+
+    def encode(self, stamp_ns: int, force: Sequence[float], torque: Sequence[float] = (0.0, 0.0, 0.0)) -> bytes:
+        """The message bytes: force (3,) N and torque (3,) Nm."""
+        buf = self._buf
+        _STAMP.pack_into(buf, 4, stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+        self._values.pack_into(buf, self._offset, force[0], force[1], force[2], torque[0], torque[1], torque[2])
+        return bytes(buf)
+
+
 # ------------------------------------------------------------------------------------------------
 # Polling (rclpy)
 # ------------------------------------------------------------------------------------------------

@@ -4,6 +4,9 @@ A torque command is a ``sensor_msgs/JointState`` carrying only ``name`` and ``ef
 Names are matched to ``joint1..3`` in any order; an empty ``name`` list means the efforts are
 in joint order. Anything else (NaN/inf, wrong length, unknown/missing/duplicate names) raises
 :class:`~sea_driver_sim.errors.InvalidCommand` and must never be applied.
+
+The simulated world's inputs (``/sim/external_wrench``, ``/sim/external_push``, ``/sim/payload``)
+raise :class:`~sea_driver_sim.errors.InvalidSimInput` instead, and are never applied either.
 """
 
 from __future__ import annotations
@@ -13,9 +16,20 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import msgs_json
 from purpose_robot.description import JOINT_NAMES
-from sea_driver_sim.errors import InvalidCommand, InvalidReset
-from sea_driver_sim.sim import check_payload, check_pose
+from sea_driver_sim.errors import InvalidCommand, InvalidReset, InvalidSimInput
+from sea_driver_sim.sim import (
+    check_external_force,
+    check_payload,
+    check_pose,
+    check_push_duration,
+    check_sim_payload,
+)
+
+# frame_id values of /sim/external_wrench taken as the world frame (the arm's base frame: x to the
+# right, y up, the arm in the x-y plane)
+WORLD_FRAME_IDS = ("", "world")
 
 
 def parse_torque_command(names: Sequence[str], efforts: Sequence[float],
@@ -96,3 +110,48 @@ def _shown(value: Any) -> str:
         return _clip(repr(value))
     except RecursionError:
         return f"a {type(value).__name__} nested too deeply"
+
+
+def parse_external_wrench(frame_id: str, force: Sequence[float], torque: Sequence[float]) -> tuple[float, float]:
+    """The planar force (fx, fy) N of a ``/sim/external_wrench`` (``geometry_msgs/WrenchStamped``).
+
+    The force acts at the end effector in the world frame (``header.frame_id`` "" or "world");
+    only a planar force is simulated, so ``force.z`` and the torque must be 0.
+
+    Raises:
+        InvalidSimInput: another frame, a non-zero force.z or torque, a non-finite value or a
+            force above ``sim.MAX_EXTERNAL_FORCE_N``.
+    """
+    if frame_id not in WORLD_FRAME_IDS:
+        raise InvalidSimInput(f"external wrench in frame {_clip(repr(frame_id))}: only the world frame "
+                              f"('' or 'world') is simulated")
+    values = [float(v) for v in (*force, *torque)]
+    if not all(math.isfinite(v) for v in values):
+        raise InvalidSimInput(f"external wrench has a non-finite value: force {list(force)}, torque {list(torque)}")
+    if values[2] != 0.0 or any(v != 0.0 for v in values[3:]):
+        raise InvalidSimInput(f"external wrench: only a planar force is simulated (force.z and torque must be 0), "
+                              f"got force.z {values[2]}, torque {values[3:]}")
+    return check_external_force(values[:2])
+
+
+def parse_push(text: str) -> tuple[tuple[float, float], float]:
+    """A ``/sim/external_push`` JSON request ``{"force_n": [fx, fy], "duration_s": d}``
+    (schema ``msgs_json/sim_push.schema.json``): the force (N, world frame) and its duration (s).
+
+    Raises:
+        InvalidSimInput: not JSON, not the schema, or out of range.
+    """
+    try:
+        obj = msgs_json.decode("sim_push", text, max_chars=MAX_RESET_CHARS)
+    except msgs_json.MessageError as exc:
+        raise InvalidSimInput(f"push: {exc}") from exc
+    return check_external_force(obj["force_n"]), check_push_duration(obj["duration_s"])
+
+
+def parse_sim_payload(value: float) -> float:
+    """A ``/sim/payload`` (``std_msgs/Float64``, kg), checked.
+
+    Raises:
+        InvalidSimInput: NaN/inf, negative or above ``sim.MAX_SIM_PAYLOAD_KG``.
+    """
+    return check_sim_payload(value)

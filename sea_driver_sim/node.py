@@ -6,6 +6,13 @@ rad/s, effort = measured spring torque Nm), ``/sea/diagnostics`` (JSON, schema
 ``/sea/torque_command`` (JointState, name + effort Nm) and ``/sea/reset`` (JSON
 ``{"q_rad": [3], "payload_kg": x}``).
 
+The simulated world's inputs (the simulator's, not a real driver's; docs/sea_driver_sim.md):
+``/sim/external_wrench`` (``geometry_msgs/WrenchStamped``: force.x/y N at the end effector, world
+frame, held until the next one; a zero wrench ends it), ``/sim/external_push`` (JSON
+``{"force_n": [fx, fy], "duration_s": d}``, schema ``msgs_json/sim_push.schema.json``: added to
+the held force for d s of the driver's time) and ``/sim/payload`` (``std_msgs/Float64``, kg, from
+the next step on). Bad values are refused, counted in the diagnostics and logged; never applied.
+
 Clock modes: ``realtime`` steps every due 1 ms tick against the wall clock on a dedicated
 thread (:class:`~sea_driver_sim.realtime.RealtimeTicker`); ``sim`` publishes ``/clock`` (at
 ``clock_rate_hz``, default with every state) and either
@@ -57,17 +64,24 @@ from purpose_ros.shutdown import stopping_by_signal
 localhost.configure()  # before rclpy is imported: loopback-only DDS (idempotent)
 
 import rclpy  # noqa: E402
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import String  # noqa: E402
+from std_msgs.msg import Float64, String  # noqa: E402
 
 import msgs_json  # noqa: E402
 from purpose_robot.description import COMMAND_DELAY_TICKS, JOINT_NAMES  # noqa: E402
-from sea_driver_sim.commands import parse_reset, parse_torque_command  # noqa: E402
-from sea_driver_sim.errors import InvalidCommand, InvalidConfig, InvalidReset  # noqa: E402
+from sea_driver_sim.commands import (  # noqa: E402
+    parse_external_wrench,
+    parse_push,
+    parse_reset,
+    parse_sim_payload,
+    parse_torque_command,
+)
+from sea_driver_sim.errors import InvalidCommand, InvalidConfig, InvalidReset, InvalidSimInput  # noqa: E402
 from sea_driver_sim.realtime import (  # noqa: E402
     SIM_MAX_DELAY_TICKS_DEFAULT,
     SIM_SPEED_DEFAULT,
@@ -219,10 +233,14 @@ class SeaDriverNode(Node):
         )
         self.period_ns = round(period_s * 1e9)
         self.sim = SeaArmSim(self.config)
+        # The payload the driver is configured with (parameter, /sea/reset): its hold compensates
+        # this one. /sim/payload changes the simulated world only, as a real driver would not know.
+        self.configured_payload_kg = self.sim.payload_kg
         safe_mode = str(g("safe_mode"))
         self.watchdog = Watchdog(float(g("watchdog_timeout_s")), float(g("zero_torque_damping_nms_rad")),
                                  safe_mode=safe_mode,
-                                 hold_torque=GravityTorque(lambda: self.sim.payload_kg) if safe_mode == HOLD else None,
+                                 hold_torque=(GravityTorque(lambda: self.configured_payload_kg)
+                                              if safe_mode == HOLD else None),
                                  hold_stiffness_nm_rad=[float(v) for v in g("hold_stiffness_nm_rad")],
                                  hold_damping_nms_rad=[float(v) for v in g("hold_damping_nms_rad")],
                                  blend_s=float(g("hold_blend_s")))
@@ -273,6 +291,9 @@ class SeaDriverNode(Node):
             None if in_process_controller else
             PolledSubscription(self, JointState, "/sea/torque_command", QOS_COMMAND_IN))
         self.create_subscription(String, "/sea/reset", self._on_reset, QOS_REQUEST)
+        self.create_subscription(WrenchStamped, "/sim/external_wrench", self._on_external_wrench, QOS_REQUEST)
+        self.create_subscription(String, "/sim/external_push", self._on_external_push, QOS_REQUEST)
+        self.create_subscription(Float64, "/sim/payload", self._on_sim_payload, QOS_REQUEST)
         self.get_logger().info(
             f"SEA driver: clock_mode={self.clock_mode} lockstep={self.lockstep} "
             f"{'' if self.clock_mode != 'sim' or self.lockstep else f'sim_speed={self.sim_speed} '}"
@@ -383,6 +404,7 @@ class SeaDriverNode(Node):
             with self._lock:
                 self._tick_offset += self.sim.steps
                 self.sim.reset(q, payload)
+                self.configured_payload_kg = self.sim.payload_kg
                 self.watchdog.reset()
                 self._last_cmd_stamp_ns = None
                 self._applied_stamp_ns = None
@@ -395,6 +417,50 @@ class SeaDriverNode(Node):
             self.get_logger().warning(f"rejected reset: {exc}", throttle_duration_sec=1.0)
             return
         self.get_logger().info(f"reset to q={list(q)} rad, payload={self.sim.payload_kg} kg")
+
+    def _sim_input_rejected(self, what: str, counter: str, exc: Exception) -> None:
+        with self._lock:
+            self.counters[counter] += 1
+            self.last_rejection = f"{what}: {exc}"
+        self.get_logger().warning(f"rejected {what}: {exc}", throttle_duration_sec=1.0)
+
+    def _on_external_wrench(self, msg: WrenchStamped) -> None:
+        """/sim/external_wrench: the held external force (world frame) from the next step on."""
+        f, t = msg.wrench.force, msg.wrench.torque
+        try:
+            force = parse_external_wrench(msg.header.frame_id, (f.x, f.y, f.z), (t.x, t.y, t.z))
+            with self._lock:
+                self.sim.set_external_force(force)
+                self.counters["external_forces"] += 1
+        except InvalidSimInput as exc:
+            self._sim_input_rejected("external wrench", "external_forces_rejected", exc)
+            return
+        self.get_logger().info(f"external force held: {list(force)} N (world frame)")
+
+    def _on_external_push(self, msg: String) -> None:
+        """/sim/external_push: a force for a duration, on top of the held one."""
+        try:
+            force, duration_s = parse_push(msg.data)
+            with self._lock:
+                self.sim.set_external_force(force, duration_s=duration_s)
+                self.counters["external_forces"] += 1
+        except InvalidSimInput as exc:
+            self._sim_input_rejected("external push", "external_forces_rejected", exc)
+            return
+        self.get_logger().info(f"external push: {list(force)} N for {duration_s} s")
+
+    def _on_sim_payload(self, msg: Float64) -> None:
+        """/sim/payload: the simulated payload (kg) from the next step on (the hold keeps the
+        configured one)."""
+        try:
+            payload = parse_sim_payload(msg.data)
+            with self._lock:
+                self.sim.set_payload(payload)
+                self.counters["payload_changes"] += 1
+        except InvalidSimInput as exc:
+            self._sim_input_rejected("payload", "payload_changes_rejected", exc)
+            return
+        self.get_logger().info(f"simulated payload now {payload} kg")
 
     # ----------------------------------------------------------------- loop
     def _tick(self) -> None:
@@ -507,7 +573,7 @@ class SeaDriverNode(Node):
     def _diagnostics(self, m: Measurement, stamp_ns: int) -> dict[str, Any]:
         return diagnostics(m, stamp_s=stamp_ns * 1e-9, mode=self.watchdog.mode, clock_mode=self.clock_mode,
                            lockstep=self.lockstep, payload_kg=self.sim.payload_kg, counters=self.counters,
-                           last_rejection=self.last_rejection)
+                           last_rejection=self.last_rejection, external_force_n=self.sim.external_force_n())
 
     def _raise_loop_priority(self) -> None:
         priority = self.loop_priority

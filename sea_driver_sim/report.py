@@ -23,7 +23,11 @@ COUNTER_NAMES = ("steps", "commands_accepted", "commands_rejected", "resets", "r
 #   real_time_factor_permille: simulated / wall time over the last second, x 1000.
 TIMING_COUNTER_NAMES = ("commanded_steps", "command_delay_ticks_sum", "command_delay_ticks_max",
                         "late_commands", "abstentions", "loop_wall_time_ms", "real_time_factor_permille")
-ALL_COUNTER_NAMES = COUNTER_NAMES + TIMING_COUNTER_NAMES
+# The simulated world's inputs: /sim/external_wrench and /sim/external_push messages applied or
+# refused (external_forces*), /sim/payload messages applied or refused (payload_changes*).
+SIM_INPUT_COUNTER_NAMES = ("external_forces", "external_forces_rejected", "payload_changes",
+                           "payload_changes_rejected")
+ALL_COUNTER_NAMES = COUNTER_NAMES + TIMING_COUNTER_NAMES + SIM_INPUT_COUNTER_NAMES
 
 
 def _schema_counters() -> tuple[str, ...]:
@@ -31,16 +35,20 @@ def _schema_counters() -> tuple[str, ...]:
     are reported once ``msgs_json/sea_diagnostics.schema.json`` declares them."""
     schema = json.loads((msgs_json.SCHEMA_DIR / "sea_diagnostics.schema.json").read_text())
     declared = set(schema["properties"]["counters"].get("properties", {}))
-    return COUNTER_NAMES + tuple(n for n in TIMING_COUNTER_NAMES if n in declared)
+    return COUNTER_NAMES + tuple(n for n in TIMING_COUNTER_NAMES + SIM_INPUT_COUNTER_NAMES if n in declared)
 
 
 REPORTED_COUNTER_NAMES = _schema_counters()
 
 
 def diagnostics(m: Measurement, *, stamp_s: float, mode: str, clock_mode: str, lockstep: bool,
-                payload_kg: float, counters: Mapping[str, int], last_rejection: str | None) -> dict[str, Any]:
-    """One diagnostics report as a JSON-ready dict (plain floats, bools and ints)."""
-    return {
+                payload_kg: float, counters: Mapping[str, int], last_rejection: str | None,
+                external_force_n: tuple[float, float] | None = None) -> dict[str, Any]:
+    """One diagnostics report as a JSON-ready dict (plain floats, bools and ints).
+
+    ``external_force_n``: the simulated external force on the end effector the next step applies
+    (world frame, N), reported when given."""
+    out: dict[str, Any] = {
         "stamp_s": float(stamp_s),
         "sim_time_s": float(m.t_s),
         "mode": mode,
@@ -61,3 +69,6 @@ def diagnostics(m: Measurement, *, stamp_s: float, mode: str, clock_mode: str, l
         "counters": {k: int(counters[k]) for k in REPORTED_COUNTER_NAMES if k in counters},
         "last_rejection": last_rejection,
     }
+    if external_force_n is not None:
+        out["external_force_n"] = [float(external_force_n[0]), float(external_force_n[1])]
+    return out

@@ -269,10 +269,12 @@ def test_1khz_thread_answers_a_waiting_state_before_a_due_status():
         _state_wait_s=0.01, _last_periodic=-1e9, _status_period_s=0.02,
         _on_state=lambda raw: calls.append(f"answer {raw!r}"),
         _publish_status=lambda: calls.append("status"),
+        _publish_due_wrench=lambda: calls.append("wrench"),
         _check_stale=lambda: calls.append("stale check"),
     )
     # no state -> wait ends because one arrived -> take it; then a wait that times out
     sub = _ScriptedSubscription([None, True, b"s1", None, False], calls)
     for _ in range(3):
         Node1kHz._serve_once(fake, sub)
-    assert calls == ["wait", "answer b's1'", "status", "wait", "stale check", "status"]
+    # (the estimated wrench, when due, also goes out after the answer)
+    assert calls == ["wait", "answer b's1'", "wrench", "status", "wait", "stale check", "status"]
