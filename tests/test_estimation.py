@@ -156,6 +156,29 @@ def test_external_force_acts_at_the_end_effector_and_the_payload_changes(q_hold,
     np.testing.assert_allclose(tau, expected, atol=0.06)
 
 
+def test_external_force_accelerates_the_links_as_j_transpose_f_does_in_the_model():
+    """One PyBullet sub-step, moving arm, the force applied as SeaArmSim.step applies it (payload
+    link, world frame, at the EE point): qdd = M^-1 (u + J^T f - C qd - g) of the model."""
+    import pybullet
+
+    model = arm_model()
+    q, qd, u = np.array([1.0, 0.8, 0.4]), np.array([0.3, -0.2, 0.5]), np.array([5.0, -3.0, 1.0])
+    with SeaArmSim(SimConfig(payload_kg=6.0, q0_rad=tuple(q), substeps=SUBSTEPS)) as sim:
+        cid, body, h = sim._cid, sim._body, sim.config.control_period_s / SUBSTEPS
+        ee = model.fk(q).full().ravel()
+        for f in ((0.0, 0.0), (30.0, 0.0), (0.0, -20.0), (12.0, 25.0)):
+            for j in range(3):
+                pybullet.resetJointState(body, j, q[j], qd[j], physicsClientId=cid)
+            pybullet.setJointMotorControlArray(body, [0, 1, 2], pybullet.TORQUE_CONTROL, forces=u.tolist(),
+                                               physicsClientId=cid)
+            pybullet.applyExternalForce(body, 3, [f[0], f[1], 0.0], [ee[0], ee[1], 0.0], pybullet.WORLD_FRAME,
+                                        physicsClientId=cid)
+            pybullet.stepSimulation(physicsClientId=cid)
+            qd1 = np.array([st[1] for st in pybullet.getJointStates(body, [0, 1, 2], physicsClientId=cid)])
+            expected = model.qdd(q, qd, u + model.jac(q).full().T @ np.array(f), 6.0)
+            np.testing.assert_allclose((qd1 - qd) / h, expected, rtol=1e-6, atol=1e-6)
+
+
 def test_push_lasts_its_duration_on_top_of_the_held_force_and_a_reset_clears_both():
     with SeaArmSim(SimConfig(payload_kg=6.0, q0_rad=BENT, substeps=SUBSTEPS)) as sim:
         g = GravityTorque(6.0)
