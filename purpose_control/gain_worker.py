@@ -52,14 +52,27 @@ def init_worker() -> None:
     warm_up()
 
 
-def warm_up() -> float:
-    """Build the linearisation function and the serialisation support; returns a dummy figure."""
-    from purpose_control.tvlqr import linearization_function
+def warm_up(lqr: Any = None) -> float:
+    """Build the linearisation function, the compiled gain functions (``lqr``'s weights, default
+    the node's defaults: loaded from the disk cache, or compiled once per machine, seconds) and the
+    serialisation support; returns the time it took, s."""
+    t0 = time.perf_counter()
+    import numpy as np
+
+    from purpose_control.tvlqr import (
+        LqrOptions,
+        fast_linearization_function,
+        linearization_function,
+        riccati_chunk_function,
+    )
 
     linearization_function()
+    fast_linearization_function()
+    o = lqr if lqr is not None else LqrOptions()
+    riccati_chunk_function(tuple(float(v) for v in np.diag(o.Q)), tuple(float(v) for v in np.diag(o.R)))
     from rclpy.serialization import deserialize_message  # noqa: F401
     from trajectory_msgs.msg import JointTrajectory  # noqa: F401
-    return 0.0
+    return time.perf_counter() - t0
 
 
 def check_serialised(raw: bytes) -> int:

@@ -292,7 +292,7 @@ class TrackerNode(Node):
     def _start_pool(self) -> ProcessPoolExecutor:
         pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=gain_worker.init_worker)
-        pool.submit(gain_worker.warm_up).add_done_callback(self._on_worker_ready)
+        pool.submit(gain_worker.warm_up, self.options.lqr).add_done_callback(self._on_worker_ready)
         return pool
 
     def _on_worker_ready(self, fut: Future[float]) -> None:

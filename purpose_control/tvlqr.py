@@ -16,7 +16,16 @@ Model: the same rigid-body arm the planner uses (``purpose_robot.model``), state
        P_k = Q + A_k' P_{k+1} (A_k - B_k K_k)
 
    giving ``du_k = -K_k dx_k``.
-4. **Hold.** After the end, the final state ``(q_N, 0)`` is held with the infinite-horizon gain
+4. **Speed** (issue 14, the re-planning latency budget). Profiled on a 4 s (4000-step) plan:
+   0.26-0.28 s, of which the linearisation (CasADi's SX virtual machine, mapped over every
+   point) 0.08-0.15 s, the Riccati pass (a Python loop, ~20 us of numpy calls per step) 0.085 s
+   and the batched discretisation 0.02-0.03 s. ``method="fast"`` (the default) runs the same
+   arithmetic compiled: the linearisation JIT-compiled to C (bit-identical, 6 ms) and the
+   Riccati recursion as one compiled step function iterated by CasADi's ``mapaccum`` (no
+   Python per step); ``method="reference"`` keeps the numpy path the fast one is tested against
+   (``tests/test_control_tvlqr.py``). Without a C compiler the fast path falls back to the
+   uncompiled functions (still no Python loop).
+5. **Hold.** After the end, the final state ``(q_N, 0)`` is held with the infinite-horizon gain
    of the DARE at ``(q_N, qd = 0, u = g(q_N))``; by default ``Q_f`` is that DARE's solution, so
    the schedule joins the hold gain without a jump.
 
@@ -27,9 +36,15 @@ Sign convention: the LQR gives ``du = -K_lqr dx``; eq. (9) is written
 
 from __future__ import annotations
 
+import hashlib
+import os
+import subprocess
+import tempfile
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
+from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -141,15 +156,180 @@ def linearization_function(robot: Robot = REFERENCE_ROBOT) -> ca.Function:
     return ca.Function("linearization", [q, qd, u, m_p], [A, B], ["q", "qd", "u", "payload_kg"], ["A", "B"])
 
 
+COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")
+
+
+def compiled(fn: ca.Function, cache_dir: str | None = None) -> ca.Function:
+    """``fn`` compiled to C with gcc and loaded (``ca.external``), cached on disk by a hash of the
+    serialised function, the flags and the CasADi version (``$PURPOSE_CACHE_DIR`` or
+    ``~/.cache/purpose``, like the planner's compiled solvers): seconds once per machine, then a
+    load of a few ms. Returns ``fn`` itself if compiling fails (no compiler): same results."""
+    digest = hashlib.sha256()
+    for part in (ca.CasadiMeta.version(), " ".join(COMPILE_FLAGS), fn.serialize()):
+        digest.update(part.encode())
+    folder = Path(cache_dir or os.environ.get("PURPOSE_CACHE_DIR") or Path.home() / ".cache" / "purpose")
+    lib = folder / f"{fn.name()}-{digest.hexdigest()[:20]}.so"
+    try:
+        if not lib.exists():
+            folder.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(prefix="purpose-cc-") as work:
+                src = Path(work) / f"{fn.name()}.c"
+                gen = ca.CodeGenerator(src.name, {"with_header": False})
+                gen.add(fn)
+                gen.generate(f"{work}/")
+                tmp_lib = lib.with_name(f"{lib.name}.{os.getpid()}.part")
+                subprocess.run(["gcc", *COMPILE_FLAGS, str(src), "-o", str(tmp_lib)], check=True,
+                               capture_output=True, timeout=600)
+                tmp_lib.replace(lib)  # atomic: a concurrent process never loads half a file
+        return ca.external(fn.name(), str(lib))
+    except (OSError, subprocess.SubprocessError, RuntimeError):
+        return fn
+
+
+@lru_cache(maxsize=4)
+def fast_linearization_function(robot: Robot = REFERENCE_ROBOT) -> ca.Function:
+    """:func:`linearization_function` compiled to C (the same expression graph: equal results)."""
+    fn = linearization_function(robot)
+    args = fn.sx_in()
+    dense = ca.Function("linearization_dense", args, [ca.densify(v) for v in fn.call(args)],
+                        fn.name_in(), fn.name_out())  # dense outputs: the buffer writes every entry
+    return compiled(dense)
+
+
+@lru_cache(maxsize=8)
+def riccati_step_function(q_diag: tuple[float, ...], r_diag: tuple[float, ...]) -> ca.Function:
+    """One Riccati step ``(P_next (6, 6), A (6, 6), B (6, 3)) -> (P, K)`` for diagonal Q and R
+    (SX), the same arithmetic as :func:`riccati_backward` (3x3 solve by cofactors)."""
+    n, m = len(q_diag), len(r_diag)
+    P = ca.SX.sym("P", n, n)
+    A = ca.SX.sym("A", n, n)
+    B = ca.SX.sym("B", n, m)
+    BtP = B.T @ P
+    S = ca.DM(np.diag(r_diag)) + BtP @ B
+    if m == 3:
+        a, b, c, d, e, f, g, h, i = (S[r, col] for r in range(3) for col in range(3))
+        c00, c10, c20 = e * i - f * h, f * g - d * i, d * h - e * g
+        det = a * c00 + b * c10 + c * c20
+        inv = ca.vertcat(ca.horzcat(c00, c * h - b * i, b * f - c * e),
+                         ca.horzcat(c10, a * i - c * g, c * d - a * f),
+                         ca.horzcat(c20, b * g - a * h, a * e - b * d)) / det
+        K = inv @ (BtP @ A)
+    else:
+        K = ca.solve(S, BtP @ A)
+    Pk = ca.DM(np.diag(q_diag)) + A.T @ P @ (A - B @ K)
+    Pk = 0.5 * (Pk + Pk.T)
+    Pk, K = ca.cse([Pk, K])
+    return ca.Function("riccati_step", [P, A, B], [Pk, K], ["P_next", "A", "B"], ["P", "K"])
+
+
+RICCATI_CHUNK = 16  # steps unrolled in one compiled function (28 k instructions, ~5 s of gcc once)
+
+
+@lru_cache(maxsize=8)
+def riccati_chunk_function(q_diag: tuple[float, ...], r_diag: tuple[float, ...],
+                           steps: int = RICCATI_CHUNK) -> ca.Function:
+    """``steps`` Riccati steps unrolled and compiled: ``(P_next (n, n), A (n, n steps),
+    B (n, m steps)) -> (P (n, n), K (m, n steps))``, the blocks in backward order."""
+    step = riccati_step_function(q_diag, r_diag)
+    n, m = len(q_diag), len(r_diag)
+    P = ca.SX.sym("P_next", n, n)
+    A = ca.SX.sym("A", n, n * steps)
+    B = ca.SX.sym("B", n, m * steps)
+    Pk, Ks = P, []
+    for j in range(steps):
+        Pk, K = step(Pk, A[:, n * j:n * (j + 1)], B[:, m * j:m * (j + 1)])
+        Ks.append(K)
+    fn = ca.Function(f"riccati_chunk{steps}", [P, A, B], [Pk, ca.horzcat(*Ks)])
+    return compiled(fn)
+
+
+def riccati_backward_fast(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
+                          Qf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`riccati_backward` compiled (diagonal Q and R): ``RICCATI_CHUNK`` steps per call of
+    :func:`riccati_chunk_function`, the remainder by the numpy steps.
+
+    Returns:
+        K: (N, m, n) gains; P: (1, n, n) the cost-to-go at step 0 only (the recursion's
+        intermediate P are not kept).
+
+    Raises:
+        GainComputationError: a non-finite matrix appeared; ValueError: Q or R not diagonal.
+    """
+    if np.count_nonzero(Q - np.diag(np.diag(Q))) or np.count_nonzero(R - np.diag(np.diag(R))):
+        raise ValueError("riccati_backward_fast needs diagonal Q and R")
+    N, n, _ = A.shape
+    m = B.shape[2]
+    c = RICCATI_CHUNK
+    rest = N % c  # the last steps in time, done first (backwards) by the numpy pass
+    K = np.empty((N, m, n))
+    Pk = np.asarray(Qf, dtype=float)
+    if rest:
+        K[N - rest:], P_rest = riccati_backward(A[N - rest:], B[N - rest:], Q, R, Pk)
+        Pk = P_rest[0]
+    n_chunks = (N - rest) // c
+    if n_chunks:
+        fn = riccati_chunk_function(tuple(float(v) for v in np.diag(Q)), tuple(float(v) for v in np.diag(R)), c)
+        buf, run = fn.buffer()
+        # CasADi is column-major: a C-contiguous (steps n, n) array of the transposed blocks is its
+        # (n, n steps) matrix of blocks A_k side by side; the steps in backward order
+        At = np.ascontiguousarray(A[N - rest - 1::-1].transpose(0, 2, 1)) if N - rest else A[:0]
+        Bt = np.ascontiguousarray(B[N - rest - 1::-1].transpose(0, 2, 1)) if N - rest else B[:0]
+        Kt = np.empty((N - rest, n, m))  # transposed gains, backward order
+        P_in = np.array(Pk, dtype=float, order="F")
+        P_out = np.empty((n, n), order="F")
+        for j in range(n_chunks):
+            a_j = At[j * c:(j + 1) * c]
+            b_j = Bt[j * c:(j + 1) * c]
+            k_j = Kt[j * c:(j + 1) * c]
+            _bind(buf.set_arg, 0, P_in.T)  # (the F-ordered array's transpose is C-contiguous)
+            _bind(buf.set_arg, 1, a_j)
+            _bind(buf.set_arg, 2, b_j)
+            _bind(buf.set_res, 0, P_out.T)
+            _bind(buf.set_res, 1, k_j)
+            run()
+            P_in, P_out = P_out, P_in
+        K[:N - rest] = Kt[::-1].transpose(0, 2, 1)
+        Pk = np.array(P_in)
+    P0 = Pk[None]
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(P0))):
+        raise GainComputationError("the Riccati pass produced non-finite gains")
+    return K, P0
+
+
 def linearize(q: np.ndarray, qd: np.ndarray, u: np.ndarray, payload_kg: float,
-              robot: Robot = REFERENCE_ROBOT) -> tuple[np.ndarray, np.ndarray]:
-    """Continuous Jacobians along n points: q, qd, u (n, 3) -> A_c (n, 6, 6), B_c (n, 6, 3)."""
+              robot: Robot = REFERENCE_ROBOT, fast: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous Jacobians along n points: q, qd, u (n, 3) -> A_c (n, 6, 6), B_c (n, 6, 3)
+    (``fast``: the compiled function, same expression graph)."""
     n = q.shape[0]
+    if fast:
+        return _linearize_buffered(q, qd, u, payload_kg, robot)
     fn = linearization_function(robot).map(n)
     A, B = fn(q.T, qd.T, u.T, payload_kg)
     A = np.asarray(A).reshape(N_STATE, n, N_STATE).transpose(1, 0, 2)
     B = np.asarray(B).reshape(N_STATE, n, N_INPUT).transpose(1, 0, 2)
     return A, B
+
+
+def _bind(setter: Any, i: int, array: np.ndarray) -> None:
+    """``FunctionBuffer.set_arg/set_res(i, memoryview(array))`` (CasADi's stubs do not know it)."""
+    setter(i, memoryview(array))  # type: ignore[arg-type]
+
+
+def _linearize_buffered(q: np.ndarray, qd: np.ndarray, u: np.ndarray, payload_kg: float,
+                        robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+    """The compiled linearisation evaluated straight into numpy arrays (no DM conversions)."""
+    n = q.shape[0]
+    buf, run = fast_linearization_function(robot).map(n, [False, False, False, True], [False, False]).buffer()
+    # column-major (3, n) is the C-contiguous (n, 3); the outputs (6, 6 n) are (n, 6, 6) blocks transposed
+    args = [np.ascontiguousarray(v, dtype=float) for v in (q, qd, u)] + [np.array([float(payload_kg)])]
+    A_t = np.empty((n, N_STATE, N_STATE))
+    B_t = np.empty((n, N_INPUT, N_STATE))
+    for i, a in enumerate(args):
+        _bind(buf.set_arg, i, a)
+    _bind(buf.set_res, 0, A_t)
+    _bind(buf.set_res, 1, B_t)
+    run()
+    return A_t.transpose(0, 2, 1), B_t.transpose(0, 2, 1)
 
 
 def discretize(A_c: np.ndarray, B_c: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -247,7 +427,7 @@ def hold_point(ref: Reference, payload_kg: float,
 
 
 def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOptions(),
-                  robot: Robot = REFERENCE_ROBOT) -> GainSchedule:
+                  robot: Robot = REFERENCE_ROBOT, method: str = "fast") -> GainSchedule:
     """TV-LQR schedule along ``ref`` (resampled to ``options.dt_s`` if it is not on that grid).
 
     Args:
@@ -255,14 +435,19 @@ def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOp
         payload_kg: nominal payload of the model, kg.
         options: weights and period.
         robot: geometry.
+        method: "fast" (compiled linearisation and Riccati recursion, module docstring) or
+            "reference" (the numpy recursion); equal to round-off.
 
     Raises:
         GainComputationError: the Riccati pass or the hold DARE failed.
     """
+    if method not in ("fast", "reference"):
+        raise ValueError(f"method must be 'fast' or 'reference', got {method!r}")
+    fast = method == "fast"
     t0 = time.perf_counter()
     dt = options.dt_s
     grid = ref if _on_grid(ref.t_s, dt) else ref.resample(dt)
-    A_c, B_c = linearize(grid.q, grid.qd, grid.u_ff, payload_kg, robot)
+    A_c, B_c = linearize(grid.q, grid.qd, grid.u_ff, payload_kg, robot, fast=fast)
     A_d, B_d = discretize(A_c[:-1], B_c[:-1], dt)
     x_hold, u_hold = hold_point(grid, payload_kg, robot)
     Ah_c, Bh_c = linearize(x_hold[None, :3], x_hold[None, 3:], u_hold[None], payload_kg, robot)
@@ -270,7 +455,8 @@ def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOp
     Q, R = options.Q, options.R
     K_hold, P_hold = dare_gain(Ah, Bh, Q, R)
     Qf = options.Qf()
-    K, _ = riccati_backward(A_d, B_d, Q, R, P_hold if Qf is None else Qf)
+    riccati = riccati_backward_fast if fast else riccati_backward
+    K, _ = riccati(A_d, B_d, Q, R, P_hold if Qf is None else Qf)
     return GainSchedule(dt_s=dt, k_lqr=K, k_hold_lqr=K_hold, x_hold=x_hold, u_hold=u_hold,
                         payload_kg=float(payload_kg), compute_time_s=time.perf_counter() - t0,
                         a_d=np.ascontiguousarray(np.concatenate([A_d, Ah[None]])),
