@@ -45,6 +45,7 @@ from rosbags.rosbag2 import ReaderError  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from purpose_robot.description import REFERENCE_ROBOT  # noqa: E402
+from purpose_robot.envelope import link_torque_interval, motor_torque_limits  # noqa: E402
 from purpose_robot.model import arm_model  # noqa: E402
 
 TOPIC_PLAN = "/planner/trajectory"
@@ -304,7 +305,8 @@ def build_recording(raw: _Raw, plan_index: int = -1) -> ba.Recording:
 
 
 def plot(rec: ba.Recording, metrics: dict[str, Any], out: Path) -> None:
-    """Figs. 5-7 style: per joint angle, speed, torque; EE speed and EE path."""
+    """Figs. 5-7 style: per joint angle, speed, torque; EE speed and EE path; each joint on the
+    torque-speed plane inside its actuator envelope."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -319,8 +321,8 @@ def plot(rec: ba.Recording, metrics: dict[str, Any], out: Path) -> None:
     show_cmd = ba._window(t_cmd, -PLOT_PRE_S, T + PLOT_POST_S)
     u_max = REFERENCE_ROBOT.u_max
 
-    fig = plt.figure(figsize=(15, 13), constrained_layout=True)
-    grid = fig.add_gridspec(4, 3)
+    fig = plt.figure(figsize=(15, 17), constrained_layout=True)
+    grid = fig.add_gridspec(5, 3)
     rows = (("angle", "rad", rec.plan_q, rec.meas_q), ("speed", "rad/s", rec.plan_qd, rec.meas_qd))
     for r, (what, unit, planned, measured) in enumerate(rows):
         for j in range(3):
@@ -375,6 +377,28 @@ def plot(rec: ba.Recording, metrics: dict[str, Any], out: Path) -> None:
     ax.set_ylabel("y [m]")
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
+
+    # The torque-speed plane (issue 13): the drive's motor-torque limits and the link torque the
+    # envelope leaves at steady speed (purpose_robot.envelope, the planner's and tracker's
+    # model), the planned feedforward and the measured spring torque over the run.
+    for j, act in enumerate(REFERENCE_ROBOT.actuators):
+        ax = fig.add_subplot(grid[4, j])
+        span = 1.15 * max(float(REFERENCE_ROBOT.qd_max[j]), float(np.abs(rec.meas_qd[show, j]).max(initial=0.0)))
+        ws = np.linspace(-span, span, 301)
+        lo, hi = link_torque_interval(act, ws)
+        m_lo, m_hi = motor_torque_limits(act, ws)
+        ax.fill_between(ws, lo, hi, color="0.85", label="envelope (link torque, steady speed)")
+        ax.plot(ws, m_hi, "k-", lw=1.0, label="drive limit (motor torque)")
+        ax.plot(ws, m_lo, "k-", lw=1.0)
+        ax.plot(rec.plan_qd[:, j], rec.plan_tau_ff[:, j], "k--", lw=1.4, label="planned")
+        ax.plot(rec.meas_qd[show, j], rec.meas_tau[show, j], "C3", lw=0.8, alpha=0.8, label="measured (spring)")
+        ax.set_xlim(-span, span)
+        ax.set_ylim(-1.1 * act.peak_torque_nm, 1.1 * act.peak_torque_nm)
+        ax.set_title(f"joint {j + 1} on the torque-speed plane")
+        ax.set_xlabel("joint speed [rad/s]")
+        ax.set_ylabel("torque [Nm]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower left", fontsize=7)
 
     ff = metrics["torque_feedforward"]
     fig.suptitle(
