@@ -17,11 +17,12 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 RUN_TIMEOUT_S = 420.0
 TARGET_TOLERANCE_M = 0.02  # strong: the arm ends within 2 cm of the upright target
-# fast: the EE speed at the plan's end within 20 % of the planned one, direction within 15 deg.
-# The fast plan uses up to 96 % of joint 1's torque, so the tracker's feedback saturates and
-# the SEA arm lags: measured 4.4 m/s at 56 deg against the planned 5.1 m/s at 45 deg (docs/graph.md).
-SPEED_TOLERANCE_REL = 0.20
-DIRECTION_TOLERANCE_DEG = 15.0
+# fast (issue 13): the release within 3 % of the planned speed and 2 deg of the planned angle,
+# the measured spring torque within 5 % (of the continuous torque) of the actuator envelope at
+# every sample, braking included. Measured 4.79 m/s at 44.9 deg against the planned 4.76 at 45.
+SPEED_TOLERANCE_REL = 0.03
+DIRECTION_TOLERANCE_DEG = 2.0
+ENVELOPE_TOLERANCE_PCT = 5.0
 
 
 def _run(tmp_path: Path, domain_id: int, *args: str) -> tuple[int, dict, str]:
@@ -71,6 +72,7 @@ def test_strong_task_end_to_end_reaches_the_target(tmp_path):
     rc, s, out = _run(tmp_path, 52, "--task", "strong", "--bag", str(tmp_path / "bag"), "--no-analyze")
     _assert_clean_exit(rc, s, out, "recorder")
     _assert_at_target(s, out)
+    assert max(s["envelope_excess_max_pct"]) < ENVELOPE_TOLERANCE_PCT, out
     assert s["samples_in_execution"] > 0.9 * s["planned_duration_s"] * 1000  # 1 kHz states seen
     assert s["clock"] == "sim" and s["real_time_factor"] > 0.0 and "real-time factor" in out
     # torques measured on the SEA springs follow the plan's (peak within 30 %, joint 1)
@@ -97,12 +99,16 @@ def test_blend_task_end_to_end_reaches_the_target_with_separate_loops(tmp_path):
 def test_fast_task_end_to_end_reaches_the_planned_speed(tmp_path):
     rc, s, out = _run(tmp_path, 53, "--task", "fast")
     _assert_clean_exit(rc, s, out)
-    planned = s["planned_final_ee_speed_mps"]
-    assert planned > 2.0  # a throw, not a creep
-    assert s["measured_final_ee_speed_mps"] == pytest.approx(planned, rel=SPEED_TOLERANCE_REL), out
-    direction_error_deg = s["measured_final_ee_direction_deg"] - s["planned_final_ee_direction_deg"]
-    assert abs(direction_error_deg) < DIRECTION_TOLERANCE_DEG
-    assert "final EE speed" in out
+    planned = s["planned_release"]
+    assert planned["speed_mps"] > 2.0 and planned["angle_deg"] == pytest.approx(45.0, abs=0.5)  # a throw
+    assert s["measured_release_speed_mps"] == pytest.approx(planned["speed_mps"], rel=SPEED_TOLERANCE_REL), out
+    assert abs(s["measured_release_angle_deg"] - planned["angle_deg"]) < DIRECTION_TOLERANCE_DEG, out
+    assert planned["speed_mps"] <= s["release_speed_bound_mps"]
+    # then it brakes to rest: no crash into the hold, the torque stays inside the envelope
+    assert s["measured_final_ee_speed_mps"] < 0.05 * planned["speed_mps"], out
+    assert max(s["envelope_excess_max_pct"]) < ENVELOPE_TOLERANCE_PCT, out
+    assert max(s["measured_peak_abs_torque_with_settling_nm"]) < 65.0, out
+    assert "release" in out
 
 
 @pytest.mark.graph

@@ -202,7 +202,11 @@ def test_child_commands_set_the_priorities_and_the_sim_clock_rate():
     assert normal["tracker"]["dds_thread_priority"] == "0"
     sim = params(["--sim-time"])
     assert sim["driver"]["clock_mode"] == "sim" and sim["driver"]["clock_rate_hz"] == "100.0"
-    assert sim["tracker"]["use_sim_time"] == "true" and "realtime_priority" not in sim["driver"]
+    assert sim["tracker"]["use_sim_time"] == "true"
+    # paced sim time in the rt host sleeps like real time: the same loop priority (the driver
+    # drops it for lockstep and unpaced); the separate driver keeps normal scheduling
+    assert sim["driver"]["realtime_priority"] == "10"
+    assert "realtime_priority" not in params(["--sim-time", "--separate-loops"])["driver"]
     assert sim["driver"]["substeps"] == "5"  # simulated time too: 2x needs the cheaper step
     # the rt host (default): one loop thread at the priority; no 1 kHz input crosses DDS there
     host = params([])
