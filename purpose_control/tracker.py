@@ -35,6 +35,13 @@ the tick at which it is activated, its first point must be within ``start_tolera
 the state measured then (else it is rejected and the running one continues untouched). With a
 non-zero ``start_stamp_s`` the new one waits in ``pending`` while the current mode continues, and
 takes over at the first tick at or after that stamp (a stamp in the past starts it part-way).
+
+**Re-planning splices** (issue 14, ``drop_late_trajectories``): a re-planned segment starts at
+its stamp, the splice. One accepted after its splice would start part-way with a reference that
+has moved on; with the option it is dropped and counted (``counters.dropped_late``) instead,
+never applied late. At every splice (a pending trajectory taking over from an executing one)
+the tracker measures the jump between the old and the new reference and feedforward at that
+instant (:attr:`Tracker.splice`).
 """
 
 from __future__ import annotations
@@ -74,12 +81,16 @@ class TrackerOptions:
         delay_compensation: predict the state d ticks ahead with the gain schedule's discrete
             model and the commands already sent, and answer for that time (the reference, gain
             and feedforward of tick k + d). False: answer for tick k as if there were no delay.
+        drop_late_trajectories: a trajectory with a start stamp that is accepted at or after that
+            stamp is dropped and counted (re-planning: a splice missed is never applied late);
+            False: it starts part-way (the default, as before).
     """
 
     payload_kg: float = TASK_PAYLOAD_KG["strong"]
     stale_state_timeout_s: float = 0.2
     command_delay_ticks: int = COMMAND_DELAY_TICKS
     delay_compensation: bool = True
+    drop_late_trajectories: bool = False
     validation: ValidationOptions = field(default_factory=ValidationOptions)
     lqr: LqrOptions = field(default_factory=LqrOptions)
     robot: Robot = REFERENCE_ROBOT
@@ -166,6 +177,36 @@ class Counters:
     rejected: int = 0
     faults: int = 0
     replaced: int = 0
+    dropped_late: int = 0
+
+
+@dataclass
+class SpliceStats:
+    """The reference and feedforward jumps at the splices (new minus old at the splice instant).
+
+    Attributes:
+        count: splices (a pending trajectory took over from an executing one).
+        last_q_rad, last_qd_rad_s, last_u_nm: the latest splice's largest |jump| over the joints.
+        max_q_rad, max_qd_rad_s, max_u_nm: the largest since start.
+    """
+
+    count: int = 0
+    last_q_rad: float = 0.0
+    last_qd_rad_s: float = 0.0
+    last_u_nm: float = 0.0
+    max_q_rad: float = 0.0
+    max_qd_rad_s: float = 0.0
+    max_u_nm: float = 0.0
+
+    def record(self, old_row: np.ndarray, new_row: np.ndarray) -> None:
+        d = np.abs(np.asarray(new_row) - np.asarray(old_row))
+        self.count += 1
+        self.last_q_rad = float(d[:3].max())
+        self.last_qd_rad_s = float(d[3:6].max())
+        self.last_u_nm = float(d[6:].max())
+        self.max_q_rad = max(self.max_q_rad, self.last_q_rad)
+        self.max_qd_rad_s = max(self.max_qd_rad_s, self.last_qd_rad_s)
+        self.max_u_nm = max(self.max_u_nm, self.last_u_nm)
 
 
 class Tracker:
@@ -180,6 +221,7 @@ class Tracker:
         self.mode = Mode.IDLE
         self.reason = "no trajectory yet"
         self.counters = Counters()
+        self.splice = SpliceStats()
         self.active: PreparedTrajectory | None = None
         self.pending: PreparedTrajectory | None = None
         self._start_s = 0.0
@@ -232,41 +274,74 @@ class Tracker:
     def last_state_q(self) -> np.ndarray | None:
         return None if self._last_t_s is None else self.last_q.copy()
 
-    def activate(self, prepared: PreparedTrajectory, t_s: float, wall_s: float | None = None) -> None:
+    def activate(self, prepared: PreparedTrajectory, t_s: float, wall_s: float | None = None) -> bool:
         """Accept ``prepared`` at state time ``t_s`` (the latest measured state's stamp).
 
         The start is checked against the latest measured state (a fresh one is required: within
         ``stale_state_timeout_s`` of ``wall_s``). On success the trajectory executes from ``t_s``
-        (``start_stamp_s == 0``) or from its stamp; a running trajectory is replaced.
+        (``start_stamp_s == 0``) or from its stamp; a running trajectory is replaced. With
+        ``drop_late_trajectories`` one whose stamp is not after ``t_s`` is dropped.
+
+        Returns:
+            True if accepted, False if dropped as late (counted in ``counters.dropped_late``).
 
         Raises:
             NoCurrentState: no recent measured state.
             StartMismatch: the first point is too far from the measured position.
         """
         wall = t_s if wall_s is None else wall_s
+        stamp = prepared.reference.start_stamp_s
+        if self.options.drop_late_trajectories and stamp > 0.0 and stamp <= t_s:
+            self.counters.dropped_late += 1
+            return False
         try:
             if self._last_t_s is None or not self.has_recent_state(wall):
                 raise NoCurrentState("no recent /joint_states to check the trajectory's start against")
-            self._check_start(prepared)
+            self._check_start(prepared, self._predicted_q(stamp, t_s))
         except (NoCurrentState, StartMismatch):
             self.counters.rejected += 1
             raise
         self.counters.accepted += 1
-        stamp = prepared.reference.start_stamp_s
         if stamp > 0.0 and stamp > t_s:
             self.pending = prepared
             self._pending_start_s = stamp
-            return
+            return True
         self.pending = None
         self._begin(prepared, stamp if stamp > 0.0 else t_s)
+        return True
 
-    def _check_start(self, prepared: PreparedTrajectory) -> None:
-        gap = np.abs(prepared.reference.q[0] - self.last_q)
+    def _reference_row(self, prepared: PreparedTrajectory, tt: float) -> np.ndarray:
+        """``[q, qd, u_ff]`` (9,) of ``prepared`` at its time ``tt`` (the hold point after its end)."""
+        gains = prepared.gains
+        s = tt / gains.dt_s
+        k = int(math.floor(s + 1e-6))
+        if k >= gains.n_steps:
+            return np.r_[gains.x_hold, gains.u_hold]
+        if k < 0:
+            return prepared.table[0].copy()
+        a = min(max(s - k, 0.0), 1.0)
+        return prepared.table[k] + a * prepared.delta[k]
+
+    def _predicted_q(self, stamp: float, t_s: float) -> np.ndarray:
+        """The position the start of a trajectory stamped ``stamp`` is checked against: the
+        measured one; with ``drop_late_trajectories`` (splices) and a future stamp while executing,
+        the measured one predicted to the stamp with the tracking error held (the planner's
+        prediction, ``purpose_planner.replan``): the arm moves on until the splice."""
+        if not (self.options.drop_late_trajectories and stamp > t_s and self.mode == Mode.EXECUTING
+                and self.active is not None):
+            return self.last_q
+        now = self._reference_row(self.active, t_s - self._start_s)
+        then = self._reference_row(self.active, stamp - self._start_s)
+        return self.last_q + (then[:3] - now[:3])
+
+    def _check_start(self, prepared: PreparedTrajectory, q_check: np.ndarray | None = None) -> None:
+        q_now = self.last_q if q_check is None else q_check
+        gap = np.abs(prepared.reference.q[0] - q_now)
         tol = self.options.validation.start_tolerance_rad
         if not np.all(gap <= tol):
             j = int(np.argmax(gap))
             raise StartMismatch(f"the trajectory starts {gap[j]:.4g} rad away from the measured joint{j + 1} "
-                                f"(q_ref(0)={prepared.reference.q[0, j]:.4f}, measured {self.last_q[j]:.4f}; "
+                                f"(q_ref(0)={prepared.reference.q[0, j]:.4f}, measured {q_now[j]:.4f}; "
                                 f"tolerance {tol:.4g} rad)")
 
     def _begin(self, prepared: PreparedTrajectory, start_s: float) -> None:
@@ -319,6 +394,9 @@ class Tracker:
             self.fault("non-finite measured state")
         if self.pending is not None and t_s >= self._pending_start_s:
             prepared, self.pending = self.pending, None
+            if self.mode == Mode.EXECUTING and self.active is not None:  # a splice: measure the jump
+                old = self._reference_row(self.active, self._pending_start_s - self._start_s)
+                self.splice.record(old, prepared.table[0])
             self._begin(prepared, self._pending_start_s)
 
         mode = self.mode
