@@ -34,10 +34,12 @@ import json
 import math
 import multiprocessing
 import os
+import struct
 import sys
 import threading
 import time
 from array import array
+from collections import deque
 from collections.abc import Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -130,6 +132,9 @@ PARAMETERS: tuple[Param, ...] = (
     Param("accept_trajectories_from_before_start", False,
            "execute a trajectory published before this tracker started (the latched topic replays the last "
            "plan to a late or restarted tracker); false: reject it as stale_trajectory"),
+    Param("drop_late_trajectories", bool(_T.drop_late_trajectories),
+           "re-planning (issue 14): a trajectory with a start stamp accepted at or after that stamp is dropped and "
+           "counted (a splice missed is never applied late); false: it starts part-way"),
     Param("late_period_s", 1.5e-3,
            "a state arriving this long (wall clock) after the previous one is a late tick (s; not "
            "counted with use_sim_time)"),
@@ -196,6 +201,7 @@ class TrackerNode(Node):
             stale_state_timeout_s=float(g("stale_state_timeout_s").value),
             command_delay_ticks=int(g("command_delay_ticks").value),
             delay_compensation=bool(g("delay_compensation").value),
+            drop_late_trajectories=bool(g("drop_late_trajectories").value),
             validation=replace(ValidationOptions(),
                                start_tolerance_rad=float(g("start_tolerance_rad").value)),
             lqr=LqrOptions(q_position=floats3("q_position"), q_velocity=floats3("q_velocity"),
@@ -251,6 +257,10 @@ class TrackerNode(Node):
         self._last_state_key: tuple[str, str] = (self.tracker.mode.value, self.tracker.reason)
         self._requested_key = self._last_state_key  # the last change the 1 kHz path asked a status for
         self._stamp_s = 0.0
+        # re-planned segments (source "replan:<seq>:<state ns>"): state stamp -> ready at this tracker
+        # (gains done, accepted), the states' clock, s; and how long before its splice it was ready
+        self._replan_ready_s: deque[float] = deque(maxlen=4000)
+        self._replan_margin_s: deque[float] = deque(maxlen=4000)
 
         self.pool = self._start_pool()
 
@@ -321,6 +331,10 @@ class TrackerNode(Node):
             self._computing_id = traj_id
             self._gains_info = {"state": "computing", "trajectory_id": traj_id, "compute_time_s": None}
         q_now = self.tracker.last_state_q
+        if self.options.drop_late_trajectories and _header_stamp_ns(raw) > 0:
+            # a splice (re-planning): its start is where the arm will be at its stamp, not where it
+            # is now; activation checks it against the measured state predicted to the stamp
+            q_now = None
         try:
             fut = self.pool.submit(gain_worker.prepare_message, bytes(raw), self.options, traj_id, q_now)
         except BrokenProcessPool as exc:  # the worker died (killed?): restart it, reject this one
@@ -562,9 +576,22 @@ class TrackerNode(Node):
             self._reject(ready.traj_id, ready.code, ready.message)
             return
         try:
-            self.tracker.activate(ready, t_s, wall_s=wall)
+            accepted = self.tracker.activate(ready, t_s, wall_s=wall)
         except (StartMismatch, NoCurrentState) as exc:
             self._reject(ready.traj_id, exc.code, str(exc))
+            return
+        source = ready.reference.source
+        if source.startswith("replan:"):
+            try:
+                state_s: float | None = int(source.rsplit(":", 1)[1]) * 1e-9
+            except ValueError:
+                state_s = None
+            if state_s is not None:
+                self._replan_ready_s.append(t_s - state_s)
+                self._replan_margin_s.append(ready.reference.start_stamp_s - t_s)
+            return  # dropped if late (counted); no log line per segment at 20 Hz
+        if not accepted:
+            self.get_logger().warning(f"trajectory {ready.traj_id} dropped: accepted after its start stamp")
             return
         self.get_logger().info(f"trajectory {ready.traj_id} accepted ({ready.duration_s:.3f} s, gains in "
                                f"{ready.gains.compute_time_s:.3f} s)")
@@ -602,6 +629,7 @@ class TrackerNode(Node):
                              replaced=tr.counters.replaced, faults=tr.counters.faults,
                              saturated_ticks=tr.counters.saturated_ticks),
             "estimate": self._estimate_status(),
+            "splice": self._splice_status(),
             "timing": {"max_period_ms": 1e3 * self._max_period_s, "max_compute_us": 1e6 * self._max_compute_s,
                        "mean_compute_us": 1e6 * self._sum_compute_s / max(1, self._n_compute),
                        "command_delay_ticks": self.options.command_delay_ticks,
@@ -619,6 +647,23 @@ class TrackerNode(Node):
             out["gains"]["in_use"] = "tvlqr" if mode == Mode.EXECUTING else "hold"
             out["gains"]["norm"] = float(np.linalg.norm(tr.last_gain))
         return out
+
+    def _splice_status(self) -> dict[str, Any]:
+        """The status's ``splice`` (re-planning: jumps at the splices, late drops, readiness)."""
+        sp = self.tracker.splice
+
+        def q(values: deque[float]) -> dict[str, Any]:
+            if not values:
+                return {"n": 0, "p50": None, "p99": None, "max": None}
+            a = np.fromiter(values, dtype=float)
+            return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+                    "max": float(a.max())}
+
+        return {"count": sp.count, "dropped_late": self.tracker.counters.dropped_late,
+                "last_jump_q_rad": sp.last_q_rad, "max_jump_q_rad": sp.max_q_rad,
+                "last_jump_qd_rad_s": sp.last_qd_rad_s, "max_jump_qd_rad_s": sp.max_qd_rad_s,
+                "last_jump_u_nm": sp.last_u_nm, "max_jump_u_nm": sp.max_u_nm,
+                "ready_latency_s": q(self._replan_ready_s), "ready_margin_s": q(self._replan_margin_s)}
 
     def _estimate_status(self) -> dict[str, Any] | None:
         """The status's ``estimate`` (``msgs_json/tracker_status.schema.json``); None before the first."""
@@ -675,6 +720,15 @@ class TrackerNode(Node):
 
     def shutdown(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _header_stamp_ns(raw: bytes) -> int:
+    """``header.stamp`` of a serialised message with a header (CDR: sec int32, nanosec uint32 after the
+    4-byte encapsulation), ns; 0 if it cannot be read."""
+    if len(raw) < 12 or raw[0] != 0 or raw[1] not in (0, 1):
+        return 0
+    sec, nsec = struct.unpack_from("<iI" if raw[1] else ">iI", raw, 4)
+    return int(sec) * 1_000_000_000 + int(nsec) if sec >= 0 else 0
 
 
 def set_thread_priority(priority: int) -> str | None:

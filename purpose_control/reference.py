@@ -177,12 +177,16 @@ class Reference:
                                               f"{len(names)} joints")
                 out[i] = np.asarray(values, dtype=float)[order]
         header = getattr(msg, "header", None)
+        source = "joint_trajectory"
         if header is not None:
             stamp = duration_to_s(header.stamp)
+            frame = getattr(header, "frame_id", "")
+            if isinstance(frame, str) and frame.startswith("replan:") and len(frame) <= 64:
+                source = frame  # a re-planned segment's tag: "replan:<seq>:<state stamp ns>"
         else:
             stamp = float(getattr(msg, "start_stamp_s", 0.0))
         return cls(t_s=t, q=fields["positions"], qd=fields["velocities"], qdd=fields["accelerations"],
-                   u_ff=fields["effort"], start_stamp_s=stamp, source="joint_trajectory")
+                   u_ff=fields["effort"], start_stamp_s=stamp, source=source)
 
     # ---------------------------------------------------------------------------------- sampling
     def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -232,6 +232,7 @@ class _Job:
     request: Any  # PlanRequest
     received_s: float
     warm_start: bool = False
+    replan: bool | None = None  # the request's "replan" (None: the node's default)
     current_fields: dict[str, Any] | None = None  # start "current": the fields, start resolved later
 
 
@@ -267,6 +268,12 @@ class PlannerService:
     on_change: Callable[[], None] = lambda: None
     current_state: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None
     max_start_speed_rad_s: float = DEFAULT_CURRENT_STATE_MAX_SPEED_RAD_S
+    # re-planning (issue 14): called after an ok plan is published, with (request, plan), when the
+    # request asks for it ("replan", default replan_default); the planner is used under planner_lock
+    on_plan: Callable[[Any, Any], None] | None = None
+    replan_default: bool = False
+    extra_warm_up: Callable[[list[Any]], None] | None = None  # the re-plan passes, after the solvers
+    planner_lock: threading.Lock = field(default_factory=threading.Lock)
     state: str = "starting"
     current_request_id: str | None = None
     warm_up_s: float = 0.0
@@ -312,6 +319,8 @@ class PlannerService:
             return self._refuse(_request_id_of(text), "invalid_request", str(exc), field_path=exc.field)
         request_id = d.pop("request_id")
         warm_start = bool(d.pop("warm_start", False))  # the service's option, not the problem's
+        replan_field = d.pop("replan", None)
+        replan_wanted = None if replan_field is None else bool(replan_field)
         current_fields = None
         if d.get("start_q_rad") == START_CURRENT:  # resolved by the worker; the rest checked now
             if self.current_state is None:
@@ -329,7 +338,8 @@ class PlannerService:
         with self._lock:
             full = self._outstanding >= self.queue_depth + 1
             if not full:
-                self._queue.put_nowait(_Job(request_id, request, self.clock(), warm_start, current_fields))
+                self._queue.put_nowait(_Job(request_id, request, self.clock(), warm_start, replan_wanted,
+                                            current_fields))
                 self._outstanding += 1
         if full:
             return self._refuse(
@@ -380,6 +390,8 @@ class PlannerService:
         warm = getattr(self.planner, "warm_up", None)
         if warm is not None and tasks:  # with the warm re-solve's pass: re-plans pay no build
             warm([self.parse_request({"task": t}) for t in tasks], warm_start_pass=True)
+        if self.extra_warm_up is not None and tasks:
+            self.extra_warm_up([self.parse_request({"task": t}) for t in tasks])
         self.warm_up_s = self.clock() - t0
         self._set_state("ready")
 
@@ -431,8 +443,9 @@ class PlannerService:
         result["warm_started"] = False
         t0 = self.clock()
         try:
-            plan = (self.planner.plan(job.request) if previous is None
-                    else self.planner.plan(job.request, warm_start=previous))
+            with self.planner_lock:
+                plan = (self.planner.plan(job.request) if previous is None
+                        else self.planner.plan(job.request, warm_start=previous))
         except PlanningError as exc:
             result.update(status=exc.status, message=str(exc), solve_time_s=self.clock() - t0)
             return self._finish(result)
@@ -461,6 +474,9 @@ class PlannerService:
                 return self._finish(result)
             self.publish_trajectory(job.request_id, arrays)
             self._last_ok_plan[key] = plan
+            wanted = self.replan_default if job.replan is None else job.replan
+            if wanted and self.on_plan is not None:
+                self.on_plan(job.request, plan)
             result.update(ok=True, n_points=len(arrays["t_s"]), trajectory_build_s=self.clock() - t_build)
         return self._finish(result)
 
@@ -554,10 +570,15 @@ STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=R
 CURRENT_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
-def to_joint_trajectory(arrays: dict[str, np.ndarray]) -> JointTrajectory:
-    """``trajectory_arrays`` -> ``JointTrajectory`` (joint1..3, stamp 0, effort = feedforward Nm)."""
+def to_joint_trajectory(arrays: dict[str, np.ndarray], stamp_s: float = 0.0, frame_id: str = "") -> JointTrajectory:
+    """``trajectory_arrays`` -> ``JointTrajectory`` (joint1..3, effort = feedforward Nm; stamp 0 =
+    start on receipt, or a re-plan's splice time with its tag in ``frame_id``)."""
     msg = JointTrajectory()
     msg.joint_names = list(JOINT_NAMES)
+    if stamp_s > 0.0:
+        ns = round(stamp_s * 1e9)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+    msg.header.frame_id = frame_id
     t_ns = np.round(arrays["t_s"] * 1e9).astype(np.int64)
     q, qd, qdd, u = (arrays[k].tolist() for k in ("q_rad", "qd_rad_s", "qdd_rad_s2", "tau_ff_nm"))
     points = []
@@ -589,6 +610,12 @@ class PlannerNode(Node):
             measured /joint_states (then ``no_current_state``).
         current_state_max_speed_rad_s (float, rad/s, default 0.05): start "current": largest
             measured |qd| per joint taken as at rest (above: ``arm_moving``).
+        replan (bool, default false): re-plan every plan's rest during its execution (issue 14,
+            :mod:`purpose_planner.replan_loop`; a request's ``replan`` overrides it); needs
+            /tracker/status; listens to /planner/target; figures on /planner/replan_status.
+        replan_rate_hz (float, default 20), replan_lead_s (float, s, default 0.045: splice =
+            the state's stamp + this), replan_method ("rti" or "full"), replan_use_estimate
+            (bool, default true: payload and force from the tracker's estimate).
     """
 
     def __init__(self, make_planner: Callable[[bool, str | None], Any],
@@ -608,6 +635,15 @@ class PlannerNode(Node):
                              f"(got {self._current_timeout_s}, {max_speed})")
         if depth < 0 or not period_s > 0:
             raise ValueError(f"queue_depth must be >= 0 and status_period_s > 0 (got {depth}, {period_s})")
+        from purpose_planner.replan import ReplanOptions
+
+        ro = ReplanOptions()
+        replan_on = bool(self.declare_parameter("replan", False).value)
+        replan_opts = ReplanOptions(
+            rate_hz=float(self.declare_parameter("replan_rate_hz", ro.rate_hz).value),
+            lead_s=float(self.declare_parameter("replan_lead_s", ro.lead_s).value),
+            method=str(self.declare_parameter("replan_method", ro.method).value))
+        use_estimate = bool(self.declare_parameter("replan_use_estimate", True).value)
         planner = make_planner(compiled, cache_dir)
         self._t0_s = time.monotonic()
         self._result_pub = self.create_publisher(String, "/planner/result", LATCHED_QOS)
@@ -619,7 +655,23 @@ class PlannerNode(Node):
             publish_trajectory=self._publish_trajectory, parse_request=parse_request,
             queue_depth=depth, on_change=self._publish_status,
             current_state=self._measure_current_state, max_start_speed_rad_s=max_speed,
+            replan_default=replan_on,
         )
+        self.replanner = None
+        if replan_on:
+            from geometry_msgs.msg import PointStamped
+
+            from purpose_planner.replan_loop import ReplanLoop
+
+            self.replanner = ReplanLoop(planner, replan_opts, self._publish_replan, self.service.planner_lock,
+                                        use_estimate=use_estimate)
+            self.service.on_plan = self.replanner.start_session
+            self._replan_status_pub = self.create_publisher(String, "/planner/replan_status", STATUS_QOS)
+            self.create_subscription(String, "/tracker/status", self._on_tracker_status, STATUS_QOS)
+            self.create_subscription(PointStamped, "/planner/target", self._on_target, STATUS_QOS)
+            self.create_timer(period_s, self._publish_replan_status)
+            self.service.extra_warm_up = self._replan_warm_up
+            self.replanner.start()
         # raw: every message reaches submit_raw, even bytes rclpy could not deserialise
         self.create_subscription(String, "/planner/request", self._on_request, LATCHED_QOS, raw=True)
         self.create_timer(period_s, self._publish_status)
@@ -662,6 +714,36 @@ class PlannerNode(Node):
                  (time.monotonic() - t0) * 1e3)
         return q, qd
 
+    def _replan_warm_up(self, requests: list[Any]) -> None:
+        from purpose_planner import replan
+
+        assert self.replanner is not None
+        for req in requests:
+            if req.task != "fast":  # (a task with phases is not re-planned)
+                replan.warm_up(self.replanner.planner, req, self.replanner.options.method)
+
+    def _on_tracker_status(self, msg: String) -> None:
+        if self.replanner is None:
+            return
+        try:
+            status = json.loads(msg.data)
+        except ValueError:
+            return
+        if isinstance(status, dict) and "stamp_s" in status:
+            self.replanner.on_tracker_status(status)
+
+    def _on_target(self, msg: Any) -> None:
+        if self.replanner is not None and math.isfinite(msg.point.x) and math.isfinite(msg.point.y):
+            self.replanner.set_target(msg.point.x, msg.point.y)
+
+    def _publish_replan(self, plan: Any, splice_s: float, tag: str) -> None:
+        self._publish(self._traj_pub, to_joint_trajectory(trajectory_arrays(plan), stamp_s=splice_s, frame_id=tag))
+
+    def _publish_replan_status(self) -> None:
+        if self.replanner is not None:
+            self._publish(self._replan_status_pub,
+                          String(data=json.dumps(_json_safe(self.replanner.stats()), allow_nan=False)))
+
     def _on_request(self, raw: bytes) -> None:
         self.service.submit_raw(raw)  # an immediate refusal is published and logged by _publish_result
 
@@ -693,6 +775,8 @@ class PlannerNode(Node):
         """Stop publishing and the worker (2 s wait); False if a solve was still running."""
         with self._pub_lock:
             self._closing = True
+        if self.replanner is not None:
+            self.replanner.stop(parent_watch.orphan_grace_s(2.0))
         stopped = self.service.stop(parent_watch.orphan_grace_s(2.0))  # run_stack dead: 0.2 s
         if not stopped:  # python logging: the rosout publisher may already be gone
             LOG.warning("a solve was still running at shutdown; abandoning it")
@@ -716,6 +800,8 @@ def main(args: list[str] | None = None) -> int:
     """Spin the planner node until SIGINT/SIGTERM, then shut down cleanly (exit code 0)."""
     parent_watch.start_from_env("planner")  # started by run_stack: stop when it dies
     logging.basicConfig(level=logging.INFO, format="[planner] %(levelname)s %(message)s")
+    if os.environ.get("PURPOSE_REPLAN_DEBUG"):
+        logging.getLogger("purpose_planner.replan_loop").setLevel(logging.DEBUG)
     rclpy.init(args=args)
     node = PlannerNode(_default_planner, _default_parse_request)
     executor = SingleThreadedExecutor()

@@ -228,6 +228,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    '("current") to the original target and execute; after a planner restart send the '
                    "unanswered request again (unless the restarted planner got it replayed). A dead driver "
                    "(or recorder) is not restarted: exit 1 as without the flag (scripts/_restart.py)")
+    p.add_argument("--replan", action="store_true",
+                   help="re-plan the rest of the task during its execution (issue 14, docs/graph.md "
+                   "'Re-planning'): the planner re-solves at --replan-rate from the measured state and the "
+                   "tracker's estimate; the tracker splices each segment in at its stamp and drops late ones")
+    p.add_argument("--replan-rate", type=float, default=None, metavar="HZ",
+                   help="re-plan rate (default: the planner's, 20 Hz)")
+    p.add_argument("--replan-lead", type=float, default=None, metavar="S",
+                   help="splice = state stamp + this (default: the planner's, 0.045 s)")
+    p.add_argument("--replan-method", choices=("rti", "full"), default=None,
+                   help="one SQP step per sample (rti) or a converged warm re-solve (full); default the planner's")
     args = p.parse_args(argv)
     if not 0 <= args.domain_id <= 232:
         p.error(f"--domain-id must be in [0, 232], got {args.domain_id}")
@@ -353,6 +363,15 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
         tracker += ["-p", "delay_compensation:=false"]
     planner = [py, "-m", "purpose_planner.node", "--ros-args", "-p", f"warm_up_tasks:=[{task}]",
                "-p", f"compiled_solver:={'true' if getattr(args, 'compiled_planner', False) else 'false'}"]
+    if getattr(args, "replan", False):
+        planner += ["-p", "replan:=true"]
+        for name, value in (("replan_rate_hz", getattr(args, "replan_rate", None)),
+                            ("replan_lead_s", getattr(args, "replan_lead", None))):
+            if value is not None:
+                planner += ["-p", f"{name}:={float(value)!r}"]
+        if getattr(args, "replan_method", None):
+            planner += ["-p", f"replan_method:={args.replan_method}"]
+        tracker += ["-p", "drop_late_trajectories:=true"]
     if separate:
         return {
             "driver": [py, "-m", "sea_driver_sim", "--ros-args", *driver],
@@ -438,7 +457,9 @@ def make_monitor(rclpy: Any) -> Any:
             self.tracker_last: dict[str, Any] | None = None
             self.diagnostics_last: dict[str, Any] | None = None
             self.diag_count = 0
-            self.trajectory: Any = None
+            self.trajectory: Any = None  # the plan (re-planned segments are counted, not kept)
+            self.replan_segments = 0
+            self.replan_status: dict[str, Any] | None = None
             self.joint_raw: list[bytes] = []
             self.cmd_raw: list[bytes] = []
             self.record_streams = False
@@ -449,6 +470,7 @@ def make_monitor(rclpy: Any) -> Any:
             self.create_subscription(JointTrajectory, "/planner/trajectory", self._on_traj, latched)
             self.create_subscription(String, "/tracker/status", self._on_tracker, status_qos)
             self.create_subscription(String, "/sea/diagnostics", self._on_diag, status_qos)
+            self.create_subscription(String, "/planner/replan_status", self._on_replan_status, status_qos)
 
         def start_streams(self) -> None:
             """Subscribe to the 1 kHz streams (only for the execution, they cost CPU the planner
@@ -505,7 +527,16 @@ def make_monitor(rclpy: Any) -> Any:
 
         def _on_traj(self, msg: Any) -> None:
             with self.lock:
-                self.trajectory = msg
+                if msg.header.frame_id.startswith("replan:"):
+                    self.replan_segments += 1
+                else:
+                    self.trajectory = msg
+
+        def _on_replan_status(self, msg: Any) -> None:
+            try:
+                self.replan_status = json.loads(msg.data)
+            except ValueError:
+                return
 
         def _on_tracker(self, msg: Any) -> None:
             try:
@@ -1277,7 +1308,33 @@ def _run_steps(
     if t_hold is not None and wall_hold > wall_exec:
         summary["real_time_factor"] = (t_hold - t0) / (wall_hold - wall_exec)
     summary.update(command_delay(diag_start, monitor.diagnostics_last))
+    if getattr(args, "replan", False):
+        summary["replan"] = replan_block(monitor.replan_status, monitor.tracker_last, monitor.replan_segments)
     return summary
+
+
+def replan_block(planner_side: dict[str, Any] | None, tracker_last: dict[str, Any] | None,
+                 segments_seen: int) -> dict[str, Any]:
+    """The summary's ``replan`` block (issue 14): count = segments that took over at the tracker
+    (splices), rate_hz = the planner's publishing rate, latency_s = state (the planner planned
+    from) to the segment ready at the tracker with its gains (its splice, state + lead, is when it
+    is in force), dropped = segments ready only after their splice (never applied), the largest
+    reference jump at a splice; plus the planner's own figures."""
+    sp = (tracker_last or {}).get("splice") or {}
+    ready = sp.get("ready_latency_s") or {}
+    ps = planner_side or {}
+    return {
+        "count": int(sp.get("count", 0)),
+        "rate_hz": ps.get("rate_hz"),
+        "latency_s": {"p50": ready.get("p50"), "p99": ready.get("p99"), "max": ready.get("max"),
+                      "n": ready.get("n", 0)},
+        "dropped": int(sp.get("dropped_late", 0)),
+        "max_splice_jump_rad": sp.get("max_jump_q_rad"),
+        "max_splice_jump_ff_nm": sp.get("max_jump_u_nm"),
+        "ready_margin_s": sp.get("ready_margin_s"),
+        "segments_published": segments_seen,
+        "planner": ps,
+    }
 
 
 def command_delay(start: dict[str, Any] | None, end: dict[str, Any] | None) -> dict[str, Any]:

@@ -1,0 +1,213 @@
+"""The planner node's re-planning loop (issue 14, item 2), ROS-free: a thread that re-solves the
+rest of the task at ``rate_hz`` (:mod:`purpose_planner.replan`) and hands each new segment to
+``publish(plan, splice_s, tag)``.
+
+Its inputs, all pushed in by the node:
+
+- :meth:`ReplanLoop.start_session`: a plan the node has just published (the task's request and
+  the plan, which starts when the tracker takes it: its start is learnt from the status);
+- :meth:`ReplanLoop.on_tracker_status`: the tracker's status (``msgs_json/tracker_status``): the
+  measured state at ``stamp_s``, the active trajectory's time (so its start on the states' clock,
+  ``stamp_s - trajectory.t_s``), the estimator's payload and external force;
+- :meth:`ReplanLoop.set_target`: a new target (``/planner/target``).
+
+The segment in force is found by its start: each published segment's splice is remembered, and
+the status's active start matching one (within 2 ms) says which one the tracker follows (the
+first plan, published with stamp 0, matches any start until a splice does). Figures for the
+summary: :meth:`ReplanLoop.stats` (count, rate, solve and sample latency quantiles, failures).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from purpose_planner.replan import InForce, ReplanOptions, ReplanResult, replan
+
+LOG = logging.getLogger("purpose_planner.replan_loop")
+STATUS_MAX_AGE_S = 0.1  # a tracker status older than this (wall clock) is not planned from
+MATCH_TOL_S = 2e-3
+MAX_KEPT = 4000  # latencies kept for the quantiles
+
+
+@dataclass
+class _Segment:
+    plan: Any
+    splice_s: float  # 0: the first plan (starts on receipt)
+    lam: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def quantiles(values: Any) -> dict[str, float | None]:
+    a = np.asarray(list(values), dtype=float)
+    if a.size == 0:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+class ReplanLoop:
+    """See the module docstring. ``planner_lock`` serialises the planner with the node's worker."""
+
+    def __init__(self, planner: Any, options: ReplanOptions,
+                 publish: Callable[[Any, float, str], None], planner_lock: threading.Lock,
+                 use_estimate: bool = True) -> None:
+        self.planner = planner
+        self.options = options
+        self.publish = publish
+        self.lock = planner_lock
+        self.use_estimate = use_estimate
+        self._mx = threading.Lock()
+        self._request: Any = None
+        self._segments: list[_Segment] = []
+        self._status: dict[str, Any] | None = None
+        self._status_wall = 0.0
+        self._target: tuple[float, float] | None = None
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.counters = {"samples": 0, "published": 0, "failed": 0, "skipped_no_state": 0, "horizon_ended": 0}
+        self.solve_s: deque[float] = deque(maxlen=MAX_KEPT)
+        self.sample_s: deque[float] = deque(maxlen=MAX_KEPT)
+        self.jump_q_rad: deque[float] = deque(maxlen=MAX_KEPT)
+        self.first_publish_wall: float | None = None
+        self.last_publish_wall: float | None = None
+        self.last_status = ""
+        self._seq = 0
+
+    # -- inputs (executor thread) -----------------------------------------------------------
+    def start_session(self, request: Any, plan: Any) -> None:
+        with self._mx:
+            self._request = request
+            self._segments = [_Segment(plan, 0.0)]
+            self._target = None
+        self._wake.set()
+
+    def on_tracker_status(self, status: dict[str, Any]) -> None:
+        with self._mx:
+            self._status = status
+            self._status_wall = time.monotonic()
+
+    def set_target(self, x_m: float, y_m: float) -> None:
+        with self._mx:
+            self._target = (float(x_m), float(y_m))
+
+    # -- the loop ---------------------------------------------------------------------------
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="planner-replan", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> bool:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is None:
+            return True
+        self._thread.join(timeout_s)
+        return not self._thread.is_alive()
+
+    def _run(self) -> None:
+        period = 1.0 / self.options.rate_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now < next_t:
+                self._stop.wait(next_t - now)
+                continue
+            next_t = max(next_t + period, now)  # a sample longer than the period: the next one at once
+            try:
+                self.sample()
+            except Exception:  # noqa: BLE001 - the loop must survive any solver failure
+                LOG.exception("re-plan sample failed")
+                self.counters["failed"] += 1
+
+    def _in_force(self, status: dict[str, Any]) -> tuple[_Segment, float] | None:
+        traj = status.get("trajectory")
+        if status.get("state") != "executing" or not isinstance(traj, dict):
+            return None
+        start_s = float(status["stamp_s"]) - float(traj["t_s"])
+        for seg in reversed(self._segments):
+            if seg.splice_s > 0.0 and abs(seg.splice_s - start_s) < MATCH_TOL_S:
+                return seg, seg.splice_s
+        first = self._segments[0] if self._segments else None
+        if first is not None and len(self._segments) >= 1 and first.splice_s == 0.0:
+            # the first plan, unless the tracker already follows a later one we do not know
+            later = [s for s in self._segments[1:] if s.splice_s <= start_s + MATCH_TOL_S]
+            if not later:
+                return first, start_s
+        return None
+
+    def sample(self) -> ReplanResult | None:
+        """One re-plan sample (the loop's body; public for tests)."""
+        t0 = time.perf_counter()
+        with self._mx:
+            request, status, age = self._request, self._status, time.monotonic() - self._status_wall
+            target = self._target
+            found = self._in_force(status) if (request is not None and status is not None) else None
+        if request is None:
+            return None
+        if status is None or age > STATUS_MAX_AGE_S or found is None or status.get("measured") is None:
+            self.counters["skipped_no_state"] += 1
+            return None
+        seg, start_s = found
+        self.counters["samples"] += 1
+        meas = status["measured"]
+        payload = force = None
+        est = status.get("estimate")
+        if self.use_estimate and isinstance(est, dict):
+            payload = float(est["payload_kg"])
+            force = (float(est["force_n"][0]), float(est["force_n"][1]))
+        lam = seg.lam if seg.lam is not None else (None, None)
+        with self.lock:
+            res = replan(self.planner, request, InForce(seg.plan, start_s, lam[0], lam[1]),
+                         float(status["stamp_s"]), np.asarray(meas["q_rad"]), np.asarray(meas["qd_rad_s"]),
+                         self.options, target_m=target, payload_kg=payload, external_force_n=force)
+        self.last_status = res.status
+        LOG.debug("re-plan: state %.4f start %.4f splice %.4f q %s -> %s (%s, %.3f s)", float(status["stamp_s"]),
+                  start_s, res.splice_s, np.round(meas["q_rad"], 4).tolist(),
+                  None if res.plan is None else np.round(res.plan.q[0], 4).tolist(), res.status, res.solve_s)
+        if res.status == "horizon_ended":
+            self.counters["horizon_ended"] += 1
+            with self._mx:
+                self._request = None  # the rest runs as planned
+            return res
+        self.solve_s.append(res.solve_s)
+        if not res.ok or res.plan is None:
+            self.counters["failed"] += 1
+            if res.lam is not None:
+                seg.lam = res.lam
+            return res
+        self._seq += 1
+        tag = f"replan:{self._seq}:{round(res.state_stamp_s * 1e9)}"
+        with self._mx:
+            self._segments.append(_Segment(res.plan, res.splice_s, res.lam))
+            del self._segments[1:-8]  # the first and the newest few
+        self.publish(res.plan, res.splice_s, tag)
+        self.counters["published"] += 1
+        self.jump_q_rad.append(res.jump_q_rad)
+        wall = time.monotonic()
+        self.first_publish_wall = self.first_publish_wall or wall
+        self.last_publish_wall = wall
+        self.sample_s.append(time.perf_counter() - t0)
+        return res
+
+    def stats(self) -> dict[str, Any]:
+        """``replan`` block figures of the planner side (``msgs_json`` free-form, JSON-safe)."""
+        span = (self.last_publish_wall or 0.0) - (self.first_publish_wall or 0.0)
+        n = self.counters["published"]
+        return {
+            "method": self.options.method, "rate_hz_target": self.options.rate_hz, "lead_s": self.options.lead_s,
+            "counters": dict(self.counters),
+            "rate_hz": (n - 1) / span if n > 1 and span > 0 else None,
+            "solve_s": quantiles(self.solve_s), "sample_s": quantiles(self.sample_s),
+            "max_jump_q_rad": max(self.jump_q_rad) if self.jump_q_rad else None,
+            "last_status": self.last_status,
+        }
+
+
+def options_from(rate_hz: float, lead_s: float, method: str) -> ReplanOptions:
+    return replace(ReplanOptions(), rate_hz=float(rate_hz), lead_s=float(lead_s), method=str(method))
