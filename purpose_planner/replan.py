@@ -56,15 +56,19 @@ class ReplanOptions:
     Attributes:
         rate_hz: re-plan samples per second.
         lead_s: splice time after the measured state's stamp, s: covers the solve, the transport and
-            the tracker's gains; a plan that reaches the tracker after its splice is dropped.
-        method: "rti" (one SQP step per sample) or "full" (a converged warm re-solve).
+            the tracker's gains; a plan that reaches the tracker after its splice is dropped. The
+            default covers a full warm re-solve on this 2-core machine (0.15-0.5 s measured in the
+            graph, docs/graph.md "Re-planning"), not the 50 ms of the 20 Hz target.
+        method: "full" (a converged warm re-solve, the default: measured better) or "rti" (one
+            SQP step per sample: 0.03 s alone, 0.42-0.46 s in the graph, and its result violated
+            the constraints by 0.01-0.9 in every sample measured, so none was usable).
         min_remaining_s: below this remaining time of the plan in force, re-planning stops (the
             tail runs as planned; the tracker then holds).
     """
 
     rate_hz: float = 20.0
-    lead_s: float = 0.045
-    method: str = "rti"
+    lead_s: float = 0.6
+    method: str = "full"
     min_remaining_s: float = 0.25
 
     def __post_init__(self) -> None:

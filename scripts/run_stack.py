@@ -235,9 +235,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--replan-rate", type=float, default=None, metavar="HZ",
                    help="re-plan rate (default: the planner's, 20 Hz)")
     p.add_argument("--replan-lead", type=float, default=None, metavar="S",
-                   help="splice = state stamp + this (default: the planner's, 0.045 s)")
-    p.add_argument("--replan-method", choices=("rti", "full"), default=None,
-                   help="one SQP step per sample (rti) or a converged warm re-solve (full); default the planner's")
+                   help="splice = state stamp + this (default: the planner's, 0.6 s)")
+    p.add_argument("--replan-method", choices=("full", "rti"), default=None,
+                   help="a converged warm re-solve (full, the planner's default) or one SQP step per sample (rti)")
     args = p.parse_args(argv)
     if not 0 <= args.domain_id <= 232:
         p.error(f"--domain-id must be in [0, 232], got {args.domain_id}")

@@ -1,0 +1,90 @@
+"""The planner node's re-planning loop (ROS-free) and run_stack's --replan (issue 14, item 2)."""
+
+from __future__ import annotations
+
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+import run_stack  # noqa: E402
+
+from purpose_planner.replan import ReplanOptions  # noqa: E402
+from purpose_planner.replan_loop import ReplanLoop  # noqa: E402
+
+
+def test_the_default_graph_has_no_replan_parameters() -> None:
+    args = run_stack.parse_args([])
+    cmds = run_stack.child_commands(args, {"task": "strong"})
+    assert not any("replan" in a or "drop_late" in a for cmd in cmds.values() for a in cmd)
+
+
+def test_replan_flag_reaches_the_planner_and_the_tracker() -> None:
+    args = run_stack.parse_args(["--replan", "--replan-rate", "10", "--replan-lead", "0.3", "--replan-method", "rti"])
+    cmds = run_stack.child_commands(args, {"task": "strong"})
+    planner = cmds["planner"]
+    assert "replan:=true" in planner and "replan_rate_hz:=10.0" in planner and "replan_lead_s:=0.3" in planner
+    assert "replan_method:=rti" in planner
+    assert "tracker:drop_late_trajectories:=true" in cmds["rt_host"]
+
+
+def test_replan_block_has_the_fields_the_scenarios_use() -> None:
+    tracker = {"splice": {"count": 3, "dropped_late": 2, "max_jump_q_rad": 0.002, "max_jump_u_nm": 0.1,
+                          "ready_latency_s": {"n": 5, "p50": 0.4, "p99": 0.6, "max": 0.6}}}
+    b = run_stack.replan_block({"rate_hz": 2.5}, tracker, 5)
+    assert b["count"] == 3 and b["dropped"] == 2 and b["rate_hz"] == 2.5
+    assert b["latency_s"]["p50"] == 0.4 and b["latency_s"]["p99"] == 0.6
+    assert b["max_splice_jump_rad"] == 0.002
+
+
+@pytest.fixture(scope="module")
+def planned() -> tuple[Any, Any, Any]:
+    from purpose_planner.planner import Planner, PlanRequest
+
+    planner = Planner()
+    req = PlanRequest(task="strong")
+    plan = planner.plan(req)
+    assert plan.ok
+    return planner, req, plan
+
+
+def status_at(plan: Any, start_s: float, t_s: float, state: str = "executing") -> dict[str, Any]:
+    q, qd, _, _ = plan.sample(plan.t[0] + t_s - start_s)
+    return {"stamp_s": t_s, "state": state, "trajectory": {"t_s": t_s - start_s},
+            "measured": {"q_rad": q.tolist(), "qd_rad_s": qd.tolist()}, "estimate": None}
+
+
+def test_a_sample_publishes_a_segment_at_the_splice_and_the_next_follows_it(planned: tuple) -> None:
+    planner, req, plan = planned
+    published: list[tuple[Any, float, str]] = []
+    loop = ReplanLoop(planner, ReplanOptions(method="full", lead_s=0.2),
+                      lambda p, s, tag: published.append((p, s, tag)), threading.Lock())
+    start = 100.0
+    loop.start_session(req, plan)
+    assert loop.sample() is None and loop.counters["skipped_no_state"] == 1  # no status yet
+    loop.on_tracker_status(status_at(plan, start, start + 0.5))
+    res = loop.sample()
+    assert res is not None and res.ok, None if res is None else res.status
+    assert len(published) == 1
+    seg, splice, tag = published[0]
+    assert splice == pytest.approx(start + 0.7)
+    assert tag.startswith("replan:1:") and int(tag.rsplit(":", 1)[1]) == round((start + 0.5) * 1e9)
+    np.testing.assert_allclose(seg.q[0], plan.sample(0.7)[0], atol=1e-9)
+    # the tracker now follows the segment (its start = the splice): the next sample plans from it
+    loop.on_tracker_status(status_at(seg, splice, splice + 0.1))
+    res2 = loop.sample()
+    assert res2 is not None and res2.ok, None if res2 is None else res2.status
+    np.testing.assert_allclose(published[1][0].q[0], seg.sample(0.3)[0], atol=1e-9)
+    assert loop.stats()["counters"]["published"] == 2
+
+
+def test_no_sample_while_the_tracker_holds(planned: tuple) -> None:
+    planner, req, plan = planned
+    loop = ReplanLoop(planner, ReplanOptions(method="full"), lambda *a: None, threading.Lock())
+    loop.start_session(req, plan)
+    loop.on_tracker_status(status_at(plan, 0.0, 1.0, state="holding"))
+    assert loop.sample() is None and loop.counters["samples"] == 0
