@@ -22,6 +22,7 @@ import numpy as np
 from purpose_control.errors import ControlError, JointNameMismatch, MalformedTrajectory, TrajectoryRejected
 from purpose_control.reference import MAX_POINTS, Reference
 from purpose_control.tracker import PreparedTrajectory, TrackerOptions, prepare
+from purpose_robot.description import JOINT_NAMES
 
 # Largest serialised trajectory read: MAX_POINTS full 1 ms points are ~8 MB of CDR.
 MAX_TRAJECTORY_BYTES = 16 << 20
@@ -129,12 +130,36 @@ def decode_trajectory(raw: bytes) -> Any:
     return deserialize_message(raw, JointTrajectory)
 
 
+def _replan_reference(raw: bytes) -> Reference | None:
+    """A re-planned segment (``frame_id`` "replan:...") read by the numpy CDR codec (ms instead of
+    0.16 s for 3400 points: ``purpose_ros.trajectory_cdr``), as ``Reference.from_joint_trajectory``
+    reads it; None for anything else (read the usual way, exactly as before)."""
+    from purpose_ros import trajectory_cdr
+
+    try:
+        d = trajectory_cdr.decode(raw)
+    except trajectory_cdr.IrregularTrajectory:
+        return None
+    names = list(d.joint_names)
+    if (not d.frame_id.startswith("replan:") or len(d.frame_id) > 64 or len(set(names)) != len(names)
+            or set(names) != set(JOINT_NAMES) or len(d.time_from_start_ns) < 2):
+        return None
+    order = [names.index(j) for j in JOINT_NAMES]
+    sec, nsec = np.divmod(d.time_from_start_ns, 1_000_000_000)
+    t = sec.astype(float) + 1e-9 * nsec.astype(float)
+    stamp = float(d.stamp_ns // 1_000_000_000) + 1e-9 * float(d.stamp_ns % 1_000_000_000)
+    return Reference(t_s=t, q=d.positions[:, order], qd=d.velocities[:, order], qdd=d.accelerations[:, order],
+                     u_ff=d.effort[:, order], start_stamp_s=stamp, source=d.frame_id)
+
+
 def prepare_message(raw: bytes, options: TrackerOptions, traj_id: int,
                     q_now_rad: np.ndarray | None) -> PreparedTrajectory | Rejection:
     """Serialised ``JointTrajectory`` -> prepared trajectory, or the reason it is rejected."""
     try:
         check_serialised(raw)
-        ref = Reference.from_joint_trajectory(decode_trajectory(raw))
+        ref = _replan_reference(raw)
+        if ref is None:
+            ref = Reference.from_joint_trajectory(decode_trajectory(raw))
         return prepare(ref, options, q_now_rad=q_now_rad, traj_id=traj_id)
     except TrajectoryRejected as exc:
         return Rejection(traj_id, exc.code, _clip(str(exc)))

@@ -737,7 +737,13 @@ class PlannerNode(Node):
             self.replanner.set_target(msg.point.x, msg.point.y)
 
     def _publish_replan(self, plan: Any, splice_s: float, tag: str) -> None:
-        self._publish(self._traj_pub, to_joint_trajectory(trajectory_arrays(plan), stamp_s=splice_s, frame_id=tag))
+        # the CDR bytes built with numpy (the rclpy message of 3400 points took 0.05-0.17 s)
+        from purpose_ros import trajectory_cdr
+
+        a = trajectory_arrays(plan)
+        raw = trajectory_cdr.encode(round(splice_s * 1e9), tag, JOINT_NAMES, a["t_s"], a["q_rad"], a["qd_rad_s"],
+                                    a["qdd_rad_s2"], a["tau_ff_nm"])
+        self._publish(self._traj_pub, raw)
 
     def _publish_replan_status(self) -> None:
         if self.replanner is not None:
