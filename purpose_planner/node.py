@@ -613,7 +613,7 @@ class PlannerNode(Node):
         replan (bool, default false): re-plan every plan's rest during its execution (issue 14,
             :mod:`purpose_planner.replan_loop`; a request's ``replan`` overrides it); needs
             /tracker/status; listens to /planner/target; figures on /planner/replan_status.
-        replan_rate_hz (float, default 20), replan_lead_s (float, s, default 0.6: splice =
+        replan_rate_hz (float, default 20), replan_lead_s (float, s, default 0.8: splice =
             the state's stamp + this), replan_method ("full" or "rti"), replan_use_estimate
             (bool, default true: payload and force from the tracker's estimate).
     """

@@ -67,7 +67,7 @@ class ReplanOptions:
     """
 
     rate_hz: float = 20.0
-    lead_s: float = 0.6
+    lead_s: float = 0.8
     method: str = "full"
     min_remaining_s: float = 0.25
 

@@ -235,7 +235,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--replan-rate", type=float, default=None, metavar="HZ",
                    help="re-plan rate (default: the planner's, 20 Hz)")
     p.add_argument("--replan-lead", type=float, default=None, metavar="S",
-                   help="splice = state stamp + this (default: the planner's, 0.6 s)")
+                   help="splice = state stamp + this (default: the planner's, 0.8 s)")
     p.add_argument("--replan-method", choices=("full", "rti"), default=None,
                    help="a converged warm re-solve (full, the planner's default) or one SQP step per sample (rti)")
     args = p.parse_args(argv)
