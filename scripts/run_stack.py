@@ -826,6 +826,15 @@ def format_summary(s: dict[str, Any]) -> str:
             line += (f", command delay mean {g('command_delay_mean_ticks', '', 2)} / "
                      f"max {g('command_delay_max_ticks')} ticks")
         lines.append(line)
+    rp = s.get("replan")
+    if isinstance(rp, dict):
+        lat = rp.get("latency_s") or {}
+        lines.append(
+            f"  re-planning        {rp.get('segments_published')} segments published "
+            f"({_fmt(rp.get('rate_hz'), ' Hz', 2)}), {rp.get('count')} spliced in, {rp.get('dropped')} dropped late; "
+            f"state -> ready p50 {_fmt(lat.get('p50'), ' s')} p99 {_fmt(lat.get('p99'), ' s')}; "
+            f"largest splice jump {_fmt(rp.get('max_splice_jump_rad'), ' rad', 4)}"
+        )
     misses = s["deadline_misses"]
     reported = ", ".join(f"{k} = {v}" for k, v in misses.items())
     lines.append("  deadline misses    " + (reported or "n/a (not reported)"))
