@@ -88,3 +88,21 @@ def test_no_sample_while_the_tracker_holds(planned: tuple) -> None:
     loop.start_session(req, plan)
     loop.on_tracker_status(status_at(plan, 0.0, 1.0, state="holding"))
     assert loop.sample() is None and loop.counters["samples"] == 0
+
+
+def test_a_new_target_is_planned_to(planned: tuple) -> None:
+    from purpose_robot.model import forward_kinematics
+
+    planner, req, plan = planned
+    published: list[Any] = []
+    loop = ReplanLoop(planner, ReplanOptions(method="full", lead_s=0.2), lambda p, s, tag: published.append(p),
+                      threading.Lock())
+    loop.start_session(req, plan)
+    loop.set_target(0.02, 0.84)
+    # (the warm pass converges in about half the samples of bench/bench_replan_solvers.py; this
+    # one, 1.0 s into the lift, it does)
+    loop.on_tracker_status(status_at(plan, 0.0, 1.0))
+    res = loop.sample()
+    assert res is not None and res.ok, None if res is None else res.status
+    end = np.asarray(forward_kinematics(published[0].q[-1])).ravel()[:2]
+    np.testing.assert_allclose(end, [0.02, 0.84], atol=1e-4)
