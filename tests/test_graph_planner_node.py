@@ -348,7 +348,11 @@ def test_planner_node_answers_bad_requests_then_serves_a_valid_one(planner_proce
     np.testing.assert_allclose(np.diff(t)[:-1], 1e-3, atol=1e-9)
     assert t[-1] == pytest.approx(good["metrics"]["duration_s"], abs=1e-6)
     u = np.array([p.effort for p in traj.points])
-    np.testing.assert_allclose(np.abs(u).max(axis=0), good["metrics"]["peak_abs_torque_nm"], rtol=1e-9)
+    # the metric is the plan's exact peak (the torque is linear between knots, which need not fall
+    # on the 1 ms samples): the samples reach it to a fraction of the torque change per ms
+    peak = np.asarray(good["metrics"]["peak_abs_torque_nm"])
+    assert np.all(np.abs(u).max(axis=0) <= peak * (1 + 1e-9))
+    np.testing.assert_allclose(np.abs(u).max(axis=0), peak, rtol=1e-3)
     q_end = np.array(traj.points[-1].positions)
     p_end = np.asarray(forward_kinematics(q_end)).ravel()
     np.testing.assert_allclose(p_end, [0.0, 0.86], atol=5e-3)  # the strong task ends upright
