@@ -103,13 +103,14 @@ def main() -> int:
             "T": m["duration_s"],
             "peak_u1": m["peak_abs_torque_nm"][0],
             "rms": m["rms_torque_nm"],
-            "speed": m["ee_final_speed_mps"],
+            "speed": m["release"]["speed_mps"] if "release" in m else m["ee_final_speed_mps"],
         })
     print(f"grid {args.grid}, degree {args.degree}, {args.runs} runs per task"
           + (", fatrop passes compiled to C" if args.compiled else ""))
     head = (f"| task | status | compile s | cold median s | cold min s | {ref_name} cold median s (ratio) | iters "
             "| interior-point pass s | sqp s | warm median s (max) "
-            "| warm median iters | interval err rad, rad/s | duration s | peak u1 Nm | RMS Nm | final EE speed m/s |")
+            "| warm median iters | interval err rad, rad/s | duration s | peak u1 Nm | RMS Nm "
+            "| final (fast: release) EE speed m/s |")
     print(head)
     print("|" + "|".join(["---"] * (head.count("|") - 1)) + "|")
     for r in rows:

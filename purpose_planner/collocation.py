@@ -1,12 +1,15 @@
 """Direct collocation of the task-specific trajectory optimisation (seed eqs. 5-8).
 
 Transcription: ``grid`` intervals of equal length h = T / grid over the free duration
-T = tF - t0 (the dynamics are time invariant, so t0 = 0 loses nothing). In each interval the
-state x = [q, qd] is a polynomial of degree ``d`` through the knot and ``d`` Legendre points
-(orthogonal collocation); the torque is constant per interval. At every collocation point:
+T = tF - t0 (the dynamics are time invariant, so t0 = 0 loses nothing); the fast task adds a
+braking phase after its release, ``options.brake_grid`` intervals over a free duration of its
+own. In each interval the state x = [q, qd] is a polynomial of degree ``d`` through the knot and
+``d`` Legendre points (orthogonal collocation); the torque is linear between the knots (a
+first-order hold, ``options.torque_interpolation = "linear"``, continuous in time) or constant
+per interval ("constant"). At every collocation point:
 
     qd_poly'(t) = qd                                   (kinematics)
-    M(q) qd_poly'(t) + C(q, qd) qd + g(q) = u          (eq. 4, implicit: no inverse of M)
+    M(q) qd_poly'(t) + C(q, qd) qd + g(q) = u(t)       (eq. 4, implicit: no inverse of M)
 
 The left side is evaluated by recursive Newton-Euler (``purpose_robot.model.rnea``).
 
@@ -14,28 +17,39 @@ The implicit form keeps every constraint a short polynomial of sin/cos terms, so
 derivatives are cheap and sparse. Joint range and speed limits hold on the whole interval, not
 only at points: the state polynomial lies in the convex hull of its Bernstein coefficients, so
 bounding the d - 1 interior coefficients (linear in the point values; the end ones are the
-knots) bounds the polynomial everywhere. The torque bound holds on every interval.
+knots) bounds the polynomial everywhere. The continuous torque bounds the knots (so every
+interval). The actuator envelope (``purpose_robot.envelope``: |u + B qdd + c w| <= b per joint,
+for c the viscous friction and viscous plus back-EMF slope, w = qd + u'/k the motor speed)
+holds on the whole interval the same way: u + B qdd + c w is a polynomial of degree d, fixed
+by its values at the knot and the d points, and all d + 1 of its Bernstein coefficients are
+bounded (``options.envelope_margin`` below the envelope).
 
-Costs: R_t T plus, per interval, h u'R_u u (exact: the torque is constant on the interval)
-and the pose term ("request pose on demand") evaluated at the interval's grid point (knot) with
-the interval's torque, h R_p(x_k, u_k) / G(x_k), the rectangle rule on the paper's grid:
+Costs: R_t T plus, per interval, the exact integral of u'R_u u (linear torque: h/3 (u0'R u0 +
+u0'R u1 + u1'R u1)) and the pose term ("request pose on demand") evaluated at the interval's
+grid point (knot) with the knot's torque, h R_p(x_k, u_k) / G(x_k), the rectangle rule on the
+paper's grid:
 
     strong  R_pf ubar'ubar / beta(x, v_f)               v_f: gravity + external force
     fast    R_pv qdbar'qdbar / alpha(x, v_m)            v_m: this knot -> next knot
     blend   both, with the relative radii alpha_bar, beta_bar (workspace.RadiusNormaliser),
             the neighbourhood maximum taken at each grid point (knot) as in the paper
 
+The fast task's R_v / (pd'pd) and its 45 deg condition act at the release knot (the end of
+the throw phase); its braking intervals carry the torque cost only. With linear torque,
+``options.end_torque_weight`` |ubar_0 - g(q_0)/u_max|^2 (and the same at the end of plans that
+end at rest) hands the torque over from and to the hold without a step.
+
 The pose terms are weights that steer the pose, not a physical quantity. Integrated at the d
-collocation points instead (measured, reference tasks): strong and fast end at the same plans
-(2.961 s; 1.387 vs 1.386 s), blend at another of its many local optima, and the blend solve
-takes 1.5x as long (d pose and normaliser evaluations per interval instead of one).
+collocation points instead (measured, reference tasks, constant torque): strong and fast end at
+the same plans (2.961 s; 1.387 vs 1.386 s), blend at another of its many local optima, and the
+blend solve takes 1.5x as long (d pose and normaliser evaluations per interval instead of one).
 
 The solvers see the NLP stage by stage (see ``build_transcription``), the layout fatrop's
 Riccati-based linear algebra exploits; the planner works in the layout below and converts at
 the solver boundary (``Transcription.to_nlp`` / ``from_nlp``).
 
-Decision vector ``w`` (all scaled ~1): [T, X (grid+1, 6), Xc (grid, d, 6), Ubar (grid, 3)]
-with Ubar = u / u_max.
+Decision vector ``w`` (all scaled ~1): [T_1..T_P (one per phase), X (N+1, 6), Xc (N, d, 6),
+Ubar (N+1, 3) linear / (N, 3) constant] with Ubar = u / u_max and N all intervals.
 """
 
 from __future__ import annotations

@@ -181,6 +181,7 @@ def plot_plan(plan: Plan, path: str | Path, robot: Robot = REFERENCE_ROBOT, n_fr
         draw_envelope(ax_env, plan, j, robot, measured, margin)
         if j == 0:
             ax_env.legend(loc="lower left", fontsize=6)
+    fig.subplots_adjust(left=0.06, right=0.98, top=0.96, bottom=0.05)
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

@@ -375,3 +375,28 @@ def test_initial_guess_path_bend_and_duration():
     np.testing.assert_allclose(parts["X"][:, :3], expected, atol=1e-12)
     np.testing.assert_array_equal(parts["X"][:, 3:], 0.0)
     assert parts["T"] == 2.5
+
+
+def test_linear_torque_executes_smoother_than_constant_on_the_simulated_arm(plans):
+    """The measurement behind the default (bench/bench_torque_interpolation.py, docs/planner.md),
+    on the fast task: executed by the tracker on SeaArmSim, the linear-torque plan's spring torque
+    ripples less and follows the plan more closely than the constant-torque plan's, and its
+    release lands within 3 % and 2 deg of the planned one."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "bench_torque_interpolation.py"
+    spec = importlib.util.spec_from_file_location("bench_torque_interpolation", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    linear = bench.execute(plans["fast"], hold_s=0.3)
+    constant_plan = Planner(options=PlannerOptions(torque_interpolation="constant")).plan(PlanRequest(task="fast"))
+    assert constant_plan.ok and constant_plan.torque_interpolation == "constant"
+    constant = bench.execute(constant_plan, hold_s=0.3)
+    assert max(linear["ripple_rms_nm"]) < 0.5 * max(constant["ripple_rms_nm"])
+    assert linear["tau_vs_plan_rms_nm"] < 0.5 * constant["tau_vs_plan_rms_nm"]
+    planned = plans["fast"].metrics["release"]
+    assert linear["release_mps"] == pytest.approx(planned["speed_mps"], rel=0.03)
+    assert linear["release_deg"] == pytest.approx(45.0, abs=2.0)
+    assert linear["envelope_excess"] < 0.0   # measured spring torque inside the envelope
