@@ -34,6 +34,9 @@ from purpose_planner.replan import InForce, ReplanOptions, ReplanResult, replan
 LOG = logging.getLogger("purpose_planner.replan_loop")
 STATUS_MAX_AGE_S = 0.1  # a tracker status older than this (wall clock) is not planned from
 MATCH_TOL_S = 2e-3
+# A segment published this long before its splice (its gains take ~0.06 s) is taken as the one in
+# force from then on when the next is planned: that one is spliced onto it, not onto the older.
+READY_MARGIN_S = 0.2
 MAX_KEPT = 4000  # latencies kept for the quantiles
 
 
@@ -42,6 +45,7 @@ class _Segment:
     plan: Any
     splice_s: float  # 0: the first plan (starts on receipt)
     lam: tuple[np.ndarray, np.ndarray] | None = None
+    on_time: bool = True  # published with READY_MARGIN_S to spare before its splice
 
 
 def quantiles(values: Any) -> dict[str, float | None]:
@@ -154,6 +158,15 @@ class ReplanLoop:
             self.counters["skipped_no_state"] += 1
             return None
         seg, start_s = found
+        # A segment published but still pending will be in force at the new splice if its own
+        # splice comes first: plan from it, or the new one would jump when it takes over.
+        splice_est = float(status["stamp_s"]) + self.options.lead_s
+        with self._mx:
+            pending = [s for s in self._segments if s.on_time and s.splice_s > start_s + MATCH_TOL_S
+                       and s.splice_s < splice_est - MATCH_TOL_S]
+        if pending:
+            seg = pending[-1]
+            start_s = seg.splice_s
         self.counters["samples"] += 1
         meas = status["measured"]
         payload = force = None
@@ -183,8 +196,10 @@ class ReplanLoop:
             return res
         self._seq += 1
         tag = f"replan:{self._seq}:{round(res.state_stamp_s * 1e9)}"
+        # the state's stamp is the clock the splice is on; the sample took this long after it
+        spare = self.options.lead_s - age - (time.perf_counter() - t0)
         with self._mx:
-            self._segments.append(_Segment(res.plan, res.splice_s, res.lam))
+            self._segments.append(_Segment(res.plan, res.splice_s, res.lam, on_time=spare > READY_MARGIN_S))
             del self._segments[1:-8]  # the first and the newest few
         self.publish(res.plan, res.splice_s, tag)
         self.counters["published"] += 1
