@@ -358,7 +358,9 @@ def test_planner_node_answers_bad_requests_then_serves_a_valid_one(planner_proce
     np.testing.assert_allclose(p_end, [0.0, 0.86], atol=5e-3)  # the strong task ends upright
     np.testing.assert_allclose(traj.points[0].positions, [0.0, 0.0, 0.0], atol=1e-6)
     np.testing.assert_allclose(traj.points[-1].velocities, [0.0, 0.0, 0.0], atol=1e-3)
-    client.spin_until(lambda: client.status[-1]["counters"]["ok"] == 1, 5.0, proc)  # next status
+    # the result is counted just before the worker goes back to "ready": wait for that status
+    client.spin_until(lambda: client.status[-1]["counters"]["ok"] == 1 and client.status[-1]["state"] == "ready",
+                      5.0, proc)
     status = client.status[-1]
     assert status["state"] == "ready" and status["queue_length"] == 0
     assert status["counters"]["invalid"] == len(BAD_REQUESTS) and status["counters"]["received"] == 6
