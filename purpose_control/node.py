@@ -17,7 +17,7 @@ Topics (``docs/architecture.md``):
   ``estimate`` carries the estimator's latest force, payload and observability.
 - ``/estimated_ee_wrench`` (pub, ``geometry_msgs/WrenchStamped``, ``estimated_wrench_rate_hz`` of
   the states' time, default 100 Hz): the external end-effector force the momentum observer
-  (:mod:`purpose_control.estimation`) estimates from every state answered (q, qd and the
+  (:mod:`purpose_control.estimation`) estimates from every 5th state answered (q, qd and the
   spring torques in effort), world frame (``frame_id`` "world"), stamped with the state's stamp;
   force.z and torque are 0. Sent in the slack after the answer, like the periodic status.
 
@@ -141,6 +141,9 @@ PARAMETERS: tuple[Param, ...] = (
     Param("estimated_wrench_rate_hz", 100.0,
            "rate of /estimated_ee_wrench in the states' time (Hz, at most 1000; 0: not published, the "
            "estimator still runs and the status carries its estimate)"),
+    Param("estimator_every_n_states", 5,
+           "run the estimator on every n-th state answered (1..10; 5: 200 Hz at 1 kHz, a divisor of the wrench period; "
+           "about 10 us a tick saved on the 1 kHz path; the observer integrates over the states' own time steps)"),
     Param("estimator_gain_per_s", float(_E.observer_gain_per_s),
            "momentum observer bandwidth K_o (1/s): a force step shows 63 % after 1/K_o"),
     Param("estimator_payload_time_constant_s", float(_E.payload_time_constant_s),
@@ -214,6 +217,10 @@ class TrackerNode(Node):
             payload_time_constant_s=float(g("estimator_payload_time_constant_s").value),
             estimate_payload=bool(g("estimate_payload").value)), self.options.robot)
         self.estimator_no_torque = 0  # states without 3 efforts (no spring torque: not estimated)
+        self._estimate_every = int(g("estimator_every_n_states").value)
+        if not 1 <= self._estimate_every <= 10:
+            raise ValueError(f"parameter estimator_every_n_states must be 1..10, got {self._estimate_every}")
+        self._estimate_skip = 0
         wrench_rate = float(g("estimated_wrench_rate_hz").value)
         if not (math.isfinite(wrench_rate) and 0.0 <= wrench_rate <= 1000.0):
             raise ValueError(f"parameter estimated_wrench_rate_hz must be in [0, 1000] Hz, got {wrench_rate}")
@@ -504,6 +511,10 @@ class TrackerNode(Node):
         if len(tau_nm) != 3:
             self.estimator_no_torque += 1
             return
+        self._estimate_skip += 1
+        if self._estimate_skip < self._estimate_every:
+            return
+        self._estimate_skip = 0
         est = self.estimator
         if not est.update(t_s, q_rad, qd_rad_s, tau_nm) or self._wrench_every_ns < 0:
             return

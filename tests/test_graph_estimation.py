@@ -206,7 +206,8 @@ def _exercise(client: Client, child: Child, sim_time: bool) -> None:
     # --- the status carries the estimate (schema-checked by the client)
     assert c.spin_until(lambda: bool(c.statuses) and c.statuses[-1].get("estimate") is not None, 5.0)
     est = c.statuses[-1]["estimate"]
-    assert est["nominal_payload_kg"] == 6.0 and est["observability"] > 0.9 and est["counters"]["updates"] > 1000
+    # (the estimator runs on every 5th state: estimator_every_n_states)
+    assert est["nominal_payload_kg"] == 6.0 and est["observability"] > 0.9 and est["counters"]["updates"] > 200
     assert c.statuses[-1]["counters"]["wrenches"] > 100
 
 
