@@ -212,7 +212,11 @@ def test_tracker_node_end_to_end(graph: Graph) -> None:
     assert len(node.commands) == n_fault, "commands were sent in fault"
     assert max(stamp for stamp, _ in node.commands) <= last_before_fault
     assert last_status(node)["state"] == "fault" and last_status(node)["counters"]["faults"] == 1
-    assert last_status(node)["counters"]["ticks"] > 1000
+    # every state sent before the fault was answered or counted as skipped (the tracker answers
+    # the newest waiting one): a count of this run's states, not of the machine's speed
+    counters = last_status(node)["counters"]
+    assert counters["ticks"] > 500
+    assert counters["ticks"] + counters["missed_stamps"] >= 0.95 * len(node.sent)
 
     # ... and only a new trajectory recovers (states flowing again)
     node.pub_traj.publish(good)
