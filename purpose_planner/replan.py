@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from purpose_planner.collocation import Transcription, bounds, make_solver, state_box
+from purpose_planner.manipulability import fk_np, jacobian_np
 from purpose_planner.plan import Plan
 from purpose_planner.planner import Planner, limit_excess
 from purpose_planner.tasks import PlanRequest
@@ -47,6 +48,10 @@ RTI_MAX_VIOLATION = 1e-3
 FULL_MAX_VIOLATION = 1e-5
 DURATION_RANGE = (0.5, 1.5)  # the remaining duration's bounds, x the plan in force's remaining time
 MIN_DURATION_S = 0.05
+# The target moved by more than this from the in-force plan's end: the guess's end is bent to a
+# pose at the new target (a moved target from the extended upright pose did not converge in 6 of
+# 6 samples from the shifted plan alone: the end-point constraint is singular there).
+RETARGET_MIN_M = 1e-3
 
 
 @dataclass(frozen=True)
@@ -125,12 +130,23 @@ def _rti_solver(tr: Transcription) -> Any:
 
 
 def warm_up(planner: Planner, request: PlanRequest, method: str) -> None:
-    """Build the re-plan pass of ``request``'s transcription (outside any timed sample)."""
-    tr = planner._transcription(request.validated(planner.robot))
-    if method == "rti":
-        _rti_solver(tr)
-    else:
-        tr.solver(_full_pass(planner))
+    """Build the re-plan pass of ``request``'s transcription (outside any timed sample), and, for a
+    target at full reach (the fixed extended pose), that of a target inside the reach too: a
+    target moved there is another problem structure, whose build (1-2 s) at the move made the
+    first re-plan miss its splice."""
+    req = request.validated(planner.robot)
+    reqs = [req]
+    tr = planner._transcription(req)
+    if tr.fixed_final_pose and req.task != "fast":
+        x, y = req.target
+        k = (planner.robot.reach_m - 0.05) / max(float(np.hypot(x, y)), 1e-9)
+        reqs.append(replace(req, target_m=(k * x, k * y)).validated(planner.robot))
+    for r in reqs:
+        tr = planner._transcription(r)
+        if method == "rti":
+            _rti_solver(tr)
+        else:
+            tr.solver(_full_pass(planner))
 
 
 def _full_pass(planner: Planner) -> str:
@@ -163,6 +179,42 @@ def shifted_guess(tr: Transcription, plan: Plan, t_from: float, duration_s: floa
     U = U[:n_uk] if n_uk <= N + 1 else np.vstack([U, U[-1:]])
     U[0] = u0 / u_max
     return tr.pack(np.array([duration_s]), X, Xc, U)
+
+
+def strong_pose_at(robot: Any, target_m: np.ndarray, q_ref: np.ndarray, force_dir: np.ndarray) -> np.ndarray | None:
+    """A pose reaching ``target_m`` near ``q_ref``, the one of a few elbow seeds that needs the
+    least normalised joint torque to hold a unit force along ``force_dir`` (None: none reached)."""
+    L = robot.lengths_m
+    best: tuple[float, np.ndarray] | None = None
+    for bend in ((0.0, 0.3, 0.3), (0.0, -0.3, -0.3), (0.0, 0.3, -0.3), (0.0, -0.3, 0.3)):
+        q = np.asarray(q_ref, float) + np.asarray(bend)
+        for _ in range(60):  # damped least squares, pulled towards q_ref in the null space
+            J = jacobian_np(q, L)[0]
+            e = np.asarray(target_m, float) - fk_np(q, L)[0]
+            dq = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(2), e)
+            null = np.eye(3) - np.linalg.pinv(J) @ J
+            q = q + dq + 0.1 * null @ (np.asarray(q_ref, float) - q)
+        q = np.clip(q, robot.q_min, robot.q_max)
+        if np.linalg.norm(fk_np(q, L)[0] - target_m) > 1e-5:
+            continue
+        cost = float(np.linalg.norm(jacobian_np(q, L)[0].T @ force_dir / robot.u_max))
+        if best is None or cost < best[0]:
+            best = (cost, q)
+    return None if best is None else best[1]
+
+
+def retarget_guess(tr: Transcription, w: np.ndarray, q_end: np.ndarray) -> np.ndarray:
+    """``w`` with its knots and collocation positions bent smoothly (zero at the start, full at
+    the end) so that its end pose is ``q_end``."""
+    parts = tr.unpack(w)
+    X, Xc = parts["X"].copy(), parts["Xc"].copy()
+    N = tr.grid
+    off = np.r_[np.asarray(q_end, float) - X[-1, :3], np.zeros(3)]
+    s_k = np.arange(N + 1) / N
+    s_c = (np.arange(N)[:, None] + tr.tau[None, 1:]) / N
+    X = X + (3 * s_k**2 - 2 * s_k**3)[:, None] * off
+    Xc = Xc + (3 * s_c**2 - 2 * s_c**3)[:, :, None] * off[None, None, :]
+    return tr.pack(parts["durations"], X, Xc, parts["Ubar"])
 
 
 def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s: float,
@@ -221,7 +273,14 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     lbw[ix["U"]:ix["U"] + 3] = u0_bar
     ubw[ix["U"]:ix["U"] + 3] = u0_bar
     par = planner._parameters(req)
-    w0 = np.clip(shifted_guess(tr, old, t_rel, remaining, x0, u0_bar * robot.u_max, robot.u_max), lbw, ubw)
+    w0 = shifted_guess(tr, old, t_rel, remaining, x0, u0_bar * robot.u_max, robot.u_max)
+    if final_q is None and req.task != "fast":
+        target = np.asarray(req.target, float)
+        if np.linalg.norm(fk_np(old.q[-1], robot.lengths_m)[0] - target) > RETARGET_MIN_M:
+            q_end = strong_pose_at(robot, target, old.q[-1], par[3:5])
+            if q_end is not None:
+                w0 = retarget_guess(tr, w0, q_end)
+    w0 = np.clip(w0, lbw, ubw)
     if options.method == "rti":
         _rti_solver(tr)
         name, max_viol = RTI_PASS, RTI_MAX_VIOLATION

@@ -43,6 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import _graph  # noqa: E402
 import _netns  # noqa: E402  (--split-hosts)
+import _scenarios  # noqa: E402  (--scenario)
 from _graph import Child, GraphError  # noqa: E402
 
 import msgs_json  # noqa: E402
@@ -238,7 +239,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="splice = state stamp + this (default: the planner's, 0.8 s)")
     p.add_argument("--replan-method", choices=("full", "rti"), default=None,
                    help="a converged warm re-solve (full, the planner's default) or one SQP step per sample (rti)")
+    p.add_argument("--scenario", choices=_scenarios.NAMES, default=None,
+                   help="issue 14's scenarios (scripts/_scenarios.py): the strong lift with events at reference times "
+                   "(moving-target: /planner/target at 1.0 s; push: 30 N +x for 0.2 s at 1.5 s; heavy-payload: 7.5 kg "
+                   "on the sim, 6 kg planned; pull: 20 N +x held), open loop or with --replan; the summary gets the "
+                   "scenario's figures")
+    p.add_argument("--scenario-data", type=Path, metavar="FILE",
+                   help="--scenario: also write the run's arrays (states, plan, re-planned segments, applied and "
+                   "estimated force and payload) to this .npz (bench/bench_replan.py draws its figures from them)")
     args = p.parse_args(argv)
+    if args.scenario is not None and (args.request is not None or args.task != "strong"
+                                      or args.target is not None or args.payload is not None):
+        p.error("--scenario sets the task (strong), target and payload: "
+                "not with --request, --task, --target, --payload")
+    if args.scenario_data is not None and args.scenario is None:
+        p.error("--scenario-data needs --scenario")
     if not 0 <= args.domain_id <= 232:
         p.error(f"--domain-id must be in [0, 232], got {args.domain_id}")
     if args.settle < 0:
@@ -271,6 +286,9 @@ def build_request(args: argparse.Namespace, request_id: str) -> dict[str, Any]:
         )
     else:
         req = {"request_id": request_id, "task": args.task}
+        scenario = getattr(args, "scenario", None)
+        if scenario is not None:
+            req.update(_scenarios.SCENARIOS[scenario].request_overrides())
         if args.payload is not None:
             req["payload_kg"] = args.payload
         if args.target is not None:
@@ -460,6 +478,9 @@ def make_monitor(rclpy: Any) -> Any:
             self.trajectory: Any = None  # the plan (re-planned segments are counted, not kept)
             self.replan_segments = 0
             self.replan_status: dict[str, Any] | None = None
+            self.segments: list[dict[str, Any]] = []  # re-planned segments (splice, tag, every 10th point)
+            self.diag_history: list[tuple[float, float, float, float]] = []  # stamp, applied fx, fy, payload
+            self.scenario_pubs: dict[str, Any] = {}
             self.joint_raw: list[bytes] = []
             self.cmd_raw: list[bytes] = []
             self.record_streams = False
@@ -471,6 +492,36 @@ def make_monitor(rclpy: Any) -> Any:
             self.create_subscription(String, "/tracker/status", self._on_tracker, status_qos)
             self.create_subscription(String, "/sea/diagnostics", self._on_diag, status_qos)
             self.create_subscription(String, "/planner/replan_status", self._on_replan_status, status_qos)
+
+        def make_scenario_publishers(self) -> None:
+            """The scenario's inputs to the graph (run_stack --scenario)."""
+            from geometry_msgs.msg import PointStamped, WrenchStamped
+            from std_msgs.msg import Float64
+
+            req_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+            self.scenario_pubs = {
+                "/planner/target": (self.create_publisher(PointStamped, "/planner/target", req_qos), PointStamped),
+                "/sim/external_push": (self.create_publisher(String, "/sim/external_push", req_qos), String),
+                "/sim/external_wrench": (self.create_publisher(WrenchStamped, "/sim/external_wrench", req_qos),
+                                         WrenchStamped),
+                "/sim/payload": (self.create_publisher(Float64, "/sim/payload", req_qos), Float64),
+            }
+
+        def publish_event(self, ev: Any) -> None:
+            """One scenario event (scripts/_scenarios.Event) on its topic."""
+            pub, cls = self.scenario_pubs[ev.topic]
+            msg = cls()
+            if ev.kind == "target":
+                msg.header.frame_id = "world"
+                msg.point.x, msg.point.y = float(ev.values[0]), float(ev.values[1])
+            elif ev.kind == "push":
+                msg.data = ev.push_json()
+            elif ev.kind == "wrench":
+                msg.header.frame_id = "world"
+                msg.wrench.force.x, msg.wrench.force.y = float(ev.values[0]), float(ev.values[1])
+            elif ev.kind == "payload":
+                msg.data = float(ev.values[0])
+            pub.publish(msg)
 
         def start_streams(self) -> None:
             """Subscribe to the 1 kHz streams (only for the execution, they cost CPU the planner
@@ -529,6 +580,12 @@ def make_monitor(rclpy: Any) -> Any:
             with self.lock:
                 if msg.header.frame_id.startswith("replan:"):
                     self.replan_segments += 1
+                    pts = msg.points[::10]
+                    self.segments.append({
+                        "splice_s": msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec,
+                        "tag": msg.header.frame_id,
+                        "t_s": [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in pts],
+                        "q": [list(p.positions) for p in pts]})
                 else:
                     self.trajectory = msg
 
@@ -554,6 +611,9 @@ def make_monitor(rclpy: Any) -> Any:
                 return
             self.diagnostics_last = d
             self.diag_count += 1
+            f, st, pl = d.get("external_force_n"), d.get("stamp_s"), d.get("payload_kg")
+            if isinstance(f, list) and len(f) == 2 and isinstance(st, int | float) and isinstance(pl, int | float):
+                self.diag_history.append((float(st), float(f[0]), float(f[1]), float(pl)))
 
         def joint_samples(self) -> dict[str, np.ndarray]:
             """Recorded /joint_states as arrays: t_s (n,), q, qd, effort (n, 3), sorted by stamp."""
@@ -826,8 +886,17 @@ def format_summary(s: dict[str, Any]) -> str:
             line += (f", command delay mean {g('command_delay_mean_ticks', '', 2)} / "
                      f"max {g('command_delay_max_ticks')} ticks")
         lines.append(line)
+    if s.get("scenario"):
+        fig = s.get("scenario_figures") or {}
+        ev = "; ".join(f"{e['kind']} {e['values']} sent at {_fmt(e.get('sent_at_s'), ' s')}, applied at "
+                       f"{_fmt(e.get('applied_at_s'), ' s')}" for e in fig.get("events", []))
+        lines.append(f"  scenario           {s['scenario']}: {ev or 'no event sent'}; final EE error to "
+                     f"{s.get('final_target_m')} {_fmt(s.get('final_ee_error_m'), ' m')}; largest deviation "
+                     f"from the plan {_fmt(fig.get('max_deviation_from_plan_m'), ' m')}")
     rp = s.get("replan")
-    if isinstance(rp, dict):
+    if isinstance(rp, dict) and rp.get("enabled") is False:
+        lines.append("  re-planning        off (open loop: plan once, TV-LQR)")
+    elif isinstance(rp, dict):
         lat = rp.get("latency_s") or {}
         lines.append(
             f"  re-planning        {rp.get('segments_published')} segments published "
@@ -1119,7 +1188,7 @@ def outcome_failure(summary: dict[str, Any], target_tolerance_m: float) -> str |
     (fast: the release undershoots the planned speed where the motors' back-EMF limits joint 1,
     as the paper reports for its own fast run, so no pass/fail threshold is applied.)
     """
-    err = summary.get("measured_final_ee_error_m")
+    err = summary.get("final_ee_error_m", summary.get("measured_final_ee_error_m"))
     if err is not None and not err <= target_tolerance_m:
         return (f"the arm ended {err:.3f} m from the target, more than --target-tolerance "
                 f"{target_tolerance_m} m (see the tracking error and deadline misses above)")
@@ -1153,6 +1222,9 @@ def _run_steps(
     task: str,
 ) -> dict[str, Any]:
     t_start = time.monotonic()
+    scenario = _scenarios.SCENARIOS[args.scenario] if getattr(args, "scenario", None) else None
+    if scenario is not None:
+        monitor.make_scenario_publishers()
     for name, cmd in child_commands(args, req).items():
         stack.start(name, cmd)
 
@@ -1205,6 +1277,10 @@ def _run_steps(
         lambda: monitor.request_pub.get_subscription_count() > 0,
         10.0,
     )
+    if scenario is not None:  # every event's topic has its subscriber (the target's: with --replan)
+        topics = {ev.topic for ev in scenario.events if ev.topic != "/planner/target" or args.replan}
+        stack.wait_for("the scenario's subscribers",
+                       lambda: all(monitor.scenario_pubs[t][0].get_subscription_count() > 0 for t in topics), 10.0)
     rid = req["request_id"]
     t_req = time.monotonic()
     # statuses from here on count: a late result (this process stalled while planning) must not
@@ -1267,6 +1343,10 @@ def _run_steps(
     if t0 is not None and ref_t is not None:
         t0 -= ref_t
     exec_wall_limit = max(60.0, 10.0 * T + 30.0)
+    events = None
+    if scenario is not None and t0 is not None:
+        events = ScenarioEvents(monitor, scenario, t0, args.sim_speed if args.sim_time and not args.lockstep
+                                else 1.0)
 
     def holding() -> bool:
         st = state_now()
@@ -1295,6 +1375,8 @@ def _run_steps(
         lambda el: f"settling... {(monitor.now_s or 0.0) - settle_from:.1f}/{args.settle} s",
     )
     stack.check_alive()
+    if events is not None:
+        events.stop()
     monitor.stop_streams()
     joints = monitor.joint_samples()
     cmds = monitor.command_samples()
@@ -1317,9 +1399,161 @@ def _run_steps(
     if t_hold is not None and wall_hold > wall_exec:
         summary["real_time_factor"] = (t_hold - t0) / (wall_hold - wall_exec)
     summary.update(command_delay(diag_start, monitor.diagnostics_last))
-    if getattr(args, "replan", False):
-        summary["replan"] = replan_block(monitor.replan_status, monitor.tracker_last, monitor.replan_segments)
+    # every run carries the replan block (open loop: nothing re-planned) and the final EE error
+    summary["replan"] = replan_block(monitor.replan_status if getattr(args, "replan", False) else None,
+                                     monitor.tracker_last, monitor.replan_segments)
+    summary["replan"]["enabled"] = bool(getattr(args, "replan", False))
+    summary["scenario"] = None if scenario is None else scenario.name
+    final_target = (scenario.final_target_m if scenario is not None
+                    else tuple(req.get("target_m", UPRIGHT_TARGET_M)))
+    p_final = summary.get("measured_final_ee_position_m")
+    summary["final_target_m"] = None if task == "fast" else list(final_target)
+    summary["final_ee_error_m"] = (None if task == "fast" or p_final is None
+                                   else _scenarios.final_error_m(p_final, final_target))
+    if scenario is not None and events is not None:
+        summary["scenario_figures"] = scenario_figures(scenario, events, monitor, joints, ref, t0)
+        if getattr(args, "scenario_data", None) is not None:
+            write_scenario_data(args.scenario_data, scenario, events, monitor, joints, ref, t0)
     return summary
+
+
+class ScenarioEvents:
+    """A thread that publishes a scenario's events at their reference times: the driver's clock is
+    extrapolated from the newest tracker status (50 Hz) at the expected real-time factor, so an
+    event goes out within a few ms of its time; when it reached the simulated arm is read back
+    from the driver's diagnostics (``applied_at_s`` in the summary)."""
+
+    def __init__(self, monitor: Any, scenario: Any, t0_s: float, rate: float) -> None:
+        self.monitor, self.t0_s, self.rate = monitor, t0_s, rate
+        self.schedule = _scenarios.Schedule(scenario.events)
+        self.sent: list[dict[str, Any]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="scenario", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.002) and not self.schedule.done:
+            with self.monitor.lock:
+                last = self.monitor.tracker_status[-1] if self.monitor.tracker_status else None
+            stamp = _status_stamp_s(last[1]) if last else None
+            if last is None or stamp is None:
+                continue
+            now = _scenarios.predicted_stamp_s(stamp, last[0], time.monotonic(), self.rate)
+            for ev in self.schedule.due(now - self.t0_s):
+                self.monitor.publish_event(ev)
+                self.sent.append({**ev.to_dict(), "sent_at_s": now - self.t0_s})
+                print(f"scenario: {ev.kind} {list(ev.values)} on {ev.topic} at t={now - self.t0_s:.3f} s",
+                      file=sys.stderr)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+def _applied_at(ev: dict[str, Any], history: list[tuple[float, float, float, float]], t0_s: float) -> float | None:
+    """Reference time of the first driver diagnostics that shows a sent event applied."""
+    for st, fx, fy, pl in history:
+        if st - t0_s < ev["sent_at_s"] - 0.05:
+            continue
+        v = ev["values"]
+        if ev["kind"] == "payload" and abs(pl - v[0]) < 1e-6:
+            return st - t0_s
+        if ev["kind"] in ("push", "wrench") and abs(fx - v[0]) < 1e-6 and abs(fy - v[1]) < 1e-6:
+            return st - t0_s
+    return None
+
+
+def _estimate_series(monitor: Any, t0_s: float) -> dict[str, np.ndarray]:
+    """The tracker's estimate over the run (its statuses, 50 Hz): reference time, force, payload."""
+    rows = []
+    for _, st in list(monitor.tracker_status):
+        est = st.get("estimate")
+        if isinstance(est, dict) and isinstance(est.get("stamp_s"), int | float):
+            rows.append((float(est["stamp_s"]) - t0_s, *map(float, est["force_n"]), float(est["payload_kg"])))
+    a = np.array(rows, dtype=float).reshape(-1, 4)
+    return {"t_s": a[:, 0], "force_n": a[:, 1:3], "payload_kg": a[:, 3]}
+
+
+def _active_starts(monitor: Any) -> list[tuple[float, float]]:
+    out = []
+    for _, st in list(monitor.tracker_status):
+        stamp, ref_t = _status_stamp_s(st), _reference_time_s(st)
+        if stamp is not None and ref_t is not None and _tracker_state(st) == "executing":
+            out.append((stamp, stamp - ref_t))
+    return out
+
+
+def scenario_figures(scenario: Any, events: ScenarioEvents, monitor: Any, joints: dict[str, np.ndarray],
+                     ref: dict[str, np.ndarray], t0_s: float) -> dict[str, Any]:
+    """The scenario's figures (issue 14, item 4) from the recorded arrays (scripts/_scenarios.py)."""
+    robot = REFERENCE_ROBOT
+    hist = list(monitor.diag_history)
+    sent = [{**e, "applied_at_s": _applied_at(e, hist, t0_s)} for e in events.sent]
+    after = joints["t_s"] >= t0_s
+    t = joints["t_s"][after] - t0_s
+    q, qd, eff = joints["q"][after], joints["qd"][after], joints["effort"][after]
+    p = _scenarios.ee_position_m(q, robot.lengths_m)
+    p_plan = _scenarios.ee_position_m(ref["q"], robot.lengths_m)
+    dev = _scenarios.deviation_from_plan(t, p, ref["t_s"], p_plan)
+    excess = envelope_excess(robot, eff, qd, np.zeros(3))
+    est = _estimate_series(monitor, t0_s)
+    spliced = _scenarios.segments_in_force(_active_starts(monitor), [s["splice_s"] for s in monitor.segments])
+    out: dict[str, Any] = {
+        "description": scenario.description,
+        "events": sent,
+        "peak_abs_torque_nm": np.abs(eff).max(axis=0).tolist() if len(eff) else None,
+        "max_deviation_from_plan_m": float(dev.max()) if len(dev) else None,
+        "limit_excursions": _scenarios.limit_excursions(q, qd, robot.q_min, robot.q_max, robot.qd_max, excess),
+        "segments_spliced_at_s": [s - t0_s for s in spliced],
+        "final_q_rad": q[-1].tolist() if len(q) else None,
+        "planned_final_q_rad": ref["q"][-1].tolist(),
+    }
+    if "push" in scenario.metrics:
+        at = scenario.events[0].t_s
+        out["push"] = _scenarios.push_metrics(t, dev, at)
+    if "payload" in scenario.metrics and len(est["t_s"]):
+        grid = [0.25, 0.5, 1.0, 1.5, 2.0, 3.0, float(est["t_s"][-1])]
+        out["payload_estimate_kg"] = {"samples": _scenarios.samples_at(est["t_s"], est["payload_kg"], grid),
+                                      "final": float(est["payload_kg"][-1]),
+                                      "applied": _scenarios.HEAVY_PAYLOAD_KG, "planned": scenario.payload_kg}
+    if "pull" in scenario.metrics and len(est["t_s"]):
+        in_lift = est["t_s"] <= float(ref["t_s"][-1])
+        f_mean = est["force_n"][in_lift].mean(axis=0) if np.any(in_lift) else est["force_n"][-1]
+        pl = float(est["payload_kg"][-1])
+        d_meas = _scenarios.force_direction(pl, f_mean)
+        d_grav = _scenarios.force_direction(scenario.payload_kg, (0.0, 0.0))
+        out["pull"] = {
+            "applied_force_n": list(_scenarios.PULL_FORCE_N),
+            "estimated_force_mean_n": f_mean.tolist(),
+            "force_direction_measured": d_meas,
+            "force_direction_deg_from_down": _scenarios.angle_from_down_deg(d_meas),
+            "force_direction_gravity_only": d_grav,
+            "poses_rad": {f"{a:.1f}": _scenarios.samples_at(t, q, [a])[0]["value"]
+                          for a in (0.5, 1.0, 1.5, 2.0, 2.5, 3.0) if len(t) and a <= t[-1]},
+        }
+    return out
+
+
+def write_scenario_data(path: Path, scenario: Any, events: ScenarioEvents, monitor: Any,
+                        joints: dict[str, np.ndarray], ref: dict[str, np.ndarray], t0_s: float) -> None:
+    """The run's arrays for the figures (reference time: s since the execution's start)."""
+    hist = np.array(list(monitor.diag_history), dtype=float).reshape(-1, 4)
+    est = _estimate_series(monitor, t0_s)
+    after = joints["t_s"] >= t0_s - 0.2
+    seg_arrays: dict[str, Any] = {}
+    for i, seg in enumerate(monitor.segments):
+        seg_arrays[f"seg{i}_t_s"] = np.asarray(seg["t_s"]) + seg["splice_s"] - t0_s
+        seg_arrays[f"seg{i}_q"] = np.asarray(seg["q"], dtype=float).reshape(-1, 3)
+    spliced = _scenarios.segments_in_force(_active_starts(monitor), [s["splice_s"] for s in monitor.segments])
+    arrays: dict[str, Any] = dict(
+        scenario=scenario.name, t_s=joints["t_s"][after] - t0_s, q=joints["q"][after],
+        qd=joints["qd"][after], effort=joints["effort"][after], plan_t_s=ref["t_s"], plan_q=ref["q"],
+        applied_t_s=hist[:, 0] - t0_s, applied_force_n=hist[:, 1:3], applied_payload_kg=hist[:, 3],
+        est_t_s=est["t_s"], est_force_n=est["force_n"], est_payload_kg=est["payload_kg"],
+        n_segments=len(monitor.segments), spliced_at_s=np.array([s - t0_s for s in spliced]),
+        segment_splices_s=np.array([s["splice_s"] - t0_s for s in monitor.segments]),
+        final_target_m=np.array(scenario.final_target_m), events=json.dumps(events.sent))
+    np.savez_compressed(path, **arrays, **seg_arrays)
 
 
 def replan_block(planner_side: dict[str, Any] | None, tracker_last: dict[str, Any] | None,

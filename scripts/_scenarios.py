@@ -1,0 +1,235 @@
+"""Scenarios of issue 14, item 4 (``run_stack.py --scenario NAME``): what happens to the arm when,
+and the figures of each run, computed from arrays. Pure: no ROS, no processes (unit-tested in
+tests/test_scenarios.py); run_stack.py publishes the events and collects the arrays.
+
+Every event is due at a *reference time*: seconds since the start of the plan's execution on the
+driver's clock (the tracker status's ``stamp_s - trajectory.t_s``). The events reach the graph by
+the topics a real world would use: ``/planner/target`` (the target moves), ``/sim/external_push``
+(a force for a while), ``/sim/external_wrench`` (a held force), ``/sim/payload`` (the load on the
+simulated arm).
+
+- ``moving-target``: 1.0 s into the strong lift the target moves from (0, 0.86) to (0.10, 0.80) m.
+- ``push``: 30 N along +x on the end effector for 0.2 s at 1.5 s.
+- ``heavy-payload``: 7.5 kg on the simulated arm (from the execution's start) while 6 kg is planned.
+- ``pull``: a steady 20 N sideways (+x) pull on the end effector during the lift (from its start,
+  held to the end of the run).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+# EE positions (m) of the moving target
+MOVING_TARGET_FROM_M = (0.0, 0.86)
+MOVING_TARGET_TO_M = (0.10, 0.80)
+MOVING_TARGET_AT_S = 1.0
+PUSH_FORCE_N = (30.0, 0.0)
+PUSH_AT_S = 1.5
+PUSH_DURATION_S = 0.2
+PLANNED_PAYLOAD_KG = 6.0
+HEAVY_PAYLOAD_KG = 7.5
+PULL_FORCE_N = (20.0, 0.0)
+BACK_WITHIN_M = 0.01  # push: "back within 1 cm" of the plan
+
+
+@dataclass(frozen=True)
+class Event:
+    """One input to the graph at a reference time.
+
+    Attributes:
+        t_s: reference time (s since the execution's start).
+        topic: the topic it is published on.
+        kind: ``target`` (x, y m), ``push`` (fx, fy N, duration s), ``wrench`` (fx, fy N held),
+            ``payload`` (kg).
+        values: the numbers of the kind above.
+    """
+
+    t_s: float
+    topic: str
+    kind: str
+    values: tuple[float, ...]
+
+    def push_json(self) -> str:
+        """The ``/sim/external_push`` message (schema msgs_json/sim_push)."""
+        if self.kind != "push":
+            raise ValueError(f"not a push: {self}")
+        return json.dumps({"force_n": [self.values[0], self.values[1]], "duration_s": self.values[2]})
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"t_s": self.t_s, "topic": self.topic, "kind": self.kind, "values": list(self.values)}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A scenario: the request's task, target and payload, its events, the final target."""
+
+    name: str
+    description: str
+    events: tuple[Event, ...]
+    task: str = "strong"
+    target_m: tuple[float, float] = MOVING_TARGET_FROM_M
+    payload_kg: float = PLANNED_PAYLOAD_KG
+    final_target_m: tuple[float, float] = MOVING_TARGET_FROM_M
+    metrics: tuple[str, ...] = field(default_factory=tuple)
+
+    def request_overrides(self) -> dict[str, Any]:
+        return {"task": self.task, "payload_kg": self.payload_kg}
+
+
+SCENARIOS: dict[str, Scenario] = {
+    "moving-target": Scenario(
+        "moving-target", "1.0 s into the strong lift the target moves from (0, 0.86) to (0.10, 0.80) m",
+        (Event(MOVING_TARGET_AT_S, "/planner/target", "target", MOVING_TARGET_TO_M),),
+        final_target_m=MOVING_TARGET_TO_M),
+    "push": Scenario(
+        "push", "30 N along +x on the end effector for 0.2 s at 1.5 s",
+        (Event(PUSH_AT_S, "/sim/external_push", "push", (*PUSH_FORCE_N, PUSH_DURATION_S)),),
+        metrics=("push",)),
+    "heavy-payload": Scenario(
+        "heavy-payload", "7.5 kg on the simulated arm while 6 kg is planned",
+        (Event(0.0, "/sim/payload", "payload", (HEAVY_PAYLOAD_KG,)),), metrics=("payload",)),
+    "pull": Scenario(
+        "pull", "a steady 20 N sideways (+x) pull on the end effector during the lift",
+        (Event(0.0, "/sim/external_wrench", "wrench", PULL_FORCE_N),), metrics=("pull",)),
+}
+NAMES = tuple(SCENARIOS)
+
+
+class Schedule:
+    """The events of a scenario in time order; :meth:`due` hands out each one once."""
+
+    def __init__(self, events: Sequence[Event]) -> None:
+        self.pending = sorted(events, key=lambda e: e.t_s)
+        self.fired: list[tuple[Event, float]] = []  # (event, the reference time it was sent at)
+
+    def due(self, t_ref_s: float) -> list[Event]:
+        """The events due at reference time ``t_ref_s`` and not yet handed out."""
+        out = []
+        while self.pending and self.pending[0].t_s <= t_ref_s:
+            ev = self.pending.pop(0)
+            self.fired.append((ev, t_ref_s))
+            out.append(ev)
+        return out
+
+    @property
+    def done(self) -> bool:
+        return not self.pending
+
+
+def predicted_stamp_s(last_stamp_s: float, last_wall_s: float, wall_now_s: float, rate: float,
+                      max_ahead_s: float = 0.05) -> float:
+    """The driver's clock now, extrapolated from the last status (stamp at wall time) at ``rate``
+    (the real-time factor), at most ``max_ahead_s`` ahead of the stamp (a stalled graph does not
+    run ahead)."""
+    return last_stamp_s + min(max(wall_now_s - last_wall_s, 0.0) * rate, max_ahead_s)
+
+
+# --------------------------------------------------------------------------------------------
+# Figures from arrays
+# --------------------------------------------------------------------------------------------
+
+
+def ee_position_m(q: np.ndarray, lengths_m: np.ndarray) -> np.ndarray:
+    """p(q) of eq. (1), q (..., 3) -> (..., 2) m."""
+    phi = np.cumsum(np.asarray(q, float), axis=-1)
+    return np.stack([np.sum(lengths_m * np.sin(phi), axis=-1), -np.sum(lengths_m * np.cos(phi), axis=-1)], axis=-1)
+
+
+def final_error_m(p_final: Sequence[float], target_m: Sequence[float]) -> float:
+    return float(np.hypot(p_final[0] - target_m[0], p_final[1] - target_m[1]))
+
+
+def deviation_from_plan(t_s: np.ndarray, p_meas: np.ndarray, plan_t_s: np.ndarray, plan_p: np.ndarray) -> np.ndarray:
+    """|measured EE - planned EE at the same reference time| (m); after the plan's end its last
+    point. ``t_s`` is reference time."""
+    px = np.interp(t_s, plan_t_s, plan_p[:, 0])
+    py = np.interp(t_s, plan_t_s, plan_p[:, 1])
+    return np.hypot(p_meas[:, 0] - px, p_meas[:, 1] - py)
+
+
+def push_metrics(t_s: np.ndarray, dev_m: np.ndarray, push_at_s: float,
+                 within_m: float = BACK_WITHIN_M) -> dict[str, Any]:
+    """Largest deviation from the plan from the push on, when it was, and the time (after the push
+    started) from which the deviation stays within ``within_m`` (None: it never does)."""
+    after = t_s >= push_at_s
+    if not np.any(after):
+        return {"max_deviation_m": None, "max_deviation_at_s": None, "back_within_m": within_m,
+                "time_back_within_s": None}
+    ta, da = t_s[after], dev_m[after]
+    i = int(np.argmax(da))
+    outside = np.nonzero(da > within_m)[0]
+    if len(outside) == 0:
+        back: float | None = 0.0
+    elif outside[-1] + 1 < len(ta):
+        back = float(ta[outside[-1] + 1] - push_at_s)
+    else:
+        back = None
+    return {"max_deviation_m": float(da[i]), "max_deviation_at_s": float(ta[i]), "back_within_m": within_m,
+            "time_back_within_s": back}
+
+
+def limit_excursions(q: np.ndarray, qd: np.ndarray, q_min: np.ndarray, q_max: np.ndarray,
+                     qd_max: np.ndarray, envelope_excess_nm: np.ndarray | None = None) -> dict[str, Any]:
+    """Samples and largest excess per joint outside the joint range (rad), over the speed caps
+    (rad/s) and, given, above the torque-speed envelope (Nm, ``envelope_excess`` > 0)."""
+    over_q = np.maximum(np.maximum(q - q_max, q_min - q), 0.0)
+    over_qd = np.maximum(np.abs(qd) - qd_max, 0.0)
+    out: dict[str, Any] = {
+        "range_samples": int(np.sum(np.any(over_q > 0, axis=1))),
+        "range_max_rad": over_q.max(axis=0).tolist() if len(q) else [0.0, 0.0, 0.0],
+        "speed_samples": int(np.sum(np.any(over_qd > 0, axis=1))),
+        "speed_max_rad_s": over_qd.max(axis=0).tolist() if len(qd) else [0.0, 0.0, 0.0],
+    }
+    if envelope_excess_nm is not None:
+        ex = np.maximum(np.asarray(envelope_excess_nm, float), 0.0)
+        out["envelope_samples"] = int(np.sum(np.any(ex > 0, axis=1)))
+        out["envelope_max_nm"] = ex.max(axis=0).tolist() if len(ex) else [0.0, 0.0, 0.0]
+    return out
+
+
+def samples_at(t_s: np.ndarray, values: np.ndarray, at_s: Sequence[float]) -> list[dict[str, Any]]:
+    """``values`` (n,) or (n, k) at the sample nearest each of ``at_s`` (within the data's span)."""
+    out: list[dict[str, Any]] = []
+    if len(t_s) == 0:
+        return out
+    for a in at_s:
+        if a < t_s[0] - 1e-9 or a > t_s[-1] + 1e-9:
+            continue
+        i = int(np.argmin(np.abs(t_s - a)))
+        v = values[i]
+        out.append({"t_s": float(t_s[i]), "value": v.tolist() if isinstance(v, np.ndarray) else float(v)})
+    return out
+
+
+def force_direction(payload_kg: float, external_force_n: Sequence[float], gravity_mps2: float = 9.81) -> list[float]:
+    """The strong cost's force direction: the unit vector of gravity on the payload plus the
+    external force (the planner's ``_parameters``), and its angle from straight down, deg."""
+    f = np.array([0.0, -payload_kg * gravity_mps2]) + np.asarray(external_force_n, float)
+    n = float(np.hypot(*f))
+    return (f / n).tolist() if n > 1e-9 else [0.0, -1.0]
+
+
+def angle_from_down_deg(direction: Sequence[float]) -> float:
+    """Angle of a direction from straight down (0, -1), deg, positive towards +x."""
+    return math.degrees(math.atan2(direction[0], -direction[1]))
+
+
+def segments_in_force(status_starts: Sequence[tuple[float, float]], splices: Sequence[float],
+                      tol_s: float = 2e-3) -> list[float]:
+    """The splice stamps of the segments that took over, from the tracker's statuses (stamp, start
+    of the active trajectory) matched to the published splices: each start within ``tol_s`` of a
+    splice, once, in order."""
+    seen: list[float] = []
+    for _, start in status_starts:
+        for s in splices:
+            if abs(s - start) < tol_s and (not seen or abs(seen[-1] - s) >= tol_s):
+                if s not in seen:
+                    seen.append(s)
+                break
+    return seen

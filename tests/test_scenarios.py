@@ -1,0 +1,164 @@
+"""Issue 14 item 4's scenarios without a graph: the event schedules, the figures from arrays
+(scripts/_scenarios.py), run_stack's --scenario options and summary fields, and the re-plan
+core's guess for a target moved off full reach (purpose_planner.replan)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+import _scenarios as sc  # noqa: E402
+import run_stack  # noqa: E402
+
+from purpose_robot.description import REFERENCE_ROBOT  # noqa: E402
+
+
+def test_the_four_scenarios_are_the_issues() -> None:
+    assert set(sc.NAMES) == {"moving-target", "push", "heavy-payload", "pull"}
+    mt = sc.SCENARIOS["moving-target"]
+    (ev,) = mt.events
+    assert (ev.t_s, ev.topic, ev.values) == (1.0, "/planner/target", (0.10, 0.80))
+    assert mt.target_m == (0.0, 0.86) and mt.final_target_m == (0.10, 0.80)
+    (push,) = sc.SCENARIOS["push"].events
+    assert (push.t_s, push.topic) == (1.5, "/sim/external_push")
+    assert json.loads(push.push_json()) == {"force_n": [30.0, 0.0], "duration_s": 0.2}
+    (pl,) = sc.SCENARIOS["heavy-payload"].events
+    assert pl.topic == "/sim/payload" and pl.values == (7.5,) and sc.SCENARIOS["heavy-payload"].payload_kg == 6.0
+    (pull,) = sc.SCENARIOS["pull"].events
+    assert pull.topic == "/sim/external_wrench" and pull.values == (20.0, 0.0) and pull.t_s == 0.0
+    with pytest.raises(ValueError):
+        pl.push_json()
+
+
+def test_a_schedule_hands_out_each_event_once_in_time_order() -> None:
+    evs = [sc.Event(1.5, "/a", "push", (1, 0, 0.2)), sc.Event(0.0, "/b", "payload", (7.5,)),
+           sc.Event(1.0, "/c", "target", (0.1, 0.8))]
+    s = sc.Schedule(evs)
+    assert [e.topic for e in s.due(-0.1)] == []
+    assert [e.topic for e in s.due(0.0)] == ["/b"]
+    assert [e.topic for e in s.due(0.99)] == []
+    assert [e.topic for e in s.due(2.0)] == ["/c", "/a"]   # both due, the earlier first
+    assert s.done and s.due(5.0) == []
+    assert [t for _, t in s.fired] == [0.0, 2.0, 2.0]
+
+
+def test_the_clock_is_extrapolated_from_the_last_status_but_not_far() -> None:
+    assert sc.predicted_stamp_s(10.0, 100.0, 100.01, 1.0) == pytest.approx(10.01)
+    assert sc.predicted_stamp_s(10.0, 100.0, 100.01, 2.0) == pytest.approx(10.02)
+    assert sc.predicted_stamp_s(10.0, 100.0, 101.0, 1.0) == pytest.approx(10.05)   # a stalled graph
+    assert sc.predicted_stamp_s(10.0, 100.0, 99.0, 1.0) == 10.0
+
+
+def test_deviation_and_the_time_back_within_1_cm() -> None:
+    t = np.linspace(0.0, 3.0, 3001)
+    plan_p = np.stack([np.zeros_like(t), np.linspace(-0.86, 0.86, len(t))], axis=1)
+    bump = np.where((t > 1.5) & (t < 2.0), 0.03 * np.sin(np.pi * (t - 1.5) / 0.5), 0.0)
+    meas = plan_p + np.stack([bump, np.zeros_like(t)], axis=1)
+    dev = sc.deviation_from_plan(t, meas, t, plan_p)
+    m = sc.push_metrics(t, dev, 1.5)
+    assert m["max_deviation_m"] == pytest.approx(0.03, abs=1e-5)
+    assert m["max_deviation_at_s"] == pytest.approx(1.75, abs=2e-3)
+    # 0.03 sin(pi x / 0.5) <= 0.01 from x = 0.5 - asin(1/3) / (2 pi)
+    assert m["time_back_within_s"] == pytest.approx(0.5 - np.arcsin(1 / 3) * 0.5 / np.pi, abs=2e-3)
+    # never back: the deviation ends outside
+    stuck = sc.push_metrics(t, np.where(t > 1.6, 0.02, 0.0), 1.5)
+    assert stuck["time_back_within_s"] is None and stuck["max_deviation_m"] == 0.02
+    assert sc.push_metrics(t, np.zeros_like(t), 1.5)["time_back_within_s"] == 0.0
+    # after the plan's end the plan's last point counts
+    late = sc.deviation_from_plan(np.array([5.0]), np.array([[0.0, 0.80]]), t, plan_p)
+    assert late[0] == pytest.approx(0.06)
+
+
+def test_limit_excursions_count_samples_and_the_largest_excess() -> None:
+    r = REFERENCE_ROBOT
+    q = np.tile((r.q_min + r.q_max) / 2, (5, 1))
+    qd = np.zeros((5, 3))
+    q[2, 1] = r.q_max[1] + 0.01
+    qd[3, 2] = -(r.qd_max[2] + 0.5)
+    ex = np.zeros((5, 3))
+    ex[4, 0] = 2.0
+    m = sc.limit_excursions(q, qd, r.q_min, r.q_max, r.qd_max, ex)
+    assert m["range_samples"] == 1 and m["range_max_rad"][1] == pytest.approx(0.01)
+    assert m["speed_samples"] == 1 and m["speed_max_rad_s"][2] == pytest.approx(0.5)
+    assert m["envelope_samples"] == 1 and m["envelope_max_nm"] == [2.0, 0.0, 0.0]
+    clean = sc.limit_excursions(q[:2], qd[:2], r.q_min, r.q_max, r.qd_max, ex[:2])
+    assert clean["range_samples"] == clean["speed_samples"] == clean["envelope_samples"] == 0
+
+
+def test_samples_force_direction_and_segments_in_force() -> None:
+    t = np.arange(0.0, 2.0, 0.02)
+    got = sc.samples_at(t, 6.0 + t, [0.5, 1.0, 5.0])
+    assert [g["t_s"] for g in got] == pytest.approx([0.5, 1.0]) and got[1]["value"] == pytest.approx(7.0)
+    d = sc.force_direction(6.0, (20.0, 0.0))
+    assert np.hypot(*d) == pytest.approx(1.0) and d[0] > 0 and d[1] < 0
+    assert sc.angle_from_down_deg(d) == pytest.approx(np.degrees(np.arctan2(20.0, 6.0 * 9.81)))
+    assert sc.force_direction(6.0, (0.0, 0.0)) == [0.0, -1.0]
+    # statuses: the first plan (start 10.0), then segments spliced at 11.8 and 12.3; 12.0 never took over
+    starts = [(10.5, 10.0), (11.9, 11.8), (12.0, 11.8), (12.4, 12.3)]
+    assert sc.segments_in_force(starts, [11.8, 12.0, 12.3]) == [11.8, 12.3]
+
+
+def test_final_error_and_ee_position() -> None:
+    p = sc.ee_position_m(np.array([np.pi, 0.0, 0.0]), REFERENCE_ROBOT.lengths_m)
+    assert p == pytest.approx([0.0, REFERENCE_ROBOT.reach_m], abs=1e-12)
+    assert sc.final_error_m((0.0, 0.86), (0.10, 0.80)) == pytest.approx(np.hypot(0.1, 0.06))
+
+
+def test_run_stack_scenario_options() -> None:
+    args = run_stack.parse_args(["--scenario", "heavy-payload", "--replan"])
+    req = run_stack.build_request(args, "r1")
+    assert req["task"] == "strong" and req["payload_kg"] == 6.0 and "target_m" not in req
+    cmds = run_stack.child_commands(args, req)
+    # planner, tracker and the driver's configured payload are the planned 6 kg (the sim gets 7.5 by /sim/payload)
+    assert "sea_driver_sim:payload_kg:=6.0" in cmds["rt_host"] and "tracker:payload_kg:=6.0" in cmds["rt_host"]
+    for bad in (["--scenario", "push", "--task", "fast"], ["--scenario", "push", "--payload", "3"],
+                ["--scenario", "pull", "--target", "0", "0.8"], ["--scenario-data", "x.npz"],
+                ["--scenario", "nope"]):
+        with pytest.raises(SystemExit):
+            run_stack.parse_args(bad)
+
+
+def test_the_outcome_is_judged_against_the_final_target() -> None:
+    assert run_stack.outcome_failure({"measured_final_ee_error_m": 0.0, "final_ee_error_m": 0.117}, 0.02)
+    assert run_stack.outcome_failure({"measured_final_ee_error_m": 0.117, "final_ee_error_m": 0.001}, 0.02) is None
+    assert run_stack.outcome_failure({"measured_final_ee_error_m": 0.03}, 0.02)
+
+
+def test_a_strong_pose_at_a_target_inside_the_reach() -> None:
+    from purpose_planner.manipulability import fk_np
+    from purpose_planner.replan import strong_pose_at
+
+    r = REFERENCE_ROBOT
+    q = strong_pose_at(r, np.array([0.10, 0.80]), np.array([np.pi, 0.0, 0.0]), np.array([0.0, -1.0]))
+    assert q is not None
+    assert fk_np(q, r.lengths_m)[0] == pytest.approx([0.10, 0.80], abs=1e-6)
+    assert np.all(q >= r.q_min) and np.all(q <= r.q_max)
+    assert strong_pose_at(r, np.array([2.0, 0.0]), np.array([np.pi, 0.0, 0.0]), np.array([0.0, -1.0])) is None
+
+
+def test_a_target_moved_off_full_reach_is_re_planned_at_the_first_sample() -> None:
+    """From the extended upright plan, a re-plan to (0.10, 0.80) converged in 0 of 6 samples from the
+    shifted plan alone (the end-point constraint is singular at full reach); with the guess's end
+    bent to a pose at the new target it converges at the first sample and ends there."""
+    from purpose_planner import replan as rp
+    from purpose_planner.manipulability import fk_np
+    from purpose_planner.planner import Planner, PlanRequest
+
+    planner = Planner()
+    req = PlanRequest(task="strong")
+    plan = planner.plan(req)
+    assert plan.ok
+    rp.warm_up(planner, req, "full")
+    assert len({k for k in planner._cache if k[0] == "strong"}) == 2   # full reach and inside, both built
+    q, qd, _, _ = plan.sample(plan.t[0] + 1.0)
+    res = rp.replan(planner, req, rp.InForce(plan, 0.0), 1.0, q, qd, rp.ReplanOptions(lead_s=0.8),
+                    target_m=(0.10, 0.80))
+    assert res.ok, res.status
+    assert res.plan is not None
+    assert fk_np(res.plan.q[-1], REFERENCE_ROBOT.lengths_m)[0] == pytest.approx([0.10, 0.80], abs=1e-4)
+    assert np.abs(res.plan.qd[-1]).max() < 1e-6
