@@ -75,7 +75,8 @@ class ReplanLoop:
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
-        self.counters = {"samples": 0, "published": 0, "failed": 0, "skipped_no_state": 0, "horizon_ended": 0}
+        self.counters = {"samples": 0, "published": 0, "failed": 0, "skipped_no_state": 0, "skipped_pending": 0,
+                         "horizon_ended": 0}
         self.solve_s: deque[float] = deque(maxlen=MAX_KEPT)
         self.sample_s: deque[float] = deque(maxlen=MAX_KEPT)
         self.jump_q_rad: deque[float] = deque(maxlen=MAX_KEPT)
@@ -158,15 +159,19 @@ class ReplanLoop:
             self.counters["skipped_no_state"] += 1
             return None
         seg, start_s = found
-        # A segment published but still pending will be in force at the new splice if its own
-        # splice comes first: plan from it, or the new one would jump when it takes over.
-        splice_est = float(status["stamp_s"]) + self.options.lead_s
+        # A segment published in time and still pending (its splice ahead of the status's stamp) is
+        # not planned from, nor past: wait until it is in force. The tracker checks a segment's
+        # start against the trajectory it follows, predicted to the splice; one planned from a
+        # pending segment started off by the difference between the two (0.3-2.3 rad after a moved
+        # target in the moving-target scenario: rejected, and the next planned from the rejected
+        # one again), and one planned past it would supersede it at the tracker.
+        stamp_s = float(status["stamp_s"])
         with self._mx:
             pending = [s for s in self._segments if s.on_time and s.splice_s > start_s + MATCH_TOL_S
-                       and s.splice_s < splice_est - MATCH_TOL_S]
+                       and s.splice_s > stamp_s]
         if pending:
-            seg = pending[-1]
-            start_s = seg.splice_s
+            self.counters["skipped_pending"] += 1
+            return None
         self.counters["samples"] += 1
         meas = status["measured"]
         payload = force = None

@@ -153,35 +153,63 @@ def deviation_from_plan(t_s: np.ndarray, p_meas: np.ndarray, plan_t_s: np.ndarra
     return np.hypot(p_meas[:, 0] - px, p_meas[:, 1] - py)
 
 
+def reference_in_force(t_s: np.ndarray, plan_t_s: np.ndarray, plan_q: np.ndarray,
+                       segments: Sequence[tuple[float, np.ndarray, np.ndarray]],
+                       spliced_at_s: Sequence[float], tol_s: float = 2e-3) -> np.ndarray:
+    """The reference q the tracker followed at each reference time ``t_s``: the first plan, then
+    from each splice in ``spliced_at_s`` the segment (``(splice_s, t_s from it, q)``) spliced there;
+    after a reference's end its last point."""
+    def interp(t: np.ndarray, tt: np.ndarray, qq: np.ndarray) -> np.ndarray:
+        return np.stack([np.interp(t, tt, qq[:, j]) for j in range(qq.shape[1])], axis=1)
+
+    q = interp(t_s, plan_t_s, plan_q)
+    for at in sorted(spliced_at_s):
+        seg = next((sg for sg in segments if abs(sg[0] - at) < tol_s), None)
+        if seg is None:
+            continue
+        m = t_s >= at
+        q[m] = interp(t_s[m] - seg[0], seg[1], seg[2])
+    return q
+
+
+def _time_back(ta: np.ndarray, da: np.ndarray, t_from: float, within_m: float) -> float | None:
+    outside = np.nonzero(da > within_m)[0]
+    if len(outside) == 0:
+        return 0.0
+    if outside[-1] + 1 < len(ta):
+        return float(ta[outside[-1] + 1] - t_from)
+    return None
+
+
 def push_metrics(t_s: np.ndarray, dev_m: np.ndarray, push_at_s: float,
                  within_m: float = BACK_WITHIN_M) -> dict[str, Any]:
     """Largest deviation from the plan from the push on, when it was, and the time (after the push
-    started) from which the deviation stays within ``within_m`` (None: it never does)."""
+    started) from which the deviation stays within ``within_m`` (None: it never does; 0: it never
+    left), and within 1 mm."""
     after = t_s >= push_at_s
     if not np.any(after):
         return {"max_deviation_m": None, "max_deviation_at_s": None, "back_within_m": within_m,
-                "time_back_within_s": None}
+                "time_back_within_s": None, "time_back_within_1mm_s": None}
     ta, da = t_s[after], dev_m[after]
     i = int(np.argmax(da))
-    outside = np.nonzero(da > within_m)[0]
-    if len(outside) == 0:
-        back: float | None = 0.0
-    elif outside[-1] + 1 < len(ta):
-        back = float(ta[outside[-1] + 1] - push_at_s)
-    else:
-        back = None
     return {"max_deviation_m": float(da[i]), "max_deviation_at_s": float(ta[i]), "back_within_m": within_m,
-            "time_back_within_s": back}
+            "time_back_within_s": _time_back(ta, da, push_at_s, within_m),
+            "time_back_within_1mm_s": _time_back(ta, da, push_at_s, 1e-3)}
+
+
+RANGE_TOL_RAD = 1e-3  # the upright pose sits on joints 2-3's range bound: encoder steps (1e-4) are not excursions
 
 
 def limit_excursions(q: np.ndarray, qd: np.ndarray, q_min: np.ndarray, q_max: np.ndarray,
-                     qd_max: np.ndarray, envelope_excess_nm: np.ndarray | None = None) -> dict[str, Any]:
-    """Samples and largest excess per joint outside the joint range (rad), over the speed caps
-    (rad/s) and, given, above the torque-speed envelope (Nm, ``envelope_excess`` > 0)."""
+                     qd_max: np.ndarray, envelope_excess_nm: np.ndarray | None = None,
+                     range_tol_rad: float = RANGE_TOL_RAD) -> dict[str, Any]:
+    """Samples and largest excess per joint outside the joint range (rad; samples counted beyond
+    ``range_tol_rad``), over the speed caps (rad/s) and, given, above the torque-speed envelope
+    (Nm, ``envelope_excess`` > 0)."""
     over_q = np.maximum(np.maximum(q - q_max, q_min - q), 0.0)
     over_qd = np.maximum(np.abs(qd) - qd_max, 0.0)
     out: dict[str, Any] = {
-        "range_samples": int(np.sum(np.any(over_q > 0, axis=1))),
+        "range_samples": int(np.sum(np.any(over_q > range_tol_rad, axis=1))),
         "range_max_rad": over_q.max(axis=0).tolist() if len(q) else [0.0, 0.0, 0.0],
         "speed_samples": int(np.sum(np.any(over_qd > 0, axis=1))),
         "speed_max_rad_s": over_qd.max(axis=0).tolist() if len(qd) else [0.0, 0.0, 0.0],

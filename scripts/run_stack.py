@@ -1510,14 +1510,20 @@ def scenario_figures(scenario: Any, events: ScenarioEvents, monitor: Any, joints
     }
     if "push" in scenario.metrics:
         at = scenario.events[0].t_s
-        out["push"] = _scenarios.push_metrics(t, dev, at)
+        out["push"] = _scenarios.push_metrics(t, dev, at)   # from the first plan
+        # ... and from the reference the tracker followed (re-planned segments from their splices)
+        segs = [(sg["splice_s"] - t0_s, np.asarray(sg["t_s"]), np.asarray(sg["q"], dtype=float).reshape(-1, 3))
+                for sg in monitor.segments]
+        q_ref = _scenarios.reference_in_force(t, ref["t_s"], ref["q"], segs, [x - t0_s for x in spliced])
+        dev_ref = np.linalg.norm(p - _scenarios.ee_position_m(q_ref, robot.lengths_m), axis=1)
+        out["push_from_reference_in_force"] = _scenarios.push_metrics(t, dev_ref, at)
     if "payload" in scenario.metrics and len(est["t_s"]):
         grid = [0.25, 0.5, 1.0, 1.5, 2.0, 3.0, float(est["t_s"][-1])]
         out["payload_estimate_kg"] = {"samples": _scenarios.samples_at(est["t_s"], est["payload_kg"], grid),
                                       "final": float(est["payload_kg"][-1]),
                                       "applied": _scenarios.HEAVY_PAYLOAD_KG, "planned": scenario.payload_kg}
     if "pull" in scenario.metrics and len(est["t_s"]):
-        in_lift = est["t_s"] <= float(ref["t_s"][-1])
+        in_lift = (est["t_s"] >= 0.2) & (est["t_s"] <= float(ref["t_s"][-1]))
         f_mean = est["force_n"][in_lift].mean(axis=0) if np.any(in_lift) else est["force_n"][-1]
         pl = float(est["payload_kg"][-1])
         d_meas = _scenarios.force_direction(pl, f_mean)

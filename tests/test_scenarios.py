@@ -69,9 +69,22 @@ def test_deviation_and_the_time_back_within_1_cm() -> None:
     stuck = sc.push_metrics(t, np.where(t > 1.6, 0.02, 0.0), 1.5)
     assert stuck["time_back_within_s"] is None and stuck["max_deviation_m"] == 0.02
     assert sc.push_metrics(t, np.zeros_like(t), 1.5)["time_back_within_s"] == 0.0
+    assert m["time_back_within_1mm_s"] > m["time_back_within_s"]
     # after the plan's end the plan's last point counts
     late = sc.deviation_from_plan(np.array([5.0]), np.array([[0.0, 0.80]]), t, plan_p)
     assert late[0] == pytest.approx(0.06)
+
+
+def test_the_reference_in_force_switches_at_each_splice() -> None:
+    t = np.arange(0.0, 3.0, 0.001)
+    plan_t = np.linspace(0.0, 2.0, 201)
+    plan_q = np.zeros((201, 3))
+    seg_a = (1.0, np.linspace(0.0, 1.0, 11), np.ones((11, 3)))          # spliced at 1.0
+    seg_b = (1.5, np.linspace(0.0, 1.0, 11), 2.0 * np.ones((11, 3)))    # published, never took over
+    q = sc.reference_in_force(t, plan_t, plan_q, [seg_a, seg_b], [1.0])
+    assert np.all(q[t < 1.0] == 0.0) and np.all(q[t >= 1.0] == 1.0)
+    q2 = sc.reference_in_force(t, plan_t, plan_q, [seg_a, seg_b], [1.0, 1.5])
+    assert np.all(q2[(t >= 1.0) & (t < 1.5)] == 1.0) and np.all(q2[t >= 1.5] == 2.0)
 
 
 def test_limit_excursions_count_samples_and_the_largest_excess() -> None:
@@ -88,6 +101,8 @@ def test_limit_excursions_count_samples_and_the_largest_excess() -> None:
     assert m["envelope_samples"] == 1 and m["envelope_max_nm"] == [2.0, 0.0, 0.0]
     clean = sc.limit_excursions(q[:2], qd[:2], r.q_min, r.q_max, r.qd_max, ex[:2])
     assert clean["range_samples"] == clean["speed_samples"] == clean["envelope_samples"] == 0
+    q[2, 1] = r.q_max[1] + 2e-4     # an encoder step past the bound the upright pose sits on: not counted
+    assert sc.limit_excursions(q, qd, r.q_min, r.q_max, r.qd_max)["range_samples"] == 0
 
 
 def test_samples_force_direction_and_segments_in_force() -> None:
@@ -95,7 +110,7 @@ def test_samples_force_direction_and_segments_in_force() -> None:
     got = sc.samples_at(t, 6.0 + t, [0.5, 1.0, 5.0])
     assert [g["t_s"] for g in got] == pytest.approx([0.5, 1.0]) and got[1]["value"] == pytest.approx(7.0)
     d = sc.force_direction(6.0, (20.0, 0.0))
-    assert np.hypot(*d) == pytest.approx(1.0) and d[0] > 0 and d[1] < 0
+    assert float(np.hypot(d[0], d[1])) == pytest.approx(1.0) and d[0] > 0 and d[1] < 0
     assert sc.angle_from_down_deg(d) == pytest.approx(np.degrees(np.arctan2(20.0, 6.0 * 9.81)))
     assert sc.force_direction(6.0, (0.0, 0.0)) == [0.0, -1.0]
     # statuses: the first plan (start 10.0), then segments spliced at 11.8 and 12.3; 12.0 never took over
@@ -162,3 +177,48 @@ def test_a_target_moved_off_full_reach_is_re_planned_at_the_first_sample() -> No
     assert res.plan is not None
     assert fk_np(res.plan.q[-1], REFERENCE_ROBOT.lengths_m)[0] == pytest.approx([0.10, 0.80], abs=1e-4)
     assert np.abs(res.plan.qd[-1]).max() < 1e-6
+
+
+def test_the_replan_loop_waits_for_a_pending_segment_to_take_over() -> None:
+    """A segment planned from a pending one started where that one would be, but the tracker
+    checks it against the one it follows: rejected (moving-target, 0.3-2.3 rad off). The loop now
+    plans nothing while a segment it published is pending, and again from what is in force."""
+    import threading
+
+    from purpose_planner.planner import Planner, PlanRequest
+    from purpose_planner.replan import ReplanOptions
+    from purpose_planner.replan_loop import ReplanLoop
+
+    planner = Planner()
+    req = PlanRequest(task="strong")
+    plan = planner.plan(req)
+    assert plan.ok
+
+    def status(p: object, start: float, t: float) -> dict[str, object]:
+        q, qd, _, _ = p.sample(p.t[0] + t - start)  # type: ignore[attr-defined]
+        return {"stamp_s": t, "state": "executing", "trajectory": {"t_s": t - start},
+                "measured": {"q_rad": q.tolist(), "qd_rad_s": qd.tolist()}, "estimate": None}
+
+    published: list[tuple[object, float]] = []
+    loop = ReplanLoop(planner, ReplanOptions(method="full", lead_s=0.5),
+                      lambda p, s, tag: published.append((p, s)), threading.Lock())
+    loop.start_session(req, plan)
+    loop.on_tracker_status(status(plan, 0.0, 0.5))
+    res = loop.sample()
+    assert res is not None and res.ok and len(published) == 1
+    seg, splice = published[0]
+    assert splice == pytest.approx(1.0)
+    # (published with the margin to spare on a fast machine; here the solve's wall time may eat it)
+    loop._segments[-1].on_time = True
+    # still on the first plan before the splice: nothing planned (it would be off by the pending one)
+    loop.on_tracker_status(status(plan, 0.0, 0.7))
+    assert loop.sample() is None and loop.counters["skipped_pending"] == 1 and len(published) == 1
+    # the segment took over: planned from it
+    loop.on_tracker_status(status(seg, splice, 1.1))
+    res = loop.sample()
+    assert res is not None and res.ok and len(published) == 2
+    np.testing.assert_allclose(published[1][0].q[0], seg.sample(seg.t[0] + 0.6)[0], atol=1e-9)  # type: ignore[attr-defined]
+    # a segment that never took over (its splice passed, the tracker still on the older): planned past
+    loop.on_tracker_status(status(seg, splice, published[1][1] + 0.1))
+    res = loop.sample()
+    assert res is not None and res.ok and len(published) == 3
