@@ -102,7 +102,22 @@ def driver_stats(rec: dict[str, np.ndarray], t0: float, t1: float) -> dict[str, 
         cmd_miss = int(np.sum(dw != d))
     else:
         cmd_miss = int(np.sum((dw != d) | (lw > period))) + never_run
+    # Why a tick started late: the one before it was still working at its due time (overrun), or
+    # it had ended in time and the loop woke late from its sleep (the scheduler, the machine).
+    work_ms = np.array([])
+    overrun = woke_late = 0
+    if "end_s" in rec and len(rec["end_s"]):
+        end = rec["end_s"]
+        n_end = min(len(end), len(t))
+        work = (end[:n_end] - t[:n_end])[inw[:n_end]]
+        work_ms = 1e3 * work
+        idx = np.nonzero(inw[:n_end] & (late[:n_end] > period))[0]
+        idx = idx[idx > 0]
+        due = t[idx] - late[idx]
+        ran_over = end[idx - 1] > due
+        overrun, woke_late = int(ran_over.sum()), int((~ran_over).sum())
     return {
+        "work_ms": work_ms, "late_after_overrun": overrun, "late_after_sleep": woke_late,
         "ticks": len(tw), "expected": expected, "period_ms": 1e3 * gaps,
         "late_ms": 1e3 * lw, "loop_misses": late_ticks + never_run,
         "late_ticks": late_ticks, "never_run": never_run, "designed_delay": d,
@@ -155,7 +170,9 @@ def format_table(d: dict[str, Any], tr: dict[str, Any], info: dict[str, Any]) ->
         f"| driver loop (1 kHz ticks) | {d['ticks']} / {n} | {_ms(d['period_ms'])} | "
         f"{d['loop_misses']} ({100 * d['loop_misses'] / max(n, 1):.2f} %) | started > 1 period late "
         f"{d['late_ticks']}, never run {d['never_run']}; lateness p99 {_pct(d['late_ms'], 99):.3f} ms, "
-        f"max {float(np.max(d['late_ms'])) if len(d['late_ms']) else float('nan'):.1f} ms |",
+        f"max {float(np.max(d['late_ms'])) if len(d['late_ms']) else float('nan'):.1f} ms; tick work p50 / p99 / "
+        f"p99.9 / max {_ms(d['work_ms'])} ms; late starts after an overrun {d['late_after_overrun']}, after a "
+        f"sleep that woke late {d['late_after_sleep']} |",
         f"| tracker commands | {tr['commands']} / {tr['expected']} | {_ms(tr['period_ms'])} | "
         f"{tr['skipped_stamps']} states skipped | state taken -> command published p50 / p99 / max "
         f"{_pct(tr['compute_ms'], 50):.3f} / {_pct(tr['compute_ms'], 99):.3f} / "

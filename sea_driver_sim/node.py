@@ -193,8 +193,8 @@ class SeaDriverNode(Node):
             from ``/sea/torque_command`` (which is then not subscribed).
     """
 
-    def __init__(self, in_process_controller: bool = False) -> None:
-        super().__init__("sea_driver_sim")
+    def __init__(self, in_process_controller: bool = False, context: Any = None) -> None:
+        super().__init__("sea_driver_sim", context=context)
         declare_all(self, PARAMETERS)
         g = self._get
         self.clock_mode = str(g("clock_mode"))
@@ -280,6 +280,7 @@ class SeaDriverNode(Node):
         self._record_max = int(g("timing_record_max_ticks")) if self._record_path else 0
         self._rec_t, self._rec_late, self._rec_delay = array("d"), array("d"), array("i")
         self._rec_pub = array("d")  # wall time (monotonic s) when the tick's state was published
+        self._rec_end = array("d")  # wall time (monotonic s) when the tick's work ended
         self._rec_stamp = array("q")  # the stamp of that state (ns)
 
         self.pub_joint = self.create_publisher(JointState, "/joint_states", QOS_1KHZ)
@@ -503,17 +504,22 @@ class SeaDriverNode(Node):
             self._rec_pub.append(time.monotonic())
         if self.controller is not None:
             self._control(stamp_ns, q, qd, tau_meas)
-        if steps % self._diag_every == 0:  # after the state: its ~0.1 ms must not delay the tracker
+        diag_tick = steps % self._diag_every == 0
+        if diag_tick:  # after the state: its ~0.1 ms must not delay the tracker
             with self._lock:
                 diag = self._diagnostics(self.sim.measure(), stamp_ns)
             if self.offload is None:
                 self._publish_diagnostics(diag)
             else:
                 self.offload.send(self._publish_diagnostics, diag)  # json.dumps there too
-        if self.post_tick is not None:
+        # The controller's statuses on another tick than the diagnostics: the two JSON texts in one
+        # tick (0.3-0.6 ms under load) were the ticks that started the next one late.
+        if self.post_tick is not None and (not diag_tick or self._diag_every == 1):
             self.post_tick()
         if self.offload is not None:
             self.offload.flush()
+        if len(self._rec_end) < len(self._rec_t):
+            self._rec_end.append(time.monotonic())
 
     def _control(self, stamp_ns: int, q: list[float], qd: list[float], tau: list[float]) -> None:
         """Ask the in-process controller for the answer to this state and queue it."""
@@ -705,7 +711,8 @@ class SeaDriverNode(Node):
         """The per-tick timing record as ``.npz``: ``t_s`` (wall start of each tick, CLOCK_MONOTONIC
         s, comparable across processes), ``late_s`` (start minus deadline, s; 0 in lockstep and
         unpaced sim), ``delay_ticks`` (command delay; -1 = no fresh command), ``publish_s`` (when
-        the tick's state was published, monotonic s), ``stamp_ns`` (the stamp of each tick's state),
+        the tick's state was published, monotonic s), ``end_s`` (when its work ended, monotonic s),
+        ``stamp_ns`` (the stamp of each tick's state),
         ``period_s`` and ``command_delay_ticks`` (the designed delay: a larger one is a late command)."""
         period = self.config.control_period_s
         if self.clock_mode == "sim" and not self.lockstep and self.sim_speed > 0.0:
@@ -714,6 +721,7 @@ class SeaDriverNode(Node):
                  late_s=np.frombuffer(self._rec_late, dtype=np.float64),
                  delay_ticks=np.frombuffer(self._rec_delay, dtype=np.int32), period_s=np.float64(period),
                  publish_s=np.frombuffer(self._rec_pub, dtype=np.float64),
+                 end_s=np.frombuffer(self._rec_end, dtype=np.float64),
                  stamp_ns=np.frombuffer(self._rec_stamp, dtype=np.int64),
                  clock_mode=np.str_(self.clock_mode), command_delay_ticks=np.int32(self.command_delay_ticks))
 

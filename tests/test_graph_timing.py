@@ -89,3 +89,17 @@ def test_the_table_says_the_scheduling_the_driver_logged(tmp_path):
         "[WARN] [1.1] [sea_driver_sim]: sim loop: SCHED_FIFO 10 refused ([Errno 1] not permitted); normal scheduling\n")
     assert bgt.applied_scheduling(tmp_path) == "SCHED_FIFO 10 refused ([Errno 1] not permitted); normal scheduling"
     assert bgt.applied_scheduling(tmp_path / "nowhere") is None
+
+
+def test_a_late_start_is_told_apart_from_an_overrun_before_it():
+    # every tick works 0.2 ms; tick 800 starts 3 ms late after a tick that ended in time (the loop
+    # woke late), tick 801 2 ms late because tick 800 was still working at 801's due time
+    rec = _driver_record()
+    rec["end_s"] = rec["t_s"] + 0.2e-3
+    d = bgt.driver_stats(rec, 100.0 - 0.5e-3, 102.0 - 0.5e-3)
+    assert d["late_ticks"] == 2
+    assert (d["late_after_sleep"], d["late_after_overrun"]) == (1, 1)
+    assert np.allclose(d["work_ms"], 0.2)
+    rec["end_s"][rec["t_s"] > 100.7985] += 5e-3  # tick 799 and later overran by 5 ms
+    d = bgt.driver_stats(rec, 100.0 - 0.5e-3, 102.0 - 0.5e-3)
+    assert (d["late_after_sleep"], d["late_after_overrun"]) == (0, 2)

@@ -104,3 +104,33 @@ def test_in_process_tracker_takes_sim_time_from_the_driver_not_from_clock():
             separate.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
+
+
+def test_the_controllers_statuses_never_share_a_tick_with_the_drivers_diagnostics():
+    """The two JSON texts in one tick made the next tick start late under load: the driver runs the
+    controller's status work (``post_tick``) on every tick but the diagnostics' ones."""
+    import rclpy
+    from rclpy.context import Context
+
+    from sea_driver_sim.node import SeaDriverNode
+
+    ctx = Context()
+    rclpy.init(args=["--ros-args", "-p", "diagnostics_rate_hz:=100.0"], context=ctx, domain_id=DOMAIN_ID)
+    try:
+        driver = SeaDriverNode(in_process_controller=True, context=ctx)
+        try:
+            diag_ticks: list[int] = []
+            status_ticks: list[int] = []
+            driver.controller = lambda stamp_ns, q, qd, tau: None
+            driver.post_tick = lambda: status_ticks.append(driver.sim.steps)
+            driver._publish_diagnostics = lambda diag: diag_ticks.append(driver.sim.steps)  # type: ignore[method-assign]
+            for _ in range(60):
+                driver._tick()
+            assert len(diag_ticks) == 6  # 100 Hz of 1 kHz
+            assert not set(diag_ticks) & set(status_ticks)
+            assert sorted(diag_ticks + status_ticks) == list(range(1, 61))
+        finally:
+            driver.sim.close()
+            driver.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
