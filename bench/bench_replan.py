@@ -191,8 +191,8 @@ def figure(name: str, out: Path, fig_dir: Path) -> Path | None:
     assert base is not None
     pull = name == "pull"
     ncol = 4 if pull else 3
-    fig = plt.figure(figsize=(19 if pull else 15, 5.6))
-    gs = fig.add_gridspec(2, ncol)
+    fig = plt.figure(figsize=(21 if pull else 15, 5.6))
+    gs = fig.add_gridspec(2, ncol, width_ratios=[1.0, 1.2, 1.2, 1.4] if pull else [1.0, 1.2, 1.2])
     ax_path, ax_force = fig.add_subplot(gs[:, 0]), fig.add_subplot(gs[:, 2])
     ax_time = fig.add_subplot(gs[0, 1])
     ax_y = fig.add_subplot(gs[1, 1], sharex=ax_time)
@@ -278,22 +278,23 @@ def figure(name: str, out: Path, fig_dir: Path) -> Path | None:
         for m, d in runs.items():
             if d is None:
                 continue
-            for a in (0.6, 1.2, 1.8, 2.4, float(d["t_s"][-1])):
+            for a in (1.0, 2.0, float(d["t_s"][-1])):
                 i = int(np.argmin(np.abs(d["t_s"] - a)))
                 q = d["q"][i]
                 phi = np.cumsum(q)
                 xs = np.r_[0.0, np.cumsum(L * np.sin(phi))]
                 ys = np.r_[0.0, -np.cumsum(L * np.cos(phi))]
                 ax_pose.plot(xs, ys, "-o", color=colours[m], ms=3, lw=1.5, alpha=0.7)
-                e = _force_ellipse(q, L, REFERENCE_ROBOT.u_max, 0.1)
+                e = _force_ellipse(q, L, REFERENCE_ROBOT.u_max, 0.05)
                 ax_pose.plot(xs[-1] + e[:, 0], ys[-1] + e[:, 1], color=colours[m], lw=0.8, alpha=0.8)
         ax_pose.plot([], [], color=colours["open"], label="open loop (planned for gravity)")
         ax_pose.plot([], [], color=colours["replan"], label="re-planned (gravity + measured pull)")
-        ax_pose.annotate("", xy=(0.35, 0.3), xytext=(0.15, 0.3),
+        ax_pose.annotate("", xy=(0.25, 0.45), xytext=(0.05, 0.45),
                          arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 2})
-        ax_pose.text(0.15, 0.33, "20 N pull", color="tab:red", fontsize=8)
+        ax_pose.text(0.05, 0.5, "20 N pull", color="tab:red", fontsize=8)
         ax_pose.set_aspect("equal")
-        ax_pose.set_title("poses at 0.6, 1.2, 1.8, 2.4 s and the end,\nforce ellipses (0.1 m per 100 N, cut at 400 N)")
+        ax_pose.set_title("measured poses at 1.0 s, 2.0 s and the end with their force\n"
+                          "ellipses (0.05 m per 100 N, cut at 400 N)")
         ax_pose.legend(fontsize=7, loc="lower left")
     fig.suptitle(f"scenario {name}: {_scenarios.SCENARIOS[name].description}", fontsize=11)
     fig.tight_layout()
