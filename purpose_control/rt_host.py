@@ -15,8 +15,10 @@ Both stay ROS nodes (``sea_driver_sim`` and ``tracker``) with their topics, para
 and diagnostics; one executor on the main thread serves both. Parameters are those of the two
 nodes; ``-p name:=value`` sets a name on both (``payload_kg``, ``command_delay_ticks``,
 ``use_sim_time``), ``-p sea_driver_sim:name:=value`` or ``-p tracker:name:=value`` one of them.
-The driver's ``realtime_priority`` applies to the one loop thread; the Fast DDS threads carry no
-1 kHz input here and keep normal scheduling.
+The driver's ``realtime_priority`` applies to the one loop thread; ``run_stack.py`` puts the
+Fast DDS threads one below (``dds_thread_priority``): they carry no 1 kHz input here, but they
+take the writers' locks (acknowledgements from the recorder, heartbeats), and one preempted by
+another process while holding them stalled the loop's publish for milliseconds.
 
 The driver then takes no commands from ``/sea/torque_command`` (its tracker is the only source);
 ``python -m sea_driver_sim`` and ``python -m purpose_control`` remain for a graph of separate

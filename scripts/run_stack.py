@@ -361,8 +361,13 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
             loop = max(prio - 2, 1) if prio > 0 else 0
             driver += ["-p", f"realtime_priority:={prio}", "-p", f"dds_thread_priority:={dds}"]
             tracker += ["-p", f"realtime_priority:={loop}", "-p", f"dds_thread_priority:={dds}"]
-        else:  # one loop thread; no 1 kHz input crosses DDS, its threads stay normal
-            driver += ["-p", f"realtime_priority:={prio}"]
+        else:
+            # One loop thread. No 1 kHz input crosses DDS, but every write to the recorder takes
+            # locks the Fast DDS threads of this process take too (acknowledgements, heartbeats):
+            # at normal scheduling one preempted by another process while holding them stalled
+            # the loop's publish for 3-12 ms (docs/graph.md, "Where the CPU goes"). One below it.
+            dds = max(prio - 1, 1) if prio > 0 else 0
+            driver += ["-p", f"realtime_priority:={prio}", "-p", f"dds_thread_priority:={dds}"]
     elif not separate:
         # paced sim time sleeps between steps like the real-time loop: the same priority keeps
         # other processes from slowing it below --sim-speed (lockstep and unpaced never sleep:
@@ -523,12 +528,15 @@ def make_monitor(rclpy: Any) -> Any:
                 msg.data = float(ev.values[0])
             pub.publish(msg)
 
-        def start_streams(self) -> None:
+        def start_streams(self, dds_priority: int = 0) -> None:
             """Subscribe to the 1 kHz streams (only for the execution, they cost CPU the planner
             needs while it solves). No executor on this path: a thread drains both every
             ``STREAM_POLL_S`` (raw takes, 14 us a message; the executor cost ~0.3 ms a message,
-            which took a third core's worth from the graph, docs/graph.md)."""
-            from purpose_ros.fast_io import PolledSubscription
+            which took a third core's worth from the graph, docs/graph.md). ``dds_priority``:
+            SCHED_FIFO of this process's Fast DDS threads (0: normal), as for the recorder: a
+            reader's receive thread preempted while it holds its port's lock stalls the writer,
+            the 1 kHz loop."""
+            from purpose_ros.fast_io import PolledSubscription, raise_dds_threads
 
             self.record_streams = True
             qos = self._stream_qos
@@ -545,6 +553,8 @@ def make_monitor(rclpy: Any) -> Any:
 
             self._stream_thread = threading.Thread(target=drain, name="streams", daemon=True)
             self._stream_thread.start()
+            if dds_priority > 0:  # the receive threads exist once the subscriptions matched
+                self.dds_scheduling = raise_dds_threads(dds_priority)
 
         def stop_streams(self) -> None:
             """Stop recording the 1 kHz streams (and the thread taking them)."""
@@ -1298,7 +1308,7 @@ def _run_steps(
     result = monitor.results[rid]
     if not result["ok"]:
         raise GraphError(f"planning failed: {result['status']}: {result['message']}")
-    monitor.start_streams()
+    monitor.start_streams(dds_priority=recorder_priority(args))
     T = float(result["metrics"].get("duration_s", math.nan))
     print(
         f"plan ok after {time.monotonic() - t_req:.1f} s (solve {result['solve_time_s']:.2f} s, planner call "

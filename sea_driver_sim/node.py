@@ -160,7 +160,7 @@ PARAMETERS: tuple[Param, ...] = (
            "scheduling; lockstep and unpaced sim time never sleep and keep normal scheduling)"),
     Param("dds_thread_priority", 0,
            "realtime: SCHED_FIFO priority 1..99 of this process's Fast DDS threads, which deliver the "
-           "commands (0: normal scheduling)"),
+           "commands and share the writers' locks with the loop's publishes (0: normal scheduling)"),
     Param("clock_rate_hz", 1000.0,
            "sim mode: rate of /clock in simulated time (Hz, 1 kHz divided by an integer; every state "
            "is stamped anyway, /clock only drives the other nodes' ROS clocks)"),

@@ -208,9 +208,11 @@ def test_child_commands_set_the_priorities_and_the_sim_clock_rate():
     assert sim["driver"]["realtime_priority"] == "10"
     assert "realtime_priority" not in params(["--sim-time", "--separate-loops"])["driver"]
     assert sim["driver"]["substeps"] == "5"  # simulated time too: 2x needs the cheaper step
-    # the rt host (default): one loop thread at the priority; no 1 kHz input crosses DDS there
+    # the rt host (default): one loop thread at the priority, its Fast DDS threads one below (they
+    # share the writers' locks with the loop's publishes)
     host = params([])
-    assert host["driver"]["realtime_priority"] == "10" and "dds_thread_priority" not in host["driver"]
+    assert host["driver"]["realtime_priority"] == "10" and host["driver"]["dds_thread_priority"] == "9"
+    assert params(["--rt-priority", "0"])["driver"]["dds_thread_priority"] == "0"
     assert "realtime_priority" not in host["tracker"]
     # the designed delay and its compensation reach both nodes
     delayed = params(["--command-delay", "2", "--no-delay-compensation"])
