@@ -292,7 +292,7 @@ def figure(name: str, out: Path, fig_dir: Path) -> Path | None:
         ax_pose.annotate("", xy=(0.25, 0.45), xytext=(0.05, 0.45),
                          arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 2})
         ax_pose.text(0.05, 0.5, "20 N pull", color="tab:red", fontsize=8)
-        ax_pose.set_aspect("equal")
+        ax_pose.set_aspect("equal", adjustable="datalim")
         ax_pose.set_title("measured poses at 1.0 s, 2.0 s and the end with their force\n"
                           "ellipses (0.05 m per 100 N, cut at 400 N)")
         ax_pose.legend(fontsize=7, loc="lower left")
