@@ -42,16 +42,19 @@ CONSTRAINT_TOL = 1e-5       # NLP constraint violation accepted as converged
 # Between constrained points a polynomial may dip past a range bound it touches (the strong task
 # rides q2 = q3 = 0): up to 2 mrad (0.11 deg) is accepted, far below encoder-level accuracy.
 RANGE_TOL_RAD = 2e-3
-# Fast-task initial guess: an underhand throw. Joint 1 swings back (to about -1.6 rad) and then
+# Fast-task initial guess: an underhand throw. Joint 1 swings back (to about -1.1 rad) and then
 # forward through the hanging pose to the release at q1 = 45 deg, nearly extended, where turning
 # every joint positive moves the EE along +45 deg. (The overhand throw of the speed-cap-limited
 # plans, released at q1 = -135 deg, lifts the arm against gravity all the way and must brake
 # joints 2 and 3 at their range bound 0: under the actuator envelope it reached 4.24 m/s, the
-# underhand 4.76 m/s, from three guesses of 2-3 s with 1.5-2.5 rad of backswing.)
+# underhand 4.76 m/s, from three guesses of 2-3 s with 1.5-2.5 rad of backswing.) A slower
+# guess with less backswing converges in fewer iterations to the same optimum: 59 instead of 75
+# on the reference task, 641 instead of 702 over nine fast problems (moved starts, payloads
+# 1-3 kg; docs/planner.md, "Solve times").
 FAST_RELEASE_Q = (0.25 * math.pi, 0.3, 0.3)
 FAST_WINDUP_RAD = 0.0
-FAST_BACKSWING_RAD = 2.0
-FAST_GUESS_DURATION_S = 2.5
+FAST_BACKSWING_RAD = 1.5
+FAST_GUESS_DURATION_S = 3.0
 FAST_GUESS_BRAKE_S = 0.3
 
 

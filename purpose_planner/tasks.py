@@ -156,7 +156,7 @@ class InitialGuess:
         bend_rad: (b2, b3), extra bend of joints 2 and 3 at mid-path. Default (0, 0). (The
             fast task's default guess adds a backswing of joint 1, see ``Planner._initial_guess``.)
         duration_s: duration of the guess. Default ``PlannerOptions.initial_duration_s``
-            (strong, blend), 2.5 s (fast, its throw).
+            (strong, blend), 3.0 s (fast, its throw).
 
     The costs have several local optima; other guesses find other ones (see README, "What the
     plans show", and ``bench/bench_blend_vs_strong.py``).
