@@ -163,7 +163,8 @@ def format_table(d: dict[str, Any], tr: dict[str, Any], info: dict[str, Any]) ->
     rows = [
         f"{info['date']}: window {info['window_s']:.1f} s, {info['layout']}, {info['clock']}, {sched}, "
         f"designed command delay {d['designed_delay']} tick(s), recorder {'on' if info['bag'] else 'off'}, "
-        f"load {info['load_start']} -> {info['load_end']}, {info['trajectory']}, {info.get('pinned')}",
+        f"load {info['load_start']} -> {info['load_end']}, {info['trajectory']}, {info.get('pinned')}, "
+        f"{info.get('replan', 'no re-planning')}",
         "",
         "| loop | delivered / expected | period p50 / p99 / p99.9 / max [ms] | deadline misses | notes |",
         "|---|---|---|---|---|",
@@ -208,6 +209,11 @@ def summary_table(runs: list[dict[str, Any]]) -> str:
             f"{info['load_start']} | {loops:.2f} | " + ", ".join(f"{k} {v:.2f}" for k, v in cpu.items()) + " | "
             f"{d['cmd_misses']} ({100 * d['cmd_misses'] / n:.3f} %) | {d['loop_misses']} "
             f"({100 * d['loop_misses'] / n:.3f} %) | {info.get('recorder_lost', '–')} |")
+    if len(runs) > 1:  # short windows (the execution alone): the runs together
+        missed = sum(r["driver"]["cmd_misses"] for r in runs)
+        ticks = max(sum(r["driver"]["expected"] for r in runs), 1)
+        rows.append(f"\nall {len(runs)} runs: command deadline missed on {missed} of {ticks} ticks "
+                    f"({100 * missed / ticks:.3f} %)")
     return "\n".join(rows)
 
 
@@ -250,6 +256,8 @@ def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
     argv += ["--rt-priority", str(a.rt_priority), "--domain-id", str(a.domain_id)]
     if a.separate_loops:
         argv.append("--separate-loops")
+    if a.replan:
+        argv += ["--replan", "--replan-rate", str(a.replan_rate)]
     args = run_stack.parse_args(argv)
     req = run_stack.build_request(args, f"bench_graph_timing-{os.getpid()}")
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -280,7 +288,8 @@ def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
     info: dict[str, Any] = {"priority": a.rt_priority, "window_s": a.seconds,
                             "layout": "separate driver + tracker" if a.separate_loops else "rt_host",
                             "clock": f"sim time x{a.sim_speed:g}" if a.sim_time else "real time",
-                            "bag": a.bag, "date": time.strftime("%Y-%m-%d %H:%M", time.gmtime())}
+                            "bag": a.bag, "date": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
+                            "replan": f"re-planning at {a.replan_rate:g} Hz" if a.replan else "no re-planning"}
     rec_summary = log_dir / "record_summary.json"
     rec_summary.unlink(missing_ok=True)
     try:
@@ -383,6 +392,10 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"as run_stack --rt-priority (default {REALTIME_PRIORITY_DEFAULT}; 0 = normal)")
     p.add_argument("--separate-loops", action="store_true",
                    help="driver and tracker as two processes (run_stack --separate-loops) instead of the rt host")
+    p.add_argument("--replan", action="store_true",
+                   help="the planner re-plans during the execution (run_stack --replan; issue 14: the loops' "
+                        "budget while it re-solves); with --seconds 3.3 the window is the execution")
+    p.add_argument("--replan-rate", type=float, default=20.0, help="re-plan rate with --replan (Hz, default 20)")
     p.add_argument("--bag", action="store_true", help="run the recorder too (scripts/record.py), as --bag does")
     p.add_argument("--sim-time", action="store_true", help="simulated time, paced at --sim-speed")
     p.add_argument("--sim-speed", type=float, default=2.0, help="real-time factor of the paced sim time (default 2)")

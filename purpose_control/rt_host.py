@@ -18,7 +18,12 @@ nodes; ``-p name:=value`` sets a name on both (``payload_kg``, ``command_delay_t
 The driver's ``realtime_priority`` applies to the one loop thread; ``run_stack.py`` puts the
 Fast DDS threads one below (``dds_thread_priority``): they carry no 1 kHz input here, but they
 take the writers' locks (acknowledgements from the recorder, heartbeats), and one preempted by
-another process while holding them stalled the loop's publish for milliseconds.
+another process while holding them stalled the loop's publish for milliseconds. For the same
+reason the process's other Python threads (the executor, the gain pool's feeder and result
+threads, the parent watch) run at SCHED_FIFO three below the loop: they share the GIL with it,
+and one preempted while holding it kept the loop waiting (with re-planning, which sends a
+segment and its gains through them several times a second, 1.8-3.4 % of the ticks started
+late with them at normal scheduling).
 
 The driver then takes no commands from ``/sea/torque_command`` (its tracker is the only source);
 ``python -m sea_driver_sim`` and ``python -m purpose_control`` remain for a graph of separate
@@ -41,6 +46,7 @@ from purpose_control.node import SWITCH_INTERVAL_S, TrackerNode  # noqa: E402
 from purpose_ros.loop_publisher import LoopPublisher  # noqa: E402
 from sea_driver_sim.errors import InvalidConfig, InvalidReset  # noqa: E402
 from sea_driver_sim.node import SeaDriverNode  # noqa: E402
+from sea_driver_sim.realtime import raise_python_threads  # noqa: E402
 
 
 def main(args: list[str] | None = None) -> int:
@@ -70,6 +76,12 @@ def main(args: list[str] | None = None) -> int:
         executor.add_node(tracker)
         # the executor thread must hand the GIL to the loop quickly when a tick is due
         sys.setswitchinterval(SWITCH_INTERVAL_S)
+        if driver.loop_priority > 0:  # real time and paced simulated time
+            # The executor, the gain pool's threads and the watchers share the GIL with the loop:
+            # below it (and below Fast DDS's threads and the sending thread), above every normal
+            # process, so none is preempted while holding the GIL (see the docstring).
+            outcome = raise_python_threads(max(driver.loop_priority - 3, 1))
+            (driver.get_logger().warning if "refused" in outcome else driver.get_logger().info)(outcome)
         driver.start()
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

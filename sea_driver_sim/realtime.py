@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from sea_driver_sim.errors import InvalidConfig
@@ -65,6 +65,41 @@ def set_realtime_priority(priority: int) -> str:
     except (AttributeError, OSError, ValueError) as exc:
         return f"SCHED_FIFO {priority} refused ({exc}); normal scheduling"
     return f"SCHED_FIFO priority {priority}"
+
+
+def raise_python_threads(priority: int, skip: Iterable[int] = ()) -> str:
+    """Put this process's other Python threads (the executor, a worker pool's feeder and result
+    threads, watchers; by ``threading.enumerate``) under SCHED_FIFO ``priority``, but for the
+    native thread ids in ``skip``; 0 leaves them alone.
+
+    A real-time loop in Python shares the GIL with them: one preempted by another process while
+    it held the GIL kept the loop waiting for milliseconds (re-planning sends the rt host a
+    segment and its gains several times a second). At SCHED_FIFO below the loop they are not
+    preempted by normal processes, and the switch interval bounds what the loop waits.
+    ``SCHED_RESET_ON_FORK``: threads and processes they start (the gain worker) run normally.
+
+    Returns:
+        a readable outcome (the caller logs a refusal as a warning and carries on).
+    """
+    import threading
+
+    if priority <= 0:
+        return "normal scheduling"
+    skipped = set(skip)
+    policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+    raised, refused = [], []
+    for thread in threading.enumerate():
+        tid = thread.native_id
+        if tid is None or tid in skipped or not thread.is_alive():
+            continue
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(int(priority)))
+            raised.append(thread.name)
+        except (AttributeError, OSError, ValueError) as exc:
+            refused.append(f"{thread.name}: {exc}")
+    if refused:
+        return f"SCHED_FIFO {priority} refused for Python threads ({'; '.join(refused)}); raised {raised}"
+    return f"SCHED_FIFO {priority} for {len(raised)} Python threads ({', '.join(raised)})"
 
 
 class RealtimeTicker:

@@ -161,3 +161,47 @@ def test_diagnostics_report_matches_schema_and_round_trips():
     bad["mode"] = "dancing"
     with pytest.raises(msgs_json.MessageError):
         msgs_json.validate("sea_diagnostics", bad)
+
+
+def test_python_threads_are_raised_below_the_loop_and_their_children_run_normally():
+    """The rt host's other Python threads go to SCHED_FIFO (they share the GIL with the loop);
+    a skipped one and the threads they start later keep normal scheduling (reset on fork)."""
+    import os
+    import threading
+
+    from sea_driver_sim.realtime import raise_python_threads
+
+    assert raise_python_threads(0) == "normal scheduling"
+    go, started = threading.Event(), threading.Event()
+    policies: dict[str, int] = {}
+
+    def worker() -> None:
+        started.set()
+        go.wait(5.0)
+        child = threading.Thread(target=lambda: policies.update(child=os.sched_getscheduler(0)))
+        child.start()
+        child.join()
+
+    t = threading.Thread(target=worker, name="to_raise")
+    skipped = threading.Thread(target=lambda: go.wait(5.0), name="to_skip")
+    t.start()
+    skipped.start()
+    started.wait(5.0)
+    before = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    try:
+        # (every thread but ``t`` skipped: other tests' threads in this process stay as they are)
+        outcome = raise_python_threads(3, skip=[th.native_id for th in threading.enumerate() if th is not t])
+        if "refused" in outcome:  # no CAP_SYS_NICE here: the refusal is reported, nothing raised
+            assert os.sched_getscheduler(t.native_id) == os.SCHED_OTHER
+            return
+        assert "to_raise" in outcome and "to_skip" not in outcome and "MainThread" not in outcome
+        policy = os.sched_getscheduler(t.native_id)
+        assert policy & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == os.SCHED_FIFO
+        assert os.sched_getparam(t.native_id).sched_priority == 3
+        assert os.sched_getscheduler(skipped.native_id) == os.SCHED_OTHER
+        assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    finally:
+        go.set()
+        t.join()
+        skipped.join()
+    assert policies["child"] == os.SCHED_OTHER
