@@ -268,6 +268,8 @@ class TrackerNode(Node):
         # (gains done, accepted), the states' clock, s; and how long before its splice it was ready
         self._replan_ready_s: deque[float] = deque(maxlen=4000)
         self._replan_margin_s: deque[float] = deque(maxlen=4000)
+        # their percentiles, computed once per new segment, not in every 50 Hz status (the loop's)
+        self._replan_quantiles: tuple[dict[str, Any], dict[str, Any]] | None = None
 
         self.pool = self._start_pool()
 
@@ -600,6 +602,7 @@ class TrackerNode(Node):
             if state_s is not None:
                 self._replan_ready_s.append(t_s - state_s)
                 self._replan_margin_s.append(ready.reference.start_stamp_s - t_s)
+                self._replan_quantiles = None
             return  # dropped if late (counted); no log line per segment at 20 Hz
         if not accepted:
             self.get_logger().warning(f"trajectory {ready.traj_id} dropped: accepted after its start stamp")
@@ -670,11 +673,14 @@ class TrackerNode(Node):
             return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
                     "max": float(a.max())}
 
+        if self._replan_quantiles is None:
+            self._replan_quantiles = q(self._replan_ready_s), q(self._replan_margin_s)
+        ready_s, margin_s = self._replan_quantiles
         return {"count": sp.count, "dropped_late": self.tracker.counters.dropped_late,
                 "last_jump_q_rad": sp.last_q_rad, "max_jump_q_rad": sp.max_q_rad,
                 "last_jump_qd_rad_s": sp.last_qd_rad_s, "max_jump_qd_rad_s": sp.max_qd_rad_s,
                 "last_jump_u_nm": sp.last_u_nm, "max_jump_u_nm": sp.max_u_nm,
-                "ready_latency_s": q(self._replan_ready_s), "ready_margin_s": q(self._replan_margin_s)}
+                "ready_latency_s": dict(ready_s), "ready_margin_s": dict(margin_s)}
 
     def _estimate_status(self) -> dict[str, Any] | None:
         """The status's ``estimate`` (``msgs_json/tracker_status.schema.json``); None before the first."""
