@@ -135,6 +135,30 @@ def predicted_stamp_s(last_stamp_s: float, last_wall_s: float, wall_now_s: float
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass
+class RunRecord:
+    """What run_stack recorded of a scenario run, as plain data.
+
+    Attributes:
+        sent: the events as sent (``Event.to_dict()`` plus ``sent_at_s``, reference time).
+        diag_history: (stamp s, applied fx N, fy N, simulated payload kg) of every driver diagnostics.
+        statuses: the tracker statuses (msgs_json tracker_status) in order.
+        segments: re-planned segments: ``splice_s`` (driver's clock), ``tag``, ``t_s`` (from the
+            splice) and ``q`` (n, 3) of every 10th point.
+        joints: /joint_states arrays (t_s, q, qd, effort) on the driver's clock.
+        ref: the first plan (t_s from 0, q, ...).
+        t0_s: the execution's start on the driver's clock.
+    """
+
+    sent: list[dict[str, Any]]
+    diag_history: list[tuple[float, float, float, float]]
+    statuses: list[dict[str, Any]]
+    segments: list[dict[str, Any]]
+    joints: dict[str, np.ndarray]
+    ref: dict[str, np.ndarray]
+    t0_s: float
+
+
 def ee_position_m(q: np.ndarray, lengths_m: np.ndarray) -> np.ndarray:
     """p(q) of eq. (1), q (..., 3) -> (..., 2) m."""
     phi = np.cumsum(np.asarray(q, float), axis=-1)
@@ -261,3 +285,120 @@ def segments_in_force(status_starts: Sequence[tuple[float, float]], splices: Seq
                     seen.append(s)
                 break
     return seen
+
+
+def applied_at(ev: dict[str, Any], history: Sequence[tuple[float, float, float, float]],
+               t0_s: float) -> float | None:
+    """Reference time of the first driver diagnostics that shows a sent event applied."""
+    for st, fx, fy, pl in history:
+        if st - t0_s < ev["sent_at_s"] - 0.05:
+            continue
+        v = ev["values"]
+        if ev["kind"] == "payload" and abs(pl - v[0]) < 1e-6:
+            return st - t0_s
+        if ev["kind"] in ("push", "wrench") and abs(fx - v[0]) < 1e-6 and abs(fy - v[1]) < 1e-6:
+            return st - t0_s
+    return None
+
+
+def estimate_series(statuses: Sequence[dict[str, Any]], t0_s: float) -> dict[str, np.ndarray]:
+    """The tracker's estimate over the run (its statuses, 50 Hz): reference time, force, payload."""
+    rows = []
+    for st in statuses:
+        est = st.get("estimate")
+        if isinstance(est, dict) and isinstance(est.get("stamp_s"), int | float):
+            rows.append((float(est["stamp_s"]) - t0_s, *map(float, est["force_n"]), float(est["payload_kg"])))
+    a = np.array(rows, dtype=float).reshape(-1, 4)
+    return {"t_s": a[:, 0], "force_n": a[:, 1:3], "payload_kg": a[:, 3]}
+
+
+def active_starts(statuses: Sequence[dict[str, Any]]) -> list[tuple[float, float]]:
+    """(stamp, start of the active trajectory) of every executing tracker status, s."""
+    out = []
+    for st in statuses:
+        stamp, traj = st.get("stamp_s"), st.get("trajectory")
+        ref_t = traj.get("t_s") if isinstance(traj, dict) else None
+        if (isinstance(stamp, int | float) and isinstance(ref_t, int | float) and not isinstance(ref_t, bool)
+                and st.get("state") == "executing"):
+            out.append((float(stamp), float(stamp) - float(ref_t)))
+    return out
+
+
+def figures(scenario: Scenario, rec: RunRecord, robot: Any) -> dict[str, Any]:
+    """The scenario's figures (issue 14, item 4) from what a run recorded (see the module docstring)."""
+    from purpose_robot.envelope import envelope_excess
+
+    joints, ref, t0_s = rec.joints, rec.ref, rec.t0_s
+    sent = [{**e, "applied_at_s": applied_at(e, rec.diag_history, t0_s)} for e in rec.sent]
+    after = joints["t_s"] >= t0_s
+    t = joints["t_s"][after] - t0_s
+    q, qd, eff = joints["q"][after], joints["qd"][after], joints["effort"][after]
+    p = ee_position_m(q, robot.lengths_m)
+    p_plan = ee_position_m(ref["q"], robot.lengths_m)
+    dev = deviation_from_plan(t, p, ref["t_s"], p_plan)
+    excess = envelope_excess(robot, eff, qd, np.zeros(3))
+    est = estimate_series(rec.statuses, t0_s)
+    spliced = segments_in_force(active_starts(rec.statuses), [s["splice_s"] for s in rec.segments])
+    out: dict[str, Any] = {
+        "description": scenario.description,
+        "events": sent,
+        "peak_abs_torque_nm": np.abs(eff).max(axis=0).tolist() if len(eff) else None,
+        "max_deviation_from_plan_m": float(dev.max()) if len(dev) else None,
+        "limit_excursions": limit_excursions(q, qd, robot.q_min, robot.q_max, robot.qd_max, excess),
+        "segments_spliced_at_s": [s - t0_s for s in spliced],
+        "final_q_rad": q[-1].tolist() if len(q) else None,
+        "planned_final_q_rad": ref["q"][-1].tolist(),
+    }
+    if "push" in scenario.metrics:
+        at = scenario.events[0].t_s
+        out["push"] = push_metrics(t, dev, at)   # from the first plan
+        # ... and from the reference the tracker followed (re-planned segments from their splices)
+        segs = [(sg["splice_s"] - t0_s, np.asarray(sg["t_s"]), np.asarray(sg["q"], dtype=float).reshape(-1, 3))
+                for sg in rec.segments]
+        q_ref = reference_in_force(t, ref["t_s"], ref["q"], segs, [x - t0_s for x in spliced])
+        dev_ref = np.linalg.norm(p - ee_position_m(q_ref, robot.lengths_m), axis=1)
+        out["push_from_reference_in_force"] = push_metrics(t, dev_ref, at)
+    if "payload" in scenario.metrics and len(est["t_s"]):
+        grid = [0.25, 0.5, 1.0, 1.5, 2.0, 3.0, float(est["t_s"][-1])]
+        out["payload_estimate_kg"] = {"samples": samples_at(est["t_s"], est["payload_kg"], grid),
+                                      "final": float(est["payload_kg"][-1]),
+                                      "applied": HEAVY_PAYLOAD_KG, "planned": scenario.payload_kg}
+    if "pull" in scenario.metrics and len(est["t_s"]):
+        in_lift = (est["t_s"] >= 0.2) & (est["t_s"] <= float(ref["t_s"][-1]))
+        f_mean = est["force_n"][in_lift].mean(axis=0) if np.any(in_lift) else est["force_n"][-1]
+        pl = float(est["payload_kg"][-1])
+        d_meas = force_direction(pl, f_mean)
+        d_grav = force_direction(scenario.payload_kg, (0.0, 0.0))
+        out["pull"] = {
+            "applied_force_n": list(PULL_FORCE_N),
+            "estimated_force_mean_n": f_mean.tolist(),
+            "force_direction_measured": d_meas,
+            "force_direction_deg_from_down": angle_from_down_deg(d_meas),
+            "force_direction_gravity_only": d_grav,
+            "poses_rad": {f"{a:.1f}": samples_at(t, q, [a])[0]["value"]
+                          for a in (0.5, 1.0, 1.5, 2.0, 2.5, 3.0) if len(t) and a <= t[-1]},
+        }
+    return out
+
+
+def data_arrays(scenario: Scenario, rec: RunRecord) -> dict[str, Any]:
+    """The run's arrays for the figures (``--scenario-data``; reference time: s since the
+    execution's start; segment i as ``seg<i>_t_s``, ``seg<i>_q``)."""
+    joints, ref, t0_s = rec.joints, rec.ref, rec.t0_s
+    hist = np.array(list(rec.diag_history), dtype=float).reshape(-1, 4)
+    est = estimate_series(rec.statuses, t0_s)
+    after = joints["t_s"] >= t0_s - 0.2
+    seg_arrays: dict[str, Any] = {}
+    for i, seg in enumerate(rec.segments):
+        seg_arrays[f"seg{i}_t_s"] = np.asarray(seg["t_s"]) + seg["splice_s"] - t0_s
+        seg_arrays[f"seg{i}_q"] = np.asarray(seg["q"], dtype=float).reshape(-1, 3)
+    spliced = segments_in_force(active_starts(rec.statuses), [s["splice_s"] for s in rec.segments])
+    arrays: dict[str, Any] = dict(
+        scenario=scenario.name, t_s=joints["t_s"][after] - t0_s, q=joints["q"][after],
+        qd=joints["qd"][after], effort=joints["effort"][after], plan_t_s=ref["t_s"], plan_q=ref["q"],
+        applied_t_s=hist[:, 0] - t0_s, applied_force_n=hist[:, 1:3], applied_payload_kg=hist[:, 3],
+        est_t_s=est["t_s"], est_force_n=est["force_n"], est_payload_kg=est["payload_kg"],
+        n_segments=len(rec.segments), spliced_at_s=np.array([s - t0_s for s in spliced]),
+        segment_splices_s=np.array([s["splice_s"] - t0_s for s in rec.segments]),
+        final_target_m=np.array(scenario.final_target_m), events=json.dumps(rec.sent))
+    return {**arrays, **seg_arrays}

@@ -409,6 +409,39 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
     }
 
 
+def check_child_parameters(cmds: dict[str, list[str]]) -> None:
+    """Every ``-p [node:]name:=value`` of the children against the nodes' parameter tables
+    (``purpose_ros.params``): an unknown name or a value out of range stops the run before any
+    process starts, with the node's own message. Raises ``purpose_ros.params.InvalidParameter``."""
+    from purpose_control.node import PARAMETERS as TRACKER
+    from purpose_planner.node import PARAMETERS as PLANNER
+    from purpose_ros.params import InvalidParameter, check_override
+    from sea_driver_sim.node import PARAMETERS as DRIVER
+
+    tables = {"sea_driver_sim": DRIVER, "tracker": TRACKER, "planner": PLANNER}
+    by_child = {"rt_host": ("sea_driver_sim", "tracker"), "driver": ("sea_driver_sim",),
+                "tracker": ("tracker",), "planner": ("planner",)}
+    for child, cmd in cmds.items():
+        nodes = by_child.get(child)
+        if nodes is None:  # not a ROS node with a table (the recorder)
+            continue
+        pairs = [cmd[i + 1] for i, a in enumerate(cmd[:-1]) if a == "-p"]
+        for pair in pairs:
+            key, _, text = pair.partition(":=")
+            node, _, name = key.rpartition(":")
+            targets = (node,) if node else nodes
+            if node and node not in nodes:
+                raise InvalidParameter(f"{child}: -p {pair}: no node {node!r} in this process ({', '.join(nodes)})")
+            errors = []
+            for t in targets:
+                try:
+                    check_override(tables[t], name, text, t)
+                except InvalidParameter as exc:
+                    errors.append(str(exc))
+            if len(errors) == len(targets):  # a global name must be right for one node at least
+                raise InvalidParameter(f"{child}: {errors[0]}")
+
+
 # A bag whose last /joint_states is older than the driver's last diagnostics by more than this
 # lost its tail (the recorder stalled at the end): diagnostics come every 10 ms.
 TAIL_SLACK_S = 0.05
@@ -1068,6 +1101,11 @@ def run(args: argparse.Namespace) -> int:
         if args.bag.exists():
             print(f"error: bag folder {args.bag} exists already", file=sys.stderr)
             return EXIT_USAGE
+    try:  # before any DDS configuration: reading the tables imports the node modules
+        check_child_parameters(child_commands(args, req))
+    except ValueError as exc:
+        print(f"run_stack: invalid node parameter: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     keep_logs = args.log_dir is not None
     log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="run_stack_"))
 
@@ -1460,116 +1498,24 @@ class ScenarioEvents:
         self._thread.join(timeout=2.0)
 
 
-def _applied_at(ev: dict[str, Any], history: list[tuple[float, float, float, float]], t0_s: float) -> float | None:
-    """Reference time of the first driver diagnostics that shows a sent event applied."""
-    for st, fx, fy, pl in history:
-        if st - t0_s < ev["sent_at_s"] - 0.05:
-            continue
-        v = ev["values"]
-        if ev["kind"] == "payload" and abs(pl - v[0]) < 1e-6:
-            return st - t0_s
-        if ev["kind"] in ("push", "wrench") and abs(fx - v[0]) < 1e-6 and abs(fy - v[1]) < 1e-6:
-            return st - t0_s
-    return None
-
-
-def _estimate_series(monitor: Any, t0_s: float) -> dict[str, np.ndarray]:
-    """The tracker's estimate over the run (its statuses, 50 Hz): reference time, force, payload."""
-    rows = []
-    for _, st in list(monitor.tracker_status):
-        est = st.get("estimate")
-        if isinstance(est, dict) and isinstance(est.get("stamp_s"), int | float):
-            rows.append((float(est["stamp_s"]) - t0_s, *map(float, est["force_n"]), float(est["payload_kg"])))
-    a = np.array(rows, dtype=float).reshape(-1, 4)
-    return {"t_s": a[:, 0], "force_n": a[:, 1:3], "payload_kg": a[:, 3]}
-
-
-def _active_starts(monitor: Any) -> list[tuple[float, float]]:
-    out = []
-    for _, st in list(monitor.tracker_status):
-        stamp, ref_t = _status_stamp_s(st), _reference_time_s(st)
-        if stamp is not None and ref_t is not None and _tracker_state(st) == "executing":
-            out.append((stamp, stamp - ref_t))
-    return out
+def scenario_record(events: ScenarioEvents, monitor: Any, joints: dict[str, np.ndarray],
+                    ref: dict[str, np.ndarray], t0_s: float) -> Any:
+    """What the run recorded, as plain data for scripts/_scenarios.py's figures."""
+    return _scenarios.RunRecord(sent=list(events.sent), diag_history=list(monitor.diag_history),
+                                statuses=[st for _, st in list(monitor.tracker_status)],
+                                segments=list(monitor.segments), joints=joints, ref=ref, t0_s=t0_s)
 
 
 def scenario_figures(scenario: Any, events: ScenarioEvents, monitor: Any, joints: dict[str, np.ndarray],
                      ref: dict[str, np.ndarray], t0_s: float) -> dict[str, Any]:
-    """The scenario's figures (issue 14, item 4) from the recorded arrays (scripts/_scenarios.py)."""
-    robot = REFERENCE_ROBOT
-    hist = list(monitor.diag_history)
-    sent = [{**e, "applied_at_s": _applied_at(e, hist, t0_s)} for e in events.sent]
-    after = joints["t_s"] >= t0_s
-    t = joints["t_s"][after] - t0_s
-    q, qd, eff = joints["q"][after], joints["qd"][after], joints["effort"][after]
-    p = _scenarios.ee_position_m(q, robot.lengths_m)
-    p_plan = _scenarios.ee_position_m(ref["q"], robot.lengths_m)
-    dev = _scenarios.deviation_from_plan(t, p, ref["t_s"], p_plan)
-    excess = envelope_excess(robot, eff, qd, np.zeros(3))
-    est = _estimate_series(monitor, t0_s)
-    spliced = _scenarios.segments_in_force(_active_starts(monitor), [s["splice_s"] for s in monitor.segments])
-    out: dict[str, Any] = {
-        "description": scenario.description,
-        "events": sent,
-        "peak_abs_torque_nm": np.abs(eff).max(axis=0).tolist() if len(eff) else None,
-        "max_deviation_from_plan_m": float(dev.max()) if len(dev) else None,
-        "limit_excursions": _scenarios.limit_excursions(q, qd, robot.q_min, robot.q_max, robot.qd_max, excess),
-        "segments_spliced_at_s": [s - t0_s for s in spliced],
-        "final_q_rad": q[-1].tolist() if len(q) else None,
-        "planned_final_q_rad": ref["q"][-1].tolist(),
-    }
-    if "push" in scenario.metrics:
-        at = scenario.events[0].t_s
-        out["push"] = _scenarios.push_metrics(t, dev, at)   # from the first plan
-        # ... and from the reference the tracker followed (re-planned segments from their splices)
-        segs = [(sg["splice_s"] - t0_s, np.asarray(sg["t_s"]), np.asarray(sg["q"], dtype=float).reshape(-1, 3))
-                for sg in monitor.segments]
-        q_ref = _scenarios.reference_in_force(t, ref["t_s"], ref["q"], segs, [x - t0_s for x in spliced])
-        dev_ref = np.linalg.norm(p - _scenarios.ee_position_m(q_ref, robot.lengths_m), axis=1)
-        out["push_from_reference_in_force"] = _scenarios.push_metrics(t, dev_ref, at)
-    if "payload" in scenario.metrics and len(est["t_s"]):
-        grid = [0.25, 0.5, 1.0, 1.5, 2.0, 3.0, float(est["t_s"][-1])]
-        out["payload_estimate_kg"] = {"samples": _scenarios.samples_at(est["t_s"], est["payload_kg"], grid),
-                                      "final": float(est["payload_kg"][-1]),
-                                      "applied": _scenarios.HEAVY_PAYLOAD_KG, "planned": scenario.payload_kg}
-    if "pull" in scenario.metrics and len(est["t_s"]):
-        in_lift = (est["t_s"] >= 0.2) & (est["t_s"] <= float(ref["t_s"][-1]))
-        f_mean = est["force_n"][in_lift].mean(axis=0) if np.any(in_lift) else est["force_n"][-1]
-        pl = float(est["payload_kg"][-1])
-        d_meas = _scenarios.force_direction(pl, f_mean)
-        d_grav = _scenarios.force_direction(scenario.payload_kg, (0.0, 0.0))
-        out["pull"] = {
-            "applied_force_n": list(_scenarios.PULL_FORCE_N),
-            "estimated_force_mean_n": f_mean.tolist(),
-            "force_direction_measured": d_meas,
-            "force_direction_deg_from_down": _scenarios.angle_from_down_deg(d_meas),
-            "force_direction_gravity_only": d_grav,
-            "poses_rad": {f"{a:.1f}": _scenarios.samples_at(t, q, [a])[0]["value"]
-                          for a in (0.5, 1.0, 1.5, 2.0, 2.5, 3.0) if len(t) and a <= t[-1]},
-        }
-    return out
+    """The scenario's figures (issue 14, item 4): scripts/_scenarios.py's, from the recorded data."""
+    return _scenarios.figures(scenario, scenario_record(events, monitor, joints, ref, t0_s), REFERENCE_ROBOT)
 
 
 def write_scenario_data(path: Path, scenario: Any, events: ScenarioEvents, monitor: Any,
                         joints: dict[str, np.ndarray], ref: dict[str, np.ndarray], t0_s: float) -> None:
     """The run's arrays for the figures (reference time: s since the execution's start)."""
-    hist = np.array(list(monitor.diag_history), dtype=float).reshape(-1, 4)
-    est = _estimate_series(monitor, t0_s)
-    after = joints["t_s"] >= t0_s - 0.2
-    seg_arrays: dict[str, Any] = {}
-    for i, seg in enumerate(monitor.segments):
-        seg_arrays[f"seg{i}_t_s"] = np.asarray(seg["t_s"]) + seg["splice_s"] - t0_s
-        seg_arrays[f"seg{i}_q"] = np.asarray(seg["q"], dtype=float).reshape(-1, 3)
-    spliced = _scenarios.segments_in_force(_active_starts(monitor), [s["splice_s"] for s in monitor.segments])
-    arrays: dict[str, Any] = dict(
-        scenario=scenario.name, t_s=joints["t_s"][after] - t0_s, q=joints["q"][after],
-        qd=joints["qd"][after], effort=joints["effort"][after], plan_t_s=ref["t_s"], plan_q=ref["q"],
-        applied_t_s=hist[:, 0] - t0_s, applied_force_n=hist[:, 1:3], applied_payload_kg=hist[:, 3],
-        est_t_s=est["t_s"], est_force_n=est["force_n"], est_payload_kg=est["payload_kg"],
-        n_segments=len(monitor.segments), spliced_at_s=np.array([s - t0_s for s in spliced]),
-        segment_splices_s=np.array([s["splice_s"] - t0_s for s in monitor.segments]),
-        final_target_m=np.array(scenario.final_target_m), events=json.dumps(events.sent))
-    np.savez_compressed(path, **arrays, **seg_arrays)
+    np.savez_compressed(path, **_scenarios.data_arrays(scenario, scenario_record(events, monitor, joints, ref, t0_s)))
 
 
 def replan_block(planner_side: dict[str, Any] | None, tracker_last: dict[str, Any] | None,

@@ -222,3 +222,71 @@ def test_the_replan_loop_waits_for_a_pending_segment_to_take_over() -> None:
     loop.on_tracker_status(status(seg, splice, published[1][1] + 0.1))
     res = loop.sample()
     assert res is not None and res.ok and len(published) == 3
+
+
+def _record(kind: str) -> sc.RunRecord:
+    """A synthetic run: the measured arm follows a smooth lift exactly, 10 ms after its start the
+    event is applied; a re-planned segment (the plan's own tail) spliced in at 1.2 s."""
+    t0 = 100.0
+    T = 3.0
+    t_ref = np.arange(0.0, T + 1e-9, 0.001)
+    s = 0.5 - 0.5 * np.cos(np.pi * t_ref / T)
+    q_ref = np.stack([np.pi * s, 0.3 * np.sin(np.pi * s), -0.3 * np.sin(np.pi * s)], axis=1)
+    t_meas = np.arange(-0.5, T + 1.0, 0.001)
+    q_meas = np.stack([np.interp(t_meas, t_ref, q_ref[:, j]) for j in range(3)], axis=1)
+    if kind == "push":   # 20 mrad on joint 1 for 0.3 s from 1.5 s
+        q_meas[:, 0] += np.where((t_meas >= 1.5) & (t_meas < 1.8), 0.02, 0.0)
+    qd = np.gradient(q_meas, t_meas, axis=0)
+    joints = {"t_s": t_meas + t0, "q": q_meas, "qd": qd, "effort": np.ones_like(q_meas)}
+    ev = {"push": sc.SCENARIOS["push"], "payload": sc.SCENARIOS["heavy-payload"], "pull": sc.SCENARIOS["pull"]}[kind]
+    sent = [{**ev.events[0].to_dict(), "sent_at_s": ev.events[0].t_s}]
+    at = ev.events[0].t_s + 0.01
+    diag = []
+    for tt in np.arange(-0.5, T + 1.0, 0.01):
+        on = tt >= at and (kind != "push" or tt < at + 0.2)
+        fx = (30.0 if kind == "push" else 20.0 if kind == "pull" else 0.0) if on else 0.0
+        diag.append((t0 + tt, fx, 0.0, 7.5 if (kind == "payload" and on) else 6.0))
+    statuses = []
+    for tt in np.arange(0.0, T + 1.0, 0.02):
+        start = t0 + 1.2 if tt >= 1.2 else t0
+        statuses.append({"stamp_s": t0 + tt, "state": "executing" if tt <= T else "holding",
+                         "trajectory": {"t_s": t0 + tt - start},
+                         "estimate": {"stamp_s": t0 + tt, "force_n": [20.0 if kind == "pull" else 0.0, 0.0],
+                                      "payload_kg": 6.0 + (1.4 * min(tt, 1.0) if kind == "payload" else 0.0)}})
+    k = 1200
+    seg = {"splice_s": t0 + 1.2, "tag": "replan:1:0", "t_s": list(t_ref[k::10] - t_ref[k]), "q": q_ref[k::10].tolist()}
+    return sc.RunRecord(sent=sent, diag_history=diag, statuses=statuses, segments=[seg], joints=joints,
+                        ref={"t_s": t_ref, "q": q_ref}, t0_s=t0)
+
+
+def test_the_figures_of_a_run_from_its_record(tmp_path: Path) -> None:
+    r = REFERENCE_ROBOT
+    rec = _record("push")
+    f = sc.figures(sc.SCENARIOS["push"], rec, r)
+    (ev,) = f["events"]
+    assert ev["applied_at_s"] == pytest.approx(1.51, abs=1e-6)
+    assert f["segments_spliced_at_s"] == pytest.approx([1.2])
+    assert f["peak_abs_torque_nm"] == [1.0, 1.0, 1.0]
+    # 20 mrad on joint 1 moves the EE by 20 mrad x its distance from the base, at most 0.86 m
+    pm = f["push"]
+    assert 0.0 < pm["max_deviation_m"] <= 0.02 * 0.86 + 1e-9 and 1.5 <= pm["max_deviation_at_s"] < 1.8
+    assert pm["time_back_within_1mm_s"] == pytest.approx(0.3, abs=2e-3)
+    # the segment is the plan's own tail: the reference in force is the plan throughout
+    assert f["push_from_reference_in_force"]["max_deviation_m"] == pytest.approx(pm["max_deviation_m"], abs=1e-4)
+    heavy = sc.figures(sc.SCENARIOS["heavy-payload"], _record("payload"), r)
+    pe = heavy["payload_estimate_kg"]
+    assert pe["final"] == pytest.approx(7.4) and pe["applied"] == 7.5 and pe["planned"] == 6.0
+    assert [x["t_s"] for x in pe["samples"][:3]] == pytest.approx([0.25, 0.5, 1.0], abs=0.011)
+    assert all(x["value"] == pytest.approx(6.0 + 1.4 * min(x["t_s"], 1.0)) for x in pe["samples"])
+    assert heavy["events"][0]["applied_at_s"] == pytest.approx(0.01, abs=1e-6)
+    pull = sc.figures(sc.SCENARIOS["pull"], _record("pull"), r)["pull"]
+    assert pull["estimated_force_mean_n"] == pytest.approx([20.0, 0.0])
+    assert pull["force_direction_deg_from_down"] == pytest.approx(np.degrees(np.arctan2(20.0, 6.0 * 9.81)))
+    assert pull["force_direction_gravity_only"] == [0.0, -1.0] and "1.0" in pull["poses_rad"]
+    # the arrays for the figures survive an .npz round trip
+    arrays = sc.data_arrays(sc.SCENARIOS["push"], rec)
+    np.savez_compressed(tmp_path / "r.npz", **arrays)
+    with np.load(tmp_path / "r.npz") as z:
+        assert int(z["n_segments"]) == 1 and z["seg0_t_s"][0] == pytest.approx(1.2)
+        assert z["spliced_at_s"].tolist() == pytest.approx([1.2]) and z["t_s"][0] == pytest.approx(-0.2)
+        assert json.loads(str(z["events"]))[0]["kind"] == "push"
