@@ -58,7 +58,7 @@ from purpose_ros.fast_io import (
     raise_dds_threads,
 )
 from purpose_ros.loop_publisher import LoopPublisher
-from purpose_ros.params import Param, declare_all
+from purpose_ros.params import InvalidParameter, Param, declare_all
 from purpose_ros.shutdown import stopping_by_signal
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS
@@ -81,7 +81,7 @@ from purpose_control.estimation import EstimatorOptions, ExternalForceEstimator 
 from purpose_control.reference import ValidationOptions  # noqa: E402
 from purpose_control.tracker import Mode, PreparedTrajectory, Tracker, TrackerOptions  # noqa: E402
 from purpose_control.tvlqr import LqrOptions  # noqa: E402
-from purpose_robot.description import JOINT_NAMES  # noqa: E402
+from purpose_robot.description import JOINT_NAMES, PAYLOAD_MAX_KG  # noqa: E402
 
 QOS_1KHZ = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # The tracker's own reader of /joint_states keeps only the newest states: a controller answers
@@ -98,58 +98,63 @@ _E = EstimatorOptions()
 
 # Every parameter, declared once, with its unit; defaults come from the core's options.
 PARAMETERS: tuple[Param, ...] = (
-    Param("payload_kg", float(_T.payload_kg), "nominal payload of the tracker's model (kg, >= 0)"),
+    Param("payload_kg", float(_T.payload_kg), "nominal payload of the tracker's model (kg)",
+          low=0.0, high=PAYLOAD_MAX_KG),
     Param("q_position", [float(v) for v in _T.lqr.q_position],
-           "TV-LQR weight on position error per joint (1/rad^2, per 1 ms step)"),
+          "TV-LQR weight on position error per joint (1/rad^2, per 1 ms step)", low=0.0, length=3),
     Param("q_velocity", [float(v) for v in _T.lqr.q_velocity],
-           "TV-LQR weight on velocity error per joint (1/(rad/s)^2, per step)"),
+          "TV-LQR weight on velocity error per joint (1/(rad/s)^2, per step)", low=0.0, length=3),
     Param("r_torque", [float(v) for v in _T.lqr.r_torque],
-           "TV-LQR weight on torque per joint (1/Nm^2, per step)"),
+          "TV-LQR weight on torque per joint (1/Nm^2, per step; > 0: the Riccati recursion inverts it)",
+          low=1e-12, length=3),
     Param("stale_state_timeout_s", float(_T.stale_state_timeout_s),
-           "wall-clock gap without /joint_states before fault (s)"),
+          "wall-clock gap without /joint_states before fault (s)", low=1e-3, high=1e10),
     Param("start_tolerance_rad", float(_T.validation.start_tolerance_rad),
-           "largest |q_ref(0) - q_measured| per joint to accept a trajectory (rad)"),
-    Param("status_rate_hz", 50.0, "rate of /tracker/status (Hz; plus one on every change)"),
+          "largest |q_ref(0) - q_measured| per joint to accept a trajectory (rad)", low=0.0, high=math.pi),
+    Param("status_rate_hz", 50.0, "rate of /tracker/status (Hz; plus one on every change)", low=0.1, high=1000.0),
     Param("stale_check_rate_hz", 50.0,
-           "rate of the staleness check while no state arrives (Hz, steady clock; the 1 kHz thread's "
-           "longest wait)"),
+          "rate of the staleness check while no state arrives (Hz, steady clock; the 1 kHz thread's "
+          "longest wait)", low=1.0, high=1000.0),
     Param("realtime_priority", 0,
-           "SCHED_FIFO priority 1..99 of the 1 kHz thread that answers the states (0: normal "
-           "scheduling; refused without CAP_SYS_NICE: a warning, not a failure)"),
+          "SCHED_FIFO priority 1..99 of the 1 kHz thread that answers the states (0: normal "
+          "scheduling; refused without CAP_SYS_NICE: a warning, not a failure)", low=0, high=99),
     Param("dds_thread_priority", 0,
-           "SCHED_FIFO priority 1..99 of this process's Fast DDS threads, which deliver the states "
-           "(0: normal scheduling)"),
+          "SCHED_FIFO priority 1..99 of this process's Fast DDS threads, which deliver the states "
+          "(0: normal scheduling)", low=0, high=99),
     Param("timing_record_path", "",
-           "if set: record every answered state (take and publish wall time, stamp) and write them to "
-           "this .npz file at exit (bench/bench_graph_timing.py; '' = off)"),
-    Param("timing_record_max_ticks", 1_200_000, "timing record: ticks kept at most (ticks, 20 min at 1 kHz)"),
+          "if set: record every answered state (take and publish wall time, stamp) and write them to "
+          "this .npz file at exit (bench/bench_graph_timing.py; '' = off)"),
+    Param("timing_record_max_ticks", 1_200_000, "timing record: ticks kept at most (ticks, 20 min at 1 kHz)",
+          low=0, high=100_000_000),
     Param("command_delay_ticks", int(_T.command_delay_ticks),
-           "the loop's designed command delay (control periods, 0..5; the driver's parameter of the same "
-           "name): a command answering the state of tick k acts from tick k + d"),
+          "the loop's designed command delay (control periods; the driver's parameter of the same "
+          "name): a command answering the state of tick k acts from tick k + d", low=0, high=5),
     Param("delay_compensation", bool(_T.delay_compensation),
-           "predict the state command_delay_ticks ahead (the gain schedule's discrete model and the "
-           "commands in flight) and answer for that time; false: answer for the state's own time"),
+          "predict the state command_delay_ticks ahead (the gain schedule's discrete model and the "
+          "commands in flight) and answer for that time; false: answer for the state's own time"),
     Param("accept_trajectories_from_before_start", False,
-           "execute a trajectory published before this tracker started (the latched topic replays the last "
-           "plan to a late or restarted tracker); false: reject it as stale_trajectory"),
+          "execute a trajectory published before this tracker started (the latched topic replays the last "
+          "plan to a late or restarted tracker); false: reject it as stale_trajectory"),
     Param("drop_late_trajectories", bool(_T.drop_late_trajectories),
-           "re-planning (issue 14): a trajectory with a start stamp accepted at or after that stamp is dropped and "
-           "counted (a splice missed is never applied late); false: it starts part-way"),
+          "re-planning (issue 14): a trajectory with a start stamp accepted at or after that stamp is dropped and "
+          "counted (a splice missed is never applied late); false: it starts part-way"),
     Param("late_period_s", 1.5e-3,
-           "a state arriving this long (wall clock) after the previous one is a late tick (s; not "
-           "counted with use_sim_time)"),
+          "a state arriving this long (wall clock) after the previous one is a late tick (s; not "
+          "counted with use_sim_time)", low=1e-4, high=1.0),
     Param("estimated_wrench_rate_hz", 100.0,
-           "rate of /estimated_ee_wrench in the states' time (Hz, at most 1000; 0: not published, the "
-           "estimator still runs and the status carries its estimate)"),
+          "rate of /estimated_ee_wrench in the states' time (Hz; 0: not published, the "
+          "estimator still runs and the status carries its estimate)", low=0.0, high=1000.0),
     Param("estimator_every_n_states", 5,
-           "run the estimator on every n-th state answered (1..10; 5: 200 Hz at 1 kHz, a divisor of the wrench period; "
-           "about 10 us a tick saved on the 1 kHz path; the observer integrates over the states' own time steps)"),
+          "run the estimator on every n-th state answered (5: 200 Hz at 1 kHz, a divisor of the wrench period; "
+          "about 10 us a tick saved on the 1 kHz path; the observer integrates over the states' own time steps)",
+          low=1, high=10),
     Param("estimator_gain_per_s", float(_E.observer_gain_per_s),
-           "momentum observer bandwidth K_o (1/s): a force step shows 63 % after 1/K_o"),
+          "momentum observer bandwidth K_o (1/s): a force step shows 63 % after 1/K_o", low=1e-3, high=1e4),
     Param("estimator_payload_time_constant_s", float(_E.payload_time_constant_s),
-           "forgetting time of the payload fit (s): the payload estimate follows a change within about this"),
+          "forgetting time of the payload fit (s): the payload estimate follows a change within about this",
+          low=1e-3, high=1e4),
     Param("estimate_payload", bool(_E.estimate_payload),
-           "fit the payload (false: it stays at payload_kg and the observer reports everything as external force)"),
+          "fit the payload (false: it stays at payload_kg and the observer reports everything as external force)"),
 )
 
 STATUS_SCHEMA = "tracker_status"
@@ -180,7 +185,8 @@ class TrackerNode(Node):
         self.in_process = in_process
         # in process: the rt host's sending thread for the command and periodic statuses (observers only)
         self.offload: LoopPublisher | None = None
-        declare_all(self, PARAMETERS)
+        # in process the rt host checks the names against both nodes' tables (shared overrides)
+        declare_all(self, PARAMETERS, check_unknown=not in_process)
         if in_process:
             # The driver in this process sets the ROS clock (follow_clock) whenever it publishes
             # /clock: the subscription would cost an executor wake-up per message, which takes
@@ -190,15 +196,11 @@ class TrackerNode(Node):
                     self.destroy_subscription(sub)
         g = self.get_parameter
 
-        def floats3(name: str) -> tuple[float, float, float]:
+        def floats3(name: str) -> tuple[float, float, float]:  # (3 values >= 0: checked by the table)
             v = [float(x) for x in g(name).value]
-            if len(v) != 3 or not all(math.isfinite(x) and x >= 0.0 for x in v):
-                raise ValueError(f"parameter {name} must be 3 finite numbers >= 0, got {v}")
             return (v[0], v[1], v[2])
 
         payload = float(g("payload_kg").value)
-        if not (math.isfinite(payload) and payload >= 0.0):
-            raise ValueError(f"parameter payload_kg must be a finite mass >= 0 kg, got {payload}")
         self.options = TrackerOptions(
             payload_kg=payload,
             stale_state_timeout_s=float(g("stale_state_timeout_s").value),
@@ -218,12 +220,8 @@ class TrackerNode(Node):
             estimate_payload=bool(g("estimate_payload").value)), self.options.robot)
         self.estimator_no_torque = 0  # states without 3 efforts (no spring torque: not estimated)
         self._estimate_every = int(g("estimator_every_n_states").value)
-        if not 1 <= self._estimate_every <= 10:
-            raise ValueError(f"parameter estimator_every_n_states must be 1..10, got {self._estimate_every}")
         self._estimate_skip = 0
         wrench_rate = float(g("estimated_wrench_rate_hz").value)
-        if not (math.isfinite(wrench_rate) and 0.0 <= wrench_rate <= 1000.0):
-            raise ValueError(f"parameter estimated_wrench_rate_hz must be in [0, 1000] Hz, got {wrench_rate}")
         # one wrench per slot of this many stamp ns (the first state in each: 100 Hz on average even
         # when the separate tracker skips states)
         self._wrench_every_ns = round(1e9 / wrench_rate) if wrench_rate > 0.0 else -1
@@ -769,7 +767,12 @@ def main(args: list[str] | None = None) -> int:
     """Spin the tracker until SIGINT/SIGTERM, then shut down cleanly (exit code 0)."""
     parent_watch.start_from_env("tracker")  # started by run_stack: stop when it dies
     rclpy.init(args=args)
-    node = TrackerNode()
+    try:
+        node = TrackerNode()
+    except InvalidParameter as exc:  # a value out of range, a wrong type, an unknown name
+        print(f"tracker: invalid parameter: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     sys.setswitchinterval(SWITCH_INTERVAL_S)

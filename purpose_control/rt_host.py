@@ -42,9 +42,12 @@ localhost.configure()  # before rclpy is imported: loopback-only DDS
 import rclpy  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 
+from purpose_control.node import PARAMETERS as TRACKER_PARAMETERS  # noqa: E402
 from purpose_control.node import SWITCH_INTERVAL_S, TrackerNode  # noqa: E402
 from purpose_ros.loop_publisher import LoopPublisher  # noqa: E402
+from purpose_ros.params import InvalidParameter, unknown_message, unknown_overrides  # noqa: E402
 from sea_driver_sim.errors import InvalidConfig, InvalidReset  # noqa: E402
+from sea_driver_sim.node import PARAMETERS as DRIVER_PARAMETERS  # noqa: E402
 from sea_driver_sim.node import SeaDriverNode  # noqa: E402
 from sea_driver_sim.realtime import raise_python_threads  # noqa: E402
 
@@ -61,6 +64,13 @@ def main(args: list[str] | None = None) -> int:
     try:
         tracker = TrackerNode(in_process=True)
         driver = SeaDriverNode(in_process_controller=True)
+        # both nodes take this process's global -p overrides: a name is unknown if neither has it
+        unknown = sorted((set(unknown_overrides(tracker, (p.name for p in TRACKER_PARAMETERS)))
+                          - {p.name for p in DRIVER_PARAMETERS})
+                         | (set(unknown_overrides(driver, (p.name for p in DRIVER_PARAMETERS)))
+                            - {p.name for p in TRACKER_PARAMETERS}))
+        if unknown:
+            raise InvalidParameter(unknown_message("rt_host", unknown, TRACKER_PARAMETERS + DRIVER_PARAMETERS))
         driver.controller = tracker.answer_state
         driver.post_tick = tracker.publish_due_status
         driver.clock_follower = tracker.follow_clock  # sim time without a /clock subscription

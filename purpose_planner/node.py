@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from purpose_ros import localhost, parent_watch
+from purpose_ros.params import InvalidParameter, Param, declare_all
 
 localhost.configure()  # before rclpy: this process's DDS stays on loopback (keeps ROS_DOMAIN_ID)
 
@@ -78,6 +79,44 @@ DEFAULT_CURRENT_STATE_TIMEOUT_S = 0.5  # start "current": longest wait for a mea
 # start "current": largest measured |qd| per joint taken as "at rest" (the plans start at rest;
 # a held arm measures ~1e-4 rad/s), rad/s
 DEFAULT_CURRENT_STATE_MAX_SPEED_RAD_S = 0.05
+
+
+def _replan_defaults() -> Any:
+    from purpose_planner.replan import ReplanOptions
+
+    return ReplanOptions()
+
+
+_RO = _replan_defaults()
+# Every parameter, declared once, with its unit and rule (purpose_ros.params; docs/parameters.md).
+PARAMETERS: tuple[Param, ...] = (
+    Param("queue_depth", DEFAULT_QUEUE_DEPTH,
+          "requests that may wait behind the running solve (requests; more are refused 'busy')", low=0, high=100),
+    Param("status_period_s", DEFAULT_STATUS_PERIOD_S, "/planner/status period (s)", low=0.01, high=60.0),
+    Param("warm_up_tasks", list(DEFAULT_WARM_UP_TASKS),
+          "solvers built at start (task names; [''] for none)", choices=None),
+    Param("compiled_solver", DEFAULT_COMPILED_SOLVER,
+          "solve with the compiled fatrop passes (1.5-2x faster per iteration; a machine's first start "
+          "compiles them, 2-4 min per pass, later starts load them from the cache)"),
+    Param("solver_cache_dir", "",
+          "folder of the compiled solvers ('': $PURPOSE_CACHE_DIR or ~/.cache/purpose)"),
+    Param("current_state_timeout_s", DEFAULT_CURRENT_STATE_TIMEOUT_S,
+          "start 'current': longest wait for a measured /joint_states (s; then no_current_state)",
+          low=1e-3, high=60.0),
+    Param("current_state_max_speed_rad_s", DEFAULT_CURRENT_STATE_MAX_SPEED_RAD_S,
+          "start 'current': largest measured |qd| per joint taken as at rest (rad/s; above: arm_moving)",
+          low=0.0, high=10.0),
+    Param("replan", False,
+          "re-plan every plan's rest during its execution (issue 14; a request's replan overrides it; "
+          "needs /tracker/status, listens to /planner/target, figures on /planner/replan_status)"),
+    Param("replan_rate_hz", float(_RO.rate_hz), "re-plan samples per second (Hz)", low=0.1, high=200.0),
+    Param("replan_lead_s", float(_RO.lead_s),
+          "splice time after the measured state's stamp (s): covers the solve, the transport and the gains",
+          low=0.01, high=1.99),
+    Param("replan_method", str(_RO.method),
+          "'full' (a converged warm re-solve, measured better) or 'rti' (one SQP step)", choices=("full", "rti")),
+    Param("replan_use_estimate", True, "re-plan with the tracker's payload and force estimate"),
+)
 START_CURRENT = "current"  # the value of start_q_rad that asks for the measured state
 # start "current": a measured pose this close outside the joint range (the hold's and the
 # encoders' error at a limit, e.g. the upright pose q1 = pi) is taken at the limit, rad
@@ -597,53 +636,29 @@ def to_joint_trajectory(arrays: dict[str, np.ndarray], stamp_s: float = 0.0, fra
 class PlannerNode(Node):
     """Thin ROS shell around :class:`PlannerService`.
 
-    Parameters (ROS, declared once here):
-        queue_depth (int, default 4): requests that may wait behind the running solve.
-        status_period_s (float, s, default 0.5): /planner/status period.
-        warm_up_tasks (string[], default [strong, fast, blend]): solvers built at start; [""] for none.
-        compiled_solver (bool, default false): solve with the compiled fatrop passes
-            (``PlannerOptions.compiled``: 1.5-2x faster per iteration; the first start on a
-            machine compiles for 2-4 min per pass, later starts load them from the cache).
-        solver_cache_dir (string, default ""): folder of the compiled solvers ("" : the default,
-            ``$PURPOSE_CACHE_DIR`` or ``~/.cache/purpose``).
-        current_state_timeout_s (float, s, default 0.5): start "current": longest wait for a
-            measured /joint_states (then ``no_current_state``).
-        current_state_max_speed_rad_s (float, rad/s, default 0.05): start "current": largest
-            measured |qd| per joint taken as at rest (above: ``arm_moving``).
-        replan (bool, default false): re-plan every plan's rest during its execution (issue 14,
-            :mod:`purpose_planner.replan_loop`; a request's ``replan`` overrides it); needs
-            /tracker/status; listens to /planner/target; figures on /planner/replan_status.
-        replan_rate_hz (float, default 20), replan_lead_s (float, s, default 0.8: splice =
-            the state's stamp + this), replan_method ("full" or "rti"), replan_use_estimate
-            (bool, default true: payload and force from the tracker's estimate).
+    Parameters: the table ``PARAMETERS`` (units, ranges, choices; docs/parameters.md).
     """
 
     def __init__(self, make_planner: Callable[[bool, str | None], Any],
                  parse_request: Callable[[dict[str, Any]], Any], node_name: str = "planner") -> None:
         super().__init__(node_name)
-        depth = int(self.declare_parameter("queue_depth", DEFAULT_QUEUE_DEPTH).value)
-        period_s = float(self.declare_parameter("status_period_s", DEFAULT_STATUS_PERIOD_S).value)
-        tasks = [t for t in self.declare_parameter("warm_up_tasks", list(DEFAULT_WARM_UP_TASKS)).value if t]
-        compiled = bool(self.declare_parameter("compiled_solver", DEFAULT_COMPILED_SOLVER).value)
-        cache_dir = str(self.declare_parameter("solver_cache_dir", "").value) or None
-        self._current_timeout_s = float(self.declare_parameter(
-            "current_state_timeout_s", DEFAULT_CURRENT_STATE_TIMEOUT_S).value)
-        max_speed = float(self.declare_parameter(
-            "current_state_max_speed_rad_s", DEFAULT_CURRENT_STATE_MAX_SPEED_RAD_S).value)
-        if not (self._current_timeout_s > 0 and max_speed >= 0):
-            raise ValueError("current_state_timeout_s must be > 0 and current_state_max_speed_rad_s >= 0 "
-                             f"(got {self._current_timeout_s}, {max_speed})")
-        if depth < 0 or not period_s > 0:
-            raise ValueError(f"queue_depth must be >= 0 and status_period_s > 0 (got {depth}, {period_s})")
+        v = declare_all(self, PARAMETERS)
+        depth, period_s = int(v["queue_depth"]), float(v["status_period_s"])
+        unknown_tasks = sorted(set(t for t in v["warm_up_tasks"] if t) - set(DEFAULT_WARM_UP_TASKS))
+        if unknown_tasks:
+            raise InvalidParameter(f"parameter {node_name}:warm_up_tasks: unknown task(s) {unknown_tasks}; "
+                                   f"tasks are {list(DEFAULT_WARM_UP_TASKS)}")
+        tasks = [t for t in v["warm_up_tasks"] if t]
+        compiled = bool(v["compiled_solver"])
+        cache_dir = str(v["solver_cache_dir"]) or None
+        self._current_timeout_s = float(v["current_state_timeout_s"])
+        max_speed = float(v["current_state_max_speed_rad_s"])
         from purpose_planner.replan import ReplanOptions
 
-        ro = ReplanOptions()
-        replan_on = bool(self.declare_parameter("replan", False).value)
-        replan_opts = ReplanOptions(
-            rate_hz=float(self.declare_parameter("replan_rate_hz", ro.rate_hz).value),
-            lead_s=float(self.declare_parameter("replan_lead_s", ro.lead_s).value),
-            method=str(self.declare_parameter("replan_method", ro.method).value))
-        use_estimate = bool(self.declare_parameter("replan_use_estimate", True).value)
+        replan_on = bool(v["replan"])
+        replan_opts = ReplanOptions(rate_hz=float(v["replan_rate_hz"]), lead_s=float(v["replan_lead_s"]),
+                                    method=str(v["replan_method"]))
+        use_estimate = bool(v["replan_use_estimate"])
         planner = make_planner(compiled, cache_dir)
         self._t0_s = time.monotonic()
         self._result_pub = self.create_publisher(String, "/planner/result", LATCHED_QOS)
@@ -809,7 +824,12 @@ def main(args: list[str] | None = None) -> int:
     if os.environ.get("PURPOSE_REPLAN_DEBUG"):
         logging.getLogger("purpose_planner.replan_loop").setLevel(logging.DEBUG)
     rclpy.init(args=args)
-    node = PlannerNode(_default_planner, _default_parse_request)
+    try:
+        node = PlannerNode(_default_planner, _default_parse_request)
+    except InvalidParameter as exc:  # a value out of range, a wrong type, an unknown name
+        print(f"planner: invalid parameter: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     stopped = True

@@ -9,11 +9,17 @@ from typing import Any
 import numpy as np
 
 from purpose_planner.errors import InfeasibleTarget, InvalidRequest
-from purpose_robot.description import HANGING_Q, REFERENCE_ROBOT, TASK_PAYLOAD_KG, UPRIGHT_TARGET_M, Robot
+from purpose_robot.description import (
+    HANGING_Q,
+    PAYLOAD_MAX_KG,
+    REFERENCE_ROBOT,
+    TASK_PAYLOAD_KG,
+    UPRIGHT_TARGET_M,
+    Robot,
+)
 
 TASKS = ("strong", "fast", "blend")
 GRID_MIN, GRID_MAX = 3, 80          # above 80 intervals a solve takes tens of seconds
-PAYLOAD_MAX_KG = 20.0               # beyond this the arm cannot even hold itself
 DEGREE_MIN, DEGREE_MAX = 2, 8
 GUESS_DURATION_RANGE_S = (0.3, 30.0)  # an initial guess's duration (the solver bounds it further)
 

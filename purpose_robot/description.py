@@ -193,6 +193,7 @@ REFERENCE_ROBOT = Robot()
 
 # Payloads of the reference tasks (robot-model.md): strong and blend lift 6 kg, fast throws 2 kg.
 TASK_PAYLOAD_KG = {"strong": 6.0, "fast": 2.0, "blend": 6.0}
+PAYLOAD_MAX_KG = 20.0  # the largest payload planned or tracked (kg): beyond it the arm cannot hold itself
 
 # q = 0 hangs down: the start of every reference task, EE at (0, -0.86).
 HANGING_Q = (0.0, 0.0, 0.0)

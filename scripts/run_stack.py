@@ -409,6 +409,39 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
     }
 
 
+def check_child_parameters(cmds: dict[str, list[str]]) -> None:
+    """Every ``-p [node:]name:=value`` of the children against the nodes' parameter tables
+    (``purpose_ros.params``): an unknown name or a value out of range stops the run before any
+    process starts, with the node's own message. Raises ``purpose_ros.params.InvalidParameter``."""
+    from purpose_control.node import PARAMETERS as TRACKER
+    from purpose_planner.node import PARAMETERS as PLANNER
+    from purpose_ros.params import InvalidParameter, check_override
+    from sea_driver_sim.node import PARAMETERS as DRIVER
+
+    tables = {"sea_driver_sim": DRIVER, "tracker": TRACKER, "planner": PLANNER}
+    by_child = {"rt_host": ("sea_driver_sim", "tracker"), "driver": ("sea_driver_sim",),
+                "tracker": ("tracker",), "planner": ("planner",)}
+    for child, cmd in cmds.items():
+        nodes = by_child.get(child)
+        if nodes is None:  # not a ROS node with a table (the recorder)
+            continue
+        pairs = [cmd[i + 1] for i, a in enumerate(cmd[:-1]) if a == "-p"]
+        for pair in pairs:
+            key, _, text = pair.partition(":=")
+            node, _, name = key.rpartition(":")
+            targets = (node,) if node else nodes
+            if node and node not in nodes:
+                raise InvalidParameter(f"{child}: -p {pair}: no node {node!r} in this process ({', '.join(nodes)})")
+            errors = []
+            for t in targets:
+                try:
+                    check_override(tables[t], name, text, t)
+                except InvalidParameter as exc:
+                    errors.append(str(exc))
+            if len(errors) == len(targets):  # a global name must be right for one node at least
+                raise InvalidParameter(f"{child}: {errors[0]}")
+
+
 # A bag whose last /joint_states is older than the driver's last diagnostics by more than this
 # lost its tail (the recorder stalled at the end): diagnostics come every 10 ms.
 TAIL_SLACK_S = 0.05
@@ -1068,6 +1101,11 @@ def run(args: argparse.Namespace) -> int:
         if args.bag.exists():
             print(f"error: bag folder {args.bag} exists already", file=sys.stderr)
             return EXIT_USAGE
+    try:  # before any DDS configuration: reading the tables imports the node modules
+        check_child_parameters(child_commands(args, req))
+    except ValueError as exc:
+        print(f"run_stack: invalid node parameter: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     keep_logs = args.log_dir is not None
     log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="run_stack_"))
 

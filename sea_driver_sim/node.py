@@ -58,7 +58,7 @@ from purpose_ros.fast_io import (
     raise_dds_threads,
 )
 from purpose_ros.loop_publisher import LoopPublisher
-from purpose_ros.params import Param, declare_all
+from purpose_ros.params import InvalidParameter, Param, declare_all
 from purpose_ros.shutdown import stopping_by_signal
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS (idempotent)
@@ -73,7 +73,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64, String  # noqa: E402
 
 import msgs_json  # noqa: E402
-from purpose_robot.description import COMMAND_DELAY_TICKS, JOINT_NAMES  # noqa: E402
+from purpose_robot.description import COMMAND_DELAY_TICKS, JOINT_NAMES, PAYLOAD_MAX_KG  # noqa: E402
 from sea_driver_sim.commands import (  # noqa: E402
     parse_external_wrench,
     parse_push,
@@ -96,6 +96,7 @@ from sea_driver_sim.watchdog import (  # noqa: E402
     HOLD_DAMPING_NMS_RAD,
     HOLD_STIFFNESS_NM_RAD,
     TRACKING,
+    ZERO_TORQUE,
     GravityTorque,
     Watchdog,
 )
@@ -121,66 +122,74 @@ RTF_WINDOW_S = 1.0  # wall-clock window of the achieved real-time factor counter
 
 # Every parameter, declared once: name, default, description with unit.
 PARAMETERS: tuple[Param, ...] = (
-    Param("payload_kg", float(_DEFAULTS.payload_kg), "point mass at the end effector (kg, >= 0)"),
-    Param("initial_q_rad", [float(v) for v in _DEFAULTS.q0_rad], "initial link angles, 3 floats (rad)"),
+    Param("payload_kg", float(_DEFAULTS.payload_kg), "point mass at the end effector (kg)",
+          low=0.0, high=PAYLOAD_MAX_KG),
+    Param("initial_q_rad", [float(v) for v in _DEFAULTS.q0_rad], "initial link angles, 3 floats (rad)",
+          low=-math.pi, high=math.pi, length=3),
     Param("watchdog_timeout_s", 0.05,
-           "no fresh command for this long -> the safe mode, safe_mode (s; sim time in sim mode)"),
-    Param("zero_torque_damping_nms_rad", 5.0, "joint damping rendered in zero-torque mode (Nm per rad/s)"),
+           "no fresh command for this long -> the safe mode, safe_mode (s; sim time in sim mode)", low=1e-3, high=10.0),
+    Param("zero_torque_damping_nms_rad", 5.0, "joint damping rendered in zero-torque mode (Nm per rad/s)",
+          low=0.0, high=100.0),
     Param("safe_mode", HOLD,
            "what the watchdog renders without a fresh command: 'hold' (gravity compensation of the model "
            "with this driver's payload, plus K_p towards the position where the hold began and damping) "
-           "or 'zero_torque' (damped zero torque: the arm falls)"),
+           "or 'zero_torque' (damped zero torque: the arm falls)", choices=(HOLD, ZERO_TORQUE)),
     Param("hold_stiffness_nm_rad", list(HOLD_STIFFNESS_NM_RAD),
-           "hold: K_p per joint towards the position where the hold began (Nm/rad, 3 floats >= 0)"),
+           "hold: K_p per joint towards the position where the hold began (Nm/rad, 3 floats >= 0)",
+          low=0.0, high=1e4, length=3),
     Param("hold_damping_nms_rad", list(HOLD_DAMPING_NMS_RAD),
            "hold: joint damping per joint (Nm per rad/s, 3 floats >= 0; above ~35 on joints 1-2 or ~9 on "
-           "joint 3 the SEA loop buzzes)"),
+           "joint 3 the SEA loop buzzes)", low=0.0, high=1e3, length=3),
     Param("hold_blend_s", HOLD_BLEND_S,
-           "hold: blend from the last command to the hold torque over this time after a watchdog trip (s)"),
-    Param("clock_mode", "realtime", "'realtime' (1 kHz against the wall clock) or 'sim' (publish /clock)"),
+           "hold: blend from the last command to the hold torque over this time after a watchdog trip (s)",
+          low=0.0, high=10.0),
+    Param("clock_mode", "realtime", "'realtime' (1 kHz against the wall clock) or 'sim' (publish /clock)",
+          choices=("realtime", "sim")),
     Param("lockstep", False, "sim mode: wait for the command stamped like the last state before stepping"),
     Param("sim_speed", SIM_SPEED_DEFAULT,
            "sim mode without lockstep: target real-time factor of the wall-clock pacing (0: as fast as "
-           "possible)"),
+           "possible)", low=0.0, high=100.0),
     Param("sim_max_delay_ticks", SIM_MAX_DELAY_TICKS_DEFAULT,
            "sim pacing: while commands flow, hold a step until the latest command answers a state at "
-           "most this many ticks old (ticks, >= 0; -1: never wait)"),
+           "most this many ticks old (ticks, >= 0; -1: never wait)", low=-1, high=1000),
     Param("sim_wait_timeout_s", 0.02,
-           "sim pacing: longest wall-time hold of one step for a command (s; counted as a lockstep timeout)"),
+           "sim pacing: longest wall-time hold of one step for a command (s; counted as a lockstep timeout)",
+          low=0.0, high=10.0),
     Param("sim_max_lag_s", 0.005,
            "sim pacing: wall-clock backlog above which the pacing restarts instead of bursting (s; with an "
            "in-process controller, the rt host, the larger of max_lag_s and 1 s applies instead: its tracker "
-           "answers every burst step)"),
+           "answers every burst step)", low=1e-4, high=10.0),
     Param("lockstep_timeout_s", 1.0,
-           "sim lockstep: longest wall-time wait for a command before stepping (s)"),
-    Param("diagnostics_rate_hz", 100.0, "rate of /sea/diagnostics (Hz, divides 1 kHz)"),
-    Param("max_lag_s", 0.1, "realtime: backlog above which the tick schedule restarts (s)"),
+           "sim lockstep: longest wall-time wait for a command before stepping (s)", low=1e-3, high=60.0),
+    Param("diagnostics_rate_hz", 100.0, "rate of /sea/diagnostics (Hz, divides 1 kHz)", low=0.1, high=1000.0),
+    Param("max_lag_s", 0.1, "realtime: backlog above which the tick schedule restarts (s)", low=1e-3, high=10.0),
     Param("realtime_priority", 0,
            "realtime and paced sim time: SCHED_FIFO priority 1..99 of the stepping thread (0: normal "
-           "scheduling; lockstep and unpaced sim time never sleep and keep normal scheduling)"),
+           "scheduling; lockstep and unpaced sim time never sleep and keep normal scheduling)", low=0, high=99),
     Param("dds_thread_priority", 0,
            "realtime: SCHED_FIFO priority 1..99 of this process's Fast DDS threads, which deliver the "
-           "commands and share the writers' locks with the loop's publishes (0: normal scheduling)"),
+           "commands and share the writers' locks with the loop's publishes (0: normal scheduling)", low=0, high=99),
     Param("clock_rate_hz", 1000.0,
            "sim mode: rate of /clock in simulated time (Hz, 1 kHz divided by an integer; every state "
-           "is stamped anyway, /clock only drives the other nodes' ROS clocks)"),
+           "is stamped anyway, /clock only drives the other nodes' ROS clocks)", low=0.1, high=1000.0),
     Param("timing_record_path", "",
            "if set: record every tick (wall time, lateness, command delay) and write them to this .npz "
            "file at exit (bench/bench_graph_timing.py; '' = off)"),
-    Param("timing_record_max_ticks", 1_200_000, "timing record: ticks kept at most (ticks, 20 min at 1 kHz)"),
-    Param("substeps", int(_DEFAULTS.substeps), "physics sub-steps per 1 ms control period"),
+    Param("timing_record_max_ticks", 1_200_000, "timing record: ticks kept at most (ticks, 20 min at 1 kHz)",
+          low=0, high=100_000_000),
+    Param("substeps", int(_DEFAULTS.substeps), "physics sub-steps per 1 ms control period", low=1, high=100),
     Param("command_delay_ticks", COMMAND_DELAY_TICKS,
            "designed command delay (control periods, 0..5): the command answering the state of tick k "
            "is applied from tick k + d on, like a fieldbus that sends it with the next cycle; an older "
-           "command applied instead is a late command"),
+           "command applied instead is a late command", low=0, high=5),
     Param("dob_enabled", bool(_DEFAULTS.dob_enabled), "SEA disturbance observer on"),
     Param("encoder_quantization", bool(_DEFAULTS.encoder_quantization), "quantise encoder readings"),
     Param("soft_limit_margin_rad", float(_DEFAULTS.soft_limit_margin_rad),
-           "soft-limit wall starts this far outside the joint range (rad)"),
+           "soft-limit wall starts this far outside the joint range (rad)", low=0.0, high=1.0),
     Param("soft_limit_stiffness_nm_rad", float(_DEFAULTS.soft_limit_stiffness_nm_rad),
-           "soft-limit wall stiffness (Nm/rad)"),
+           "soft-limit wall stiffness (Nm/rad)", low=0.0, high=1e5),
     Param("soft_limit_damping_nms_rad", float(_DEFAULTS.soft_limit_damping_nms_rad),
-           "soft-limit wall damping (Nm per rad/s)"),
+           "soft-limit wall damping (Nm per rad/s)", low=0.0, high=1e4),
 )
 
 
@@ -195,7 +204,8 @@ class SeaDriverNode(Node):
 
     def __init__(self, in_process_controller: bool = False, context: Any = None) -> None:
         super().__init__("sea_driver_sim", context=context)
-        declare_all(self, PARAMETERS)
+        # in process the rt host checks the names against both nodes' tables (shared overrides)
+        declare_all(self, PARAMETERS, check_unknown=not in_process_controller)
         g = self._get
         self.clock_mode = str(g("clock_mode"))
         if self.clock_mode not in ("realtime", "sim"):
@@ -751,7 +761,7 @@ def main(args: list[str] | None = None) -> int:
         executor.spin()  # /sea/reset and the parameter services; the loop thread takes the commands
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (InvalidConfig, InvalidReset) as exc:
+    except (InvalidConfig, InvalidReset, InvalidParameter) as exc:
         print(f"sea_driver_sim: invalid parameter: {exc}", file=sys.stderr)
         code = 2
     except Exception:
