@@ -90,7 +90,8 @@ def main(args: list[str] | None = None) -> int:
             # The executor, the gain pool's threads and the watchers share the GIL with the loop:
             # below it (and below Fast DDS's threads and the sending thread), above every normal
             # process, so none is preempted while holding the GIL (see the docstring).
-            outcome = raise_python_threads(max(driver.loop_priority - 3, 1))
+            sender = offload.thread_id if offload is not None else None  # it sets its own priority
+            outcome = raise_python_threads(max(driver.loop_priority - 3, 1), skip=[sender] if sender else [])
             (driver.get_logger().warning if "refused" in outcome else driver.get_logger().info)(outcome)
         driver.start()
         executor.spin()

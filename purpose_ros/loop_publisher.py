@@ -89,6 +89,11 @@ class LoopPublisher:
     def backlog(self) -> int:
         return len(self._queue)
 
+    @property
+    def thread_id(self) -> int | None:
+        """Native id of the sending thread (it sets its own priority)."""
+        return self._thread.native_id
+
     # --------------------------------------------------------------- sending thread
     def _call(self, fn: Callable[[Any], Any], arg: Any) -> None:
         try:
