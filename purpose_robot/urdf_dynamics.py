@@ -161,6 +161,9 @@ def _validate(
     for jname, joint in joints.items():
         _floats(joint.find("origin"), "xyz", "0 0 0", f"joint {jname!r} origin")
         _floats(joint.find("origin"), "rpy", "0 0 0", f"joint {jname!r} origin")
+        if jname not in joint_names and joint.get("type") != "fixed":
+            # locked at 0, which is exactly a fixed joint at its origin (and spares adam's prismatic bug)
+            joint.set("type", "fixed")
     for frame in (base_frame, ee_frame):
         if frame not in links:
             raise UrdfModelError(f"frame {frame!r} is not a link of the URDF (its links: {sorted(links)})")
@@ -196,7 +199,7 @@ def build_urdf_dynamics(
         urdf: URDF XML text, or the path of a URDF file.
         joint_names: the actuated joints, in the order of q (revolute or continuous: prismatic
             joints are refused, adam-robotics 0.5.0 gets them wrong); joints not listed are
-            locked at 0.
+            locked at 0 (made fixed joints before adam reads the URDF).
         base_frame: the URDF's root link, or a link fixed to it: p and J are expressed in it.
         ee_frame: the link whose origin is the EE point and carries the payload.
         gravity_mps2: gravity vector (3,) in the base frame, m/s^2 (the reference arm: (0, -9.81, 0)).

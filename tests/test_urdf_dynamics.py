@@ -165,6 +165,23 @@ def test_matches_pinocchio(dyn, payload):
         _close(dyn.jac(q), J[:2])
 
 
+def test_unlisted_joints_are_locked_at_zero():
+    """A prismatic finger (0.3 kg) not in joint_names is locked at 0: equal to Pinocchio's reduced model."""
+    finger = ('<link name="finger"><inertial><origin xyz="0.02 -0.03 0" rpy="0 0 0"/><mass value="0.3"/>'
+              '<inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-4"/></inertial></link>'
+              '<joint name="finger_slide" type="prismatic"><parent link="link3"/><child link="finger"/>'
+              '<origin xyz="0 -0.1 0" rpy="0 0 0"/><axis xyz="1 0 0"/>'
+              '<limit lower="0" upper="0.04" effort="10" velocity="1"/></joint></robot>')
+    text = urdf_text().replace("</robot>", finger)
+    dyn = _build(text)
+    full, _ = _pinocchio(text, (0, -REFERENCE_ROBOT.gravity_mps2, 0))
+    model = pin.buildReducedModel(full, [full.getJointId("finger_slide")], pin.neutral(full))
+    data = model.createData()
+    for q, qd, qdd in _states(n=10, seed=8):
+        _close(dyn.mass(q, 0.0), _pin_mass(model, data, q))
+        _close(dyn.tau(q, qd, qdd, 0.0), pin.rnea(model, data, q, qd, qdd))
+
+
 def test_forward_dynamics_inverts_inverse_dynamics(dyn):
     for q, qd, qdd in _states(n=10, seed=6):
         _close(dyn.qdd(q, qd, dyn.tau(q, qd, qdd, 6.0), 6.0), qdd)
