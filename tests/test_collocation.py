@@ -36,7 +36,7 @@ def test_bernstein_coefficients_bound_the_collocation_polynomial():
 def test_stagewise_layout_round_trips_and_has_the_stage_structure(torque):
     opts = PlannerOptions(torque_interpolation=torque)
     tr = build_transcription("strong", 6, 5, False, REFERENCE_ROBOT, opts)
-    w = np.arange(tr.n_w, dtype=float)
+    w = 1.0 + np.arange(tr.n_w, dtype=float)  # distinct, nonzero values: a copy shows where it came from
     z = tr.to_nlp(w)
     assert z.size == tr.nlp["x"].numel()
     np.testing.assert_array_equal(tr.from_nlp(z), w)
@@ -45,8 +45,9 @@ def test_stagewise_layout_round_trips_and_has_the_stage_structure(torque):
     assert st["nx"] == [nx] * 7 and st["nu"] == [nu] * 6 + [0]
     assert st["N"] == 6 and sum(st["nx"]) + sum(st["nu"]) == z.size
     assert sum(st["nx"][1:]) + sum(st["ng"]) == len(tr.lbg) == len(st["equality"])
-    # every stage carries the duration T as its 7th state, a copy of w[0]
-    assert np.all(z[[k * (nx + nu) + 6 for k in range(6)]] == 0.0)
+    # every stage carries the duration T as its 7th state, a copy of w[T] (the first variable)
+    assert tr.index()["T"] == 0
+    np.testing.assert_array_equal(z[[k * (nx + nu) + 6 for k in range(7)]], w[0])
     if torque == "linear":
         # the knot torque is the state of its stage and the end torque (control) of the one before
         ix = tr.index()
@@ -57,7 +58,7 @@ def test_stagewise_layout_round_trips_and_has_the_stage_structure(torque):
             np.testing.assert_array_equal(control, state)
     # each variable of w is bounded on exactly one of its copies in z (bounds on two copies tied by
     # an equality would be linearly dependent)
-    lb, ub = tr.bounds_to_nlp(-(1 + w), 1 + w)
+    lb, ub = tr.bounds_to_nlp(-w, w)
     bounded = np.isfinite(lb)
     assert np.array_equal(np.sort(tr.order[bounded]), np.arange(tr.n_w))
     assert np.all(np.isfinite(ub) == bounded)

@@ -16,6 +16,7 @@ from purpose_control.reference import (
     ValidationOptions,
     validate_reference,
 )
+from purpose_robot.description import REFERENCE_ROBOT, Robot
 
 
 @dataclass
@@ -85,7 +86,25 @@ def test_resample_keeps_the_end_point(ref: Reference) -> None:
 
 
 def test_valid_reference_passes(ref: Reference) -> None:
-    validate_reference(ref, q_now_rad=np.zeros(3))
+    # inside every limit of the description, checked here directly (it touches the lower bound of
+    # joints 2 and 3 at rest, and peaks at 54.7 Nm on joint 1)
+    lim = REFERENCE_ROBOT.limits
+    assert np.all(ref.q >= np.array(lim.q_min_rad)) and np.all(ref.q <= np.array(lim.q_max_rad))
+    assert np.all(np.abs(ref.qd) <= np.array(lim.qd_max_rad_s))
+    assert np.all(np.abs(ref.u_ff) <= np.array(lim.u_max_nm))
+    assert np.all(np.diff(ref.t_s) > 0.0) and ref.t_s[0] == 0.0 and np.all(ref.q[0] == 0.0)
+    validate_reference(ref, q_now_rad=np.zeros(3))  # raises on a violation
+    # it passes on its values, not because nothing is looked at: a joint-1 torque limit just below
+    # its peak (limit + the 0.5 Nm tolerance 0.1 Nm short of it) rejects it, 0.1 Nm above admits it
+    peak = float(np.abs(ref.u_ff[:, 0]).max())
+    tol = ValidationOptions().torque_tolerance_nm
+
+    def with_u1_max(u1: float) -> Robot:
+        return replace(REFERENCE_ROBOT, limits=replace(lim, u_max_nm=(u1, *lim.u_max_nm[1:])))
+
+    validate_reference(ref, robot=with_u1_max(peak - tol + 0.1), q_now_rad=np.zeros(3))
+    with pytest.raises(errors.TorqueLimitViolation, match="joint1 torque"):
+        validate_reference(ref, robot=with_u1_max(peak - tol - 0.1), q_now_rad=np.zeros(3))
 
 
 def test_joint_names_must_match(ref: Reference) -> None:

@@ -6,12 +6,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 from purpose_control import errors
 from purpose_control.evaluation import RigidArmPlant, quintic_reference, run
 from purpose_control.reference import Reference
 from purpose_control.tracker import Mode, PreparedTrajectory, Tracker, TrackerOptions, prepare
-from purpose_control.tvlqr import GainSchedule
+from purpose_control.tvlqr import GainSchedule, LqrOptions
 from purpose_robot.model import arm_model
 
 # the control law as eq. (9) writes it: no loop delay to predict across (tested separately below)
@@ -52,9 +53,41 @@ def test_idle_sends_no_command() -> None:
     assert tr.mode == Mode.IDLE and cmd.tau_nm is None
 
 
+def independent_gains(ref: Reference, k: int, payload_kg: float, lqr: LqrOptions) -> tuple[np.ndarray, np.ndarray]:
+    """(K_lqr of step k, hold gain) computed here without purpose_control.tvlqr: central finite
+    differences of the model's dynamics, zero-order hold by scipy's expm, the hold gain from
+    scipy's DARE at the final point at rest, the backward Riccati recursion written out."""
+    model = arm_model()
+    dt, Q, R = lqr.dt_s, lqr.Q, lqr.R
+    h = 1e-6
+
+    def discrete(q: np.ndarray, qd: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        def f(x: np.ndarray, uu: np.ndarray) -> np.ndarray:
+            return np.r_[x[3:], np.asarray(model.qdd(x[:3], x[3:], uu, payload_kg)).ravel()]
+
+        x = np.r_[q, qd]
+        Ac = np.stack([(f(x + h * e, u) - f(x - h * e, u)) / (2 * h) for e in np.eye(6)], axis=1)
+        Bc = np.stack([(f(x, u + h * e) - f(x, u - h * e)) / (2 * h) for e in np.eye(3)], axis=1)
+        big = np.zeros((9, 9))
+        big[:6, :6], big[:6, 6:] = Ac * dt, Bc * dt
+        E = scipy.linalg.expm(big)
+        return E[:6, :6], E[:6, 6:]
+
+    q_f = ref.q[-1]
+    Ah, Bh = discrete(q_f, Z, np.asarray(model.gravity(q_f, payload_kg)).ravel())
+    P = scipy.linalg.solve_discrete_are(Ah, Bh, Q, R)
+    K_hold = np.linalg.solve(R + Bh.T @ P @ Bh, Bh.T @ P @ Ah)
+    K = K_hold
+    for j in range(ref.t_s.shape[0] - 2, k - 1, -1):
+        A, B = discrete(ref.q[j], ref.qd[j], ref.u_ff[j])
+        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ (A - B @ K)
+    return K, K_hold
+
+
 def test_control_law_is_eq9_with_k_equal_minus_lqr_gain(traj_a: PreparedTrajectory) -> None:
     tr = started(traj_a, 10.0)
-    ref, g = traj_a.reference, traj_a.gains
+    ref = traj_a.reference
     # exactly on the reference: the feedforward alone
     k = 123
     cmd = tr.tick(10.0 + k * DT, ref.q[k], ref.qd[k])
@@ -62,10 +95,12 @@ def test_control_law_is_eq9_with_k_equal_minus_lqr_gain(traj_a: PreparedTrajecto
     np.testing.assert_allclose(cmd.tau_nm, ref.u_ff[k], atol=1e-9)
     # off the reference: u_ff + K (x - x_ref), K = -K_lqr of step k
     dx = np.array([0.01, -0.02, 0.005, 0.1, 0.0, -0.1])
-    k = 250
+    k = 940  # (moving still: 60 steps before the end, which keeps the independent pass short)
     cmd = tr.tick(10.0 + k * DT, ref.q[k] + dx[:3], ref.qd[k] + dx[3:])
-    expected = ref.u_ff[k] - g.k_lqr[k] @ dx
-    np.testing.assert_allclose(cmd.tau_nm, expected, atol=1e-9)
+    K_k, _ = independent_gains(ref, k, OPTS.payload_kg, OPTS.lqr)
+    expected = ref.u_ff[k] - K_k @ dx
+    # measured: 2.4e-7 Nm apart (feedback of up to 8.5 Nm; the finite differences), 10x margin
+    np.testing.assert_allclose(cmd.tau_nm, expected, rtol=0.0, atol=2.5e-6)
     # a positive position error gives a restoring torque on that joint
     assert (cmd.tau_nm - ref.u_ff[k])[1] > 0.0  # dx_q2 < 0 -> push up
 
@@ -80,7 +115,6 @@ def test_reference_is_interpolated_linearly_between_grid_points(traj_a: Prepared
 
 def test_end_of_reference_switches_to_holding_the_final_state(traj_a: PreparedTrajectory) -> None:
     tr = started(traj_a, 0.0)
-    g = traj_a.gains
     end = traj_a.duration_s
     tr.tick(end - DT, traj_a.reference.q[-2], Z)
     assert tr.mode == Mode.EXECUTING
@@ -88,7 +122,10 @@ def test_end_of_reference_switches_to_holding_the_final_state(traj_a: PreparedTr
     cmd = tr.tick(end + 0.5, traj_a.reference.q[-1] + dq, Z)
     assert tr.mode == Mode.HOLDING and "finished" in tr.reason
     np.testing.assert_allclose(tr.last_x_ref, np.r_[traj_a.reference.q[-1], Z])
-    np.testing.assert_allclose(cmd.tau_nm, g.u_hold - g.k_hold_lqr @ np.r_[dq, Z], atol=1e-9)
+    _, K_hold = independent_gains(traj_a.reference, traj_a.reference.t_s.shape[0] - 1, OPTS.payload_kg, OPTS.lqr)
+    u_hold = np.asarray(arm_model().gravity(traj_a.reference.q[-1], OPTS.payload_kg)).ravel()
+    # measured: 5.3e-9 Nm apart, 10x margin
+    np.testing.assert_allclose(cmd.tau_nm, u_hold - K_hold @ np.r_[dq, Z], rtol=0.0, atol=5e-8)
 
 
 def test_torque_limits_clip_and_report_saturation(traj_a: PreparedTrajectory) -> None:
@@ -99,7 +136,32 @@ def test_torque_limits_clip_and_report_saturation(traj_a: PreparedTrajectory) ->
     np.testing.assert_allclose(np.abs(cmd.tau_nm[[0, 2]]), [65.0, 36.0])
     assert cmd.saturated[0] and cmd.saturated[2]
     assert tr.counters.saturated_ticks == 1
-    assert np.all(np.abs(cmd.tau_nm) <= OPTS.robot.u_max)
+
+
+def test_an_infeasible_plan_is_clipped_where_it_asks_too_much_and_only_there(
+        traj_a: PreparedTrajectory) -> None:
+    # A's feedforward times 2.5 (prepare would refuse it; built directly): about 2.5 x 28 = 70 Nm on
+    # joint 1 at its peak, over the 65 Nm. Ticked exactly on the reference the law is the
+    # feedforward, so the command must be the feedforward clipped to the drive's interval at that
+    # speed, computed here from the limits and the envelope, flagged where (and only where) clipped.
+    from purpose_robot.envelope import link_torque_interval
+
+    ref = replace(traj_a.reference, u_ff=2.5 * traj_a.reference.u_ff)
+    tr = started(PreparedTrajectory(traj_id=4, reference=ref, gains=traj_a.gains), 0.0)
+    u_max = np.array(OPTS.robot.limits.u_max_nm)
+    n_clipped = 0
+    for k in range(1, ref.t_s.shape[0] - 1, 7):
+        cmd = tr.tick(k * DT, ref.q[k], ref.qd[k])
+        assert cmd.tau_nm is not None and tr.mode == Mode.EXECUTING
+        for j, act in enumerate(OPTS.robot.actuators):
+            lo, hi = link_torque_interval(act, ref.qd[k, j])
+            lo_j, hi_j = max(float(lo), -float(u_max[j])), min(float(hi), float(u_max[j]))
+            want = float(ref.u_ff[k, j])
+            inside = lo_j <= want <= hi_j
+            assert cmd.tau_nm[j] == pytest.approx(min(max(want, lo_j), hi_j), abs=1e-9), (k, j)
+            assert cmd.saturated[j] == (not inside), (k, j, want, lo_j, hi_j)
+            n_clipped += int(not inside)
+    assert n_clipped > 5  # the plan really is infeasible somewhere
 
 
 def test_new_trajectory_during_execution_replaces_from_now(traj_a: PreparedTrajectory,
@@ -199,6 +261,8 @@ def test_rigid_closed_loop_with_payload_mismatch_tracks_and_holds_with_the_predi
     prepared = prepare(quintic_reference(np.array([1.5, 1.0, 0.5]), 2.0, 6.0), OPTS)
     res = run(RigidArmPlant(6.6, np.zeros(3)), prepared, OPTS, hold_s=1.5)
     assert np.degrees(res.max_q_err_rad).max() < 1.5
+    # a feasible plan: the law's commands stay inside the limits by themselves, no tick is clipped
+    assert res.saturated_ticks == 0, res.saturated_ticks
     # Without integral action the hold settles where gravity of the true payload balances the
     # nominal hold torque plus the position feedback: (K_q - dg/dq) dq = g_true(q_f) - g_nom(q_f).
     model = arm_model()

@@ -75,8 +75,18 @@ def test_finite_horizon_gains_equal_the_batch_solution_on_a_double_integrator() 
     for k in (0, 7, 20, N - 1):
         # the gain of step k is the first gain of the (N - k)-step problem
         np.testing.assert_allclose(K[k], batch_lqr_gains(A, B, Q, R, Qf, N - k), rtol=1e-8)
-    # and the cost-to-go at step 0 matches x0'P0x0 of the batch optimum for a test x0
-    np.testing.assert_allclose(P[-1], Qf)
+    # and the cost-to-go: x0'P_k x0 is the cost of the closed-loop rollout from step k under the
+    # gains, summed directly (sum x'Qx + u'Ru over the steps, plus x_N'Qf x_N), for random x0
+    rng = np.random.default_rng(7)
+    for k in (0, 13, N - 1):
+        for x0 in rng.normal(size=(3, 2)):
+            x, cost = x0.copy(), 0.0
+            for j in range(k, N):
+                u = -K[j] @ x
+                cost += x @ Q @ x + u @ R @ u
+                x = A @ x + B @ u
+            cost += x @ Qf @ x
+            np.testing.assert_allclose(x0 @ P[k] @ x0, cost, rtol=1e-9)
 
 
 def test_time_varying_system_matches_batch_at_step_zero() -> None:

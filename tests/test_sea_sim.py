@@ -43,10 +43,23 @@ def test_gravity_compensation_holds_a_pose_with_deflected_springs():
         for _ in range(1500):
             sim.step(g)
         m = sim.measure()
+        true = sim.true_state()
     np.testing.assert_allclose(m.tau_nm, g, atol=0.3)
     k = np.array([a.spring_stiffness_nm_rad for a in REFERENCE_ROBOT.actuators])
     np.testing.assert_allclose(m.deflection_rad, g / k, atol=1e-4)     # springs carry the load
-    np.testing.assert_allclose(m.deflection_rad, m.motor_q_rad - m.q_rad, atol=1e-12)
+    # The sensors against the true state: the encoder deflection is the true motor-minus-link angle
+    # to within half a count of each encoder, and the sensed torque k * deflection is the spring
+    # torque the simulator actually applied to the link (period mean, damping included) to within
+    # k times that plus what the springs' damping adds while the arm still creeps.
+    res = np.array([2 * math.pi / a.link_encoder_counts + 2 * math.pi / (a.motor_encoder_counts * a.gear_ratio)
+                    for a in REFERENCE_ROBOT.actuators]) / 2
+    true_deflection = true["motor_q_rad"] - true["q_rad"]
+    assert np.all(np.abs(m.deflection_rad - true_deflection) <= res), (m.deflection_rad - true_deflection, res)
+    b = np.array([a.spring_damping_nms_rad for a in REFERENCE_ROBOT.actuators])
+    creep = b * np.abs(true["motor_qd_rad_s"] - true["qd_rad_s"])
+    # measured: within 0.02 Nm of the applied spring torque (k * res is 0.016-0.032 Nm)
+    assert np.all(np.abs(m.tau_nm - true["spring_torque_mean_nm"]) <= k * res + 2 * creep + 1e-3), (
+        m.tau_nm - true["spring_torque_mean_nm"], k * res, creep)
 
 
 def test_substep_halving_converges_first_order():
