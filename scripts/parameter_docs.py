@@ -26,12 +26,14 @@ def node_tables() -> list[tuple[str, str, tuple[Param, ...]]]:
     """(node name, how it starts, its table) for every node with a parameter table."""
     from purpose_control.node import PARAMETERS as TRACKER
     from purpose_planner.node import PARAMETERS as PLANNER
+    from purpose_viz.node import PARAMETERS as VIZ
     from sea_driver_sim.node import PARAMETERS as DRIVER
 
     return [
         ("sea_driver_sim", "`python -m sea_driver_sim`, or in the rt host (`-p sea_driver_sim:name:=value`)", DRIVER),
         ("tracker", "`python -m purpose_control`, or in the rt host (`-p tracker:name:=value`)", TRACKER),
         ("planner", "`python -m purpose_planner.node`", PLANNER),
+        ("purpose_viz", "`python -m purpose_viz` (markers, docs/visualization.md)", VIZ),
     ]
 
 

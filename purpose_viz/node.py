@@ -1,0 +1,272 @@
+"""The marker node: the arm, its velocity and force ellipses and the plan, as RViz/Foxglove markers.
+
+Topics (docs/visualization.md):
+
+- ``/tracker/status`` (sub, ``std_msgs/String`` JSON ``tracker_status``, 50 Hz): the measured pose,
+  ``measured.q_rad``. The node never reads the 1 kHz ``/joint_states``: it adds no reader to the
+  1 kHz loop's writers.
+- ``/planner/trajectory`` (sub, ``trajectory_msgs/JointTrajectory``, reliable, transient local,
+  one message per accepted plan or re-planned segment): the plan's 1 ms samples, read raw and
+  decoded with numpy (:mod:`purpose_ros.trajectory_cdr`). ``/planner/result`` carries only the
+  plan's metrics, no knots (``planning_result.schema.json``), so the plan is read here.
+- ``/purpose/markers/arm`` (pub, ``visualization_msgs/MarkerArray``, ``rate_hz``): the measured
+  arm, links as a LINE_STRIP (ns ``arm_links``) and joints as a SPHERE_LIST (ns ``arm_joints``).
+- ``/purpose/markers/ellipses`` (pub, MarkerArray, ``rate_hz``): the velocity (blue, ns
+  ``velocity_ellipse``) and force (red, ns ``force_ellipse``) ellipses at the EE, LINE_STRIPs.
+- ``/purpose/markers/plan`` (pub, MarkerArray, transient local, on every new plan): a DELETEALL,
+  then the planned EE path (LINE_STRIP, ns ``plan_path``) and the plan's arm at ``plan_arm_poses``
+  times (lighter LINE_STRIPs, ns ``plan_arms``).
+- ``/robot_description`` (pub, ``std_msgs/String``, transient local): the URDF
+  (:func:`purpose_robot.urdf.urdf_text`), once at start.
+
+Every marker is in frame ``world``, the URDF's ``base`` link (identity: the arm in x-y, q = 0
+hanging along -y, gravity along -y). Malformed input (not JSON, NaN, wrong sizes, an irregular
+trajectory) is counted, logged (the first, then every ``LOG_EVERY``-th) and skipped.
+
+Start with ``python -m purpose_viz [--ros-args -p rate_hz:=30.0 ...]``.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from typing import Any
+
+import numpy as np
+
+from purpose_ros import localhost, parent_watch
+from purpose_ros.params import InvalidParameter, Param, declare_all
+from purpose_viz import markers
+
+localhost.configure()  # before rclpy: this process's DDS stays on loopback (keeps ROS_DOMAIN_ID)
+
+import rclpy  # noqa: E402
+from geometry_msgs.msg import Point  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from std_msgs.msg import ColorRGBA, String  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
+from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
+
+from purpose_robot.description import JOINT_NAMES, REFERENCE_ROBOT  # noqa: E402
+from purpose_robot.urdf import urdf_text  # noqa: E402
+from purpose_ros import trajectory_cdr  # noqa: E402
+
+LOG = logging.getLogger("purpose_viz")
+
+FRAME_ID = "world"
+TOPIC_ARM = "/purpose/markers/arm"
+TOPIC_ELLIPSES = "/purpose/markers/ellipses"
+TOPIC_PLAN = "/purpose/markers/plan"
+TOPIC_DESCRIPTION = "/robot_description"
+TOPIC_STATUS = "/tracker/status"
+TOPIC_TRAJECTORY = "/planner/trajectory"
+LOG_EVERY = 100  # a kind of bad input is logged the first time, then every LOG_EVERY-th time
+
+PARAMETERS: tuple[Param, ...] = (
+    Param("rate_hz", 30.0, "rate of the arm and ellipse markers (Hz; the measured pose arrives at the "
+          "tracker's status rate, 50 Hz)", low=0.1, high=100.0),
+    Param("velocity_scale_m_per_mps", markers.DEFAULT_VELOCITY_SCALE_M_PER_MPS,
+          "drawn length of the velocity ellipse per m/s of EE speed at |qd| = 1 rad/s (m per m/s)",
+          low=0.0, high=10.0),
+    Param("force_scale_m_per_n", markers.DEFAULT_FORCE_SCALE_M_PER_N,
+          "drawn length of the force ellipse per N of EE force at |tau| = 1 Nm (m per N)", low=0.0, high=10.0),
+    Param("max_axis_m", markers.DEFAULT_MAX_AXIS_M,
+          "longest drawn semi-axis of either ellipse (m; the force ellipse is unbounded at a singularity)",
+          low=0.01, high=10.0),
+    Param("ellipse_points", markers.DEFAULT_ELLIPSE_POINTS, "vertices of each ellipse polyline", low=8, high=1024),
+    Param("plan_arm_poses", 8, "the plan's arm drawn at this many times, evenly spread (0: none)", low=0, high=200),
+    Param("plan_path_points", 400, "most vertices of the planned EE path polyline", low=2, high=20000),
+    Param("line_width_m", 0.01, "width of the arm's links and the ellipses (m)", low=0.0005, high=0.2),
+)
+
+# The tracker's status and the planner's trajectory use these QoS (purpose_control/node.py).
+STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+TRAJECTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Live markers: the newest matters; reliable so a recorder keeps every one.
+MARKER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+ARM_COLOR = (0.15, 0.15, 0.15, 1.0)
+JOINT_COLOR = (0.95, 0.6, 0.1, 1.0)
+VELOCITY_COLOR = (0.1, 0.3, 1.0, 1.0)  # blue
+FORCE_COLOR = (0.9, 0.1, 0.1, 1.0)  # red
+PLAN_PATH_COLOR = (0.0, 0.6, 0.3, 1.0)
+PLAN_ARM_COLOR = (0.4, 0.4, 0.4, 0.35)  # lighter than the measured arm
+
+
+def _color(rgba: tuple[float, float, float, float]) -> ColorRGBA:
+    return ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+
+
+def _points(xy: np.ndarray) -> list[Point]:
+    return [Point(x=x, y=y) for x, y in xy.tolist()]  # z = 0
+
+
+class VizNode(Node):
+    """Publishes the markers; all geometry comes from :mod:`purpose_viz.markers`."""
+
+    def __init__(self, context: Any = None) -> None:
+        super().__init__("purpose_viz", context=context)
+        self.p = declare_all(self, PARAMETERS)
+        self.robot = REFERENCE_ROBOT
+        self.counts = {"status_ok": 0, "status_bad": 0, "status_no_measurement": 0,
+                       "plan_ok": 0, "plan_bad": 0, "published": 0}
+        self.q: np.ndarray | None = None
+        # the last markers built and the pose they show: an unchanged pose is re-stamped, not rebuilt
+        self._built: tuple[bytes, MarkerArray, MarkerArray] | None = None
+        self.pub_arm = self.create_publisher(MarkerArray, TOPIC_ARM, MARKER_QOS)
+        self.pub_ellipses = self.create_publisher(MarkerArray, TOPIC_ELLIPSES, MARKER_QOS)
+        self.pub_plan = self.create_publisher(MarkerArray, TOPIC_PLAN, LATCHED_QOS)
+        self.pub_description = self.create_publisher(String, TOPIC_DESCRIPTION, LATCHED_QOS)
+        self.pub_description.publish(String(data=urdf_text(self.robot)))
+        self.create_subscription(String, TOPIC_STATUS, self._on_status, STATUS_QOS)
+        self.create_subscription(JointTrajectory, TOPIC_TRAJECTORY, self._on_trajectory,  # type: ignore[arg-type]
+                                 TRAJECTORY_QOS, raw=True)
+        self.create_timer(1.0 / float(self.p["rate_hz"]), self._on_timer)
+        LOG.info("publishing %s and %s at %.1f Hz, %s on each plan, %s (frame %r)", TOPIC_ARM, TOPIC_ELLIPSES,
+                 self.p["rate_hz"], TOPIC_PLAN, TOPIC_DESCRIPTION, FRAME_ID)
+
+    # ---- inputs -------------------------------------------------------------------------
+
+    def _bad(self, kind: str, why: str) -> None:
+        self.counts[kind] += 1
+        n = self.counts[kind]
+        if n == 1 or n % LOG_EVERY == 0:
+            LOG.warning("skipped bad input (%s, %d so far): %s", kind, n, why[:300])
+
+    def _on_status(self, msg: String) -> None:
+        try:
+            q = markers.measured_q_from_status(msg.data)
+        except markers.InvalidPose as exc:
+            self._bad("status_bad", str(exc))
+            return
+        if q is None:
+            self.counts["status_no_measurement"] += 1
+            return
+        self.counts["status_ok"] += 1
+        self.q = q
+
+    def _on_trajectory(self, raw: bytes) -> None:
+        try:
+            t_s, q = self._trajectory_arrays(raw)
+            drawing = markers.plan_drawing(t_s, q, self.robot, arm_poses=int(self.p["plan_arm_poses"]),
+                                           path_points=int(self.p["plan_path_points"]))
+        except (markers.InvalidPose, ValueError) as exc:
+            self._bad("plan_bad", str(exc))
+            return
+        self.counts["plan_ok"] += 1
+        self.pub_plan.publish(self.plan_markers(drawing))
+
+    @staticmethod
+    def _trajectory_arrays(raw: bytes) -> tuple[np.ndarray, np.ndarray]:
+        """(t (m,) s, q (m, 3) rad) of a JointTrajectory's CDR bytes, joints ordered by name."""
+        try:
+            arr = trajectory_cdr.decode(raw)
+            names, t_ns, pos = list(arr.joint_names), arr.time_from_start_ns, arr.positions
+        except trajectory_cdr.IrregularTrajectory:  # another layout (e.g. no velocities): rclpy's reader
+            from rclpy.serialization import deserialize_message
+
+            try:
+                msg = deserialize_message(raw, JointTrajectory)
+            except Exception as exc:  # noqa: BLE001 - any undecodable bytes are bad input
+                raise ValueError(f"trajectory does not decode: {exc}") from exc
+            names = list(msg.joint_names)
+            t_ns = np.array([p.time_from_start.sec * 10**9 + p.time_from_start.nanosec for p in msg.points])
+            if any(len(p.positions) != len(names) for p in msg.points):
+                raise ValueError("trajectory points do not carry one position per joint") from None
+            pos = np.array([list(p.positions) for p in msg.points], dtype=float).reshape(len(msg.points), -1)
+        if sorted(names) != sorted(JOINT_NAMES) or len(names) != len(JOINT_NAMES):
+            raise ValueError(f"trajectory joints {names} are not {list(JOINT_NAMES)}")
+        order = [names.index(j) for j in JOINT_NAMES]
+        return np.asarray(t_ns, dtype=float) * 1e-9, np.asarray(pos, dtype=float)[:, order]
+
+    # ---- outputs ------------------------------------------------------------------------
+
+    def _marker(self, ns: str, mid: int, kind: int, xy: np.ndarray, rgba: tuple[float, float, float, float],
+                width: float, stamp: Any) -> Marker:
+        m = Marker()
+        m.header.frame_id = FRAME_ID
+        m.header.stamp = stamp
+        m.ns, m.id, m.type, m.action = ns, mid, kind, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = width
+        m.color = _color(rgba)
+        m.points = _points(xy)
+        return m
+
+    def arm_markers(self, q: np.ndarray, stamp: Any) -> MarkerArray:
+        pts = markers.arm_points(q, self.robot)
+        w = float(self.p["line_width_m"])
+        return MarkerArray(markers=[
+            self._marker("arm_links", 0, Marker.LINE_STRIP, pts, ARM_COLOR, w, stamp),
+            self._marker("arm_joints", 0, Marker.SPHERE_LIST, pts, JOINT_COLOR, 4.0 * w, stamp),
+        ])
+
+    def ellipse_markers(self, q: np.ndarray, stamp: Any) -> MarkerArray:
+        n, cap, w = int(self.p["ellipse_points"]), float(self.p["max_axis_m"]), float(self.p["line_width_m"])
+        vel, force = markers.ellipses(q, self.robot, float(self.p["velocity_scale_m_per_mps"]),
+                                      float(self.p["force_scale_m_per_n"]), cap)
+        return MarkerArray(markers=[
+            self._marker("velocity_ellipse", 0, Marker.LINE_STRIP, vel.polyline(n), VELOCITY_COLOR, w, stamp),
+            self._marker("force_ellipse", 0, Marker.LINE_STRIP, force.polyline(n), FORCE_COLOR, w, stamp),
+        ])
+
+    def plan_markers(self, drawing: markers.PlanDrawing) -> MarkerArray:
+        stamp = self.get_clock().now().to_msg()
+        clear = Marker()
+        clear.header.frame_id = FRAME_ID
+        clear.header.stamp = stamp
+        clear.action = Marker.DELETEALL
+        w = float(self.p["line_width_m"])
+        out = [clear, self._marker("plan_path", 0, Marker.LINE_STRIP, drawing.ee_path_m, PLAN_PATH_COLOR, w, stamp)]
+        for i, arm in enumerate(drawing.arms_m):
+            out.append(self._marker("plan_arms", i, Marker.LINE_STRIP, arm, PLAN_ARM_COLOR, 0.6 * w, stamp))
+        return MarkerArray(markers=out)
+
+    def _on_timer(self) -> None:
+        if self.q is None:
+            return
+        stamp = self.get_clock().now().to_msg()
+        key = self.q.tobytes()
+        if self._built is None or self._built[0] != key:
+            self._built = (key, self.arm_markers(self.q, stamp), self.ellipse_markers(self.q, stamp))
+        else:
+            for arr in self._built[1:]:
+                for m in arr.markers:
+                    m.header.stamp = stamp
+        self.pub_arm.publish(self._built[1])
+        self.pub_ellipses.publish(self._built[2])
+        self.counts["published"] += 1
+
+
+def main(args: list[str] | None = None) -> int:
+    """Spin the marker node until SIGINT/SIGTERM (exit 0); exit 2 on a bad parameter."""
+    parent_watch.start_from_env("purpose_viz")  # started by run_stack: stop when it dies
+    logging.basicConfig(level=logging.INFO, format="[purpose_viz] %(levelname)s %(message)s")
+    rclpy.init(args=args)
+    try:
+        node = VizNode()
+    except InvalidParameter as exc:
+        print(f"purpose_viz: invalid parameter: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        LOG.info("stopping; inputs %s", node.counts)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
