@@ -8,7 +8,7 @@
   ``scripts/bag_recover.py`` makes the bag readable up to the fault.
 
 Each cell is a real ``run_stack.py --sim-time --bag`` run (strong task), about 30-40 s. Domain
-ids 86-88 (the fault matrix's 85-89).
+ids 86, 87 (the fault matrix's 85-89) and 103 (88 is test_graph_estimation's).
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def test_sigstop_planner_during_planning(tmp_path: Path) -> None:
 
 
 def test_sigkill_recorder_mid_execution(tmp_path: Path) -> None:
-    r = _run(tmp_path, "recorder", "kill", "execution", 88)
+    r = _run(tmp_path, "recorder", "kill", "execution", 103)  # (88 is test_graph_estimation's)
     table = bf.format_table([r], "")
     assert r.exit_code not in (0, None), table
     assert "recorder" in r.error_line, table

@@ -234,6 +234,7 @@ def test_decode_request_keeps_valid_requests():
 # --------------------------------------------------------------------------------------------
 
 DOMAIN_ID = 51
+SIGINT_DOMAIN_ID = 101  # the SIGINT test's own planner (no other test file uses it)
 READY_TIMEOUT_S = 120.0
 SOLVE_TIMEOUT_S = 180.0
 
@@ -241,7 +242,7 @@ SOLVE_TIMEOUT_S = 180.0
 class Client:
     """A node in its own rclpy context on DOMAIN_ID that talks to the planner."""
 
-    def __init__(self):
+    def __init__(self, domain_id=None):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from std_msgs.msg import String
@@ -252,7 +253,7 @@ class Client:
         self.rclpy = rclpy
         self.String = String
         self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=DOMAIN_ID)
+        rclpy.init(context=self.ctx, domain_id=DOMAIN_ID if domain_id is None else domain_id)
         self.node = rclpy.create_node("test_client", context=self.ctx)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
@@ -286,28 +287,45 @@ class Client:
         self.rclpy.shutdown(context=self.ctx)
 
 
-@pytest.fixture(scope="module")
-def planner_process(tmp_path_factory):
+def _start_planner(log, *params, domain_id=None):
+    """The planner node as a process on ``domain_id`` (default DOMAIN_ID) with ``-p`` ``params``,
+    and a client on the same domain, once the planner reports ready."""
     import subprocess
     import sys
 
     from purpose_ros import localhost
 
-    log = tmp_path_factory.mktemp("planner") / "planner.log"
+    domain_id = DOMAIN_ID if domain_id is None else domain_id
     with open(log, "wb") as out:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "purpose_planner.node", "--ros-args", "-p", "warm_up_tasks:=[strong]"],
-            env=localhost.child_env(DOMAIN_ID), stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
-    client = Client()
+            [sys.executable, "-m", "purpose_planner.node", "--ros-args", *[a for p in params for a in ("-p", p)]],
+            env=localhost.child_env(domain_id), stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    client = Client(domain_id)
     try:
         client.spin_until(lambda: bool(client.status) and client.status[-1]["state"] == "ready",
                           READY_TIMEOUT_S, proc)
+    except BaseException:
+        _stop_planner(proc, client)
+        raise
+    return proc, client
+
+
+def _stop_planner(proc, client):
+    client.close()
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+@pytest.fixture(scope="module")
+def planner_process(tmp_path_factory):
+    """One planner shared by the tests that leave it running; each test checks only what it
+    caused (counter increments, its own requests and trajectories), in any order."""
+    proc, client = _start_planner(tmp_path_factory.mktemp("planner") / "planner.log", "warm_up_tasks:=[strong]")
+    try:
         yield proc, client
     finally:
-        client.close()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        _stop_planner(proc, client)
 
 
 BAD_REQUESTS = [
@@ -325,6 +343,9 @@ def test_planner_node_answers_bad_requests_then_serves_a_valid_one(planner_proce
     from purpose_robot.model import forward_kinematics
 
     proc, client = planner_process
+    client.spin_until(lambda: bool(client.status) and client.status[-1]["state"] == "ready", SOLVE_TIMEOUT_S, proc)
+    before = dict(client.status[-1]["counters"])
+    n_traj = len(client.trajectories)
     for _, text, _, _ in BAD_REQUESTS:
         client.send(text)
     client.send(json.dumps({"request_id": "good", "task": "strong"}))
@@ -337,9 +358,9 @@ def test_planner_node_answers_bad_requests_then_serves_a_valid_one(planner_proce
     good = client.results["good"]
     assert good["ok"] and good["status"] == "ok", good
     assert good["solve_time_s"] > 0
-    client.spin_until(lambda: len(client.trajectories) >= 1, 30.0, proc)
-    assert len(client.trajectories) == 1  # no trajectory for any bad request
-    traj = client.trajectories[0]
+    client.spin_until(lambda: len(client.trajectories) >= n_traj + 1, 30.0, proc)
+    assert len(client.trajectories) == n_traj + 1  # no trajectory for any bad request
+    traj = client.trajectories[n_traj]
     assert traj.joint_names == ["joint1", "joint2", "joint3"]
     assert (traj.header.stamp.sec, traj.header.stamp.nanosec) == (0, 0)
     assert len(traj.points) == good["n_points"]
@@ -359,11 +380,12 @@ def test_planner_node_answers_bad_requests_then_serves_a_valid_one(planner_proce
     np.testing.assert_allclose(traj.points[0].positions, [0.0, 0.0, 0.0], atol=1e-6)
     np.testing.assert_allclose(traj.points[-1].velocities, [0.0, 0.0, 0.0], atol=1e-3)
     # the result is counted just before the worker goes back to "ready": wait for that status
-    client.spin_until(lambda: client.status[-1]["counters"]["ok"] == 1 and client.status[-1]["state"] == "ready",
-                      5.0, proc)
+    client.spin_until(lambda: client.status[-1]["counters"]["ok"] == before["ok"] + 1
+                      and client.status[-1]["state"] == "ready", 5.0, proc)
     status = client.status[-1]
     assert status["state"] == "ready" and status["queue_length"] == 0
-    assert status["counters"]["invalid"] == len(BAD_REQUESTS) and status["counters"]["received"] == 6
+    assert status["counters"]["invalid"] - before["invalid"] == len(BAD_REQUESTS)
+    assert status["counters"]["received"] - before["received"] == 6
 
 
 @pytest.mark.graph
@@ -375,7 +397,13 @@ def test_planner_node_replans_warm_started_from_its_last_plan(planner_process, t
     from purpose_robot.model import forward_kinematics
     from purpose_ros import localhost
 
-    proc, client = planner_process  # after the test above: its "good" strong plan is the last ok one
+    proc, client = planner_process
+    # the last ok plan is set here, whatever ran before: a strong plan, which ends fully extended
+    n_traj = len(client.trajectories)
+    client.send(json.dumps({"request_id": "replan-base", "task": "strong"}))
+    client.spin_until(lambda: "replan-base" in client.results, SOLVE_TIMEOUT_S, proc)
+    assert client.results["replan-base"]["ok"], client.results["replan-base"]
+    client.spin_until(lambda: len(client.trajectories) >= n_traj + 1, 30.0, proc)
 
     def replan(rid, target):
         out = tmp_path / f"{rid}.json"
@@ -388,24 +416,37 @@ def test_planner_node_replans_warm_started_from_its_last_plan(planner_process, t
         assert json.loads(out.read_text()) == res and res["ok"], res
         return res
 
-    # "good" ends fully extended (singular): the planner declines it as a start for a target inside
+    # "replan-base" ends fully extended (singular): the planner declines it as a start for a target inside
     first = replan("replan-1", (0.02, 0.84))
     assert first["warm_started"] is False
     second = replan("replan-2", (0.0, 0.82))  # from replan-1's plan
     assert second["warm_started"] is True
     assert second["iterations"] < first["iterations"]  # started from the plan, not the paper's guess
-    client.spin_until(lambda: len(client.trajectories) >= 3, 30.0, proc)
+    client.spin_until(lambda: len(client.trajectories) >= n_traj + 3, 30.0, proc)
     p_end = np.asarray(forward_kinematics(np.array(client.trajectories[-1].points[-1].positions))).ravel()
     np.testing.assert_allclose(p_end, [0.0, 0.82], atol=1e-3)
 
 
 @pytest.mark.graph
-def test_planner_node_exits_cleanly_on_sigint(planner_process):
+def test_planner_node_exits_cleanly_on_sigint(tmp_path):
     import signal
 
-    proc, client = planner_process
-    proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=15) == 0
+    # a planner of its own (no warm-up: ready at once) on a domain of its own (the shared one, which
+    # stays up for the others, would answer its "ready" on DOMAIN_ID)
+    log = tmp_path / "planner.log"
+    proc, client = _start_planner(log, "warm_up_tasks:=['']", domain_id=SIGINT_DOMAIN_ID)
+    try:
+        # Without a warm-up the worker reports "ready" from inside the node's constructor, before
+        # the executor spins (a SIGINT then is not handled: reported, not tested here). Wait until
+        # the node is spinning: its constructor has logged, and two more statuses came (at least
+        # one from the status timer, which only the executor runs).
+        client.spin_until(lambda: "planner node up" in log.read_text(), 30.0, proc)
+        n = len(client.status)
+        client.spin_until(lambda: len(client.status) >= n + 2, 30.0, proc)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=15) == 0
+    finally:
+        _stop_planner(proc, client)
 
 
 def test_node_parameters_choose_the_compiled_solver_and_its_cache(tmp_path):

@@ -138,6 +138,8 @@ def test_stop_group_escalates_to_sigkill_and_leaves_no_process(tmp_path):
     deadline = time.monotonic() + 20
     while not all("ready" in c.log_path.read_text() for c in (child, polite)) and time.monotonic() < deadline:
         time.sleep(0.05)
+    logs = {c.name: c.log_path.read_text() for c in (child, polite)}
+    assert all("ready" in text for text in logs.values()), f"children not ready after 20 s: {logs}"
     pgid = child.pid
     _graph.stop_group([child, polite], sigint_grace_s=0.5, sigterm_grace_s=0.5)
     assert child.escalated == ["SIGTERM", "SIGKILL"] and child.proc.returncode == -signal.SIGKILL
@@ -161,6 +163,7 @@ def test_socket_check_flags_sockets_outside_loopback(tmp_path, address, flagged)
         deadline = time.monotonic() + 20
         while "ready" not in child.log_path.read_text() and time.monotonic() < deadline:
             time.sleep(0.05)
+        assert "ready" in child.log_path.read_text(), f"binder not ready after 20 s: {child.log_path.read_text()!r}"
         assert _graph.udp_socket_count([child.pid]) == 1
         bad = _graph.nonlocal_udp_sockets(_graph.group_pids([child.pid]))
         assert (len(bad) == 1) is flagged, bad

@@ -266,7 +266,7 @@ def test_bad_safe_state_configuration_is_refused(kwargs, message):
 def test_driver_refuses_an_unknown_safe_mode_with_a_clear_error():
     from purpose_ros import localhost
 
-    env = localhost.child_env(73)
+    env = localhost.child_env(102)  # this file's own domain (73 is test_no_orphans')
     env.pop("PURPOSE_PARENT_PID", None)
     proc = subprocess.run([sys.executable, "-m", "sea_driver_sim", "--ros-args", "-p", "safe_mode:=brake"],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=60)

@@ -16,6 +16,7 @@ from purpose_ros import localhost
 localhost.configure()
 
 import rclpy  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
@@ -90,6 +91,7 @@ def test_polled_subscription_is_never_dispatched_by_the_executor_and_takes_the_n
         deadline = time.monotonic() + 10.0
         while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
             time.sleep(0.01)
+        assert pub.get_subscription_count() == 1, "the polled subscription did not match the publisher in 10 s"
         assert polled.take() is None
         assert polled.wait(0.05) is False  # nothing published: times out
         # a message published from another thread wakes a blocked wait
@@ -105,7 +107,8 @@ def test_polled_subscription_is_never_dispatched_by_the_executor_and_takes_the_n
         # keep-last 2: of 5 waiting, the two newest are taken, the newest returned
         for k in range(5):
             pub.publish(enc.encode((k + 2) * 1_000_000, None, None, [float(k), 0.0, 0.0]))
-        time.sleep(0.2)
+        # (reliable: once the reader has acknowledged all five they are in its keep-last-2 history)
+        assert pub.wait_for_all_acked(Duration(seconds=10)), "the 5 messages were not acknowledged in 10 s"
         latest, n = polled.take_latest()
         assert n == 2 and latest is not None
         assert decode_joint_state(latest).stamp_ns == 6_000_000

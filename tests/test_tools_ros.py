@@ -30,6 +30,8 @@ pytestmark = pytest.mark.graph
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = REPO / "scripts"
+if str(SCRIPTS) not in sys.path:
+    sys.path.insert(0, str(SCRIPTS))  # bag_recover, to read the live bag
 PY = sys.executable
 INSPECT_DOMAIN = 66
 RECORD_DOMAIN = 67
@@ -166,7 +168,11 @@ def test_recorder_loses_nothing_and_the_bag_is_complete_after_sigint(tmp_path: P
         rec_out.wait_for("recording /joint_states", 20.0)
         line = pub_out.wait_for("published /joint_states", 30.0)
         assert line.split()[-1] == str(N_RECORDED)
-        time.sleep(0.5)  # the last messages are in flight
+        # The last messages may still be in flight: wait (with a deadline) until the recorder has
+        # written them all to its bag (it closes a chunk and hands it to the OS every 0.5 s), read
+        # from the live file the way bag_recover reads it, then stop it.
+        seen = _wait_for_recorded(bag, "/joint_states", N_RECORDED, timeout_s=15.0)
+        assert seen == N_RECORDED, f"the recorder's bag holds {seen} of {N_RECORDED} /joint_states after 15 s"
         assert _stop(rec) == 0
         rec_out.wait_for(" closed: ", 5.0)
         report = "".join(rec_out.seen) + "".join(iter_queue(rec_out.lines))
@@ -210,6 +216,31 @@ def test_recorder_loses_nothing_and_the_bag_is_complete_after_sigint(tmp_path: P
     # The demo's effort[0] is its message counter: every one arrived, in order.
     np.testing.assert_array_equal(effort, np.arange(N_RECORDED, dtype=float))
     assert np.all(np.diff(stamps) == 1_000_000)
+
+
+def _recorded(bag: Path, topic: str) -> int:
+    """Messages of ``topic`` in the flushed chunks of a bag still being written (0 before any)."""
+    import bag_recover
+
+    files = list(bag.glob("*.mcap"))
+    if len(files) != 1:
+        return 0
+    scan = bag_recover.Scan(files[0])
+    n = 0
+    for item in scan.items():
+        if isinstance(item, bag_recover.Message) and scan.channels[item.channel_id].topic == topic:
+            n += 1
+    return n
+
+
+def _wait_for_recorded(bag: Path, topic: str, n: int, timeout_s: float) -> int:
+    """Poll until the bag holds ``n`` messages of ``topic`` or ``timeout_s`` passes; the count seen."""
+    end = time.monotonic() + timeout_s
+    seen = _recorded(bag, topic)
+    while seen < n and time.monotonic() < end:
+        time.sleep(0.1)
+        seen = _recorded(bag, topic)
+    return seen
 
 
 def iter_queue(q: queue.Queue[str]) -> Iterator[str]:
