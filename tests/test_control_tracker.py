@@ -260,7 +260,7 @@ def test_rigid_closed_loop_with_payload_mismatch_tracks_and_holds_with_the_predi
     # on joint 1 the feedforward alone asks 2.5 Nm more than the envelope at 1.9 rad/s)
     prepared = prepare(quintic_reference(np.array([1.5, 1.0, 0.5]), 2.0, 6.0), OPTS)
     res = run(RigidArmPlant(6.6, np.zeros(3)), prepared, OPTS, hold_s=1.5)
-    assert np.degrees(res.max_q_err_rad).max() < 1.5
+    assert np.degrees(res.max_q_err_rad).max() < 1.5  # measured 0.55 deg (joint 1), 2.7x
     # a feasible plan: the law's commands stay inside the limits by themselves, no tick is clipped
     assert res.saturated_ticks == 0, res.saturated_ticks
     # Without integral action the hold settles where gravity of the true payload balances the
