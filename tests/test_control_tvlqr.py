@@ -99,12 +99,13 @@ def test_time_varying_system_matches_batch_at_step_zero() -> None:
     Q = np.diag([1.0, 2.0, 3.0])
     R = np.diag([0.5, 0.2])
     Qf = 4.0 * np.eye(3)
-    K, _ = tvlqr.riccati_backward(A, B, Q, R, Qf)
+    K, P = tvlqr.riccati_backward(A, B, Q, R, Qf)
     S = Qf.copy()
     for k in range(N - 1, -1, -1):
         G = np.linalg.inv(R + B[k].T @ S @ B[k]) @ B[k].T @ S @ A[k]
         S = Q + G.T @ R @ G + (A[k] - B[k] @ G).T @ S @ (A[k] - B[k] @ G)  # Joseph form
         np.testing.assert_allclose(K[k], G, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(P[k], S, rtol=1e-9, atol=1e-12)  # and the cost-to-go
 
 
 def test_long_horizon_gain_converges_to_the_dare_gain() -> None:
