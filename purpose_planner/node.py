@@ -830,6 +830,13 @@ def main(args: list[str] | None = None) -> int:
         print(f"planner: invalid parameter: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        # SIGINT while the node was being built (its worker may publish "ready" from inside
+        # the constructor): a clean exit like any other SIGINT, not a traceback
+        rclpy.try_shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)  # a worker thread may be inside CasADi: no interpreter teardown race
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     stopped = True
