@@ -41,7 +41,7 @@ from purpose_ros.split_hosts import HOSTS, REALTIME, WORKSTATION  # noqa: E402
 # child missing here is refused rather than guessed: add new processes with their host.
 # "rt" is the combined driver + tracker process (purpose_control.rt_host).
 PLACEMENT: dict[str, str] = {"planner": "ws", "driver": "rt", "tracker": "rt", "rt": "rt", "rt_host": "rt",
-                             "recorder": "rt"}
+                             "recorder": "rt", "viz": "ws"}  # markers: for the user, on the workstation
 ORCHESTRATOR_HOST = "ws"
 # run_stack waits in which a cut link is expected and tolerated: the tracker executes the
 # trajectory it has on its own host. Every other wait (graph start-up, planning, handing the

@@ -239,6 +239,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="splice = state stamp + this (default: the planner's, 0.8 s)")
     p.add_argument("--replan-method", choices=("full", "rti"), default=None,
                    help="a converged warm re-solve (full, the planner's default) or one SQP step per sample (rti)")
+    p.add_argument("--markers", action="store_true",
+                   help="start the marker node (python -m purpose_viz, docs/visualization.md): the arm, its "
+                   "velocity and force ellipses and the plan as visualization_msgs/MarkerArray at 30 Hz, the URDF "
+                   "on /robot_description; recorded with --bag (it reads the 50 Hz tracker status, no 1 kHz topic)")
     p.add_argument("--scenario", choices=_scenarios.NAMES, default=None,
                    help="issue 14's scenarios (scripts/_scenarios.py): the strong lift with events at reference times "
                    "(moving-target: /planner/target at 1.0 s; push: 30 N +x for 0.2 s at 1.5 s; heavy-payload: 7.5 kg "
@@ -395,17 +399,18 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
         if getattr(args, "replan_method", None):
             planner += ["-p", f"replan_method:={args.replan_method}"]
         tracker += ["-p", "drop_late_trajectories:=true"]
+    viz = {"viz": [py, "-m", "purpose_viz"]} if getattr(args, "markers", False) else {}
     if separate:
         return {
             "driver": [py, "-m", "sea_driver_sim", "--ros-args", *driver],
             "tracker": [py, "-m", "purpose_control", "--ros-args", *tracker],
-            "planner": planner,
+            "planner": planner, **viz,
         }
     # The rt host: both nodes in one process, each -p scoped to its node.
     return {
         "rt_host": [py, "-m", "purpose_control.rt_host", "--ros-args", *_scoped("sea_driver_sim", driver),
                *_scoped("tracker", tracker)],
-        "planner": planner,
+        "planner": planner, **viz,
     }
 
 
@@ -416,11 +421,12 @@ def check_child_parameters(cmds: dict[str, list[str]]) -> None:
     from purpose_control.node import PARAMETERS as TRACKER
     from purpose_planner.node import PARAMETERS as PLANNER
     from purpose_ros.params import InvalidParameter, check_override
+    from purpose_viz.node import PARAMETERS as VIZ
     from sea_driver_sim.node import PARAMETERS as DRIVER
 
-    tables = {"sea_driver_sim": DRIVER, "tracker": TRACKER, "planner": PLANNER}
+    tables = {"sea_driver_sim": DRIVER, "tracker": TRACKER, "planner": PLANNER, "purpose_viz": VIZ}
     by_child = {"rt_host": ("sea_driver_sim", "tracker"), "driver": ("sea_driver_sim",),
-                "tracker": ("tracker",), "planner": ("planner",)}
+                "tracker": ("tracker",), "planner": ("planner",), "viz": ("purpose_viz",)}
     for child, cmd in cmds.items():
         nodes = by_child.get(child)
         if nodes is None:  # not a ROS node with a table (the recorder)
