@@ -258,6 +258,8 @@ def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
         argv.append("--separate-loops")
     if a.replan:
         argv += ["--replan", "--replan-rate", str(a.replan_rate)]
+    if a.markers:
+        argv.append("--markers")
     args = run_stack.parse_args(argv)
     req = run_stack.build_request(args, f"bench_graph_timing-{os.getpid()}")
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -289,7 +291,8 @@ def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
                             "layout": "separate driver + tracker" if a.separate_loops else "rt_host",
                             "clock": f"sim time x{a.sim_speed:g}" if a.sim_time else "real time",
                             "bag": a.bag, "date": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
-                            "replan": f"re-planning at {a.replan_rate:g} Hz" if a.replan else "no re-planning"}
+                            "replan": (f"re-planning at {a.replan_rate:g} Hz" if a.replan else "no re-planning")
+                            + (", marker node" if a.markers else "")}
     rec_summary = log_dir / "record_summary.json"
     rec_summary.unlink(missing_ok=True)
     try:
@@ -396,6 +399,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="the planner re-plans during the execution (run_stack --replan; issue 14: the loops' "
                         "budget while it re-solves); with --seconds 3.3 the window is the execution")
     p.add_argument("--replan-rate", type=float, default=20.0, help="re-plan rate with --replan (Hz, default 20)")
+    p.add_argument("--markers", action="store_true", help="run the marker node too (run_stack --markers)")
     p.add_argument("--bag", action="store_true", help="run the recorder too (scripts/record.py), as --bag does")
     p.add_argument("--sim-time", action="store_true", help="simulated time, paced at --sim-speed")
     p.add_argument("--sim-speed", type=float, default=2.0, help="real-time factor of the paced sim time (default 2)")
