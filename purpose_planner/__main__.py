@@ -2,6 +2,7 @@
 
     python -m purpose_planner plan --task strong [--payload KG] [--target X Y] [--grid N]
                                    [--guess-end Q1 Q2 Q3] [--guess-bend B2 B3] [--guess-duration S]
+                                   [--force-margin M [--force-margin-on-path]]
                                    [--out plan.json] [--plot plan.png]
     python -m purpose_planner poses [--plot-dir DIR]      # kinematic pose selection, Figs. 2-3
 
@@ -55,6 +56,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="initial guess: duration, s (default 3; fast 2)")
     p.add_argument("--weight", action="append", default=[], metavar="NAME=VALUE",
                    help="override a Table I weight of the task (R_t, R_v, R_pf, R_pv; R_u=A,B,C); repeatable")
+    p.add_argument("--force-margin", type=_finite_float, default=None, metavar="M",
+                   help="disturbance margin: keep the smallest singular value of J at the end pose >= M m "
+                        "(0 < M <= 0.3; not at a full-reach target; docs/planner.md, Disturbance margin)")
+    p.add_argument("--force-margin-on-path", action="store_true",
+                   help="keep the --force-margin at every knot after the start as well")
     p.add_argument("--compiled", action="store_true",
                    help="compile the solver to C with gcc (minutes the first time per problem structure, "
                         "cached in ~/.cache/purpose; then about 1.6x faster solves)")
@@ -111,6 +117,10 @@ def _plan(args: argparse.Namespace) -> int:
         fields["degree"] = args.degree
     if args.force is not None:
         fields["external_force_n"] = list(args.force)
+    if args.force_margin is not None:
+        fields["force_margin_m"] = args.force_margin
+    if args.force_margin_on_path:
+        fields["force_margin_on_path"] = True
     guess = {key: value for key, value in (("final_q_rad", args.guess_end), ("bend_rad", args.guess_bend),
                                            ("duration_s", args.guess_duration)) if value is not None}
     if guess:

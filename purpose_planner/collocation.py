@@ -82,6 +82,7 @@ JIT_FLAGS = ("-O1",)     # -O1: 4-5x faster than CasADi's virtual machine; -O2 c
 OBJECTIVE_SCALE = 1e-3  # the Table I costs are O(1e4); IPOPT converges better near O(10)
 N_PARAM = 2 + 1 + 2 + 7  # target (2), payload (1), force direction (2), weights (7)
 TORQUE_INTERPOLATIONS = ("linear", "constant")
+FORCE_MARGINS = (None, "end", "path")   # where the disturbance margin holds (None: off)
 # The SQP pass stops at once on a converged interior-point solution: its primal tolerance is
 # the planner's acceptance (CONSTRAINT_TOL 1e-5) / 5, not fatrop's scaled 1e-7, which fatrop's
 # fast-task solutions miss by 1e-6 (measured: 5 SQP iterations, 0.5 s each, that change nothing).
@@ -109,6 +110,7 @@ class Transcription:
     order: np.ndarray            # z = w[order]: the solver's stage-wise layout from w
     torque: str = "linear"       # "linear" (first-order hold between knots) or "constant" per interval
     phase_grid: tuple[int, ...] = ()   # intervals per phase: (grid,), fast with braking (grid, brake_grid)
+    force_margin: str | None = None    # None, "end" or "path": the margin rows; its square is par[N_PARAM]
 
     def __post_init__(self) -> None:
         if not self.phase_grid:
@@ -227,9 +229,23 @@ def phase_grid_of(task: str, grid: int, options: PlannerOptions) -> tuple[int, .
     return (grid,)
 
 
+def force_margin_rows(J: Any, margin_sq: Any) -> Any:
+    """Two rows, both >= 0 exactly when the smallest singular value of J (2x3) is >= the margin:
+    with A = J J' and s = margin^2, det(A - s I) >= 0 and tr(A) - 2 s >= 0 (both eigenvalues of
+    the symmetric 2x2 A - s I are then >= 0). Polynomial in J, so smooth everywhere, unlike the
+    closed-form lambda_min = (tr - sqrt((a11 - a22)^2 + 4 a12^2)) / 2, whose square root has no
+    derivative where the eigenvalues meet. Scaled by 10 and 4 (A is O(0.1-0.7) m^2)."""
+    a11, a12, a22 = mp._gram(J)
+    return ca.vertcat(10.0 * ((a11 - margin_sq) * (a22 - margin_sq) - a12**2), 4.0 * (a11 + a22 - 2.0 * margin_sq))
+
+
 def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: bool,
-                        robot: Robot, options: PlannerOptions) -> Transcription:
+                        robot: Robot, options: PlannerOptions, force_margin: str | None = None) -> Transcription:
     """Build and compile the NLP; parameters are set per solve (see :data:`N_PARAM`).
+
+    ``force_margin`` ("end", "path"; None: off, the NLP of before) adds the disturbance margin
+    rows (:func:`force_margin_rows`) at the last knot ("end") or at every knot after the start
+    ("path"), with one more parameter, the margin squared (par[N_PARAM], m^2).
 
     ``grid`` is the number of intervals of the task's motion (the fast task's throw, to its
     release); the fast task's braking adds ``options.brake_grid`` intervals of its own duration.
@@ -238,6 +254,9 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         raise ValueError(f"torque_interpolation must be one of {TORQUE_INTERPOLATIONS}, "
                          f"got {options.torque_interpolation!r}")
     linear = options.torque_interpolation == "linear"
+    if force_margin not in FORCE_MARGINS:
+        raise ValueError(f"force_margin must be one of {FORCE_MARGINS}, got {force_margin!r}")
+    n_par = N_PARAM + (0 if force_margin is None else 1)
     model = arm_model(robot)
     phases = phase_grid_of(task, grid, options)
     P = len(phases)
@@ -257,7 +276,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
 
     u_max = robot.u_max
     qd_max = robot.qd_max
-    par = ca.SX.sym("par", N_PARAM)
+    par = ca.SX.sym("par", n_par)
     # par = [target (2), payload, force direction (2), R_t, R_u (3), R_v, R_pf, R_pv]
     payload, fdir = par[2], par[3:5]
     R_u, R_pf, R_pv = par[6:9], par[10], par[11]
@@ -356,7 +375,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     # --- the NLP, stage by stage: [x_0, u_0, x_1, u_1, ..., x_N] and, per stage, the
     # gap-closing rows x_k+1 - F(x_k, u_k) followed by the stage's path rows. This is the
     # layout structure-exploiting solvers (fatrop) detect; IPOPT does not mind it.
-    pm = ca.MX.sym("par", N_PARAM)
+    pm = ca.MX.sym("par", n_par)
     xs = [ca.MX.sym(f"x{k}", nx) for k in range(N + 1)]
     us = [ca.MX.sym(f"u{k}", nu) for k in range(N)]
     xlo, xhi = state_box(robot, options)
@@ -383,6 +402,14 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         equality.extend([True, False])
         ng[k] += 2
 
+    def margin_rows(k: int) -> None:
+        """The disturbance margin at knot k: sigma_min(J(q_k)) >= sqrt(par[N_PARAM])."""
+        g_list.append(force_margin_rows(model.jac(xs[k][0:3]), pm[N_PARAM]))
+        lbg.extend([0.0, 0.0])
+        ubg.extend([ca.inf, ca.inf])
+        equality.extend([False, False])
+        ng[k] += 2
+
     for k in range(N):
         p = 0 if k < phases[0] else 1
         F, g_path, c_k = stages[p](xs[k], us[k], pm)
@@ -393,6 +420,8 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         J_cost = J_cost + c_k
         if release is not None and k == release and release < N:
             release_rows(k)
+        if force_margin == "path" and k > 0:
+            margin_rows(k)      # (the start is given: often the singular hanging pose)
     x_F = xs[N]
     q_F = x_F[0:3]
     J_cost = J_cost + pm[5] * ca.sum1(x_F[6:6 + P])
@@ -404,6 +433,8 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         ubg += [0.0, 0.0]
         equality += [True, True]
         ng[N] += 2
+    if force_margin is not None:
+        margin_rows(N)
     if linear and options.end_torque_weight > 0.0:
         # The hold before the plan applies g(q_0), the hold after it g(q_N): the plan's torque
         # starts at the one and, where it ends at rest, ends at the other, so neither hand-over
@@ -436,7 +467,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
                          np.array(lbg), np.array(ubg), funcs, options, nlp,
                          {"N": N, "nx": [nx] * (N + 1), "nu": [nu] * N + [0], "ng": ng,
                           "equality": np.array(equality)},
-                         _nlp_order(N, d, P, linear), options.torque_interpolation, phases)
+                         _nlp_order(N, d, P, linear), options.torque_interpolation, phases, force_margin)
 
 
 def _nlp_order(N: int, d: int, P: int, linear: bool) -> np.ndarray:

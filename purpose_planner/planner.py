@@ -210,13 +210,16 @@ class Planner:
     def _structure(self, req: PlanRequest) -> tuple[Any, ...]:
         degree = req.degree or self.options.degree
         fixed = req.task != "fast" and self._at_full_reach(req.target)
-        return (req.task, req.grid, degree, fixed)
+        if req.force_margin_m is None:
+            return (req.task, req.grid, degree, fixed)      # the default NLP (and compiled cache)
+        return (req.task, req.grid, degree, fixed, "path" if req.force_margin_on_path else "end")
 
     def _transcription(self, req: PlanRequest) -> Transcription:
         key = self._structure(req)
         if key not in self._cache:
-            task, grid, degree, fixed = key
-            self._cache[key] = build_transcription(task, grid, degree, fixed, self.robot, self.options)
+            task, grid, degree, fixed = key[:4]
+            margin = key[4] if len(key) > 4 else None
+            self._cache[key] = build_transcription(task, grid, degree, fixed, self.robot, self.options, margin)
         return self._cache[key]
 
     def _at_full_reach(self, target: tuple[float, float]) -> bool:
@@ -240,7 +243,8 @@ class Planner:
         norm = float(np.hypot(*force))
         fdir = force / norm if norm > 1e-9 else np.array([0.0, -1.0])
         target = np.array(req.target if req.task != "fast" else (0.0, 0.0))
-        return np.concatenate([target, [m], fdir, req.task_weights.as_vector()])
+        margin = [] if req.force_margin_m is None else [req.force_margin_m**2]
+        return np.concatenate([target, [m], fdir, req.task_weights.as_vector(), margin])
 
     def _initial_guess(self, tr: Transcription, req: PlanRequest, final_q: np.ndarray | None) -> np.ndarray:
         """Initial guess of the first pass.

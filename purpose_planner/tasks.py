@@ -22,6 +22,10 @@ TASKS = ("strong", "fast", "blend")
 GRID_MIN, GRID_MAX = 3, 80          # above 80 intervals a solve takes tens of seconds
 DEGREE_MIN, DEGREE_MAX = 2, 8
 GUESS_DURATION_RANGE_S = (0.3, 30.0)  # an initial guess's duration (the solver bounds it further)
+# Disturbance margin: the smallest singular value of J (m, EE displacement per rad) a plan keeps.
+# The largest this arm reaches anywhere is 0.32 m (a random search of the joint range), so a
+# margin above 0.3 m is refused as unreachable rather than left to the solver to fail on.
+FORCE_MARGIN_RANGE_M = (0.0, 0.3)
 
 
 @dataclass(frozen=True)
@@ -229,6 +233,13 @@ class PlanRequest:
         degree: collocation degree (None: PlannerOptions default).
         initial_guess: the first pass's initial guess (None: the task's default, see
             :class:`InitialGuess`).
+        force_margin_m: disturbance margin near singular poses (the paper's discussion:
+            "regularize the minor axis of the force ellipse"): the smallest singular value of
+            the 2x3 position Jacobian J at the plan's end pose is kept >= this (m; in (0, 0.3]).
+            A hard constraint lambda_min(J J') >= margin^2 in a smooth polynomial form
+            (docs/planner.md, "Disturbance margin"). None (default): off, the plans of before.
+        force_margin_on_path: also keep the margin at every knot after the start (the start
+            itself is given, often the singular hanging pose). Needs ``force_margin_m``.
     """
 
     task: str = "strong"
@@ -241,6 +252,8 @@ class PlanRequest:
     max_duration_s: float | None = None
     degree: int | None = None
     initial_guess: InitialGuess | None = None
+    force_margin_m: float | None = None
+    force_margin_on_path: bool = False
 
     @property
     def payload(self) -> float:
@@ -282,6 +295,7 @@ class PlanRequest:
             if not isinstance(self.initial_guess, InitialGuess):
                 raise InvalidRequest("initial_guess: expected an InitialGuess")
             self.initial_guess.validated(robot)
+        self._validate_force_margin(robot)
         w = self.task_weights
         for name, value in asdict(w).items():
             for x in np.atleast_1d(value):
@@ -298,13 +312,42 @@ class PlanRequest:
                 )
         return self
 
+    def _validate_force_margin(self, robot: Robot) -> None:
+        if not isinstance(self.force_margin_on_path, bool):
+            raise InvalidRequest(f"force_margin_on_path: must be true or false, got {self.force_margin_on_path!r}")
+        if self.force_margin_m is None:
+            if self.force_margin_on_path:
+                raise InvalidRequest("force_margin_on_path: needs force_margin_m (the margin to keep)")
+            return
+        lo, hi = FORCE_MARGIN_RANGE_M
+        m = _finite("force_margin_m", self.force_margin_m)
+        if not lo < m <= hi:
+            raise InvalidRequest(f"force_margin_m: {m} m is outside ({lo}, {hi}] m (the smallest singular value "
+                                 f"of J this arm reaches anywhere is 0.32 m)")
+        if self.task != "fast":
+            dist = float(np.hypot(*self.target))
+            if dist > robot.reach_m + 1e-9:
+                return      # beyond the reach: the target's own check says so
+            if dist >= robot.reach_m - 1e-3:
+                raise InfeasibleTarget(
+                    f"force_margin_m: the target {list(map(float, self.target))} is at full reach, where the "
+                    f"only end pose is the extended arm, a singular pose (smallest singular value of J = 0): "
+                    f"no margin can be kept there; move the target inside the reach or drop the margin")
+            best = max_sigma_min_at_distance(robot, dist)
+            if m > best:
+                raise InfeasibleTarget(
+                    f"force_margin_m: {m} m cannot be kept at the target {list(map(float, self.target))}, "
+                    f"{dist:.3f} m from the base: no pose reaching it has a smallest singular value of J above "
+                    f"about {best:.3f} m (the closer to full reach, the smaller; 0 at {robot.reach_m:.2f} m)")
+
     @staticmethod
     def from_dict(d: dict[str, Any]) -> PlanRequest:
         """Build from a JSON-like dict (planning_request schema fields); unknown keys rejected."""
         if not isinstance(d, dict):
             raise InvalidRequest(f"request: expected an object, got {type(d).__name__}")
         known = {"task", "payload_kg", "start_q_rad", "target_m", "grid", "external_force_n",
-                 "weights", "max_duration_s", "degree", "initial_guess", "request_id"}
+                 "weights", "max_duration_s", "degree", "initial_guess", "request_id",
+                 "force_margin_m", "force_margin_on_path"}
         unknown = sorted(set(d) - known)
         if unknown:
             raise InvalidRequest(f"{unknown[0]}: unknown field")
@@ -314,7 +357,7 @@ class PlanRequest:
         for key, n in (("start_q_rad", 3), ("target_m", 2), ("external_force_n", 2)):
             if key in kw and kw[key] is not None:
                 kw[key] = tuple(_vector(key, kw[key], n).tolist())
-        for key in ("payload_kg", "max_duration_s"):
+        for key in ("payload_kg", "max_duration_s", "force_margin_m"):
             if key in kw and kw[key] is not None:
                 kw[key] = _finite(key, kw[key])
         if kw.get("initial_guess") is not None:
@@ -336,7 +379,10 @@ class PlanRequest:
             raise InvalidRequest(f"request: {exc}") from exc
 
     def to_dict(self) -> dict[str, Any]:
+        margin: dict[str, Any] = {} if self.force_margin_m is None else {
+            "force_margin_m": self.force_margin_m, "force_margin_on_path": self.force_margin_on_path}
         return {
+            **margin,
             "task": self.task,
             "payload_kg": self.payload,
             "start_q_rad": list(map(float, self.start_q_rad)),
@@ -348,6 +394,26 @@ class PlanRequest:
             "degree": self.degree,
             "initial_guess": None if self.initial_guess is None else self.initial_guess.to_dict(),
         }
+
+
+def max_sigma_min_at_distance(robot: Robot, dist_m: float, n: int = 241) -> float:
+    """The largest smallest singular value of J (m) over the poses whose EE is ``dist_m`` from the
+    base, on an n x n grid of joints 2 and 3 within their range (sigma and the distance do not
+    depend on joint 1); poses within 2 mm of the distance count, so it errs a little high (the
+    check refuses only margins clearly out of reach). 0 beyond the reach."""
+    L = robot.lengths_m
+    q2, q3 = np.meshgrid(np.linspace(robot.q_min[1], robot.q_max[1], n), np.linspace(robot.q_min[2], robot.q_max[2], n))
+    angles = [np.zeros_like(q2), q2, q2 + q3]
+    # dp/dq_i = sum_{j >= i} L_j (cos a_j, sin a_j) for p = sum L_j (sin a_j, -cos a_j)
+    cx = [sum(L[j] * np.cos(angles[j]) for j in range(i, 3)) for i in range(3)]
+    cy = [sum(L[j] * np.sin(angles[j]) for j in range(i, 3)) for i in range(3)]
+    dist = np.hypot(cy[0], cx[0])
+    a11 = sum(c * c for c in cx)
+    a22 = sum(c * c for c in cy)
+    a12 = sum(x * y for x, y in zip(cx, cy, strict=True))
+    lam = 0.5 * (a11 + a22 - np.sqrt((a11 - a22) ** 2 + 4 * a12**2))
+    near = np.abs(dist - dist_m) < 2e-3
+    return float(np.sqrt(np.maximum(lam[near], 0.0)).max()) if near.any() else 0.0
 
 
 def _finite(name: str, x: Any) -> float:
