@@ -396,24 +396,38 @@ class PlanRequest:
         }
 
 
-def max_sigma_min_at_distance(robot: Robot, dist_m: float, n: int = 241) -> float:
+def max_sigma_min_at_distance(robot: Robot, dist_m: float, n: int = 4001) -> float:
     """The largest smallest singular value of J (m) over the poses whose EE is ``dist_m`` from the
-    base, on an n x n grid of joints 2 and 3 within their range (sigma and the distance do not
-    depend on joint 1); poses within 2 mm of the distance count, so it errs a little high (the
-    check refuses only margins clearly out of reach). 0 beyond the reach."""
+    base (sigma and the distance do not depend on joint 1), 0 beyond the reach.
+
+    Exact along the self-motion: for each of n values of q3 in its range, the distance fixes q2 in
+    closed form (|L1 + L2 e^{i q2} + L3 e^{i (q2 + q3)}| = dist: with c = L2 + L3 e^{i q3},
+    cos(q2 + arg c) = (dist^2 - L1^2 - |c|^2) / (2 L1 |c|)), both roots kept within q2's range."""
     L = robot.lengths_m
-    q2, q3 = np.meshgrid(np.linspace(robot.q_min[1], robot.q_max[1], n), np.linspace(robot.q_min[2], robot.q_max[2], n))
+    q3 = np.linspace(robot.q_min[2], robot.q_max[2], n)
+    c = L[1] + L[2] * np.exp(1j * q3)
+    cos_arg = (dist_m**2 - L[0] ** 2 - np.abs(c) ** 2) / (2 * L[0] * np.abs(c))
+    ok = np.abs(cos_arg) <= 1.0
+    if not ok.any():
+        return 0.0
+    q3, c, cos_arg = q3[ok], c[ok], cos_arg[ok]
+    base = np.arccos(cos_arg)
+    q2 = np.concatenate([base - np.angle(c), -base - np.angle(c)])
+    q2 = (q2 - robot.q_min[1]) % (2 * np.pi) + robot.q_min[1]     # into [q_min, q_min + 2 pi)
+    q3 = np.concatenate([q3, q3])
+    keep = q2 <= robot.q_max[1] + 1e-12
+    if not keep.any():
+        return 0.0
+    q2, q3 = q2[keep], q3[keep]
     angles = [np.zeros_like(q2), q2, q2 + q3]
     # dp/dq_i = sum_{j >= i} L_j (cos a_j, sin a_j) for p = sum L_j (sin a_j, -cos a_j)
     cx = [sum(L[j] * np.cos(angles[j]) for j in range(i, 3)) for i in range(3)]
     cy = [sum(L[j] * np.sin(angles[j]) for j in range(i, 3)) for i in range(3)]
-    dist = np.hypot(cy[0], cx[0])
-    a11 = sum(c * c for c in cx)
-    a22 = sum(c * c for c in cy)
+    a11 = sum(x * x for x in cx)
+    a22 = sum(y * y for y in cy)
     a12 = sum(x * y for x, y in zip(cx, cy, strict=True))
     lam = 0.5 * (a11 + a22 - np.sqrt((a11 - a22) ** 2 + 4 * a12**2))
-    near = np.abs(dist - dist_m) < 2e-3
-    return float(np.sqrt(np.maximum(lam[near], 0.0)).max()) if near.any() else 0.0
+    return float(np.sqrt(np.maximum(lam, 0.0)).max())
 
 
 def _finite(name: str, x: Any) -> float:

@@ -16,7 +16,7 @@ from purpose_planner.tasks import PlanRequest, max_sigma_min_at_distance
 from purpose_robot.description import REFERENCE_ROBOT
 from purpose_robot.model import arm_model
 
-NEAR_UPRIGHT = (0.0, 0.84)   # 2 cm inside the reach: the largest attainable sigma_min is 0.0926 m
+NEAR_UPRIGHT = (0.0, 0.84)   # 2 cm inside the reach: the largest attainable sigma_min is 0.0884 m
 MARGIN = 0.085               # the default plan there ends at 0.081 m: the margin is active
 # The default strong plan before the option existed (commit 59d8605, measured): the option off
 # must build the same NLP and find the same plan.
@@ -55,7 +55,7 @@ def planner() -> Planner:
     ({"force_margin_m": 0.05, "force_margin_on_path": "yes"}, InvalidRequest, "force_margin_on_path: must be true"),
     # the reference upright target is at full reach: its only end pose is singular
     ({"force_margin_m": 0.05}, InfeasibleTarget, "at full reach"),
-    ({"force_margin_m": 0.1, "target_m": list(NEAR_UPRIGHT)}, InfeasibleTarget, "about 0.093 m"),
+    ({"force_margin_m": 0.1, "target_m": list(NEAR_UPRIGHT)}, InfeasibleTarget, "about 0.088 m"),
 ])
 def test_bad_margin_refused_with_the_field_named(fields, error, text):
     with pytest.raises(error) as exc:
@@ -64,17 +64,24 @@ def test_bad_margin_refused_with_the_field_named(fields, error, text):
 
 
 def test_attainable_margin_against_an_independent_search():
-    """The validation's bound (a joint 2/3 grid) against random poses' FD-Jacobian SVDs at 0.84 m."""
+    """The validation's bound (closed-form self-motion) against random poses' FD-Jacobian SVDs: no
+    pose beats the bound at its own distance, and the best of those near 0.84 m comes close to it."""
     rng = np.random.default_rng(1)
     fk = arm_model(REFERENCE_ROBOT).fk
-    best = 0.0
-    for q in rng.uniform([0.0, 0.0, 0.0], [0.0, math.pi, math.pi], (4000, 3)):
-        if abs(float(np.hypot(*np.asarray(fk(q)).ravel())) - 0.84) < 2e-3:
-            best = max(best, sigma_min_fd(q))
+    near = []
+    for q in rng.uniform([0.0, 0.0, 0.0], [0.0, math.pi, math.pi], (150, 3)):
+        dist = float(np.hypot(*np.asarray(fk(q)).ravel()))
+        assert sigma_min_fd(q) <= max_sigma_min_at_distance(REFERENCE_ROBOT, dist) + 1e-6
+    for q3 in np.linspace(0.0, 1.0, 400):     # poses near 0.84 m: q2 by bisection on the distance
+        lo, hi = 0.0, math.pi
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if float(np.hypot(*np.asarray(fk([0.0, mid, q3])).ravel())) > 0.84 else (lo, mid)
+        if abs(float(np.hypot(*np.asarray(fk([0.0, lo, q3])).ravel())) - 0.84) < 1e-6:
+            near.append(sigma_min_fd(np.array([0.0, lo, q3])))
     bound = max_sigma_min_at_distance(REFERENCE_ROBOT, 0.84)
-    assert best > 0.0
-    assert best <= bound + 1e-3
-    assert bound - best < 0.01        # the random search comes close to the bound from below
+    assert max(near) <= bound + 1e-6
+    assert bound - max(near) < 1e-3
 
 
 def test_request_round_trip_and_default_dict_unchanged():
