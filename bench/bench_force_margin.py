@@ -1,6 +1,6 @@
 """What the disturbance margin near singular poses buys and costs (issue 16 item 2; prints a table).
 
-    .venv/bin/python bench/bench_force_margin.py [--target 0 0.84] [--margins 0 0.1 0.15]
+    .venv/bin/python bench/bench_force_margin.py [--target 0 0.84] [--margins 0 0.085]
                                                  [--push 20 0] [--on-path]
 
 The strong task (6 kg) from hanging to ``--target`` (default (0, 0.84) m: the upright target
@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from purpose_control.reference import Reference  # noqa: E402
 from purpose_control.tracker import Tracker, TrackerOptions, prepare  # noqa: E402
+from purpose_planner.errors import PlanningError  # noqa: E402
 from purpose_planner.planner import Planner, PlanRequest  # noqa: E402
 from purpose_robot.model import arm_model  # noqa: E402
 from sea_driver_sim.sim import SeaArmSim, SimConfig  # noqa: E402
@@ -97,7 +98,7 @@ def push_run(plan: object, push_n: tuple[float, float]) -> dict[str, float | np.
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--target", type=float, nargs=2, default=(0.0, 0.84), metavar=("X", "Y"))
-    ap.add_argument("--margins", type=float, nargs="+", default=(0.0, 0.085, 0.09),
+    ap.add_argument("--margins", type=float, nargs="+", default=(0.0, 0.085),
                     help="smallest singular value of J kept at the end pose, m (0: off)")
     ap.add_argument("--push", type=float, nargs=2, default=(20.0, 0.0), metavar=("FX", "FY"))
     ap.add_argument("--on-path", action="store_true", help="keep the margin at every knot, not only the end")
@@ -115,7 +116,11 @@ def main() -> int:
         req = PlanRequest(task="strong", target_m=tuple(args.target),
                           force_margin_m=margin if margin > 0 else None,
                           force_margin_on_path=bool(args.on_path and margin > 0))
-        plan = planner.plan(req)
+        try:
+            plan = planner.plan(req)
+        except PlanningError as exc:
+            print(f"| {margin:g} | refused: {exc} |", flush=True)
+            continue
         obj = next(p["objective"] for p in reversed(plan.passes) if p["success"]) if plan.ok else float("nan")
         peak = " / ".join(f"{v:.1f}" for v in plan.metrics.get("peak_abs_torque_nm", [np.nan] * 3))
         name = "off" if margin <= 0 else (f"{margin:g}" + (" path" if args.on_path else ""))
