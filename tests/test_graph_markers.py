@@ -36,7 +36,7 @@ def test_run_stack_records_markers_that_decode_into_the_measured_arm(tmp_path: P
     states: list[tuple[int, np.ndarray]] = []
     urdf = ""
     with AnyReader([bag]) as reader:
-        for conn, stamp, raw in reader.messages():
+        for conn, _stamp, raw in reader.messages():
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
             if conn.topic == "/joint_states":
                 if counts[conn.topic] % 20 == 0:  # a sample of the states is enough to compare with
@@ -59,7 +59,7 @@ def test_run_stack_records_markers_that_decode_into_the_measured_arm(tmp_path: P
     assert "<robot" in urdf
     assert counts["/purpose/markers/arm"] >= 20  # 30 Hz over a run of several seconds
     # the last arm drawn (the arm at rest at the end) ends where the last measured state puts the EE
-    t_arm, pts = arms[-1]
+    _, pts = arms[-1]
     _, q_last = states[-1]
     # the planar arm's forward kinematics written out (q = 0 hangs along -y), not the code's
     angles = np.cumsum(q_last)
