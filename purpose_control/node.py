@@ -714,7 +714,10 @@ class TrackerNode(Node):
                 self._sum_compute_s = 0.0
                 self._n_compute = 0
                 self._last_periodic = time.monotonic()
-        if key != self._last_state_key:
+        if force and key != self._last_state_key:
+            # Logged by the executor thread only (a change triggers a forced status there): a log
+            # call writes a file and /rosout, and on the 1 kHz thread it stalled ticks for 3-5 ms
+            # (once 0.3 s) while re-planning changed the reason with every segment.
             # (rclpy fixes a call site's severity: one call site per severity)
             if self.tracker.mode == Mode.FAULT:
                 self.get_logger().error(f"fault: {key[1]}")

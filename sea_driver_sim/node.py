@@ -594,8 +594,9 @@ class SeaDriverNode(Node):
     def _raise_loop_priority(self) -> None:
         priority = self.loop_priority
         if priority > 0:
-            # The executor thread must hand the GIL back quickly when the loop wakes up.
-            sys.setswitchinterval(0.0005)
+            # The executor thread must hand the GIL back quickly when the loop wakes up (never
+            # longer than what the process set already: the rt host asks for 0.2 ms).
+            sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
         outcome = set_realtime_priority(priority)
         if priority > 0 and "refused" in outcome:
             self.get_logger().warning(f"{self.clock_mode} loop: {outcome}")
