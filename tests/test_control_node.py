@@ -7,7 +7,6 @@ against its schema).
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -41,7 +40,7 @@ NAMES = ["joint1", "joint2", "joint3"]
 STALE_S = 1.0
 # A domain of its own: other test modules (or another engineer's run on this machine) may run
 # a real driver or planner on the shared test domain at the same time.
-DOMAIN_ID = 150 + os.getpid() % 80
+DOMAIN_ID = 120  # this file's own (tests/test_domain_ids.py checks that no other file uses it)
 
 
 def trajectory_msg(t_s: np.ndarray, q: np.ndarray, qd: np.ndarray, u: np.ndarray) -> JointTrajectory:

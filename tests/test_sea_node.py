@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -26,7 +25,7 @@ pytestmark = pytest.mark.graph
 REPO = Path(__file__).resolve().parents[1]
 # A domain of our own: other engineers' graphs on this machine use the default test domain and
 # would cross-talk on /sea/torque_command.
-DOMAIN_ID = 150 + os.getpid() % 80
+DOMAIN_ID = 121  # this file's own (tests/test_domain_ids.py checks that no other file uses it)
 
 
 class Driver:

@@ -5,7 +5,6 @@ rclpy's own serialisation (known answers), and a polled subscription that no exe
 from __future__ import annotations
 
 import math
-import os
 import threading
 import time
 
@@ -24,7 +23,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 from purpose_ros.fast_io import CdrError, JointStateEncoder, PolledSubscription, decode_joint_state  # noqa: E402
 
-DOMAIN_ID = 150 + (os.getpid() + 40) % 80
+DOMAIN_ID = 122  # this file's own (tests/test_domain_ids.py checks that no other file uses it)
 
 
 def _msg(stamp_ns: int, frame: str, names: list[str], pos: list[float], vel: list[float],
