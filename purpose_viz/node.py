@@ -36,7 +36,7 @@ import numpy as np
 
 from purpose_ros import localhost, parent_watch
 from purpose_ros.params import InvalidParameter, Param, declare_all
-from purpose_viz import markers
+from purpose_viz import markers, spec
 
 localhost.configure()  # before rclpy: this process's DDS stays on loopback (keeps ROS_DOMAIN_ID)
 
@@ -55,11 +55,11 @@ from purpose_ros import trajectory_cdr  # noqa: E402
 
 LOG = logging.getLogger("purpose_viz")
 
-FRAME_ID = "world"
-TOPIC_ARM = "/purpose/markers/arm"
-TOPIC_ELLIPSES = "/purpose/markers/ellipses"
-TOPIC_PLAN = "/purpose/markers/plan"
-TOPIC_DESCRIPTION = "/robot_description"
+FRAME_ID = spec.FRAME_ID
+TOPIC_ARM = spec.TOPIC_ARM
+TOPIC_ELLIPSES = spec.TOPIC_ELLIPSES
+TOPIC_PLAN = spec.TOPIC_PLAN
+TOPIC_DESCRIPTION = spec.TOPIC_DESCRIPTION
 TOPIC_STATUS = "/tracker/status"
 TOPIC_TRAJECTORY = "/planner/trajectory"
 LOG_EVERY = 100  # a kind of bad input is logged the first time, then every LOG_EVERY-th time
@@ -78,7 +78,8 @@ PARAMETERS: tuple[Param, ...] = (
     Param("ellipse_points", markers.DEFAULT_ELLIPSE_POINTS, "vertices of each ellipse polyline", low=8, high=1024),
     Param("plan_arm_poses", 8, "the plan's arm drawn at this many times, evenly spread (0: none)", low=0, high=200),
     Param("plan_path_points", 400, "most vertices of the planned EE path polyline", low=2, high=20000),
-    Param("line_width_m", 0.01, "width of the arm's links and the ellipses (m)", low=0.0005, high=0.2),
+    Param("line_width_m", spec.DEFAULT_LINE_WIDTH_M, "width of the arm's links and the ellipses (m)",
+          low=0.0005, high=0.2),
 )
 
 # The tracker's status and the planner's trajectory use these QoS (purpose_control/node.py).
@@ -89,14 +90,6 @@ TRAJECTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliabili
 MARKER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-ARM_COLOR = (0.15, 0.15, 0.15, 1.0)
-JOINT_COLOR = (0.95, 0.6, 0.1, 1.0)
-VELOCITY_COLOR = (0.1, 0.3, 1.0, 1.0)  # blue
-FORCE_COLOR = (0.9, 0.1, 0.1, 1.0)  # red
-PLAN_PATH_COLOR = (0.0, 0.6, 0.3, 1.0)
-PLAN_ARM_COLOR = (0.4, 0.4, 0.4, 0.35)  # lighter than the measured arm
-
 
 def _color(rgba: tuple[float, float, float, float]) -> ColorRGBA:
     return ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
@@ -113,6 +106,7 @@ class VizNode(Node):
         super().__init__("purpose_viz", context=context)
         self.p = declare_all(self, PARAMETERS)
         self.robot = REFERENCE_ROBOT
+        self.style = self._style()
         self.counts = {"status_ok": 0, "status_bad": 0, "status_no_measurement": 0,
                        "plan_ok": 0, "plan_bad": 0, "published": 0}
         self.q: np.ndarray | None = None
@@ -153,8 +147,7 @@ class VizNode(Node):
     def _on_trajectory(self, raw: bytes) -> None:
         try:
             t_s, q = self._trajectory_arrays(raw)
-            drawing = markers.plan_drawing(t_s, q, self.robot, arm_poses=int(self.p["plan_arm_poses"]),
-                                           path_points=int(self.p["plan_path_points"]))
+            drawing = spec.plan_drawing(t_s, q, self.style, self.robot)
         except (markers.InvalidPose, ValueError) as exc:
             self._bad("plan_bad", str(exc))
             return
@@ -186,46 +179,39 @@ class VizNode(Node):
 
     # ---- outputs ------------------------------------------------------------------------
 
-    def _marker(self, ns: str, mid: int, kind: int, xy: np.ndarray, rgba: tuple[float, float, float, float],
-                width: float, stamp: Any) -> Marker:
+    def _style(self) -> spec.Style:
+        """The drawing parameters (read-only parameters: read once)."""
+        p = self.p
+        return spec.Style(velocity_scale_m_per_mps=float(p["velocity_scale_m_per_mps"]),
+                          force_scale_m_per_n=float(p["force_scale_m_per_n"]), max_axis_m=float(p["max_axis_m"]),
+                          ellipse_points=int(p["ellipse_points"]), plan_arm_poses=int(p["plan_arm_poses"]),
+                          plan_path_points=int(p["plan_path_points"]), line_width_m=float(p["line_width_m"]))
+
+    @staticmethod
+    def _marker(s: spec.MarkerSpec, stamp: Any) -> Marker:
         m = Marker()
         m.header.frame_id = FRAME_ID
         m.header.stamp = stamp
-        m.ns, m.id, m.type, m.action = ns, mid, kind, Marker.ADD
+        m.ns, m.id, m.type, m.action = s.ns, s.id, s.type, s.action
+        if s.action == Marker.DELETEALL:
+            return m
         m.pose.orientation.w = 1.0
-        m.scale.x = m.scale.y = m.scale.z = width
-        m.color = _color(rgba)
-        m.points = _points(xy)
+        m.scale.x = m.scale.y = m.scale.z = s.width_m
+        m.color = _color(s.rgba)
+        m.points = _points(s.points)
         return m
 
+    def _array(self, specs: list[spec.MarkerSpec], stamp: Any) -> MarkerArray:
+        return MarkerArray(markers=[self._marker(s, stamp) for s in specs])
+
     def arm_markers(self, q: np.ndarray, stamp: Any) -> MarkerArray:
-        pts = markers.arm_points(q, self.robot)
-        w = float(self.p["line_width_m"])
-        return MarkerArray(markers=[
-            self._marker("arm_links", 0, Marker.LINE_STRIP, pts, ARM_COLOR, w, stamp),
-            self._marker("arm_joints", 0, Marker.SPHERE_LIST, pts, JOINT_COLOR, 4.0 * w, stamp),
-        ])
+        return self._array(spec.arm_specs(q, self.style, self.robot), stamp)
 
     def ellipse_markers(self, q: np.ndarray, stamp: Any) -> MarkerArray:
-        n, cap, w = int(self.p["ellipse_points"]), float(self.p["max_axis_m"]), float(self.p["line_width_m"])
-        vel, force = markers.ellipses(q, self.robot, float(self.p["velocity_scale_m_per_mps"]),
-                                      float(self.p["force_scale_m_per_n"]), cap)
-        return MarkerArray(markers=[
-            self._marker("velocity_ellipse", 0, Marker.LINE_STRIP, vel.polyline(n), VELOCITY_COLOR, w, stamp),
-            self._marker("force_ellipse", 0, Marker.LINE_STRIP, force.polyline(n), FORCE_COLOR, w, stamp),
-        ])
+        return self._array(spec.ellipse_specs(q, self.style, self.robot), stamp)
 
     def plan_markers(self, drawing: markers.PlanDrawing) -> MarkerArray:
-        stamp = self.get_clock().now().to_msg()
-        clear = Marker()
-        clear.header.frame_id = FRAME_ID
-        clear.header.stamp = stamp
-        clear.action = Marker.DELETEALL
-        w = float(self.p["line_width_m"])
-        out = [clear, self._marker("plan_path", 0, Marker.LINE_STRIP, drawing.ee_path_m, PLAN_PATH_COLOR, w, stamp)]
-        for i, arm in enumerate(drawing.arms_m):
-            out.append(self._marker("plan_arms", i, Marker.LINE_STRIP, arm, PLAN_ARM_COLOR, 0.6 * w, stamp))
-        return MarkerArray(markers=out)
+        return self._array(spec.plan_specs(drawing, self.style), self.get_clock().now().to_msg())
 
     def _on_timer(self) -> None:
         if self.q is None:
