@@ -1,11 +1,17 @@
 """The one description of the reference robot (``shared/docs/robot-model.md``).
 
 Every part of the project (planner model, tracker model, simulator URDF, tests, benchmarks)
-reads the arm from here. Units are SI and stated on every field: lengths in m, masses in kg,
-angles in rad, speeds in rad/s, torques in Nm.
+reads the arm from here, and this module reads it from the robot's pair of files,
+``purpose_robot/robots/reference_arm.urdf`` (kinematics, inertias, joint limits) and
+``reference_arm.actuators.yaml`` (the series-elastic actuators and planning caps), through
+:func:`purpose_robot.robot_files.load_robot`: the files are the one source of truth. Units are SI
+and stated on every field: lengths in m, masses in kg, angles in rad, speeds in rad/s, torques
+in Nm.
 
 Conventions (seed paper eq. 1): planar arm in the x-y plane, joints rotate about +z, joint
-angles are relative, ``q = [0, 0, 0]`` hangs straight down, gravity acts along -y.
+angles are relative, ``q = [0, 0, 0]`` hangs straight down, gravity acts along -y. The classes
+hold any number of planar links (the 4-link shipped arm); most of the stack still assumes 3
+(docs/robot_model.md lists where).
 """
 
 from __future__ import annotations
@@ -15,9 +21,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-GRAVITY_MPS2 = 9.81
-N_JOINTS = 3
-JOINT_NAMES: tuple[str, str, str] = ("joint1", "joint2", "joint3")
+
+def _ref(attr: str):  # type: ignore[no-untyped-def]
+    """Default of a field: the reference robot's value (read from its files at import)."""
+    return lambda: getattr(REFERENCE_ROBOT, attr)
+
+
+def _ref_limit(attr: str):  # type: ignore[no-untyped-def]
+    return lambda: getattr(REFERENCE_ROBOT.limits, attr)
 
 
 @dataclass(frozen=True)
@@ -37,10 +48,6 @@ class Link:
     inertia_kgm2: float
 
 
-def _rod(length_m: float, mass_kg: float) -> Link:
-    return Link(length_m, mass_kg, length_m / 2.0, mass_kg * length_m**2 / 12.0)
-
-
 @dataclass(frozen=True)
 class JointLimits:
     """Limits of seed section II-B and eq. (5), per joint.
@@ -52,10 +59,10 @@ class JointLimits:
         u_max_nm: continuous torque, symmetric (|u_i| <= u_max_i).
     """
 
-    q_min_rad: tuple[float, float, float] = (-math.pi, 0.0, 0.0)
-    q_max_rad: tuple[float, float, float] = (math.pi, math.pi, math.pi)
-    qd_max_rad_s: tuple[float, float, float] = (3.0, 3.0, 5.0)
-    u_max_nm: tuple[float, float, float] = (65.0, 65.0, 36.0)
+    q_min_rad: tuple[float, ...] = field(default_factory=_ref_limit("q_min_rad"))
+    q_max_rad: tuple[float, ...] = field(default_factory=_ref_limit("q_max_rad"))
+    qd_max_rad_s: tuple[float, ...] = field(default_factory=_ref_limit("qd_max_rad_s"))
+    u_max_nm: tuple[float, ...] = field(default_factory=_ref_limit("u_max_nm"))
 
 
 @dataclass(frozen=True)
@@ -118,39 +125,26 @@ class Actuator:
 class Robot:
     """The arm plus its payload.
 
+    Every default is the reference robot's value (from its files); ``Robot()`` is the
+    reference arm.
+
     Attributes:
-        links: the three links, base to tip.
+        links: the links, base to tip (three for the reference arm).
         base_mass_kg: the fixed base actuator (never moves; only for the 7 kg total).
-        payload_kg: point mass rigidly fixed at the end effector, l_3 along link 3.
+        payload_kg: point mass rigidly fixed at the end effector, l_n along the last link.
         limits: joint limits.
         actuators: one SEA per joint.
         gravity_mps2: magnitude of gravity along -y.
+        joint_names: the URDF's joint names, base to tip.
     """
 
-    links: tuple[Link, Link, Link] = (
-        _rod(0.35, 2.5),
-        _rod(0.30, 2.0),
-        _rod(0.21, 1.0),
-    )
-    base_mass_kg: float = 1.5
+    links: tuple[Link, ...] = field(default_factory=_ref("links"))
+    base_mass_kg: float = field(default_factory=_ref("base_mass_kg"))
     payload_kg: float = 0.0
-    limits: JointLimits = field(default_factory=JointLimits)
-    actuators: tuple[Actuator, Actuator, Actuator] = (
-        # 400 W (joints 1, 2) and 200 W (joint 3) SEAs; values justified in docs/sea_driver_sim.md.
-        Actuator(power_w=400.0, gear_ratio=100.0, rotor_inertia_kgm2=5.0e-5,
-                 spring_stiffness_nm_rad=4000.0, spring_damping_nms_rad=1.0, peak_torque_nm=120.0,
-                 continuous_torque_nm=65.0, no_load_speed_rad_s=4.0, gear_viscous_nms_rad=1.0,
-                 gear_coulomb_nm=2.0),
-        Actuator(power_w=400.0, gear_ratio=100.0, rotor_inertia_kgm2=5.0e-5,
-                 spring_stiffness_nm_rad=4000.0, spring_damping_nms_rad=1.0, peak_torque_nm=120.0,
-                 continuous_torque_nm=65.0, no_load_speed_rad_s=4.0, gear_viscous_nms_rad=1.0,
-                 gear_coulomb_nm=2.0),
-        Actuator(power_w=200.0, gear_ratio=100.0, rotor_inertia_kgm2=2.5e-5,
-                 spring_stiffness_nm_rad=2000.0, spring_damping_nms_rad=0.5, peak_torque_nm=70.0,
-                 continuous_torque_nm=36.0, no_load_speed_rad_s=6.5, gear_viscous_nms_rad=0.5,
-                 gear_coulomb_nm=1.0),
-    )
-    gravity_mps2: float = GRAVITY_MPS2
+    limits: JointLimits = field(default_factory=_ref("limits"))
+    actuators: tuple[Actuator, ...] = field(default_factory=_ref("actuators"))
+    gravity_mps2: float = field(default_factory=_ref("gravity_mps2"))
+    joint_names: tuple[str, ...] = field(default_factory=_ref("joint_names"))
 
     def with_payload(self, payload_kg: float) -> Robot:
         """Same arm carrying another payload (kg, finite and >= 0)."""
@@ -164,7 +158,7 @@ class Robot:
 
     @property
     def reach_m(self) -> float:
-        """Distance from joint 1 to the end effector when fully extended (0.86 m)."""
+        """Distance from joint 1 to the end effector when fully extended (0.86 m for the reference)."""
         return float(sum(lk.length_m for lk in self.links))
 
     @property
@@ -187,9 +181,21 @@ class Robot:
     def u_max(self) -> np.ndarray:
         return np.array(self.limits.u_max_nm)
 
+    @property
+    def n_joints(self) -> int:
+        return len(self.links)
 
-# The reference robot without payload; tasks attach theirs with ``with_payload``.
-REFERENCE_ROBOT = Robot()
+
+# The reference robot without payload, read from its two files; tasks attach theirs with
+# ``with_payload``.
+from purpose_robot.robot_files import ROBOTS_DIR, load_robot  # noqa: E402  (needs the classes above)
+
+REFERENCE_URDF = ROBOTS_DIR / "reference_arm.urdf"
+REFERENCE_ACTUATORS = ROBOTS_DIR / "reference_arm.actuators.yaml"
+REFERENCE_ROBOT: Robot = load_robot(REFERENCE_URDF, REFERENCE_ACTUATORS).robot
+GRAVITY_MPS2 = REFERENCE_ROBOT.gravity_mps2
+JOINT_NAMES: tuple[str, ...] = REFERENCE_ROBOT.joint_names
+N_JOINTS = len(JOINT_NAMES)
 
 # Payloads of the reference tasks (robot-model.md): strong and blend lift 6 kg, fast throws 2 kg.
 TASK_PAYLOAD_KG = {"strong": 6.0, "fast": 2.0, "blend": 6.0}

@@ -6,7 +6,8 @@ derived by the Lagrangian method from the CoM Jacobians of the three links and o
 payload. Every function accepts CasADi symbols or numbers; ``payload_kg`` may itself be a
 symbol so one compiled solver serves every payload.
 
-Shapes: q, qd, qdd, u are (3,) column vectors; p and pd are (2,).
+Shapes: q, qd, qdd, u are (n,) column vectors (n = len(robot.links): 3 for the reference arm,
+any number of planar links works); p and pd are (2,).
 """
 
 from __future__ import annotations
@@ -23,17 +24,17 @@ from purpose_robot.description import REFERENCE_ROBOT, Robot
 Sym = Any  # ca.SX | ca.MX | ca.DM | float
 
 
-def _angles(q: Sym) -> list[Sym]:
+def _angles(q: Sym, n: int) -> list[Sym]:
     """Absolute link angles phi_i = q_1 + ... + q_i, measured from -y towards +x."""
     phi = [q[0]]
-    for i in range(1, 3):
+    for i in range(1, n):
         phi.append(phi[-1] + q[i])
     return phi
 
 
 def _points(q: Sym, robot: Robot) -> tuple[list[Sym], Sym]:
     """Link CoM positions (list of (2,)) and the EE position (2,)."""
-    phi = _angles(q)
+    phi = _angles(q, len(robot.links))
     base = ca.vertcat(0, 0)
     coms = []
     for i, link in enumerate(robot.links):
@@ -49,8 +50,8 @@ def forward_kinematics(q: Sym, robot: Robot = REFERENCE_ROBOT) -> Sym:
 
 
 def jacobian(q: Sym, robot: Robot = REFERENCE_ROBOT) -> Sym:
-    """EE linear-velocity Jacobian J(q) = dp/dq, (2, 3)."""
-    qs = ca.SX.sym("q", 3)
+    """EE linear-velocity Jacobian J(q) = dp/dq, (2, n)."""
+    qs = ca.SX.sym("q", len(robot.links))
     J = ca.jacobian(forward_kinematics(qs, robot), qs)
     return ca.Function("J", [qs], [J])(q)
 
@@ -58,11 +59,12 @@ def jacobian(q: Sym, robot: Robot = REFERENCE_ROBOT) -> Sym:
 def _energies(q: Sym, qd: Sym, payload_kg: Sym, robot: Robot) -> tuple[Sym, Sym, Sym]:
     """Mass matrix, potential energy, for symbolic q (SX)."""
     coms, ee = _points(q, robot)
-    M = ca.SX.zeros(3, 3)
+    n = len(robot.links)
+    M = ca.SX.zeros(n, n)
     V = 0
     for i, link in enumerate(robot.links):
         Jv = ca.jacobian(coms[i], q)
-        Jw = ca.DM([[1.0 if j <= i else 0.0 for j in range(3)]])
+        Jw = ca.DM([[1.0 if j <= i else 0.0 for j in range(n)]])
         M = M + link.mass_kg * (Jv.T @ Jv) + link.inertia_kgm2 * (Jw.T @ Jw)
         V = V + link.mass_kg * robot.gravity_mps2 * coms[i][1]
     Jp = ca.jacobian(ee, q)
@@ -83,9 +85,10 @@ def rnea(q: Sym, qd: Sym, qdd: Sym, payload_kg: Sym, robot: Robot = REFERENCE_RO
     matrix, no Christoffel symbols): what the collocation constraints evaluate thousands of
     times per solve. Planar: angular velocities and accelerations are scalars about z.
     """
-    phi = _angles(q)
+    n = len(robot.links)
+    phi = _angles(q, n)
     omega, alpha = [qd[0]], [qdd[0]]
-    for i in range(1, 3):
+    for i in range(1, n):
         omega.append(omega[-1] + qd[i])
         alpha.append(alpha[-1] + qdd[i])
     gravity = ca.vertcat(0, -robot.gravity_mps2)
@@ -106,10 +109,10 @@ def rnea(q: Sym, qd: Sym, qdd: Sym, payload_kg: Sym, robot: Robot = REFERENCE_RO
         r_com.append(r_c)
     a_ee = a_joint
     # backward: force and moment each link receives from its parent
-    f_next = payload_kg * (a_ee - gravity)  # the payload hangs at the tip of link 3
+    f_next = payload_kg * (a_ee - gravity)  # the payload hangs at the tip of the last link
     n_next = 0
-    tau: list[Sym] = [0, 0, 0]
-    for i in reversed(range(3)):
+    tau: list[Sym] = [0] * n
+    for i in reversed(range(n)):
         link = robot.links[i]
         f_c = link.mass_kg * (a_com[i] - gravity)
         n = link.inertia_kgm2 * alpha[i] + n_next + _cross(r_com[i], f_c) + _cross(r_link[i], f_next)
@@ -124,12 +127,12 @@ class ArmModel:
     """Compiled CasADi functions of one robot geometry (payload is an input).
 
     Attributes (all ``ca.Function``):
-        fk(q) -> p (2,); jac(q) -> J (2, 3);
-        mass(q, m_p) -> M (3, 3); bias(q, qd, m_p) -> C(q, qd) qd + g(q) (3,);
-        gravity(q, m_p) -> g(q) (3,);
-        inverse_dynamics(q, qd, qdd, m_p) -> u (3,) (Lagrangian: M qdd + h);
-        rnea(q, qd, qdd, m_p) -> u (3,) (recursive Newton-Euler, same values, cheaper);
-        forward_dynamics(q, qd, u, m_p) -> qdd (3,);
+        fk(q) -> p (2,); jac(q) -> J (2, n);
+        mass(q, m_p) -> M (n, n); bias(q, qd, m_p) -> C(q, qd) qd + g(q) (n,);
+        gravity(q, m_p) -> g(q) (n,);
+        inverse_dynamics(q, qd, qdd, m_p) -> u (n,) (Lagrangian: M qdd + h);
+        rnea(q, qd, qdd, m_p) -> u (n,) (recursive Newton-Euler, same values, cheaper);
+        forward_dynamics(q, qd, u, m_p) -> qdd (n,);
         ee_velocity(q, qd) -> pd (2,).
     """
 
@@ -145,20 +148,21 @@ class ArmModel:
     ee_velocity: ca.Function
 
     def qdd(self, q: np.ndarray, qd: np.ndarray, u: np.ndarray, payload_kg: float) -> np.ndarray:
-        """Numeric forward dynamics, (3,) rad/s^2."""
+        """Numeric forward dynamics, (n,) rad/s^2."""
         return np.asarray(self.forward_dynamics(q, qd, u, payload_kg)).ravel()
 
     def tau(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, payload_kg: float) -> np.ndarray:
-        """Numeric inverse dynamics, (3,) Nm."""
+        """Numeric inverse dynamics, (n,) Nm."""
         return np.asarray(self.inverse_dynamics(q, qd, qdd, payload_kg)).ravel()
 
 
 def build_arm_model(robot: Robot = REFERENCE_ROBOT) -> ArmModel:
     """Derive the Lagrangian model of ``robot`` (its ``payload_kg`` field is ignored)."""
-    q = ca.SX.sym("q", 3)
-    qd = ca.SX.sym("qd", 3)
-    qdd = ca.SX.sym("qdd", 3)
-    u = ca.SX.sym("u", 3)
+    n = len(robot.links)
+    q = ca.SX.sym("q", n)
+    qd = ca.SX.sym("qd", n)
+    qdd = ca.SX.sym("qdd", n)
+    u = ca.SX.sym("u", n)
     m_p = ca.SX.sym("payload_kg")
     M, V, Jp = _energies(q, qd, m_p, robot)
     g = ca.gradient(V, q)

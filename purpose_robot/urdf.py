@@ -1,4 +1,8 @@
-"""URDF of the arm, generated from the one robot description (for PyBullet).
+"""URDF of a planar arm, generated from its ``Robot`` description (for PyBullet).
+
+The robot's own files (``purpose_robot/robots/*.urdf``) are the source of truth; this writer
+re-emits a planar ``Robot`` in the layout the simulator expects (root ``base``, links
+``link1..n``, the payload link on ``payload_mount``; gravity along -y is set by the caller).
 
 The arm lies in the x-y plane with revolute joints about +z; at q = 0 every link points
 along -y. The payload is its own link on a fixed joint at the EE so its mass can be changed
@@ -10,7 +14,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from purpose_robot.description import JOINT_NAMES, REFERENCE_ROBOT, Robot
+from purpose_robot.description import REFERENCE_ROBOT, Robot
 
 # PyBullet wants inertia tensors that satisfy the triangle inequality; the off-plane axes never
 # move (planar arm), so they only need to be valid.
@@ -38,7 +42,7 @@ def urdf_text(robot: Robot = REFERENCE_ROBOT) -> str:
             f'<link name="{name}">{_inertial(link.mass_kg, -link.com_m, link.inertia_kgm2)}</link>'
         )
         parts.append(
-            f'<joint name="{JOINT_NAMES[i]}" type="revolute"><parent link="{parent}"/>'
+            f'<joint name="{robot.joint_names[i]}" type="revolute"><parent link="{parent}"/>'
             f'<child link="{name}"/><origin xyz="0 {-offset:.17g} 0" rpy="0 0 0"/>'
             f'<axis xyz="0 0 1"/><limit lower="{lim.q_min_rad[i]:.17g}" '
             f'upper="{lim.q_max_rad[i]:.17g}" effort="{lim.u_max_nm[i]:.17g}" '
@@ -53,8 +57,8 @@ def urdf_text(robot: Robot = REFERENCE_ROBOT) -> str:
     )
     parts.append(f'<link name="payload">{payload_inertial}</link>')
     parts.append(
-        f'<joint name="payload_mount" type="fixed"><parent link="link3"/><child link="payload"/>'
-        f'<origin xyz="0 {-robot.links[2].length_m:.17g} 0" rpy="0 0 0"/></joint>'
+        f'<joint name="payload_mount" type="fixed"><parent link="link{len(robot.links)}"/><child link="payload"/>'
+        f'<origin xyz="0 {-robot.links[-1].length_m:.17g} 0" rpy="0 0 0"/></joint>'
     )
     parts.append("</robot>")
     return "\n".join(parts)

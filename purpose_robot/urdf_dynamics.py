@@ -34,11 +34,13 @@ import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
-from purpose_robot.description import JOINT_NAMES, REFERENCE_ROBOT, Robot
+if TYPE_CHECKING:  # description imports this module's checks while it loads the robot files
+    from purpose_robot.description import Robot
 
 # adam-robotics 0.5.0 builds a prismatic joint's motion subspace as 12 x 1 (three 3-vectors of
 # zeros where 3 zeros belong: std_joint.py), which breaks its Jacobian; only revolute joints here.
@@ -286,11 +288,14 @@ def build_urdf_dynamics(
     )
 
 
-def reference_urdf_dynamics(robot: Robot = REFERENCE_ROBOT) -> UrdfDynamics:
-    """The reference arm through its URDF (``purpose_robot.urdf``): x-y plane, gravity along -y."""
+def reference_urdf_dynamics(robot: Robot | None = None) -> UrdfDynamics:
+    """A planar ``Robot`` (default: the reference arm) through the URDF ``purpose_robot.urdf``
+    writes from it: x-y plane, gravity along -y."""
+    from purpose_robot.description import REFERENCE_ROBOT
     from purpose_robot.urdf import urdf_text
 
+    robot = REFERENCE_ROBOT if robot is None else robot
     return build_urdf_dynamics(
-        urdf_text(robot), JOINT_NAMES, base_frame="base", ee_frame="payload",
+        urdf_text(robot), robot.joint_names, base_frame="base", ee_frame="payload",
         gravity_mps2=(0.0, -robot.gravity_mps2, 0.0), position_axes=(0, 1), payload_link=True,
     )
