@@ -324,3 +324,79 @@ def test_missing_file_and_other_inputs_are_clear_errors(tmp_path):
     path = write_urdf(directory=tmp_path)
     dyn = build_urdf_dynamics(path, JOINT_NAMES, "base", "payload", (0, -9.81, 0), (0, 1))
     _close(dyn.fk(np.zeros(3)), [0.0, -0.86])
+
+
+# ---- every shipped robot (purpose_robot/robots): its URDF dynamics equal PyBullet's and Pinocchio's ----
+
+SHIPPED = ("reference_arm", "planar4_arm", "panda")
+
+
+def _with_payload_link(text: str, frame: str, payload_kg: float) -> str:
+    """The shipped URDF with the payload as its frame's own mass (PyBullet gives a link without
+    <inertial> 1 kg, so the massless payload frame needs an explicit one even at 0 kg)."""
+    empty = f'<link name="{frame}"/>'
+    assert empty in text
+    return text.replace(empty, f'<link name="{frame}"><inertial><origin xyz="0 0 0" rpy="0 0 0"/>'
+                               f'<mass value="{payload_kg!r}"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" '
+                               'izz="0"/></inertial></link>')
+
+
+def _shipped_states(robot, n, seed):
+    """Random states inside the URDF's joint range (the Panda's joint 4 range excludes 0)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.array(robot.q_min_rad), np.array(robot.q_max_rad)
+    for _ in range(n):
+        k = robot.n_joints
+        yield rng.uniform(lo, hi), rng.uniform(-3, 3, k), rng.uniform(-20, 20, k)
+
+
+@pytest.fixture(scope="module", params=SHIPPED)
+def shipped(request):
+    from purpose_robot.robot_files import shipped_robot
+
+    robot = shipped_robot(request.param)
+    return robot, robot.dynamics()
+
+
+@pytest.mark.parametrize("payload", (0.0, 2.5))
+def test_shipped_robot_matches_pybullet(shipped, payload, tmp_path):
+    robot, dyn = shipped
+    path = tmp_path / "arm.urdf"
+    path.write_text(_with_payload_link(robot.urdf_text, robot.payload_frame, payload))
+    cid = pb.connect(pb.DIRECT)
+    try:
+        body = pb.loadURDF(str(path), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
+        pb.setGravity(0, 0, -robot.gravity_mps2, physicsClientId=cid)   # REP 103: the root's -z
+        movable = [i for i in range(pb.getNumJoints(body, physicsClientId=cid))
+                   if pb.getJointInfo(body, i, physicsClientId=cid)[2] != pb.JOINT_FIXED]
+        assert [pb.getJointInfo(body, i, physicsClientId=cid)[1].decode() for i in movable] == list(robot.joint_names)
+        for q, qd, qdd in _shipped_states(robot, 12, seed=21):
+            _close(dyn.mass(q, payload), pb.calculateMassMatrix(body, q.tolist(), physicsClientId=cid))
+            _close(dyn.tau(q, qd, qdd, payload),
+                   pb.calculateInverseDynamics(body, q.tolist(), qd.tolist(), qdd.tolist(), physicsClientId=cid))
+            zero = [0.0] * robot.n_joints
+            _close(dyn.gravity(q, payload), pb.calculateInverseDynamics(body, q.tolist(), zero, zero,
+                                                                        physicsClientId=cid))
+    finally:
+        pb.disconnect(cid)
+
+
+@pytest.mark.parametrize("payload", (0.0, 2.5))
+def test_shipped_robot_matches_pinocchio(shipped, payload):
+    robot, dyn = shipped
+    model, data = _pinocchio(_with_payload_link(robot.urdf_text, robot.payload_frame, payload),
+                             (0, 0, -robot.gravity_mps2))
+    assert [model.names[i] for i in range(1, model.njoints)] == list(robot.joint_names)
+    ee, base = model.getFrameId(robot.payload_frame), model.getFrameId(robot.base_frame)
+    axes = list(dyn.position_axes)
+    for q, qd, qdd in _shipped_states(robot, 12, seed=22):
+        _close(dyn.mass(q, payload), _pin_mass(model, data, q))
+        _close(dyn.tau(q, qd, qdd, payload), pin.rnea(model, data, q, qd, qdd))
+        _close(dyn.bias(q, qd, payload), pin.nonLinearEffects(model, data, q, qd))
+        _close(dyn.gravity(q, payload), pin.computeGeneralizedGravity(model, data, q))
+        pin.computeJointJacobians(model, data, q)
+        pin.framesForwardKinematics(model, data, q)
+        R_wb = data.oMf[base].rotation
+        _close(dyn.fk(q), data.oMf[base].actInv(data.oMf[ee]).translation[axes])
+        J = pin.getFrameJacobian(model, data, ee, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+        _close(dyn.jac(q), (R_wb.T @ J)[axes])
