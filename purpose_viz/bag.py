@@ -304,14 +304,15 @@ def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: 
     period_ns = 1e9 / rate_hz
     t_first: int | None = None  # bag time of the first measured pose: tick 0
     k_next = 0
-    latest: tuple[int, Any, str] | None = None  # (bag time, source message raw or status dict, kind)
-    drawn: tuple[int, np.ndarray, int] | None = None  # (id of the latest drawn, q, stamp) to skip re-decoding
+    latest: tuple[int, Any, str] | None = None  # (bag time, source message raw or status text, kind)
+    n_latest = 0  # counts the measurements taken as latest
+    drawn: tuple[int, np.ndarray, int] | None = None  # (n_latest drawn, q, stamp): an unchanged pose is not decoded
     bad_latest = False
 
     def measured() -> tuple[np.ndarray, int] | None:
         nonlocal drawn, bad_latest
         assert latest is not None
-        if drawn is not None and drawn[0] == id(latest):
+        if drawn is not None and drawn[0] == n_latest:
             return drawn[1], drawn[2]
         if bad_latest:
             return None
@@ -331,7 +332,7 @@ def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: 
             summary.skipped["state_bad" if kind == "state" else "status_bad"] += 1
             bad_latest = True
             return None
-        drawn = (id(latest), q, stamp)
+        drawn = (n_latest, q, stamp)
         return q, stamp
 
     def ticks_before(t_ns: int, inclusive: bool) -> None:
@@ -357,7 +358,7 @@ def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: 
         writer.write(copied[conn.id], t_ns, raw)
         summary.copied_messages += 1
         if conn.topic == TOPIC_STATES and summary.measured_source == TOPIC_STATES:
-            latest, bad_latest = (t_ns, (bytes(raw), conn.msgtype), "state"), False
+            latest, bad_latest, n_latest = (t_ns, (bytes(raw), conn.msgtype), "state"), False, n_latest + 1
             if t_first is None:
                 t_first = t_ns
         elif conn.topic == TOPIC_STATUS:
@@ -372,7 +373,7 @@ def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: 
             if planned is not None:
                 put(TOPIC_PLANNED_STATES, t_ns, planned)
             if summary.measured_source == TOPIC_STATUS and status.get("measured") is not None:
-                latest, bad_latest = (t_ns, text, "status"), False
+                latest, bad_latest, n_latest = (t_ns, text, "status"), False, n_latest + 1
                 if t_first is None:
                     t_first = t_ns
         elif conn.topic == TOPIC_TRAJECTORY:

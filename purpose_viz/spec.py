@@ -11,6 +11,7 @@ points in the x-y plane (z = 0). See docs/visualization.md.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -23,6 +24,8 @@ TOPIC_ELLIPSES = "/purpose/markers/ellipses"
 TOPIC_PLAN = "/purpose/markers/plan"
 TOPIC_DESCRIPTION = "/robot_description"
 MARKER_TOPICS = (TOPIC_ARM, TOPIC_ELLIPSES, TOPIC_PLAN)
+# The Foxglove layout shipped with the package (3D scene of the markers, planned vs measured plots)
+LAYOUT_FILE = Path(__file__).resolve().parent / "layouts" / "purpose.foxglove-layout.json"
 
 # visualization_msgs/Marker constants (the message's own values)
 LINE_STRIP = 4
