@@ -67,13 +67,11 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "scripts"))
-
-import _graph  # noqa: E402
 
 from purpose_robot.description import JOINT_NAMES, UPRIGHT_TARGET_M  # noqa: E402
 from purpose_ros import localhost  # noqa: E402
 from purpose_ros.fast_io import CdrError, decode_joint_state  # noqa: E402
+from purpose_tools import graph as _graph  # noqa: E402
 
 PYTHON = sys.executable
 SCRIPTS = REPO / "scripts"

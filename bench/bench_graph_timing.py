@@ -49,13 +49,11 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "scripts"))
-
-import _graph  # noqa: E402
-import run_stack  # noqa: E402
 
 from purpose_robot.description import JOINT_NAMES  # noqa: E402
 from purpose_ros import localhost  # noqa: E402
+from purpose_tools import graph as _graph  # noqa: E402
+from purpose_tools import stack as run_stack  # noqa: E402
 from sea_driver_sim.realtime import REALTIME_PRIORITY_DEFAULT  # noqa: E402
 
 PERIOD_S = 1e-3

@@ -45,12 +45,10 @@ from typing import Any
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "scripts"))
 sys.path.insert(0, str(REPO))
 
-import _scenarios  # noqa: E402
-
 from purpose_ros.localhost import child_env  # noqa: E402
+from purpose_tools import scenarios as _scenarios  # noqa: E402
 
 MODES = ("open", "replan")
 

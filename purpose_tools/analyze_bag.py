@@ -36,17 +36,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag2 import ReaderError
+from rosbags.typesys import Stores, get_typestore
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import _bag_analysis as ba  # noqa: E402
-from rosbags.highlevel import AnyReader, AnyReaderError  # noqa: E402
-from rosbags.rosbag2 import ReaderError  # noqa: E402
-from rosbags.typesys import Stores, get_typestore  # noqa: E402
-
-from purpose_robot.description import REFERENCE_ROBOT  # noqa: E402
-from purpose_robot.envelope import link_torque_interval, motor_torque_limits  # noqa: E402
-from purpose_robot.model import arm_model  # noqa: E402
+from purpose_robot.description import REFERENCE_ROBOT
+from purpose_robot.envelope import link_torque_interval, motor_torque_limits
+from purpose_robot.model import arm_model
+from purpose_tools import bag_analysis as ba
 
 TOPIC_PLAN = "/planner/trajectory"
 TOPIC_STATES = "/joint_states"

@@ -24,12 +24,8 @@ import argparse
 import json
 import math
 import signal
-import sys
 import threading
 import time
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from purpose_ros import localhost  # noqa: E402
 

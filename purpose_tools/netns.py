@@ -30,12 +30,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from _graph import _SS_PID, PYTHON, GraphError  # noqa: E402
-
-from purpose_ros import split_hosts  # noqa: E402
-from purpose_ros.split_hosts import HOSTS, REALTIME, WORKSTATION  # noqa: E402
+from purpose_ros import split_hosts
+from purpose_ros.split_hosts import HOSTS, REALTIME, WORKSTATION
+from purpose_tools.graph import _SS_PID, PYTHON, GraphError
 
 # Which host each child of run_stack runs on (host labels of purpose_ros.split_hosts.HOSTS). A
 # child missing here is refused rather than guessed: add new processes with their host.
@@ -193,8 +190,8 @@ def inside_workstation() -> bool:
 # ------------------------------------------------------------------------------------------------
 
 
-def run_outside(argv: Sequence[str], script: Path) -> int:
-    """Create the namespaces, run ``script argv`` inside ``purpose_ws``, always remove them.
+def run_outside(argv: Sequence[str], module: str) -> int:
+    """Create the namespaces, run ``python -m module argv`` inside ``purpose_ws``, always remove them.
 
     Returns the inner run's exit code; 3 if the namespaces cannot be created (message printed).
     """
@@ -220,7 +217,7 @@ def run_outside(argv: Sequence[str], script: Path) -> int:
         print(f"split hosts: {WORKSTATION.netns} ({WORKSTATION.address}, planner + this orchestrator) <-> "
               f"{REALTIME.netns} ({REALTIME.address}, driver + tracker), profiles in {profile_dir}",
               file=sys.stderr, flush=True)
-        proc = subprocess.Popen(["ip", "netns", "exec", WORKSTATION.netns, PYTHON, str(script), *argv], env=env)
+        proc = subprocess.Popen(["ip", "netns", "exec", WORKSTATION.netns, PYTHON, "-m", module, *argv], env=env)
         deadline = None
         while True:
             try:

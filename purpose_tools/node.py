@@ -14,16 +14,14 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from purpose_ros import localhost  # noqa: E402
 
 localhost.configure()
 
-import _ros_introspect as ri  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+
+from purpose_tools import introspect as ri  # noqa: E402
 
 
 def _full_name(name: str, namespace: str) -> str:

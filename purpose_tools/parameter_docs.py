@@ -15,7 +15,6 @@ from collections.abc import Iterable
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 from purpose_ros.params import Param  # noqa: E402
 

@@ -49,14 +49,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 from purpose_ros import localhost, parent_watch  # noqa: E402
 
 localhost.configure()
 
-import _bag_loss as loss  # noqa: E402
-import _ros_introspect as ri  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -74,6 +70,8 @@ from rosbags.rosbag2.metadata import dump_qos_v9  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from purpose_ros.fast_io import _never, loop_owned_group, raise_dds_threads  # noqa: E402
+from purpose_tools import bag_loss as loss  # noqa: E402
+from purpose_tools import introspect as ri  # noqa: E402
 from sea_driver_sim.realtime import set_realtime_priority  # noqa: E402
 
 DISCOVERY_PERIOD_S = 0.25  # look for new topics this often

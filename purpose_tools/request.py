@@ -23,20 +23,18 @@ import time
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 from purpose_ros import localhost  # noqa: E402
 
 localhost.configure()
 
 import rclpy  # noqa: E402
-import run_stack  # noqa: E402  (its request building: the same options, the same checks)
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 import msgs_json  # noqa: E402
 from purpose_planner.node import LATCHED_QOS  # noqa: E402
+from purpose_tools import stack as run_stack  # noqa: E402  (its request building: the same options, the same checks)
 
 DISCOVERY_TIMEOUT_S = 10.0  # the planner's request subscription must appear within this
 

@@ -33,8 +33,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import _graph
-from _graph import Child, GraphError
+from purpose_tools import graph as _graph
+from purpose_tools.graph import Child, GraphError
 
 MAX_RESTARTS = 3  # per child name
 TRACKER_UP_TIMEOUT_S = 60.0  # the restarted tracker publishes its status

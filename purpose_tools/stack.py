@@ -38,25 +38,21 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import _graph  # noqa: E402
-import _netns  # noqa: E402  (--split-hosts)
-import _scenarios  # noqa: E402  (--scenario)
-from _graph import Child, GraphError  # noqa: E402
-
-import msgs_json  # noqa: E402
-from purpose_robot.description import (  # noqa: E402
+import msgs_json
+from purpose_robot.description import (
     HANGING_Q,
     JOINT_NAMES,
     REFERENCE_ROBOT,
     TASK_PAYLOAD_KG,
     UPRIGHT_TARGET_M,
 )
-from purpose_robot.envelope import envelope_excess  # noqa: E402
-from purpose_ros import localhost  # noqa: E402
-from sea_driver_sim.realtime import (  # noqa: E402
+from purpose_robot.envelope import envelope_excess
+from purpose_ros import localhost
+from purpose_tools import graph as _graph
+from purpose_tools import netns as _netns  # (--split-hosts)
+from purpose_tools import scenarios as _scenarios  # (--scenario)
+from purpose_tools.graph import Child, GraphError
+from sea_driver_sim.realtime import (
     REALTIME_PRIORITY_DEFAULT,
     SIM_MAX_DELAY_TICKS_DEFAULT,
     SIM_SPEED_DEFAULT,
@@ -1099,11 +1095,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: bad planning request: {exc}", file=sys.stderr)
         return EXIT_USAGE
     task = req.get("task", "strong")
-    scripts = Path(__file__).resolve().parent
     if args.bag is not None:
-        if not (scripts / "record.py").exists():
-            print("error: --bag needs scripts/record.py, which is missing", file=sys.stderr)
-            return EXIT_USAGE
         if args.bag.exists():
             print(f"error: bag folder {args.bag} exists already", file=sys.stderr)
             return EXIT_USAGE
@@ -1134,7 +1126,7 @@ def run(args: argparse.Namespace) -> int:
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     monitor = make_monitor(rclpy)()
     if args.restart_failed:
-        import _restart
+        from purpose_tools import restart as _restart
 
         stack.restarter = _restart.Restarter(args, monitor, req)
     executor = SingleThreadedExecutor()
@@ -1202,13 +1194,13 @@ def run(args: argparse.Namespace) -> int:
         code == EXIT_OK
         and args.bag is not None
         and not args.no_analyze
-        and (scripts / "analyze_bag.py").exists()
     ):
         import subprocess
 
         cmd = [
             _graph.PYTHON,
-            str(scripts / "analyze_bag.py"),
+            "-m",
+            "purpose_tools.analyze_bag",
             str(args.bag),
             "--plot",
             str(args.bag / "analysis.png"),
@@ -1314,7 +1306,7 @@ def _run_steps(
         before = monitor.count_subscribers("/joint_states")
         stack.start(
             "recorder",
-            [_graph.PYTHON, str(Path(__file__).resolve().parent / "record.py"), "--out", str(args.bag),
+            [_graph.PYTHON, "-m", "purpose_tools.record", "--out", str(args.bag),
              "--summary-json", str(stack.log_dir / "record_summary.json"),
              "--rt-priority", str(recorder_priority(args))],
         )
@@ -1579,7 +1571,7 @@ def check_loopback(pids: list[int]) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.split_hosts and not _netns.inside_workstation():  # create the hosts, run this again in purpose_ws
-        return _netns.run_outside(sys.argv[1:] if argv is None else argv, Path(__file__).resolve())
+        return _netns.run_outside(sys.argv[1:] if argv is None else argv, "purpose_tools.stack")
     return run(args)
 
 

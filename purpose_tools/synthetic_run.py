@@ -18,16 +18,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
-from rosbags.typesys import Stores, get_typestore  # noqa: E402
-
-from purpose_planner.planner import Planner  # noqa: E402
-from purpose_planner.tasks import PlannerOptions, PlanRequest  # noqa: E402
-from purpose_robot.description import REFERENCE_ROBOT  # noqa: E402
-from purpose_robot.model import arm_model, rk4_step  # noqa: E402
+from purpose_planner.planner import Planner
+from purpose_planner.tasks import PlannerOptions, PlanRequest
+from purpose_robot.description import REFERENCE_ROBOT
+from purpose_robot.model import arm_model, rk4_step
 
 DT_S = 1e-3
 KP_NM_RAD = np.array([400.0, 300.0, 150.0])

@@ -19,18 +19,16 @@ import math
 import sys
 import time
 from collections import deque
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from purpose_ros import localhost  # noqa: E402
 
 localhost.configure()
 
-import _ros_introspect as ri  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+
+from purpose_tools import introspect as ri  # noqa: E402
 
 HZ_WINDOW = 10000  # messages in the rate window (ros2 topic hz's default)
 HZ_PRINT_PERIOD_S = 1.0  # a rate line every second

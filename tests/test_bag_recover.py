@@ -1,6 +1,6 @@
 """Crash-safe recording and lossless recording under CPU load (scripts/record.py, scripts/bag_recover.py).
 
-Process tests run ``scripts/_demo_publisher.py`` and the recorder on loopback DDS in domains of
+Process tests run ``purpose_tools.demo_publisher`` and the recorder on loopback DDS in domains of
 their own (97: SIGKILL and recovery, 98: recording under a CPU hog). The others are ROS-free:
 they write a bag with the recorder's own writer thread and snapshot its file as a kill would
 leave it.
@@ -32,7 +32,6 @@ from purpose_ros import localhost
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = REPO / "scripts"
-sys.path.insert(0, str(SCRIPTS))
 PY = sys.executable
 KILL_DOMAIN = 97
 HOG_DOMAIN = 98
@@ -99,7 +98,7 @@ def _clean_shm_after_kill() -> None:
 @pytest.mark.graph
 def test_sigkilled_recorder_leaves_a_bag_that_bag_recover_makes_whole(tmp_path: Path) -> None:
     bag = tmp_path / "bag"
-    pub, pub_out = _start([str(SCRIPTS / "_demo_publisher.py"), "--wait-subscriber"], KILL_DOMAIN)
+    pub, pub_out = _start(["-m", "purpose_tools.demo_publisher", "--wait-subscriber"], KILL_DOMAIN)
     rec = None
     try:
         pub_out.wait_for("ready", 20.0)
@@ -175,7 +174,7 @@ def _chunked_recording(src: Path, out: Path, snapshot: Path) -> dict[str, int]:
     The copy is what a SIGKILL would leave once every message was handed over and flushed (the
     writer flushes every 50 ms here); the writer is then closed normally.
     """
-    import record
+    from purpose_tools import record
 
     counts: dict[str, int] = {}
     bag = record.BagWriter(out, chunk_period_s=0.05)
@@ -258,7 +257,7 @@ def test_not_a_bag_is_refused_with_exit_2(tmp_path: Path) -> None:
 
 
 def test_counter_check_ignores_reports_outside_the_recorded_stream() -> None:
-    import _bag_loss as loss
+    from purpose_tools import bag_loss as loss
 
     stamps = [1_000_000_000 + k * 1_000_000 for k in range(100, 900)]  # states 100..899 recorded
     # Reports every 10 states from state 0 on: those before state 100 came while the stream's
@@ -277,7 +276,7 @@ def test_recorder_loses_nothing_at_1khz_while_two_busy_loops_load_both_cores(tmp
     summary = tmp_path / "summary.json"
     hogs: list[subprocess.Popen[bytes]] = []
     pub, pub_out = _start(  # the stream starts 1 s after the recorder matched, once the hogs run
-        [str(SCRIPTS / "_demo_publisher.py"), "--count", str(N_HOGGED), "--wait-subscriber", "--start-delay",
+        ["-m", "purpose_tools.demo_publisher", "--count", str(N_HOGGED), "--wait-subscriber", "--start-delay",
          "1.0"], HOG_DOMAIN, nice=HOG_NICE
     )
     rec = None

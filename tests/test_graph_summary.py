@@ -9,17 +9,13 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
-
-import _graph  # noqa: E402
-import run_stack  # noqa: E402
-
 from purpose_robot.model import forward_kinematics, jacobian  # noqa: E402
+from purpose_tools import graph as _graph  # noqa: E402
+from purpose_tools import stack as run_stack  # noqa: E402
 
 
 def _ref(duration_s=2.0):

@@ -30,11 +30,9 @@ from typing import Any
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO / "scripts"))
-
-import _graph  # noqa: E402
 
 from purpose_ros import localhost, parent_watch  # noqa: E402
+from purpose_tools import graph as _graph  # noqa: E402
 
 DOMAIN_ID = 73
 GONE_BOUND_S = 2.5  # measured up to 1.6 s on the loaded VM; the goal is 1 s on an idle one
@@ -147,8 +145,7 @@ def _orchestrator(tmp_path: Path, child_code: str, via_start_child: bool) -> tup
     """A stand-in orchestrator that starts one child (printing its pid) and then sleeps."""
     code = textwrap.dedent(f"""
         import os, subprocess, sys, time
-        sys.path.insert(0, {str(REPO / 'scripts')!r})
-        import _graph
+        from purpose_tools import graph as _graph
         from pathlib import Path
         cmd = [sys.executable, "-c", {child_code!r}]
         if {via_start_child!r}:
@@ -305,7 +302,7 @@ def test_sigkill_of_run_stack_mid_plan_stops_every_node_and_finishes_the_bag(tmp
 def test_run_stack_keeps_the_others_running_for_a_while_after_a_node_died(tmp_path):
     import argparse
 
-    import run_stack
+    from purpose_tools import stack as run_stack
 
     stack = run_stack.Stack(argparse.Namespace(domain_id=DOMAIN_ID, dead_child_hold=0.5), tmp_path)
     dead = stack.start("tracker", [sys.executable, "-c", "raise SystemExit(7)"])

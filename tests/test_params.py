@@ -5,7 +5,6 @@ checked against the tables before anything starts, and docs/parameters.md up to 
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
 import pytest
@@ -17,7 +16,6 @@ localhost.configure()
 from purpose_ros.params import InvalidParameter, Param, check_override  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "scripts"))
 
 DOMAIN_ID = 230  # this file's own (Fast DDS admits 0-232)
 
@@ -64,14 +62,14 @@ def test_an_override_is_parsed_as_rclpy_types_it():
     ["--compiled-planner"], ["--start", "0.1", "0.2", "0.3"], ["--markers"], ["--markers", "--separate-loops"],
 ])
 def test_every_parameter_run_stack_passes_is_in_its_nodes_table(argv):
-    import run_stack
+    from purpose_tools import stack as run_stack
 
     args = run_stack.parse_args(argv)
     run_stack.check_child_parameters(run_stack.child_commands(args, run_stack.build_request(args, "t")))
 
 
 def test_run_stack_refuses_a_child_parameter_the_node_does_not_have():
-    import run_stack
+    from purpose_tools import stack as run_stack
 
     args = run_stack.parse_args([])
     cmds = run_stack.child_commands(args, run_stack.build_request(args, "t"))
@@ -148,7 +146,7 @@ def test_the_driver_refuses_an_unknown_name_alone_but_not_in_the_rt_host(context
 
 
 def test_the_parameter_document_is_generated_from_the_tables():
-    import parameter_docs
+    from purpose_tools import parameter_docs
 
     assert parameter_docs.main(["--check"]) == 0
     text = parameter_docs.render(parameter_docs.node_tables())

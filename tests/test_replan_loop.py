@@ -2,19 +2,15 @@
 
 from __future__ import annotations
 
-import sys
 import threading
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-import run_stack  # noqa: E402
-
 from purpose_planner.replan import ReplanOptions  # noqa: E402
 from purpose_planner.replan_loop import ReplanLoop  # noqa: E402
+from purpose_tools import stack as run_stack  # noqa: E402
 
 
 def test_the_default_graph_has_no_replan_parameters() -> None:

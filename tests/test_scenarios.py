@@ -5,17 +5,14 @@ core's guess for a target moved off full reach (purpose_planner.replan)."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-import _scenarios as sc  # noqa: E402
-import run_stack  # noqa: E402
-
 from purpose_robot.description import REFERENCE_ROBOT  # noqa: E402
+from purpose_tools import scenarios as sc  # noqa: E402
+from purpose_tools import stack as run_stack  # noqa: E402
 
 
 def test_the_four_scenarios_are_the_issues() -> None:

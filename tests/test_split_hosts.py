@@ -22,11 +22,9 @@ from typing import Any
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO / "scripts"))
-
-import _netns  # noqa: E402
 
 from purpose_ros import split_hosts  # noqa: E402
+from purpose_tools import netns as _netns  # noqa: E402
 
 DOMAIN_ID = 75
 RUN_TIMEOUT_S = 420.0

@@ -20,11 +20,10 @@ from purpose_robot.model import arm_model
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = REPO / "scripts"
-sys.path.insert(0, str(SCRIPTS))
 
-import _bag_analysis as ba  # noqa: E402
-import _bag_loss as loss  # noqa: E402
-import analyze_bag  # noqa: E402
+from purpose_tools import analyze_bag  # noqa: E402
+from purpose_tools import bag_analysis as ba  # noqa: E402
+from purpose_tools import bag_loss as loss  # noqa: E402
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 T_PLAN_S = 1.0

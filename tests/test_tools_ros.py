@@ -1,4 +1,4 @@
-"""The ros2-style tools and the recorder against a live publisher process (scripts/_demo_publisher.py).
+"""The ros2-style tools and the recorder against a live publisher process (purpose_tools.demo_publisher).
 
 Every process runs on loopback DDS in its own domain (66: inspection, 67: recording) so it never
 sees another test's graph.
@@ -30,8 +30,6 @@ pytestmark = pytest.mark.graph
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = REPO / "scripts"
-if str(SCRIPTS) not in sys.path:
-    sys.path.insert(0, str(SCRIPTS))  # bag_recover, to read the live bag
 PY = sys.executable
 INSPECT_DOMAIN = 66
 RECORD_DOMAIN = 67
@@ -65,7 +63,7 @@ def tool(
 
 @pytest.fixture(scope="module")
 def publisher() -> Iterator[subprocess.Popen[str]]:
-    proc, out = _start([str(SCRIPTS / "_demo_publisher.py")], INSPECT_DOMAIN)
+    proc, out = _start(["-m", "purpose_tools.demo_publisher"], INSPECT_DOMAIN)
     try:
         out.wait_for("ready", 20.0)
         yield proc
@@ -159,7 +157,7 @@ def test_recorder_loses_nothing_and_the_bag_is_complete_after_sigint(tmp_path: P
     bag = tmp_path / "bag"
     # The publisher starts first: its latched trajectory must still reach the late recorder.
     pub, pub_out = _start(
-        [str(SCRIPTS / "_demo_publisher.py"), "--count", str(N_RECORDED), "--wait-subscriber"], RECORD_DOMAIN
+        ["-m", "purpose_tools.demo_publisher", "--count", str(N_RECORDED), "--wait-subscriber"], RECORD_DOMAIN
     )
     rec = None
     try:
@@ -220,7 +218,7 @@ def test_recorder_loses_nothing_and_the_bag_is_complete_after_sigint(tmp_path: P
 
 def _recorded(bag: Path, topic: str) -> int:
     """Messages of ``topic`` in the flushed chunks of a bag still being written (0 before any)."""
-    import bag_recover
+    from purpose_tools import bag_recover
 
     files = list(bag.glob("*.mcap"))
     if len(files) != 1:
