@@ -54,7 +54,7 @@ from purpose_viz import markers, spec
 TOPIC_STATES = "/joint_states"
 TOPIC_STATUS = "/tracker/status"
 TOPIC_TRAJECTORY = "/planner/trajectory"
-TOPIC_PLANNED_STATES = "/purpose/planned_joint_states"
+TOPIC_PLANNED_STATES = spec.TOPIC_PLANNED_STATES
 ADDED_TOPICS = (*spec.MARKER_TOPICS, spec.TOPIC_DESCRIPTION, TOPIC_PLANNED_STATES)
 MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -175,33 +175,13 @@ def trajectory_arrays(raw: bytes, reader: AnyReader | None = None,
     return np.asarray(t_ns, dtype=float) * 1e-9, np.asarray(pos, dtype=float)[:, order], stamp_ns
 
 
-def _status_json(text: str) -> dict[str, Any]:
-    def no_constant(token: str) -> float:
-        raise ValueError(f"not strict JSON: {token}")
-
-    d = json.loads(text, parse_constant=no_constant)
-    if not isinstance(d, dict):
-        raise ValueError("status is not a JSON object")
-    return d
-
-
-def _status_stamp_ns(status: dict[str, Any]) -> int:
-    """The status' ``stamp_s`` in ns (0 if it has none that is a finite positive number)."""
-    s = status.get("stamp_s")
-    if isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s) and s > 0:
-        return round(float(s) * 1e9)
-    return 0
-
-
 def _planned_state_cdr(status: dict[str, Any], t_bag_ns: int) -> bytes | None:
     """A JointState of the status' reference (q, qd, feedforward torque), None without one."""
-    ref = status.get("reference")
-    if not isinstance(ref, dict):
+    rows = markers.reference_from_status(status)
+    if rows is None:
         return None
-    rows = [markers.check_q(ref.get(k)) for k in ("q_rad", "qd_rad_s", "tau_ff_nm")]
-    stamp_ns = _status_stamp_ns(status) or t_bag_ns
-    msg = TYPESTORE.types[JOINT_STATE](header=_header(stamp_ns, ""), name=list(JOINT_NAMES), position=rows[0],
-                                       velocity=rows[1], effort=rows[2])
+    msg = TYPESTORE.types[JOINT_STATE](header=_header(markers.status_stamp_ns(status) or t_bag_ns, ""),
+                                       name=list(JOINT_NAMES), position=rows[0], velocity=rows[1], effort=rows[2])
     return bytes(TYPESTORE.serialize_cdr(msg, JOINT_STATE))
 
 
@@ -327,7 +307,7 @@ def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: 
                 if qq is None:
                     return None
                 q = qq
-                stamp = _status_stamp_ns(_status_json(obj)) or t_bag
+                stamp = markers.status_stamp_ns(markers.status_json(obj)) or t_bag
         except (markers.InvalidPose, ValueError, TypeError, AssertionError, IndexError, KeyError):
             summary.skipped["state_bad" if kind == "state" else "status_bad"] += 1
             bad_latest = True
@@ -365,7 +345,7 @@ def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: 
             try:
                 smsg: Any = reader.deserialize(raw, conn.msgtype)
                 text = str(smsg.data)
-                status = _status_json(text)
+                status = markers.status_json(text)
                 planned = _planned_state_cdr(status, t_ns)
             except (ValueError, TypeError, markers.InvalidPose):
                 summary.skipped["status_bad"] += 1

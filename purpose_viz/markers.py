@@ -221,14 +221,9 @@ def plan_drawing(t: Any, q: Any, robot: Robot = REFERENCE_ROBOT, arm_poses: int 
     return PlanDrawing(path, arms, ta[idx])
 
 
-def measured_q_from_status(text: str) -> np.ndarray | None:
-    """The measured joint angles (3,) of a ``/tracker/status`` JSON text (``measured.q_rad``).
-
-    Returns None when the tracker has no measurement (``measured`` is null). Raises
-    :class:`InvalidPose` for anything else it cannot use: not JSON (NaN and Infinity included),
-    no ``measured`` object, or ``q_rad`` not 3 finite numbers. Only these fields are read (the
-    tracker validates its status against ``tracker_status.schema.json`` when it sends it).
-    """
+def status_json(text: str) -> dict[str, Any]:
+    """A ``/tracker/status`` JSON text as a dict; raises :class:`InvalidPose` if it is not a strict
+    JSON object (NaN and Infinity refused) of at most 1 MiB."""
     import json
 
     def no_constant(token: str) -> float:
@@ -240,14 +235,54 @@ def measured_q_from_status(text: str) -> np.ndarray | None:
         d = json.loads(text, parse_constant=no_constant)
     except (json.JSONDecodeError, RecursionError) as exc:
         raise InvalidPose(f"status is not JSON: {exc}") from exc
-    if not isinstance(d, dict) or "measured" not in d:
+    if not isinstance(d, dict):
+        raise InvalidPose("status is not a JSON object")
+    return d
+
+
+def _vec3(v: Any, what: str) -> np.ndarray:
+    if not isinstance(v, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        raise InvalidPose(f"status {what} is not a list of numbers: {str(v)[:80]}")
+    return check_q(v)
+
+
+def measured_q(d: dict[str, Any]) -> np.ndarray | None:
+    """``measured.q_rad`` (3,) of a parsed status; None when the tracker has no measurement."""
+    if "measured" not in d:
         raise InvalidPose("status has no 'measured' field")
     m = d["measured"]
     if m is None:
         return None
     if not isinstance(m, dict) or "q_rad" not in m:
         raise InvalidPose("status 'measured' has no 'q_rad'")
-    q = m["q_rad"]
-    if not isinstance(q, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in q):
-        raise InvalidPose(f"status measured.q_rad is not a list of numbers: {str(q)[:80]}")
-    return check_q(q)
+    return _vec3(m["q_rad"], "measured.q_rad")
+
+
+def reference_from_status(d: dict[str, Any]) -> np.ndarray | None:
+    """The reference the tracker follows, rows ``q_rad``, ``qd_rad_s``, ``tau_ff_nm`` (3, 3), of a
+    parsed status; None when it has none (idle, fault)."""
+    ref = d.get("reference")
+    if ref is None:
+        return None
+    if not isinstance(ref, dict):
+        raise InvalidPose("status 'reference' is not an object")
+    return np.array([_vec3(ref.get(k), f"reference.{k}") for k in ("q_rad", "qd_rad_s", "tau_ff_nm")])
+
+
+def status_stamp_ns(d: dict[str, Any]) -> int:
+    """The status' ``stamp_s`` (the joint state it answers) in ns; 0 without a finite positive one."""
+    s = d.get("stamp_s")
+    if isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s) and s > 0:
+        return round(float(s) * 1e9)
+    return 0
+
+
+def measured_q_from_status(text: str) -> np.ndarray | None:
+    """The measured joint angles (3,) of a ``/tracker/status`` JSON text (``measured.q_rad``).
+
+    Returns None when the tracker has no measurement (``measured`` is null). Raises
+    :class:`InvalidPose` for anything else it cannot use: not JSON (NaN and Infinity included),
+    no ``measured`` object, or ``q_rad`` not 3 finite numbers. Only these fields are read (the
+    tracker validates its status against ``tracker_status.schema.json`` when it sends it).
+    """
+    return measured_q(status_json(text))

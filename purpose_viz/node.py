@@ -16,6 +16,9 @@ Topics (docs/visualization.md):
 - ``/purpose/markers/plan`` (pub, MarkerArray, transient local, on every new plan): a DELETEALL,
   then the planned EE path (LINE_STRIP, ns ``plan_path``) and the plan's arm at ``plan_arm_poses``
   times (lighter LINE_STRIPs, ns ``plan_arms``).
+- ``/purpose/planned_joint_states`` (pub, ``sensor_msgs/JointState``, on every status with a
+  ``reference``): the plan the tracker follows (position, velocity, effort = feedforward torque),
+  stamped with the status' ``stamp_s``: numbers a plot panel draws against ``/joint_states``.
 - ``/robot_description`` (pub, ``std_msgs/String``, transient local): the URDF
   (:func:`purpose_robot.urdf.urdf_text`), once at start.
 
@@ -45,6 +48,7 @@ from geometry_msgs.msg import Point  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import ColorRGBA, String  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
@@ -62,6 +66,7 @@ TOPIC_PLAN = spec.TOPIC_PLAN
 TOPIC_DESCRIPTION = spec.TOPIC_DESCRIPTION
 TOPIC_STATUS = "/tracker/status"
 TOPIC_TRAJECTORY = "/planner/trajectory"
+TOPIC_PLANNED_STATES = spec.TOPIC_PLANNED_STATES
 LOG_EVERY = 100  # a kind of bad input is logged the first time, then every LOG_EVERY-th time
 
 PARAMETERS: tuple[Param, ...] = (
@@ -88,6 +93,7 @@ TRAJECTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliabili
                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Live markers: the newest matters; reliable so a recorder keeps every one.
 MARKER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE)
+PLANNED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -115,6 +121,7 @@ class VizNode(Node):
         self.pub_arm = self.create_publisher(MarkerArray, TOPIC_ARM, MARKER_QOS)
         self.pub_ellipses = self.create_publisher(MarkerArray, TOPIC_ELLIPSES, MARKER_QOS)
         self.pub_plan = self.create_publisher(MarkerArray, TOPIC_PLAN, LATCHED_QOS)
+        self.pub_planned = self.create_publisher(JointState, TOPIC_PLANNED_STATES, PLANNED_QOS)
         self.pub_description = self.create_publisher(String, TOPIC_DESCRIPTION, LATCHED_QOS)
         self.pub_description.publish(String(data=urdf_text(self.robot)))
         self.create_subscription(String, TOPIC_STATUS, self._on_status, STATUS_QOS)
@@ -134,10 +141,21 @@ class VizNode(Node):
 
     def _on_status(self, msg: String) -> None:
         try:
-            q = markers.measured_q_from_status(msg.data)
+            status = markers.status_json(msg.data)
+            q = markers.measured_q(status)
+            reference = markers.reference_from_status(status)
         except markers.InvalidPose as exc:
             self._bad("status_bad", str(exc))
             return
+        if reference is not None:  # the plan the tracker follows, as numbers a plot can draw
+            planned = JointState(name=list(JOINT_NAMES), position=reference[0].tolist(),
+                                 velocity=reference[1].tolist(), effort=reference[2].tolist())
+            stamp_ns = markers.status_stamp_ns(status)
+            if stamp_ns:
+                planned.header.stamp.sec, planned.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+            else:
+                planned.header.stamp = self.get_clock().now().to_msg()
+            self.pub_planned.publish(planned)
         if q is None:
             self.counts["status_no_measurement"] += 1
             return

@@ -23,6 +23,7 @@ TOPIC_ARM = "/purpose/markers/arm"
 TOPIC_ELLIPSES = "/purpose/markers/ellipses"
 TOPIC_PLAN = "/purpose/markers/plan"
 TOPIC_DESCRIPTION = "/robot_description"
+TOPIC_PLANNED_STATES = "/purpose/planned_joint_states"  # sensor_msgs/JointState of the tracker's reference
 MARKER_TOPICS = (TOPIC_ARM, TOPIC_ELLIPSES, TOPIC_PLAN)
 # The Foxglove layout shipped with the package (3D scene of the markers, planned vs measured plots)
 LAYOUT_FILE = Path(__file__).resolve().parent / "layouts" / "purpose.foxglove-layout.json"

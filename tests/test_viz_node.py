@@ -53,11 +53,12 @@ class Client:
     def __init__(self):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
         from std_msgs.msg import String
         from trajectory_msgs.msg import JointTrajectory
         from visualization_msgs.msg import MarkerArray
 
-        from purpose_viz.node import LATCHED_QOS, MARKER_QOS, STATUS_QOS, TRAJECTORY_QOS
+        from purpose_viz.node import LATCHED_QOS, MARKER_QOS, PLANNED_QOS, STATUS_QOS, TRAJECTORY_QOS
 
         self.rclpy = rclpy
         self.String = String
@@ -70,6 +71,8 @@ class Client:
         self.ellipses: list = []
         self.plans: list = []
         self.descriptions: list[str] = []
+        self.planned: list = []
+        self.node.create_subscription(JointState, "/purpose/planned_joint_states", self.planned.append, PLANNED_QOS)
         self.node.create_subscription(MarkerArray, "/purpose/markers/arm", self.arm_raw.append, MARKER_QOS, raw=True)
         self.node.create_subscription(MarkerArray, "/purpose/markers/ellipses", self.ellipses.append, MARKER_QOS)
         self.node.create_subscription(MarkerArray, "/purpose/markers/plan", self.plans.append, LATCHED_QOS)
@@ -223,6 +226,36 @@ def test_plan_markers_from_a_planned_trajectory(viz):
     np.testing.assert_allclose(xy(path.points)[:, :2], ee[::10], atol=1e-12)
     wrong = JointTrajectory(joint_names=["a", "b", "c"], points=other.points)
     client.traj_pub.publish(wrong)
+
+
+@pytest.mark.graph
+def test_the_tracker_reference_is_republished_as_planned_joint_states(viz):
+    proc, client, _ = viz
+    ref = {"q_rad": [0.3, -0.2, 0.1], "qd_rad_s": [1.0, 2.0, 3.0], "tau_ff_nm": [12.5, -4.0, 0.25]}
+    text = json.dumps({"stamp_s": 12.345, "state": "executing", "reference": ref,
+                       "measured": {"q_rad": Q1, "qd_rad_s": [0.0, 0.0, 0.0]}})
+    client.planned.clear()
+    client.spin_until(lambda: client.planned, proc, every=lambda: client.status_pub.publish(client.String(data=text)))
+    m = client.planned[-1]
+    assert list(m.name) == list(JOINT_NAMES)
+    assert (list(m.position), list(m.velocity), list(m.effort)) == (ref["q_rad"], ref["qd_rad_s"], ref["tau_ff_nm"])
+    assert (m.header.stamp.sec, m.header.stamp.nanosec) == (12, 345_000_000)  # the state the tracker answered
+
+    # statuses without a reference (idle, stamp_s 1.0) add none: every one received is the reference's
+    def arm_at_q2():
+        return bool(client.arm_raw) and np.allclose(
+            xy(decode_independently(client.arm_raw[-1]).markers[0].points)[:, :2], joints_eq1(Q2), atol=1e-12)
+
+    client.arm_raw.clear()
+    client.spin_until(arm_at_q2, proc, every=lambda: client.status_pub.publish(client.String(data=status_text(Q2))))
+    n = len(client.arm_raw)
+    client.spin_until(lambda: len(client.arm_raw) > n + 3, proc)
+    assert {(p.header.stamp.sec, p.header.stamp.nanosec) for p in client.planned} == {(12, 345_000_000)}
+    # back at Q1, as the tests after this one expect
+    client.arm_raw.clear()
+    client.spin_until(lambda: bool(client.arm_raw) and np.allclose(
+        xy(decode_independently(client.arm_raw[-1]).markers[0].points)[:, :2], joints_eq1(Q1), atol=1e-12),
+        proc, every=lambda: client.status_pub.publish(client.String(data=status_text(Q1))))
 
 
 @pytest.mark.graph
