@@ -33,7 +33,18 @@ import casadi as ca
 import numpy as np
 from scipy.spatial import cKDTree
 
-from purpose_planner.manipulability import alpha_np, beta_np, fk_np, jacobian_np
+from purpose_planner.manipulability import (
+    EPS_ALPHA,
+    EPS_BETA,
+    SMOOTH_INV_ALPHA,
+    _adj_det3_np,
+    _gram3_np,
+    _quad3_np,
+    alpha_np,
+    beta_np,
+    fk_np,
+    jacobian_np,
+)
 from purpose_robot.description import REFERENCE_ROBOT, Robot
 
 K_NEIGHBOURS = 50          # the paper's k
@@ -154,3 +165,121 @@ class RadiusNormaliser:
 def radius_normaliser(robot: Robot = REFERENCE_ROBOT) -> RadiusNormaliser:
     """Cached normaliser of ``robot`` (built in well under a second)."""
     return RadiusNormaliser(robot)
+
+
+# ---------------------------------------------------------------- 3-D (issue 15 item 3)
+#
+# The same construction for a spatial arm (a RobotModel from its URDF, positions and a 3 x n
+# Jacobian in the base frame):
+# 1. seeded uniform joint-space samples in the URDF range (a 10 deg grid is 36^7 points for 7
+#    joints), their EE positions and Jacobians from the URDF dynamics;
+# 2. at every node of a regular 3-D grid (GRID_STEP_3D_M) the exact kNN maximum (k = 50) of the
+#    radius along N_DIRECTIONS_3D unit directions spread over a hemisphere (a radius along v equals
+#    the one along -v);
+# 3. log(max radius) fitted per node by the even polynomials of degree <= 4 on the sphere (the
+#    15 monomials of degree 4 in (vx, vy, vz) span them on the unit sphere: the 3-D analogue of the
+#    2-D Fourier series in 2 theta, no angles, no wrap-around);
+# 4. the 15 + 15 coefficients interpolated over the grid by one CasADi cubic B-spline.
+# exp of the result is positive; it is C2 in p and smooth in v.
+
+GRID_STEP_3D_M = 0.10
+N_DIRECTIONS_3D = 48
+N_SAMPLES_3D = 40_000
+_EXPONENTS_3D = [(a, b, 4 - a - b) for a in range(4, -1, -1) for b in range(4 - a, -1, -1)]  # 15
+
+
+def hemisphere_directions(n: int = N_DIRECTIONS_3D) -> np.ndarray:
+    """n unit vectors spread evenly over the hemisphere z >= 0 (a Fibonacci lattice), (n, 3)."""
+    i = np.arange(n) + 0.5
+    z = i / n
+    phi = i * np.pi * (3.0 - np.sqrt(5.0))
+    r = np.sqrt(1.0 - z**2)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def _sphere_features_np(v: np.ndarray) -> np.ndarray:
+    return np.stack([v[..., 0] ** a * v[..., 1] ** b * v[..., 2] ** c for a, b, c in _EXPONENTS_3D], axis=-1)
+
+
+def _sphere_features_ca(v: Any) -> list[Any]:
+    return [v[0] ** a * v[1] ** b * v[2] ** c for a, b, c in _EXPONENTS_3D]
+
+
+def sample_joint_space_3d(model: Any, n_samples: int = N_SAMPLES_3D, seed: int = 0) -> WorkspaceSamples:
+    """Seeded uniform samples of a spatial arm's joint range (``RobotModel``) and their EE
+    positions (n, 3) and Jacobians (n, 3, joints) in the base frame."""
+    dyn = model.dynamics()
+    if len(dyn.position_axes) != 3:
+        raise ValueError(f"{model.name}: a planar arm; use sample_joint_space (the 2-D normaliser)")
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(model.q_min_rad, model.q_max_rad, size=(n_samples, model.n_joints))
+    p = np.asarray(dyn.fk.map(n_samples)(q.T)).T
+    J = np.asarray(dyn.jac.map(n_samples)(q.T)).reshape(3, n_samples, model.n_joints, order="F")
+    J = np.transpose(J, (1, 0, 2))
+    return WorkspaceSamples(q=q, p=p, J=J, tree=cKDTree(p))
+
+
+class RadiusNormaliser3D:
+    """Smooth kNN-maximum of alpha and beta over a spatial arm's workspace (see the comment above)."""
+
+    def __init__(self, model: Any, samples: WorkspaceSamples | None = None, grid_step_m: float = GRID_STEP_3D_M):
+        self.samples = samples if samples is not None else sample_joint_space_3d(model)
+        lo = self.samples.p.min(axis=0) - grid_step_m
+        hi = self.samples.p.max(axis=0) + grid_step_m
+        self.grid = [np.arange(a, b + 1e-9, grid_step_m) for a, b in zip(lo, hi, strict=True)]
+        g = np.meshgrid(*self.grid, indexing="ij")
+        nodes = np.stack([x.ravel() for x in g], axis=1)
+        idx = self.samples.neighbours(nodes)                                   # (m, k)
+        dirs = hemisphere_directions()
+        feats = _sphere_features_np(dirs)                                      # (d, 15)
+        rmax = {"alpha": np.empty((len(nodes), len(dirs))), "beta": np.empty((len(nodes), len(dirs)))}
+        smooth = SMOOTH_INV_ALPHA
+        for start in range(0, len(nodes), 2000):                               # bounded memory
+            J = self.samples.J[idx[start:start + 2000]]                        # (c, k, 3, n)
+            A = _gram3_np(J)                                                   # once per chunk
+            adj, det = _adj_det3_np(A + EPS_ALPHA * np.eye(3))
+            for j, d in enumerate(dirs):                                       # as alpha_np / beta_np
+                inv_a = np.sqrt(np.maximum(_quad3_np(d, adj), 0.0) / det + smooth**2) - smooth
+                rmax["alpha"][start:start + 2000, j] = (1.0 / inv_a).max(axis=1)
+                rmax["beta"][start:start + 2000, j] = (1.0 / np.sqrt(_quad3_np(d, A) + EPS_BETA)).max(axis=1)
+        coefs = {}
+        for name in ("alpha", "beta"):
+            coef, *_ = np.linalg.lstsq(feats, np.log(rmax[name]).T, rcond=None)  # (15, m)
+            coefs[name] = coef.T
+        self.n_features = feats.shape[1]
+        both = np.concatenate([coefs["alpha"], coefs["beta"]], axis=1)          # (m, 30), nodes in C order
+        shape = tuple(len(a) for a in self.grid)
+        # Cubic interpolating B-spline, fitted axis by axis (not-a-knot knots, a 1-D solve per axis:
+        # ca.interpolant's global fit takes ~30 s on this grid), then handed to CasADi as coefficients.
+        from scipy.interpolate import BSpline
+
+        C = both.reshape(*shape, -1)
+        knots = []
+        for ax, x in enumerate(self.grid):
+            k = np.concatenate([[x[0]] * 4, x[2:-2], [x[-1]] * 4])
+            B = BSpline.design_matrix(x, k, 3).toarray()
+            C = np.moveaxis(np.tensordot(np.linalg.inv(B), np.moveaxis(C, ax, 0), axes=(1, 0)), 0, ax)
+            knots.append(k.tolist())
+        # CasADi wants the grid flattened column-major (first axis fastest), outputs fastest.
+        coef = C.transpose(2, 1, 0, 3).ravel()
+        self._both = ca.Function.bspline("log_max_radius_coef_3d", knots, coef.tolist(), [3, 3, 3], both.shape[1])
+
+    def log_max_radii(self, p: Any, v_alpha: Any, v_beta: Any) -> tuple[Any, Any]:
+        """log of the smoothed kNN-maximum alpha along v_alpha and beta along v_beta at p (3,)."""
+        coef = self._both(ca.vertcat(p[0], p[1], p[2]))
+        n = self.n_features
+        fa, fb = _sphere_features_ca(v_alpha), _sphere_features_ca(v_beta)
+        return (sum(coef[i] * fa[i] for i in range(n)), sum(coef[n + i] * fb[i] for i in range(n)))
+
+    def log_max_radius(self, name: str, p: Any, v: Any) -> Any:
+        log_alpha, log_beta = self.log_max_radii(p, v, v)
+        return log_alpha if name == "alpha" else log_beta
+
+    def max_radius_np(self, name: str, p: np.ndarray, v: np.ndarray) -> float:
+        return float(np.exp(float(self.log_max_radius(name, ca.DM(p), ca.DM(v)))))
+
+    def exact_max_radius_np(self, name: str, p: np.ndarray, v: np.ndarray) -> float:
+        """The paper's literal kNN maximum at p (3,) along unit v (3,)."""
+        idx = self.samples.neighbours(np.asarray(p))[0]
+        radius = alpha_np if name == "alpha" else beta_np
+        return float(radius(self.samples.J[idx], np.asarray(v)[None, :]).max())

@@ -216,3 +216,121 @@ def test_joint_evaluation_of_both_normalisers_equals_each_alone(normaliser):
         assert float(lb) == pytest.approx(float(normaliser.log_max_radius("beta", pi, vb)), abs=1e-12)
         # and the beta factor is the beta fit, not alpha's (the two differ by orders of magnitude)
         assert abs(float(la) - float(lb)) > 1e-3
+
+
+# ---- 3-D (issue 15 item 3): eqs. 2-3 with a 3 x n position Jacobian ----
+
+def test_3d_radii_are_the_singular_values_of_J():
+    """Along the left singular vectors u_i of J (3 x 7), alpha = sigma_i and beta = 1 / sigma_i (SVD of J J');
+    along random v, the closed forms of eqs. 2-3 with an explicit inverse."""
+    rng = np.random.default_rng(30)
+    for _ in range(20):
+        J = rng.normal(size=(3, 7))
+        U, S, _ = np.linalg.svd(J)
+        for i in range(3):
+            assert alpha_np(J, U[:, i], eps=0.0) == pytest.approx(S[i], rel=1e-12)
+            assert beta_np(J, U[:, i], eps=0.0) == pytest.approx(1.0 / S[i], rel=1e-12)
+        v = rng.normal(size=3)
+        v /= np.linalg.norm(v)
+        A = J @ J.T
+        assert alpha_np(J, v, eps=0.0) == pytest.approx((v @ np.linalg.inv(A) @ v) ** -0.5, rel=1e-12)
+        assert beta_np(J, v, eps=0.0) == pytest.approx((v @ A @ v) ** -0.5, rel=1e-12)
+        # the regularised CasADi forms: within the documented 1e-3 relative of the exact radii
+        assert float(beta(ca.DM(J), ca.DM(v))) == pytest.approx(beta_np(J, v, eps=0.0), rel=1e-3)
+        # (1/alpha is shifted by the SMOOTH_INV_ALPHA smoothing, < 1e-3 s/m)
+        assert abs(float(inv_alpha(ca.DM(J), ca.DM(v))) - 1.0 / alpha_np(J, v, eps=0.0)) < 1.01e-3
+        # numpy and CasADi regularised forms agree
+        assert float(alpha(ca.DM(J), ca.DM(v))) == pytest.approx(float(alpha_np(J, v)), rel=1e-12)
+        assert float(beta(ca.DM(J), ca.DM(v))) == pytest.approx(float(beta_np(J, v)), rel=1e-12)
+
+
+def test_planar_two_link_embedded_in_3d():
+    """A 2-link planar arm (l1, l2) as a 3 x 2 Jacobian with a zero z row: in-plane radii equal the 2-D
+    forms (the z block decouples), the product of the principal radii is |det J| = l1 l2 |sin q2| (closed
+    form), and along z the arm cannot move (alpha -> sqrt(eps) scale, beta saturates)."""
+    l1, l2 = 0.4, 0.3
+    rng = np.random.default_rng(31)
+    for _ in range(10):
+        q1, q2 = rng.uniform(-np.pi, np.pi), rng.uniform(0.3, 2.8)
+        J2 = np.array([[l1 * np.cos(q1) + l2 * np.cos(q1 + q2), l2 * np.cos(q1 + q2)],
+                       [l1 * np.sin(q1) + l2 * np.sin(q1 + q2), l2 * np.sin(q1 + q2)]])
+        J3 = np.vstack([J2, np.zeros(2)])
+        th = rng.uniform(0, 2 * np.pi)
+        v2 = np.array([np.cos(th), np.sin(th)])
+        v3 = np.append(v2, 0.0)
+        assert float(alpha(ca.DM(J3), ca.DM(v3))) == pytest.approx(float(alpha(ca.DM(J2), ca.DM(v2))), rel=1e-9)
+        assert float(beta(ca.DM(J3), ca.DM(v3))) == pytest.approx(float(beta(ca.DM(J2), ca.DM(v2))), rel=1e-12)
+        U, _, _ = np.linalg.svd(J2)
+        radii = [float(alpha(ca.DM(J3), ca.DM(np.append(U[:, i], 0.0)))) for i in range(2)]
+        # (the regularised radii: within the 1/alpha smoothing of 1e-3 s/m)
+        assert radii[0] * radii[1] == pytest.approx(l1 * l2 * abs(np.sin(q2)), rel=5e-3)
+        z = np.array([0.0, 0.0, 1.0])
+        assert float(alpha(ca.DM(J3), ca.DM(z))) < 2e-3
+        assert float(beta(ca.DM(J3), ca.DM(z))) == pytest.approx(1 / np.sqrt(1e-5), rel=1e-12)
+
+
+@pytest.fixture(scope="module")
+def panda():
+    from purpose_robot.robot_files import shipped_robot
+
+    robot = shipped_robot("panda")
+    return robot, robot.dynamics()
+
+
+def test_panda_radii_at_a_known_pose_use_pinocchios_jacobian(panda):
+    """At the Panda's 'ready' pose the radii from our URDF Jacobian equal those from Pinocchio's."""
+    import pinocchio as pin
+
+    robot, dyn = panda
+    model = pin.buildModelFromXML(robot.urdf_text)
+    data = model.createData()
+    q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+    pin.computeJointJacobians(model, data, q)
+    pin.framesForwardKinematics(model, data, q)
+    J_pin = pin.getFrameJacobian(model, data, model.getFrameId(robot.payload_frame),
+                                 pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
+    J = np.asarray(dyn.jac(q))
+    assert J.shape == (3, 7)
+    np.testing.assert_allclose(J, J_pin, atol=1e-12)
+    rng = np.random.default_rng(32)
+    for v in [np.array([0.0, 0.0, -1.0]), *rng.normal(size=(5, 3))]:
+        v = v / np.linalg.norm(v)
+        for fn in (alpha, beta):
+            assert float(fn(ca.DM(J), ca.DM(v))) == pytest.approx(float(fn(ca.DM(J_pin), ca.DM(v))), rel=1e-10)
+
+
+def test_3d_normaliser_is_positive_smooth_and_fits_the_knn_maximum(panda):
+    from purpose_planner.workspace import (
+        RadiusNormaliser3D,
+        _sphere_features_np,
+        hemisphere_directions,
+        sample_joint_space_3d,
+    )
+
+    robot, _ = panda
+    samples = sample_joint_space_3d(robot, n_samples=6000, seed=3)
+    norm = RadiusNormaliser3D(robot, samples, grid_step_m=0.2)
+    dirs = hemisphere_directions()
+    assert np.allclose(np.linalg.norm(dirs, axis=1), 1.0) and np.all(dirs[:, 2] > 0)
+    # at a grid node: exp(fit over the sphere of log of the literal kNN maximum), fitted here independently
+    node = np.array([norm.grid[0][8], norm.grid[1][9], norm.grid[2][7]])
+    for name, radius in (("alpha", alpha_np), ("beta", beta_np)):
+        idx = samples.neighbours(node)[0]
+        rmax = np.array([radius(samples.J[idx], d[None, :]).max() for d in dirs])
+        coef, *_ = np.linalg.lstsq(_sphere_features_np(dirs), np.log(rmax), rcond=None)
+        v = np.array([0.3, -0.5, 0.8])
+        v /= np.linalg.norm(v)
+        expected = float(np.exp(_sphere_features_np(v) @ coef))
+        assert norm.max_radius_np(name, node, v) == pytest.approx(expected, rel=1e-9)
+        assert norm.max_radius_np(name, node, -v) == pytest.approx(expected, rel=1e-9)   # antipodal
+    # positive and smooth (finite gradients) at random points and directions, also between nodes
+    p_s, v_s = ca.MX.sym("p", 3), ca.MX.sym("v", 3)
+    la, lb = norm.log_max_radii(p_s, v_s, v_s)
+    grad = ca.Function("g", [p_s, v_s], [la, lb, ca.jacobian(ca.vertcat(la, lb), ca.vertcat(p_s, v_s))])
+    rng = np.random.default_rng(33)
+    for k in rng.integers(len(samples.p), size=20):
+        v = rng.normal(size=3)
+        v /= np.linalg.norm(v)
+        a_, b_, G = grad(samples.p[k], v)
+        assert np.isfinite(float(a_)) and np.isfinite(float(b_)) and np.all(np.isfinite(np.asarray(G)))
+        assert np.exp(float(a_)) > 0 and np.exp(float(b_)) > 0
