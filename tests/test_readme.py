@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import re
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -111,3 +112,9 @@ def test_commands_named_in_the_readme_exist():
     missing = [m for m in sorted(modules) if importlib.util.find_spec(m) is None]
     missing += [f for f in sorted(files) if not (ROOT / f).is_file()]
     assert not missing, f"README.md names what does not exist: {missing}"
+
+
+def test_installed_commands_named_in_the_readme_are_the_projects():
+    scripts = set(tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]["scripts"])
+    named = set(re.findall(r"`(purpose-[a-z-]+)`", README.read_text(encoding="utf-8")))
+    assert named == scripts, f"only in the README: {named - scripts}; not in the README: {scripts - named}"
