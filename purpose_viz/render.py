@@ -1,6 +1,6 @@
 """Draw the 3D panel's scene of a bag to a PNG, from the decoded marker messages only.
 
-    python -m purpose_viz.render BAG OUT.png [--at T]
+    python -m purpose_viz.render BAG OUT.png [--at T [T ...]]
 
 Reads ``/purpose/markers/arm``, ``/purpose/markers/ellipses`` and ``/purpose/markers/plan``
 (rosbags' deserializer; nothing else of the bag, not the plan or the joint states) and draws
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -122,25 +123,22 @@ LABELS = {"arm_links": "measured arm", "arm_joints": None, "velocity_ellipse": "
           "force_ellipse": "force ellipse (red)", "plan_path": "planned EE path", "plan_arms": "plan's arm"}
 
 
-def render(bag: Path | str, out: Path | str, at_s: float | None = None, title: str | None = None) -> dict[str, Any]:
-    """Draw :func:`read_scene` to the PNG ``out``; returns what was drawn (times, marker counts)."""
-    import matplotlib
+def _limits(scenes: list[Scene]) -> tuple[np.ndarray, float]:
+    """Centre and half width of a square view holding every drawn point of the scenes."""
+    pts = [_xy(m) for sc in scenes for m in sc.plan + sc.arm + sc.ellipses if len(m.points)]
+    allp = np.vstack(pts) if pts else np.zeros((1, 2))
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    return (lo + hi) / 2, max(0.5, float(np.max(hi - lo)) / 2 + 0.1)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    scene = read_scene(bag, at_s)
-    fig, ax = plt.subplots(figsize=FIGSIZE_IN, dpi=DPI)
+def _panel(ax: Any, scene: Scene, title: str, legend: bool, view: tuple[np.ndarray, float]) -> dict[str, Any]:
     labelled: set[str] = set()
     for m in scene.plan + scene.arm + scene.ellipses:  # plan under the arm, ellipses on top
         label = LABELS.get(m.ns, m.ns)
-        _draw(ax, m, None if label in labelled else label)
+        _draw(ax, m, None if (label in labelled or not legend) else label)
         if label:
             labelled.add(label)
-    pts = [_xy(m) for m in scene.plan + scene.arm + scene.ellipses if len(m.points)]
-    allp = np.vstack(pts) if pts else np.zeros((1, 2))
-    lo, hi = allp.min(axis=0), allp.max(axis=0)
-    c, half = (lo + hi) / 2, max(0.5, float(np.max(hi - lo)) / 2 + 0.1)
+    c, half = view
     ax.set_xlim(c[0] - half, c[0] + half)
     ax.set_ylim(c[1] - half, c[1] + half)
     ax.set_aspect("equal")
@@ -148,23 +146,51 @@ def render(bag: Path | str, out: Path | str, at_s: float | None = None, title: s
     frame = ", ".join(sorted(scene.frame_ids)) or spec.FRAME_ID
     ax.set_xlabel(f"x [m] ({frame})")
     ax.set_ylabel("y [m] (gravity along -y)")
-    ax.set_title(title or f"markers at bag time {scene.at_s:.2f} s")
-    ax.legend(loc="lower left", fontsize=8, framealpha=0.8)
-    fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
+    ax.set_title(title, fontsize=10)
+    if legend:
+        ax.legend(loc="lower left", fontsize=8, framealpha=0.8)
     return {"at_s": scene.at_s, "arm_t_s": scene.arm_t_s, "ellipses_t_s": scene.ellipses_t_s,
             "plan_t_s": scene.plan_t_s, "n_arm": len(scene.arm), "n_ellipses": len(scene.ellipses),
             "n_plan": len(scene.plan), "frame_ids": sorted(scene.frame_ids)}
 
 
+def render(bag: Path | str, out: Path | str, at_s: float | Sequence[float] | None = None,
+           title: str | None = None) -> dict[str, Any]:
+    """Draw :func:`read_scene` at one or several bag times (panels side by side) to the PNG ``out``.
+
+    Returns what the first panel drew (times, marker counts), and ``panels``: the same for each.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    times: list[float | None] = [None] if at_s is None else (
+        [float(at_s)] if isinstance(at_s, (int, float)) else [float(t) for t in at_s])
+    if not times:
+        raise RenderError("no time to draw")
+    scenes = [read_scene(bag, t) for t in times]
+    fig, axes = plt.subplots(1, len(scenes), figsize=(FIGSIZE_IN[0] * len(scenes), FIGSIZE_IN[1]), dpi=DPI,
+                             squeeze=False)
+    view = _limits(scenes)  # one scale for all panels
+    panels = [_panel(ax, sc, f"markers at bag time {sc.at_s:.2f} s", legend=(i == 0), view=view)
+              for i, (ax, sc) in enumerate(zip(axes[0], scenes, strict=True))]
+    if title:
+        (fig.suptitle if len(scenes) > 1 else axes[0][0].set_title)(title)
+    fig.tight_layout()
+    fig.savefig(out, bbox_inches="tight")
+    plt.close(fig)
+    return {**panels[0], "panels": panels}
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m purpose_viz.render BAG OUT.png [--at T]``: exit 0, or 2 with one line on stderr."""
+    """``python -m purpose_viz.render BAG OUT.png [--at T ...]``: exit 0, or 2 with one line on stderr."""
     parser = argparse.ArgumentParser(prog="python -m purpose_viz.render", description=__doc__.split("\n\n")[0])
     parser.add_argument("bag", type=Path)
     parser.add_argument("out", type=Path, help="PNG to write")
-    parser.add_argument("--at", type=float, default=None, metavar="T",
-                        help="bag time, s from the bag's start (default: the middle of the arm markers)")
+    parser.add_argument("--at", type=float, nargs="+", default=None, metavar="T",
+                        help="bag time, s from the bag's start (default: the middle of the arm markers); "
+                             "several: panels side by side")
     parser.add_argument("--title", default=None)
     args = parser.parse_args(argv)
     try:
@@ -172,8 +198,10 @@ def main(argv: list[str] | None = None) -> int:
     except (RenderError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {args.out}: bag time {info['at_s']:.3f} s, {info['n_arm']} arm, {info['n_ellipses']} ellipse, "
-          f"{info['n_plan']} plan markers (frame {', '.join(info['frame_ids'])})")
+    for i, pan in enumerate(info["panels"]):
+        print(f"{'wrote ' + str(args.out) if i == 0 else ' ' * (6 + len(str(args.out)))}: bag time "
+              f"{pan['at_s']:.3f} s, {pan['n_arm']} arm, {pan['n_ellipses']} ellipse, {pan['n_plan']} plan markers "
+              f"(frame {', '.join(pan['frame_ids'])})")
     return 0
 
 

@@ -316,7 +316,7 @@ def test_the_rendered_scene_shows_the_arm_and_both_ellipses(bags: tuple[Path, Pa
     assert info["arm_t_s"] <= info["at_s"] < info["arm_t_s"] + 1 / 30 + 1e-6
     img = mpimg.imread(out)[..., :3]
     h, w = img.shape[:2]
-    assert (h, w) == (704, 704)
+    assert 500 < h < 900 and 500 < w < 900, (h, w)
 
     def near(rgb: tuple[float, float, float, float]) -> int:
         return int(np.count_nonzero(np.all(np.abs(img - np.array(rgb[:3])) < 0.12, axis=-1)))
@@ -326,6 +326,11 @@ def test_the_rendered_scene_shows_the_arm_and_both_ellipses(bags: tuple[Path, Pa
     assert blue > 300 and red > 300, (blue, red)
     assert dark > 300
     assert blue + red < 0.2 * h * w  # lines, not filled areas
+    # several times: panels side by side, each the markers of its own time
+    two = render.render(dst, tmp_path / "two.png", at_s=[0.1, at])
+    assert [round(pn["at_s"], 6) for pn in two["panels"]] == [0.1, at]
+    assert two["panels"][0]["n_plan"] == 0  # before the trajectory arrived (bag time 0.2 s)
+    assert mpimg.imread(tmp_path / "two.png").shape[1] > 1.8 * w
 
 
 def test_bad_input_gives_one_line_errors(bags: tuple[Path, Path, dict[str, Any]], tmp_path: Path,
