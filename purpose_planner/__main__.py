@@ -17,6 +17,10 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from purpose_robot.description import Robot
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -66,6 +70,11 @@ def _parser() -> argparse.ArgumentParser:
                         "cached in ~/.cache/purpose; then about 1.6x faster solves)")
     p.add_argument("--out", type=Path, default=None, help="write the plan JSON here")
     p.add_argument("--plot", type=Path, default=None, help="write a PNG of the plan here")
+    p.add_argument("--robot", type=Path, default=None, metavar="ARM.urdf",
+                   help="plan for this robot's URDF (with --actuators; default: the reference arm); "
+                        "planning supports N=3 planar arms today (docs/robot_model.md)")
+    p.add_argument("--actuators", type=Path, default=None, metavar="ARM.yaml",
+                   help="the robot's actuator file (with --robot)")
     k = sub.add_parser("poses", help="kinematic pose selection of sec. II-A (Figs. 2 and 3)")
     k.add_argument("--plot-dir", type=Path, default=Path("out"), help="folder for fig2/fig3 PNGs")
     return parser
@@ -101,11 +110,28 @@ def _summary(plan: object) -> str:
     return "\n".join(lines)
 
 
+def _robot(args: argparse.Namespace) -> Robot:
+    """The arm of ``--robot ARM.urdf --actuators ARM.yaml`` (both or neither; RobotFileError)."""
+    from purpose_robot.description import REFERENCE_ROBOT
+    from purpose_robot.robot_files import RobotFileError, planning_robot
+
+    if args.robot is None and args.actuators is None:
+        return REFERENCE_ROBOT
+    if args.robot is None or args.actuators is None:
+        raise RobotFileError("--robot ARM.urdf and --actuators ARM.yaml go together")
+    return planning_robot(args.robot, args.actuators)
+
+
 def _plan(args: argparse.Namespace) -> int:
     from purpose_planner.errors import PlanningError
     from purpose_planner.planner import Planner
     from purpose_planner.tasks import PlannerOptions, PlanRequest
 
+    try:
+        robot = _robot(args)
+    except ValueError as exc:  # a RobotFileError: what is wrong with the robot files
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     fields: dict[str, object] = {"task": args.task, "grid": args.grid}
     if args.payload is not None:
         fields["payload_kg"] = args.payload
@@ -128,8 +154,8 @@ def _plan(args: argparse.Namespace) -> int:
     try:
         if args.weight:
             fields["weights"] = _weights(args.weight)
-        request = PlanRequest.from_dict(fields).validated()
-        plan = Planner(options=PlannerOptions(compiled=args.compiled)).plan(request)
+        request = PlanRequest.from_dict(fields).validated(robot)
+        plan = Planner(robot=robot, options=PlannerOptions(compiled=args.compiled)).plan(request)
     except PlanningError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -472,3 +472,19 @@ def shipped_robot(name: str) -> RobotModel:
         shipped = sorted(p.name.removesuffix(".urdf") for p in ROBOTS_DIR.glob("*.urdf"))
         raise RobotFileError(f"no shipped robot {name!r} (shipped: {shipped})")
     return load_robot(urdf, act)
+
+
+PLANNING_JOINTS = 3
+
+
+def planning_robot(urdf_path: str | Path, actuators_path: str | Path) -> Robot:
+    """The planar ``Robot`` the planner can plan with today, from a URDF and an actuator file:
+    a 3-joint planar arm in the reference convention; anything else is a RobotFileError saying
+    "planning supports N=3 planar arms today" (the N-joint stack is issue 15 item 4)."""
+    model = load_robot(urdf_path, actuators_path)
+    if model.planar is None or model.n_joints != PLANNING_JOINTS:
+        what = (f"{model.n_joints} joints" if model.planar is not None
+                else f"{model.n_joints} joints, not planar ({model.planar_reason})")
+        raise RobotFileError(f"{model.urdf_path}: planning supports N={PLANNING_JOINTS} planar arms today; "
+                             f"this robot has {what}")
+    return model.planar

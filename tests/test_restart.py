@@ -103,8 +103,7 @@ def test_start_current_needs_a_measured_state_source():
 
 
 def test_run_stack_and_plan_request_build_start_current():
-    sys.path.insert(0, str(REPO / "scripts"))
-    import run_stack
+    from purpose_tools import stack as run_stack
 
     args = run_stack.parse_args(["--start", "current"])
     req = run_stack.build_request(args, "r")
@@ -241,9 +240,7 @@ def run_and_kill(tmp_path, *flags):
 
     Returns (exit code, stderr, summary or None, wall time of the kill)."""
     from purpose_ros import localhost
-
-    sys.path.insert(0, str(REPO / "scripts"))
-    import run_stack
+    from purpose_tools import stack as run_stack
 
     summary = tmp_path / "summary.json"
     if "separate_loops" in vars(run_stack.parse_args([])):  # default: driver and tracker in one process

@@ -206,3 +206,48 @@ def test_off_convention_planar_arm_loads_with_a_reason(tmp_path):
     with pytest.raises(RobotFileError, match="not a planar arm in the reference convention"):
         _ = r.robot
     assert r.dynamics().n_joints == 3
+
+
+# ---- the planner CLI plans with a loaded 3-joint planar robot, and refuses other arms clearly ----
+
+def test_planner_cli_plans_for_a_loaded_three_joint_arm(tmp_path, capsys):
+    from purpose_planner.__main__ import main
+
+    # the reference arm with a 0.40 m first link (reach 0.91 m): a robot only the files describe
+    u, a = _write(tmp_path, urdf_text=_urdf_edit('<origin xyz="0 -0.35 0" rpy="0 0 0"/>',
+                                                 '<origin xyz="0 -0.4 0" rpy="0 0 0"/>'))
+    out = tmp_path / "plan.json"
+    rc = main(["plan", "--task", "strong", "--robot", str(u), "--actuators", str(a), "--target", "0", "0.91",
+               "--out", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    import json
+
+    plan = json.loads(out.read_text())
+    q_end = np.array(plan["q"][-1])
+    # the end pose through the loaded arm's own FK (0.40 / 0.30 / 0.21 m) reaches the target
+    lengths = np.array([0.40, 0.30, 0.21])
+    phi = np.cumsum(q_end)
+    p_end = [np.sum(lengths * np.sin(phi)), -np.sum(lengths * np.cos(phi))]
+    np.testing.assert_allclose(p_end, [0.0, 0.91], atol=1e-3)
+
+
+@pytest.mark.parametrize(("name", "message"), [
+    ("planar4_arm", r"planning supports N=3 planar arms today; this robot has 4 joints"),
+    ("panda", r"planning supports N=3 planar arms today; this robot has 7 joints, not planar"),
+])
+def test_planner_cli_refuses_other_arms_clearly(capsys, name, message):
+    from purpose_planner.__main__ import EXIT_BAD_INPUT, main
+
+    rc = main(["plan", "--task", "strong", "--robot", str(ROBOTS_DIR / f"{name}.urdf"),
+               "--actuators", str(ROBOTS_DIR / f"{name}.actuators.yaml")])
+    err = capsys.readouterr().err
+    assert rc == EXIT_BAD_INPUT and re.search(message, err), err
+    assert "Traceback" not in err
+
+
+def test_planner_cli_needs_both_robot_files(capsys):
+    from purpose_planner.__main__ import EXIT_BAD_INPUT, main
+
+    assert main(["plan", "--task", "strong", "--robot", str(REF_URDF)]) == EXIT_BAD_INPUT
+    assert "go together" in capsys.readouterr().err
