@@ -5,6 +5,7 @@ test or bench reaches into scripts/ through sys.path."""
 
 from __future__ import annotations
 
+import importlib.util
 import re
 import subprocess
 import sys
@@ -53,7 +54,10 @@ def test_every_installed_command_and_script_answers_help() -> None:
     missing = [name for name in COMMANDS if not (BIN / name).is_file()]
     assert not missing, f"not in {BIN}: {missing} (run .venv/bin/pip install -e . --no-deps)"
     cmds = {name: [str(BIN / name), "--help"] for name in COMMANDS}
-    cmds |= {f"scripts/{s}.py": [sys.executable, str(REPO / "scripts" / f"{s}.py"), "--help"] for s in SCRIPTS}
+    # The scripts run the same mains (test_scripts_are_thin_entry_points): the main command and
+    # the one with no installed command are run here too.
+    cmds |= {f"scripts/{s}.py": [sys.executable, str(REPO / "scripts" / f"{s}.py"), "--help"]
+             for s in ("run_stack", "parameter_docs")}
     for name, res in _run_all(cmds).items():
         assert res.returncode == 0, f"{name} --help: exit {res.returncode}\n{res.stderr[-2000:]}"
         assert res.stdout.lstrip().startswith("usage:"), f"{name} --help printed:\n{res.stdout[:500]}"
@@ -65,10 +69,12 @@ def test_scripts_are_thin_entry_points() -> None:
     assert found == sorted(f"{s}.py" for s in SCRIPTS)
     for name in found:
         text = (REPO / "scripts" / name).read_text()
-        code = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith(("#", '"""'))]
         imports = re.findall(r"^from (purpose_tools\.\w+) import main$", text, flags=re.M)
         assert len(imports) == 1, f"scripts/{name}: not one 'from purpose_tools.X import main'"
-        assert len(text.splitlines()) <= 15 and "def " not in text, f"scripts/{name} holds code: {code}"
+        spec = importlib.util.find_spec(imports[0])
+        assert spec is not None and spec.origin is not None, f"scripts/{name}: no module {imports[0]}"
+        assert re.search(r"^def main\(", Path(spec.origin).read_text(), flags=re.M), f"{imports[0]} has no main"
+        assert len(text.splitlines()) <= 15 and "def " not in text, f"scripts/{name} holds code"
 
 
 def test_no_test_or_bench_puts_scripts_on_sys_path() -> None:
