@@ -2,6 +2,7 @@
 vs Pinocchio, for the reference arm.
 
     .venv/bin/python bench/bench_dynamics_backends.py [--calls 4000] [--no-codegen]
+                                                      [--robots reference_arm planar4_arm panda]
 
 For M(q), inverse dynamics (hand: recursive Newton-Euler ``rnea``; adam: CRBA M qdd + reduced
 RNEA bias, the only inverse dynamics adam's CasADi backend has; Pinocchio: ``pin.rnea``) and
@@ -14,6 +15,11 @@ FK + position Jacobian, prints per function:
   function compiled to C (``generate`` + gcc -O2, loaded with ``external``), and of its
   Jacobian's compiled call;
 * Pinocchio's numeric call for reference.
+
+Then, for every shipped robot (``purpose_robot/robots``: the reference arm, the 4-link planar arm,
+the 7-DOF Panda) loaded from its URDF and actuator file, the same columns for the adam functions
+generated from its URDF (and the hand model for the planar arms): how the generated functions
+grow with the number of joints.
 
 Times are the lower quartile over batches of 20 calls; the hand/adam pairs are timed
 interleaved in the same batches' loop, so their ratios are what to read on this noisy 2-core
@@ -84,6 +90,8 @@ def main() -> int:
     ap.add_argument("--calls", type=int, default=4000)
     ap.add_argument("--points", type=int, default=500, help="evaluation points of the mapped functions")
     ap.add_argument("--no-codegen", action="store_true", help="skip the compiled-to-C columns")
+    ap.add_argument("--robots", nargs="*", default=["reference_arm", "planar4_arm", "panda"],
+                    help="shipped robots of the per-robot table (none: skip it)")
     args = ap.parse_args()
 
     import pinocchio as pin
@@ -168,7 +176,80 @@ def main() -> int:
           f"{'adam C / pin call':>19}")
     for name, r_i, r_j, r_vm, r_c, r_cj, r_pin in summary:
         print(f"{name:<28}{r_i:7.2f}{r_j:10.2f}{r_vm:7.2f}{r_c:7.2f}{r_cj:7.2f}{r_pin:19.3f}")
+    if args.robots:
+        robot_table(args, folder)
     return 0
+
+
+def robot_table(args: argparse.Namespace, folder: Path) -> None:
+    """The generated functions of each shipped robot, loaded from its two files."""
+    import pinocchio as pin
+
+    from purpose_robot.robot_files import shipped_robot
+
+    print()
+    print("per shipped robot (URDF + actuator file), payload 6 kg; hand = the planar hand model of the same files")
+    header = (f"{'robot':<14}{'n':>3} {'function':<18}{'backend':<8}{'instr':>7}{'jac instr':>10}{'py call us':>11}"
+              f"{'VM ns/pt':>10}{'C ns/pt':>9}{'C jac ns/pt':>12}{'pin us':>8}{'build s':>8}")
+    print(header)
+    print("-" * len(header))
+    n_pts = args.points
+    for rname in args.robots:
+        robot = shipped_robot(rname)
+        n = robot.n_joints
+        t0 = time.perf_counter()
+        adam = robot.dynamics()
+        t_build = time.perf_counter() - t0
+        hand = build_arm_model(robot.planar) if robot.planar is not None else None
+        pmodel = pin.buildModelFromXML(robot.urdf_text)
+        pmodel.gravity.linear = np.array([0.0, 0.0, -robot.gravity_mps2])
+        pdata = pmodel.createData()
+        rng = np.random.default_rng(1)
+        q = rng.uniform(robot.q_min_rad, robot.q_max_rad)
+        qd, qdd = rng.uniform(-2, 2, n), rng.uniform(-10, 10, n)
+        qs = ca.SX.sym("q", n)
+        kin = {"adam": ca.Function("adam_kin", [qs], [adam.fk(qs), adam.jac(qs)])}
+        funcs = {"M(q)": {"adam": adam.mass}, "inverse dynamics": {"adam": adam.inverse_dynamics},
+                 "FK + Jacobian": kin}
+        if hand is not None:
+            funcs["M(q)"]["hand"] = hand.mass
+            funcs["inverse dynamics"]["hand"] = hand.rnea
+            funcs["FK + Jacobian"]["hand"] = ca.Function("hand_kin", [qs], [hand.fk(qs), hand.jac(qs)])
+        fargs = {"M(q)": (q, PAYLOAD_KG), "inverse dynamics": (q, qd, qdd, PAYLOAD_KG), "FK + Jacobian": (q,)}
+        pins = {"M(q)": partial(pin.crba, pmodel, pdata, q),
+                "inverse dynamics": partial(pin.rnea, pmodel, pdata, q, qd, qdd),
+                "FK + Jacobian": partial(pin.computeJointJacobians, pmodel, pdata, q)}
+        first = True
+        for fname, backends in funcs.items():
+            labels = sorted(backends, key=lambda b: b != "hand")
+            margs = [ca.DM(np.tile(np.reshape(np.asarray(a, dtype=float), (-1, 1)), (1, n_pts)))
+                     for a in fargs[fname]]
+            calls: list[Callable[[], object]] = []
+            mapped: list[Callable[[], object]] = []
+            compiled: list[Callable[[], object]] = []
+            sizes = []
+            for label in labels:
+                f = backends[label]
+                jac = full_jacobian(f)
+                sizes.append((f.n_instructions(), jac.n_instructions()))
+                calls.append(partial(f, *fargs[fname]))
+                fm, jm = f.map(n_pts), jac.map(n_pts)
+                mapped.append(partial(fm, *margs))
+                if not args.no_codegen:
+                    tag = f"{rname}_{label}"
+                    fc, jc = compile_c(fm, folder, tag), compile_c(jm, folder, tag)
+                    compiled += [partial(fc, *margs), partial(jc, *margs)]
+            t_py = per_call_us(calls + [pins[fname]], args.calls)
+            t_vm = [t * 1e3 / n_pts for t in per_call_us(mapped, args.calls // 10, batch=5)]
+            t_c = ([t * 1e3 / n_pts for t in per_call_us(compiled, args.calls // 10, batch=5)]
+                   if compiled else [float("nan")] * (2 * len(labels)))
+            for k, label in enumerate(labels):
+                pin_col = f"{t_py[-1]:8.2f}" if k == 0 else f"{'':8}"
+                build_col = f"{t_build:8.1f}" if first else ""
+                first = False
+                print(f"{rname if fname == 'M(q)' and k == 0 else '':<14}{n if fname == 'M(q)' and k == 0 else '':>3} "
+                      f"{fname if k == 0 else '':<18}{label:<8}{sizes[k][0]:7d}{sizes[k][1]:10d}{t_py[k]:11.1f}"
+                      f"{t_vm[k]:10.0f}{t_c[2 * k]:9.0f}{t_c[2 * k + 1]:12.0f}{pin_col}{build_col}")
 
 
 if __name__ == "__main__":
