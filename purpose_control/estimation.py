@@ -69,7 +69,7 @@ import math
 import time
 from array import array
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any
 
@@ -279,6 +279,14 @@ class ExternalForceEstimator:
                                    1.0 if opt.estimate_payload else 0.0, opt.damping_below_m**2])
         self._forget_dt = -1.0  # the step the forgetting factor in par was computed for
         self.reset()
+
+    def retune(self, observer_gain_per_s: float, payload_time_constant_s: float) -> None:
+        """Change the observer's bandwidth and the payload fit's forgetting time between two
+        updates (a live parameter set), keeping the estimate. Raises ValueError out of range."""
+        self.options = replace(self.options, observer_gain_per_s=observer_gain_per_s,
+                               payload_time_constant_s=payload_time_constant_s).validated()
+        self._par[1] = self.options.observer_gain_per_s
+        self._forget_dt = -1.0  # the forgetting factor is recomputed at the next update
 
     def reset(self) -> None:
         """Forget everything (the payload estimate goes back to nominal)."""

@@ -43,7 +43,7 @@ from collections import deque
 from collections.abc import Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -58,7 +58,7 @@ from purpose_ros.fast_io import (
     raise_dds_threads,
 )
 from purpose_ros.loop_publisher import LoopPublisher
-from purpose_ros.params import InvalidParameter, Param, declare_all
+from purpose_ros.params import InvalidParameter, Param, build, declare_all, options_of, refuse_start, watch_live
 from purpose_ros.shutdown import stopping_by_signal
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS
@@ -111,10 +111,11 @@ PARAMETERS: tuple[Param, ...] = (
           "wall-clock gap without /joint_states before fault (s)", low=1e-3, high=1e10),
     Param("start_tolerance_rad", float(_T.validation.start_tolerance_rad),
           "largest |q_ref(0) - q_measured| per joint to accept a trajectory (rad)", low=0.0, high=math.pi),
-    Param("status_rate_hz", 50.0, "rate of /tracker/status (Hz; plus one on every change)", low=0.1, high=1000.0),
+    Param("status_rate_hz", 50.0, "rate of /tracker/status (Hz; plus one on every change)", low=0.1, high=1000.0,
+          read_only=False),
     Param("stale_check_rate_hz", 50.0,
           "rate of the staleness check while no state arrives (Hz, steady clock; the 1 kHz thread's "
-          "longest wait)", low=1.0, high=1000.0),
+          "longest wait)", low=1.0, high=1000.0, read_only=False),
     Param("realtime_priority", 0,
           "SCHED_FIFO priority 1..99 of the 1 kHz thread that answers the states (0: normal "
           "scheduling; refused without CAP_SYS_NICE: a warning, not a failure)", low=0, high=99),
@@ -140,22 +141,82 @@ PARAMETERS: tuple[Param, ...] = (
           "counted (a splice missed is never applied late); false: it starts part-way"),
     Param("late_period_s", 1.5e-3,
           "a state arriving this long (wall clock) after the previous one is a late tick (s; not "
-          "counted with use_sim_time)", low=1e-4, high=1.0),
+          "counted with use_sim_time)", low=1e-4, high=1.0, read_only=False),
     Param("estimated_wrench_rate_hz", 100.0,
           "rate of /estimated_ee_wrench in the states' time (Hz; 0: not published, the "
-          "estimator still runs and the status carries its estimate)", low=0.0, high=1000.0),
+          "estimator still runs and the status carries its estimate)", low=0.0, high=1000.0, read_only=False),
     Param("estimator_every_n_states", 5,
           "run the estimator on every n-th state answered (5: 200 Hz at 1 kHz, a divisor of the wrench period; "
           "about 10 us a tick saved on the 1 kHz path; the observer integrates over the states' own time steps)",
           low=1, high=10),
     Param("estimator_gain_per_s", float(_E.observer_gain_per_s),
-          "momentum observer bandwidth K_o (1/s): a force step shows 63 % after 1/K_o", low=1e-3, high=1e4),
+          "momentum observer bandwidth K_o (1/s): a force step shows 63 % after 1/K_o", low=1e-3, high=1e4,
+          read_only=False),
     Param("estimator_payload_time_constant_s", float(_E.payload_time_constant_s),
           "forgetting time of the payload fit (s): the payload estimate follows a change within about this",
-          low=1e-3, high=1e4),
+          low=1e-3, high=1e4, read_only=False),
     Param("estimate_payload", bool(_E.estimate_payload),
           "fit the payload (false: it stays at payload_kg and the observer reports everything as external force)"),
 )
+
+
+@options_of(PARAMETERS)
+@dataclass(frozen=True)
+class TrackerParameters:
+    """The tracker node's parameters as its core reads them (one field per row of ``PARAMETERS``)."""
+
+    payload_kg: float = 6.0
+    q_position: tuple[float, ...] = (200000.0, 200000.0, 100000.0)
+    q_velocity: tuple[float, ...] = (200.0, 200.0, 100.0)
+    r_torque: tuple[float, ...] = (1.0, 1.0, 1.0)
+    stale_state_timeout_s: float = 0.2
+    start_tolerance_rad: float = 0.05
+    status_rate_hz: float = 50.0
+    stale_check_rate_hz: float = 50.0
+    realtime_priority: int = 0
+    dds_thread_priority: int = 0
+    timing_record_path: str = ""
+    timing_record_max_ticks: int = 1200000
+    command_delay_ticks: int = 1
+    delay_compensation: bool = True
+    accept_trajectories_from_before_start: bool = False
+    drop_late_trajectories: bool = False
+    late_period_s: float = 0.0015
+    estimated_wrench_rate_hz: float = 100.0
+    estimator_every_n_states: int = 5
+    estimator_gain_per_s: float = 50.0
+    estimator_payload_time_constant_s: float = 1.0
+    estimate_payload: bool = True
+
+
+def _floats3(v: tuple[float, ...]) -> tuple[float, float, float]:  # (3 values: checked by the table)
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def tracker_options(p: TrackerParameters) -> TrackerOptions:
+    """The tracker core's options from the node's parameters."""
+    return TrackerOptions(
+        payload_kg=p.payload_kg,
+        stale_state_timeout_s=p.stale_state_timeout_s,
+        command_delay_ticks=p.command_delay_ticks,
+        delay_compensation=p.delay_compensation,
+        drop_late_trajectories=p.drop_late_trajectories,
+        validation=replace(ValidationOptions(), start_tolerance_rad=p.start_tolerance_rad),
+        lqr=LqrOptions(q_position=_floats3(p.q_position), q_velocity=_floats3(p.q_velocity),
+                       r_torque=_floats3(p.r_torque)),
+    )
+
+
+def estimator_options(p: TrackerParameters) -> EstimatorOptions:
+    """The estimator's options from the node's parameters."""
+    return EstimatorOptions(payload_kg=p.payload_kg, observer_gain_per_s=p.estimator_gain_per_s,
+                            payload_time_constant_s=p.estimator_payload_time_constant_s,
+                            estimate_payload=p.estimate_payload)
+
+
+def _wrench_every_ns(rate_hz: float) -> int:
+    """One wrench per slot of this many stamp ns (-1: none)."""
+    return round(1e9 / rate_hz) if rate_hz > 0.0 else -1
 
 STATUS_SCHEMA = "tracker_status"
 # Periodic statuses are schema-checked by the executor thread every 10 s (~0.5 ms of Python each,
@@ -186,7 +247,8 @@ class TrackerNode(Node):
         # in process: the rt host's sending thread for the command and periodic statuses (observers only)
         self.offload: LoopPublisher | None = None
         # in process the rt host checks the names against both nodes' tables (shared overrides)
-        declare_all(self, PARAMETERS, check_unknown=not in_process)
+        p = self.params = build(TrackerParameters, declare_all(self, PARAMETERS, check_unknown=not in_process),
+                                PARAMETERS)
         if in_process:
             # The driver in this process sets the ROS clock (follow_clock) whenever it publishes
             # /clock: the subscription would cost an executor wake-up per message, which takes
@@ -194,43 +256,22 @@ class TrackerNode(Node):
             for sub in list(self.subscriptions):
                 if sub.topic_name == "/clock":
                     self.destroy_subscription(sub)
-        g = self.get_parameter
-
-        def floats3(name: str) -> tuple[float, float, float]:  # (3 values >= 0: checked by the table)
-            v = [float(x) for x in g(name).value]
-            return (v[0], v[1], v[2])
-
-        payload = float(g("payload_kg").value)
-        self.options = TrackerOptions(
-            payload_kg=payload,
-            stale_state_timeout_s=float(g("stale_state_timeout_s").value),
-            command_delay_ticks=int(g("command_delay_ticks").value),
-            delay_compensation=bool(g("delay_compensation").value),
-            drop_late_trajectories=bool(g("drop_late_trajectories").value),
-            validation=replace(ValidationOptions(),
-                               start_tolerance_rad=float(g("start_tolerance_rad").value)),
-            lqr=LqrOptions(q_position=floats3("q_position"), q_velocity=floats3("q_velocity"),
-                           r_torque=floats3("r_torque")),
-        )
-        self.late_period_s = float(g("late_period_s").value)
+        self.options = tracker_options(p)
+        self.late_period_s = p.late_period_s
         # The external EE force and payload from every state answered (issue 14), ~7 us a state.
-        self.estimator = ExternalForceEstimator(EstimatorOptions(
-            payload_kg=payload, observer_gain_per_s=float(g("estimator_gain_per_s").value),
-            payload_time_constant_s=float(g("estimator_payload_time_constant_s").value),
-            estimate_payload=bool(g("estimate_payload").value)), self.options.robot)
+        self.estimator = ExternalForceEstimator(estimator_options(p), self.options.robot)
         self.estimator_no_torque = 0  # states without 3 efforts (no spring torque: not estimated)
-        self._estimate_every = int(g("estimator_every_n_states").value)
+        self._estimate_every = p.estimator_every_n_states
         self._estimate_skip = 0
-        wrench_rate = float(g("estimated_wrench_rate_hz").value)
         # one wrench per slot of this many stamp ns (the first state in each: 100 Hz on average even
         # when the separate tracker skips states)
-        self._wrench_every_ns = round(1e9 / wrench_rate) if wrench_rate > 0.0 else -1
+        self._wrench_every_ns = _wrench_every_ns(p.estimated_wrench_rate_hz)
         self._wrench_slot: int | None = None
         self._wrench_due: tuple[int, float, float] | None = None  # (stamp ns, fx, fy) not yet sent
-        self._accept_old = bool(g("accept_trajectories_from_before_start").value)
+        self._accept_old = p.accept_trajectories_from_before_start
         self._started_ns = time.time_ns()  # the publishers' source timestamps are wall-clock ns
         # in simulated time the driver's pace is not the wall clock's: late ticks are not counted
-        self._count_late = not bool(g("use_sim_time").value)
+        self._count_late = not bool(self.get_parameter("use_sim_time").value)
         clock = self.get_clock()
         self._sim_clock = clock if (in_process and not self._count_late and isinstance(clock, ROSClock)) else None
         self.tracker = Tracker(self.options)
@@ -238,8 +279,8 @@ class TrackerNode(Node):
         self._tick_lock = threading.Lock()  # the tracker and the timing figures: 1 kHz thread vs executor
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._record_path = str(g("timing_record_path").value)
-        self._record_max = int(g("timing_record_max_ticks").value) if self._record_path else 0
+        self._record_path = p.timing_record_path
+        self._record_max = p.timing_record_max_ticks if self._record_path else 0
         self._rec_take, self._rec_pub, self._rec_stamp = array("d"), array("d"), array("q")
         self._ready: PreparedTrajectory | gain_worker.Rejection | None = None
         self._latest_id = 0
@@ -292,18 +333,37 @@ class TrackerNode(Node):
         # No 50 Hz timers on the executor: each executor wake-up holds the GIL for ~0.3 ms of Python
         # and made the 1 kHz thread miss a deadline every 20 ms (docs/graph.md). The 1 kHz thread
         # checks staleness itself whenever it waited this long for a state.
-        self._state_wait_s = 1.0 / float(g("stale_check_rate_hz").value)
+        self._state_wait_s = 1.0 / p.stale_check_rate_hz
         # Periodic statuses: published by the 1 kHz thread right after it answered a state (the
         # slack before the next one) or after a wait without one, so the executor thread does not
         # take the GIL from the 1 kHz path while a state waits; this timer schema-checks one every
         # VALIDATE_EVERY_S.
-        self._status_period_s = 1.0 / float(g("status_rate_hz").value)
+        self._status_period_s = 1.0 / p.status_rate_hz
         self._last_periodic = 0.0  # monotonic time of the last periodic status
         self._unvalidated: dict[str, Any] | None = None
         self.create_timer(VALIDATE_EVERY_S, self._validate_status, clock=steady)
+        # ros2 param set: the live rows of PARAMETERS take effect at once (_apply_live)
+        watch_live(self, PARAMETERS, TrackerParameters, lambda: self.params, self._apply_live)
         self.get_logger().info(
-            f"tracker: payload {payload} kg, stale timeout {self.options.stale_state_timeout_s} s, "
+            f"tracker: payload {p.payload_kg} kg, stale timeout {self.options.stale_state_timeout_s} s, "
             f"start tolerance {self.options.validation.start_tolerance_rad} rad; gain worker starting")
+
+    def _apply_live(self, old: TrackerParameters, new: TrackerParameters) -> None:
+        """A live set accepted (executor thread): the rates, the late-tick period and the estimator's
+        filter constants take effect from the next state (the 1 kHz path reads them per pass)."""
+        with self._tick_lock:
+            self.params = new
+            self._status_period_s = 1.0 / new.status_rate_hz
+            self._state_wait_s = 1.0 / new.stale_check_rate_hz
+            self.late_period_s = new.late_period_s
+            if new.estimated_wrench_rate_hz != old.estimated_wrench_rate_hz:
+                self._wrench_every_ns = _wrench_every_ns(new.estimated_wrench_rate_hz)
+                self._wrench_slot = None
+            if (new.estimator_gain_per_s, new.estimator_payload_time_constant_s) != (
+                    old.estimator_gain_per_s, old.estimator_payload_time_constant_s):
+                self.estimator.retune(new.estimator_gain_per_s, new.estimator_payload_time_constant_s)
+        changed = {f: getattr(new, f) for f in new.__dataclass_fields__ if getattr(new, f) != getattr(old, f)}
+        self.get_logger().info(f"parameters set live: {changed}")
 
     # ------------------------------------------------------------------------------ worker side
     def _start_pool(self) -> ProcessPoolExecutor:
@@ -405,13 +465,13 @@ class TrackerNode(Node):
                      stamp_ns=np.frombuffer(self._rec_stamp, dtype=np.int64))
 
     def _state_loop(self) -> None:
-        priority = int(self.get_parameter("realtime_priority").value)
+        priority = self.params.realtime_priority
         refused = set_thread_priority(priority)
         if refused is not None:
             self.get_logger().warning(f"SCHED_FIFO {priority} refused ({refused}); normal scheduling")
         elif priority > 0:
             self.get_logger().info(f"1 kHz thread: SCHED_FIFO priority {priority}")
-        dds_priority = int(self.get_parameter("dds_thread_priority").value)
+        dds_priority = self.params.dds_thread_priority
         if dds_priority > 0:
             outcome = raise_dds_threads(dds_priority)
             (self.get_logger().warning if "refused" in outcome else self.get_logger().info)(outcome)
@@ -773,9 +833,7 @@ def main(args: list[str] | None = None) -> int:
     try:
         node = TrackerNode()
     except InvalidParameter as exc:  # a value out of range, a wrong type, an unknown name
-        print(f"tracker: invalid parameter: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
+        return refuse_start("tracker", exc)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     sys.setswitchinterval(SWITCH_INTERVAL_S)

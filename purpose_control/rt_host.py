@@ -45,7 +45,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  #
 from purpose_control.node import PARAMETERS as TRACKER_PARAMETERS  # noqa: E402
 from purpose_control.node import SWITCH_INTERVAL_S, TrackerNode  # noqa: E402
 from purpose_ros.loop_publisher import LoopPublisher  # noqa: E402
-from purpose_ros.params import InvalidParameter, unknown_message, unknown_overrides  # noqa: E402
+from purpose_ros.params import InvalidParameter, refuse_start, unknown_message, unknown_overrides  # noqa: E402
 from sea_driver_sim.errors import InvalidConfig, InvalidReset  # noqa: E402
 from sea_driver_sim.node import PARAMETERS as DRIVER_PARAMETERS  # noqa: E402
 from sea_driver_sim.node import SeaDriverNode  # noqa: E402
@@ -98,8 +98,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (InvalidConfig, InvalidReset, ValueError) as exc:
-        print(f"rt_host: invalid parameter: {exc}", file=sys.stderr)
-        code = 2
+        code = refuse_start("rt_host", exc, shutdown=False)  # (the finally shuts rclpy down)
     except Exception:
         if not stopping_by_signal():  # a signal inside rclpy's take_message raises
             raise

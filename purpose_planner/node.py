@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from purpose_ros import localhost, parent_watch
-from purpose_ros.params import InvalidParameter, Param, declare_all
+from purpose_ros.params import InvalidParameter, Param, build, declare_all, options_of, refuse_start, watch_live
 
 localhost.configure()  # before rclpy: this process's DDS stays on loopback (keeps ROS_DOMAIN_ID)
 
@@ -92,7 +92,8 @@ _RO = _replan_defaults()
 PARAMETERS: tuple[Param, ...] = (
     Param("queue_depth", DEFAULT_QUEUE_DEPTH,
           "requests that may wait behind the running solve (requests; more are refused 'busy')", low=0, high=100),
-    Param("status_period_s", DEFAULT_STATUS_PERIOD_S, "/planner/status period (s)", low=0.01, high=60.0),
+    Param("status_period_s", DEFAULT_STATUS_PERIOD_S, "/planner/status period (s; also /planner/replan_status's)",
+          low=0.01, high=60.0, read_only=False),
     Param("warm_up_tasks", list(DEFAULT_WARM_UP_TASKS),
           "solvers built at start (task names; [''] for none)", choices=None),
     Param("compiled_solver", DEFAULT_COMPILED_SOLVER,
@@ -101,11 +102,11 @@ PARAMETERS: tuple[Param, ...] = (
     Param("solver_cache_dir", "",
           "folder of the compiled solvers ('': $PURPOSE_CACHE_DIR or ~/.cache/purpose)"),
     Param("current_state_timeout_s", DEFAULT_CURRENT_STATE_TIMEOUT_S,
-          "start 'current': longest wait for a measured /joint_states (s; then no_current_state)",
-          low=1e-3, high=60.0),
+          "start 'current': longest wait for a measured /joint_states (s; then no_current_state; live: "
+          "requests taken after the set)", low=1e-3, high=60.0, read_only=False),
     Param("current_state_max_speed_rad_s", DEFAULT_CURRENT_STATE_MAX_SPEED_RAD_S,
-          "start 'current': largest measured |qd| per joint taken as at rest (rad/s; above: arm_moving)",
-          low=0.0, high=10.0),
+          "start 'current': largest measured |qd| per joint taken as at rest (rad/s; above: arm_moving; live: "
+          "requests taken after the set)", low=0.0, high=10.0, read_only=False),
     Param("replan", False,
           "re-plan every plan's rest during its execution (issue 14; a request's replan overrides it; "
           "needs /tracker/status, listens to /planner/target, figures on /planner/replan_status)"),
@@ -117,6 +118,25 @@ PARAMETERS: tuple[Param, ...] = (
           "'full' (a converged warm re-solve, measured better) or 'rti' (one SQP step)", choices=("full", "rti")),
     Param("replan_use_estimate", True, "re-plan with the tracker's payload and force estimate"),
 )
+
+
+@options_of(PARAMETERS)
+@dataclass(frozen=True)
+class PlannerParameters:
+    """The planner node's parameters as it reads them (one field per row of ``PARAMETERS``)."""
+
+    queue_depth: int = 4
+    status_period_s: float = 0.5
+    warm_up_tasks: tuple[str, ...] = ("strong", "fast", "blend")
+    compiled_solver: bool = False
+    solver_cache_dir: str = ""
+    current_state_timeout_s: float = 0.5
+    current_state_max_speed_rad_s: float = 0.05
+    replan: bool = False
+    replan_rate_hz: float = 20.0
+    replan_lead_s: float = 0.8
+    replan_method: str = "full"
+    replan_use_estimate: bool = True
 START_CURRENT = "current"  # the value of start_q_rad that asks for the measured state
 # start "current": a measured pose this close outside the joint range (the hold's and the
 # encoders' error at a limit, e.g. the upright pose q1 = pi) is taken at the limit, rad
@@ -640,25 +660,25 @@ class PlannerNode(Node):
     """
 
     def __init__(self, make_planner: Callable[[bool, str | None], Any],
-                 parse_request: Callable[[dict[str, Any]], Any], node_name: str = "planner") -> None:
-        super().__init__(node_name)
-        v = declare_all(self, PARAMETERS)
-        depth, period_s = int(v["queue_depth"]), float(v["status_period_s"])
-        unknown_tasks = sorted(set(t for t in v["warm_up_tasks"] if t) - set(DEFAULT_WARM_UP_TASKS))
+                 parse_request: Callable[[dict[str, Any]], Any], node_name: str = "planner",
+                 context: Any = None) -> None:
+        super().__init__(node_name, context=context)
+        v = self.params = build(PlannerParameters, declare_all(self, PARAMETERS), PARAMETERS)
+        depth, period_s = v.queue_depth, v.status_period_s
+        unknown_tasks = sorted(set(t for t in v.warm_up_tasks if t) - set(DEFAULT_WARM_UP_TASKS))
         if unknown_tasks:
             raise InvalidParameter(f"parameter {node_name}:warm_up_tasks: unknown task(s) {unknown_tasks}; "
                                    f"tasks are {list(DEFAULT_WARM_UP_TASKS)}")
-        tasks = [t for t in v["warm_up_tasks"] if t]
-        compiled = bool(v["compiled_solver"])
-        cache_dir = str(v["solver_cache_dir"]) or None
-        self._current_timeout_s = float(v["current_state_timeout_s"])
-        max_speed = float(v["current_state_max_speed_rad_s"])
+        tasks = [t for t in v.warm_up_tasks if t]
+        compiled = v.compiled_solver
+        cache_dir = v.solver_cache_dir or None
+        self._current_timeout_s = v.current_state_timeout_s
+        max_speed = v.current_state_max_speed_rad_s
         from purpose_planner.replan import ReplanOptions
 
-        replan_on = bool(v["replan"])
-        replan_opts = ReplanOptions(rate_hz=float(v["replan_rate_hz"]), lead_s=float(v["replan_lead_s"]),
-                                    method=str(v["replan_method"]))
-        use_estimate = bool(v["replan_use_estimate"])
+        replan_on = v.replan
+        replan_opts = ReplanOptions(rate_hz=v.replan_rate_hz, lead_s=v.replan_lead_s, method=v.replan_method)
+        use_estimate = v.replan_use_estimate
         planner = make_planner(compiled, cache_dir)
         self._t0_s = time.monotonic()
         self._result_pub = self.create_publisher(String, "/planner/result", LATCHED_QOS)
@@ -673,6 +693,7 @@ class PlannerNode(Node):
             replan_default=replan_on,
         )
         self.replanner = None
+        self._replan_status_timer: Any = None
         if replan_on:
             from geometry_msgs.msg import PointStamped
 
@@ -684,16 +705,30 @@ class PlannerNode(Node):
             self._replan_status_pub = self.create_publisher(String, "/planner/replan_status", STATUS_QOS)
             self.create_subscription(String, "/tracker/status", self._on_tracker_status, STATUS_QOS)
             self.create_subscription(PointStamped, "/planner/target", self._on_target, STATUS_QOS)
-            self.create_timer(period_s, self._publish_replan_status)
+            self._replan_status_timer = self.create_timer(period_s, self._publish_replan_status)
             self.service.extra_warm_up = self._replan_warm_up
             self.replanner.start()
         # raw: every message reaches submit_raw, even bytes rclpy could not deserialise
         self.create_subscription(String, "/planner/request", self._on_request, LATCHED_QOS, raw=True)
-        self.create_timer(period_s, self._publish_status)
+        self._status_timer = self.create_timer(period_s, self._publish_status)
+        # ros2 param set: the live rows of PARAMETERS take effect at once (_apply_live)
+        watch_live(self, PARAMETERS, PlannerParameters, lambda: self.params, self._apply_live)
         self._closing = False
         self.service.start(tasks)
         self.get_logger().info(f"planner node up: queue depth {depth}, warming up {tasks}"
                                + (" (compiled solvers: minutes on a machine's first start)" if compiled else ""))
+
+    def _apply_live(self, old: PlannerParameters, new: PlannerParameters) -> None:
+        """A live set accepted: the status period from the next period, the start-'current'
+        limits for the requests taken after it."""
+        self.params = new
+        if new.status_period_s != old.status_period_s:
+            for timer in (self._status_timer, self._replan_status_timer):
+                if timer is not None:
+                    timer.timer_period_ns = round(new.status_period_s * 1e9)
+        self._current_timeout_s = new.current_state_timeout_s
+        self.service.max_start_speed_rad_s = new.current_state_max_speed_rad_s
+        LOG.info("parameters set live: %s", {k: v for k, v in vars(new).items() if vars(old)[k] != v})
 
     def _measure_current_state(self) -> tuple[np.ndarray, np.ndarray]:
         """The newest measured (q, qd) from /joint_states, through a subscription that lives only
@@ -827,9 +862,7 @@ def main(args: list[str] | None = None) -> int:
     try:
         node = PlannerNode(_default_planner, _default_parse_request)
     except InvalidParameter as exc:  # a value out of range, a wrong type, an unknown name
-        print(f"planner: invalid parameter: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
+        return refuse_start("planner", exc)
     except (KeyboardInterrupt, ExternalShutdownException):
         # SIGINT while the node was being built (its worker may publish "ready" from inside
         # the constructor): a clean exit like any other SIGINT, not a traceback

@@ -32,13 +32,13 @@ Start with ``python -m purpose_viz [--ros-args -p rate_hz:=30.0 ...]``.
 from __future__ import annotations
 
 import logging
-import sys
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from purpose_ros import localhost, parent_watch
-from purpose_ros.params import InvalidParameter, Param, declare_all
+from purpose_ros.params import InvalidParameter, Param, build, declare_all, options_of, refuse_start, watch_live
 from purpose_viz import markers, spec
 
 localhost.configure()  # before rclpy: this process's DDS stays on loopback (keeps ROS_DOMAIN_ID)
@@ -71,21 +71,41 @@ LOG_EVERY = 100  # a kind of bad input is logged the first time, then every LOG_
 
 PARAMETERS: tuple[Param, ...] = (
     Param("rate_hz", 30.0, "rate of the arm and ellipse markers (Hz; the measured pose arrives at the "
-          "tracker's status rate, 50 Hz)", low=0.1, high=100.0),
+          "tracker's status rate, 50 Hz)", low=0.1, high=100.0, read_only=False),
     Param("velocity_scale_m_per_mps", markers.DEFAULT_VELOCITY_SCALE_M_PER_MPS,
           "drawn length of the velocity ellipse per m/s of EE speed at |qd| = 1 rad/s (m per m/s)",
-          low=0.0, high=10.0),
+          low=0.0, high=10.0, read_only=False),
     Param("force_scale_m_per_n", markers.DEFAULT_FORCE_SCALE_M_PER_N,
-          "drawn length of the force ellipse per N of EE force at |tau| = 1 Nm (m per N)", low=0.0, high=10.0),
+          "drawn length of the force ellipse per N of EE force at |tau| = 1 Nm (m per N)", low=0.0, high=10.0,
+          read_only=False),
     Param("max_axis_m", markers.DEFAULT_MAX_AXIS_M,
           "longest drawn semi-axis of either ellipse (m; the force ellipse is unbounded at a singularity)",
-          low=0.01, high=10.0),
-    Param("ellipse_points", markers.DEFAULT_ELLIPSE_POINTS, "vertices of each ellipse polyline", low=8, high=1024),
-    Param("plan_arm_poses", 8, "the plan's arm drawn at this many times, evenly spread (0: none)", low=0, high=200),
-    Param("plan_path_points", 400, "most vertices of the planned EE path polyline", low=2, high=20000),
+          low=0.01, high=10.0, read_only=False),
+    Param("ellipse_points", markers.DEFAULT_ELLIPSE_POINTS, "vertices of each ellipse polyline", low=8, high=1024,
+          read_only=False),
+    Param("plan_arm_poses", 8, "the plan's arm drawn at this many times, evenly spread (0: none)", low=0, high=200,
+          read_only=False),
+    Param("plan_path_points", 400, "most vertices of the planned EE path polyline", low=2, high=20000,
+          read_only=False),
     Param("line_width_m", spec.DEFAULT_LINE_WIDTH_M, "width of the arm's links and the ellipses (m)",
-          low=0.0005, high=0.2),
+          low=0.0005, high=0.2, read_only=False),
 )
+
+
+@options_of(PARAMETERS)
+@dataclass(frozen=True)
+class VizParameters:
+    """The marker node's parameters as it reads them (one field per row of ``PARAMETERS``; all live)."""
+
+    rate_hz: float = 30.0
+    velocity_scale_m_per_mps: float = 0.25
+    force_scale_m_per_n: float = 0.05
+    max_axis_m: float = 1.0
+    ellipse_points: int = 64
+    plan_arm_poses: int = 8
+    plan_path_points: int = 400
+    line_width_m: float = 0.01
+
 
 # The tracker's status and the planner's trajectory use these QoS (purpose_control/node.py).
 STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -110,7 +130,7 @@ class VizNode(Node):
 
     def __init__(self, context: Any = None) -> None:
         super().__init__("purpose_viz", context=context)
-        self.p = declare_all(self, PARAMETERS)
+        self.p = build(VizParameters, declare_all(self, PARAMETERS), PARAMETERS)
         self.robot = REFERENCE_ROBOT
         self.style = self._style()
         self.counts = {"status_ok": 0, "status_bad": 0, "status_no_measurement": 0,
@@ -127,9 +147,21 @@ class VizNode(Node):
         self.create_subscription(String, TOPIC_STATUS, self._on_status, STATUS_QOS)
         self.create_subscription(JointTrajectory, TOPIC_TRAJECTORY, self._on_trajectory,  # type: ignore[arg-type]
                                  TRAJECTORY_QOS, raw=True)
-        self.create_timer(1.0 / float(self.p["rate_hz"]), self._on_timer)
+        self.timer = self.create_timer(1.0 / self.p.rate_hz, self._on_timer)
+        # ros2 param set: every parameter takes effect at once (_apply_live)
+        watch_live(self, PARAMETERS, VizParameters, lambda: self.p, self._apply_live)
         LOG.info("publishing %s and %s at %.1f Hz, %s on each plan, %s (frame %r)", TOPIC_ARM, TOPIC_ELLIPSES,
-                 self.p["rate_hz"], TOPIC_PLAN, TOPIC_DESCRIPTION, FRAME_ID)
+                 self.p.rate_hz, TOPIC_PLAN, TOPIC_DESCRIPTION, FRAME_ID)
+
+    def _apply_live(self, old: VizParameters, new: VizParameters) -> None:
+        """A live set accepted: the rate from the next period, the drawing from the next markers
+        (the next plan for the plan's markers)."""
+        self.p = new
+        if new.rate_hz != old.rate_hz:
+            self.timer.timer_period_ns = round(1e9 / new.rate_hz)
+        self.style = self._style()
+        self._built = None  # rebuilt with the new style at the next period
+        LOG.info("parameters set live: %s", {k: v for k, v in vars(new).items() if vars(old)[k] != v})
 
     # ---- inputs -------------------------------------------------------------------------
 
@@ -198,12 +230,12 @@ class VizNode(Node):
     # ---- outputs ------------------------------------------------------------------------
 
     def _style(self) -> spec.Style:
-        """The drawing parameters (read-only parameters: read once)."""
+        """The drawing parameters (built again on a live set)."""
         p = self.p
-        return spec.Style(velocity_scale_m_per_mps=float(p["velocity_scale_m_per_mps"]),
-                          force_scale_m_per_n=float(p["force_scale_m_per_n"]), max_axis_m=float(p["max_axis_m"]),
-                          ellipse_points=int(p["ellipse_points"]), plan_arm_poses=int(p["plan_arm_poses"]),
-                          plan_path_points=int(p["plan_path_points"]), line_width_m=float(p["line_width_m"]))
+        return spec.Style(velocity_scale_m_per_mps=p.velocity_scale_m_per_mps,
+                          force_scale_m_per_n=p.force_scale_m_per_n, max_axis_m=p.max_axis_m,
+                          ellipse_points=p.ellipse_points, plan_arm_poses=p.plan_arm_poses,
+                          plan_path_points=p.plan_path_points, line_width_m=p.line_width_m)
 
     @staticmethod
     def _marker(s: spec.MarkerSpec, stamp: Any) -> Marker:
@@ -255,9 +287,7 @@ def main(args: list[str] | None = None) -> int:
     try:
         node = VizNode()
     except InvalidParameter as exc:
-        print(f"purpose_viz: invalid parameter: {exc}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
+        return refuse_start("purpose_viz", exc)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:

@@ -44,6 +44,7 @@ import time
 from array import array
 from collections import deque
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +59,7 @@ from purpose_ros.fast_io import (
     raise_dds_threads,
 )
 from purpose_ros.loop_publisher import LoopPublisher
-from purpose_ros.params import InvalidParameter, Param, declare_all
+from purpose_ros.params import InvalidParameter, Param, build, declare_all, options_of, refuse_start, watch_live
 from purpose_ros.shutdown import stopping_by_signal
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS (idempotent)
@@ -161,7 +162,8 @@ PARAMETERS: tuple[Param, ...] = (
            "answers every burst step)", low=1e-4, high=10.0),
     Param("lockstep_timeout_s", 1.0,
            "sim lockstep: longest wall-time wait for a command before stepping (s)", low=1e-3, high=60.0),
-    Param("diagnostics_rate_hz", 100.0, "rate of /sea/diagnostics (Hz, divides 1 kHz)", low=0.1, high=1000.0),
+    Param("diagnostics_rate_hz", 100.0, "rate of /sea/diagnostics (Hz, divides 1 kHz)", low=0.1, high=1000.0,
+          read_only=False),
     Param("max_lag_s", 0.1, "realtime: backlog above which the tick schedule restarts (s)", low=1e-3, high=10.0),
     Param("realtime_priority", 0,
            "realtime and paced sim time: SCHED_FIFO priority 1..99 of the stepping thread (0: normal "
@@ -193,6 +195,60 @@ PARAMETERS: tuple[Param, ...] = (
 )
 
 
+@options_of(PARAMETERS)
+@dataclass(frozen=True)
+class DriverParameters:
+    """The driver node's parameters as its core reads them (one field per row of ``PARAMETERS``)."""
+
+    payload_kg: float = 0.0
+    initial_q_rad: tuple[float, ...] = (0.0, 0.0, 0.0)
+    watchdog_timeout_s: float = 0.05
+    zero_torque_damping_nms_rad: float = 5.0
+    safe_mode: str = "hold"
+    hold_stiffness_nm_rad: tuple[float, ...] = (200.0, 200.0, 60.0)
+    hold_damping_nms_rad: tuple[float, ...] = (25.0, 25.0, 5.0)
+    hold_blend_s: float = 0.02
+    clock_mode: str = "realtime"
+    lockstep: bool = False
+    sim_speed: float = 2.0
+    sim_max_delay_ticks: int = 4
+    sim_wait_timeout_s: float = 0.02
+    sim_max_lag_s: float = 0.005
+    lockstep_timeout_s: float = 1.0
+    diagnostics_rate_hz: float = 100.0
+    max_lag_s: float = 0.1
+    realtime_priority: int = 0
+    dds_thread_priority: int = 0
+    clock_rate_hz: float = 1000.0
+    timing_record_path: str = ""
+    timing_record_max_ticks: int = 1200000
+    substeps: int = 10
+    command_delay_ticks: int = 1
+    dob_enabled: bool = True
+    encoder_quantization: bool = True
+    soft_limit_margin_rad: float = 0.05
+    soft_limit_stiffness_nm_rad: float = 500.0
+    soft_limit_damping_nms_rad: float = 20.0
+
+
+def sim_config(p: DriverParameters) -> SimConfig:
+    """The simulator's configuration from the node's parameters."""
+    q0 = p.initial_q_rad
+    return SimConfig(payload_kg=p.payload_kg, q0_rad=(q0[0], q0[1], q0[2]), substeps=p.substeps,
+                     dob_enabled=p.dob_enabled, encoder_quantization=p.encoder_quantization,
+                     soft_limit_margin_rad=p.soft_limit_margin_rad,
+                     soft_limit_stiffness_nm_rad=p.soft_limit_stiffness_nm_rad,
+                     soft_limit_damping_nms_rad=p.soft_limit_damping_nms_rad)
+
+
+def _every(rate_hz: float, name: str) -> int:
+    """Control periods per message at ``rate_hz`` (the rate divides 1 kHz after rounding)."""
+    period_s = _DEFAULTS.control_period_s
+    if not rate_hz > 0.0 or rate_hz * period_s > 1.0:
+        raise InvalidConfig(f"{name} must be in (0, {1.0 / period_s}] Hz, got {rate_hz}")
+    return max(1, round(1.0 / (rate_hz * period_s)))
+
+
 class SeaDriverNode(Node):
     """The simulated SEA driver. Call :meth:`start` after adding it to an executor.
 
@@ -205,62 +261,47 @@ class SeaDriverNode(Node):
     def __init__(self, in_process_controller: bool = False, context: Any = None) -> None:
         super().__init__("sea_driver_sim", context=context)
         # in process the rt host checks the names against both nodes' tables (shared overrides)
-        declare_all(self, PARAMETERS, check_unknown=not in_process_controller)
-        g = self._get
-        self.clock_mode = str(g("clock_mode"))
+        values = declare_all(self, PARAMETERS, check_unknown=not in_process_controller)
+        p = self.params = build(DriverParameters, values, PARAMETERS)
+        self.clock_mode = p.clock_mode
         if self.clock_mode not in ("realtime", "sim"):
             raise InvalidConfig(f"clock_mode must be 'realtime' or 'sim', got {self.clock_mode!r}")
-        self.lockstep = bool(g("lockstep"))
-        self.lockstep_timeout_s = float(g("lockstep_timeout_s"))
-        self.sim_speed = float(g("sim_speed"))
+        self.lockstep = p.lockstep
+        self.lockstep_timeout_s = p.lockstep_timeout_s
+        self.sim_speed = p.sim_speed
         paced = self.clock_mode == "realtime" or (not self.lockstep and self.sim_speed > 0.0)
         # the stepping thread's SCHED_FIFO priority (a loop that never sleeps must not have one)
-        self.loop_priority = max(0, int(g("realtime_priority"))) if paced else 0
+        self.loop_priority = max(0, p.realtime_priority) if paced else 0
         if not (math.isfinite(self.sim_speed) and self.sim_speed >= 0.0):
             raise InvalidConfig(f"sim_speed must be a real-time factor >= 0, got {self.sim_speed!r}")
-        self.sim_max_lag_s = float(g("sim_max_lag_s"))
-        self.sim_max_delay_ticks = int(g("sim_max_delay_ticks"))
-        self.sim_wait_timeout_s = float(g("sim_wait_timeout_s"))
-        self.max_lag_s = float(g("max_lag_s"))
-        rate = float(g("diagnostics_rate_hz"))
+        self.sim_max_lag_s = p.sim_max_lag_s
+        self.sim_max_delay_ticks = p.sim_max_delay_ticks
+        self.sim_wait_timeout_s = p.sim_wait_timeout_s
+        self.max_lag_s = p.max_lag_s
         period_s = _DEFAULTS.control_period_s
-        if not rate > 0.0 or rate * period_s > 1.0:
-            raise InvalidConfig(f"diagnostics_rate_hz must be in (0, {1.0 / period_s}] Hz, got {rate}")
-        self._diag_every = max(1, round(1.0 / (rate * period_s)))
-        clock_rate = float(g("clock_rate_hz"))
-        if not clock_rate > 0.0 or clock_rate * period_s > 1.0:
-            raise InvalidConfig(f"clock_rate_hz must be in (0, {1.0 / period_s}] Hz, got {clock_rate}")
-        self._clock_every = max(1, round(1.0 / (clock_rate * period_s)))
-        self.config = SimConfig(
-            payload_kg=float(g("payload_kg")),
-            q0_rad=tuple(float(v) for v in g("initial_q_rad")),  # type: ignore[arg-type]
-            substeps=int(g("substeps")),
-            dob_enabled=bool(g("dob_enabled")),
-            encoder_quantization=bool(g("encoder_quantization")),
-            soft_limit_margin_rad=float(g("soft_limit_margin_rad")),
-            soft_limit_stiffness_nm_rad=float(g("soft_limit_stiffness_nm_rad")),
-            soft_limit_damping_nms_rad=float(g("soft_limit_damping_nms_rad")),
-        )
+        self._diag_every = _every(p.diagnostics_rate_hz, "diagnostics_rate_hz")
+        self._clock_every = _every(p.clock_rate_hz, "clock_rate_hz")
+        self.config = sim_config(p)
         self.period_ns = round(period_s * 1e9)
         self.sim = SeaArmSim(self.config)
         # The payload the driver is configured with (parameter, /sea/reset): its hold compensates
         # this one. /sim/payload changes the simulated world only, as a real driver would not know.
         self.configured_payload_kg = self.sim.payload_kg
-        safe_mode = str(g("safe_mode"))
-        self.watchdog = Watchdog(float(g("watchdog_timeout_s")), float(g("zero_torque_damping_nms_rad")),
+        safe_mode = p.safe_mode
+        self.watchdog = Watchdog(p.watchdog_timeout_s, p.zero_torque_damping_nms_rad,
                                  safe_mode=safe_mode,
                                  hold_torque=(GravityTorque(lambda: self.configured_payload_kg)
                                               if safe_mode == HOLD else None),
-                                 hold_stiffness_nm_rad=[float(v) for v in g("hold_stiffness_nm_rad")],
-                                 hold_damping_nms_rad=[float(v) for v in g("hold_damping_nms_rad")],
-                                 blend_s=float(g("hold_blend_s")))
+                                 hold_stiffness_nm_rad=list(p.hold_stiffness_nm_rad),
+                                 hold_damping_nms_rad=list(p.hold_damping_nms_rad),
+                                 blend_s=p.hold_blend_s)
         self.counters = {k: 0 for k in ALL_COUNTER_NAMES}
         self.last_rejection: str | None = None
         self._lock = threading.Lock()  # sim, watchdog, counters: the loop thread vs /sea/reset
         self._last_cmd_stamp_ns: int | None = None  # stamp of the newest command received
         # Commands received, oldest first, until their turn: the command answering state k is
         # applied at the step from state k + d (d = command_delay_ticks).
-        self.command_delay_ticks = int(g("command_delay_ticks"))
+        self.command_delay_ticks = p.command_delay_ticks
         if not 0 <= self.command_delay_ticks <= 5:
             raise InvalidConfig(f"command_delay_ticks must be 0..5, got {self.command_delay_ticks}")
         self._cmd_queue: deque[tuple[int, list[float]]] = deque(maxlen=16)
@@ -286,8 +327,8 @@ class SeaDriverNode(Node):
 
         # Timing record (bench/bench_graph_timing.py): per tick, wall start (monotonic s), lateness
         # (s) and the command delay (ticks; -1 = no fresh command).
-        self._record_path = str(g("timing_record_path"))
-        self._record_max = int(g("timing_record_max_ticks")) if self._record_path else 0
+        self._record_path = p.timing_record_path
+        self._record_max = p.timing_record_max_ticks if self._record_path else 0
         self._rec_t, self._rec_late, self._rec_delay = array("d"), array("d"), array("i")
         self._rec_pub = array("d")  # wall time (monotonic s) when the tick's state was published
         self._rec_end = array("d")  # wall time (monotonic s) when the tick's work ended
@@ -305,14 +346,21 @@ class SeaDriverNode(Node):
         self.create_subscription(WrenchStamped, "/sim/external_wrench", self._on_external_wrench, QOS_REQUEST)
         self.create_subscription(String, "/sim/external_push", self._on_external_push, QOS_REQUEST)
         self.create_subscription(Float64, "/sim/payload", self._on_sim_payload, QOS_REQUEST)
+        # ros2 param set: the live rows of PARAMETERS take effect at once (_apply_live)
+        watch_live(self, PARAMETERS, DriverParameters, lambda: self.params, self._apply_live)
         self.get_logger().info(
             f"SEA driver: clock_mode={self.clock_mode} lockstep={self.lockstep} "
             f"{'' if self.clock_mode != 'sim' or self.lockstep else f'sim_speed={self.sim_speed} '}"
             f"payload={self.config.payload_kg} kg "
             f"q0={list(self.config.q0_rad)} rad, watchdog {self.watchdog.timeout_s} s")
 
-    def _get(self, name: str) -> Any:
-        return self.get_parameter(name).value
+    def _apply_live(self, old: DriverParameters, new: DriverParameters) -> None:
+        """A live set accepted (executor thread): the diagnostics rate takes effect at the next tick."""
+        with self._lock:
+            self.params = new
+            self._diag_every = _every(new.diagnostics_rate_hz, "diagnostics_rate_hz")
+        self.get_logger().info(f"parameters set live: diagnostics_rate_hz {old.diagnostics_rate_hz} -> "
+                               f"{new.diagnostics_rate_hz} Hz (every {self._diag_every} ticks)")
 
     # ----------------------------------------------------------------- time
     def _state_stamp_ns(self) -> int:
@@ -605,7 +653,7 @@ class SeaDriverNode(Node):
 
     def _run_realtime(self) -> None:
         self._raise_loop_priority()
-        dds_priority = int(self._get("dds_thread_priority"))
+        dds_priority = self.params.dds_thread_priority
         if dds_priority > 0:
             outcome = raise_dds_threads(dds_priority)
             (self.get_logger().warning if "refused" in outcome else self.get_logger().info)(outcome)
@@ -763,8 +811,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (InvalidConfig, InvalidReset, InvalidParameter) as exc:
-        print(f"sea_driver_sim: invalid parameter: {exc}", file=sys.stderr)
-        code = 2
+        code = refuse_start("sea_driver_sim", exc, shutdown=False)  # (the finally shuts rclpy down)
     except Exception:
         # a signal during start-up (mid-construction) or inside rclpy's take_message
         if not stopping_by_signal():
