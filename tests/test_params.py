@@ -293,6 +293,17 @@ def test_the_tracker_retunes_its_estimator_live(context):
         assert node.estimator.payload_kg == pytest.approx(fresh.payload_kg, rel=1e-12)
         assert abs(node.estimator.force_n[0] - default.force_n[0]) > 1e-3  # the retune mattered
         assert node._status_period_s == pytest.approx(0.02)  # untouched
+        r = node.set_parameters_atomically([Parameter("estimated_wrench_rate_hz", value=20.0),
+                                            Parameter("late_period_s", value=0.003),
+                                            Parameter("stale_check_rate_hz", value=100.0)])
+        assert r.successful, r.reason
+        assert node._wrench_every_ns == 50_000_000 and node.late_period_s == 0.003
+        assert node._state_wait_s == pytest.approx(0.01)
+        [r] = node.set_parameters([Parameter("estimated_wrench_rate_hz", value=0.0)])  # 0: not published
+        assert r.successful and node._wrench_every_ns == -1
+        [r] = node.set_parameters([Parameter("stale_state_timeout_s", value=1.0)])
+        assert r.reason == "read-only: restart the node to change stale_state_timeout_s"
+        assert node.options.stale_state_timeout_s == 0.2
     finally:
         node.stop()
         node.shutdown()
