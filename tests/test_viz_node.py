@@ -169,6 +169,23 @@ def test_arm_and_ellipses_follow_the_tracker_status(viz):
 
 
 @pytest.mark.graph
+def test_published_type_hashes_are_the_ones_the_bag_writer_declares(viz):
+    """purpose_viz.bag declares rosbags' RIHS01 hashes for the topics it adds; ROS itself must agree
+    (``ros2 bag play`` of such a bag publishes with them)."""
+    from purpose_viz import bag as vbag
+
+    proc, client, _ = viz
+    client.spin_until(lambda: client.arm_raw, proc, every=lambda: client.status_pub.publish(
+        client.String(data=status_text(Q1))))
+    for topic, (msgtype, _) in vbag.ADDED_TYPES.items():
+        client.spin_until(lambda t=topic: client.node.get_publishers_info_by_topic(t), proc)
+        (info,) = client.node.get_publishers_info_by_topic(topic)
+        assert info.topic_type == msgtype
+        assert str(info.topic_type_hash) == vbag.TYPESTORE.hash_rihs01(msgtype), topic
+        assert str(info.topic_type_hash).startswith("RIHS01_")
+
+
+@pytest.mark.graph
 def test_robot_description_is_latched(viz):
     proc, client, _ = viz
     client.spin_until(lambda: client.arm_raw, proc, every=lambda: client.status_pub.publish(
