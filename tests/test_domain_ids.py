@@ -11,7 +11,8 @@ What counts as a domain id here (read from the syntax tree, not by running anyth
 - a constant whose name contains ``DOMAIN`` (``DOMAIN_ID = 120``, ``KILL_DOMAIN = 97``,
   ``DOMAIN_A, DOMAIN_B = 1, 2``): its value must be an integer literal;
 - an integer literal passed as ``domain_id=`` / ``domain=``, to ``child_env(...)``, or to a
-  parameter named ``domain``/``domain_id`` of a function of the same file (``_run(..., 86)``);
+  parameter named ``domain``/``domain_id`` of a function of the same file (``_run(..., 86)``),
+  or the value after ``"--domain-id"`` in a command line (``"55"`` or ``str(DOMAIN_ID)``);
 - an expression passed as ``domain_id=`` that is neither a name, an attribute nor a literal is
   "computed at run time" and refused, except ``int(os.environ.get(NAME, "<literal>"))`` (the
   shared default domain of tests/conftest.py, which a developer may move): its literal counts.
@@ -116,7 +117,20 @@ def scan(source: str, filename: str) -> tuple[list[tuple[int, int]], list[str]]:
                     else:
                         problems.append(f"{filename}:{node.lineno}: {', '.join(names)} = "
                                         f"{ast.unparse(node.value)}: write each domain id as an integer literal")
-        elif isinstance(node, ast.Call):
+        if isinstance(node, (ast.List, ast.Tuple, ast.Call)):
+            # a command line: ["--domain-id", "55"] (or str(DOMAIN_ID), a reference)
+            elts = node.args if isinstance(node, ast.Call) else node.elts
+            for flag, value in zip(elts, elts[1:], strict=False):
+                if not (isinstance(flag, ast.Constant) and flag.value == "--domain-id"):
+                    continue
+                if isinstance(value, ast.Constant) and isinstance(value.value, str) and value.value.isdigit():
+                    ids.append((int(value.value), node.lineno))
+                elif (isinstance(value, ast.Call) and isinstance(value.func, ast.Name) and value.func.id == "str"
+                      and len(value.args) == 1):
+                    take(value.args[0], "--domain-id", node.lineno)
+                else:
+                    take(value, "--domain-id", node.lineno)
+        if isinstance(node, ast.Call):
             for kw in node.keywords:
                 if kw.arg is not None and ID_ARGUMENT.match(kw.arg):
                     take(kw.value, kw.arg, node.lineno)
@@ -149,12 +163,12 @@ def test_every_test_file_has_domain_ids_of_its_own_written_as_literals():
     shared = {n: sorted(fs) for n, fs in users.items() if len(fs) > 1}
     problems += [f"domain id {n} is used by {', '.join(fs)}" for n, fs in sorted(shared.items())]
     assert not problems, "\n".join(problems)
-    # the scan sees the files it is meant to: the three that computed theirs from the pid, the
-    # shared default of conftest.py and an id passed positionally (test_fault_matrix's _run)
-    assert {n: users.get(n) for n in (120, 121, 122)} == {
-        120: {"test_control_node.py"}, 121: {"test_sea_node.py"}, 122: {"test_sea_node_fast_io.py"}}
-    assert "conftest.py" in users.get(43, set())
-    assert "test_fault_matrix.py" in users.get(86, set())
+    # the scan sees the files it is meant to: the three that computed theirs from the pid and
+    # test_param_live's (the other forms are checked on made-up sources below)
+    assert {n: users.get(n) for n in (120, 121, 122, 123)} == {
+        120: {"test_control_node.py"}, 121: {"test_sea_node.py"}, 122: {"test_sea_node_fast_io.py"},
+        123: {"test_param_live.py"}}
+    assert len(users) >= 30, sorted(users)  # every process test file has one or more
 
 
 def test_the_scan_finds_shared_computed_and_positional_ids():
@@ -168,6 +182,9 @@ def test_the_scan_finds_shared_computed_and_positional_ids():
          "configure(domain_id=int(os.environ.get('X', '43')))\nf(domain=d + 1)\n")
     ids, problems = scan(b, "b.py")
     assert sorted(n for n, _ in ids) == [5, 6, 7, 8, 9, 43, 86, 97]
+    cli_ids, cli_problems = scan("cmd = ['run', '--domain-id', '55']\nf('--domain-id', str(D))\n"
+                                 "g(['--domain-id', str(100 + pid)])\n", "d.py")
+    assert cli_ids == [(55, 1)] and len(cli_problems) == 1 and "pid" in cli_problems[0]
     assert len(problems) == 1 and "d + 1" in problems[0]
     ids, problems = scan("f(domain_id=D if x else 12)\nf(domain_id=D if x else 150 + pid % 80)\n", "c.py")
     assert ids == [(12, 1)] and len(problems) == 1 and "pid" in problems[0]
