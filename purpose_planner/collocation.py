@@ -83,6 +83,36 @@ OBJECTIVE_SCALE = 1e-3  # the Table I costs are O(1e4); IPOPT converges better n
 N_PARAM = 2 + 1 + 2 + 7  # target (2), payload (1), force direction (2), weights (7)
 TORQUE_INTERPOLATIONS = ("linear", "constant")
 FORCE_MARGINS = (None, "end", "path")   # where the disturbance margin holds (None: off)
+# Motion direction v_m of the velocity pose term (the paper's discussion): "next_point", from the
+# knot to the next (the paper's, couples neighbouring knots), or "toward_target", from the knot's
+# EE straight to the target (the fast task, without a target: along its release direction).
+DIRECTION_MODES = ("next_point", "toward_target")
+# A phases transcription's parameters: payload, force direction (2), load force (2), then
+# PHASE_NPAR per phase: R_t, R_u (3), R_v, R_pf, R_pv, target (2), release direction (2), speed.
+PHASE_NPAR = 12
+PHASE_PAR0 = 5
+PHASE_KINDS = ("strong", "fast", "blend", "brake")
+PHASE_ENDS = ("rest", "via", "release", "stop")
+MAGNITUDE_SPEED_MPS = 1.0   # the velocity pose term's magnitude weight is |pd| / this
+
+
+@dataclass(frozen=True)
+class PhaseSpec:
+    """The structure of one phase of a multi-phase transcription (``purpose_planner.phases``
+    makes them from a request's ``phases``).
+
+    kind: the pose terms of its intervals ("strong", "fast", "blend"; "brake": torque cost only);
+    grid: its intervals; end: its last knot's condition ("rest": the EE at the phase's target at
+    rest, "via": at the target at any speed, "release": the EE velocity along the phase's
+    release direction, "stop": at rest anywhere, the braking's); release_speed: the release
+    speed is given (an equality) instead of maximised; weights_of: the phase whose parameters
+    (weights, target) it uses (a braking phase: its release phase's)."""
+
+    kind: str
+    grid: int
+    end: str
+    release_speed: bool = False
+    weights_of: int | None = None
 # The SQP pass stops at once on a converged interior-point solution: its primal tolerance is
 # the planner's acceptance (CONSTRAINT_TOL 1e-5) / 5, not fatrop's scaled 1e-7, which fatrop's
 # fast-task solutions miss by 1e-6 (measured: 5 SQP iterations, 0.5 s each, that change nothing).
@@ -111,6 +141,9 @@ class Transcription:
     torque: str = "linear"       # "linear" (first-order hold between knots) or "constant" per interval
     phase_grid: tuple[int, ...] = ()   # intervals per phase: (grid,), fast with braking (grid, brake_grid)
     force_margin: str | None = None    # None, "end" or "path": the margin rows; its square is par[N_PARAM]
+    direction: str = "next_point"      # the motion direction of the velocity pose term (DIRECTION_MODES)
+    magnitude: bool = False            # pose terms weighted by the required force / speed magnitude
+    phases: tuple[PhaseSpec, ...] | None = None   # a request's phases (None: the task's own phases)
 
     def __post_init__(self) -> None:
         if not self.phase_grid:
@@ -123,7 +156,15 @@ class Transcription:
     @property
     def release_knot(self) -> int | None:
         """Knot index of the fast task's release (the end of the throw phase); None otherwise."""
+        if self.phases is not None:
+            ends = np.cumsum(self.phase_grid)
+            return next((int(ends[i]) for i, ph in enumerate(self.phases) if ph.end == "release"), None)
         return self.phase_grid[0] if self.task == "fast" else None
+
+    @property
+    def phase_end_knots(self) -> tuple[int, ...]:
+        """Knot index of each phase's end."""
+        return tuple(int(k) for k in np.cumsum(self.phase_grid))
 
     @property
     def n_torque_knots(self) -> int:
@@ -131,7 +172,7 @@ class Transcription:
 
     def phase_of(self, k: int) -> int:
         """Phase of interval k."""
-        return 0 if k < self.phase_grid[0] else 1
+        return int(np.searchsorted(np.cumsum(self.phase_grid), k, side="right"))
 
     def knot_times(self, durations: np.ndarray) -> np.ndarray:
         """(N + 1,) knot times of the phases' durations (equal intervals within each phase)."""
@@ -240,7 +281,9 @@ def force_margin_rows(J: Any, margin_sq: Any) -> Any:
 
 
 def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: bool,
-                        robot: Robot, options: PlannerOptions, force_margin: str | None = None) -> Transcription:
+                        robot: Robot, options: PlannerOptions, force_margin: str | None = None,
+                        direction: str = "next_point", magnitude: bool = False,
+                        phases: tuple[PhaseSpec, ...] | None = None) -> Transcription:
     """Build and compile the NLP; parameters are set per solve (see :data:`N_PARAM`).
 
     ``force_margin`` ("end", "path"; None: off, the NLP of before) adds the disturbance margin
@@ -249,6 +292,17 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
 
     ``grid`` is the number of intervals of the task's motion (the fast task's throw, to its
     release); the fast task's braking adds ``options.brake_grid`` intervals of its own duration.
+
+    ``direction`` (:data:`DIRECTION_MODES`): the motion direction of the velocity pose term
+    (fast, blend). ``magnitude``: the pose terms weighted at each knot by the required magnitude,
+    the force ellipse's term by |F| / |F_static| (F = m a_EE - load: the force the EE applies to
+    accelerate the payload against its load; at rest 1) and the velocity ellipse's by |pd| / (1
+    m/s); two more parameters, the load force (x, y) in N, after the margin's.
+
+    ``phases`` (a request's phases, :class:`PhaseSpec`; ``purpose_planner.phases``): one NLP over
+    all of them, each phase with its own duration, pose terms, weights and end condition, the
+    knots shared at the boundaries (state and torque continuous); its parameters are laid out as
+    :data:`PHASE_PAR0` + :data:`PHASE_NPAR` per phase. ``task`` is then only the plan's label.
     """
     if options.torque_interpolation not in TORQUE_INTERPOLATIONS:
         raise ValueError(f"torque_interpolation must be one of {TORQUE_INTERPOLATIONS}, "
@@ -256,11 +310,25 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     linear = options.torque_interpolation == "linear"
     if force_margin not in FORCE_MARGINS:
         raise ValueError(f"force_margin must be one of {FORCE_MARGINS}, got {force_margin!r}")
-    n_par = N_PARAM + (0 if force_margin is None else 1)
+    if direction not in DIRECTION_MODES:
+        raise ValueError(f"direction must be one of {DIRECTION_MODES}, got {direction!r}")
+    if phases is not None:
+        if force_margin is not None:
+            raise ValueError("force_margin is not available with phases")
+        for ph in phases:
+            if ph.kind not in PHASE_KINDS or ph.end not in PHASE_ENDS or ph.grid < 1:
+                raise ValueError(f"bad phase {ph}")
     model = arm_model(robot)
-    phases = phase_grid_of(task, grid, options)
-    P = len(phases)
-    N, d = sum(phases), degree
+    if phases is None:
+        phase_grid = phase_grid_of(task, grid, options)
+        kinds = [task] + ["brake"] * (len(phase_grid) - 1)
+        n_par = N_PARAM + (0 if force_margin is None else 1) + (2 if magnitude else 0)
+    else:
+        phase_grid = tuple(ph.grid for ph in phases)
+        kinds = [ph.kind for ph in phases]
+        n_par = PHASE_PAR0 + PHASE_NPAR * len(phases)
+    P = len(phase_grid)
+    N, d = sum(phase_grid), degree
     tau = np.append(0.0, ca.collocation_points(d, "legendre"))
     C = np.zeros((d + 1, d + 1))  # C[r, j]: derivative of basis r at point j
     D = np.zeros(d + 1)           # D[r]: basis r at s = 1
@@ -277,9 +345,25 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     u_max = robot.u_max
     qd_max = robot.qd_max
     par = ca.SX.sym("par", n_par)
-    # par = [target (2), payload, force direction (2), R_t, R_u (3), R_v, R_pf, R_pv]
-    payload, fdir = par[2], par[3:5]
-    R_u, R_pf, R_pv = par[6:9], par[10], par[11]
+    if phases is None:
+        # par = [target (2), payload, force direction (2), R_t, R_u (3), R_v, R_pf, R_pv, (margin^2), (load (2))]
+        payload, fdir = par[2], par[3:5]
+        i_load = n_par - 2
+
+        def slot(p: int) -> dict[str, Any]:
+            return {"R_u": par[6:9], "R_pf": par[10], "R_pv": par[11], "target": par[0:2]}
+    else:
+        # par = [payload, force direction (2), load (2), per phase: R_t, R_u (3), R_v, R_pf, R_pv,
+        #        target (2), release direction (2), release speed]
+        payload, fdir = par[0], par[1:3]
+        i_load = 3
+
+        def slot(p: int) -> dict[str, Any]:
+            ph = phases[p]
+            o = PHASE_PAR0 + PHASE_NPAR * (p if ph.weights_of is None else ph.weights_of)
+            return {"R_t": par[o], "R_u": par[o + 1:o + 4], "R_v": par[o + 4], "R_pf": par[o + 5],
+                    "R_pv": par[o + 6], "target": par[o + 7:o + 9], "rdir": par[o + 9:o + 11],
+                    "speed": par[o + 11]}
 
     # Between collocation points the state polynomial can overshoot the limits (~5 %). Its
     # Bernstein coefficients bound it on the whole interval (convex hull property), and they
@@ -316,20 +400,38 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     xc = ca.reshape(uk[: 6 * d], 6, d)
     ub1 = uk[6 * d:]
     ub0 = xk[6 + P: 6 + P + 3] if linear else ub1
-    normaliser = radius_normaliser(robot) if task == "blend" else None
+    normaliser = radius_normaliser(robot) if "blend" in kinds else None
     pts = [q_k] + [xc[:, j] for j in range(d)]
     x_end = sum(D[r] * pts[r] for r in range(d + 1))
     dp = model.fk(x_end[0:3]) - model.fk(q_k[0:3])
-    v_m = dp / ca.sqrt(ca.dot(dp, dp) + options.direction_eps_m**2)   # motion direction, knot -> next
+    v_next = dp / ca.sqrt(ca.dot(dp, dp) + options.direction_eps_m**2)   # motion direction, knot -> next
+
+    def motion_direction(p: int) -> Any:
+        """v_m of phase p: to the next knot, or toward the phase's target (the release direction)."""
+        if direction == "next_point":
+            return v_next
+        if phases is None:
+            if task == "fast":
+                return ca.DM([1.0 / math.sqrt(2.0), 1.0 / math.sqrt(2.0)])
+            to_target = slot(p)["target"] - model.fk(q_k[0:3])
+        else:
+            if phases[p].end == "release":
+                return slot(p)["rdir"]
+            to_target = slot(p)["target"] - model.fk(q_k[0:3])
+        return to_target / ca.sqrt(ca.dot(to_target, to_target) + options.direction_eps_m**2)
+
     stages = []
     n_eq = 6 * d
     n_env = 2 * 3 * (d + 1)
     for p in range(P):
-        h = xk[6 + p] / phases[p]
+        h = xk[6 + p] / phase_grid[p]
+        W = slot(p)
+        R_u, R_pf, R_pv = W["R_u"], W["R_pf"], W["R_pv"]
         u0, u1 = ub0 * u_max, ub1 * u_max
         udot = (u1 - u0) / h if linear else ca.DM.zeros(3)
         path = []
         env_vals = []
+        qdd_knot = None
         for j in range(d + 1):
             xdot = sum(C[r, j] * pts[r] for r in range(d + 1)) / h
             q_j, qd_j = pts[j][0:3], pts[j][3:6]
@@ -337,6 +439,8 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
             if j > 0:
                 path.append(xdot[0:3] - qd_j)
                 path.append(model.rnea(q_j, qd_j, xdot[3:6], payload) - u_j)
+            else:
+                qdd_knot = xdot[3:6]
             w_j = qd_j + udot / stiffness
             base = u_j + inertia * xdot[3:6] + visc * w_j
             env_vals.append(ca.vertcat(base, base + slope * w_j))
@@ -346,27 +450,38 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
             cost = h / 3.0 * (ca.dot(R_u * u0, u0) + ca.dot(R_u * u0, u1) + ca.dot(R_u * u1, u1))
         else:
             cost = h * ca.dot(R_u * u1, u1)
-        if p == 0:
+        kind = kinds[p]
+        if kind != "brake":
             # Pose terms: at the grid point (the knot) with the knot's torque, h * R_p(x_k, u_k) /
             # G(x_k), as the paper evaluates them "for each grid point"; a heuristic weight needs
             # no higher-order quadrature, and one evaluation per interval instead of d keeps the
             # Hessian cheap. (The fast task's braking phase has no pose term: it only stops.)
+            v_m = motion_direction(p)
             ub = ub0
             qdbar = q_k[3:6] / qd_max
             Jq = model.jac(q_k[0:3])
-            if normaliser is not None:
+            w_f, w_v = h * R_pf, h * R_pv
+            if magnitude:
+                assert qdd_knot is not None
+                pd_k = Jq @ q_k[3:6]
+                a_k = Jq @ qdd_knot + ca.jtimes(pd_k, q_k[0:3], q_k[3:6])
+                load = par[i_load:i_load + 2]
+                force = payload * a_k - load
+                w_f = w_f * ca.sqrt(ca.dot(force, force) + 1.0) / ca.sqrt(ca.dot(load, load) + 1.0)
+                w_v = w_v * ca.sqrt(ca.dot(pd_k, pd_k) + options.direction_eps_m**2) / MAGNITUDE_SPEED_MPS
+            if normaliser is not None and kind == "blend":
                 # The relative radii divide by the neighbourhood maximum at each grid point (the
                 # knot), as in the paper.
                 log_alpha_max, log_beta_max = normaliser.log_max_radii(model.fk(q_k[0:3]), v_m, fdir)
                 alpha_max, beta_max = ca.exp(log_alpha_max), ca.exp(log_beta_max)
-            if task == "strong":
-                cost += h * R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir)
-            elif task == "fast":
-                cost += h * R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m)
+            if kind == "strong":
+                cost += w_f * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir)
+            elif kind == "fast":
+                cost += w_v * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m)
             else:
                 # 1 / alpha_bar = alpha_max(p, v) / alpha(q, v); the same for beta
-                cost += h * R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m) * alpha_max
-                cost += h * R_pf * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * beta_max
+                cost += w_v * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m) * alpha_max
+                cost += w_f * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * beta_max
         path += [sum(to_bernstein[k, r] * pts[r] for r in range(d + 1)) for k in range(d - 1)]
         path += env
         nxt = [x_end, xk[6:6 + P]] + ([ub1] if linear else [])
@@ -388,7 +503,15 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     equality: list[bool] = []
     ng = [n_path] * N + [0]
     J_cost: Any = 0
-    release = phases[0] if task == "fast" else None
+    release = phase_grid[0] if task == "fast" and phases is None else None
+    ends = np.cumsum(phase_grid)
+
+    def add_rows(k: int, rows: Any, lo: list[float], hi: list[float]) -> None:
+        g_list.append(rows)
+        lbg.extend(lo)
+        ubg.extend(hi)
+        equality.extend([a == b for a, b in zip(lo, hi, strict=True)])
+        ng[k] += len(lo)
 
     def release_rows(k: int) -> None:
         """The fast task's release at knot k: EE velocity along 45 deg, pd_x = pd_y > 0, and the
@@ -402,6 +525,26 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         equality.extend([True, False])
         ng[k] += 2
 
+    def phase_end_rows(p: int) -> None:
+        """Phase p's end condition at its last knot (rest is a bound on w, see bounds())."""
+        nonlocal J_cost
+        assert phases is not None
+        k, ph = int(ends[p]), phases[p]
+        o = PHASE_PAR0 + PHASE_NPAR * p
+        if ph.end in ("rest", "via"):
+            add_rows(k, model.fk(xs[k][0:3]) - pm[o + 7:o + 9], [0.0, 0.0], [0.0, 0.0])
+        elif ph.end == "release":
+            # the EE velocity along the release direction r: n'pd = 0 (n normal to r), r'pd >= 0
+            # (or = the given speed); as fast as possible: R_v / (pd'pd + eps) (eq. 7)
+            pd_r = model.jac(xs[k][0:3]) @ xs[k][3:6]
+            r = pm[o + 9:o + 11]
+            along = r[0] * pd_r[0] + r[1] * pd_r[1]
+            if ph.release_speed:
+                add_rows(k, ca.vertcat(r[0] * pd_r[1] - r[1] * pd_r[0], along - pm[o + 11]), [0.0, 0.0], [0.0, 0.0])
+            else:
+                J_cost = J_cost + pm[o + 4] / (ca.dot(pd_r, pd_r) + options.speed_eps_m2_s2)
+                add_rows(k, ca.vertcat(r[0] * pd_r[1] - r[1] * pd_r[0], along), [0.0, 0.0], [0.0, ca.inf])
+
     def margin_rows(k: int) -> None:
         """The disturbance margin at knot k: sigma_min(J(q_k)) >= sqrt(par[N_PARAM])."""
         g_list.append(force_margin_rows(model.jac(xs[k][0:3]), pm[N_PARAM]))
@@ -411,7 +554,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         ng[k] += 2
 
     for k in range(N):
-        p = 0 if k < phases[0] else 1
+        p = int(np.searchsorted(ends, k, side="right"))
         F, g_path, c_k = stages[p](xs[k], us[k], pm)
         g_list += [xs[k + 1] - F, g_path]
         lbg += [0.0] * nx + [0.0] * n_eq + bern_lo.tolist() + (-env_hi).tolist()
@@ -420,14 +563,21 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         J_cost = J_cost + c_k
         if release is not None and k == release and release < N:
             release_rows(k)
+        if phases is not None and k > 0 and int(np.searchsorted(ends, k - 1, side="right")) != p:
+            phase_end_rows(p - 1)   # knot k ends phase p - 1
         if force_margin == "path" and k > 0:
             margin_rows(k)      # (the start is given: often the singular hanging pose)
     x_F = xs[N]
     q_F = x_F[0:3]
-    J_cost = J_cost + pm[5] * ca.sum1(x_F[6:6 + P])
+    if phases is None:
+        J_cost = J_cost + pm[5] * ca.sum1(x_F[6:6 + P])
+    else:
+        for p in range(P):
+            J_cost = J_cost + slot_index_rt(pm, phases, p) * x_F[6 + p]
+        phase_end_rows(P - 1)
     if release == N:
         release_rows(N)      # fast without braking: the plan ends at the release
-    elif task != "fast" and not fixed_final_pose:
+    elif task != "fast" and not fixed_final_pose and phases is None:
         g_list.append(model.fk(q_F) - pm[0:2])
         lbg += [0.0, 0.0]
         ubg += [0.0, 0.0]
@@ -435,6 +585,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         ng[N] += 2
     if force_margin is not None:
         margin_rows(N)
+    ends_at_rest = release != N and (phases is None or phases[-1].end in ("rest", "stop"))
     if linear and options.end_torque_weight > 0.0:
         # The hold before the plan applies g(q_0), the hold after it g(q_N): the plan's torque
         # starts at the one and, where it ends at rest, ends at the other, so neither hand-over
@@ -442,12 +593,13 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         # keeps q2 = q3 = 0 at both ends) fixed end torques make the active constraints linearly
         # dependent (fatrop's multipliers diverge).
         zero = ca.DM.zeros(3)
+        i_pay = 2 if phases is None else 0
 
         def hold_gap(x: Any) -> Any:
-            return x[6 + P: 6 + P + 3] - model.rnea(x[0:3], zero, zero, pm[2]) / u_max
+            return x[6 + P: 6 + P + 3] - model.rnea(x[0:3], zero, zero, pm[i_pay]) / u_max
 
         J_cost = J_cost + options.end_torque_weight * ca.sumsqr(hold_gap(xs[0]))
-        if release != N:
+        if ends_at_rest:
             J_cost = J_cost + options.end_torque_weight * ca.sumsqr(hold_gap(x_F))
     # (the start, rest at the end and a fixed final pose are bounds on w, see bounds())
 
@@ -467,7 +619,14 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
                          np.array(lbg), np.array(ubg), funcs, options, nlp,
                          {"N": N, "nx": [nx] * (N + 1), "nu": [nu] * N + [0], "ng": ng,
                           "equality": np.array(equality)},
-                         _nlp_order(N, d, P, linear), options.torque_interpolation, phases, force_margin)
+                         _nlp_order(N, d, P, linear), options.torque_interpolation, phase_grid, force_margin,
+                         direction, magnitude, phases)
+
+
+def slot_index_rt(pm: Any, phases: tuple[PhaseSpec, ...], p: int) -> Any:
+    """R_t of phase p in a phases transcription's parameters (a braking phase: its release phase's)."""
+    ph = phases[p]
+    return pm[PHASE_PAR0 + PHASE_NPAR * (p if ph.weights_of is None else ph.weights_of)]
 
 
 def _nlp_order(N: int, d: int, P: int, linear: bool) -> np.ndarray:
@@ -494,15 +653,31 @@ def state_box(robot: Robot, options: PlannerOptions) -> tuple[np.ndarray, np.nda
 
 
 def bounds(tr: Transcription, robot: Robot, start_q: np.ndarray, final_q: np.ndarray | None,
-           min_duration_s: float, max_duration_s: float, payload_kg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+           min_duration_s: float, max_duration_s: float, payload_kg: float = 0.0,
+           phase_durations_s: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """Box bounds on w: limits, the fixed start at rest, rest (and pose) at the end; the fast
     task's braking phase lasts within ``options.brake_duration_s``. (``payload_kg``: unused,
-    kept for callers.)"""
+    kept for callers.) A phases transcription: every phase ending at rest ends with qd = 0, and
+    ``phase_durations_s`` (one (lo, hi) per phase of the request; a braking phase's are
+    ``options.brake_duration_s``) bounds the durations instead of the two numbers."""
     N, d = tr.grid, tr.degree
     xlo, xhi = state_box(robot, tr.options)
     Xlo = np.tile(xlo, (N + 1, 1))
     Xhi = np.tile(xhi, (N + 1, 1))
     Xlo[0] = Xhi[0] = np.concatenate([start_q, np.zeros(3)])
+    if tr.phases is not None:
+        spans = iter(phase_durations_s or [])
+        T_lo, T_hi = [], []
+        for ph, k in zip(tr.phases, tr.phase_end_knots, strict=True):
+            if ph.end in ("rest", "stop"):
+                Xlo[k, 3:] = Xhi[k, 3:] = 0.0
+            span = (min_duration_s, max_duration_s)
+            lo, hi = tr.options.brake_duration_s if ph.kind == "brake" else next(spans, span)
+            T_lo.append(lo)
+            T_hi.append(hi)
+        Xclo = np.full((N, d, 6), -np.inf)
+        Ulo = -np.ones((tr.n_torque_knots, 3))
+        return tr.pack(np.array(T_lo), Xlo, Xclo, Ulo), tr.pack(np.array(T_hi), Xhi, -Xclo, -Ulo)
     if tr.task != "fast" or tr.n_phases > 1:
         Xlo[N, 3:] = Xhi[N, 3:] = 0.0
         if final_q is not None:

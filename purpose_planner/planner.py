@@ -29,6 +29,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from purpose_planner import phases
 from purpose_planner.collocation import OBJECTIVE_SCALE, Transcription, bounds, build_transcription
 from purpose_planner.errors import InvalidRequest
 from purpose_planner.plan import Plan
@@ -93,7 +94,8 @@ class Planner:
         final_q = self._final_pose(req) if tr.fixed_final_pose else None
         max_T = req.max_duration_s or self.options.max_duration_s
         lbw, ubw = bounds(tr, self.robot, np.array(req.start_q_rad), final_q,
-                          self.options.min_duration_s, max_T, req.payload)
+                          self.options.min_duration_s, max_T, req.payload,
+                          None if req.phases is None else [ph.duration_s for ph in req.phases])
         par = self._parameters(req)
         passes: list[dict[str, Any]] = []
         lam_x = lam_g = None
@@ -196,6 +198,8 @@ class Planner:
 
     def _warm_start_unusable(self, tr: Transcription, req: PlanRequest, plan: Plan) -> str | None:
         """Why ``plan`` cannot warm-start ``req`` (None: it can)."""
+        if req.phases is not None:
+            return "a request with phases is solved cold"
         if not plan.ok:
             return f"the warm-start plan is not ok ({plan.status})"
         if plan.colloc_q.shape[:2] != (tr.grid, tr.degree + 1) or plan.release_index != tr.release_knot:
@@ -209,17 +213,29 @@ class Planner:
 
     def _structure(self, req: PlanRequest) -> tuple[Any, ...]:
         degree = req.degree or self.options.degree
+        if req.phases is not None:
+            return phases.structure_key(req, degree, self.options)
         fixed = req.task != "fast" and self._at_full_reach(req.target)
-        if req.force_margin_m is None:
-            return (req.task, req.grid, degree, fixed)      # the default NLP (and compiled cache)
-        return (req.task, req.grid, degree, fixed, "path" if req.force_margin_on_path else "end")
+        margin = None if req.force_margin_m is None else "path" if req.force_margin_on_path else "end"
+        key: tuple[Any, ...] = (req.task, req.grid, degree, fixed)      # the default NLP (and compiled cache)
+        if margin is not None:
+            key += (margin,)
+        if req.direction_mode != "next_point" or req.pose_magnitude:
+            key += (req.direction_mode, req.pose_magnitude, margin)
+        return key
 
     def _transcription(self, req: PlanRequest) -> Transcription:
         key = self._structure(req)
         if key not in self._cache:
-            task, grid, degree, fixed = key[:4]
-            margin = key[4] if len(key) > 4 else None
-            self._cache[key] = build_transcription(task, grid, degree, fixed, self.robot, self.options, margin)
+            if req.phases is not None:
+                self._cache[key] = build_transcription(req.task, req.grid, key[2], False, self.robot, self.options,
+                                                       direction=req.direction_mode, magnitude=req.pose_magnitude,
+                                                       phases=phases.specs(req, self.options))
+            else:
+                task, grid, degree, fixed = key[:4]
+                margin = None if req.force_margin_m is None else "path" if req.force_margin_on_path else "end"
+                self._cache[key] = build_transcription(task, grid, degree, fixed, self.robot, self.options, margin,
+                                                       direction=req.direction_mode, magnitude=req.pose_magnitude)
         return self._cache[key]
 
     def _at_full_reach(self, target: tuple[float, float]) -> bool:
@@ -238,13 +254,16 @@ class Planner:
         return np.array([q1, 0.0, 0.0])
 
     def _parameters(self, req: PlanRequest) -> np.ndarray:
+        if req.phases is not None:
+            return phases.parameters(req, self.robot, self.options)
         m = req.payload
         force = np.array([0.0, -m * self.robot.gravity_mps2]) + np.array(req.external_force_n)
         norm = float(np.hypot(*force))
         fdir = force / norm if norm > 1e-9 else np.array([0.0, -1.0])
         target = np.array(req.target if req.task != "fast" else (0.0, 0.0))
         margin = [] if req.force_margin_m is None else [req.force_margin_m**2]
-        return np.concatenate([target, [m], fdir, req.task_weights.as_vector(), margin])
+        load = force.tolist() if req.pose_magnitude else []     # the magnitude weights' load force
+        return np.concatenate([target, [m], fdir, req.task_weights.as_vector(), margin, load])
 
     def _initial_guess(self, tr: Transcription, req: PlanRequest, final_q: np.ndarray | None) -> np.ndarray:
         """Initial guess of the first pass.
@@ -259,6 +278,8 @@ class Planner:
         ``req.initial_guess`` overrides the end pose (the release pose for fast; the backswing
         is then off), the bend and the duration.
         """
+        if req.phases is not None:
+            return phases.initial_guess(self, tr, req)
         N1 = tr.phase_grid[0]
         q0 = np.array(req.start_q_rad)
         g = req.initial_guess or InitialGuess()
@@ -370,6 +391,8 @@ class Planner:
         plan.limit_violation, self._limit_where = limit_excess(
             {**dense, "udot": plan.torque_rate_many(dense["t"] + plan.t[0])}, self.robot)
         plan.metrics = compute_metrics(plan, dense, req, self.robot)
+        if req.phases is not None:
+            plan.metrics["phases"] = phases.phase_report(plan, req, self.robot)
         return plan
 
 

@@ -26,6 +26,15 @@ GUESS_DURATION_RANGE_S = (0.3, 30.0)  # an initial guess's duration (the solver 
 # The largest this arm reaches anywhere is 0.32 m (a random search of the joint range), so a
 # margin above 0.3 m is refused as unreachable rather than left to the solver to fail on.
 FORCE_MARGIN_RANGE_M = (0.0, 0.3)
+# The motion direction of the velocity pose term (collocation.DIRECTION_MODES).
+DIRECTION_MODES = ("next_point", "toward_target")
+# Phases (a request's "phases"): how many, intervals per phase, duration bounds (s), end kinds.
+MAX_PHASES = 6
+PHASE_GRID_RANGE = (2, 40)
+PHASE_DURATION_RANGE_S = (0.1, 30.0)
+PHASE_END_TYPES = ("rest", "via", "release")
+RELEASE_SPEED_MAX_MPS = 5.16   # the speed caps' bound over all poses (planner.max_ee_speed_along)
+FULL_REACH_MARGIN_M = 1e-3     # a phase target closer to full reach: its end-point rows are degenerate
 
 
 @dataclass(frozen=True)
@@ -217,6 +226,158 @@ class InitialGuess:
 
 
 @dataclass(frozen=True)
+class PhaseEnd:
+    """How a phase ends. type: "rest" (the EE at ``target_m``, at rest), "via" (the EE at
+    ``target_m`` at any speed) or "release" (the EE velocity along ``angle_deg`` from +x, at
+    ``speed_mps`` if given, else as fast as the phase's R_v makes it; the braking to rest follows,
+    as in the fast task; only the last phase)."""
+
+    type: str = "rest"
+    target_m: tuple[float, float] | None = None
+    angle_deg: float | None = None
+    speed_mps: float | None = None
+
+    @staticmethod
+    def from_dict(d: Any, where: str) -> PhaseEnd:
+        if not isinstance(d, dict):
+            raise InvalidRequest(f"{where}: expected an object")
+        unknown = sorted(set(d) - {"type", "target_m", "angle_deg", "speed_mps"})
+        if unknown:
+            raise InvalidRequest(f"{where}.{unknown[0]}: unknown field")
+        kind = d.get("type")
+        if kind not in PHASE_END_TYPES:
+            raise InvalidRequest(f"{where}.type: expected one of {', '.join(PHASE_END_TYPES)}, got {kind!r}")
+        kw: dict[str, Any] = {"type": kind}
+        if d.get("target_m") is not None:
+            kw["target_m"] = tuple(_vector(f"{where}.target_m", d["target_m"], 2).tolist())
+        for key in ("angle_deg", "speed_mps"):
+            if d.get(key) is not None:
+                kw[key] = _finite(f"{where}.{key}", d[key])
+        return PhaseEnd(**kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"type": self.type}
+        if self.target_m is not None:
+            out["target_m"] = list(map(float, self.target_m))
+        if self.angle_deg is not None:
+            out["angle_deg"] = float(self.angle_deg)
+        if self.speed_mps is not None:
+            out["speed_mps"] = float(self.speed_mps)
+        return out
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One stage of a multi-phase request, with its own purpose (the paper's discussion:
+    "different pose weights for each stage based on force/velocity priority").
+
+    Attributes:
+        task: the pose terms and default weights of its intervals: "strong", "fast" or "blend".
+        end: its end condition (:class:`PhaseEnd`).
+        weights: explicit weights (None: Table I of ``task``; given fields override them).
+        grid: its collocation intervals.
+        duration_s: (min, max) of its free duration, s.
+        initial_guess: its part of the first pass's guess (end pose, bend, duration).
+    """
+
+    task: str = "strong"
+    end: PhaseEnd = PhaseEnd()
+    weights: Weights | None = None
+    grid: int = 10
+    duration_s: tuple[float, float] = (0.3, 3.5)
+    initial_guess: InitialGuess | None = None
+
+    @property
+    def task_weights(self) -> Weights:
+        return TABLE_I[self.task] if self.weights is None else self.weights
+
+    @staticmethod
+    def from_dict(d: Any, where: str) -> Phase:
+        if not isinstance(d, dict):
+            raise InvalidRequest(f"{where}: expected an object")
+        unknown = sorted(set(d) - {"task", "end", "weights", "grid", "duration_s", "initial_guess"})
+        if unknown:
+            raise InvalidRequest(f"{where}.{unknown[0]}: unknown field")
+        kw: dict[str, Any] = {}
+        task = d.get("task", "strong")
+        if not isinstance(task, str) or task not in TASKS:
+            raise InvalidRequest(f"{where}.task: expected one of {', '.join(TASKS)}, got {task!r}")
+        kw["task"] = task
+        if "end" not in d:
+            raise InvalidRequest(f"{where}.end: missing (how the phase ends: rest, via or release)")
+        kw["end"] = PhaseEnd.from_dict(d["end"], f"{where}.end")
+        if d.get("weights") is not None:
+            kw["weights"] = _weights_from_dict(d["weights"], TABLE_I[task], f"{where}.weights")
+        if "grid" in d:
+            kw["grid"] = d["grid"]
+        if d.get("duration_s") is not None:
+            kw["duration_s"] = tuple(_vector(f"{where}.duration_s", d["duration_s"], 2).tolist())
+        if d.get("initial_guess") is not None:
+            kw["initial_guess"] = InitialGuess.from_dict(d["initial_guess"])
+        return Phase(**kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"task": self.task, "end": self.end.to_dict(), "weights": asdict(self.task_weights),
+                "grid": int(self.grid), "duration_s": list(map(float, self.duration_s)),
+                "initial_guess": None if self.initial_guess is None else self.initial_guess.to_dict()}
+
+    def validate(self, where: str, robot: Robot, last: bool) -> None:
+        if self.task not in TASKS:
+            raise InvalidRequest(f"{where}.task: expected one of {', '.join(TASKS)}, got {self.task!r}")
+        lo, hi = PHASE_GRID_RANGE
+        if isinstance(self.grid, bool) or not isinstance(self.grid, int | np.integer) or not lo <= self.grid <= hi:
+            raise InvalidRequest(f"{where}.grid: expected an integer in [{lo}, {hi}], got {self.grid!r}")
+        dur = _vector(f"{where}.duration_s", self.duration_s, 2)
+        dlo, dhi = PHASE_DURATION_RANGE_S
+        if not dlo <= dur[0] <= dur[1] <= dhi:
+            raise InvalidRequest(f"{where}.duration_s: expected [min, max] with {dlo} <= min <= max <= {dhi} s, "
+                                 f"got {dur.tolist()}")
+        if self.initial_guess is not None:
+            self.initial_guess.validated(robot)
+        for name, value in asdict(self.task_weights).items():
+            for x in np.atleast_1d(value):
+                _finite(f"{where}.weights.{name}", x)
+                if x < 0:
+                    raise InvalidRequest(f"{where}.weights.{name}: must be >= 0, got {x}")
+        end = self.end
+        if not isinstance(end, PhaseEnd) or end.type not in PHASE_END_TYPES:
+            raise InvalidRequest(f"{where}.end.type: expected one of {', '.join(PHASE_END_TYPES)}")
+        if end.type == "release":
+            if not last:
+                raise InvalidRequest(f"{where}.end: a release ends the last phase only (the braking to rest "
+                                     f"follows it; the payload is not released in the simulator)")
+            if end.target_m is not None:
+                raise InvalidRequest(f"{where}.end.target_m: a release has a direction (angle_deg), not a target")
+            if end.angle_deg is None:
+                raise InvalidRequest(f"{where}.end.angle_deg: a release needs its direction, deg from +x")
+            angle = _finite(f"{where}.end.angle_deg", end.angle_deg)
+            if not -180.0 <= angle <= 180.0:
+                raise InvalidRequest(f"{where}.end.angle_deg: {angle} is outside [-180, 180] deg")
+            if end.speed_mps is not None:
+                v = _finite(f"{where}.end.speed_mps", end.speed_mps)
+                if not 0.0 < v <= RELEASE_SPEED_MAX_MPS:
+                    raise InvalidRequest(f"{where}.end.speed_mps: {v} m/s is outside (0, {RELEASE_SPEED_MAX_MPS}] "
+                                         f"m/s (the speed caps allow at most {RELEASE_SPEED_MAX_MPS} m/s)")
+            return
+        if end.angle_deg is not None or end.speed_mps is not None:
+            raise InvalidRequest(f"{where}.end: angle_deg and speed_mps belong to a release end, not {end.type!r}")
+        if end.target_m is None:
+            raise InvalidRequest(f"{where}.end.target_m: a {end.type!r} end needs the EE target (x, y), m")
+        if last and end.type == "via":
+            raise InvalidRequest(f"{where}.end: the last phase ends at rest or with a release (the tracker holds "
+                                 f"the plan's last pose), not at a via point")
+        target = _vector(f"{where}.end.target_m", end.target_m, 2)
+        dist = float(np.hypot(*target))
+        if dist > robot.reach_m + 1e-9:
+            raise InfeasibleTarget(f"{where}.end.target_m: {target.tolist()} is {dist:.3f} m from the base, "
+                                   f"beyond the arm's reach of {robot.reach_m:.2f} m")
+        if dist >= robot.reach_m - FULL_REACH_MARGIN_M:
+            raise InfeasibleTarget(f"{where}.end.target_m: {target.tolist()} is at full reach ({dist:.4f} m), "
+                                   f"where a phase's end-point rows are degenerate; move it at least "
+                                   f"{FULL_REACH_MARGIN_M * 1000:.0f} mm inside")
+
+
+@dataclass(frozen=True)
 class PlanRequest:
     """One planning problem.
 
@@ -240,6 +401,18 @@ class PlanRequest:
             (docs/planner.md, "Disturbance margin"). None (default): off, the plans of before.
         force_margin_on_path: also keep the margin at every knot after the start (the start
             itself is given, often the singular hanging pose). Needs ``force_margin_m``.
+        direction_mode: the motion direction of the velocity pose term (fast, blend; the paper's
+            discussion): "next_point" (default, the paper's: from each knot to the next) or
+            "toward_target" (from each knot straight to the target; the fast task and a release
+            phase: along the release direction), which couples no knots.
+        pose_magnitude: weight the pose terms at each knot by the required magnitude, not only
+            the direction: the force term by |m a_EE - load| / |load| (1 at rest), the velocity
+            term by |pd| / (1 m/s) (docs/planner.md, "Magnitude"). Default False.
+        phases: stages with their own purpose, solved as one optimisation (:class:`Phase`;
+            docs/planner.md, "Phases"). With phases, ``task`` (``fast`` if the last phase ends in
+            a release, else the last phase's task), ``grid`` (the phases' sum) and ``target_m``
+            (the last phase's) are derived; ``weights``, ``max_duration_s``, ``initial_guess``
+            and the force margin are per phase or not available.
     """
 
     task: str = "strong"
@@ -254,6 +427,9 @@ class PlanRequest:
     initial_guess: InitialGuess | None = None
     force_margin_m: float | None = None
     force_margin_on_path: bool = False
+    direction_mode: str = "next_point"
+    pose_magnitude: bool = False
+    phases: tuple[Phase, ...] | None = None
 
     @property
     def payload(self) -> float:
@@ -268,7 +444,18 @@ class PlanRequest:
         return TABLE_I[self.task] if self.weights is None else self.weights
 
     def validated(self, robot: Robot = REFERENCE_ROBOT) -> PlanRequest:
-        """Return self if every field is valid, else raise InvalidRequest / InfeasibleTarget."""
+        """Return self if every field is valid (a phases request: with its derived task, grid and
+        target), else raise InvalidRequest / InfeasibleTarget."""
+        if self.direction_mode not in DIRECTION_MODES:
+            raise InvalidRequest(f"direction_mode: expected one of {', '.join(DIRECTION_MODES)}, "
+                                 f"got {self.direction_mode!r}")
+        if not isinstance(self.pose_magnitude, bool):
+            raise InvalidRequest(f"pose_magnitude: must be true or false, got {self.pose_magnitude!r}")
+        if self.phases is not None:
+            return self._validated_phases(robot)
+        if self.direction_mode != "next_point" and self.task == "strong":
+            raise InvalidRequest("direction_mode: the strong task has no motion-direction term (its pose "
+                                 "term uses the force direction); use it with fast, blend or phases")
         if self.task not in TASKS:
             raise InvalidRequest(f"task: unknown task {self.task!r}; expected one of {', '.join(TASKS)}")
         _finite("payload_kg", self.payload)
@@ -312,6 +499,56 @@ class PlanRequest:
                 )
         return self
 
+    def derived_phase_fields(self) -> dict[str, Any]:
+        """task, grid and target_m of a phases request (see the class docstring)."""
+        assert self.phases is not None
+        last = self.phases[-1]
+        release = isinstance(last.end, PhaseEnd) and last.end.type == "release"
+        return {"task": "fast" if release else last.task,
+                "grid": int(sum(int(ph.grid) for ph in self.phases if not isinstance(ph.grid, bool)
+                                and isinstance(ph.grid, int | np.integer))),
+                "target_m": None if release or not isinstance(last.end, PhaseEnd) else last.end.target_m}
+
+    def _validated_phases(self, robot: Robot) -> PlanRequest:
+        phases = self.phases
+        if not isinstance(phases, tuple | list) or not 1 <= len(phases) <= MAX_PHASES:
+            raise InvalidRequest(f"phases: expected a list of 1 to {MAX_PHASES} phases")
+        for i, ph in enumerate(phases):
+            if not isinstance(ph, Phase):
+                raise InvalidRequest(f"phases[{i}]: expected a Phase")
+            ph.validate(f"phases[{i}]", robot, last=i == len(phases) - 1)
+        derived = self.derived_phase_fields()
+        given = {"weights": self.weights, "max_duration_s": self.max_duration_s,
+                 "initial_guess": self.initial_guess, "force_margin_m": self.force_margin_m}
+        for name, value in given.items():
+            if value is not None:
+                raise InvalidRequest(f"{name}: not used with phases (give weights, duration_s and initial_guess "
+                                     f"per phase; the force margin is not available with phases)")
+        if self.force_margin_on_path:
+            raise InvalidRequest("force_margin_on_path: not available with phases")
+        for name, default in (("task", "strong"), ("grid", 20), ("target_m", None)):
+            value = getattr(self, name)
+            if value != default and value != derived[name]:
+                raise InvalidRequest(f"{name}: with phases it is derived ({derived[name]!r}: "
+                                     f"{'the last phase ends in a release' if name == 'task' else 'from the phases'}); "
+                                     f"omit it, got {value!r}")
+        if derived["grid"] > GRID_MAX:
+            raise InvalidRequest(f"phases: {derived['grid']} intervals in all, more than {GRID_MAX}")
+        if self.direction_mode != "next_point" and all(ph.task == "strong" for ph in phases):
+            raise InvalidRequest("direction_mode: no phase has a motion-direction term (strong phases use the "
+                                 "force direction)")
+        _finite("payload_kg", self.payload)
+        if not 0.0 <= self.payload <= PAYLOAD_MAX_KG:
+            raise InvalidRequest(f"payload_kg: {self.payload} kg is outside [0, {PAYLOAD_MAX_KG}] kg")
+        if self.degree is not None and not DEGREE_MIN <= self.degree <= DEGREE_MAX:
+            raise InvalidRequest(f"degree: {self.degree} is outside [{DEGREE_MIN}, {DEGREE_MAX}]")
+        q0 = _vector("start_q_rad", self.start_q_rad, 3)
+        if np.any(q0 < robot.q_min - 1e-9) or np.any(q0 > robot.q_max + 1e-9):
+            raise InvalidRequest(f"start_q_rad: {q0.tolist()} is outside the joint range "
+                                 f"[{robot.q_min.tolist()}, {robot.q_max.tolist()}]")
+        _vector("external_force_n", self.external_force_n, 2)
+        return replace(self, phases=tuple(phases), **derived)
+
     def _validate_force_margin(self, robot: Robot) -> None:
         if not isinstance(self.force_margin_on_path, bool):
             raise InvalidRequest(f"force_margin_on_path: must be true or false, got {self.force_margin_on_path!r}")
@@ -347,7 +584,7 @@ class PlanRequest:
             raise InvalidRequest(f"request: expected an object, got {type(d).__name__}")
         known = {"task", "payload_kg", "start_q_rad", "target_m", "grid", "external_force_n",
                  "weights", "max_duration_s", "degree", "initial_guess", "request_id",
-                 "force_margin_m", "force_margin_on_path"}
+                 "force_margin_m", "force_margin_on_path", "direction_mode", "pose_magnitude", "phases"}
         unknown = sorted(set(d) - known)
         if unknown:
             raise InvalidRequest(f"{unknown[0]}: unknown field")
@@ -363,16 +600,15 @@ class PlanRequest:
         if kw.get("initial_guess") is not None:
             kw["initial_guess"] = InitialGuess.from_dict(kw["initial_guess"])
         if "weights" in kw and kw["weights"] is not None:
-            wd = kw["weights"]
-            if not isinstance(wd, dict):
-                raise InvalidRequest("weights: expected an object")
-            base = TABLE_I.get(kw.get("task", "strong"), Weights())
-            try:
-                if "R_u" in wd:
-                    wd = {**wd, "R_u": tuple(_vector("weights.R_u", wd["R_u"], 3).tolist())}
-                kw["weights"] = replace(base, **wd)
-            except TypeError as exc:
-                raise InvalidRequest(f"weights: {exc}") from exc
+            kw["weights"] = _weights_from_dict(kw["weights"], TABLE_I.get(kw.get("task", "strong"), Weights()),
+                                               "weights")
+        if kw.get("phases") is not None:
+            raw = kw["phases"]
+            if not isinstance(raw, list) or not 1 <= len(raw) <= MAX_PHASES:
+                raise InvalidRequest(f"phases: expected a list of 1 to {MAX_PHASES} phase objects")
+            kw["phases"] = tuple(Phase.from_dict(ph, f"phases[{i}]") for i, ph in enumerate(raw))
+            if "grid" in kw:
+                raise InvalidRequest("grid: not used with phases (each phase has its own grid)")
         try:
             return PlanRequest(**kw)
         except TypeError as exc:
@@ -381,6 +617,12 @@ class PlanRequest:
     def to_dict(self) -> dict[str, Any]:
         margin: dict[str, Any] = {} if self.force_margin_m is None else {
             "force_margin_m": self.force_margin_m, "force_margin_on_path": self.force_margin_on_path}
+        if self.direction_mode != "next_point":
+            margin["direction_mode"] = self.direction_mode
+        if self.pose_magnitude:
+            margin["pose_magnitude"] = True
+        if self.phases is not None:
+            margin["phases"] = [ph.to_dict() for ph in self.phases]
         return {
             **margin,
             "task": self.task,
@@ -394,6 +636,18 @@ class PlanRequest:
             "degree": self.degree,
             "initial_guess": None if self.initial_guess is None else self.initial_guess.to_dict(),
         }
+
+
+def _weights_from_dict(wd: Any, base: Weights, where: str) -> Weights:
+    """A request's ``weights`` object over the task's Table I weights."""
+    if not isinstance(wd, dict):
+        raise InvalidRequest(f"{where}: expected an object")
+    try:
+        if "R_u" in wd:
+            wd = {**wd, "R_u": tuple(_vector(f"{where}.R_u", wd["R_u"], 3).tolist())}
+        return replace(base, **wd)
+    except TypeError as exc:
+        raise InvalidRequest(f"{where}: {exc}") from exc
 
 
 def max_sigma_min_at_distance(robot: Robot, dist_m: float, n: int = 4001) -> float:

@@ -252,10 +252,15 @@ def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: 
                        "pass --replace to draw them again")
     summary.replaced_topics = present
     copied: dict[int, Any] = {}  # source connection id -> destination connection
+    by_key: dict[tuple[str, str, str], Any] = {}  # identical connections (topic, type, QoS) become one
     for c in reader.connections:
         if c.topic in ADDED_TOPICS:
             continue
         ext: Any = c.ext
+        key = (c.topic, c.msgtype, repr(ext))
+        if key in by_key:
+            copied[c.id] = by_key[key]
+            continue
         msgdef = c.msgdef.data if c.msgdef is not None and c.msgdef.data else None
         rihs01 = c.digest if msgdef is not None and str(c.digest).startswith("RIHS01_") else None
         try:
@@ -265,6 +270,7 @@ def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: 
                 offered_qos_profiles=list(getattr(ext, "offered_qos_profiles", []) or []))
         except (WriterError, KeyError) as exc:
             raise BagError(f"cannot copy topic {c.topic} ({c.msgtype}): {exc}") from exc
+        by_key[key] = copied[c.id]
     summary.copied_topics = len({c.topic for c in reader.connections if c.id in copied})
     out = {t: writer.add_connection(t, ty, typestore=TYPESTORE, offered_qos_profiles=[q])
            for t, (ty, q) in ADDED_TYPES.items()}

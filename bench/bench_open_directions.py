@@ -1,0 +1,111 @@
+"""The paper's open directions as planner options, measured side by side (issue 16 items 1, 3, 4).
+
+    .venv/bin/python bench/bench_open_directions.py [--runs 3] [--only direction,magnitude,phases]
+
+- direction: ``direction_mode`` "next_point" (the paper's) against "toward_target" on the tasks
+  with a motion-direction term (fast, blend);
+- magnitude: ``pose_magnitude`` off against on, on the three reference tasks;
+- phases: the reference example ``purpose_planner/examples/lift_then_throw.json``.
+
+Each variant is planned cold ``--runs`` times, the variants of one task alternating in one
+process (uncompiled solvers, built before the timed runs), so their solve times are comparable
+with each other on this shared machine, not across machines or runs. Per variant: status,
+iterations, the median (min) solve time, the objective (its own cost), duration, peak and RMS
+torque and the fast task's release speed. The objectives of two variants are different costs
+(the options change the cost), so they are not compared with each other; the task's figures are.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from purpose_planner.phases import EXAMPLES  # noqa: E402
+from purpose_planner.planner import Planner, PlanRequest  # noqa: E402
+
+# other blend targets (6 kg from hanging): is the magnitude weights' effect more than one local optimum?
+MAGNITUDE_TARGETS = ((0.4, 0.6), (-0.3, 0.7))
+
+
+def objective(plan: Any) -> float:
+    ok = [p for p in plan.passes if p["success"]]
+    return float(ok[-1]["objective"]) if ok else float("nan")
+
+
+def row(name: str, plans: list[Any]) -> str:
+    p = plans[0]
+    m = p.metrics
+    times = [q.solve_time_s for q in plans]
+    peak = "/".join(f"{x:.1f}" for x in m.get("peak_abs_torque_nm", [float("nan")] * 3))
+    release = m.get("release", {}).get("speed_mps")
+    rel = "-" if release is None else f"{release:.3f}"
+    return (f"| {name} | {p.status} | {p.iterations} | {statistics.median(times):.2f} ({min(times):.2f}) | "
+            f"{objective(p):.1f} | {m.get('duration_s', float('nan')):.3f} | {peak} | "
+            f"{m.get('rms_torque_nm', float('nan')):.2f} | {rel} |")
+
+
+HEADER = ("| variant | status | iterations | solve median (min) s | objective | duration s | "
+          "peak torque j1/j2/j3 Nm | RMS torque Nm | release m/s |\n|---|---|---|---|---|---|---|---|---|")
+
+
+def side_by_side(planner: Planner, variants: dict[str, PlanRequest], runs: int) -> dict[str, list[Any]]:
+    for req in variants.values():
+        planner.warm_up([req])           # build (uncompiled) outside the timed runs
+    out: dict[str, list[Any]] = {k: [] for k in variants}
+    for _ in range(runs):
+        for name, req in variants.items():
+            out[name].append(planner.plan(req))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--only", default="direction,magnitude,phases")
+    args = ap.parse_args()
+    parts = set(args.only.split(","))
+    planner = Planner()
+    print(f"# bench_open_directions, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+          f"{platform.node()}, load {os.getloadavg()[0]:.1f}, runs {args.runs}, uncompiled")
+    if "direction" in parts:
+        print("\n## direction_mode (items 3)\n" + HEADER)
+        for task in ("fast", "blend"):
+            res = side_by_side(planner, {
+                f"{task} next_point": PlanRequest(task=task),
+                f"{task} toward_target": PlanRequest(task=task, direction_mode="toward_target")}, args.runs)
+            for name, plans in res.items():
+                print(row(name, plans), flush=True)
+    if "magnitude" in parts:
+        print("\n## pose_magnitude (item 4)\n" + HEADER)
+        cases: list[tuple[str, tuple[float, float] | None]] = [(task, None) for task in ("strong", "fast", "blend")]
+        cases += [("blend", t) for t in MAGNITUDE_TARGETS]
+        for task, target in cases:
+            at = "" if target is None else f" to ({target[0]}, {target[1]})"
+            res = side_by_side(planner, {
+                f"{task}{at} off": PlanRequest(task=task, target_m=target),
+                f"{task}{at} magnitude": PlanRequest(task=task, target_m=target, pose_magnitude=True)}, args.runs)
+            for name, plans in res.items():
+                print(row(name, plans), flush=True)
+    if "phases" in parts:
+        print("\n## phases (item 1): examples/lift_then_throw.json\n" + HEADER)
+        doc = json.loads((EXAMPLES / "lift_then_throw.json").read_text())
+        req = PlanRequest.from_dict(doc).validated()
+        res = side_by_side(planner, {"lift then throw": req}, args.runs)
+        print(row("lift then throw", res["lift then throw"]))
+        for ph in res["lift then throw"][0].metrics["phases"]:
+            print("  ", {k: (round(v, 4) if isinstance(v, float) else v) for k, v in ph.items()})
+    print(f"\n(load at the end {os.getloadavg()[0]:.1f})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
