@@ -3,7 +3,10 @@
     python -m purpose_planner plan --task strong [--payload KG] [--target X Y] [--grid N]
                                    [--guess-end Q1 Q2 Q3] [--guess-bend B2 B3] [--guess-duration S]
                                    [--force-margin M [--force-margin-on-path]]
+                                   [--direction-mode toward_target] [--pose-magnitude]
                                    [--out plan.json] [--plot plan.png]
+    python -m purpose_planner plan --phases FILE [--payload KG] [--start Q1 Q2 Q3] [--out ...]
+                                   # stages with their own purpose, solved as one optimisation
     python -m purpose_planner poses [--plot-dir DIR]      # kinematic pose selection, Figs. 2-3
 
 Exit codes: 0 plan ok, 1 the optimisation failed (status and reason printed, plan written),
@@ -40,7 +43,17 @@ def _parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("plan", help="solve one task-specific trajectory optimisation")
-    p.add_argument("--task", required=True, help="strong (eq. 6), fast (eq. 7) or blend (eq. 8)")
+    p.add_argument("--task", default=None, help="strong (eq. 6), fast (eq. 7) or blend (eq. 8); "
+                                                "required unless --phases")
+    p.add_argument("--phases", type=Path, default=None, metavar="FILE",
+                   help="a JSON file of phases (a request with \"phases\", or their list; e.g. "
+                        "purpose_planner/examples/lift_then_throw.json): stages with their own purpose, "
+                        "solved as one optimisation (docs/planner.md, Phases)")
+    p.add_argument("--direction-mode", default=None, choices=("next_point", "toward_target"),
+                   help="motion direction of the velocity pose term (fast, blend): to the next grid point "
+                        "(default, the paper's) or toward the target (docs/planner.md)")
+    p.add_argument("--pose-magnitude", action="store_true",
+                   help="weight the pose terms by the required force / speed magnitude at each knot")
     p.add_argument("--payload", type=_finite_float, default=None, metavar="KG",
                    help="EE payload in kg (default: 6 strong/blend, 2 fast)")
     p.add_argument("--target", type=_finite_float, nargs=2, default=None, metavar=("X", "Y"),
@@ -107,6 +120,11 @@ def _summary(plan: object) -> str:
                          f"{100 * r['speed_mps'] / m['release_speed_bound_mps']:.1f} % of the "
                          f"{m['release_speed_bound_mps']:.2f} m/s the speed caps and the actuator envelope allow "
                          f"({m['release_pose_speed_limit_mps']:.2f} m/s at the release pose); then braking to rest")
+        for i, ph in enumerate(m.get("phases", [])):
+            end = (f"target error {1000 * ph['target_error_m']:.3f} mm" if "target_error_m" in ph
+                   else f"release at {ph['release_angle_deg']:.1f} deg")
+            lines.append(f"  phase {i} ({ph['task']}, {ph['end']}): {ph['start_s']:.3f}-{ph['end_s']:.3f} s, {end}, "
+                         f"EE speed {ph['ee_end_speed_mps']:.3f} m/s at its end")
     return "\n".join(lines)
 
 
@@ -133,6 +151,22 @@ def _plan(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     fields: dict[str, object] = {"task": args.task, "grid": args.grid}
+    try:
+        if args.phases is not None:
+            from purpose_planner.phases import load_request
+
+            if args.task is not None or args.grid != 20:
+                raise PlanningError("--task and --grid are not used with --phases (each phase has its own)")
+            fields = load_request(args.phases)
+        elif args.task is None:
+            raise PlanningError("--task is required (or --phases FILE)")
+    except PlanningError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if args.direction_mode is not None:
+        fields["direction_mode"] = args.direction_mode
+    if args.pose_magnitude:
+        fields["pose_magnitude"] = True
     if args.payload is not None:
         fields["payload_kg"] = args.payload
     if args.target is not None:
