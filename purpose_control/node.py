@@ -58,7 +58,18 @@ from purpose_ros.fast_io import (
     raise_dds_threads,
 )
 from purpose_ros.loop_publisher import LoopPublisher
-from purpose_ros.params import InvalidParameter, Param, build, declare_all, options_of, refuse_start, watch_live
+from purpose_ros.params import (
+    DEFAULT_LOG_LEVEL,
+    InvalidParameter,
+    Param,
+    apply_log_level,
+    build,
+    declare_all,
+    log_level_param,
+    options_of,
+    refuse_start,
+    watch_live,
+)
 from purpose_ros.shutdown import stopping_by_signal
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS
@@ -157,6 +168,7 @@ PARAMETERS: tuple[Param, ...] = (
           low=1e-3, high=1e4, read_only=False),
     Param("estimate_payload", bool(_E.estimate_payload),
           "fit the payload (false: it stays at payload_kg and the observer reports everything as external force)"),
+    log_level_param(),
 )
 
 
@@ -187,6 +199,7 @@ class TrackerParameters:
     estimator_gain_per_s: float = 50.0
     estimator_payload_time_constant_s: float = 1.0
     estimate_payload: bool = True
+    log_level: str = "info"
 
 
 def _floats3(v: tuple[float, ...]) -> tuple[float, float, float]:  # (3 values: checked by the table)
@@ -249,6 +262,8 @@ class TrackerNode(Node):
         # in process the rt host checks the names against both nodes' tables (shared overrides)
         p = self.params = build(TrackerParameters, declare_all(self, PARAMETERS, check_unknown=not in_process),
                                 PARAMETERS)
+        if p.log_level != DEFAULT_LOG_LEVEL:
+            apply_log_level(self, p.log_level)
         if in_process:
             # The driver in this process sets the ROS clock (follow_clock) whenever it publishes
             # /clock: the subscription would cost an executor wake-up per message, which takes
@@ -362,6 +377,8 @@ class TrackerNode(Node):
             if (new.estimator_gain_per_s, new.estimator_payload_time_constant_s) != (
                     old.estimator_gain_per_s, old.estimator_payload_time_constant_s):
                 self.estimator.retune(new.estimator_gain_per_s, new.estimator_payload_time_constant_s)
+        if new.log_level != old.log_level:
+            apply_log_level(self, new.log_level)
         changed = {f: getattr(new, f) for f in new.__dataclass_fields__ if getattr(new, f) != getattr(old, f)}
         self.get_logger().info(f"parameters set live: {changed}")
 

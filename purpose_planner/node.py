@@ -51,7 +51,18 @@ from typing import Any
 import numpy as np
 
 from purpose_ros import localhost, parent_watch
-from purpose_ros.params import InvalidParameter, Param, build, declare_all, options_of, refuse_start, watch_live
+from purpose_ros.params import (
+    DEFAULT_LOG_LEVEL,
+    InvalidParameter,
+    Param,
+    apply_log_level,
+    build,
+    declare_all,
+    log_level_param,
+    options_of,
+    refuse_start,
+    watch_live,
+)
 
 localhost.configure()  # before rclpy: this process's DDS stays on loopback (keeps ROS_DOMAIN_ID)
 
@@ -117,6 +128,7 @@ PARAMETERS: tuple[Param, ...] = (
     Param("replan_method", str(_RO.method),
           "'full' (a converged warm re-solve, measured better) or 'rti' (one SQP step)", choices=("full", "rti")),
     Param("replan_use_estimate", True, "re-plan with the tracker's payload and force estimate"),
+    log_level_param(),
 )
 
 
@@ -137,6 +149,7 @@ class PlannerParameters:
     replan_lead_s: float = 0.8
     replan_method: str = "full"
     replan_use_estimate: bool = True
+    log_level: str = "info"
 START_CURRENT = "current"  # the value of start_q_rad that asks for the measured state
 # start "current": a measured pose this close outside the joint range (the hold's and the
 # encoders' error at a limit, e.g. the upright pose q1 = pi) is taken at the limit, rad
@@ -664,6 +677,8 @@ class PlannerNode(Node):
                  context: Any = None) -> None:
         super().__init__(node_name, context=context)
         v = self.params = build(PlannerParameters, declare_all(self, PARAMETERS), PARAMETERS)
+        if v.log_level != DEFAULT_LOG_LEVEL:
+            apply_log_level(self, v.log_level, logging.getLogger("purpose_planner"))
         depth, period_s = v.queue_depth, v.status_period_s
         unknown_tasks = sorted(set(t for t in v.warm_up_tasks if t) - set(DEFAULT_WARM_UP_TASKS))
         if unknown_tasks:
@@ -728,6 +743,8 @@ class PlannerNode(Node):
                     timer.timer_period_ns = round(new.status_period_s * 1e9)
         self._current_timeout_s = new.current_state_timeout_s
         self.service.max_start_speed_rad_s = new.current_state_max_speed_rad_s
+        if new.log_level != old.log_level:
+            apply_log_level(self, new.log_level, logging.getLogger("purpose_planner"))
         LOG.info("parameters set live: %s", {k: v for k, v in vars(new).items() if vars(old)[k] != v})
 
     def _measure_current_state(self) -> tuple[np.ndarray, np.ndarray]:

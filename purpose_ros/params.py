@@ -339,6 +339,31 @@ def watch_live(node: Any, params: Iterable[Param], cls: type[T], get: Callable[[
     node.add_post_set_parameters_callback(post_set)
 
 
+# ------------------------------------------------------------------ log verbosity
+
+LOG_LEVELS = ("debug", "info", "warn", "error", "fatal")
+DEFAULT_LOG_LEVEL = "info"
+
+
+def log_level_param() -> Param:
+    """The ``log_level`` row every node's table ends with (live)."""
+    return Param("log_level", DEFAULT_LOG_LEVEL,
+                 "severity of this node's log: messages below it are dropped (rclpy's logger and the "
+                 "node's Python logger; at start only if given, so --log-level still works)",
+                 choices=LOG_LEVELS, read_only=False)
+
+
+def apply_log_level(node: Any, level: str, *python_loggers: Any) -> None:
+    """Set ``node``'s rclpy logger (and ``python_loggers``, ``logging.Logger``s) to ``level``."""
+    import logging
+
+    from rclpy.logging import LoggingSeverity
+
+    node.get_logger().set_level(getattr(LoggingSeverity, level.upper()))
+    for lg in python_loggers:
+        lg.setLevel({"warn": logging.WARNING, "fatal": logging.CRITICAL}.get(level, getattr(logging, level.upper())))
+
+
 # ------------------------------------------------------------------ the mains
 
 

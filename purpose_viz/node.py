@@ -38,7 +38,18 @@ from typing import Any
 import numpy as np
 
 from purpose_ros import localhost, parent_watch
-from purpose_ros.params import InvalidParameter, Param, build, declare_all, options_of, refuse_start, watch_live
+from purpose_ros.params import (
+    DEFAULT_LOG_LEVEL,
+    InvalidParameter,
+    Param,
+    apply_log_level,
+    build,
+    declare_all,
+    log_level_param,
+    options_of,
+    refuse_start,
+    watch_live,
+)
 from purpose_viz import markers, spec
 
 localhost.configure()  # before rclpy: this process's DDS stays on loopback (keeps ROS_DOMAIN_ID)
@@ -89,6 +100,7 @@ PARAMETERS: tuple[Param, ...] = (
           read_only=False),
     Param("line_width_m", spec.DEFAULT_LINE_WIDTH_M, "width of the arm's links and the ellipses (m)",
           low=0.0005, high=0.2, read_only=False),
+    log_level_param(),
 )
 
 
@@ -105,6 +117,7 @@ class VizParameters:
     plan_arm_poses: int = 8
     plan_path_points: int = 400
     line_width_m: float = 0.01
+    log_level: str = "info"
 
 
 # The tracker's status and the planner's trajectory use these QoS (purpose_control/node.py).
@@ -131,6 +144,8 @@ class VizNode(Node):
     def __init__(self, context: Any = None) -> None:
         super().__init__("purpose_viz", context=context)
         self.p = build(VizParameters, declare_all(self, PARAMETERS), PARAMETERS)
+        if self.p.log_level != DEFAULT_LOG_LEVEL:
+            apply_log_level(self, self.p.log_level, LOG)
         self.robot = REFERENCE_ROBOT
         self.style = self._style()
         self.counts = {"status_ok": 0, "status_bad": 0, "status_no_measurement": 0,
@@ -161,6 +176,8 @@ class VizNode(Node):
             self.timer.timer_period_ns = round(1e9 / new.rate_hz)
         self.style = self._style()
         self._built = None  # rebuilt with the new style at the next period
+        if new.log_level != old.log_level:
+            apply_log_level(self, new.log_level, LOG)
         LOG.info("parameters set live: %s", {k: v for k, v in vars(new).items() if vars(old)[k] != v})
 
     # ---- inputs -------------------------------------------------------------------------

@@ -59,7 +59,18 @@ from purpose_ros.fast_io import (
     raise_dds_threads,
 )
 from purpose_ros.loop_publisher import LoopPublisher
-from purpose_ros.params import InvalidParameter, Param, build, declare_all, options_of, refuse_start, watch_live
+from purpose_ros.params import (
+    DEFAULT_LOG_LEVEL,
+    InvalidParameter,
+    Param,
+    apply_log_level,
+    build,
+    declare_all,
+    log_level_param,
+    options_of,
+    refuse_start,
+    watch_live,
+)
 from purpose_ros.shutdown import stopping_by_signal
 
 localhost.configure()  # before rclpy is imported: loopback-only DDS (idempotent)
@@ -192,6 +203,7 @@ PARAMETERS: tuple[Param, ...] = (
            "soft-limit wall stiffness (Nm/rad)", low=0.0, high=1e5),
     Param("soft_limit_damping_nms_rad", float(_DEFAULTS.soft_limit_damping_nms_rad),
            "soft-limit wall damping (Nm per rad/s)", low=0.0, high=1e4),
+    log_level_param(),
 )
 
 
@@ -229,6 +241,7 @@ class DriverParameters:
     soft_limit_margin_rad: float = 0.05
     soft_limit_stiffness_nm_rad: float = 500.0
     soft_limit_damping_nms_rad: float = 20.0
+    log_level: str = "info"
 
 
 def sim_config(p: DriverParameters) -> SimConfig:
@@ -263,6 +276,8 @@ class SeaDriverNode(Node):
         # in process the rt host checks the names against both nodes' tables (shared overrides)
         values = declare_all(self, PARAMETERS, check_unknown=not in_process_controller)
         p = self.params = build(DriverParameters, values, PARAMETERS)
+        if p.log_level != DEFAULT_LOG_LEVEL:
+            apply_log_level(self, p.log_level)
         self.clock_mode = p.clock_mode
         if self.clock_mode not in ("realtime", "sim"):
             raise InvalidConfig(f"clock_mode must be 'realtime' or 'sim', got {self.clock_mode!r}")
@@ -355,12 +370,15 @@ class SeaDriverNode(Node):
             f"q0={list(self.config.q0_rad)} rad, watchdog {self.watchdog.timeout_s} s")
 
     def _apply_live(self, old: DriverParameters, new: DriverParameters) -> None:
-        """A live set accepted (executor thread): the diagnostics rate takes effect at the next tick."""
+        """A live set accepted (executor thread): the diagnostics rate takes effect at the next tick,
+        the log level at once."""
         with self._lock:
             self.params = new
             self._diag_every = _every(new.diagnostics_rate_hz, "diagnostics_rate_hz")
-        self.get_logger().info(f"parameters set live: diagnostics_rate_hz {old.diagnostics_rate_hz} -> "
-                               f"{new.diagnostics_rate_hz} Hz (every {self._diag_every} ticks)")
+        if new.log_level != old.log_level:
+            apply_log_level(self, new.log_level)
+        self.get_logger().info(f"parameters set live: diagnostics_rate_hz {new.diagnostics_rate_hz} Hz (every "
+                               f"{self._diag_every} ticks), log_level {new.log_level}")
 
     # ----------------------------------------------------------------- time
     def _state_stamp_ns(self) -> int:

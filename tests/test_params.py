@@ -173,7 +173,14 @@ def test_a_live_set_on_the_driver_takes_effect_and_a_refused_one_keeps_the_old_v
                                             Parameter("payload_kg", value=2.0)])
         assert not r.successful and "payload_kg" in r.reason
         assert node._diag_every == 50 and node.params.payload_kg == 0.0
+        # log verbosity: live, one of the five severities
+        [r] = node.set_parameters([Parameter("log_level", value="debug")])
+        assert r.successful and node.get_logger().get_effective_level() == 10  # rclpy's DEBUG
+        [r] = node.set_parameters([Parameter("log_level", value="verbose")])
+        assert not r.successful and "one of 'debug', 'info', 'warn', 'error', 'fatal'" in r.reason
+        assert node.get_logger().get_effective_level() == 10
     finally:
+        node.get_logger().set_level(20)  # rclpy's loggers are per name, process-wide
         node.sim.close()
         node.destroy_node()
 
@@ -192,6 +199,13 @@ def test_a_live_set_on_the_marker_node_changes_its_rate_and_its_drawing(context)
         assert node.style.line_width_m == 0.05
         [r] = node.set_parameters([Parameter("ellipse_points", value=4)])  # below 8
         assert not r.successful and "Min: 8" in r.reason and node.style.ellipse_points == 64
+        import logging
+
+        [r] = node.set_parameters([Parameter("log_level", value="error")])
+        assert r.successful and logging.getLogger("purpose_viz").getEffectiveLevel() == logging.ERROR
+        assert node.get_logger().get_effective_level() == 40
+        node.set_parameters([Parameter("log_level", value="info")])  # (the logger outlives the node)
+        assert logging.getLogger("purpose_viz").getEffectiveLevel() == logging.INFO
     finally:
         node.destroy_node()
 
@@ -365,6 +379,18 @@ def test_a_refused_start_is_one_line_and_exit_code_2(capsys):
     err = capsys.readouterr().err
     assert code == 2
     assert err == "tracker: invalid parameter: parameter tracker:payload_kg must be in [0, 20], got 25.0\n"
+
+
+def test_a_log_level_given_at_start_is_applied(context):
+    from sea_driver_sim.node import SeaDriverNode
+
+    node = SeaDriverNode(context=context("log_level:=warn"))
+    try:
+        assert node.params.log_level == "warn" and node.get_logger().get_effective_level() == 30
+    finally:
+        node.get_logger().set_level(20)  # rclpy's loggers are per name, process-wide
+        node.sim.close()
+        node.destroy_node()
 
 
 def test_the_driver_refuses_an_unknown_name_alone_but_not_in_the_rt_host(context):
