@@ -22,7 +22,8 @@ Reads (rosbags, no ROS runtime needed):
 
 Prints the metrics of ``_bag_analysis.compute_metrics``; ``--plot`` draws planned vs measured
 joint angles, speeds and torques (feedforward, commanded, measured) per joint, the EE speed and
-the EE path; ``--json`` writes the metrics.
+the EE path; ``--json`` writes the metrics; ``--report`` (by default ``report.html`` next to the
+``--plot`` figure) writes one HTML page with the summary table and the figure (``purpose_tools.report``).
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ from purpose_robot.description import REFERENCE_ROBOT
 from purpose_robot.envelope import link_torque_interval, motor_torque_limits
 from purpose_robot.model import arm_model
 from purpose_tools import bag_analysis as ba
+from purpose_tools import report
 
 TOPIC_PLAN = "/planner/trajectory"
 TOPIC_STATES = "/joint_states"
@@ -417,6 +419,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--plot", type=Path, default=None, help="write the figure here (PNG)")
     parser.add_argument("--json", type=Path, default=None, help="write the metrics here")
     parser.add_argument(
+        "--report", type=Path, default=None,
+        help="write the HTML report (summary table and figure) here; default with --plot: "
+        f"{report.REPORT_NAME} next to the figure; without --plot the figure is drawn next to the report",
+    )
+    parser.add_argument("--no-report", action="store_true", help="no HTML report")
+    parser.add_argument(
         "--plan-index", type=int, default=-1, help="which /planner/trajectory message (default: the last)"
     )
     parser.add_argument(
@@ -435,11 +443,23 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     metrics["n_plans_in_bag"] = len(raw.plans)
     print(ba.format_metrics(metrics))
-    if args.json:
-        args.json.write_text(json.dumps(metrics, indent=2) + "\n")
-    if args.plot:
-        plot(rec, metrics, args.plot)
-        print(f"figure: {args.plot}")
+    page = None if args.no_report else args.report
+    if page is None and args.plot and not args.no_report:
+        page = args.plot.parent / report.REPORT_NAME
+    figure = args.plot if args.plot or page is None else page.parent / "analysis.png"
+    try:
+        if args.json:
+            args.json.write_text(json.dumps(metrics, indent=2) + "\n")
+        if figure:
+            plot(rec, metrics, figure)
+            print(f"figure: {figure}")
+        if page is not None:
+            report.write_report(page, metrics, [figure] if figure else [], source=str(args.bag),
+                                text_summary=ba.format_metrics(metrics))
+            print(f"report: {page}")
+    except OSError as exc:
+        print(f"error: cannot write the output: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
