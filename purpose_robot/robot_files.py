@@ -138,9 +138,31 @@ class RobotModel:
         a planar arm, (x, y, z) otherwise; the payload mass is an input."""
         from purpose_robot.urdf_dynamics import build_urdf_dynamics
 
-        return build_urdf_dynamics(self.urdf_text, self.joint_names, self.base_frame, self.payload_frame,
+        return build_urdf_dynamics(self.rooted_at_base(), self.joint_names, self.base_frame, self.payload_frame,
                                    self.gravity_base_mps2, (0, 1) if self.planar is not None else (0, 1, 2),
                                    payload_link=True)
+
+    def rooted_at_base(self) -> str:
+        """The URDF with the base frame as its root: the fixed joints and links above it dropped
+        (they never move; gravity is already in the base frame). adam then applies no constant
+        mount rotation (cos(pi/2) = 6e-17 entries would survive into every expression: the
+        reference arm's inverse dynamics was 1481 SX instructions through its world mount,
+        899 without). Unchanged if anything else hangs off the links above the base."""
+        u = _parse(self.urdf_text, self.urdf_path)
+        upstream = _chain(u, self.base_frame)
+        if not upstream:
+            return self.urdf_text
+        root = ET.fromstring(self.urdf_text)
+        drop_links = {str(j.find("parent").get("link")) for j in upstream}  # type: ignore[union-attr]
+        drop_joints = {str(j.get("name")) for j in upstream}
+        for j in root.findall("joint"):
+            if str(j.get("name")) not in drop_joints and str(j.find("parent").get("link")) in drop_links:  # type: ignore[union-attr]
+                return self.urdf_text
+        for el in list(root):
+            name = el.get("name")
+            if (el.tag == "link" and name in drop_links) or (el.tag == "joint" and name in drop_joints):
+                root.remove(el)
+        return ET.tostring(root, encoding="unicode")
 
 
 # ---------------------------------------------------------------- the actuator file
