@@ -4,10 +4,12 @@
                                    [--guess-end Q1 Q2 Q3] [--guess-bend B2 B3] [--guess-duration S]
                                    [--force-margin M [--force-margin-on-path]]
                                    [--direction-mode toward_target] [--pose-magnitude]
-                                   [--out plan.json] [--plot plan.png]
+                                   [--out plan.json] [--plot plan.png] [--quiet]
     python -m purpose_planner plan --phases FILE [--payload KG] [--start Q1 Q2 Q3] [--out ...]
                                    # stages with their own purpose, solved as one optimisation
     python -m purpose_planner poses [--plot-dir DIR]      # kinematic pose selection, Figs. 2-3
+
+A solve longer than 0.5 s prints the solver's progress on stderr every 0.5 s (--quiet: none).
 
 Exit codes: 0 plan ok, 1 the optimisation failed (status and reason printed, plan written),
 2 bad input (clear message, no traceback).
@@ -23,6 +25,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from purpose_planner.planner import Planner
     from purpose_robot.description import Robot
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -81,6 +84,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--compiled", action="store_true",
                    help="compile the solver to C with gcc (minutes the first time per problem structure, "
                         "cached in ~/.cache/purpose; then about 1.6x faster solves)")
+    p.add_argument("--quiet", action="store_true",
+                   help="no solver progress on stderr (by default a solve longer than 0.5 s prints its iteration, "
+                        "objective and constraint violation every 0.5 s; not with --compiled)")
     p.add_argument("--out", type=Path, default=None, help="write the plan JSON here")
     p.add_argument("--plot", type=Path, default=None, help="write a PNG of the plan here")
     p.add_argument("--robot", type=Path, default=None, metavar="ARM.urdf",
@@ -128,6 +134,18 @@ def _summary(plan: object) -> str:
     return "\n".join(lines)
 
 
+def _planner(args: argparse.Namespace, robot: Robot) -> Planner:
+    """The planner of ``plan``: with the solver's progress on stderr unless --quiet."""
+    from purpose_planner.collocation import OBJECTIVE_SCALE
+    from purpose_planner.planner import Planner
+    from purpose_planner.progress import SolverProgress
+    from purpose_planner.tasks import PlannerOptions
+
+    log = not args.quiet and not args.compiled
+    return Planner(robot=robot, options=PlannerOptions(compiled=args.compiled, solver_log=log),
+                   progress=SolverProgress(objective_scale=OBJECTIVE_SCALE) if log else None)
+
+
 def _robot(args: argparse.Namespace) -> Robot:
     """The arm of ``--robot ARM.urdf --actuators ARM.yaml`` (both or neither; RobotFileError)."""
     from purpose_robot.description import REFERENCE_ROBOT
@@ -142,7 +160,6 @@ def _robot(args: argparse.Namespace) -> Robot:
 
 def _plan(args: argparse.Namespace) -> int:
     from purpose_planner.errors import PlanningError
-    from purpose_planner.planner import Planner
     from purpose_planner.tasks import PlannerOptions, PlanRequest
 
     try:
@@ -189,7 +206,7 @@ def _plan(args: argparse.Namespace) -> int:
         if args.weight:
             fields["weights"] = _weights(args.weight)
         request = PlanRequest.from_dict(fields).validated(robot)
-        plan = Planner(robot=robot, options=PlannerOptions(compiled=args.compiled)).plan(request)
+        plan = _planner(args, robot).plan(request)
     except PlanningError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -706,7 +706,8 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
     from the previous pass, at most ``options.sqp_max_iter`` iterations (the paper's second pass).
     """
     ipopt_common: dict[str, Any] = {
-        "print_level": 0, "sb": "yes", "max_iter": options.ipopt_max_iter, "tol": options.tol,
+        "print_level": 5 if options.solver_log else 0, "sb": "yes", "max_iter": options.ipopt_max_iter,
+        "tol": options.tol,
         "acceptable_tol": 1e-5, "linear_solver": "mumps",
     }
     if name == "ipopt":
@@ -723,7 +724,9 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
                       "warm_start_bound_frac": 1e-6},
         })
     if name in ("fatrop", "fatrop_warm"):
-        fatrop_opts: dict[str, Any] = {"print_level": 0, "max_iter": options.fatrop_max_iter, "tol": options.tol}
+        log = options.solver_log and not options.compiled   # the compiled (cached) solvers stay quiet
+        fatrop_opts: dict[str, Any] = {"print_level": 5 if log else 0, "max_iter": options.fatrop_max_iter,
+                                       "tol": options.tol}
         if name == "fatrop_warm":
             # fatrop takes no initial multipliers: start close to the (primal) solution instead
             fatrop_opts.update({"mu_init": WARM_MU_INIT, "bound_push": WARM_BOUND_PUSH,
@@ -741,7 +744,7 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
     if name == "sqp":
         return ca.nlpsol("sqp_pass", "sqpmethod", nlp, {
             "expand": EXPAND, "print_time": False, "print_header": False,
-            "print_iteration": False, "print_status": False,
+            "print_iteration": options.solver_log, "print_status": False,
             "max_iter": options.sqp_max_iter, "tol_pr": SQP_TOL_PR, "tol_du": 1e-5,
             "convexify_strategy": "regularize", "qpsol": "hpipm",
             "qpsol_options": {"error_on_fail": False, "N": structure["N"], "nx": structure["nx"],

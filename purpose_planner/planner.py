@@ -67,6 +67,7 @@ class Planner:
     options: PlannerOptions = field(default_factory=PlannerOptions)
     _cache: dict[tuple[Any, ...], Transcription] = field(default_factory=dict, repr=False)
     _limit_where: str = field(default="", repr=False)
+    progress: Any = None   # a purpose_planner.progress.SolverProgress: runs each pass (CLI)
 
     # --- public API -----------------------------------------------------------------
     def warm_up(self, requests: list[PlanRequest] | None = None, warm_start_pass: bool = False) -> float:
@@ -179,7 +180,11 @@ class Planner:
         if multipliers is not None and multipliers[0] is not None:
             args["lam_x0"], args["lam_g0"] = multipliers
         t_pass = time.perf_counter()
-        sol = solver(**args)
+        if self.progress is None:
+            sol = solver(**args)
+        else:
+            with self.progress.solving(name):
+                sol = solver(**args)
         stats = solver.stats()
         w_new = tr.from_nlp(np.asarray(sol["x"]).ravel())
         viol = self._violation(tr, w_new, par, lbw, ubw)

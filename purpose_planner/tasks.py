@@ -114,6 +114,8 @@ class PlannerOptions:
             iteration 1.5-2x faster; the first use of a problem structure compiles for 2-4 min,
             later processes load it in about a second. Off by default (needs gcc).
         cache_dir: folder of the compiled solvers (None: the default above).
+        solver_log: the uncompiled passes write their iteration log to ``sys.stdout`` (fatrop and
+            IPOPT print level 5, sqpmethod's rows), for ``purpose_planner.progress`` to read.
         initial_duration_s: duration of the strong / blend initial guess (s); other values
             find other local optima (``bench/bench_blend_vs_strong.py``).
         torque_interpolation: "linear" (default): the torque is continuous, linear between the
@@ -153,6 +155,7 @@ class PlannerOptions:
     initial_duration_s: float = 3.0
     compiled: bool = False
     cache_dir: str | None = None
+    solver_log: bool = False
     torque_interpolation: str = "linear"
     envelope_margin: float = 0.05
     brake_grid: int = 6
