@@ -20,7 +20,7 @@ Reads (rosbags, no ROS runtime needed):
   the joint states are unstamped (normally the last joint state's stamp is used, see
   ``_event_clock``).
 
-Prints the metrics of ``_bag_analysis.compute_metrics``; ``--plot`` draws planned vs measured
+Prints the metrics of ``purpose_tools.bag_analysis.compute_metrics``; ``--plot`` draws planned vs measured
 joint angles, speeds and torques (feedforward, commanded, measured) per joint, the EE speed and
 the EE path; ``--json`` writes the metrics; ``--report`` (by default ``report.html`` next to the
 ``--plot`` figure) writes one HTML page with the summary table and the figure (``purpose_tools.report``).

@@ -99,7 +99,7 @@ class LoopbackViolation(GraphError):
     """A process of the graph has a DDS socket bound outside 127.0.0.1."""
 
 
-_SPLIT: dict[str, Any] = {}  # --split-hosts: "placement" (scripts/_netns.py), set by run()
+_SPLIT: dict[str, Any] = {}  # --split-hosts: "placement" (purpose_tools/netns.py), set by run()
 
 
 # --------------------------------------------------------------------------------------------
@@ -214,7 +214,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--split-hosts", action="store_true",
                    help="two emulated hosts (root, iproute2): the planner and this orchestrator in network "
                    "namespace purpose_ws, driver, tracker (and recorder) in purpose_rt, joined by a veth pair "
-                   "(10.213.7.1/2), unicast DDS discovery; created and removed by the run (scripts/_netns.py)")
+                   "(10.213.7.1/2), unicast DDS discovery; created and removed by the run (purpose_tools/netns.py)")
     p.add_argument("--start", nargs="+", metavar="Q",
                    help='start of the plan: "current" (the measured pose, at rest: the planner node reads '
                    '/joint_states; refused with arm_moving if the arm moves) or three joint angles, rad '
@@ -224,7 +224,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "while the driver holds the arm; after a tracker restart re-plan from the measured state "
                    '("current") to the original target and execute; after a planner restart send the '
                    "unanswered request again (unless the restarted planner got it replayed). A dead driver "
-                   "(or recorder) is not restarted: exit 1 as without the flag (scripts/_restart.py)")
+                   "(or recorder) is not restarted: exit 1 as without the flag (purpose_tools/restart.py)")
     p.add_argument("--replan", action="store_true",
                    help="re-plan the rest of the task during its execution (issue 14, docs/graph.md "
                    "'Re-planning'): the planner re-solves at --replan-rate from the measured state and the "
@@ -240,7 +240,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    "velocity and force ellipses and the plan as visualization_msgs/MarkerArray at 30 Hz, the URDF "
                    "on /robot_description; recorded with --bag (it reads the 50 Hz tracker status, no 1 kHz topic)")
     p.add_argument("--scenario", choices=_scenarios.NAMES, default=None,
-                   help="issue 14's scenarios (scripts/_scenarios.py): the strong lift with events at reference times "
+                   help="issue 14's scenarios (purpose_tools.scenarios): strong lift with events at reference times "
                    "(moving-target: /planner/target at 1.0 s; push: 30 N +x for 0.2 s at 1.5 s; heavy-payload: 7.5 kg "
                    "on the sim, 6 kg planned; pull: 20 N +x held), open loop or with --replan; the summary gets the "
                    "scenario's figures")
@@ -548,7 +548,7 @@ def make_monitor(rclpy: Any) -> Any:
             }
 
         def publish_event(self, ev: Any) -> None:
-            """One scenario event (scripts/_scenarios.Event) on its topic."""
+            """One scenario event (purpose_tools.scenarios.Event) on its topic."""
             pub, cls = self.scenario_pubs[ev.topic]
             msg = cls()
             if ev.kind == "target":
@@ -1018,7 +1018,7 @@ def _reference_time_s(st: dict[str, Any]) -> float | None:
 class Stack:
     """Starts, watches and stops the children; every wait checks that they are alive."""
 
-    placement: Any = None  # --split-hosts: scripts/_netns.py Placement (host of each child)
+    placement: Any = None  # --split-hosts: purpose_tools/netns.py Placement (host of each child)
 
     def __init__(self, args: argparse.Namespace, log_dir: Path) -> None:
         self.args = args
@@ -1026,7 +1026,7 @@ class Stack:
         self.env = localhost.child_env(args.domain_id)
         self.children: list[Child] = []
         self.progress = Progress()
-        self.restarter: Any = None  # --restart-failed: scripts/_restart.py's Restarter
+        self.restarter: Any = None  # --restart-failed: purpose_tools/restart.py's Restarter
 
     def start(self, name: str, cmd: list[str]) -> Child:
         placement = getattr(self, "placement", None)
@@ -1498,7 +1498,7 @@ class ScenarioEvents:
 
 def scenario_record(events: ScenarioEvents, monitor: Any, joints: dict[str, np.ndarray],
                     ref: dict[str, np.ndarray], t0_s: float) -> Any:
-    """What the run recorded, as plain data for scripts/_scenarios.py's figures."""
+    """What the run recorded, as plain data for purpose_tools/scenarios.py's figures."""
     return _scenarios.RunRecord(sent=list(events.sent), diag_history=list(monitor.diag_history),
                                 statuses=[st for _, st in list(monitor.tracker_status)],
                                 segments=list(monitor.segments), joints=joints, ref=ref, t0_s=t0_s)
@@ -1506,7 +1506,7 @@ def scenario_record(events: ScenarioEvents, monitor: Any, joints: dict[str, np.n
 
 def scenario_figures(scenario: Any, events: ScenarioEvents, monitor: Any, joints: dict[str, np.ndarray],
                      ref: dict[str, np.ndarray], t0_s: float) -> dict[str, Any]:
-    """The scenario's figures (issue 14, item 4): scripts/_scenarios.py's, from the recorded data."""
+    """The scenario's figures (issue 14, item 4): purpose_tools/scenarios.py's, from the recorded data."""
     return _scenarios.figures(scenario, scenario_record(events, monitor, joints, ref, t0_s), REFERENCE_ROBOT)
 
 

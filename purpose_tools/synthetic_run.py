@@ -6,7 +6,7 @@ first-order torque loop (``TORQUE_LAG_S``), and writes what the graph would reco
 trajectory, tracker status, joint states and torque commands. This is NOT the SEA simulator or
 the TV-LQR tracker; it only gives the analysis realistic data.
 
-    python scripts/_synthetic_run.py --task fast --out /tmp/fast_bag
+    python -m purpose_tools.synthetic_run --task fast --out /tmp/fast_bag
 """
 
 from __future__ import annotations
