@@ -5,6 +5,9 @@
 - direction: ``direction_mode`` "next_point" (the paper's) against "toward_target" on the tasks
   with a motion-direction term (fast, blend);
 - magnitude: ``pose_magnitude`` off against on, on the three reference tasks;
+- control: is the magnitude weights' effect their distribution over the grid points? Blend with
+  the paper's cost but R_pv, R_pf scaled by the magnitude plan's time-averaged factors
+  (|pd| / (1 m/s) and |F| / |F_static| at its knots), against the magnitude plan;
 - phases: the reference example ``purpose_planner/examples/lift_then_throw.json``.
 
 Each variant is planned cold ``--runs`` times, the variants of one task alternating in one
@@ -24,16 +27,40 @@ import platform
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import numpy as np  # noqa: E402
+
 from purpose_planner.phases import EXAMPLES  # noqa: E402
 from purpose_planner.planner import Planner, PlanRequest  # noqa: E402
+from purpose_planner.tasks import TABLE_I  # noqa: E402
+from purpose_robot.description import REFERENCE_ROBOT  # noqa: E402
+from purpose_robot.model import arm_model  # noqa: E402
 
 # other blend targets (6 kg from hanging): is the magnitude weights' effect more than one local optimum?
 MAGNITUDE_TARGETS = ((0.4, 0.6), (-0.3, 0.7))
+
+
+def mean_factors(plan: Any) -> tuple[float, float]:
+    """Time-averaged magnitude factors of a plan at its knots: |pd| / (1 m/s) and |F| / |F_static|,
+    F = m a_EE - load (numpy, the model's Jacobian; dJ/dt qd by central differences)."""
+    model = arm_model(REFERENCE_ROBOT)
+    load = np.array([0.0, -plan.payload_kg * REFERENCE_ROBOT.gravity_mps2])
+    h = np.diff(plan.t)
+    rv, rf = [], []
+    for k in range(len(plan.t) - 1):
+        q, qd, qdd, _ = plan.sample(plan.t[k])
+        J = np.asarray(model.jac(q))
+        e = 1e-6
+        a = J @ qdd + (np.asarray(model.jac(q + e * qd)) - np.asarray(model.jac(q - e * qd))) / (2 * e) @ qd
+        force = plan.payload_kg * a - load
+        rf.append(np.sqrt(force @ force + 1.0) / np.sqrt(load @ load + 1.0))
+        rv.append(np.hypot(*(J @ qd)))
+    return float(h @ np.array(rv) / h.sum()), float(h @ np.array(rf) / h.sum())
 
 
 def objective(plan: Any) -> float:
@@ -70,7 +97,7 @@ def side_by_side(planner: Planner, variants: dict[str, PlanRequest], runs: int) 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--only", default="direction,magnitude,phases")
+    ap.add_argument("--only", default="direction,magnitude,control,phases")
     args = ap.parse_args()
     parts = set(args.only.split(","))
     planner = Planner()
@@ -95,6 +122,17 @@ def main() -> int:
                 f"{task}{at} magnitude": PlanRequest(task=task, target_m=target, pose_magnitude=True)}, args.runs)
             for name, plans in res.items():
                 print(row(name, plans), flush=True)
+    if "control" in parts:
+        print("\n## control: constant weights scaled by the magnitude plan's mean factors\n" + HEADER)
+        for target in (None, *MAGNITUDE_TARGETS):
+            at = "" if target is None else f" to ({target[0]}, {target[1]})"
+            mag = planner.plan(PlanRequest(task="blend", target_m=target, pose_magnitude=True))
+            rv, rf = mean_factors(mag)
+            w = TABLE_I["blend"]
+            scaled = replace(w, R_pv=w.R_pv * rv, R_pf=w.R_pf * rf)
+            ctl = planner.plan(PlanRequest(task="blend", target_m=target, weights=scaled))
+            print(row(f"blend{at} magnitude (mean factors v {rv:.3f}, f {rf:.3f})", [mag]))
+            print(row(f"blend{at} constant scale", [ctl]), flush=True)
     if "phases" in parts:
         print("\n## phases (item 1): examples/lift_then_throw.json\n" + HEADER)
         doc = json.loads((EXAMPLES / "lift_then_throw.json").read_text())

@@ -57,6 +57,11 @@ FAST_WINDUP_RAD = 0.0
 FAST_BACKSWING_RAD = 1.5
 FAST_GUESS_DURATION_S = 3.0
 FAST_GUESS_BRAKE_S = 0.3
+# A cold fatrop pass that fails is retried from the same guess with other barrier settings
+# before the IPOPT fallback (collocation.FATROP_RETRY_OPTIONS): on fine grids (60-80 intervals)
+# fatrop stalls on most cold solves with the barrier stuck at 0.1, where IPOPT takes 5-35 s
+# (docs/planner.md, "Fine grids").
+FATROP_RETRIES = ("fatrop_push", "fatrop_mu1")
 
 
 @dataclass
@@ -128,6 +133,8 @@ class Planner:
             attempts = [(name, w)]  # the later ones only run when the ones before fail
             if i == 0 and name != first:
                 attempts.append((first, guess))      # a warm start that fails: the cold pass
+            if i == 0 and first == "fatrop":
+                attempts += [(retry, guess) for retry in FATROP_RETRIES]
             if i == 0 and fallback and fallback not in (name, first):
                 attempts.append((fallback, guess))
             for solver_name, start in attempts:
@@ -203,8 +210,8 @@ class Planner:
 
     def _warm_start_unusable(self, tr: Transcription, req: PlanRequest, plan: Plan) -> str | None:
         """Why ``plan`` cannot warm-start ``req`` (None: it can)."""
-        if req.phases is not None:
-            return "a request with phases is solved cold"
+        if req.phases is not None or plan.request.get("phases") is not None:
+            return "a request with phases is solved cold, and a plan with phases starts no other"
         if not plan.ok:
             return f"the warm-start plan is not ok ({plan.status})"
         if plan.colloc_q.shape[:2] != (tr.grid, tr.degree + 1) or plan.release_index != tr.release_knot:

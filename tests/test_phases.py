@@ -258,3 +258,11 @@ def test_example_file_runs_from_the_cli(tmp_path, capsys, monkeypatch, planner, 
     assert "phase 0 (strong, rest)" in text and "phase 1 (fast, release)" in text
     doc = json.loads(Path(out).read_text())
     assert doc["task"] == "fast" and len(doc["metrics"]["phases"]) == 2
+
+
+def test_phase_plans_and_requests_are_never_warm_started(planner, example):
+    """The node keeps its last ok plan per (task, grid, degree): the example's plan (fast, 32) has
+    the shape of a fast grid-32 plan but not its phases, so it must not warm-start one."""
+    req, plan = example
+    assert "phases" in planner._warm_start_unusable(None, PlanRequest(task="fast", grid=32).validated(), plan)
+    assert "phases" in planner._warm_start_unusable(None, req, plan)
