@@ -266,3 +266,22 @@ def test_phase_plans_and_requests_are_never_warm_started(planner, example):
     req, plan = example
     assert "phases" in planner._warm_start_unusable(None, PlanRequest(task="fast", grid=32).validated(), plan)
     assert "phases" in planner._warm_start_unusable(None, req, plan)
+
+
+def test_the_node_service_serves_a_phases_request_with_the_real_planner(planner, example):
+    """The planner node's ROS-free service (schema check, parse, solve, schema-valid result, one
+    trajectory) with the real planner (its NLP already built by the fixture) and the example."""
+    from purpose_planner.node import PlannerService, _default_parse_request
+
+    _, plan = example
+    results, trajs = [], []
+    svc = PlannerService(planner, results.append, lambda rid, a: trajs.append((rid, a)), _default_parse_request)
+    doc = {"request_id": "lift-throw", **json.loads(EXAMPLE.read_text())}
+    assert svc.submit(json.dumps(doc)) is None
+    res = svc.process_one()
+    assert res["ok"] and res["task"] == "fast", res
+    assert [ph["end"] for ph in res["metrics"]["phases"]] == ["rest", "release"]
+    assert res["metrics"]["release"]["speed_mps"] == pytest.approx(plan.metrics["release"]["speed_mps"], rel=1e-6)
+    (rid, arrays), = trajs
+    assert rid == "lift-throw"
+    assert arrays["t_s"][-1] == pytest.approx(plan.duration_s, abs=1.5e-3)
