@@ -35,7 +35,14 @@ paper's grid:
             the neighbourhood maximum taken at each grid point (knot) as in the paper
 
 The fast task's R_v / (pd'pd) and its 45 deg condition act at the release knot (the end of
-the throw phase); its braking intervals carry the torque cost only. With linear torque,
+the throw phase); its braking intervals carry the torque cost only.
+
+Options of the paper's discussion (issue 16; docs/planner.md): ``direction="toward_target"``
+points v_m from the knot's EE to the target (the fast task: its release direction), coupling no
+knots; ``magnitude=True`` weights each knot's pose terms by the required force (|m a_EE - load| /
+|load|) and speed (|pd| / 1 m/s); ``phases`` (:class:`PhaseSpec`) makes one NLP of stages with
+their own pose terms, weights, durations and end conditions (via, rest, release), sharing the
+boundary knots. With linear torque,
 ``options.end_torque_weight`` |ubar_0 - g(q_0)/u_max|^2 (and the same at the end of plans that
 end at rest) hands the torque over from and to the hold without a step.
 
