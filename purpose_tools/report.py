@@ -16,6 +16,7 @@ import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 REPORT_NAME = "report.html"
 
@@ -174,7 +175,7 @@ def write_report(path: Path, metrics: dict[str, Any], figures: Sequence[Path], *
         body.append("<h2>Figures</h2>")
         for fig in figures:
             rel = os.path.relpath(Path(fig).resolve(), path.parent.resolve())
-            href = html.escape(Path(rel).as_posix())
+            href = html.escape(quote(Path(rel).as_posix()))
             body.append(f'<figure><a href="{href}"><img src="{href}" alt="{html.escape(Path(fig).name)}"></a>'
                         f"<figcaption>{html.escape(Path(fig).name)}</figcaption></figure>")
     if text_summary:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 import tempfile
@@ -177,3 +178,19 @@ def test_an_unwritable_report_is_a_clear_error(synthetic_bag: Path, tmp_path: Pa
     assert analyze_bag.main([str(synthetic_bag), "--report", str(blocker / "sub" / "report.html")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: cannot write the output:") and "Traceback" not in err
+
+
+def test_the_page_escapes_text_and_keys_every_leaf(tmp_path: Path) -> None:
+    from purpose_tools import report
+
+    metrics = {"task": "<script>alert(1)</script>", "n_plans_in_bag": 2, "settling_time_s": None,
+               "torque_command": {"peak_abs_nm": [1.0, None, 0.1 + 0.2], "rms_all_nm": 1e-20}}
+    page = report.write_report(tmp_path / "a" / "r.html", metrics, [tmp_path / "figs" / "x y.png"])
+    text = page.read_text()
+    assert "<script>" not in text and "&lt;script&gt;" in text
+    assert 'src="../figs/x%20y.png"' in text
+    cells = dict(re.findall(r'data-key="([^"]+)" data-value="([^"]*)"', text))
+    assert cells == {"n_plans_in_bag": "2", "settling_time_s": "null", "torque_command.peak_abs_nm[0]": "1.0",
+                     "torque_command.peak_abs_nm[1]": "null", "torque_command.peak_abs_nm[2]": "0.30000000000000004",
+                     "torque_command.rms_all_nm": "1e-20"}
+    assert ">0.3</td>" in text and ">1e-20</td>" in text
