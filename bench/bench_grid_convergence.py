@@ -1,6 +1,7 @@
 """How strong and blend move with the grid: is "blend shorter than strong" a property of the optimum?
 
-    python bench/bench_grid_convergence.py [--grids 20,40,80] [--continuation]
+    python bench/bench_grid_convergence.py [--grids 20,40,80] [--continuation] [--tasks strong,blend]
+                                           [--guesses "line 3 s,mirrored 3 s"] [--no-retries]
 
 For each grid and task (6 kg, hanging start, upright target) it solves from four initial guesses,
 the paper's line with initial durations 2, 3 and 4 s and the mirrored one (joint 1 to -pi), and
@@ -10,6 +11,10 @@ onto the next grid (sampled from its interpolant at the new knots and collocatio
 re-solves it warm-started (IPOPT warm start at the cold tolerance), which finds lower-cost optima
 the guesses miss. The last table compares the best strong and the best blend per grid. Grid 80
 takes minutes per solve (IPOPT finishes where fatrop fails): ``--grids 20,40,80`` about 15-25 min.
+
+Reliability (issue 16 item 6): the last table counts, per grid, the solves that ended ok and
+which pass solved them: the cold fatrop pass, one of its retries (``planner.FATROP_RETRIES``)
+or the IPOPT fallback. ``--no-retries`` runs without the retries (fatrop, then IPOPT), as before.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from purpose_planner import planner as planner_module  # noqa: E402
 from purpose_planner.plan import Plan  # noqa: E402
 from purpose_planner.planner import Planner  # noqa: E402
 from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest  # noqa: E402
@@ -55,6 +61,12 @@ def cost(plan: Any) -> float:
     return float(done[-1]["objective"]) if done else math.inf
 
 
+def solved_by(plan: Any) -> str:
+    """The interior-point pass whose solution the plan is ("" if none converged)."""
+    done = [p["solver"] for p in plan.passes if p.get("success") and p["solver"] != "sqp"]
+    return done[-1] if done else ""
+
+
 def row(grid: int, task: str, source: str, plan: Any) -> str:
     return (f"| {grid} | {task} | {source} | {plan.status} | {plan.duration_s:.2f} | {cost(plan):.0f} | "
             f"{plan.metrics['rms_torque_nm']:.2f} | {plan.metrics['peak_abs_torque_nm'][0]:.1f} | "
@@ -66,22 +78,31 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--grids", default="20,40,80")
     ap.add_argument("--continuation", action="store_true", help="carry each grid's best plan to the next")
+    ap.add_argument("--tasks", default="strong,blend")
+    ap.add_argument("--guesses", default=",".join(GUESSES), help="comma-separated names of GUESSES")
+    ap.add_argument("--no-retries", action="store_true", help="no fatrop retries: fatrop, then IPOPT")
     args = ap.parse_args()
     grids = [int(g) for g in args.grids.split(",")]
-    planners = {d: Planner(options=PlannerOptions(initial_duration_s=d)) for d in {d for d, _ in GUESSES.values()}}
+    tasks = args.tasks.split(",")
+    guesses = {name: GUESSES[name] for name in args.guesses.split(",")}
+    if args.no_retries:
+        planner_module.FATROP_RETRIES = ()
+    planners = {d: Planner(options=PlannerOptions(initial_duration_s=d)) for d in {d for d, _ in guesses.values()}}
     # continuation: IPOPT from the resampled plan (fatrop's warm start usually fails across grids)
     refiner = Planner(options=PlannerOptions(passes=("ipopt", "sqp"), warm_tol=PlannerOptions().tol))
     print("| grid | task | from | status | duration s | cost | RMS Nm | peak u1 Nm | interval error rad "
           "| solve s | passes (x: failed) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     best: dict[tuple[int, str], Any] = {}
+    solved: dict[int, list[Any]] = {grid: [] for grid in grids}
     for i, grid in enumerate(grids):
-        for task in ("strong", "blend"):
+        for task in tasks:
             candidates = []
-            for name, (duration_s, guess) in GUESSES.items():
+            for name, (duration_s, guess) in guesses.items():
                 plan = planners[duration_s].plan(PlanRequest(task=task, grid=grid, initial_guess=guess))
                 print(row(grid, task, name, plan), flush=True)
                 candidates.append(plan)
+                solved[grid].append(plan)
             if args.continuation and i > 0:
                 start = resampled(best[grids[i - 1], task], grid)
                 plan = refiner.plan(PlanRequest(task=task, grid=grid), warm_start=start)
@@ -89,6 +110,16 @@ def main() -> int:
                 candidates.append(plan)
             ok = [p for p in candidates if p.ok]
             best[grid, task] = min(ok, key=cost) if ok else candidates[0]
+    print("\n| grid | cold solves | ok | solved by fatrop | by a fatrop retry | by IPOPT | solve s median (max) |")
+    print("|---|---|---|---|---|---|---|")
+    for grid, plans in solved.items():
+        by = [solved_by(p) for p in plans]
+        times = sorted(p.solve_time_s for p in plans)
+        print(f"| {grid} | {len(plans)} | {sum(p.ok for p in plans)} | {by.count('fatrop')} | "
+              f"{sum(b in planner_module.FATROP_RETRIES for b in by)} | {by.count('ipopt')} | "
+              f"{float(np.median(times)):.1f} ({times[-1]:.1f}) |")
+    if tasks != ["strong", "blend"]:
+        return 0
     print("\n| grid | strong duration s / cost / RMS Nm | blend duration s / cost / RMS Nm "
           "| blend shorter | blend more RMS torque |")
     print("|---|---|---|---|---|")

@@ -85,6 +85,12 @@ from purpose_robot.model import arm_model
 QP_MAX_ITER = 100       # HPIPM iterations per QP of the SQP pass
 WARM_MU_INIT = 1e-4     # fatrop warm start: initial barrier parameter ...
 WARM_BOUND_PUSH = 1e-2  # ... and how far the start is pushed inside the bounds
+# The retries of a failed cold fatrop pass, in order (planner.FATROP_RETRIES): the start pushed
+# further inside its bounds, then a large initial barrier (docs/planner.md, "Fine grids").
+FATROP_RETRY_OPTIONS: dict[str, dict[str, float]] = {
+    "fatrop_push": {"bound_push": 0.1, "bound_frac": 0.1},
+    "fatrop_mu1": {"mu_init": 1.0},
+}
 JIT_FLAGS = ("-O1",)     # -O1: 4-5x faster than CasADi's virtual machine; -O2 compiles far longer
 OBJECTIVE_SCALE = 1e-3  # the Table I costs are O(1e4); IPOPT converges better near O(10)
 N_PARAM = 2 + 1 + 2 + 7  # target (2), payload (1), force direction (2), weights (7)
@@ -708,6 +714,8 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
 
     "fatrop" / "fatrop_warm": interior point exploiting the stage structure (Riccati-based
     linear algebra, the default first pass; warm: small initial barrier and bound push);
+    "fatrop_push" / "fatrop_mu1": the retries of a failed cold pass (``FATROP_RETRY_OPTIONS``;
+    never compiled);
     "ipopt" / "ipopt_warm": interior point with MUMPS (the fallback when fatrop fails);
     "sqp": CasADi's sqpmethod with the structure-exploiting QP solver HPIPM, warm-started
     from the previous pass, at most ``options.sqp_max_iter`` iterations (the paper's second pass).
@@ -730,10 +738,12 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
                       "warm_start_slack_bound_push": 1e-6, "warm_start_slack_bound_frac": 1e-6,
                       "warm_start_bound_frac": 1e-6},
         })
-    if name in ("fatrop", "fatrop_warm"):
-        log = options.solver_log and not options.compiled   # the compiled (cached) solvers stay quiet
+    if name in ("fatrop", "fatrop_warm", *FATROP_RETRY_OPTIONS):
+        # the retries are rare: CasADi's virtual machine, not a compile of minutes in a solve
+        compiled = options.compiled and name not in FATROP_RETRY_OPTIONS
+        log = options.solver_log and not compiled   # the compiled (cached) solvers stay quiet
         fatrop_opts: dict[str, Any] = {"print_level": 5 if log else 0, "max_iter": options.fatrop_max_iter,
-                                       "tol": options.tol}
+                                       "tol": options.tol, **FATROP_RETRY_OPTIONS.get(name, {})}
         if name == "fatrop_warm":
             # fatrop takes no initial multipliers: start close to the (primal) solution instead
             fatrop_opts.update({"mu_init": WARM_MU_INIT, "bound_push": WARM_BOUND_PUSH,
@@ -741,7 +751,7 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
                                 "max_iter": options.warm_max_iter})
         solver_opts: dict[str, Any] = {"expand": EXPAND, "print_time": False, "structure_detection": "auto",
                                        "equality": [bool(e) for e in structure["equality"]], "fatrop": fatrop_opts}
-        if options.compiled:
+        if compiled:
             try:
                 return compiled_solver(name + "_pass", "fatrop", nlp, solver_opts, options.cache_dir)
             except RuntimeError as exc:   # no C compiler, or it failed: the same solver, uncompiled

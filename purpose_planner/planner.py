@@ -4,8 +4,9 @@
     plan = planner.plan(PlanRequest(task="strong"))
     plan.ok, plan.metrics, plan.dense()
 
-Solver passes (paper sec. II-C, ``PlannerOptions.passes``): an interior-point pass (fatrop, or
-IPOPT as the fallback when fatrop fails) from the paper's initial guess (a straight line in
+Solver passes (paper sec. II-C, ``PlannerOptions.passes``): an interior-point pass (fatrop; if it
+fails, fatrop again with other barrier settings, ``FATROP_RETRIES``, then IPOPT as the fallback)
+from the paper's initial guess (a straight line in
 joint space from the start to the upright pose, zero speeds and torques; a wind-up for the fast
 task), then a CasADi SQP pass (HPIPM QPs) warm-started from it.
 ``planner.plan(request, warm_start=previous_plan)`` skips the cold pass and re-solves with a
@@ -61,7 +62,7 @@ FAST_GUESS_BRAKE_S = 0.3
 # before the IPOPT fallback (collocation.FATROP_RETRY_OPTIONS): on fine grids (60-80 intervals)
 # fatrop stalls on most cold solves with the barrier stuck at 0.1, where IPOPT takes 5-35 s
 # (docs/planner.md, "Fine grids").
-FATROP_RETRIES = ("fatrop_push", "fatrop_mu1")
+FATROP_RETRIES: tuple[str, ...] = ("fatrop_push", "fatrop_mu1")
 
 
 @dataclass

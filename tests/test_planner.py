@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from msgs_json import validate
+from purpose_planner import collocation
 from purpose_planner.errors import InfeasibleTarget, InvalidRequest, PlanningError
 from purpose_planner.planner import Planner, interval_error, limit_excess, max_ee_speed_along
 from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
@@ -336,11 +337,29 @@ def test_failed_optimisation_is_never_ok():
     assert plan.status in ("solver_failed", "limit_violation")
     assert plan.message
     if plan.status == "solver_failed":
-        # fatrop failed, so the IPOPT fallback ran from the same initial guess; the SQP polish
-        # of a failed solve is skipped, and every pass says why
-        assert [p["solver"] for p in plan.passes] == ["fatrop", "ipopt", "sqp"]
+        # fatrop failed, so its retries and then the IPOPT fallback ran from the same initial
+        # guess; the SQP polish of a failed solve is skipped, and every pass says why
+        assert [p["solver"] for p in plan.passes] == ["fatrop", "fatrop_push", "fatrop_mu1", "ipopt", "sqp"]
         assert not any(p["success"] for p in plan.passes)
         assert "fatrop" in plan.message and "ipopt" in plan.message
+
+
+def test_a_failed_cold_fatrop_pass_is_retried_before_the_ipopt_fallback(monkeypatch):
+    """The cold pass capped at 3 iterations fails; the first retry (its cap lifted here) solves
+    from the same guess with its own barrier settings, so neither the second retry nor IPOPT runs,
+    and the plan is the retry's, polished by the SQP pass."""
+    monkeypatch.setitem(collocation.FATROP_RETRY_OPTIONS, "fatrop_push",
+                        {**collocation.FATROP_RETRY_OPTIONS["fatrop_push"], "max_iter": 400})
+    req = PlanRequest(task="strong", payload_kg=3.0, start_q_rad=(0.3, 0.4, 0.2), target_m=(0.4, 0.3), grid=12)
+    plan = Planner(options=PlannerOptions(fatrop_max_iter=3)).plan(req)
+    assert plan.ok, plan.message
+    assert [p["solver"] for p in plan.passes] == ["fatrop", "fatrop_push", "sqp"]
+    assert not plan.passes[0]["success"] and plan.passes[0]["iterations"] <= 4   # the cap (and iteration 0)
+    assert plan.passes[1]["success"] and plan.passes[1]["iterations"] > 4
+    assert "fatrop_push" in plan.message or "sqp" in plan.message
+    reference = Planner().plan(req)   # the default chain, solved by the cold pass itself
+    assert [p["solver"] for p in reference.passes] == ["fatrop", "sqp"]
+    assert plan.passes[1]["objective"] == pytest.approx(reference.passes[0]["objective"], rel=1e-5)
 
 
 def test_initial_guess_picks_the_homotopy_class(planner, plans):
