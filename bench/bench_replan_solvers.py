@@ -1,14 +1,22 @@
 """Re-plan solvers side by side (issue 14, item 2): a full warm re-solve vs one real-time
-iteration (one SQP step, HPIPM QP), on the same re-plan samples, without ROS.
+iteration (one SQP step, its QP condensed per stage and solved by HPIPM), on the same re-plan
+samples, without ROS.
 
-The strong lift is planned once; then, every ``--every`` s along it, the rest is re-planned from
-the plan's own state (a few mm of tracking error added) with the target moved by ``--shift`` m:
-each sample starts from the plan in force, which is the last usable re-plan of the same method
-(its multipliers too, for the real-time iteration). Prints, per method: samples, usable (the
-constraints hold: full converged, rti violation <= 1e-3), solve time p50 / p99 / max, and the
-largest constraint violation.
+The strong lift is planned once; then, every ``--every`` s along it, the rest is re-planned the
+way the planner node's loop does it (``purpose_planner/replan_loop.py``): the splice is the first
+knot of the plan in force at least ``--lead`` after the sample, the new problem is the plan in
+force's remaining intervals on the same grid (a shrinking horizon); while a published segment
+is pending (its splice ahead), a sample iterates on it (the same knot, its solution and
+multipliers as the guess) if the splice is still ``--lead`` ahead, else it waits; at its splice
+the segment is in force. The measured state is the reference in force plus ``--error`` rad per
+joint, and the target moves by ``--shift`` m at ``--move-at`` s. Both methods see the same
+sample times; their plans diverge (each continues from its own).
 
-    .venv/bin/python bench/bench_replan_solvers.py [--every 0.1] [--lead 0.05]
+Prints, per method: samples, usable (the constraints hold: full converged, rti violation <=
+1e-3; the 1 ms plan within its limits), solve time p50 / p99 / max, the largest constraint
+violation, segments spliced, and where the last segment in force ends against the target.
+
+    .venv/bin/python bench/bench_replan_solvers.py [--every 0.05] [--lead 0.05] [--methods rti full]
 """
 
 from __future__ import annotations
@@ -16,19 +24,105 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from purpose_planner import replan as rp
+from purpose_planner.manipulability import fk_np
+from purpose_planner.plan import Plan
 from purpose_planner.planner import Planner, PlanRequest
+
+
+def prebuild(planner: Planner, req: PlanRequest, target: tuple[float, float], method: str) -> float:
+    """Build every grid's pass of both structures outside the timed samples; s."""
+    t0 = time.perf_counter()
+    for r in (req, replace(req, target_m=target)):
+        rp.warm_up(planner, r, method)
+        if method == "full":
+            for n in range(r.grid, rp.MIN_INTERVALS - 1, -1):
+                planner._transcription(replace(r, grid=n).validated(planner.robot)).solver(rp._full_pass(planner))
+    return time.perf_counter() - t0
+
+
+def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argparse.Namespace,
+        target: tuple[float, float]) -> dict[str, object]:
+    opts = rp.ReplanOptions(method=method, lead_s=args.lead)
+    lam_x, lam_g, _ = rp.initial_multipliers(planner, req, plan) if method == "rti" else (None, None, 0.0)
+    in_force = rp.InForce(plan, 0.0, lam_x, lam_g)
+    pending: rp.InForce | None = None     # published, its splice ahead
+    moved = False
+    iterate = in_force                    # the newest solution (published or not)
+    solve, viol, qp_it, usable, n, spliced, in_time, fallbacks = [], [], [], 0, 0, 0, 0, 0
+    full_next = False
+    t = args.every
+    while t < in_force.start_s + in_force.plan.duration_s:
+        if pending is not None and pending.start_s <= t:
+            in_force, pending = pending, None
+            spliced += 1
+        goal = target if t >= args.move_at else None
+        if method == "rti" and goal is not None and not moved:
+            full_next = moved = True      # as the loop: a moved target is re-solved fully once
+        if pending is not None and t + args.lead > pending.start_s:
+            t += args.every   # the pending segment takes over before a new one could
+            continue
+        rel = t - in_force.start_s
+        q, qd, _, _ = in_force.plan.sample(in_force.plan.t[0] + rel)
+        res = rp.replan(planner, req, in_force, t, q + args.error, qd, opts, target_m=goal,
+                        iterate=None if iterate is in_force else iterate, full=full_next)
+        if res.status == "horizon_ended":
+            break
+        if res.status.startswith(("invalid", "unsupported")):
+            raise SystemExit(f"sample at {t:.2f} s: {res.status}")
+        n += 1
+        solve.append(res.solve_s)
+        viol.append(res.violation)
+        if res.detail:
+            qp_it.append(res.detail.get("qp_iterations", 0))
+        if args.verbose:
+            print(f"  {method}{'(full)' if res.method == 'full' else ''} t {t:.2f} knot {res.knot} N {res.intervals} "
+                  f"{res.status[:50]} viol {res.violation:.2g} "
+                  f"solve {res.solve_s:.3f} {'it' if iterate is not in_force else 'in force'}")
+        new = res.plan if res.ok else res.candidate
+        if new is not None and res.lam is not None:
+            iterate = rp.InForce(new, res.splice_s, *res.lam)
+        if method == "rti":
+            if res.method == "full" and res.ok:
+                full_next = False
+                fallbacks += 1
+            elif not res.ok and res.violation > rp.RTI_FALLBACK_VIOLATION:
+                full_next = True
+        if res.ok:
+            usable += 1
+            pending = iterate
+            # ready before its splice, were the solve as long in real time as here
+            in_time += res.total_s <= res.splice_s - t
+        t += args.every
+    if pending is not None:
+        in_force = pending
+        spliced += 1
+    end = fk_np(in_force.plan.q[-1], planner.robot.lengths_m)[0]
+    a = np.array(solve) if solve else np.zeros(1)
+    return {"method": method, "samples": n, "usable": usable, "spliced": spliced, "in_time": in_time,
+            "fallbacks": fallbacks,
+            "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()),
+            "viol": float(np.nanmax(viol)) if viol else float("nan"),
+            "qp_it": (int(np.median(qp_it)), int(max(qp_it))) if qp_it else None,
+            "end_err_mm": 1e3 * float(np.linalg.norm(end - np.asarray(target))),
+            "end_speed": float(np.abs(in_force.plan.qd[-1]).max())}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--every", type=float, default=0.1, help="re-plan sample spacing along the plan, s")
-    ap.add_argument("--lead", type=float, default=0.05, help="splice lead, s")
+    ap.add_argument("--every", type=float, default=0.05, help="re-plan sample spacing (the loop's period), s")
+    ap.add_argument("--lead", type=float, default=0.05, help="least time from a sample to its splice, s")
     ap.add_argument("--shift", type=float, default=0.02, help="target moved by this along +x and -y, m")
+    ap.add_argument("--move-at", type=float, default=1.0, help="the target moves at this time, s")
     ap.add_argument("--error", type=float, default=0.003, help="tracking error added per joint, rad")
+    ap.add_argument("--min-eig", type=float, nargs="+", default=[rp.HESSIAN_MIN_EIG],
+                    help="rti: the condensed Hessian blocks' smallest eigenvalue (a row per value)")
+    ap.add_argument("--verbose", action="store_true", help="a line per sample")
+    ap.add_argument("--methods", nargs="+", default=["rti", "full"], choices=rp.METHODS)
     args = ap.parse_args()
     planner = Planner()
     req = PlanRequest(task="strong")
@@ -38,40 +132,30 @@ def main() -> int:
         return 1
     target = (req.target[0] + args.shift, req.target[1] - args.shift)  # (inside the reach)
     rows = []
-    for method in ("full", "rti"):
-        rp.warm_up(planner, req, method)
-        opts = rp.ReplanOptions(method=method, lead_s=args.lead)
-        in_force = rp.InForce(plan, 0.0)
-        times, viol, usable, n = [], [], 0, 0
-        t = args.every
-        while True:
-            rel = t - in_force.start_s
-            if rel > in_force.plan.duration_s - opts.min_remaining_s - args.lead:
-                break
-            q, qd, _, _ = in_force.plan.sample(in_force.plan.t[0] + rel)
-            res = rp.replan(planner, req, in_force, t, q + args.error, qd, opts, target_m=target)
-            if res.status.startswith("invalid"):
-                print(f"sample at {t:.2f} s: {res.status}")
-                return 1
-            n += 1
-            times.append(res.solve_s)
-            viol.append(res.violation)
-            if res.ok and res.plan is not None:
-                usable += 1
-                in_force = rp.InForce(res.plan, res.splice_s, *(res.lam or (None, None)))
-            elif res.lam is not None:
-                in_force = rp.InForce(in_force.plan, in_force.start_s, *res.lam)
-            t += args.every
-        a = np.array(times)
-        rows.append((method, n, usable, np.percentile(a, 50), np.percentile(a, 99), a.max(), np.nanmax(viol)))
+    for method in args.methods:
+        build = prebuild(planner, req, target, method)
+        print(f"{method}: built every grid's pass in {build:.1f} s")
+        for me in args.min_eig if method == "rti" else [None]:
+            for tr in planner._cache.values():
+                rti = tr.solvers.get(rp.RTI_QP)
+                if rti is not None and me is not None:
+                    rti.min_eig = me
+            row = run(planner, req, plan, method, args, target)
+            if me is not None:
+                row["method"] = f"rti (min eig {me:g})"
+            rows.append(row)
     load = os.getloadavg()
-    print(f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
-          f"strong lift {plan.duration_s:.2f} s, samples every {args.every} s, target moved to {target} m, "
-          f"error {args.error} rad\n")
-    print("| method | samples | usable | solve p50 (s) | p99 (s) | max (s) | worst violation |")
-    print("|---|---|---|---|---|---|---|")
-    for m, n, u, p50, p99, mx, v in rows:
-        print(f"| {m} | {n} | {u} | {p50:.3f} | {p99:.3f} | {mx:.3f} | {v:.2g} |")
+    print(f"\n{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
+          f"strong lift {plan.duration_s:.2f} s ({len(plan.t) - 1} intervals), a sample every {args.every} s, "
+          f"lead >= {args.lead} s, target moved to {target} m at {args.move_at} s, error {args.error} rad\n")
+    print("| method | samples | usable | in time | full fallbacks | spliced | solve p50 (s) | p99 (s) | max (s) "
+          "| worst violation | QP iterations p50 / max | end: to target, speed |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        qp = "-" if r["qp_it"] is None else f"{r['qp_it'][0]} / {r['qp_it'][1]}"  # type: ignore[index]
+        print(f"| {r['method']} | {r['samples']} | {r['usable']} | {r['in_time']} | {r['fallbacks']} | {r['spliced']} "
+              f"| {r['p50']:.3f} | {r['p99']:.3f} "
+              f"| {r['max']:.3f} | {r['viol']:.2g} | {qp} | {r['end_err_mm']:.2f} mm, {r['end_speed']:.1e} rad/s |")
     return 0
 
 

@@ -31,20 +31,27 @@ import time
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
-from purpose_planner.collocation import Transcription, bounds, make_solver, state_box
+from purpose_planner.collocation import OBJECTIVE_SCALE, Transcription, bounds, state_box
 from purpose_planner.manipulability import fk_np, jacobian_np
 from purpose_planner.plan import Plan
 from purpose_planner.planner import Planner, limit_excess
 from purpose_planner.tasks import PlanRequest
 
 METHODS = ("rti", "full")
-RTI_PASS = "sqp_rti"  # the one-iteration SQP pass (cached in the transcription's solvers)
 # A real-time iteration is not converged by construction; it is used if the NLP's constraints
-# hold to this (the dynamics' defects are second order in the step) and the 1 ms plan is within
-# its limits.
-RTI_MAX_VIOLATION = 1e-3
+# hold to this (the dynamics' defects are second order in the step; rows in Nm and rad/s) and the
+# 1 ms plan is within its limits. Measured (strong lift, 3 mrad start error): the first step off
+# the shifted plan leaves 1.3e-3, and its plan's RK4 interval error (3.07e-4 rad) is that of the
+# converged one (3.09e-4 rad, violation 1.6e-6): below 1e-2 the defects are not what limits it.
+RTI_MAX_VIOLATION = 1e-2
+RTI_MAX_STEP = 0.25   # the real-time iteration's trust radius (largest change of any scaled variable)
+RTI_BACKTRACKS = 4
+# a step not used this far from feasible: the next sample re-solves fully (``replan(full=True)``)
+RTI_FALLBACK_VIOLATION = 0.05
+U0_BAND_NM = 0.5   # the first knot torque within this of the feedforward in force at the splice
 FULL_MAX_VIOLATION = 1e-5
 DURATION_RANGE = (0.5, 1.5)  # the remaining duration's bounds, x the plan in force's remaining time
 MIN_DURATION_S = 0.05
@@ -52,6 +59,7 @@ MIN_DURATION_S = 0.05
 # pose at the new target (a moved target from the extended upright pose did not converge in 6 of
 # 6 samples from the shifted plan alone: the end-point constraint is singular there).
 RETARGET_MIN_M = 1e-3
+MIN_INTERVALS = 3   # the shrinking horizon's shortest grid (the request's GRID_MIN)
 
 
 @dataclass(frozen=True)
@@ -69,12 +77,16 @@ class ReplanOptions:
             the constraints by 0.01-0.9 in every sample measured, so none was usable).
         min_remaining_s: below this remaining time of the plan in force, re-planning stops (the
             tail runs as planned; the tracker then holds).
+        fallback_lead_s: "rti": a sample that must re-solve fully (the target moved: the guess bent
+            to the new end has defects one step does not remove; or the last step was far from
+            feasible) splices at least this after its state.
     """
 
     rate_hz: float = 20.0
     lead_s: float = 0.8
     method: str = "full"
     min_remaining_s: float = 0.25
+    fallback_lead_s: float = 0.8
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -121,16 +133,16 @@ class ReplanResult:
     jump_u_nm: float = float("nan")
     status: str = "ok"
     lam: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
-
-
-def _rti_solver(tr: Transcription) -> Any:
-    if RTI_PASS not in tr.solvers:
-        tr.solvers[RTI_PASS] = make_solver("sqp", tr.nlp, replace(tr.options, sqp_max_iter=1), tr.structure)
-    return tr.solvers[RTI_PASS]
+    knot: int | None = None      # the in-force plan's knot the splice is on
+    intervals: int = 0           # the new plan's intervals (the in-force plan's less ``knot``)
+    detail: dict[str, Any] = field(default_factory=dict)   # the real-time iteration's timings
+    candidate: Plan | None = field(default=None, repr=False)  # rti: this step's iterate (used or not)
+    method: str = ""             # the solve this sample ran ("rti", or "full": its fallback)
 
 
 def warm_up(planner: Planner, request: PlanRequest, method: str) -> None:
-    """Build the re-plan pass of ``request``'s transcription (outside any timed sample), and, for a
+    """Build the re-plan pass of ``request``'s transcription (outside any timed sample; "rti": of
+    every grid of the shrinking horizon, ~1-3 s each), and, for a
     target at full reach (the fixed extended pose), that of a target inside the reach too: a
     target moved there is another problem structure, whose build (1-2 s) at the move made the
     first re-plan miss its splice."""
@@ -143,42 +155,23 @@ def warm_up(planner: Planner, request: PlanRequest, method: str) -> None:
         reqs.append(replace(req, target_m=(k * x, k * y)).validated(planner.robot))
     for r in reqs:
         tr = planner._transcription(r)
-        if method == "rti":
-            _rti_solver(tr)
-        else:
+        if method == "full":
             tr.solver(_full_pass(planner))
+            continue
+        if tr.n_phases > 1:
+            continue
+        # the shrinking horizon: every grid from the task's down to MIN_INTERVALS intervals; the
+        # full fallback's pass where a moved target lands (inside the reach)
+        for n in range(r.grid, MIN_INTERVALS - 1, -1):
+            trn = planner._transcription(replace(r, grid=n).validated(planner.robot))
+            rti_solver(trn)
+            if not trn.fixed_final_pose:
+                trn.solver(_full_pass(planner))
 
 
 def _full_pass(planner: Planner) -> str:
     first = planner.options.passes[0]
     return first + "_warm" if first in ("fatrop", "ipopt") else first
-
-
-def shifted_guess(tr: Transcription, plan: Plan, t_from: float, duration_s: float, x0: np.ndarray,
-                  u0: np.ndarray, u_max: np.ndarray) -> np.ndarray:
-    """w of ``plan`` from its time ``t_from`` over ``duration_s`` on ``tr``'s grid (one phase),
-    its start replaced by ``x0`` and first knot torque by ``u0`` (Nm)."""
-    N, d = tr.grid, tr.degree
-    T_old = plan.duration_s
-    # the remaining part of the old plan, stretched onto the new duration
-    scale = max(T_old - t_from, 1e-6) / duration_s
-    s_knots = np.arange(N + 1) / N
-    s_col = (np.arange(N)[:, None] + tr.tau[None, 1:]) / N
-    t_knots = plan.t[0] + t_from + scale * duration_s * s_knots
-    t_col = plan.t[0] + t_from + scale * duration_s * s_col.ravel()
-    kn = plan.sample_many(t_knots)
-    co = plan.sample_many(t_col)
-    X = np.hstack([kn["q"], kn["qd"] * scale])
-    Xc = np.concatenate([co["q"], co["qd"] * scale], axis=1).reshape(N, d, 6)
-    # the start's offset fades out along the horizon (the error the tracker removes)
-    offset = x0 - X[0]
-    X = X + (1.0 - s_knots)[:, None] * offset
-    Xc = Xc + (1.0 - s_col)[:, :, None] * offset[None, None, :]
-    U = kn["u"] / u_max
-    n_uk = tr.n_torque_knots
-    U = U[:n_uk] if n_uk <= N + 1 else np.vstack([U, U[-1:]])
-    U[0] = u0 / u_max
-    return tr.pack(np.array([duration_s]), X, Xc, U)
 
 
 def strong_pose_at(robot: Any, target_m: np.ndarray, q_ref: np.ndarray, force_dir: np.ndarray) -> np.ndarray | None:
@@ -217,31 +210,369 @@ def retarget_guess(tr: Transcription, w: np.ndarray, q_end: np.ndarray) -> np.nd
     return tr.pack(parts["durations"], X, Xc, parts["Ubar"])
 
 
+# ---------------------------------------------------------------------------------------------
+# The real-time iteration, acados-style: one SQP step whose QP has the OCP's stage structure and
+# is solved by HPIPM. The collocation values of an interval are eliminated inside its stage (as
+# acados' collocation integrators do): the 6 d collocation rows determine them from the knot state
+# and the interval's torque, so HPIPM sees per stage only x = [q, qd, T, ubar_k] and the knot
+# torque ubar_k+1 (13 variables instead of 43) and the inequality rows (Bernstein and envelope).
+RTI_QP = "rti_condensed"
+# HPIPM on the condensed QP (measured, strong lift, 20 intervals, load 6): mode "speed" does not
+# converge (100 iterations); "robust" with the previous step's primal-dual point (warm_start 2)
+# takes ~40 iterations where a cold start takes ~90.
+HPIPM_OPTIONS: dict[str, Any] = {"iter_max": 100, "warm_start": 2, "mode": "robust"}
+HESSIAN_MIN_EIG = 1e-6   # each stage's condensed Hessian block: eigenvalues mirrored, at least this
+ZERO_WIDTH = 1e-8         # equalities given to HPIPM as [v - eps, v + eps] (an IPM needs an interior)
+
+
+class CondensedRti:
+    """One real-time iteration on a transcription (built once per transcription: ~1-3 s).
+
+    The full NLP's stage blocks (Jacobian rows of stage k over its variables, the Lagrangian's
+    Hessian block, which is block-diagonal per stage here) come from one expanded CasADi
+    function; the collocation values are condensed out per stage in numpy, the QP goes to
+    CasADi's HPIPM interface with its stage dimensions given (N, nx, nu, ng), and the step and
+    the multipliers of all rows (the collocation rows' from the stationarity in those values) are
+    expanded back. ``step`` returns the new z, lam_x, lam_g and timings."""
+
+    def __init__(self, tr: Transcription) -> None:
+        S = tr.structure
+        N = int(S["N"])
+        nx, nu = int(S["nx"][0]), int(S["nu"][0])
+        nc = 6 * tr.degree
+        ng = [int(v) for v in S["ng"]]
+        if tr.n_phases != 1 or len(set(ng[:N])) != 1:
+            raise ValueError("the real-time iteration needs one phase and the same rows in every stage")
+        self.N, self.nx, self.nc, self.nv, self.ng = N, nx, nc, nu - nc, ng
+        self.min_eig = HESSIAN_MIN_EIG
+        self.ny = ny = nx + self.nv
+        nlp = tr.nlp
+        n, m = int(nlp["x"].shape[0]), int(nlp["g"].shape[0])
+        self.col0 = [k * (nx + nu) for k in range(N + 1)]
+        self.row0 = [k * (nx + ng[0]) for k in range(N + 1)]
+        ns, nr = nx + nu, nx + ng[0]
+        # One stage's blocks from the transcription's stage function (every interval calls the same
+        # one; built in ~0.1 s, where the derivatives of the whole expanded NLP took 2-7 s per grid).
+        stage = _stage_function(nlp)
+        if stage.size1_out(1) != ng[0] or stage.size1_in(0) != nx or stage.size1_in(1) != nu:
+            raise ValueError("the real-time iteration needs stages without extra rows")
+        xs_, us_ = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+        ps, lam = ca.SX.sym("p", nlp["p"].shape[0]), ca.SX.sym("lam", nr)
+        nxt, path, cost = stage(xs_, us_, ps)
+        rows = ca.vertcat(-nxt, path)          # the gap rows x_k+1 - next(x_k, u_k), less x_k+1
+        v = ca.vertcat(xs_, us_)
+        lag = OBJECTIVE_SCALE * cost + ca.dot(lam, rows)
+        blocks = ca.Function("rti_stage", [xs_, us_, ps, lam], [
+            nxt, path, OBJECTIVE_SCALE * ca.gradient(cost, v), ca.densify(ca.jacobian(rows, v)),
+            ca.densify(ca.hessian(lag, v)[0])]).expand()
+        self.stages = blocks.map(N, "serial")
+        # the last knot: its rows and costs (the time, the hand-over to the hold) from the NLP with
+        # every other variable a constant
+        fg = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).expand()
+        xN, lamN = ca.SX.sym("xN", nx), ca.SX.sym("lamN", m - self.row0[N])
+        f_end, g_all = fg(ca.vertcat(ca.DM.ones(self.col0[N]), xN), ps)
+        g_end = g_all[self.row0[N]:]
+        # the first knot's own cost (the hand-over from the hold): the NLP's f with stage 0's
+        # variables free, less stage 0's cost
+        x0s, u0s = ca.SX.sym("x0", nx), ca.SX.sym("u0", nu)
+        f_0 = fg(ca.vertcat(x0s, u0s, ca.DM.ones(n - ns)), ps)[0] - OBJECTIVE_SCALE * stage(x0s, u0s, ps)[2]
+        self.start = ca.Function("rti_start", [x0s, u0s, ps], [
+            ca.gradient(f_0, x0s), ca.densify(ca.hessian(f_0, x0s)[0])])
+        self.end = ca.Function("rti_end", [xN, ps, lamN], [
+            g_end, ca.gradient(f_end, xN), ca.densify(ca.jacobian(g_end, xN)),
+            ca.densify(ca.hessian(f_end + ca.dot(lamN, g_end), xN)[0])])
+        eq = np.asarray(S["equality"], bool)
+        for k in range(N):   # the gap rows, then the 6 d collocation rows: equalities
+            if not eq[self.row0[k]:self.row0[k] + nx + nc].all():
+                raise ValueError("unexpected row layout of the transcription")
+        # stage rows the QP keeps: the gap rows and the rows after the collocation rows
+        self.rest = np.r_[np.arange(nx), np.arange(nx + nc, nr)]
+        self.nrow = len(self.rest)
+        # the condensed QP's sparsity: dense stage blocks; the gap rows negated (-I on x_k+1)
+        nz = N * ny + nx
+        hr, hc, ar, ac = [], [], [], []
+        for k in range(N + 1):
+            s = ny if k < N else nx
+            ii, jj = np.meshgrid(np.arange(s), np.arange(s), indexing="ij")
+            hr.append((k * ny + ii).ravel())
+            hc.append((k * ny + jj).ravel())
+        for k in range(N):
+            ii, jj = np.meshgrid(np.arange(self.nrow), np.arange(ny), indexing="ij")
+            ar.append((k * self.nrow + ii).ravel())
+            ac.append((k * ny + jj).ravel())
+            ar.append(k * self.nrow + np.arange(nx))
+            ac.append((k + 1) * ny + np.arange(nx))
+        if ng[N]:
+            ii, jj = np.meshgrid(np.arange(ng[N]), np.arange(nx), indexing="ij")
+            ar.append((N * self.nrow + ii).ravel())
+            ac.append((N * ny + jj).ravel())
+        self.nqrow = N * self.nrow + ng[N]
+        self.nz = nz
+        self.h_sp, self.h_perm = _sparsity(np.concatenate(hr), np.concatenate(hc), nz, nz)
+        self.a_sp, self.a_perm = _sparsity(np.concatenate(ar), np.concatenate(ac), self.nqrow, nz)
+        self.conic = ca.conic("rti_qp", "hpipm", {"h": self.h_sp, "a": self.a_sp}, {
+            "N": N, "nx": [nx] * (N + 1), "nu": [self.nv] * N + [0],
+            "ng": [self.nrow - nx] * N + [ng[N]], "error_on_fail": False, "hpipm": dict(HPIPM_OPTIONS)})
+        keep: list[int] = []
+        for k in range(N):
+            c0 = self.col0[k]
+            keep += list(range(c0, c0 + nx)) + list(range(c0 + nx + nc, c0 + ns))
+        keep += list(range(self.col0[N], n))
+        self.keep = np.array(keep)
+
+    def _qp_rows(self, v: np.ndarray) -> np.ndarray:
+        """Values on the full rows -> on the QP's rows (gap rows negated)."""
+        N, nr = self.N, self.nx + self.ng[0]
+        out = np.empty(self.nqrow)
+        st = v[: N * nr].reshape(N, nr)[:, self.rest].copy()
+        st[:, : self.nx] *= -1.0
+        out[: N * self.nrow] = st.ravel()
+        out[N * self.nrow:] = v[N * nr:]
+        return out
+
+    def step(self, z: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, par: np.ndarray, lbz: np.ndarray,
+             ubz: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                          dict[str, Any]]:
+        N, nx, nc, nv, ny = self.N, self.nx, self.nc, self.nv, self.ny
+        ns, nr = nx + nc + nv, nx + self.ng[0]
+        t0 = time.perf_counter()
+        zs = z[: N * ns].reshape(N, ns)
+        lgs = lam_g[: N * nr].reshape(N, nr)
+        nxt, path, grc, Jb, Hb = (np.asarray(o) for o in self.stages(
+            zs[:, :nx].T, zs[:, nx:].T, par, lgs.T))
+        g_end, grad_end, JN, HN = (np.asarray(o) for o in self.end(z[self.col0[N]:], par, lam_g[N * nr:]))
+        x_next = np.vstack([zs[1:, :nx], z[self.col0[N]:][None, :]])
+        gs = np.concatenate([x_next - nxt.T, path.T], axis=1)          # (N, rows)
+        grs = grc.T.copy()                                               # (N, stage vars)
+        g0, H0 = (np.asarray(o) for o in self.start(zs[0, :nx], zs[0, nx:], par))
+        grs[0, :nx] += g0.ravel()
+        J = Jb.reshape(nr, N, ns).transpose(1, 0, 2)
+        H = Hb.reshape(ns, N, ns).transpose(1, 0, 2).copy()
+        H[0, :nx, :nx] += H0
+        g = np.concatenate([gs.ravel(), g_end.ravel()])
+        grad = np.concatenate([grs.ravel(), grad_end.ravel()])
+        t_eval = time.perf_counter() - t0
+        xs, cs, vs = slice(0, nx), slice(nx, nx + nc), slice(nx + nc, ns)
+        E = J[:, nx:nx + nc, :]                                # collocation rows
+        Ec = E[:, :, cs]
+        rhs = np.concatenate([gs[:, nx:nx + nc, None], E[:, :, xs], E[:, :, vs]], axis=2)
+        M = np.linalg.solve(Ec, rhs)                           # dc = -(Me + Mx dx + Mv dv)
+        T = np.zeros((N, ns, ny))
+        T[:, xs, :nx] = np.eye(nx)
+        T[:, cs, :] = -M[:, :, 1:]
+        T[:, vs, nx:] = np.eye(nv)
+        o = np.zeros((N, ns))
+        o[:, cs] = -M[:, :, 0]
+        Hr = np.einsum("kia,kij,kjb->kab", T, H, T)
+        w_, V = np.linalg.eigh(0.5 * (Hr + Hr.transpose(0, 2, 1)))
+        Hr = np.einsum("kia,ka,kja->kij", V, np.maximum(np.abs(w_), self.min_eig), V)
+        qg = np.empty(self.nz)
+        qg[: N * ny] = np.einsum("kia,ki->ka", T, grs + np.einsum("kij,kj->ki", H, o)).ravel()
+        qg[N * ny:] = grad[self.col0[N]:]
+        R = J[:, self.rest, :]
+        Ar = np.einsum("kri,kia->kra", R, T)
+        rc = gs[:, self.rest] + np.einsum("kri,ki->kr", R, o)
+        Ar[:, :nx] *= -1.0
+        a_vals = [np.concatenate([Ar[k].ravel(), -np.ones(nx)]) for k in range(N)]
+        lo = lbg[: N * nr].reshape(N, nr)[:, self.rest] - rc
+        hi = ubg[: N * nr].reshape(N, nr)[:, self.rest] - rc
+        lo[:, :nx] = hi[:, :nx] = rc[:, :nx]
+        lba, uba = np.empty(self.nqrow), np.empty(self.nqrow)
+        lba[: N * self.nrow], uba[: N * self.nrow] = lo.ravel(), hi.ravel()
+        w2, V2 = np.linalg.eigh(0.5 * (HN + HN.T))
+        h_vals = [Hr.reshape(N, -1).ravel(), ((V2 * np.maximum(np.abs(w2), self.min_eig)) @ V2.T).ravel()]
+        if self.ng[N]:
+            a_vals.append(JN.ravel())
+            lba[N * self.nrow:] = lbg[N * nr:] - g[N * nr:]
+            uba[N * self.nrow:] = ubg[N * nr:] - g[N * nr:]
+        zk = z[self.keep]
+        lbx, ubx = lbz[self.keep] - zk, ubz[self.keep] - zk
+        fix = lbx == ubx
+        lbx, ubx = np.where(fix, lbx - ZERO_WIDTH, lbx), np.where(fix, ubx + ZERO_WIDTH, ubx)
+        fix = lba == uba
+        lba, uba = np.where(fix, lba - ZERO_WIDTH, lba), np.where(fix, uba + ZERO_WIDTH, uba)
+        t_cond = time.perf_counter() - t0 - t_eval
+        t1 = time.perf_counter()
+        sol = self.conic(h=ca.DM(self.h_sp, np.concatenate(h_vals)[self.h_perm]),
+                         a=ca.DM(self.a_sp, np.concatenate(a_vals)[self.a_perm]), g=qg,
+                         lbx=lbx, ubx=ubx, lba=lba, uba=uba, x0=np.zeros(self.nz),
+                         lam_x0=lam_x[self.keep], lam_a0=self._qp_rows(lam_g))
+        t_qp = time.perf_counter() - t1
+        st = self.conic.stats()
+        dy = np.asarray(sol["x"]).ravel()
+        lam_a = np.asarray(sol["lam_a"]).ravel()
+        lam_y = np.asarray(sol["lam_x"]).ravel()
+        # expand: the collocation values, the multipliers of all rows
+        dys = dy[: N * ny].reshape(N, ny)
+        dzs = np.einsum("kia,ka->ki", T, dys) + o
+        la = lam_a[: N * self.nrow].reshape(N, self.nrow).copy()
+        la[:, :nx] *= -1.0
+        r_c = (np.einsum("kij,kj->ki", H[:, cs, :], dzs) + grs[:, cs]
+               + np.einsum("kri,kr->ki", R[:, :, cs], la))
+        lam_c = -np.linalg.solve(Ec.transpose(0, 2, 1), r_c[:, :, None])[:, :, 0]
+        dz = np.empty_like(z)
+        dz[: N * ns] = dzs.ravel()
+        dz[self.col0[N]:] = dy[N * ny:]
+        lx = np.zeros_like(z)
+        lx[self.keep] = lam_y
+        lgn = np.empty_like(lam_g)
+        full = np.empty((N, nr))
+        full[:, self.rest] = la
+        full[:, nx:nx + nc] = lam_c
+        lgn[: N * nr] = full.ravel()
+        lgn[N * nr:] = lam_a[N * self.nrow:]
+        return z + dz, lx, lgn, {"t_eval_s": t_eval, "t_condense_s": t_cond, "t_qp_s": t_qp,
+                                 "t_step_s": time.perf_counter() - t0, "qp_iterations": int(st.get("iter_count", -1)),
+                                 "qp_status": st.get("return_status"), "step_max": float(np.abs(dz).max())}
+
+
+def _stage_function(nlp: dict[str, Any]) -> Any:
+    """The stage function (x_k, u_k, par) -> (next state, path rows, cost) every interval of the
+    transcription calls (one phase: one function)."""
+    f = ca.Function("g", [nlp["x"], nlp["p"]], [nlp["g"]])
+    found = {}
+    for k in range(f.n_instructions()):
+        if f.instruction_id(k) == ca.OP_CALL:
+            fun = f.instruction_MX(k).which_function()
+            if fun.n_in() == 3 and fun.n_out() == 3:
+                found[fun.name()] = fun
+    if len(found) != 1:
+        raise ValueError(f"expected one stage function, found {sorted(found)}")
+    return next(iter(found.values()))
+
+
+def _sparsity(r: np.ndarray, c: np.ndarray, nr: int, nc: int) -> tuple[Any, np.ndarray]:
+    """A CasADi sparsity of the entries (r, c) and the permutation of values given in that order
+    into its column-major nonzeros."""
+    order = np.lexsort((r, c))
+    sp = ca.Sparsity.triplet(nr, nc, r[order].tolist(), c[order].tolist())
+    if sp.nnz() != len(r):
+        raise ValueError("duplicate entries in the QP's sparsity")
+    return sp, order
+
+
+def rti_solver(tr: Transcription) -> CondensedRti:
+    """The transcription's real-time iteration (built on first use, cached with its solvers)."""
+    if RTI_QP not in tr.solvers:
+        tr.solvers[RTI_QP] = CondensedRti(tr)
+    return tr.solvers[RTI_QP]
+
+
+def shift_multipliers(tr: Transcription, j: int, lam_x: np.ndarray, lam_g: np.ndarray
+                      ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The multipliers of a problem with the stage layout of ``tr`` and ``j`` more intervals, for
+    ``tr``'s (its first ``j`` intervals dropped: the shrinking horizon on the same grid). The new
+    start x_0 (the old x_j) is fixed by bounds: its bound multiplier takes over the dropped gap
+    row's (stationarity in x_j: lam_x(x_j) + lam_g(gap_j-1) + ... = 0), but for the duration's copy
+    (its bound is inactive). The end rows follow the new problem (a target moved off full reach
+    adds two: zero). None, None if the layouts do not fit."""
+    S = tr.structure
+    nx, nu, ngs = int(S["nx"][0]), int(S["nu"][0]), int(S["ng"][0])
+    n_stage_rows = int(S["N"]) * (nx + ngs)
+    c, r = j * (nx + nu), j * (nx + ngs)
+    if len(lam_x) - c != len(tr.order) or len(lam_g) - r < n_stage_rows or j < 0:
+        return None, None
+    lx, lg = np.array(lam_x[c:], float), np.array(lam_g[r:], float)
+    if j > 0:
+        lx[:nx] += lam_g[r - nx - ngs: r - ngs]
+        lx[6:6 + tr.n_phases] = 0.0
+    tail = np.zeros(len(tr.lbg) - n_stage_rows)
+    old_tail = lg[n_stage_rows:]
+    if len(old_tail) == len(tail):
+        tail = old_tail
+    return lx, np.concatenate([lg[:n_stage_rows], tail])
+
+
+def initial_multipliers(planner: Planner, request: PlanRequest, plan: Plan,
+                        steps: int = 2) -> tuple[np.ndarray, np.ndarray, float]:
+    """Multipliers of ``plan``'s own problem (a one-off plan carries none): real-time iterations
+    at its solution, from zero multipliers. At a KKT point the QP's step is ~0 whatever its
+    Hessian, and its multipliers are the NLP's; the second step has the Lagrangian's curvature.
+    Returns lam_x, lam_g (the solver's layout) and the largest step (rad, a check)."""
+    req = request.validated(planner.robot)
+    tr = planner._transcription(req)
+    final_q = planner._final_pose(req) if tr.fixed_final_pose else None
+    max_T = req.max_duration_s or planner.options.max_duration_s
+    lbw, ubw = bounds(tr, planner.robot, np.array(req.start_q_rad), final_q, planner.options.min_duration_s, max_T)
+    lbz, ubz = tr.bounds_to_nlp(lbw, ubw)
+    par = planner._parameters(req)
+    z = tr.to_nlp(np.clip(planner._pack_plan(tr, plan), lbw, ubw))
+    lx, lg = np.zeros_like(z), np.zeros(len(tr.lbg))
+    step = 0.0
+    rti = rti_solver(tr)
+    for _ in range(steps):
+        _, lx, lg, info = rti.step(z, lx, lg, par, lbz, ubz, tr.lbg, tr.ubg)
+        step = float(info["step_max"])
+    return lx, lg, step
+
+
+def splice_knot(plan: Plan, t_rel_min: float, allow_start: bool = False) -> int | None:
+    """The first knot of ``plan`` at or after its time ``t_rel_min`` (relative to its start); the
+    start itself only with ``allow_start``; None past the last knot."""
+    t = plan.t - plan.t[0]
+    ks = np.nonzero(t >= t_rel_min - 1e-9)[0]
+    if not allow_start:
+        ks = ks[ks >= 1]
+    return int(ks[0]) if ks.size else None
+
+
+def knot_guess(tr: Transcription, plan: Plan, j: int, x0: np.ndarray, u_max: np.ndarray) -> np.ndarray:
+    """w of ``plan`` from its knot ``j`` on, on ``tr``'s grid (``plan``'s intervals less ``j``):
+    the same polynomials on the same intervals, so the guess has no defects but those of its
+    start, replaced by ``x0``."""
+    X = np.hstack([plan.q, plan.qd])[j:].copy()
+    Xc = np.concatenate([plan.colloc_q[:, 1:, :], plan.colloc_qd[:, 1:, :]], axis=2)[j:].copy()
+    U = (plan.u if tr.torque == "linear" else plan.u[:-1])[j:] / u_max
+    # The start's offset fades out linearly over the horizon (the error the tracker removes):
+    # replacing the first knot alone puts it all into the first interval's collocation rows
+    # (3 mrad: 0.25 rad/s there, and steps that diverged mid-lift); faded, every row sees offset / T.
+    N = len(X) - 1
+    s_k = np.arange(N + 1) / N
+    s_c = (np.arange(N)[:, None] + tr.tau[None, 1:]) / N
+    offset = np.asarray(x0, float) - X[0]
+    X += (1.0 - s_k)[:, None] * offset
+    Xc += (1.0 - s_c)[:, :, None] * offset
+    X[0] = x0
+    return tr.pack(np.array([plan.t[-1] - plan.t[j]]), X, Xc, U)
+
+
 def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s: float,
            q_meas: np.ndarray, qd_meas: np.ndarray, options: ReplanOptions,
            target_m: tuple[float, float] | None = None, payload_kg: float | None = None,
-           external_force_n: tuple[float, float] | None = None) -> ReplanResult:
+           external_force_n: tuple[float, float] | None = None, iterate: InForce | None = None,
+           full: bool = False) -> ReplanResult:
     """One re-plan sample; see the module docstring. ``base`` is the task's request (target,
-    payload and force replaced when given). Never raises for a failed solve (``ok`` False)."""
+    payload and force replaced when given). ``iterate``: the newest solution of the re-planning
+    (a segment published, pending or not, or a step not used), with its start on the states'
+    clock and its multipliers; None: the plan in force. The splice is the first knot of the
+    iterate at least ``lead_s`` after the state (its own start if that is far enough ahead: the
+    same knot iterated again); the new problem is the iterate's intervals from there (a
+    shrinking horizon on its grid), the start the in-force plan's state there predicted from the
+    measured one. ``full``: a converged re-solve whatever the method, ``fallback_lead_s`` ahead.
+    Never raises for a failed solve (``ok`` False)."""
     t_wall = time.perf_counter()
+    method = "full" if full else options.method
+    if full and options.method == "rti":
+        options = replace(options, lead_s=max(options.lead_s, options.fallback_lead_s))
     old = in_force.plan
-    splice_s = state_stamp_s + options.lead_s
+    it = in_force if iterate is None else iterate
     t_meas_rel = state_stamp_s - in_force.start_s
-    t_rel = splice_s - in_force.start_s
-    remaining = old.duration_s - t_rel
-    if remaining < options.min_remaining_s:
-        return ReplanResult(False, None, splice_s, state_stamp_s, status="horizon_ended",
+    j = splice_knot(it.plan, state_stamp_s + options.lead_s - it.start_s, allow_start=iterate is not None)
+    n_left = 0 if j is None else len(it.plan.t) - 1 - j
+    if j is None or n_left < MIN_INTERVALS or it.plan.t[-1] - it.plan.t[j] < options.min_remaining_s:
+        return ReplanResult(False, None, state_stamp_s + options.lead_s, state_stamp_s, status="horizon_ended",
                             total_s=time.perf_counter() - t_wall)
+    splice_s = it.start_s + float(it.plan.t[j] - it.plan.t[0])
+    t_rel = splice_s - in_force.start_s
+    remaining = float(it.plan.t[-1] - it.plan.t[j])
     ref_meas = old.sample(old.t[0] + max(t_meas_rel, 0.0))
     ref_splice = old.sample(old.t[0] + t_rel)
     err = np.r_[np.asarray(q_meas, float) - ref_meas[0], np.asarray(qd_meas, float) - ref_meas[1]]
     x0 = np.r_[ref_splice[0], ref_splice[1]] + err
-    u0 = ref_splice[3]
     robot = planner.robot
     # the start must be inside the NLP's box (the encoders' error at a range bound)
-    lo_q, hi_q = robot.q_min, robot.q_max
-    x0[:3] = np.clip(x0[:3], lo_q, hi_q)
-    kw: dict[str, Any] = {"start_q_rad": tuple(float(v) for v in x0[:3])}
+    x0[:3] = np.clip(x0[:3], robot.q_min, robot.q_max)
+    kw: dict[str, Any] = {"start_q_rad": tuple(float(v) for v in x0[:3]), "grid": n_left}
     if target_m is not None:
         kw["target_m"] = (float(target_m[0]), float(target_m[1]))
     if payload_kg is not None:
@@ -262,54 +593,93 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     T_hi = max(T_lo, DURATION_RANGE[1] * remaining)
     lbw, ubw = bounds(tr, robot, x0[:3], final_q, T_lo, T_hi, req.payload)
     ix = tr.index()
-    xlo, xhi = lbw[ix["X"]:ix["X"] + 6].copy(), ubw[ix["X"]:ix["X"] + 6].copy()
     # the start: measured (predicted) position and speed, speed inside the box
     box_lo, box_hi = state_box(robot, tr.options)
     x0[3:] = np.clip(x0[3:], box_lo[3:], box_hi[3:])
-    xlo[:] = xhi[:] = x0
-    lbw[ix["X"]:ix["X"] + 6] = xlo
-    ubw[ix["X"]:ix["X"] + 6] = xhi
-    u0_bar = np.clip(u0 / robot.u_max, -1.0, 1.0)
-    lbw[ix["U"]:ix["U"] + 3] = u0_bar
-    ubw[ix["U"]:ix["U"] + 3] = u0_bar
+    lbw[ix["X"]:ix["X"] + 6] = ubw[ix["X"]:ix["X"] + 6] = x0
+    # the first knot torque: the in-force plan's feedforward at the splice; a full solve may move
+    # it within U0_BAND_NM (a start on a speed cap with the torque fixed and a few mrad of error is
+    # infeasible: the gravity torque of the error accelerates it over the cap). A real-time
+    # iteration keeps it fixed (freed, its first step moved 0.54 and was not usable, measured); a
+    # step not usable there falls back to the full solve.
+    u0_bar = np.clip(ref_splice[3] / robot.u_max, -1.0, 1.0)
+    band = (U0_BAND_NM if method == "full" else 0.0) / robot.u_max
+    lbw[ix["U"]:ix["U"] + 3] = np.clip(u0_bar - band, -1.0, 1.0)
+    ubw[ix["U"]:ix["U"] + 3] = np.clip(u0_bar + band, -1.0, 1.0)
     par = planner._parameters(req)
-    w0 = shifted_guess(tr, old, t_rel, remaining, x0, u0_bar * robot.u_max, robot.u_max)
+    w0 = knot_guess(tr, it.plan, j, x0, robot.u_max)
     if final_q is None and req.task != "fast":
         target = np.asarray(req.target, float)
-        if np.linalg.norm(fk_np(old.q[-1], robot.lengths_m)[0] - target) > RETARGET_MIN_M:
-            q_end = strong_pose_at(robot, target, old.q[-1], par[3:5])
+        if np.linalg.norm(fk_np(it.plan.q[-1], robot.lengths_m)[0] - target) > RETARGET_MIN_M:
+            q_end = strong_pose_at(robot, target, it.plan.q[-1], par[3:5])
             if q_end is not None:
                 w0 = retarget_guess(tr, w0, q_end)
     w0 = np.clip(w0, lbw, ubw)
-    if options.method == "rti":
-        _rti_solver(tr)
-        name, max_viol = RTI_PASS, RTI_MAX_VIOLATION
+    # the multipliers: the iterate's, shifted by the dropped intervals
+    lam_x = lam_g = None
+    if it.lam_x is not None and it.lam_g is not None:
+        lam_x, lam_g = shift_multipliers(tr, j, it.lam_x, it.lam_g)
+    t_solve = time.perf_counter()
+    detail: dict[str, Any] = {}
+    if method == "rti":
+        max_viol = RTI_MAX_VIOLATION
+        try:
+            rti = rti_solver(tr)
+        except ValueError as exc:
+            return ReplanResult(False, None, splice_s, state_stamp_s, status=f"unsupported: {exc}",
+                                total_s=time.perf_counter() - t_wall)
+        lbz, ubz = tr.bounds_to_nlp(lbw, ubw)
+        z0 = tr.to_nlp(w0)
+        lx0 = np.zeros_like(z0) if lam_x is None else lam_x
+        lg0 = np.zeros(len(tr.lbg)) if lam_g is None else lam_g
+        z1, lx1, lg1, detail = rti.step(z0, lx0, lg0, par, lbz, ubz, tr.lbg, tr.ubg)
+        # Globalisation (measured: a full step of 6.7 mid-lift diverged, violations 56 -> 1e7 over
+        # the next samples): the step is capped to a trust radius and halved while it leaves the
+        # constraints worse than the guess did (each try is one evaluation of g, ~1-2 ms).
+        dz = z1 - z0
+        viol0 = planner._violation(tr, w0, par, lbw, ubw)
+        alpha = min(1.0, RTI_MAX_STEP / max(float(np.abs(dz).max()), 1e-12))
+        for _ in range(RTI_BACKTRACKS + 1):
+            w1 = tr.from_nlp(z0 + alpha * dz)
+            viol = planner._violation(tr, w1, par, lbw, ubw)
+            if viol <= max(viol0, max_viol):
+                break
+            alpha *= 0.5
+        lx1 = lx0 + alpha * (lx1 - lx0)
+        lg1 = lg0 + alpha * (lg1 - lg0)
+        detail.update({"alpha": alpha, "violation_guess": viol0})
+        out = {"w": w1, "lam_x": lx1, "lam_g": lg1, "converged": False,
+               "report": {"solver": "rti", "status": f"qp {detail['qp_status']}, {detail['qp_iterations']} it",
+                          "success": viol <= max_viol, "iterations": 1, "time_s": time.perf_counter() - t_solve,
+                          "constraint_violation": viol, **detail}}
     else:
         name, max_viol = _full_pass(planner), FULL_MAX_VIOLATION
-    mult = (in_force.lam_x, in_force.lam_g) if in_force.lam_x is not None else None
-    if mult is not None and (mult[0] is None or len(mult[0]) != tr.n_w or mult[1] is None
-                             or len(mult[1]) != len(tr.lbg)):
-        mult = None
-    t_solve = time.perf_counter()
-    out = planner._solve_pass(tr, name, w0, par, lbw, ubw, mult if options.method == "rti" else None)
+        out = planner._solve_pass(tr, name, w0, par, lbw, ubw, None)
     solve_s = time.perf_counter() - t_solve
     rep = out["report"]
     viol = float(rep["constraint_violation"])
     res = ReplanResult(False, None, splice_s, state_stamp_s, solve_s=solve_s, iterations=int(rep["iterations"]),
-                       violation=viol, status=str(rep["status"]), lam=(out["lam_x"], out["lam_g"]))
-    if not (np.all(np.isfinite(out["w"])) and viol <= max_viol
-            and (options.method == "rti" or bool(out["converged"]))):
-        res.status = f"not used: {rep['status']}, violation {viol:.3g}"
+                       violation=viol, status=str(rep["status"]), lam=(out["lam_x"], out["lam_g"]),
+                       knot=j, intervals=n_left, detail=detail, method=method)
+    if not np.all(np.isfinite(out["w"])):
+        res.status = f"not used: {rep['status']}, not finite"
         res.total_s = time.perf_counter() - t_wall
         return res
     plan = lean_plan(planner, tr, req, out["w"])
+    if method == "rti":
+        # the next sample on this knot iterates from this step, used or not (the RTI scheme)
+        res.candidate = plan
+    if not (viol <= max_viol and (method == "rti" or bool(out["converged"]))):
+        res.status = f"not used: {rep['status']}, violation {viol:.3g}"
+        res.total_s = time.perf_counter() - t_wall
+        return res
     dense = plan.dense()
     excess, where = limit_excess({**dense, "udot": plan.torque_rate_many(dense["t"] + plan.t[0])}, robot)
     if excess > planner.options.limit_tol:
         res.status = f"limit_violation: {excess:.3g} ({where})"
         res.total_s = time.perf_counter() - t_wall
         return res
-    plan.status, plan.message = "ok", f"re-plan ({options.method}, {rep['status']})"
+    plan.status, plan.message = "ok", f"re-plan ({method}, {rep['status']})"
     plan.solve_time_s = solve_s
     plan.passes = [rep]
     plan.iterations = res.iterations

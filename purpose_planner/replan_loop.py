@@ -29,14 +29,14 @@ from typing import Any
 
 import numpy as np
 
-from purpose_planner.replan import InForce, ReplanOptions, ReplanResult, replan
+from purpose_planner.replan import RTI_FALLBACK_VIOLATION, InForce, ReplanOptions, ReplanResult, replan
 
 LOG = logging.getLogger("purpose_planner.replan_loop")
 STATUS_MAX_AGE_S = 0.1  # a tracker status older than this (wall clock) is not planned from
 MATCH_TOL_S = 2e-3
-# A segment published this long before its splice (its gains take ~0.06 s) is taken as the one in
-# force from then on when the next is planned: that one is spliced onto it, not onto the older.
-READY_MARGIN_S = 0.2
+# A segment published this long before its splice (the transport, decode and gains of a shrinking
+# segment take a few ms) is taken as pending: the loop waits for it or iterates on its knot.
+READY_MARGIN_S = 0.01
 MAX_KEPT = 4000  # latencies kept for the quantiles
 
 
@@ -46,6 +46,15 @@ class _Segment:
     splice_s: float  # 0: the first plan (starts on receipt)
     lam: tuple[np.ndarray, np.ndarray] | None = None
     on_time: bool = True  # published with READY_MARGIN_S to spare before its splice
+
+
+SAME_Q_RAD, SAME_U_NM = 1e-4, 0.02   # a re-iterated segment this close to the pending one is not sent
+
+
+def _close(a: Any, b: Any) -> bool:
+    """Two plans on the same knots whose positions and torques differ by less than SAME_*."""
+    return (a.q.shape == b.q.shape and float(np.abs(a.q - b.q).max()) < SAME_Q_RAD
+            and float(np.abs(a.u - b.u).max()) < SAME_U_NM and abs(a.duration_s - b.duration_s) < 1e-3)
 
 
 def quantiles(values: Any) -> dict[str, float | None]:
@@ -84,6 +93,11 @@ class ReplanLoop:
         self.last_publish_wall: float | None = None
         self.last_status = ""
         self._seq = 0
+        # the newest solution (published or not) the next sample iterates on; None: the plan in force
+        self._iterate: _Segment | None = None
+        self._dual_init = False
+        self._full_next = False   # rti: the next sample re-solves fully (a moved target, a far step)
+        self.qp_iterations: deque[int] = deque(maxlen=MAX_KEPT)
 
     # -- inputs (executor thread) -----------------------------------------------------------
     def start_session(self, request: Any, plan: Any) -> None:
@@ -91,6 +105,9 @@ class ReplanLoop:
             self._request = request
             self._segments = [_Segment(plan, 0.0)]
             self._target = None
+            self._iterate = None
+            self._dual_init = self.options.method == "rti"
+            self._full_next = False
         self._wake.set()
 
     def on_tracker_status(self, status: dict[str, Any]) -> None:
@@ -100,7 +117,9 @@ class ReplanLoop:
 
     def set_target(self, x_m: float, y_m: float) -> None:
         with self._mx:
+            moved = self._target != (float(x_m), float(y_m))
             self._target = (float(x_m), float(y_m))
+            self._full_next = self._full_next or (moved and self.options.method == "rti")
 
     # -- the loop ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -159,18 +178,27 @@ class ReplanLoop:
             self.counters["skipped_no_state"] += 1
             return None
         seg, start_s = found
-        # A segment published in time and still pending (its splice ahead of the status's stamp) is
-        # not planned from, nor past: wait until it is in force. The tracker checks a segment's
-        # start against the trajectory it follows, predicted to the splice; one planned from a
-        # pending segment started off by the difference between the two (0.3-2.3 rad after a moved
-        # target in the moving-target scenario: rejected, and the next planned from the rejected
-        # one again), and one planned past it would supersede it at the tracker.
         stamp_s = float(status["stamp_s"])
         with self._mx:
             pending = [s for s in self._segments if s.on_time and s.splice_s > start_s + MATCH_TOL_S
                        and s.splice_s > stamp_s]
-        if pending:
+        # A segment published in time and still pending: the tracker checks a new segment's start
+        # against the trajectory it follows, predicted to the splice. A sample whose splice is
+        # still ``lead`` ahead of it iterates on its knot (its result supersedes it at the tracker
+        # and starts from the same in-force state); one nearer waits until it is in force (a
+        # segment planned from the older one would arrive after the switch and start off it).
+        if pending and stamp_s + self.options.lead_s > max(s.splice_s for s in pending):
             self.counters["skipped_pending"] += 1
+            return None
+        if self._dual_init:
+            # the first plan's multipliers (a one-off plan carries none): two RTI steps at it
+            from purpose_planner.replan import initial_multipliers
+
+            with self.lock:
+                lx, lg, _ = initial_multipliers(self.planner, request, seg.plan)
+            seg.lam = (lx, lg)
+            self._dual_init = False
+            self.counters["dual_init"] = self.counters.get("dual_init", 0) + 1
             return None
         self.counters["samples"] += 1
         meas = status["measured"]
@@ -180,12 +208,15 @@ class ReplanLoop:
             payload = float(est["payload_kg"])
             force = (float(est["force_n"][0]), float(est["force_n"][1]))
         lam = seg.lam if seg.lam is not None else (None, None)
+        it = self._iterate
+        iterate = None if it is None or it is seg else InForce(it.plan, it.splice_s, *(it.lam or (None, None)))
         with self.lock:
             res = replan(self.planner, request, InForce(seg.plan, start_s, lam[0], lam[1]),
-                         float(status["stamp_s"]), np.asarray(meas["q_rad"]), np.asarray(meas["qd_rad_s"]),
-                         self.options, target_m=target, payload_kg=payload, external_force_n=force)
+                         stamp_s, np.asarray(meas["q_rad"]), np.asarray(meas["qd_rad_s"]),
+                         self.options, target_m=target, payload_kg=payload, external_force_n=force,
+                         iterate=iterate, full=self._full_next)
         self.last_status = res.status
-        LOG.debug("re-plan: state %.4f start %.4f splice %.4f q %s -> %s (%s, %.3f s)", float(status["stamp_s"]),
+        LOG.debug("re-plan: state %.4f start %.4f splice %.4f q %s -> %s (%s, %.3f s)", stamp_s,
                   start_s, res.splice_s, np.round(meas["q_rad"], 4).tolist(),
                   None if res.plan is None else np.round(res.plan.q[0], 4).tolist(), res.status, res.solve_s)
         if res.status == "horizon_ended":
@@ -194,18 +225,37 @@ class ReplanLoop:
                 self._request = None  # the rest runs as planned
             return res
         self.solve_s.append(res.solve_s)
+        if res.detail:
+            self.qp_iterations.append(int(res.detail.get("qp_iterations", 0)))
+        new = res.plan if res.ok else res.candidate
+        if new is not None and res.lam is not None:
+            self._iterate = _Segment(new, res.splice_s, res.lam)
+        if self.options.method == "rti":
+            if res.method == "full" and res.ok:
+                self._full_next = False
+                self.counters["full_fallbacks"] = self.counters.get("full_fallbacks", 0) + 1
+            elif not res.ok and res.violation > RTI_FALLBACK_VIOLATION:
+                self._full_next = True
         if not res.ok or res.plan is None:
             self.counters["failed"] += 1
-            if res.lam is not None:
-                seg.lam = res.lam
+            return res
+        with self._mx:
+            same = [s for s in self._segments if s.on_time and abs(s.splice_s - res.splice_s) < MATCH_TOL_S
+                    and s.splice_s > stamp_s]
+        if same and _close(same[-1].plan, res.plan):
+            # an iteration on a pending knot that changes nothing worth new gains at the tracker
+            # (the rt host's worker computes gains for every segment): kept as the iterate only
+            self.counters["unchanged"] = self.counters.get("unchanged", 0) + 1
             return res
         self._seq += 1
         tag = f"replan:{self._seq}:{round(res.state_stamp_s * 1e9)}"
         # the state's stamp is the clock the splice is on; the sample took this long after it
         spare = self.options.lead_s - age - (time.perf_counter() - t0)
         with self._mx:
-            self._segments.append(_Segment(res.plan, res.splice_s, res.lam, on_time=spare > READY_MARGIN_S))
+            published = _Segment(res.plan, res.splice_s, res.lam, on_time=spare > READY_MARGIN_S)
+            self._segments.append(published)
             del self._segments[1:-8]  # the first and the newest few
+        self._iterate = published
         self.publish(res.plan, res.splice_s, tag)
         self.counters["published"] += 1
         self.jump_q_rad.append(res.jump_q_rad)
@@ -225,6 +275,7 @@ class ReplanLoop:
             "rate_hz": (n - 1) / span if n > 1 and span > 0 else None,
             "solve_s": quantiles(self.solve_s), "sample_s": quantiles(self.sample_s),
             "max_jump_q_rad": max(self.jump_q_rad) if self.jump_q_rad else None,
+            "qp_iterations": quantiles(self.qp_iterations),
             "last_status": self.last_status,
         }
 

@@ -113,18 +113,97 @@ def test_a_replan_starts_at_the_predicted_state_with_the_feedforward_in_force(pl
     res = rp.replan(planner, req, rp.InForce(plan, 0.0), t_state, q + err, qd, opts)
     assert res.ok, res.status
     assert res.plan is not None and res.plan.ok
-    assert res.splice_s == pytest.approx(t_state + 0.05)
-    q_s, qd_s, _, u_s = plan.sample(plan.t[0] + res.splice_s)
+    # the splice is the first knot of the plan in force at least the lead after the state
+    k = int(np.nonzero(plan.t - plan.t[0] >= t_state + 0.05)[0][0])
+    assert res.knot == k and res.intervals == len(plan.t) - 1 - k
+    assert res.splice_s == pytest.approx(plan.t[k] - plan.t[0])
+    assert res.splice_s - plan.t[k - 1] < t_state + 0.05
+    q_s, qd_s, _, u_s = plan.sample(plan.t[k])
     # the start is the measured state predicted to the splice (the error held) ...
     np.testing.assert_allclose(res.plan.q[0], q_s + err, atol=1e-9)
     np.testing.assert_allclose(res.plan.qd[0], qd_s, atol=1e-9)
-    # ... and the feedforward does not step at the splice
-    np.testing.assert_allclose(res.plan.u[0], u_s, atol=1e-6)
-    assert res.jump_u_nm < 1e-6
+    # ... and the feedforward steps at the splice by at most the band (fixed, a start on joint 2's
+    # speed cap with this error is infeasible: see replan.U0_BAND_NM)
+    assert np.abs(res.plan.u[0] - u_s).max() <= rp.U0_BAND_NM + 1e-6
+    assert res.jump_u_nm <= rp.U0_BAND_NM + 1e-6
     assert res.jump_q_rad == pytest.approx(float(np.abs(err).max()), abs=1e-9)
-    # the shrinking horizon: the rest of the task, ending at rest
+    # the shrinking horizon: the rest of the task on the remaining intervals, ending at rest
+    assert len(res.plan.t) == len(plan.t) - k
     assert res.plan.duration_s < plan.duration_s - t_state
     np.testing.assert_allclose(res.plan.qd[-1], 0.0, atol=1e-9)
+
+
+def test_the_shrinking_horizon_guess_has_no_defects_but_its_start(planned: tuple) -> None:
+    """The shift keeps the previous solution: the in-force plan from knot j on, on a grid of its
+    remaining intervals, satisfies the NLP's constraints as the plan does (before: re-gridding the
+    old polynomials onto new intervals left 1-5 Nm of dynamics defects)."""
+    from dataclasses import replace
+
+    from purpose_planner import replan as rp
+    from purpose_planner.collocation import bounds
+
+    planner, req, plan = planned
+    robot = planner.robot
+    for j in (1, 7):
+        r = replace(req, grid=len(plan.t) - 1 - j, start_q_rad=tuple(plan.q[j])).validated(robot)
+        tr = planner._transcription(r)
+        x0 = np.r_[plan.q[j], plan.qd[j]]
+        w = rp.knot_guess(tr, plan, j, x0, robot.u_max)
+        lbw, ubw = bounds(tr, robot, plan.q[j], planner._final_pose(r), 0.1, 10.0)
+        lbw[tr.index()["X"] + 3:tr.index()["X"] + 6] = ubw[tr.index()["X"] + 3:tr.index()["X"] + 6] = plan.qd[j]
+        assert planner._violation(tr, w, planner._parameters(r), lbw, ubw) < 1e-7
+        # with the start moved by 3 mrad the offset fades out along the horizon: the start is the
+        # new one, the end the plan's, and no row carries the whole offset's 1/h
+        w3 = rp.knot_guess(tr, plan, j, x0 + 0.003, robot.u_max)
+        parts = tr.unpack(w3)
+        np.testing.assert_allclose(parts["X"][0], x0 + 0.003, atol=1e-12)
+        np.testing.assert_allclose(parts["X"][-1], np.r_[plan.q[-1], plan.qd[-1]], atol=1e-12)
+        g = np.asarray(tr.funcs["g"](tr.to_nlp(w3), planner._parameters(r))).ravel()
+        off = np.maximum(g - tr.ubg, tr.lbg - g).clip(0.0)
+        assert 1e-4 < off.max() < 0.5
+
+
+def test_the_real_time_iteration_finds_the_multipliers_and_converges_on_one_knot(planned: tuple) -> None:
+    """At the one-off plan (a KKT point) one condensed RTI step is ~0 and gives the NLP's
+    multipliers (checked against the NLP's own gradient and Jacobian: stationarity); from the
+    shifted plan with a 3 mrad start error, iterating on the same knot, the violation falls at
+    every step (the first step is already usable), each step is one HPIPM solve."""
+    import casadi as ca
+
+    from purpose_planner import replan as rp
+
+    planner, req, plan = planned
+    lx, lg, step = rp.initial_multipliers(planner, req, plan)
+    assert step < 1e-3
+    r = req.validated(planner.robot)
+    tr = planner._transcription(r)
+    z = tr.to_nlp(planner._pack_plan(tr, plan))
+    nlp = tr.nlp
+    jac = ca.Function("kkt", [nlp["x"], nlp["p"]], [ca.gradient(nlp["f"], nlp["x"]), ca.jacobian(nlp["g"], nlp["x"])])
+    grad, J = (np.asarray(ca.DM(v).full()) for v in jac(z, planner._parameters(r)))
+    stationarity = grad.ravel() + J.T @ lg + lx
+    # (the plan is converged to the warm tolerances: 2e-4 seen against multipliers up to 68)
+    assert np.abs(stationarity).max() < 1e-5 * max(1.0, np.abs(lg).max())
+    # iterate on one knot
+    opts = rp.ReplanOptions(method="rti", lead_s=0.05)
+    in_force = rp.InForce(plan, 0.0, lx, lg)
+    q, qd, _, _ = plan.sample(plan.t[0] + 0.3)
+    it: rp.InForce | None = None
+    viols: list[float] = []
+    splice = 0.0
+    for _ in range(4):
+        res = rp.replan(planner, req, in_force, 0.3, q + 0.003, qd, opts, iterate=it)
+        assert res.candidate is not None and res.lam is not None, res.status
+        assert res.detail["qp_iterations"] > 0 and res.detail["qp_status"] == 0
+        viols.append(res.violation)
+        # the first on a knot of the plan, the next ones on the same knot (the iterate's start)
+        splice = res.splice_s if it is None else splice
+        assert res.splice_s == pytest.approx(splice) and (it is not None or res.knot == 3)
+        assert splice == pytest.approx(plan.t[3] - plan.t[0])
+        it = rp.InForce(res.candidate, res.splice_s, *res.lam)
+    assert viols[0] < rp.RTI_MAX_VIOLATION
+    assert all(b < a for a, b in zip(viols, viols[1:], strict=False)), viols
+    assert viols[-1] < 1e-4
 
 
 def test_no_replan_once_the_horizon_has_run_out(planned: tuple) -> None:

@@ -54,6 +54,11 @@ def status_at(plan: Any, start_s: float, t_s: float, state: str = "executing") -
             "measured": {"q_rad": q.tolist(), "qd_rad_s": qd.tolist()}, "estimate": None}
 
 
+def knot_after(plan: Any, t_rel: float) -> float:
+    t = plan.t - plan.t[0]
+    return float(t[np.nonzero(t >= t_rel - 1e-9)[0][0]])
+
+
 def test_a_sample_publishes_a_segment_at_the_splice_and_the_next_follows_it(planned: tuple) -> None:
     planner, req, plan = planned
     published: list[tuple[Any, float, str]] = []
@@ -67,15 +72,53 @@ def test_a_sample_publishes_a_segment_at_the_splice_and_the_next_follows_it(plan
     assert res is not None and res.ok, None if res is None else res.status
     assert len(published) == 1
     seg, splice, tag = published[0]
-    assert splice == pytest.approx(start + 0.7)
+    # the splice: the plan's first knot at least the lead after the state
+    assert splice == pytest.approx(start + knot_after(plan, 0.7))
     assert tag.startswith("replan:1:") and int(tag.rsplit(":", 1)[1]) == round((start + 0.5) * 1e9)
-    np.testing.assert_allclose(seg.q[0], plan.sample(0.7)[0], atol=1e-9)
+    np.testing.assert_allclose(seg.q[0], plan.sample(plan.t[0] + splice - start)[0], atol=1e-9)
     # the tracker now follows the segment (its start = the splice): the next sample plans from it
     loop.on_tracker_status(status_at(seg, splice, splice + 0.1))
     res2 = loop.sample()
     assert res2 is not None and res2.ok, None if res2 is None else res2.status
-    np.testing.assert_allclose(published[1][0].q[0], seg.sample(0.3)[0], atol=1e-9)
+    s2 = published[1][1]
+    assert s2 == pytest.approx(splice + knot_after(seg, 0.3))
+    np.testing.assert_allclose(published[1][0].q[0], seg.sample(seg.t[0] + s2 - splice)[0], atol=1e-9)
     assert loop.stats()["counters"]["published"] == 2
+
+
+def test_the_rti_loop_finds_multipliers_iterates_on_a_pending_knot_and_waits_near_it(planned: tuple) -> None:
+    """rti: the first sample finds the first plan's multipliers; a sample with the pending
+    segment's splice still a lead ahead iterates on that knot (same splice, supersedes it), one
+    nearer waits; once it is in force the next sample splices on a knot of it."""
+    planner, req, plan = planned
+    published: list[tuple[Any, float, str]] = []
+    lead = 0.4  # > a sample's wall time here (a segment published later than that is not pending)
+    loop = ReplanLoop(planner, ReplanOptions(method="rti", lead_s=lead),
+                      lambda p, s, tag: published.append((p, s, tag)), threading.Lock())
+    loop.start_session(req, plan)
+    loop.on_tracker_status(status_at(plan, 0.0, 0.3))
+    assert loop.sample() is None and loop.counters["dual_init"] == 1
+    loop.on_tracker_status(status_at(plan, 0.0, 0.3))
+    res = loop.sample()
+    assert res is not None and res.ok, None if res is None else res.status
+    splice = published[-1][1]
+    assert splice == pytest.approx(knot_after(plan, 0.3 + lead))
+    # still a lead ahead: the same knot again, from the pending segment
+    loop.on_tracker_status(status_at(plan, 0.0, splice - lead - 0.01))
+    res = loop.sample()
+    assert res is not None and res.ok and published[-1][1] == pytest.approx(splice), res
+    assert res.detail["qp_iterations"] > 0
+    # nearer than the lead: wait
+    n = len(published)
+    loop.on_tracker_status(status_at(plan, 0.0, splice - lead / 2))
+    assert loop.sample() is None and len(published) == n and loop.counters["skipped_pending"] == 1
+    # in force: a knot of the new segment
+    seg = published[-1][0]
+    loop.on_tracker_status(status_at(seg, splice, splice + 0.01))
+    res = loop.sample()
+    assert res is not None and res.ok, res.status
+    assert published[-1][1] == pytest.approx(splice + knot_after(seg, 0.01 + lead))
+    assert loop.stats()["qp_iterations"]["p50"] is not None
 
 
 def test_no_sample_while_the_tracker_holds(planned: tuple) -> None:
