@@ -105,10 +105,12 @@ def main() -> int:
           f"{platform.node()}, load {os.getloadavg()[0]:.1f}, runs {args.runs}, uncompiled")
     if "direction" in parts:
         print("\n## direction_mode (items 3)\n" + HEADER)
-        for task in ("fast", "blend"):
+        for task, target in [("fast", None), ("blend", None)] + [("blend", t) for t in MAGNITUDE_TARGETS]:
+            at = "" if target is None else f" to ({target[0]}, {target[1]})"
             res = side_by_side(planner, {
-                f"{task} next_point": PlanRequest(task=task),
-                f"{task} toward_target": PlanRequest(task=task, direction_mode="toward_target")}, args.runs)
+                f"{task}{at} next_point": PlanRequest(task=task, target_m=target),
+                f"{task}{at} toward_target": PlanRequest(task=task, target_m=target,
+                                                         direction_mode="toward_target")}, args.runs)
             for name, plans in res.items():
                 print(row(name, plans), flush=True)
     if "magnitude" in parts:
