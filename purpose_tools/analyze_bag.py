@@ -46,6 +46,7 @@ from purpose_robot.envelope import link_torque_interval, motor_torque_limits
 from purpose_robot.model import arm_model
 from purpose_tools import bag_analysis as ba
 from purpose_tools import report
+from purpose_viz import bag as viz_bag
 
 TOPIC_PLAN = "/planner/trajectory"
 TOPIC_STATES = "/joint_states"
@@ -425,6 +426,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--no-report", action="store_true", help="no HTML report")
     parser.add_argument(
+        "--add-markers", type=Path, default=None, metavar="DST",
+        help="also write a copy of the bag with the arm, ellipse and plan markers added (purpose_viz.bag; "
+        "opens in Foxglove with purpose_viz/layouts/purpose.foxglove-layout.json)",
+    )
+    parser.add_argument(
         "--plan-index", type=int, default=-1, help="which /planner/trajectory message (default: the last)"
     )
     parser.add_argument(
@@ -457,6 +463,12 @@ def main(argv: list[str] | None = None) -> int:
             report.write_report(page, metrics, [figure] if figure else [], source=str(args.bag),
                                 text_summary=ba.format_metrics(metrics))
             print(f"report: {page}")
+        if args.add_markers is not None:
+            added = viz_bag.add_markers(args.bag, args.add_markers)
+            print(f"markers: {args.add_markers} ({sum(added['added'].values())} messages added)")
+    except viz_bag.BagError as exc:
+        print(f"error: cannot add the markers: {exc}", file=sys.stderr)
+        return 2
     except OSError as exc:
         print(f"error: cannot write the output: {exc}", file=sys.stderr)
         return 2

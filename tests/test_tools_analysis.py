@@ -358,3 +358,31 @@ def test_cdr_stamp_and_string_are_read_without_deserialising() -> None:
     data = bytes(TS.serialize_cdr(Str(data='{"seq": 41, "state": "idle"}'), "std_msgs/msg/String"))
     assert loss.cdr_string(data) == '{"seq": 41, "state": "idle"}' and loss.json_seq(data) == 41
     assert loss.json_seq(bytes(TS.serialize_cdr(Str(data="not json"), "std_msgs/msg/String"))) is None
+
+
+def test_analyze_bag_adds_the_markers_to_a_copy(bag: tuple[Path, dict[str, int]], tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """``--add-markers DST``: DST holds every source message plus the marker topics; a DST that
+    exists already is refused with one line and exit 2 (the source is untouched)."""
+    from rosbags.highlevel import AnyReader
+
+    from purpose_viz import bag as viz_bag
+    from purpose_viz import spec
+
+    path, counts = bag
+    dst = tmp_path / "with_markers"
+    assert analyze_bag.main([str(path), "--no-report", "--add-markers", str(dst)]) == 0
+    assert "markers:" in capsys.readouterr().out
+    with AnyReader([dst]) as reader:
+        per_topic: dict[str, int] = {}
+        for conn, _, _ in reader.messages():
+            per_topic[conn.topic] = per_topic.get(conn.topic, 0) + 1
+    for topic, n in counts.items():
+        assert per_topic.get(topic) == n, topic
+    for topic in spec.MARKER_TOPICS:
+        assert per_topic.get(topic, 0) > 0, topic
+    assert set(per_topic) - set(counts) <= set(viz_bag.ADDED_TOPICS)
+
+    assert analyze_bag.main([str(path), "--no-report", "--add-markers", str(dst)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot add the markers" in err and "exists" in err and "Traceback" not in err
