@@ -610,8 +610,10 @@ class PlanRequest:
             if not isinstance(raw, list) or not 1 <= len(raw) <= MAX_PHASES:
                 raise InvalidRequest(f"phases: expected a list of 1 to {MAX_PHASES} phase objects")
             kw["phases"] = tuple(Phase.from_dict(ph, f"phases[{i}]") for i, ph in enumerate(raw))
-            if "grid" in kw:
-                raise InvalidRequest("grid: not used with phases (each phase has its own grid)")
+            total = sum(ph.grid for ph in kw["phases"] if isinstance(ph.grid, int))
+            if "grid" in kw and kw["grid"] != total:    # (to_dict writes the derived sum)
+                raise InvalidRequest(f"grid: not used with phases (each phase has its own grid; their sum is "
+                                     f"{total}), got {kw['grid']!r}")
         try:
             return PlanRequest(**kw)
         except TypeError as exc:
@@ -625,7 +627,12 @@ class PlanRequest:
         if self.pose_magnitude:
             margin["pose_magnitude"] = True
         if self.phases is not None:
-            margin["phases"] = [ph.to_dict() for ph in self.phases]
+            # what PlanRequest.from_dict takes back: the derived fields, no request-level weights
+            return {**margin, "phases": [ph.to_dict() for ph in self.phases], "task": self.task,
+                    "payload_kg": self.payload, "start_q_rad": list(map(float, self.start_q_rad)),
+                    "target_m": None if self.target_m is None else list(map(float, self.target_m)),
+                    "grid": int(self.grid), "external_force_n": list(map(float, self.external_force_n)),
+                    "weights": None, "max_duration_s": None, "degree": self.degree, "initial_guess": None}
         return {
             **margin,
             "task": self.task,

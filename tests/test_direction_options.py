@@ -119,3 +119,29 @@ def test_toward_target_blend_plan_is_ok_and_reaches_the_target(planner):
     assert plan.ok, plan.message
     assert plan.metrics["target_error_m"] < 1e-4
     assert plan.request["direction_mode"] == "toward_target"
+
+
+def test_options_reach_the_phases_transcription_and_the_cache_key():
+    """A phases request with both options: its structure key carries them, and the NLP built from
+    it evaluates (small grids; the release phase's direction is the constant release direction)."""
+    from purpose_planner import phases as ph
+
+    req = PlanRequest.from_dict({"payload_kg": 2.0, "direction_mode": "toward_target", "pose_magnitude": True,
+                                 "phases": [
+                                     {"task": "blend", "grid": 2, "end": {"type": "rest", "target_m": [-0.4, 0.1]}},
+                                     {"task": "fast", "grid": 2, "end": {"type": "release", "angle_deg": 30}}]}
+                                ).validated()
+    opts = PlannerOptions(brake_grid=2)
+    key = ph.structure_key(req, 3, opts)
+    assert key[-2:] == ("toward_target", True)
+    assert key != ph.structure_key(PlanRequest.from_dict({**req.to_dict(), "direction_mode": "next_point"}
+                                                         ).validated(), 3, opts)
+    tr = build_transcription(req.task, req.grid, 3, False, REFERENCE_ROBOT, opts, direction="toward_target",
+                             magnitude=True, phases=ph.specs(req, opts))
+    par = ph.parameters(req, REFERENCE_ROBOT, opts)
+    assert tr.nlp["p"].numel() == len(par) == 5 + 12 * 3
+    assert tr.release_knot == 4 and tr.phase_end_knots == (2, 4, 6)
+    w = np.zeros(tr.n_w)
+    w[:3] = 1.0                                       # durations
+    z = tr.to_nlp(w)
+    assert np.isfinite(float(tr.funcs["f"](z, par))) and np.all(np.isfinite(np.asarray(tr.funcs["g"](z, par))))

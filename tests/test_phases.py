@@ -285,3 +285,13 @@ def test_the_node_service_serves_a_phases_request_with_the_real_planner(planner,
     (rid, arrays), = trajs
     assert rid == "lift-throw"
     assert arrays["t_s"][-1] == pytest.approx(plan.duration_s, abs=1.5e-3)
+
+
+def test_a_phases_request_survives_its_dict_round_trip():
+    """plan.request is PlanRequest.to_dict(): it reads back as the same request (the phases' Table I
+    weights written out explicitly)."""
+    req = PlanRequest.from_dict(load_request(EXAMPLE)).validated()
+    back = PlanRequest.from_dict(req.to_dict()).validated()
+    assert back.to_dict() == req.to_dict()
+    assert [ph.task_weights for ph in back.phases] == [ph.task_weights for ph in req.phases]
+    assert (back.task, back.grid, back.target_m, back.payload) == (req.task, req.grid, req.target_m, req.payload)
