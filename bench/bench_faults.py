@@ -25,7 +25,7 @@ Per cell it reports:
   of run_stack itself: injection -> the last of its children gone (``(children gone)``);
 * the arm after the fault, from the bag: the largest EE displacement over the 5 s of simulated
   (or real) time after the fault relative to the EE at the fault (forward kinematics of
-  ``scripts/_graph.py``), and the peak |measured (spring) torque| of any joint over that window,
+  ``purpose_tools/graph.py``), and the peak |measured (spring) torque| of any joint over that window,
   with the length of the window the bag holds. The fault's instant in the bag's time base is the
   stamp of the last ``/joint_states`` the recorder received before the injection (bag time =
   reception time, system clock). Killing the process that simulates the arm (rt_host, driver)

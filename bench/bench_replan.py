@@ -7,7 +7,7 @@
     .venv/bin/python bench/bench_replan.py --from /tmp/replan --figures docs/img  # table + figures again
 
 Each row is one ``scripts/run_stack.py --scenario NAME [--replan] --summary-json --scenario-data``
-run (scripts/_scenarios.py defines the scenarios). Default clock: simulated time paced at
+run (purpose_tools/scenarios.py defines the scenarios). Default clock: simulated time paced at
 ``--sim-speed`` 0.2 x real time. Why slower than real time: a re-plan is a wall-clock solve
 (0.15-0.7 s alone, 1.5-2.8 s inside the graph on this shared 2-core machine at load 3-5), and
 the splice is ``--replan-lead`` (0.8 s) of the *driver's* clock after the state; at 0.2x the

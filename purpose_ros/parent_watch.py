@@ -2,7 +2,7 @@
 
 Two lines of defence keep ``scripts/run_stack.py``'s children from outliving it:
 
-1. ``scripts/_graph.start_child`` sets ``PR_SET_PDEATHSIG`` = SIGTERM in every child: the kernel
+1. ``purpose_tools.graph.start_child`` sets ``PR_SET_PDEATHSIG`` = SIGTERM in every child: the kernel
    sends SIGTERM the moment the parent dies. rclpy turns SIGTERM into a context shutdown (spin
    raises ``ExternalShutdownException``, never ``KeyboardInterrupt``, and a second SIGTERM is
    harmless), so each node runs its ordinary shutdown: the driver stops stepping and writes its

@@ -2,7 +2,7 @@
 
 The paper's deployment splits a workstation, which plans, from the real-time computer, which
 runs the tracker and the SEA driver. ``scripts/run_stack.py --split-hosts`` emulates it with two
-network namespaces joined by a veth pair (``scripts/_netns.py``); this module writes and checks
+network namespaces joined by a veth pair (``purpose_tools/netns.py``); this module writes and checks
 the DDS profile of each host and builds each process's environment, as
 :mod:`purpose_ros.localhost` does for the single-host (loopback-only) default.
 

@@ -1,7 +1,7 @@
 """No orphans: when the orchestrator dies, SIGKILL included, every child it started stops.
 
 Two lines (purpose_ros/parent_watch.py): ``PR_SET_PDEATHSIG`` = SIGTERM set by
-``scripts/_graph.start_child``, and the parent watch every node main starts when
+``purpose_tools.graph.start_child``, and the parent watch every node main starts when
 ``PURPOSE_PARENT_PID`` is set. The process-level tests SIGKILL ``scripts/run_stack.py`` in
 simulated time on domain 73 once the graph is up and time how long its children (and their
 children: the tracker's gain worker and multiprocessing's resource tracker) take to go, then

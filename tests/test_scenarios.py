@@ -1,5 +1,5 @@
 """Issue 14 item 4's scenarios without a graph: the event schedules, the figures from arrays
-(scripts/_scenarios.py), run_stack's --scenario options and summary fields, and the re-plan
+(purpose_tools/scenarios.py), run_stack's --scenario options and summary fields, and the re-plan
 core's guess for a target moved off full reach (purpose_planner.replan)."""
 
 from __future__ import annotations

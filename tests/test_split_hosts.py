@@ -1,6 +1,6 @@
 """Two hosts as deployed: ``run_stack.py --split-hosts`` puts the planner (and the orchestrator) in
 network namespace purpose_ws, driver and tracker in purpose_rt, joined by a veth pair with
-unicast-only Fast DDS (scripts/_netns.py, purpose_ros/split_hosts.py). Needs root and iproute2;
+unicast-only Fast DDS (purpose_tools/netns.py, purpose_ros/split_hosts.py). Needs root and iproute2;
 otherwise every test here skips with the reason. Domain id 75. Every test removes the namespaces
 (also on failure) and checks that none is left.
 
