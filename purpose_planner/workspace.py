@@ -59,7 +59,8 @@ class WorkspaceSamples:
     """Joint-space samples within the joint range and their workspace images.
 
     Attributes:
-        q: (n, 3) rad; p: (n, 2) m EE positions; J: (n, 2, 3) EE Jacobians; tree: kNN over p.
+        q: (m, n) rad; p: (m, 2) m EE positions (3 in 3-D); J: (m, 2, n) EE Jacobians (3 rows in
+        3-D); tree: kNN over p.
     """
 
     q: np.ndarray
@@ -77,7 +78,7 @@ def sample_joint_space(robot: Robot = REFERENCE_ROBOT, step_rad: float = SAMPLE_
     """Grid-sample the joint range of ``robot`` with ``step_rad`` and map it to the workspace."""
     axes = [np.linspace(lo, hi, int(round((hi - lo) / step_rad)) + 1)
             for lo, hi in zip(robot.q_min, robot.q_max, strict=True)]
-    q = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    q = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
     p = fk_np(q, robot.lengths_m)
     J = jacobian_np(q, robot.lengths_m)
     return WorkspaceSamples(q=q, p=p, J=J, tree=cKDTree(p))
@@ -110,6 +111,7 @@ class RadiusNormaliser:
     """Smooth kNN-maximum of alpha and beta over the workspace (see module docstring)."""
 
     def __init__(self, robot: Robot = REFERENCE_ROBOT, samples: WorkspaceSamples | None = None):
+        self.robot = robot
         self.samples = samples if samples is not None else sample_joint_space(robot)
         reach = robot.reach_m + GRID_STEP_M
         self.grid_x = np.arange(-reach, reach + 1e-9, GRID_STEP_M)
@@ -156,7 +158,7 @@ class RadiusNormaliser:
         radius = alpha_np if name == "alpha" else beta_np
         r = radius(J, np.asarray(v)[None, :])
         if q is not None:
-            Jq = jacobian_np(np.asarray(q)[None, :], REFERENCE_ROBOT.lengths_m)
+            Jq = jacobian_np(np.asarray(q)[None, :], self.robot.lengths_m)
             r = np.append(r, radius(Jq, np.asarray(v)[None, :]))
         return float(r.max())
 

@@ -334,3 +334,33 @@ def test_3d_normaliser_is_positive_smooth_and_fits_the_knn_maximum(panda):
         a_, b_, G = grad(samples.p[k], v)
         assert np.isfinite(float(a_)) and np.isfinite(float(b_)) and np.all(np.isfinite(np.asarray(G)))
         assert np.exp(float(a_)) > 0 and np.exp(float(b_)) > 0
+
+
+def test_four_link_planar_arm_keeps_the_2d_forms():
+    """The shipped 4-link arm: the planar numpy Jacobian equals its hand model's, and the 2-D normaliser
+    built on its own workspace (the point's own Jacobian from its own lengths) is positive and close to
+    the literal kNN maximum at sample points."""
+    from purpose_planner.workspace import RadiusNormaliser, sample_joint_space
+    from purpose_robot.model import build_arm_model
+    from purpose_robot.robot_files import shipped_robot
+
+    robot = shipped_robot("planar4_arm").robot
+    hand = build_arm_model(robot)
+    rng = np.random.default_rng(40)
+    q = rng.uniform(robot.q_min, robot.q_max, size=(10, 4))
+    J = jacobian_np(q, robot.lengths_m)
+    assert J.shape == (10, 2, 4)
+    for i in range(10):
+        np.testing.assert_allclose(J[i], np.asarray(hand.jac(q[i])), atol=1e-12)
+        np.testing.assert_allclose(fk_np(q[i], robot.lengths_m)[0], np.asarray(hand.fk(q[i])).ravel(), atol=1e-12)
+    samples = sample_joint_space(robot, step_rad=np.pi / 9)
+    norm = RadiusNormaliser(robot, samples)
+    errs = []
+    for k in rng.integers(len(samples.q), size=40):
+        th = rng.uniform(0, np.pi)
+        v = np.array([np.cos(th), np.sin(th)])
+        for name in ("alpha", "beta"):
+            smooth = norm.max_radius_np(name, samples.p[k], v)
+            assert smooth > 0
+            errs.append(abs(smooth / norm.exact_max_radius_np(name, samples.p[k], v, samples.q[k]) - 1))
+    assert np.median(errs) < 0.08, np.median(errs)  # measured 3.9 % (2026-12-23)
