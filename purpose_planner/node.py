@@ -393,6 +393,11 @@ class PlannerService:
         warm_start = bool(d.pop("warm_start", False))  # the service's option, not the problem's
         replan_field = d.pop("replan", None)
         replan_wanted = None if replan_field is None else bool(replan_field)
+        if d.get("phases") is not None:     # the re-planning loop knows the three tasks only
+            if replan_wanted:
+                return self._refuse(request_id, "invalid_request", "replan: not available with phases",
+                                    field_path="$.replan")
+            replan_wanted = False
         current_fields = None
         if d.get("start_q_rad") == START_CURRENT:  # resolved by the worker; the rest checked now
             if self.current_state is None:

@@ -274,11 +274,16 @@ def test_the_node_service_serves_a_phases_request_with_the_real_planner(planner,
     from purpose_planner.node import PlannerService, _default_parse_request
 
     _, plan = example
-    results, trajs = [], []
-    svc = PlannerService(planner, results.append, lambda rid, a: trajs.append((rid, a)), _default_parse_request)
+    results, trajs, replans = [], [], []
+    svc = PlannerService(planner, results.append, lambda rid, a: trajs.append((rid, a)), _default_parse_request,
+                         on_plan=lambda r, p: replans.append(r), replan_default=True)
     doc = {"request_id": "lift-throw", **json.loads(EXAMPLE.read_text())}
+    refused = svc.submit(json.dumps({**doc, "replan": True}))     # the re-planning loop knows 3 tasks
+    assert refused is not None and refused["status"] == "invalid_request"
+    assert "replan: not available with phases" in refused["message"]
     assert svc.submit(json.dumps(doc)) is None
     res = svc.process_one()
+    assert replans == []        # the node re-plans by default here, but not a phases plan
     assert res["ok"] and res["task"] == "fast", res
     assert [ph["end"] for ph in res["metrics"]["phases"]] == ["rest", "release"]
     assert res["metrics"]["release"]["speed_mps"] == pytest.approx(plan.metrics["release"]["speed_mps"], rel=1e-6)
