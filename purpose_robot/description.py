@@ -69,6 +69,8 @@ class JointLimits:
 class Actuator:
     """Series-elastic actuator of one joint (motor, strain-wave gear, torsional spring) and its drive.
 
+    No defaults: every value comes from the robot's actuator file (``robots/*.actuators.yaml``).
+
     The paper gives only power, continuous torque and rated speed (and the 30 Hz DOB); the rest
     are plausible values for a 400 W / 200 W brushless SEA chosen by the simulator
     (``sea_driver_sim``) and justified in ``docs/sea_driver_sim.md``. Torques and speeds are
@@ -106,14 +108,14 @@ class Actuator:
     peak_torque_nm: float
     continuous_torque_nm: float
     no_load_speed_rad_s: float
-    gear_viscous_nms_rad: float = 1.0
-    gear_coulomb_nm: float = 2.0
-    motor_encoder_counts: int = 2**14
-    link_encoder_counts: int = 2**19
-    torque_kp: float = 9.0
-    torque_kd_s: float = 0.045
-    torque_derivative_filter_hz: float = 200.0
-    dob_cutoff_hz: float = 30.0
+    gear_viscous_nms_rad: float
+    gear_coulomb_nm: float
+    motor_encoder_counts: int
+    link_encoder_counts: int
+    torque_kp: float
+    torque_kd_s: float
+    torque_derivative_filter_hz: float
+    dob_cutoff_hz: float
 
     @property
     def reflected_inertia_kgm2(self) -> float:
