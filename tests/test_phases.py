@@ -300,3 +300,18 @@ def test_a_phases_request_survives_its_dict_round_trip():
     assert back.to_dict() == req.to_dict()
     assert [ph.task_weights for ph in back.phases] == [ph.task_weights for ph in req.phases]
     assert (back.task, back.grid, back.target_m, back.payload) == (req.task, req.grid, req.target_m, req.payload)
+
+
+def test_a_release_at_a_given_speed_and_angle(planner):
+    """A release end with speed_mps: the EE leaves at exactly that speed along angle_deg (this
+    file's kinematics on the plan), then the braking brings the arm to rest."""
+    req = PlanRequest.from_dict({"payload_kg": 2.0, "phases": [
+        {"task": "fast", "grid": 12, "duration_s": [0.3, 3.0],
+         "end": {"type": "release", "angle_deg": 60.0, "speed_mps": 3.0}}]}).validated()
+    plan = planner.plan(req)
+    assert plan.ok, plan.message
+    at = plan.sample_many(np.array([plan.t[plan.release_index]]))
+    v = ee_velocity(at["q"], at["qd"])[0]
+    assert np.hypot(*v) == pytest.approx(3.0, abs=1e-4)
+    assert math.degrees(math.atan2(v[1], v[0])) == pytest.approx(60.0, abs=1e-3)
+    assert np.max(np.abs(plan.qd[-1])) < 1e-6
