@@ -18,8 +18,9 @@ FK + position Jacobian, prints per function:
 
 Then, for every shipped robot (``purpose_robot/robots``: the reference arm, the 4-link planar arm,
 the 7-DOF Panda) loaded from its URDF and actuator file, the same columns for the adam functions
-generated from its URDF (and the hand model for the planar arms): how the generated functions
-grow with the number of joints.
+generated from its URDF, the generic recursive Newton-Euler of ``purpose_robot.rnea`` ("rnea",
+inverse dynamics only) and the hand model for the planar arms: how the generated functions grow
+with the number of joints.
 
 Times are the lower quartile over batches of 20 calls; the hand/adam pairs are timed
 interleaved in the same batches' loop, so their ratios are what to read on this noisy 2-core
@@ -211,6 +212,7 @@ def robot_table(args: argparse.Namespace, folder: Path) -> None:
         kin = {"adam": ca.Function("adam_kin", [qs], [adam.fk(qs), adam.jac(qs)])}
         funcs = {"M(q)": {"adam": adam.mass}, "inverse dynamics": {"adam": adam.inverse_dynamics},
                  "FK + Jacobian": kin}
+        funcs["inverse dynamics"]["rnea"] = robot.rnea()   # purpose_robot.rnea: generic Newton-Euler
         if hand is not None:
             funcs["M(q)"]["hand"] = hand.mass
             funcs["inverse dynamics"]["hand"] = hand.rnea

@@ -133,6 +133,15 @@ class RobotModel:
                                  f"({self.planar_reason}); only its URDF dynamics are available")
         return self.planar
 
+    def rnea(self) -> Any:
+        """``rnea(q, qd, qdd, payload_kg) -> u``: the generic recursive Newton-Euler of
+        ``purpose_robot.rnea`` (one SX ca.Function; equal to ``dynamics().inverse_dynamics``,
+        ~9x fewer instructions on the Panda)."""
+        from purpose_robot.rnea import build_rnea
+
+        return build_rnea(self.rooted_at_base(), self.base_frame, self.payload_frame, self.gravity_base_mps2,
+                          self.urdf_path)
+
     def dynamics(self) -> UrdfDynamics:
         """CasADi dynamics from the URDF (adam-robotics); positions (x, y) of the base frame for
         a planar arm, (x, y, z) otherwise; the payload mass is an input."""
@@ -143,26 +152,8 @@ class RobotModel:
                                    payload_link=True)
 
     def rooted_at_base(self) -> str:
-        """The URDF with the base frame as its root: the fixed joints and links above it dropped
-        (they never move; gravity is already in the base frame). adam then applies no constant
-        mount rotation (cos(pi/2) = 6e-17 entries would survive into every expression: the
-        reference arm's inverse dynamics was 1481 SX instructions through its world mount,
-        899 without). Unchanged if anything else hangs off the links above the base."""
-        u = _parse(self.urdf_text, self.urdf_path)
-        upstream = _chain(u, self.base_frame)
-        if not upstream:
-            return self.urdf_text
-        root = ET.fromstring(self.urdf_text)
-        drop_links = {str(j.find("parent").get("link")) for j in upstream}  # type: ignore[union-attr]
-        drop_joints = {str(j.get("name")) for j in upstream}
-        for j in root.findall("joint"):
-            if str(j.get("name")) not in drop_joints and str(j.find("parent").get("link")) in drop_links:  # type: ignore[union-attr]
-                return self.urdf_text
-        for el in list(root):
-            name = el.get("name")
-            if (el.tag == "link" and name in drop_links) or (el.tag == "joint" and name in drop_joints):
-                root.remove(el)
-        return ET.tostring(root, encoding="unicode")
+        """The URDF with the base frame as its root (see :func:`rooted_at`)."""
+        return rooted_at(self.urdf_text, self.base_frame, self.urdf_path)
 
 
 # ---------------------------------------------------------------- the actuator file
@@ -385,6 +376,29 @@ def _planar(u: _Urdf, chain: list[ET.Element], moving: list[ET.Element], base: s
     if side:
         return [], 0.0, f"links off the chain carry mass: {side}"
     return links, base_mass, ""
+
+
+def rooted_at(text: str, base_frame: str, where: str = "URDF") -> str:
+    """The URDF with ``base_frame`` as its root: the fixed joints and links above it dropped
+    (they never move; gravity is then given in the base frame). adam then applies no constant
+    mount rotation (cos(pi/2) = 6e-17 entries would survive into every expression: the
+    reference arm's inverse dynamics was 1481 SX instructions through its world mount, 899
+    without). Unchanged if anything else hangs off the links above the base."""
+    u = _parse(text, where)
+    upstream = _chain(u, base_frame)
+    if not upstream:
+        return text
+    root = ET.fromstring(text)
+    drop_links = {str(j.find("parent").get("link")) for j in upstream}  # type: ignore[union-attr]
+    drop_joints = {str(j.get("name")) for j in upstream}
+    for j in root.findall("joint"):
+        if str(j.get("name")) not in drop_joints and str(j.find("parent").get("link")) in drop_links:  # type: ignore[union-attr]
+            return text
+    for el in list(root):
+        name = el.get("name")
+        if (el.tag == "link" and name in drop_links) or (el.tag == "joint" and name in drop_joints):
+            root.remove(el)
+    return ET.tostring(root, encoding="unicode")
 
 
 def load_robot(urdf_path: str | Path, actuators_path: str | Path) -> RobotModel:

@@ -400,3 +400,32 @@ def test_shipped_robot_matches_pinocchio(shipped, payload):
         _close(dyn.fk(q), data.oMf[base].actInv(data.oMf[ee]).translation[axes])
         J = pin.getFrameJacobian(model, data, ee, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
         _close(dyn.jac(q), (R_wb.T @ J)[axes])
+
+
+# ---- the generic recursive Newton-Euler (purpose_robot.rnea) against Pinocchio ----
+
+@pytest.mark.parametrize("payload", (0.0, 2.5))
+def test_generic_rnea_of_shipped_robots_matches_pinocchio(shipped, payload):
+    robot, _ = shipped
+    f = robot.rnea()
+    model, data = _pinocchio(_with_payload_link(robot.urdf_text, robot.payload_frame, payload),
+                             (0, 0, -robot.gravity_mps2))
+    for q, qd, qdd in _shipped_states(robot, 12, seed=23):
+        _close(np.asarray(f(q, qd, qdd, payload)).ravel(), pin.rnea(model, data, q, qd, qdd))
+
+
+def test_generic_rnea_merges_fixed_children_and_rotated_bases():
+    """The spatial test arm (rotated mount, skewed axes, rotated full inertias) with a 0.8 kg sensor fixed
+    off-axis to l2 (rotated): equal to Pinocchio's RNEA (which merges fixed bodies its own way)."""
+    from purpose_robot.rnea import build_rnea
+
+    sensor = ('<link name="sensor"><inertial><origin xyz="0.03 -0.02 0.05" rpy="0.2 0.1 -0.3"/><mass value="0.8"/>'
+              '<inertia ixx="2e-3" ixy="1e-4" ixz="0" iyy="3e-3" iyz="-2e-4" izz="1e-3"/></inertial></link>'
+              '<joint name="sensor_mount" type="fixed"><parent link="l2"/><child link="sensor"/>'
+              '<origin xyz="0.1 0.05 -0.07" rpy="0.4 -0.2 0.9"/></joint></robot>')
+    for payload in (0.0, 1.3):
+        text = _spatial_urdf(payload).replace("</robot>", sensor)
+        f = build_rnea(text, "base", "tool", _MOUNT.rotation.T @ G_WORLD)
+        model, data = _pinocchio(text, G_WORLD)
+        for q, qd, qdd in _states(n_joints=4, n=12, seed=24):
+            _close(np.asarray(f(q, qd, qdd, payload)).ravel(), pin.rnea(model, data, q, qd, qdd))
