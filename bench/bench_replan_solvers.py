@@ -39,9 +39,6 @@ def prebuild(planner: Planner, req: PlanRequest, target: tuple[float, float], me
     t0 = time.perf_counter()
     for r in (req, replace(req, target_m=target)):
         rp.warm_up(planner, r, method)
-        if method == "full":
-            for n in range(r.grid, rp.MIN_INTERVALS - 1, -1):
-                planner._transcription(replace(r, grid=n).validated(planner.robot)).solver(rp._full_pass(planner))
     return time.perf_counter() - t0
 
 

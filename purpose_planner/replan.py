@@ -134,7 +134,7 @@ class ReplanResult:
     status: str = "ok"
     lam: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     knot: int | None = None      # the in-force plan's knot the splice is on
-    intervals: int = 0           # the new plan's intervals (the in-force plan's less ``knot``)
+    intervals: int = 0           # the new plan's intervals (rti: the iterate's less ``knot``)
     detail: dict[str, Any] = field(default_factory=dict)   # the real-time iteration's timings
     candidate: Plan | None = field(default=None, repr=False)  # rti: this step's iterate (used or not)
     method: str = ""             # the solve this sample ran ("rti", or "full": its fallback)
@@ -161,17 +161,44 @@ def warm_up(planner: Planner, request: PlanRequest, method: str) -> None:
         if tr.n_phases > 1:
             continue
         # the shrinking horizon: every grid from the task's down to MIN_INTERVALS intervals; the
-        # full fallback's pass where a moved target lands (inside the reach)
+        # full fallback's pass on the task's grid
+        tr.solver(_full_pass(planner))
         for n in range(r.grid, MIN_INTERVALS - 1, -1):
-            trn = planner._transcription(replace(r, grid=n).validated(planner.robot))
-            rti_solver(trn)
-            if not trn.fixed_final_pose:
-                trn.solver(_full_pass(planner))
+            rti_solver(planner._transcription(replace(r, grid=n).validated(planner.robot)))
 
 
 def _full_pass(planner: Planner) -> str:
     first = planner.options.passes[0]
     return first + "_warm" if first in ("fatrop", "ipopt") else first
+
+
+def shifted_guess(tr: Transcription, plan: Plan, t_from: float, duration_s: float, x0: np.ndarray,
+                  u0: np.ndarray, u_max: np.ndarray) -> np.ndarray:
+    """w of ``plan`` from its time ``t_from`` over ``duration_s`` on ``tr``'s grid (one phase),
+    its start replaced by ``x0`` and first knot torque by ``u0`` (Nm): the old polynomials
+    re-gridded onto other intervals (defects of 1-5 Nm; the full solve's guess on the task's grid,
+    which needs no solver per grid)."""
+    N, d = tr.grid, tr.degree
+    T_old = plan.duration_s
+    # the remaining part of the old plan, stretched onto the new duration
+    scale = max(T_old - t_from, 1e-6) / duration_s
+    s_knots = np.arange(N + 1) / N
+    s_col = (np.arange(N)[:, None] + tr.tau[None, 1:]) / N
+    t_knots = plan.t[0] + t_from + scale * duration_s * s_knots
+    t_col = plan.t[0] + t_from + scale * duration_s * s_col.ravel()
+    kn = plan.sample_many(t_knots)
+    co = plan.sample_many(t_col)
+    X = np.hstack([kn["q"], kn["qd"] * scale])
+    Xc = np.concatenate([co["q"], co["qd"] * scale], axis=1).reshape(N, d, 6)
+    # the start's offset fades out along the horizon (the error the tracker removes)
+    offset = x0 - X[0]
+    X = X + (1.0 - s_knots)[:, None] * offset
+    Xc = Xc + (1.0 - s_col)[:, :, None] * offset[None, None, :]
+    U = kn["u"] / u_max
+    n_uk = tr.n_torque_knots
+    U = U[:n_uk] if n_uk <= N + 1 else np.vstack([U, U[-1:]])
+    U[0] = u0 / u_max
+    return tr.pack(np.array([duration_s]), X, Xc, U)
 
 
 def strong_pose_at(robot: Any, target_m: np.ndarray, q_ref: np.ndarray, force_dir: np.ndarray) -> np.ndarray | None:
@@ -572,7 +599,11 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     robot = planner.robot
     # the start must be inside the NLP's box (the encoders' error at a range bound)
     x0[:3] = np.clip(x0[:3], robot.q_min, robot.q_max)
-    kw: dict[str, Any] = {"start_q_rad": tuple(float(v) for v in x0[:3]), "grid": n_left}
+    # rti: the iterate's remaining intervals (a shrinking horizon on its grid); full: the task's
+    # grid over the remaining time (one solver per structure, not one per grid: fatrop's build is
+    # 1-7 s a grid)
+    grid = n_left if method == "rti" else int(base.grid)
+    kw: dict[str, Any] = {"start_q_rad": tuple(float(v) for v in x0[:3]), "grid": grid}
     if target_m is not None:
         kw["target_m"] = (float(target_m[0]), float(target_m[1]))
     if payload_kg is not None:
@@ -607,7 +638,11 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     lbw[ix["U"]:ix["U"] + 3] = np.clip(u0_bar - band, -1.0, 1.0)
     ubw[ix["U"]:ix["U"] + 3] = np.clip(u0_bar + band, -1.0, 1.0)
     par = planner._parameters(req)
-    w0 = knot_guess(tr, it.plan, j, x0, robot.u_max)
+    if grid == n_left:
+        w0 = knot_guess(tr, it.plan, j, x0, robot.u_max)
+    else:
+        w0 = shifted_guess(tr, it.plan, float(it.plan.t[j] - it.plan.t[0]), remaining, x0,
+                           u0_bar * robot.u_max, robot.u_max)
     if final_q is None and req.task != "fast":
         target = np.asarray(req.target, float)
         if np.linalg.norm(fk_np(it.plan.q[-1], robot.lengths_m)[0] - target) > RETARGET_MIN_M:
@@ -617,7 +652,7 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     w0 = np.clip(w0, lbw, ubw)
     # the multipliers: the iterate's, shifted by the dropped intervals
     lam_x = lam_g = None
-    if it.lam_x is not None and it.lam_g is not None:
+    if it.lam_x is not None and it.lam_g is not None and grid == n_left:
         lam_x, lam_g = shift_multipliers(tr, j, it.lam_x, it.lam_g)
     t_solve = time.perf_counter()
     detail: dict[str, Any] = {}
@@ -660,7 +695,7 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     viol = float(rep["constraint_violation"])
     res = ReplanResult(False, None, splice_s, state_stamp_s, solve_s=solve_s, iterations=int(rep["iterations"]),
                        violation=viol, status=str(rep["status"]), lam=(out["lam_x"], out["lam_g"]),
-                       knot=j, intervals=n_left, detail=detail, method=method)
+                       knot=j, intervals=grid, detail=detail, method=method)
     if not np.all(np.isfinite(out["w"])):
         res.status = f"not used: {rep['status']}, not finite"
         res.total_s = time.perf_counter() - t_wall

@@ -115,7 +115,7 @@ def test_a_replan_starts_at_the_predicted_state_with_the_feedforward_in_force(pl
     assert res.plan is not None and res.plan.ok
     # the splice is the first knot of the plan in force at least the lead after the state
     k = int(np.nonzero(plan.t - plan.t[0] >= t_state + 0.05)[0][0])
-    assert res.knot == k and res.intervals == len(plan.t) - 1 - k
+    assert res.knot == k and res.intervals == len(plan.t) - 1   # full: the task's grid
     assert res.splice_s == pytest.approx(plan.t[k] - plan.t[0])
     assert res.splice_s - plan.t[k - 1] < t_state + 0.05
     q_s, qd_s, _, u_s = plan.sample(plan.t[k])
@@ -127,8 +127,8 @@ def test_a_replan_starts_at_the_predicted_state_with_the_feedforward_in_force(pl
     assert np.abs(res.plan.u[0] - u_s).max() <= rp.U0_BAND_NM + 1e-6
     assert res.jump_u_nm <= rp.U0_BAND_NM + 1e-6
     assert res.jump_q_rad == pytest.approx(float(np.abs(err).max()), abs=1e-9)
-    # the shrinking horizon: the rest of the task on the remaining intervals, ending at rest
-    assert len(res.plan.t) == len(plan.t) - k
+    # the shrinking horizon: the rest of the task, ending at rest
+    assert len(res.plan.t) == len(plan.t)
     assert res.plan.duration_s < plan.duration_s - t_state
     np.testing.assert_allclose(res.plan.qd[-1], 0.0, atol=1e-9)
 
