@@ -1,18 +1,21 @@
 """The paper's open directions as planner options, measured side by side (issue 16 items 1, 3, 4).
 
-    .venv/bin/python bench/bench_open_directions.py [--runs 3] [--only direction,magnitude,phases]
+    .venv/bin/python bench/bench_open_directions.py [--runs 3] [--compiled] [--targets reference]
+                                                    [--only direction,magnitude,control,phases]
 
 - direction: ``direction_mode`` "next_point" (the paper's) against "toward_target" on the tasks
-  with a motion-direction term (fast, blend);
-- magnitude: ``pose_magnitude`` off against on, on the three reference tasks;
+  with a motion-direction term (fast, blend; blend also at two other targets);
+- magnitude: ``pose_magnitude`` off against on, on the three reference tasks (and blend at the
+  two other targets);
 - control: is the magnitude weights' effect their distribution over the grid points? Blend with
   the paper's cost but R_pv, R_pf scaled by the magnitude plan's time-averaged factors
   (|pd| / (1 m/s) and |F| / |F_static| at its knots), against the magnitude plan;
 - phases: the reference example ``purpose_planner/examples/lift_then_throw.json``.
 
 Each variant is planned cold ``--runs`` times, the variants of one task alternating in one
-process (uncompiled solvers, built before the timed runs), so their solve times are comparable
-with each other on this shared machine, not across machines or runs. Per variant: status,
+process (solvers built, and with ``--compiled`` compiled, before the timed runs), so their solve
+times are comparable with each other on this shared machine, not across machines or runs. Per
+variant: status,
 iterations, the median (min) solve time, the objective (its own cost), duration, peak and RMS
 torque and the fast task's release speed. The objectives of two variants are different costs
 (the options change the cost), so they are not compared with each other; the task's figures are.
@@ -37,12 +40,12 @@ import numpy as np  # noqa: E402
 
 from purpose_planner.phases import EXAMPLES  # noqa: E402
 from purpose_planner.planner import Planner, PlanRequest  # noqa: E402
-from purpose_planner.tasks import TABLE_I  # noqa: E402
+from purpose_planner.tasks import TABLE_I, PlannerOptions  # noqa: E402
 from purpose_robot.description import REFERENCE_ROBOT  # noqa: E402
 from purpose_robot.model import arm_model  # noqa: E402
 
 # other blend targets (6 kg from hanging): is the magnitude weights' effect more than one local optimum?
-MAGNITUDE_TARGETS = ((0.4, 0.6), (-0.3, 0.7))
+MAGNITUDE_TARGETS: list[tuple[float, float]] = [(0.4, 0.6), (-0.3, 0.7)]
 
 
 def mean_factors(plan: Any) -> tuple[float, float]:
@@ -98,11 +101,18 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--only", default="direction,magnitude,control,phases")
+    ap.add_argument("--compiled", action="store_true",
+                    help="compiled solvers (each new structure compiles for minutes first, outside the timing)")
+    ap.add_argument("--targets", default="all", choices=("all", "reference"),
+                    help="reference: only the reference tasks' own targets")
     args = ap.parse_args()
     parts = set(args.only.split(","))
-    planner = Planner()
+    if args.targets == "reference":
+        MAGNITUDE_TARGETS[:] = []
+    planner = Planner(options=PlannerOptions(compiled=args.compiled))
     print(f"# bench_open_directions, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
-          f"{platform.node()}, load {os.getloadavg()[0]:.1f}, runs {args.runs}, uncompiled")
+          f"{platform.node()}, load {os.getloadavg()[0]:.1f}, runs {args.runs}, "
+          f"{'compiled' if args.compiled else 'uncompiled'}")
     if "direction" in parts:
         print("\n## direction_mode (items 3)\n" + HEADER)
         for task, target in [("fast", None), ("blend", None)] + [("blend", t) for t in MAGNITUDE_TARGETS]:
