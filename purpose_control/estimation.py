@@ -75,16 +75,20 @@ from typing import Any
 
 import casadi as ca
 
+from purpose_control.reference import UrdfArm, arm_dynamics
 from purpose_robot.description import REFERENCE_ROBOT, Robot
-from purpose_robot.model import arm_model
 
-# Layout of the observer's state vector (one flat array, carried between calls).
-_Q, _QD, _P0, _P1, _V0, _V1, _R0 = (slice(3 * i, 3 * i + 3) for i in range(7))
-_F0, _PSI = slice(21, 23), slice(23, 25)
-_DM, _INFO, _INIT = 25, 26, 27
-N_STATE = 28
+
+# Layout of the observer's state vector (one flat array, carried between calls), for n joints:
+# q, qd, p0, p1, v0, v1, r0 (n each), f0, psi (2 each), dm, info, init.
+def _layout(n: int) -> tuple[list[slice], slice, slice, int, int, int, int]:
+    joints = [slice(n * i, n * i + n) for i in range(7)]
+    return joints, slice(7 * n, 7 * n + 2), slice(7 * n + 2, 7 * n + 4), 7 * n + 4, 7 * n + 5, 7 * n + 6, 7 * n + 7
+
+
+N_STATE = 28  # (the reference arm's 3 joints: 7 n + 7)
 # Outputs: force (2), payload (1), observability (1), total EE force of the nominal model (2),
-# re-initialised this call (1), the joint-space residual r_0 (3).
+# re-initialised this call (1), the joint-space residual r_0 (n).
 N_OUT = 10
 N_PAR = 9
 MAX_PAYLOAD_ESTIMATE_KG = 50.0
@@ -169,17 +173,23 @@ class ForceEstimate:
 
 
 @lru_cache(maxsize=4)
-def observer_function(robot: Robot = REFERENCE_ROBOT) -> ca.Function:
+def observer_function(robot: Robot | UrdfArm = REFERENCE_ROBOT) -> ca.Function:
     """The observer step as one CasADi function (see the module docstring):
     ``step(meas[9] = q, qd, tau; dt; x[28]; par[9]) -> (x_next[28], out[10])`` with
     ``par = [m0, K_o, lambda^2, payload forgetting factor, max_gap_s, max_jump_rad,
-    min_payload_info, estimate_payload, damping_below_m^2]``."""
-    model = arm_model(robot)
-    meas = ca.SX.sym("meas", 9)
+    min_payload_info, estimate_payload, damping_below_m^2]`` (3 joints; n joints: meas[3 n],
+    x[7 n + 7], out[7 + n]). Planar arms only (the force is (fx, fy)); ValueError otherwise."""
+    model = arm_dynamics(robot)
+    n = robot.n_joints
+    if int(model.jac.size1_out(0)) != 2:
+        raise ValueError(f"the external force estimator supports planar arms (a 2-row EE Jacobian); {robot!r} "
+                         "is spatial")
+    (_Q, _QD, _P0, _P1, _V0, _V1, _R0), _F0, _PSI, _DM, _INFO, _INIT, n_state = _layout(n)
+    meas = ca.SX.sym("meas", 3 * n)
     dt = ca.SX.sym("dt")
-    x = ca.SX.sym("x", N_STATE)
+    x = ca.SX.sym("x", n_state)
     par = ca.SX.sym("par", N_PAR)
-    q, qd, tau = meas[0:3], meas[3:6], meas[6:9]
+    q, qd, tau = meas[0:n], meas[n:2 * n], meas[2 * n:3 * n]
     m0, k_o, lam2, forget, max_gap, max_jump, min_info, fit, s2_damp = (par[i] for i in range(N_PAR))
     m = ca.SX.sym("m")
     mass = model.mass(q, m)
@@ -255,16 +265,18 @@ class ExternalForceEstimator:
         ValueError: an option out of range.
     """
 
-    def __init__(self, options: EstimatorOptions | None = None, robot: Robot = REFERENCE_ROBOT) -> None:
+    def __init__(self, options: EstimatorOptions | None = None, robot: Robot | UrdfArm = REFERENCE_ROBOT) -> None:
         self.options = (options if options is not None else EstimatorOptions()).validated()
         opt = self.options
         self._fn = observer_function(robot)
-        self._meas = array("d", [0.0] * 9)
+        self.n_joints = n = int(robot.n_joints)
+        self._n_state = _layout(n)[-1]
+        self._meas = array("d", [0.0] * (3 * n))
         self._dt = array("d", [0.0])
-        self._x = array("d", [0.0] * N_STATE)
-        self._x_next = array("d", [0.0] * N_STATE)
+        self._x = array("d", [0.0] * self._n_state)
+        self._x_next = array("d", [0.0] * self._n_state)
         self._par = array("d", [0.0] * N_PAR)
-        self._out = array("d", [0.0] * N_OUT)
+        self._out = array("d", [0.0] * (7 + n))
         buf, self._eval = self._fn.buffer()
         # (the stubs ask for a size argument; the SWIG binding takes it from the buffer itself)
         buf.set_arg(0, memoryview(self._meas))  # type: ignore[call-arg]
@@ -290,8 +302,8 @@ class ExternalForceEstimator:
 
     def reset(self) -> None:
         """Forget everything (the payload estimate goes back to nominal)."""
-        self._x[:] = array("d", [0.0] * N_STATE)
-        self._out[:] = array("d", [0.0] * N_OUT)
+        self._x[:] = array("d", [0.0] * self._n_state)
+        self._out[:] = array("d", [0.0] * (7 + self.n_joints))
         self._out[2] = self.options.payload_kg
         self._t_prev: float | None = None
         self.t_s = math.nan
@@ -308,10 +320,16 @@ class ExternalForceEstimator:
             False if the state was refused (a non-finite value; nothing changes).
         """
         m = self._meas
-        m[0], m[1], m[2] = q[0], q[1], q[2]
-        m[3], m[4], m[5] = qd[0], qd[1], qd[2]
-        m[6], m[7], m[8] = tau[0], tau[1], tau[2]
-        if not math.isfinite(m[0] + m[1] + m[2] + m[3] + m[4] + m[5] + m[6] + m[7] + m[8]):
+        n = self.n_joints
+        if n == 3:  # (the reference arm: element-wise is the cheapest on the 1 kHz path)
+            m[0], m[1], m[2] = q[0], q[1], q[2]
+            m[3], m[4], m[5] = qd[0], qd[1], qd[2]
+            m[6], m[7], m[8] = tau[0], tau[1], tau[2]
+            total = m[0] + m[1] + m[2] + m[3] + m[4] + m[5] + m[6] + m[7] + m[8]
+        else:
+            m[0:n], m[n:2 * n], m[2 * n:3 * n] = array("d", q), array("d", qd), array("d", tau)
+            total = sum(m)
+        if not math.isfinite(total):
             self.rejected += 1
             return False
         dt = 0.0 if self._t_prev is None else t_s - self._t_prev
@@ -348,9 +366,9 @@ class ExternalForceEstimator:
         return (self._out[4], self._out[5])
 
     @property
-    def residual_nm(self) -> tuple[float, float, float]:
+    def residual_nm(self) -> tuple[float, ...]:
         """The nominal model's generalized residual r (joint space, low-passed; Nm per joint)."""
-        return (self._out[7], self._out[8], self._out[9])
+        return tuple(self._out[7:7 + self.n_joints])
 
     def estimate(self) -> ForceEstimate:
         return ForceEstimate(self.t_s, self.force_n, self.payload_kg, self.observability, self.total_force_n)

@@ -22,11 +22,10 @@ from typing import Any, Protocol
 import casadi as ca
 import numpy as np
 
-from purpose_control.reference import Reference
+from purpose_control.reference import Reference, UrdfArm, arm_dynamics
 from purpose_control.tracker import Command, PreparedTrajectory, Tracker, TrackerOptions, prepare
 from purpose_control.tvlqr import GainSchedule
 from purpose_robot.description import REFERENCE_ROBOT, Robot
-from purpose_robot.model import arm_model
 
 
 class Plant(Protocol):
@@ -46,10 +45,10 @@ class RigidArmPlant:
     """The rigid model itself (one compiled RK4 step per sub-step) with its own payload, as a plant."""
 
     def __init__(self, payload_kg: float, q0_rad: np.ndarray, dt_s: float = 1e-3, substeps: int = 1,
-                 robot: Robot = REFERENCE_ROBOT):
+                 robot: Robot | UrdfArm = REFERENCE_ROBOT):
         self.payload_kg = payload_kg
         self.q = np.asarray(q0_rad, float).copy()
-        self.qd = np.zeros(3)
+        self.qd = np.zeros_like(self.q)
         self.t_s = 0.0
         self.dt_s = dt_s
         self.substeps = substeps
@@ -60,7 +59,8 @@ class RigidArmPlant:
         x = np.r_[self.q, self.qd]
         for _ in range(self.substeps):
             x = np.asarray(self._step(x, tau_nm, self.payload_kg, h)).ravel()
-        self.q, self.qd = x[:3], x[3:]
+        nj = self.q.shape[0]
+        self.q, self.qd = x[:nj], x[nj:]
         self.t_s += self.dt_s
 
     def measure(self) -> RigidMeasurement:
@@ -68,16 +68,17 @@ class RigidArmPlant:
 
 
 @lru_cache(maxsize=2)
-def _rk4_function(robot: Robot) -> ca.Function:
-    """(x (6,), u (3,), payload_kg, h) -> x after one RK4 step of the rigid dynamics (compiled)."""
-    fd = arm_model(robot).forward_dynamics
-    x = ca.SX.sym("x", 6)
-    u = ca.SX.sym("u", 3)
+def _rk4_function(robot: Robot | UrdfArm) -> ca.Function:
+    """(x (2n,), u (n,), payload_kg, h) -> x after one RK4 step of the rigid dynamics (compiled)."""
+    fd = arm_dynamics(robot).forward_dynamics
+    nj = robot.n_joints
+    x = ca.SX.sym("x", 2 * nj)
+    u = ca.SX.sym("u", nj)
     m_p = ca.SX.sym("m")
     h = ca.SX.sym("h")
 
     def f(z: ca.SX) -> ca.SX:
-        return ca.vertcat(z[3:], fd(z[:3], z[3:], u, m_p))
+        return ca.vertcat(z[nj:], fd(z[:nj], z[nj:], u, m_p))
 
     k1 = f(x)
     k2 = f(x + 0.5 * h * k1)
@@ -128,17 +129,19 @@ def pd_schedule(prepared: PreparedTrajectory) -> GainSchedule:
     """PD-only gains: the diagonals of the hold gain's position and velocity blocks, constant."""
     g = prepared.gains
     K = g.feedback[-1]
-    pd = np.zeros((3, 6))
-    pd[:, :3] = np.diag(np.diag(K[:, :3]))
-    pd[:, 3:] = np.diag(np.diag(K[:, 3:]))
-    return GainSchedule.constant(pd, g.n_steps, g.x_hold, np.zeros(3), g.dt_s, g.payload_kg)
+    nj = K.shape[0]
+    pd = np.zeros((nj, 2 * nj))
+    pd[:, :nj] = np.diag(np.diag(K[:, :nj]))
+    pd[:, nj:] = np.diag(np.diag(K[:, nj:]))
+    return GainSchedule.constant(pd, g.n_steps, g.x_hold, np.zeros(nj), g.dt_s, g.payload_kg)
 
 
 def variants(ref: Reference, options: TrackerOptions) -> dict[str, PreparedTrajectory]:
     """The TV-LQR, feedforward-only and PD-only versions of ``ref``."""
     tv = prepare(ref, options, traj_id=1)
     g = tv.gains
-    zero = GainSchedule.constant(np.zeros((3, 6)), g.n_steps, g.x_hold, g.u_hold, g.dt_s, g.payload_kg)
+    nj = ref.n_joints
+    zero = GainSchedule.constant(np.zeros((nj, 2 * nj)), g.n_steps, g.x_hold, g.u_hold, g.dt_s, g.payload_kg)
     ff = prepare(ref, options, traj_id=2, gains=zero)
     no_ff = replace(ref, u_ff=np.zeros_like(ref.u_ff))
     pd = prepare(no_ff, options, traj_id=3, gains=pd_schedule(tv))
@@ -155,32 +158,33 @@ def run(plant: Plant, prepared: PreparedTrajectory, options: TrackerOptions, hol
     """
     if delay_ticks is None:
         delay_ticks = options.command_delay_ticks
-    pipeline = [np.zeros(3)] * delay_ticks
+    nj = prepared.reference.n_joints
+    pipeline = [np.zeros(nj)] * delay_ticks
     tracker = Tracker(options)
     m = plant.measure()
     tracker.tick(m.t_s, m.q_rad, m.qd_rad_s)  # a first state (idle: no command yet)
     tracker.activate(prepared, m.t_s)
     n = int(round((prepared.duration_s + hold_s) / options.lqr.dt_s))
     ts = np.empty(n)
-    q = np.empty((n, 3))
-    qd = np.empty((n, 3))
-    qr = np.empty((n, 3))
-    qdr = np.empty((n, 3))
-    tau = np.empty((n, 3))
+    q = np.empty((n, nj))
+    qd = np.empty((n, nj))
+    qr = np.empty((n, nj))
+    qdr = np.empty((n, nj))
+    tau = np.empty((n, nj))
     for i in range(n):
         cmd: Command = tracker.tick(m.t_s, m.q_rad, m.qd_rad_s)
         assert cmd.tau_nm is not None, tracker.reason
         ts[i] = m.t_s
         q[i] = m.q_rad
         qd[i] = m.qd_rad_s
-        qr[i] = tracker.last_x_ref[:3]
-        qdr[i] = tracker.last_x_ref[3:]
+        qr[i] = tracker.last_x_ref[:nj]
+        qdr[i] = tracker.last_x_ref[nj:]
         tau[i] = cmd.tau_nm
         pipeline.append(cmd.tau_nm.copy())
         plant.step(pipeline.pop(0))
         m = plant.measure()
     err = q - qr
-    model = arm_model(options.robot)
+    model = arm_dynamics(options.robot)
     fk = model.fk.map(n)
     ee_err = np.linalg.norm(np.asarray(fk(q.T)) - np.asarray(fk(qr.T)), axis=0)
     ee_final_ref = np.asarray(model.fk(prepared.reference.q[-1])).ravel()
@@ -195,14 +199,14 @@ def run(plant: Plant, prepared: PreparedTrajectory, options: TrackerOptions, hol
 
 def quintic_reference(q_final_rad: np.ndarray, duration_s: float, payload_kg: float,
                       q_start_rad: np.ndarray | None = None, dt_s: float = 1e-3,
-                      robot: Robot = REFERENCE_ROBOT) -> Reference:
+                      robot: Robot | UrdfArm = REFERENCE_ROBOT) -> Reference:
     """A smooth rest-to-rest quintic joint path with its inverse-dynamics feedforward (tests, bench).
 
     Args:
         q_final_rad: (3,) end pose; q_start_rad: (3,) start pose (default hanging, zeros).
         duration_s: length, s; payload_kg: payload of the feedforward; dt_s: point spacing, s.
     """
-    q0 = np.zeros(3) if q_start_rad is None else np.asarray(q_start_rad, float)
+    q0 = np.zeros(robot.n_joints) if q_start_rad is None else np.asarray(q_start_rad, float)
     dq = np.asarray(q_final_rad, float) - q0
     n = int(round(duration_s / dt_s)) + 1
     t = np.linspace(0.0, duration_s, n)
@@ -213,6 +217,6 @@ def quintic_reference(q_final_rad: np.ndarray, duration_s: float, payload_kg: fl
     q = q0 + np.outer(h, dq)
     qd = np.outer(hd, dq)
     qdd = np.outer(hdd, dq)
-    inv = arm_model(robot).inverse_dynamics.map(n)
+    inv = arm_dynamics(robot).inverse_dynamics.map(n)
     u = np.asarray(inv(q.T, qd.T, qdd.T, payload_kg)).T
     return Reference(t_s=t, q=q, qd=qd, qdd=qdd, u_ff=u, payload_kg=payload_kg, source="quintic")

@@ -1,7 +1,8 @@
 """The reference a tracker follows: sampled states, accelerations and feedforward torques.
 
-Shapes: ``t_s: (n,)`` s from the trajectory's start, ``q: (n, 3)`` rad, ``qd: (n, 3)`` rad/s,
-``qdd: (n, 3)`` rad/s^2, ``u_ff: (n, 3)`` Nm, columns in the robot's joint order (joint1..3).
+Shapes: ``t_s: (n,)`` s from the trajectory's start, ``q: (n, J)`` rad, ``qd: (n, J)`` rad/s,
+``qdd: (n, J)`` rad/s^2, ``u_ff: (n, J)`` Nm, columns in the robot's joint order (J joints: 3 for
+the reference arm, joint1..3; any robot's from its URDF, :class:`UrdfArm`).
 
 Interpolation convention (``docs/architecture.md``): the planner publishes its interpolant
 sampled exactly every 1 ms (the tracker's period), so the tracker interpolates *linearly*
@@ -21,13 +22,20 @@ Two sources:
   ``plan.dense()`` dict (``t, q, qd, qdd, u``).
 
 :func:`validate_reference` checks a reference against the robot before it is accepted.
+
+Any robot (issue 15 item 4): :class:`UrdfArm` wraps a ``RobotModel`` (URDF + actuator file) with
+the attributes the tracker core reads from a ``Robot`` (limits, actuators, joint names, n); its
+dynamics are the URDF's (``RobotModel.dynamics()``, adam-robotics). :func:`arm_dynamics` gives a
+robot's CasADi model: the hand model (``purpose_robot.model.arm_model``) for a planar ``Robot``
+(the reference arm: unchanged numbers), the URDF dynamics for a :class:`UrdfArm`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from functools import cached_property
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -41,7 +49,77 @@ from purpose_control.errors import (
     StartMismatch,
     TorqueLimitViolation,
 )
-from purpose_robot.description import JOINT_NAMES, N_JOINTS, REFERENCE_ROBOT, Robot
+from purpose_robot.description import JOINT_NAMES, REFERENCE_ROBOT, Actuator, JointLimits, Robot
+
+if TYPE_CHECKING:
+    from purpose_robot.model import ArmModel
+    from purpose_robot.robot_files import RobotModel
+    from purpose_robot.urdf_dynamics import UrdfDynamics
+
+
+class UrdfArm:
+    """A robot from its URDF and actuator file, as the tracker core sees a ``Robot``.
+
+    Args:
+        model: the loaded robot (``purpose_robot.robot_files.load_robot`` / ``shipped_robot``).
+
+    Hashed by identity (the lru caches of the linearisation key on it): build one per robot and
+    reuse it.
+    """
+
+    def __init__(self, model: RobotModel):
+        self.model = model
+        self.joint_names: tuple[str, ...] = tuple(model.joint_names)
+        self.actuators: tuple[Actuator, ...] = tuple(model.actuators)
+        self.limits = JointLimits(q_min_rad=tuple(model.q_min_rad), q_max_rad=tuple(model.q_max_rad),
+                                  qd_max_rad_s=tuple(model.qd_max_rad_s), u_max_nm=tuple(model.u_max_nm))
+        self.gravity_mps2 = float(model.gravity_mps2)
+        self.payload_kg = 0.0
+
+    def __repr__(self) -> str:
+        return f"UrdfArm({self.model.name!r}, {self.n_joints} joints)"
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def q_min(self) -> np.ndarray:
+        return np.array(self.limits.q_min_rad)
+
+    @property
+    def q_max(self) -> np.ndarray:
+        return np.array(self.limits.q_max_rad)
+
+    @property
+    def qd_max(self) -> np.ndarray:
+        return np.array(self.limits.qd_max_rad_s)
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return np.array(self.limits.u_max_nm)
+
+    @cached_property
+    def dynamics(self) -> UrdfDynamics:
+        """The URDF dynamics (built once, 0.4-2 s)."""
+        return self.model.dynamics()
+
+
+def arm_dynamics(robot: Robot | UrdfArm) -> ArmModel | UrdfDynamics:
+    """The CasADi model of ``robot`` (same function names and signatures either way: ``fk``,
+    ``jac``, ``mass``, ``bias``, ``gravity``, ``inverse_dynamics``, ``forward_dynamics``,
+    ``ee_velocity``, numeric ``tau`` and ``qdd``): the hand model of a planar ``Robot``, the URDF's
+    of a :class:`UrdfArm`."""
+    if isinstance(robot, UrdfArm):
+        return robot.dynamics
+    from purpose_robot.model import arm_model
+
+    return arm_model(robot)
+
+
+def joint_count(robot: Robot | UrdfArm) -> int:
+    """Number of joints of ``robot``."""
+    return int(robot.n_joints)
 
 # Largest trajectory accepted: a minute of 1 ms points (the planner's longest plan is 30 s). More
 # points are refused before any array is allocated; a longer duration before it is resampled
@@ -89,8 +167,8 @@ class Reference:
 
     Attributes:
         t_s: (n,) time from the start, s, strictly increasing after validation.
-        q, qd, qdd: (n, 3) joint positions (rad), velocities (rad/s), accelerations (rad/s^2).
-        u_ff: (n, 3) feedforward torque, Nm.
+        q, qd, qdd: (n, J) joint positions (rad), velocities (rad/s), accelerations (rad/s^2).
+        u_ff: (n, J) feedforward torque, Nm.
         start_stamp_s: requested start time on the node clock, s (0: start on receipt).
         payload_kg: payload the reference was planned for, if known (information only).
         source: where it came from ("joint_trajectory", "plan", "dense", ...).
@@ -110,10 +188,17 @@ class Reference:
         if n < 2:
             raise MalformedTrajectory(f"a reference needs at least 2 points in a 1-D time vector, got shape "
                                       f"{self.t_s.shape}")
+        j = self.q.shape[1] if self.q.ndim == 2 and self.q.shape[1] >= 1 else -1
+        if j < 0:
+            raise MalformedTrajectory(f"q must have shape ({n}, joints), got {self.q.shape}")
         for name in ("q", "qd", "qdd", "u_ff"):
             arr = getattr(self, name)
-            if arr.shape != (n, N_JOINTS):
-                raise MalformedTrajectory(f"{name} must have shape ({n}, {N_JOINTS}), got {arr.shape}")
+            if arr.shape != (n, j):
+                raise MalformedTrajectory(f"{name} must have shape ({n}, {j}), got {arr.shape}")
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.q.shape[1])
 
     @property
     def n_points(self) -> int:
@@ -164,8 +249,9 @@ class Reference:
             raise MalformedTrajectory(f"a trajectory needs at least 2 points, got {len(points)}")
         n = len(points)
         t = np.empty(n)
-        fields = {"positions": np.empty((n, N_JOINTS)), "velocities": np.empty((n, N_JOINTS)),
-                  "accelerations": np.zeros((n, N_JOINTS)), "effort": np.empty((n, N_JOINTS))}
+        nj = len(robot_joint_names)
+        fields = {"positions": np.empty((n, nj)), "velocities": np.empty((n, nj)),
+                  "accelerations": np.zeros((n, nj)), "effort": np.empty((n, nj))}
         for i, p in enumerate(points):
             t[i] = duration_to_s(p.time_from_start)
             for name, out in fields.items():
@@ -212,7 +298,7 @@ class Reference:
         t_rel = self.t_s - self.t_s[0]
 
         def interp(a: np.ndarray) -> np.ndarray:
-            return np.stack([np.interp(grid, t_rel, a[:, j]) for j in range(N_JOINTS)], axis=1)
+            return np.stack([np.interp(grid, t_rel, a[:, j]) for j in range(a.shape[1])], axis=1)
 
         return Reference(t_s=grid, q=interp(self.q), qd=interp(self.qd), qdd=interp(self.qdd),
                          u_ff=interp(self.u_ff), start_stamp_s=self.start_stamp_s,
@@ -248,21 +334,24 @@ def _first_violation(values: np.ndarray, bound: np.ndarray, above: bool) -> tupl
     return int(i), int(j)
 
 
-def validate_reference(ref: Reference, robot: Robot = REFERENCE_ROBOT, q_now_rad: np.ndarray | None = None,
+def validate_reference(ref: Reference, robot: Robot | UrdfArm = REFERENCE_ROBOT, q_now_rad: np.ndarray | None = None,
                        options: ValidationOptions = ValidationOptions()) -> None:
     """Check ``ref`` before it is executed; return None or raise the first problem found.
 
     Checks, in order: all numbers finite; times start at >= 0 and strictly increase, the last at
     most ``max_duration_s``, at most ``MAX_POINTS`` points; positions
     within the joint range, speeds within the caps, feedforward within the torque limits (each
-    with its tolerance); and, if ``q_now_rad`` (3,) is given, the first point within
+    with its tolerance); and, if ``q_now_rad`` (J,) is given, the first point within
     ``start_tolerance_rad`` of it.
 
     Raises:
         NonFiniteValue, NonIncreasingTime, PositionLimitViolation, SpeedLimitViolation,
         TorqueLimitViolation, StartMismatch: with a message naming the joint, time and amount.
     """
-    names = JOINT_NAMES
+    names = tuple(robot.joint_names) or JOINT_NAMES
+    if ref.n_joints != robot.n_joints:
+        raise MalformedTrajectory(f"the reference has {ref.n_joints} joints, the robot {robot.n_joints} "
+                                  f"({list(names)})")
     for name in ("t_s", "q", "qd", "qdd", "u_ff"):
         arr = getattr(ref, name)
         if not np.all(np.isfinite(arr)):

@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from purpose_control.errors import NoCurrentState, StartMismatch
-from purpose_control.reference import Reference, ValidationOptions, validate_reference
+from purpose_control.reference import Reference, UrdfArm, ValidationOptions, validate_reference
 from purpose_control.tvlqr import GainSchedule, LqrOptions, compute_gains
 from purpose_robot.description import COMMAND_DELAY_TICKS, REFERENCE_ROBOT, TASK_PAYLOAD_KG, Robot
 from purpose_robot.envelope import envelope_rows
@@ -75,7 +75,9 @@ class TrackerOptions:
         stale_state_timeout_s: largest wall-clock gap between measured states before fault, s.
         validation: tolerances of trajectory validation (incl. ``start_tolerance_rad``).
         lqr: TV-LQR weights and period.
-        robot: the arm (limits, geometry).
+        robot: the arm (limits, geometry): a planar ``Robot`` (hand model) or a :class:`UrdfArm`
+            (any robot from its URDF; every array is then sized from its joints, and ``lqr`` must
+            carry that many weights).
         command_delay_ticks: the loop's designed delay (control periods, 0..5): a command computed
             for the state at tick k acts from tick k + d (``purpose_robot.description``).
         delay_compensation: predict the state d ticks ahead with the gain schedule's discrete
@@ -93,7 +95,7 @@ class TrackerOptions:
     drop_late_trajectories: bool = False
     validation: ValidationOptions = field(default_factory=ValidationOptions)
     lqr: LqrOptions = field(default_factory=LqrOptions)
-    robot: Robot = REFERENCE_ROBOT
+    robot: Robot | UrdfArm = REFERENCE_ROBOT
 
     def __post_init__(self) -> None:
         if not (isinstance(self.command_delay_ticks, int) and 0 <= self.command_delay_ticks <= 5):
@@ -200,10 +202,11 @@ class SpliceStats:
 
     def record(self, old_row: np.ndarray, new_row: np.ndarray) -> None:
         d = np.abs(np.asarray(new_row) - np.asarray(old_row))
+        nj = d.shape[0] // 3  # rows [q, qd, u_ff]
         self.count += 1
-        self.last_q_rad = float(d[:3].max())
-        self.last_qd_rad_s = float(d[3:6].max())
-        self.last_u_nm = float(d[6:].max())
+        self.last_q_rad = float(d[:nj].max())
+        self.last_qd_rad_s = float(d[nj:2 * nj].max())
+        self.last_u_nm = float(d[2 * nj:].max())
         self.max_q_rad = max(self.max_q_rad, self.last_q_rad)
         self.max_qd_rad_s = max(self.max_qd_rad_s, self.last_qd_rad_s)
         self.max_u_nm = max(self.max_u_nm, self.last_u_nm)
@@ -227,20 +230,21 @@ class Tracker:
         self._start_s = 0.0
         self._pending_start_s = 0.0
         self._u_max = options.robot.u_max.astype(float)
+        nj = self.n_joints = int(options.robot.n_joints)
         self._last_t_s: float | None = None
         self._last_wall_s: float | None = None
         # the last tick, for the status (rebound each tick, never modified in place)
-        self.last_q = np.zeros(3)
-        self.last_qd = np.zeros(3)
-        self.last_x_ref = np.zeros(6)
-        self.last_u_ff = np.zeros(3)
-        self.last_tau = np.zeros(3)
-        self.last_saturated = np.zeros(3, dtype=bool)
-        self.last_gain: np.ndarray = np.zeros((3, 6))
+        self.last_q = np.zeros(nj)
+        self.last_qd = np.zeros(nj)
+        self.last_x_ref = np.zeros(2 * nj)
+        self.last_u_ff = np.zeros(nj)
+        self.last_tau = np.zeros(nj)
+        self.last_saturated = np.zeros(nj, dtype=bool)
+        self.last_gain: np.ndarray = np.zeros((nj, 2 * nj))
         self.last_progress = 0.0
         self.last_traj_time_s = 0.0
-        self._zero = np.zeros(3)
-        self._no_sat = np.zeros(3, dtype=bool)
+        self._zero = np.zeros(nj)
+        self._no_sat = np.zeros(nj, dtype=bool)
         self._u_min = -self._u_max
         # The envelope's motor rows (purpose_robot.envelope, a = 0): u + cv w <= b and
         # u + (cv + k) w <= b with their mirror images; at speed w the bounds are
@@ -332,7 +336,8 @@ class Tracker:
             return self.last_q
         now = self._reference_row(self.active, t_s - self._start_s)
         then = self._reference_row(self.active, stamp - self._start_s)
-        return self.last_q + (then[:3] - now[:3])
+        nj = self.n_joints
+        return self.last_q + (then[:nj] - now[:nj])
 
     def _check_start(self, prepared: PreparedTrajectory, q_check: np.ndarray | None = None) -> None:
         q_now = self.last_q if q_check is None else q_check
@@ -354,8 +359,8 @@ class Tracker:
         self._start_s = start_s
         # what the status shows until the first tick of the new trajectory
         self.last_gain = prepared.gains.feedback[0]
-        self.last_x_ref = prepared.table[0, :6]
-        self.last_u_ff = prepared.table[0, 6:]
+        self.last_x_ref = prepared.table[0, :2 * self.n_joints]
+        self.last_u_ff = prepared.table[0, 2 * self.n_joints:]
         self.last_progress = 0.0
         self.last_traj_time_s = 0.0
         self._set_mode(Mode.EXECUTING, reason)
@@ -388,8 +393,9 @@ class Tracker:
         self._last_t_s = t_s
         # (small arrays: every numpy call costs ~1 us, so results are rebound, not copied)
         x = np.concatenate((q_rad, qd_rad_s))
-        self.last_q = x[:3]
-        self.last_qd = x[3:]
+        nj = self.n_joints
+        self.last_q = x[:nj]
+        self.last_qd = x[nj:]
         if not math.isfinite(x.sum()) and self.mode != Mode.FAULT:
             self.fault("non-finite measured state")
         if self.pending is not None and t_s >= self._pending_start_s:
@@ -428,8 +434,8 @@ class Tracker:
                 else:
                     a = min(max(s - k, 0.0), 1.0)
                 row = active.table[k] if a < 1e-9 else active.table[k] + a * active.delta[k]
-                self.last_x_ref = row[:6]
-                self.last_u_ff = row[6:]
+                self.last_x_ref = row[:2 * nj]
+                self.last_u_ff = row[2 * nj:]
                 self.last_progress = tt / active.duration_s
                 self.last_traj_time_s = tt
         if mode == Mode.HOLDING:
@@ -453,8 +459,8 @@ class Tracker:
             u_ff = self._ff_at(active, k)
         K = gains.feedback[k]
         tau = u_ff + K @ dx
-        cvw = self._env_cv * x[3:]
-        ckw = self._env_ck * x[3:]
+        cvw = self._env_cv * x[nj:]
+        ckw = self._env_ck * x[nj:]
         hi = np.minimum(self._u_max, self._env_b - np.maximum(cvw, ckw))
         lo = np.maximum(self._u_min, -self._env_b - np.minimum(cvw, ckw))
         tau_c = np.minimum(np.maximum(tau, lo), hi)
@@ -476,4 +482,4 @@ class Tracker:
     @staticmethod
     def _ff_at(active: PreparedTrajectory, k: int) -> np.ndarray:
         """Feedforward torque of step ``k`` (the hold torque from the last step on)."""
-        return active.table[k, 6:] if k < active.gains.n_steps else active.gains.u_hold
+        return active.table[k, 2 * active.reference.n_joints:] if k < active.gains.n_steps else active.gains.u_hold

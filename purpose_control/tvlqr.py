@@ -51,9 +51,8 @@ import numpy as np
 import scipy.linalg
 
 from purpose_control.errors import GainComputationError
-from purpose_control.reference import Reference
+from purpose_control.reference import Reference, UrdfArm, arm_dynamics
 from purpose_robot.description import REFERENCE_ROBOT, Robot
-from purpose_robot.model import arm_model
 
 N_STATE = 6
 N_INPUT = 3
@@ -135,19 +134,23 @@ class GainSchedule:
     def constant(cls, k_feedback: np.ndarray, n_steps: int, x_hold: np.ndarray, u_hold: np.ndarray,
                  dt_s: float = CONTROL_PERIOD_S, payload_kg: float = 0.0) -> GainSchedule:
         """A schedule with one eq. (9) gain everywhere (PD-only, or zeros for feedforward-only)."""
-        k = -np.asarray(k_feedback, dtype=float).reshape(N_INPUT, N_STATE)
+        k_in = np.asarray(k_feedback, dtype=float)
+        nu = k_in.shape[0] if k_in.ndim == 2 else N_INPUT
+        k = -k_in.reshape(nu, 2 * nu)
         return cls(dt_s=dt_s, k_lqr=np.repeat(k[None], n_steps, axis=0), k_hold_lqr=k.copy(),
                    x_hold=np.asarray(x_hold, float), u_hold=np.asarray(u_hold, float), payload_kg=payload_kg)
 
 
 # ----------------------------------------------------------------------------- linearisation
 @lru_cache(maxsize=4)
-def linearization_function(robot: Robot = REFERENCE_ROBOT) -> ca.Function:
-    """``(q, qd, u, payload_kg) -> (A_c (6, 6), B_c (6, 3))`` of the continuous dynamics."""
-    model = arm_model(robot)
-    q = ca.SX.sym("q", 3)
-    qd = ca.SX.sym("qd", 3)
-    u = ca.SX.sym("u", 3)
+def linearization_function(robot: Robot | UrdfArm = REFERENCE_ROBOT) -> ca.Function:
+    """``(q, qd, u, payload_kg) -> (A_c (6, 6), B_c (6, 3))`` of the continuous dynamics (an
+    n-joint robot: (2n, 2n), (2n, n); a UrdfArm's from its URDF dynamics)."""
+    model = arm_dynamics(robot)
+    nj = robot.n_joints
+    q = ca.SX.sym("q", nj)
+    qd = ca.SX.sym("qd", nj)
+    u = ca.SX.sym("u", nj)
     m_p = ca.SX.sym("payload_kg")
     x = ca.vertcat(q, qd)
     f = ca.vertcat(qd, model.forward_dynamics(q, qd, u, m_p))
@@ -187,7 +190,7 @@ def compiled(fn: ca.Function, cache_dir: str | None = None) -> ca.Function:
 
 
 @lru_cache(maxsize=4)
-def fast_linearization_function(robot: Robot = REFERENCE_ROBOT) -> ca.Function:
+def fast_linearization_function(robot: Robot | UrdfArm = REFERENCE_ROBOT) -> ca.Function:
     """:func:`linearization_function` compiled to C (the same expression graph: equal results)."""
     fn = linearization_function(robot)
     args = fn.sx_in()
@@ -225,6 +228,13 @@ def riccati_step_function(q_diag: tuple[float, ...], r_diag: tuple[float, ...]) 
 RICCATI_CHUNK = 16  # steps unrolled in one compiled function (28 k instructions, ~5 s of gcc once)
 
 
+def riccati_chunk_steps(n_state: int) -> int:
+    """Steps per compiled chunk: ``RICCATI_CHUNK`` for the 3-joint arm's 6 states, fewer as a
+    step's instructions grow (~n^3) so a chunk stays near 28 k instructions (a 16-step chunk for
+    the 7-joint Panda took 2.5 min of gcc)."""
+    return max(1, RICCATI_CHUNK * 216 // n_state**3)
+
+
 @lru_cache(maxsize=8)
 def riccati_chunk_function(q_diag: tuple[float, ...], r_diag: tuple[float, ...],
                            steps: int = RICCATI_CHUNK) -> ca.Function:
@@ -259,7 +269,7 @@ def riccati_backward_fast(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.nda
         raise ValueError("riccati_backward_fast needs diagonal Q and R")
     N, n, _ = A.shape
     m = B.shape[2]
-    c = RICCATI_CHUNK
+    c = riccati_chunk_steps(n)
     rest = N % c  # the last steps in time, done first (backwards) by the numpy pass
     K = np.empty((N, m, n))
     Pk = np.asarray(Qf, dtype=float)
@@ -297,7 +307,7 @@ def riccati_backward_fast(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.nda
 
 
 def linearize(q: np.ndarray, qd: np.ndarray, u: np.ndarray, payload_kg: float,
-              robot: Robot = REFERENCE_ROBOT, fast: bool = False) -> tuple[np.ndarray, np.ndarray]:
+              robot: Robot | UrdfArm = REFERENCE_ROBOT, fast: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Continuous Jacobians along n points: q, qd, u (n, 3) -> A_c (n, 6, 6), B_c (n, 6, 3)
     (``fast``: the compiled function, same expression graph)."""
     n = q.shape[0]
@@ -305,8 +315,9 @@ def linearize(q: np.ndarray, qd: np.ndarray, u: np.ndarray, payload_kg: float,
         return _linearize_buffered(q, qd, u, payload_kg, robot)
     fn = linearization_function(robot).map(n)
     A, B = fn(q.T, qd.T, u.T, payload_kg)
-    A = np.asarray(A).reshape(N_STATE, n, N_STATE).transpose(1, 0, 2)
-    B = np.asarray(B).reshape(N_STATE, n, N_INPUT).transpose(1, 0, 2)
+    nu = q.shape[1]
+    A = np.asarray(A).reshape(2 * nu, n, 2 * nu).transpose(1, 0, 2)
+    B = np.asarray(B).reshape(2 * nu, n, nu).transpose(1, 0, 2)
     return A, B
 
 
@@ -316,14 +327,15 @@ def _bind(setter: Any, i: int, array: np.ndarray) -> None:
 
 
 def _linearize_buffered(q: np.ndarray, qd: np.ndarray, u: np.ndarray, payload_kg: float,
-                        robot: Robot) -> tuple[np.ndarray, np.ndarray]:
+                        robot: Robot | UrdfArm) -> tuple[np.ndarray, np.ndarray]:
     """The compiled linearisation evaluated straight into numpy arrays (no DM conversions)."""
     n = q.shape[0]
     buf, run = fast_linearization_function(robot).map(n, [False, False, False, True], [False, False]).buffer()
     # column-major (3, n) is the C-contiguous (n, 3); the outputs (6, 6 n) are (n, 6, 6) blocks transposed
     args = [np.ascontiguousarray(v, dtype=float) for v in (q, qd, u)] + [np.array([float(payload_kg)])]
-    A_t = np.empty((n, N_STATE, N_STATE))
-    B_t = np.empty((n, N_INPUT, N_STATE))
+    nu = q.shape[1]
+    A_t = np.empty((n, 2 * nu, 2 * nu))
+    B_t = np.empty((n, nu, 2 * nu))
     for i, a in enumerate(args):
         _bind(buf.set_arg, i, a)
     _bind(buf.set_res, 0, A_t)
@@ -419,15 +431,16 @@ def dare_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tup
 
 
 def hold_point(ref: Reference, payload_kg: float,
-               robot: Robot = REFERENCE_ROBOT) -> tuple[np.ndarray, np.ndarray]:
+               robot: Robot | UrdfArm = REFERENCE_ROBOT) -> tuple[np.ndarray, np.ndarray]:
     """(x_hold (6,), u_hold (3,)): final position at rest and its static (gravity) torque, Nm."""
     q_f = ref.q[-1].copy()
-    u = arm_model(robot).tau(q_f, np.zeros(3), np.zeros(3), payload_kg)
-    return np.r_[q_f, np.zeros(3)], u
+    zero = np.zeros_like(q_f)
+    u = arm_dynamics(robot).tau(q_f, zero, zero, payload_kg)
+    return np.r_[q_f, zero], u
 
 
 def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOptions(),
-                  robot: Robot = REFERENCE_ROBOT, method: str = "fast") -> GainSchedule:
+                  robot: Robot | UrdfArm = REFERENCE_ROBOT, method: str = "fast") -> GainSchedule:
     """TV-LQR schedule along ``ref`` (resampled to ``options.dt_s`` if it is not on that grid).
 
     Args:
@@ -450,7 +463,8 @@ def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOp
     A_c, B_c = linearize(grid.q, grid.qd, grid.u_ff, payload_kg, robot, fast=fast)
     A_d, B_d = discretize(A_c[:-1], B_c[:-1], dt)
     x_hold, u_hold = hold_point(grid, payload_kg, robot)
-    Ah_c, Bh_c = linearize(x_hold[None, :3], x_hold[None, 3:], u_hold[None], payload_kg, robot)
+    nq = grid.q.shape[1]
+    Ah_c, Bh_c = linearize(x_hold[None, :nq], x_hold[None, nq:], u_hold[None], payload_kg, robot)
     Ah, Bh = discretize(Ah_c[0], Bh_c[0], dt)
     Q, R = options.Q, options.R
     K_hold, P_hold = dare_gain(Ah, Bh, Q, R)

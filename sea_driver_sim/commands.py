@@ -1,7 +1,8 @@
 """Validation of incoming messages, ROS-free (the node passes plain lists and strings).
 
 A torque command is a ``sensor_msgs/JointState`` carrying only ``name`` and ``effort`` (Nm).
-Names are matched to ``joint1..3`` in any order; an empty ``name`` list means the efforts are
+Names are matched to the robot's joints (``joint1..3`` for the reference arm; any robot's from its
+URDF) in any order; an empty ``name`` list means the efforts are
 in joint order. Anything else (NaN/inf, wrong length, unknown/missing/duplicate names) raises
 :class:`~sea_driver_sim.errors.InvalidCommand` and must never be applied.
 
@@ -64,8 +65,8 @@ def parse_torque_command(names: Sequence[str], efforts: Sequence[float],
     return [values[index[j]] for j in joint_names]
 
 
-def parse_reset(text: str) -> tuple[tuple[float, float, float], float | None]:
-    """Parse a ``/sea/reset`` JSON request ``{"q_rad": [3], "payload_kg": x}`` (payload optional).
+def parse_reset(text: str, n_joints: int = len(JOINT_NAMES)) -> tuple[tuple[float, ...], float | None]:
+    """Parse a ``/sea/reset`` JSON request ``{"q_rad": [n], "payload_kg": x}`` (payload optional).
 
     Raises:
         InvalidReset: not JSON, not an object, or bad pose / payload.
@@ -85,11 +86,11 @@ def parse_reset(text: str) -> tuple[tuple[float, float, float], float | None]:
         raise InvalidReset(f"unknown reset fields {extra}")
     q = obj["q_rad"]
     if not isinstance(q, list) or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in q):
-        raise InvalidReset(f"q_rad must be a list of 3 numbers, got {_shown(q)}")
+        raise InvalidReset(f"q_rad must be a list of {n_joints} numbers, got {_shown(q)}")
     payload = obj.get("payload_kg")
     if payload is not None and (isinstance(payload, bool) or not isinstance(payload, int | float)):
         raise InvalidReset(f"payload_kg must be a number, got {_shown(payload)}")
-    return check_pose(q), (None if payload is None else check_payload(payload))
+    return check_pose(q, "q_rad", n_joints), (None if payload is None else check_payload(payload))
 
 
 def _reject_constant(token: str) -> float:
@@ -112,11 +113,14 @@ def _shown(value: Any) -> str:
         return f"a {type(value).__name__} nested too deeply"
 
 
-def parse_external_wrench(frame_id: str, force: Sequence[float], torque: Sequence[float]) -> tuple[float, float]:
-    """The planar force (fx, fy) N of a ``/sim/external_wrench`` (``geometry_msgs/WrenchStamped``).
+def parse_external_wrench(frame_id: str, force: Sequence[float], torque: Sequence[float],
+                          dims: int = 2) -> tuple[float, ...]:
+    """The planar force (fx, fy) N of a ``/sim/external_wrench`` (``geometry_msgs/WrenchStamped``);
+    ``dims`` 3 (a spatial robot): (fx, fy, fz).
 
-    The force acts at the end effector in the world frame (``header.frame_id`` "" or "world");
-    only a planar force is simulated, so ``force.z`` and the torque must be 0.
+    The force acts at the end effector in the world frame (``header.frame_id`` "" or "world": the
+    arm's base frame); a planar arm takes only a planar force, so ``force.z`` must be 0; the torque
+    must be 0.
 
     Raises:
         InvalidSimInput: another frame, a non-zero force.z or torque, a non-finite value or a
@@ -128,13 +132,16 @@ def parse_external_wrench(frame_id: str, force: Sequence[float], torque: Sequenc
     values = [float(v) for v in (*force, *torque)]
     if not all(math.isfinite(v) for v in values):
         raise InvalidSimInput(f"external wrench has a non-finite value: force {list(force)}, torque {list(torque)}")
-    if values[2] != 0.0 or any(v != 0.0 for v in values[3:]):
+    if dims == 3 and any(v != 0.0 for v in values[3:]):
+        raise InvalidSimInput(f"external wrench: only a force is simulated (the torque must be 0), got torque "
+                              f"{values[3:]}")
+    if dims == 2 and (values[2] != 0.0 or any(v != 0.0 for v in values[3:])):
         raise InvalidSimInput(f"external wrench: only a planar force is simulated (force.z and torque must be 0), "
                               f"got force.z {values[2]}, torque {values[3:]}")
-    return check_external_force(values[:2])
+    return check_external_force(values[:dims], dims)
 
 
-def parse_push(text: str) -> tuple[tuple[float, float], float]:
+def parse_push(text: str) -> tuple[tuple[float, ...], float]:
     """A ``/sim/external_push`` JSON request ``{"force_n": [fx, fy], "duration_s": d}``
     (schema ``msgs_json/sim_push.schema.json``): the force (N, world frame) and its duration (s).
 

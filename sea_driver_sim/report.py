@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import msgs_json
@@ -43,7 +43,8 @@ REPORTED_COUNTER_NAMES = _schema_counters()
 
 def diagnostics(m: Measurement, *, stamp_s: float, mode: str, clock_mode: str, lockstep: bool,
                 payload_kg: float, counters: Mapping[str, int], last_rejection: str | None,
-                external_force_n: tuple[float, float] | None = None) -> dict[str, Any]:
+                external_force_n: tuple[float, ...] | None = None,
+                joint_names: Sequence[str] = JOINT_NAMES) -> dict[str, Any]:
     """One diagnostics report as a JSON-ready dict (plain floats, bools and ints).
 
     ``external_force_n``: the simulated external force on the end effector the next step applies
@@ -55,7 +56,7 @@ def diagnostics(m: Measurement, *, stamp_s: float, mode: str, clock_mode: str, l
         "clock_mode": clock_mode,
         "lockstep": bool(lockstep),
         "payload_kg": float(payload_kg),
-        "joint_names": list(JOINT_NAMES),
+        "joint_names": list(joint_names),
         "motor_q_rad": m.motor_q_rad.tolist(),
         "deflection_rad": m.deflection_rad.tolist(),
         "tau_measured_nm": m.tau_nm.tolist(),
@@ -70,5 +71,5 @@ def diagnostics(m: Measurement, *, stamp_s: float, mode: str, clock_mode: str, l
         "last_rejection": last_rejection,
     }
     if external_force_n is not None:
-        out["external_force_n"] = [float(external_force_n[0]), float(external_force_n[1])]
+        out["external_force_n"] = [float(v) for v in external_force_n]
     return out

@@ -1,4 +1,4 @@
-"""The simulated arm: PyBullet rigid links driven through three series-elastic actuators.
+"""The simulated arm: PyBullet rigid links driven through one series-elastic actuator per joint.
 
 Per joint i (all quantities joint side, i.e. motor angles divided by the gear ratio N):
 
@@ -27,11 +27,21 @@ changed at run time (``changeDynamics`` of the payload link: no URDF reload, che
 1 kHz loop).
 
     sim = SeaArmSim(SimConfig(payload_kg=6.0, q0_rad=(0.0, 0.0, 0.0)))
-    sim.step(tau_cmd_nm)        # (3,) Nm, one control period
+    sim.step(tau_cmd_nm)        # (n,) Nm, one control period
     m = sim.measure()           # Measurement
     sim.set_external_force((20.0, 0.0))                  # held from the next step on (N, world)
     sim.set_external_force((30.0, 0.0), duration_s=0.2)  # a push on top of it, for 0.2 s
     sim.set_payload(7.5)                                  # kg, from the next step on
+
+Any robot (issue 15 item 4): ``SimConfig(model=shipped_robot("panda"), q0_rad=...)`` builds the
+arm from a :class:`~purpose_robot.robot_files.RobotModel` (URDF + actuator file): PyBullet loads
+that robot's URDF (end stops moved out by ``hard_stop_margin_rad``, the payload the mass of its
+named frame, every link without an ``<inertial>`` given mass 0: PyBullet would give it 1 kg),
+gravity along the URDF root's -z (REP 103), one SEA per joint from the actuator file, every
+array (n,) and the EE position/velocity from the URDF dynamics' FK in the base frame ((x, y) for
+a planar arm, (x, y, z) otherwise); the external force then has as many components, in the base
+frame. Without ``model`` the simulator is the planar ``SimConfig.robot`` (the reference arm by
+default) in the URDF ``purpose_robot.urdf`` writes, exactly as before.
 """
 
 from __future__ import annotations
@@ -40,8 +50,11 @@ import math
 import numbers
 import re
 import tempfile
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pybullet
@@ -51,13 +64,17 @@ from purpose_robot.urdf import _OFF_PLANE_INERTIA_KGM2, urdf_text
 from sea_driver_sim.errors import InvalidCommand, InvalidConfig, InvalidReset, InvalidSimInput
 from sea_driver_sim.torque_loop import TorqueLoop
 
+if TYPE_CHECKING:
+    from purpose_robot.robot_files import RobotModel
+
 # Bounds of the world inputs (larger values are refused as InvalidSimInput, never applied). The
 # arm's joints carry 65/65/36 Nm continuous: 200 N at the end effector is far beyond what it can
 # resist anywhere, a payload of 20 kg too (it lifts 6-7.5 kg).
 MAX_EXTERNAL_FORCE_N = 200.0      # norm of the planar force
 MAX_PUSH_DURATION_S = 60.0
 MAX_SIM_PAYLOAD_KG = 20.0
-# The payload link of the URDF (purpose_robot.urdf: link3 -> payload on the fixed joint payload_mount)
+# The payload link of the reference arm's URDF (purpose_robot.urdf: link3 -> payload on the fixed joint
+# payload_mount); an n-link planar Robot's is link n, a RobotModel's the link of its payload frame
 PAYLOAD_LINK = 3
 
 
@@ -82,11 +99,13 @@ class SimConfig:
         soft_limit_stiffness_nm_rad, soft_limit_damping_nms_rad: the wall (a spring-damper
             torque added to the desired torque, only outside the range plus margin).
         friction_smoothing_rad_s: speed over which Coulomb friction reaches its value (tanh).
-        robot: the arm (its actuators carry every SEA number and gain).
+        robot: the planar arm (its actuators carry every SEA number and gain), used without ``model``.
+        model: a robot read from its URDF and actuator file (``purpose_robot.robot_files``);
+            when given it is the simulated arm and ``robot`` is not used.
     """
 
     payload_kg: float = 0.0
-    q0_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    q0_rad: tuple[float, ...] = (0.0, 0.0, 0.0)
     control_period_s: float = 1e-3
     substeps: int = 10
     dob_enabled: bool = True
@@ -99,26 +118,27 @@ class SimConfig:
     soft_limit_damping_nms_rad: float = 20.0
     friction_smoothing_rad_s: float = 0.01
     robot: Robot = field(default=REFERENCE_ROBOT)
+    model: RobotModel | None = None
 
 
 @dataclass(frozen=True)
 class Measurement:
     """What the hardware's sensors and drives report at time ``t_s`` (arrays are copies).
 
-    Attributes:
+    Attributes (n = the robot's joints, k = 2 for a planar arm, 3 for a spatial one):
         t_s: simulated time.
-        q_rad: (3,) link-side encoder angles.
-        qd_rad_s: (3,) link velocities.
-        tau_nm: (3,) measured spring torque k * (motor_q - q) from the encoders.
-        motor_q_rad: (3,) motor encoder angle divided by the gear ratio (gear output side).
-        deflection_rad: (3,) spring deflection motor_q - q.
-        dob_estimate_nm: (3,) disturbance the DOB estimated (joint side).
-        saturated: (3,) the command was clipped to the continuous torque, or the motor hit its
+        q_rad: (n,) link-side encoder angles.
+        qd_rad_s: (n,) link velocities.
+        tau_nm: (n,) measured spring torque k * (motor_q - q) from the encoders.
+        motor_q_rad: (n,) motor encoder angle divided by the gear ratio (gear output side).
+        deflection_rad: (n,) spring deflection motor_q - q.
+        dob_estimate_nm: (n,) disturbance the DOB estimated (joint side).
+        saturated: (n,) the command was clipped to the continuous torque, or the motor hit its
             speed-dependent (back-EMF) or peak limit during the last period.
-        ee_m: (2,) end-effector position; ee_mps: (2,) its velocity.
-        tau_ref_nm: (3,) desired spring torque after clipping and soft limits.
-        motor_torque_nm: (3,) mean joint-side motor torque produced over the last period.
-        soft_limit_active: (3,) the soft-limit wall acted on the last command.
+        ee_m: (k,) end-effector position; ee_mps: (k,) its velocity (base frame).
+        tau_ref_nm: (n,) desired spring torque after clipping and soft limits.
+        motor_torque_nm: (n,) mean joint-side motor torque produced over the last period.
+        soft_limit_active: (n,) the soft-limit wall acted on the last command.
     """
 
     t_s: float
@@ -136,15 +156,15 @@ class Measurement:
     soft_limit_active: np.ndarray
 
 
-def check_pose(q_rad: object, what: str = "q_rad") -> tuple[float, float, float]:
-    """Three finite angles (rad) as a tuple, or :class:`InvalidReset`."""
+def check_pose(q_rad: object, what: str = "q_rad", n_joints: int = N_JOINTS) -> tuple[float, ...]:
+    """``n_joints`` finite angles (rad) as a tuple, or :class:`InvalidReset`."""
     try:
         arr = np.asarray(q_rad, dtype=float).reshape(-1)
     except (TypeError, ValueError) as exc:
-        raise InvalidReset(f"{what} must be {N_JOINTS} numbers: {exc}") from exc
-    if arr.shape != (N_JOINTS,) or not np.all(np.isfinite(arr)):
-        raise InvalidReset(f"{what} must be {N_JOINTS} finite angles in rad, got {q_rad!r}")
-    return (float(arr[0]), float(arr[1]), float(arr[2]))
+        raise InvalidReset(f"{what} must be {n_joints} numbers: {exc}") from exc
+    if arr.shape != (n_joints,) or not np.all(np.isfinite(arr)):
+        raise InvalidReset(f"{what} must be {n_joints} finite angles in rad, got {q_rad!r}")
+    return tuple(float(v) for v in arr)
 
 
 def check_payload(payload_kg: object) -> float:
@@ -158,48 +178,50 @@ def check_payload(payload_kg: object) -> float:
     return m
 
 
-def check_torque(tau_cmd_nm: object) -> list[float]:
-    """Three finite torques (Nm) as a list, or :class:`InvalidCommand` (never applied).
+def check_torque(tau_cmd_nm: object, n_joints: int = N_JOINTS) -> list[float]:
+    """``n_joints`` finite torques (Nm) as a list, or :class:`InvalidCommand` (never applied).
 
-    Accepts a flat sequence of 3 real numbers (bools and strings are refused) or a numeric
-    array of shape (3,).
+    Accepts a flat sequence of n real numbers (bools and strings are refused) or a numeric
+    array of shape (n,).
     """
-    if type(tau_cmd_nm) is list and len(tau_cmd_nm) == N_JOINTS and all(type(v) is float for v in tau_cmd_nm):
+    if type(tau_cmd_nm) is list and len(tau_cmd_nm) == n_joints and all(type(v) is float for v in tau_cmd_nm):
         if not all(math.isfinite(v) for v in tau_cmd_nm):  # the common case, cheaply
             raise InvalidCommand(f"torque command has a non-finite value: {tau_cmd_nm}")
         return list(tau_cmd_nm)
     if isinstance(tau_cmd_nm, np.ndarray):
-        if tau_cmd_nm.shape != (N_JOINTS,):
-            raise InvalidCommand(f"torque command must have shape ({N_JOINTS},), got {tau_cmd_nm.shape}")
+        if tau_cmd_nm.shape != (n_joints,):
+            raise InvalidCommand(f"torque command must have shape ({n_joints},), got {tau_cmd_nm.shape}")
         if tau_cmd_nm.dtype.kind not in "fiu":
             raise InvalidCommand(f"torque command is not numeric (dtype {tau_cmd_nm.dtype})")
         values = tau_cmd_nm.tolist()
     elif isinstance(tau_cmd_nm, list | tuple):
-        if len(tau_cmd_nm) != N_JOINTS:
-            raise InvalidCommand(f"torque command must have {N_JOINTS} values, got {len(tau_cmd_nm)}")
+        if len(tau_cmd_nm) != n_joints:
+            raise InvalidCommand(f"torque command must have {n_joints} values, got {len(tau_cmd_nm)}")
         values = list(tau_cmd_nm)
         if not all(isinstance(v, numbers.Real) and not isinstance(v, bool | np.bool_) for v in values):
-            raise InvalidCommand(f"torque command is not {N_JOINTS} numbers: {tau_cmd_nm!r}")
+            raise InvalidCommand(f"torque command is not {n_joints} numbers: {tau_cmd_nm!r}")
     else:
-        raise InvalidCommand(f"torque command must be a sequence of {N_JOINTS} numbers, got {tau_cmd_nm!r}")
+        raise InvalidCommand(f"torque command must be a sequence of {n_joints} numbers, got {tau_cmd_nm!r}")
     vals = [float(v) for v in values]
     if not all(math.isfinite(v) for v in vals):
         raise InvalidCommand(f"torque command has a non-finite value: {vals}")
     return vals
 
 
-def check_external_force(force_n: object) -> tuple[float, float]:
-    """A planar force (fx, fy) N, finite, norm <= MAX_EXTERNAL_FORCE_N, or :class:`InvalidSimInput`."""
+def check_external_force(force_n: object, dims: int = 2) -> tuple[float, ...]:
+    """A force (fx, fy) N (``dims`` 3: (fx, fy, fz)), finite, norm <= MAX_EXTERNAL_FORCE_N, or
+    :class:`InvalidSimInput`."""
+    names = "(fx, fy)" if dims == 2 else "(fx, fy, fz)"
     try:
         arr = np.asarray(force_n, dtype=float).reshape(-1)
     except (TypeError, ValueError) as exc:
-        raise InvalidSimInput(f"external force must be 2 numbers (fx, fy) in N: {exc}") from exc
-    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
-        raise InvalidSimInput(f"external force must be 2 finite numbers (fx, fy) in N, got {force_n!r}")
-    norm = float(math.hypot(arr[0], arr[1]))
+        raise InvalidSimInput(f"external force must be {dims} numbers {names} in N: {exc}") from exc
+    if arr.shape != (dims,) or not np.all(np.isfinite(arr)):
+        raise InvalidSimInput(f"external force must be {dims} finite numbers {names} in N, got {force_n!r}")
+    norm = float(math.hypot(*arr))
     if norm > MAX_EXTERNAL_FORCE_N:
         raise InvalidSimInput(f"external force of {norm:.1f} N is above the {MAX_EXTERNAL_FORCE_N:.0f} N accepted")
-    return (float(arr[0]), float(arr[1]))
+    return tuple(float(v) for v in arr)
 
 
 def check_push_duration(duration_s: object) -> float:
@@ -244,12 +266,44 @@ def _sim_urdf(robot: Robot, hard_stop_margin_rad: float | None) -> str:
         return f'lower="{lo:.17g}" upper="{hi:.17g}"'
 
     text = re.sub(r'lower="[^"]*" upper="[^"]*"', sub, urdf_text(robot))
-    if count[0] != N_JOINTS:
-        raise InvalidConfig(f"expected {N_JOINTS} joint limits in the URDF, found {count[0]}")
+    if count[0] != robot.n_joints:
+        raise InvalidConfig(f"expected {robot.n_joints} joint limits in the URDF, found {count[0]}")
     return text
 
 
-def forward_kinematics(robot: Robot, q: list[float], qd: list[float]) -> tuple[list[float], list[float]]:
+def _model_sim_urdf(model: RobotModel, payload_kg: float, hard_stop_margin_rad: float | None) -> str:
+    """A robot's own URDF as the simulator loads it: the actuated joints' limits moved out to the
+    end stops (removed when None, as :func:`_sim_urdf`), the payload as its frame's mass (a point
+    mass: zero inertia) and every other link without ``<inertial>`` given mass 0 (PyBullet would
+    give it 1 kg)."""
+    root = ET.fromstring(model.urdf_text)
+    joints = {str(j.get("name")): j for j in root.findall("joint")}
+    for i, name in enumerate(model.joint_names):
+        lim = joints[name].find("limit")
+        if lim is None:
+            raise InvalidConfig(f"joint {name!r} of {model.urdf_path} has no <limit>")
+        if hard_stop_margin_rad is None:
+            lim.set("lower", "1")
+            lim.set("upper", "-1")
+        else:
+            lim.set("lower", f"{model.q_min_rad[i] - hard_stop_margin_rad:.17g}")
+            lim.set("upper", f"{model.q_max_rad[i] + hard_stop_margin_rad:.17g}")
+    for link in root.findall("link"):
+        is_payload = link.get("name") == model.payload_frame
+        old = link.find("inertial")
+        if old is not None and not is_payload:
+            continue
+        if old is not None:
+            link.remove(old)
+        mass = payload_kg if is_payload else 0.0
+        ET.SubElement(link, "inertial").extend([
+            ET.Element("origin", {"xyz": "0 0 0", "rpy": "0 0 0"}),
+            ET.Element("mass", {"value": f"{mass:.17g}"}),
+            ET.Element("inertia", {k: "0" for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")})])
+    return ET.tostring(root, encoding="unicode")
+
+
+def forward_kinematics(robot: Robot, q: Sequence[float], qd: Sequence[float]) -> tuple[list[float], list[float]]:
     """EE position (2,) m and velocity (2,) m/s, seed eq. (1), in plain floats."""
     px = py = vx = vy = 0.0
     phi = phid = 0.0
@@ -265,7 +319,7 @@ def forward_kinematics(robot: Robot, q: list[float], qd: list[float]) -> tuple[l
 
 
 class SeaArmSim:
-    """One simulated arm with its three SEAs, in its own PyBullet DIRECT client.
+    """One simulated arm with one SEA per joint, in its own PyBullet DIRECT client.
 
     Args:
         config: options (payload, initial pose, sub-steps, ...).
@@ -281,7 +335,20 @@ class SeaArmSim:
             raise InvalidConfig("substeps must be >= 1 and control_period_s > 0")
         self.config = cfg
         self.robot = cfg.robot
-        acts = self.robot.actuators
+        self.model = cfg.model
+        if self.model is not None:
+            acts = self.model.actuators
+            q_min, q_max = self.model.q_min_rad, self.model.q_max_rad
+            self.joint_names = tuple(self.model.joint_names)
+            # the EE in the base frame from the one kinematics (the URDF dynamics' FK)
+            self._dyn = self.model.dynamics()
+            self.ee_dims = len(self._dyn.position_axes)
+        else:
+            acts = self.robot.actuators
+            q_min, q_max = self.robot.limits.q_min_rad, self.robot.limits.q_max_rad
+            self.joint_names = tuple(self.robot.joint_names)
+            self.ee_dims = 2
+        self.n_joints = n = len(acts)
         self._k = [a.spring_stiffness_nm_rad for a in acts]
         self._b = [a.spring_damping_nms_rad for a in acts]
         self._visc = [a.gear_viscous_nms_rad for a in acts]
@@ -292,16 +359,18 @@ class SeaArmSim:
         self._inv_inertia = [1.0 / a.reflected_inertia_kgm2 for a in acts]
         self._res_link = [2.0 * math.pi / a.link_encoder_counts for a in acts]
         self._res_motor = [2.0 * math.pi / (a.motor_encoder_counts * a.gear_ratio) for a in acts]
-        self._q_min = list(self.robot.limits.q_min_rad)
-        self._q_max = list(self.robot.limits.q_max_rad)
+        self._q_min = list(q_min)
+        self._q_max = list(q_max)
         self._dt_sub = cfg.control_period_s / cfg.substeps
         self.loop = TorqueLoop(acts, cfg.control_period_s, dob_enabled=cfg.dob_enabled)
         self._cid = pybullet.connect(pybullet.DIRECT)
         self._body = -1
         self._payload_loaded: float | None = None
-        self._joints = list(range(N_JOINTS))
-        self._disturbance = [0.0] * N_JOINTS
-        self._lengths = [lk.length_m for lk in self.robot.links]
+        self._joints = list(range(n))
+        self._payload_link = n  # purpose_robot.urdf: link1..n, then the payload link
+        self._base_rotation = np.eye(3)  # base frame -> PyBullet world (the URDF root)
+        self._disturbance = [0.0] * n
+        self._lengths = [] if self.model is not None else [lk.length_m for lk in self.robot.links]
         self.reset(cfg.q0_rad, cfg.payload_kg)
 
     # ------------------------------------------------------------------ setup
@@ -309,53 +378,82 @@ class SeaArmSim:
         cid = self._cid
         if self._body >= 0:
             pybullet.removeBody(self._body, physicsClientId=cid)
-        robot = self.robot.with_payload(payload_kg)
+        model = self.model
+        if model is None:
+            robot = self.robot.with_payload(payload_kg)
+            text = _sim_urdf(robot, self.config.hard_stop_margin_rad)
+        else:
+            text = _model_sim_urdf(model, payload_kg, self.config.hard_stop_margin_rad)
         with tempfile.TemporaryDirectory(prefix="sea_sim_") as tmp:
             path = Path(tmp) / "arm.urdf"
-            path.write_text(_sim_urdf(robot, self.config.hard_stop_margin_rad))
+            path.write_text(text)
             self._body = pybullet.loadURDF(str(path), useFixedBase=True,
                                            flags=pybullet.URDF_USE_INERTIA_FROM_FILE, physicsClientId=cid)
-        pybullet.setGravity(0.0, -robot.gravity_mps2, 0.0, physicsClientId=cid)
+        if model is None:
+            pybullet.setGravity(0.0, -robot.gravity_mps2, 0.0, physicsClientId=cid)
+        else:
+            self._index_model_joints()
+            pybullet.setGravity(0.0, 0.0, -model.gravity_mps2, physicsClientId=cid)  # REP 103: the root's -z
         pybullet.setPhysicsEngineParameter(fixedTimeStep=self._dt_sub, numSubSteps=0, physicsClientId=cid)
         for j in range(pybullet.getNumJoints(self._body, physicsClientId=cid)):
             pybullet.changeDynamics(self._body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
                                     physicsClientId=cid)
         pybullet.setJointMotorControlArray(self._body, self._joints, pybullet.VELOCITY_CONTROL,
-                                           forces=[0.0] * N_JOINTS, physicsClientId=cid)
+                                           forces=[0.0] * self.n_joints, physicsClientId=cid)
         self._payload_loaded = payload_kg
+
+    def _index_model_joints(self) -> None:
+        """PyBullet's joint indices of the model's joints (in q order), of the payload link and
+        of the base frame's rotation in the world (a RobotModel's URDF)."""
+        assert self.model is not None
+        cid, body = self._cid, self._body
+        by_name, by_child = {}, {}
+        for j in range(pybullet.getNumJoints(body, physicsClientId=cid)):
+            info = pybullet.getJointInfo(body, j, physicsClientId=cid)
+            by_name[info[1].decode()] = j
+            by_child[info[12].decode()] = j
+        self._joints = [by_name[name] for name in self.model.joint_names]
+        self._payload_link = by_child[self.model.payload_frame]
+        base = self.model.base_frame
+        if base in by_child:
+            orn = pybullet.getLinkState(body, by_child[base], computeForwardKinematics=True, physicsClientId=cid)[5]
+        else:  # the root link
+            orn = pybullet.getBasePositionAndOrientation(body, physicsClientId=cid)[1]
+        self._base_rotation = np.array(pybullet.getMatrixFromQuaternion(orn)).reshape(3, 3)
 
     def reset(self, q0_rad: object, payload_kg: float | None = None) -> None:
         """Put the arm at rest at ``q0_rad`` with relaxed springs (and a new payload if given).
 
         Raises:
-            InvalidReset: pose not 3 finite angles or payload not a finite mass >= 0.
+            InvalidReset: pose not n finite angles or payload not a finite mass >= 0.
         """
-        q0 = check_pose(q0_rad, "q0_rad")
+        n = self.n_joints
+        q0 = check_pose(q0_rad, "q0_rad", n)
         payload = self._payload_loaded if payload_kg is None else check_payload(payload_kg)
         if payload is None:
             payload = check_payload(self.config.payload_kg)
         if payload != self._payload_loaded or self._body < 0:
             self._load(payload)
-        for j in self._joints:
-            pybullet.resetJointState(self._body, j, q0[j], 0.0, physicsClientId=self._cid)
+        for i, j in enumerate(self._joints):
+            pybullet.resetJointState(self._body, j, q0[i], 0.0, physicsClientId=self._cid)
         self.payload_kg = payload
         self._q = list(q0)
-        self._qd = [0.0] * N_JOINTS
+        self._qd = [0.0] * n
         self._th = list(q0)  # motor angle / N, rad
-        self._thd = [0.0] * N_JOINTS
+        self._thd = [0.0] * n
         self._lock_q = list(q0)
         self.t_s = 0.0
         self.steps = 0
         self._sensed: tuple[int, list[float], list[float], list[float]] | None = None
         self.loop.reset()
-        self._sat = [False] * N_JOINTS
-        self._soft = [False] * N_JOINTS
-        self._tau_ref = [0.0] * N_JOINTS
-        self._um_mean = [0.0] * N_JOINTS
-        self._ts_mean = [0.0] * N_JOINTS
+        self._sat = [False] * n
+        self._soft = [False] * n
+        self._tau_ref = [0.0] * n
+        self._um_mean = [0.0] * n
+        self._ts_mean = [0.0] * n
         # world inputs: a reset starts a fresh experiment without external force
-        self._held_force = (0.0, 0.0)
-        self._push_force = (0.0, 0.0)
+        self._held_force: tuple[float, ...] = (0.0,) * self.ee_dims
+        self._push_force: tuple[float, ...] = (0.0,) * self.ee_dims
         self._push_end_step = 0  # the push acts in the steps before this one
 
     def close(self) -> None:
@@ -371,8 +469,8 @@ class SeaArmSim:
         self.close()
 
     def set_motor_disturbance(self, tau_nm: object) -> None:
-        """Joint-side disturbance torque (3,) Nm acting on the motors from now on (test input)."""
-        self._disturbance = check_torque(tau_nm)
+        """Joint-side disturbance torque (n,) Nm acting on the motors from now on (test input)."""
+        self._disturbance = check_torque(tau_nm, self.n_joints)
 
     # ------------------------------------------------------------------ world inputs
     def set_external_force(self, force_n: object, duration_s: float | None = None) -> None:
@@ -386,7 +484,7 @@ class SeaArmSim:
             InvalidSimInput: not 2 finite numbers, a norm above ``MAX_EXTERNAL_FORCE_N``, or a
                 duration outside (0, ``MAX_PUSH_DURATION_S``]; nothing changes.
         """
-        f = check_external_force(force_n)
+        f = check_external_force(force_n, self.ee_dims)
         if duration_s is None:
             self._held_force = f
             return
@@ -394,13 +492,12 @@ class SeaArmSim:
         self._push_force = f
         self._push_end_step = self.steps + max(1, round(d / self.config.control_period_s))
 
-    def external_force_n(self) -> tuple[float, float]:
-        """The external force (fx, fy) N the next step applies (held plus a running push)."""
-        fx, fy = self._held_force
+    def external_force_n(self) -> tuple[float, ...]:
+        """The external force (fx, fy) N (a spatial robot: (fx, fy, fz)) the next step applies
+        (held plus a running push)."""
         if self.steps < self._push_end_step:
-            fx += self._push_force[0]
-            fy += self._push_force[1]
-        return (fx, fy)
+            return tuple(h + p for h, p in zip(self._held_force, self._push_force, strict=True))
+        return self._held_force
 
     def set_payload(self, payload_kg: object) -> None:
         """Change the payload (kg, point mass at the end effector) from the next step on, keeping
@@ -410,9 +507,10 @@ class SeaArmSim:
             InvalidSimInput: not a finite mass in [0, ``MAX_SIM_PAYLOAD_KG``] kg; nothing changes.
         """
         m = check_sim_payload(payload_kg)
-        # the inertia the URDF gives the point mass (purpose_robot.urdf), or PyBullet invents one
-        off = _OFF_PLANE_INERTIA_KGM2
-        pybullet.changeDynamics(self._body, PAYLOAD_LINK, mass=m, localInertiaDiagonal=[off, off, 0.0],
+        # the inertia the URDF gives the point mass (purpose_robot.urdf; 0 in a model's URDF), or
+        # PyBullet invents one
+        off = _OFF_PLANE_INERTIA_KGM2 if self.model is None else 0.0
+        pybullet.changeDynamics(self._body, self._payload_link, mass=m, localInertiaDiagonal=[off, off, 0.0],
                                 physicsClientId=self._cid)
         self.payload_kg = m
         self._payload_loaded = m
@@ -433,19 +531,19 @@ class SeaArmSim:
         if cached is not None and cached[0] == self.steps:
             return cached[1], cached[2], cached[3]
         q, th = self._encoders()
-        tau = [self._k[i] * (th[i] - q[i]) for i in range(N_JOINTS)]
+        tau = [self._k[i] * (th[i] - q[i]) for i in range(self.n_joints)]
         self._sensed = (self.steps, tau, q, th)
         return tau, q, th
 
     # ------------------------------------------------------------------ stepping
     def step(self, tau_cmd_nm: object) -> None:
-        """Advance one control period under the high-level torque command (3,) Nm.
+        """Advance one control period under the high-level torque command (n,) Nm.
 
         Raises:
-            InvalidCommand: NaN/inf or not 3 values; nothing is applied.
+            InvalidCommand: NaN/inf or not n values; nothing is applied.
         """
-        cmd = check_torque(tau_cmd_nm)
-        n = N_JOINTS
+        n = self.n_joints
+        cmd = check_torque(tau_cmd_nm, n)
         # Desired spring torque: command clipped to the continuous torque, plus soft-limit walls.
         tau_meas, q_enc, _ = self._measured_torque()
         sat = [False] * n
@@ -488,11 +586,17 @@ class SeaArmSim:
         torque_mode = pybullet.TORQUE_CONTROL
         tanh = math.tanh
         rng = range(n)
-        fx, fy = self.external_force_n()
-        has_force = fx != 0.0 or fy != 0.0
+        force = self.external_force_n()
+        has_force = any(f != 0.0 for f in force)
         apply_force, world_frame = pybullet.applyExternalForce, pybullet.WORLD_FRAME
         sin, cos = math.sin, math.cos
-        l1, l2, l3 = self._lengths
+        lengths = self._lengths
+        payload_link = self._payload_link
+        model_force = None
+        if has_force and self.model is not None:  # base-frame force, in the world
+            f3 = np.zeros(3)
+            f3[: len(force)] = force
+            model_force = (self._base_rotation @ f3).tolist()
         for _ in range(cfg.substeps):
             for i in rng:
                 w = thd[i]
@@ -521,13 +625,18 @@ class SeaArmSim:
             if locked:
                 continue
             set_torques(body, joints, torque_mode, forces=tau_link, physicsClientId=cid)
-            if has_force:  # at the EE point, world frame; PyBullet clears it after every step
-                a1 = q[0]
-                a2 = a1 + q[1]
-                a3 = a2 + q[2]
-                px = l1 * sin(a1) + l2 * sin(a2) + l3 * sin(a3)
-                py = -(l1 * cos(a1) + l2 * cos(a2) + l3 * cos(a3))
-                apply_force(body, PAYLOAD_LINK, [fx, fy, 0.0], [px, py, 0.0], world_frame, physicsClientId=cid)
+            if model_force is not None:  # at the payload frame's origin, world frame
+                point = pybullet.getLinkState(body, payload_link, computeForwardKinematics=True,
+                                              physicsClientId=cid)[4]
+                apply_force(body, payload_link, model_force, point, world_frame, physicsClientId=cid)
+            elif has_force:  # at the EE point, world frame; PyBullet clears it after every step
+                a = sx = sy = 0.0
+                for i, li in enumerate(lengths):
+                    a += q[i]
+                    sx += li * sin(a)
+                    sy += li * cos(a)
+                apply_force(body, payload_link, [force[0], force[1], 0.0], [sx, -sy, 0.0], world_frame,
+                            physicsClientId=cid)
             step_sim(physicsClientId=cid)
             for i, st in enumerate(get_states(body, joints, physicsClientId=cid)):
                 q[i] = st[0]
@@ -547,7 +656,11 @@ class SeaArmSim:
     def measure(self) -> Measurement:
         """The sensors' reading now (see :class:`Measurement`)."""
         tau, q_enc, th_enc = self._measured_torque()
-        ee, ee_v = forward_kinematics(self.robot, q_enc, self._qd)
+        if self.model is None:
+            ee, ee_v = forward_kinematics(self.robot, q_enc, self._qd)
+        else:
+            ee = np.asarray(self._dyn.fk(q_enc)).ravel().tolist()
+            ee_v = np.asarray(self._dyn.ee_velocity(q_enc, self._qd)).ravel().tolist()
         return Measurement(
             t_s=self.t_s,
             q_rad=np.array(q_enc),
@@ -575,7 +688,7 @@ class SeaArmSim:
         return True in self._sat
 
     def velocity_rad_s(self) -> list[float]:
-        """Link velocities (3,) rad/s as a list (cheap; what the velocity sensor reads)."""
+        """Link velocities (n,) rad/s as a list (cheap; what the velocity sensor reads)."""
         return list(self._qd)
 
     def true_state(self) -> dict[str, np.ndarray]:

@@ -1,0 +1,128 @@
+"""The SEA simulator for any robot from its URDF and actuator file (issue 15 item 4), ROS-free.
+
+The 4-link planar arm and the 7-joint Panda (``purpose_robot/robots``): PyBullet loads the robot's
+own URDF, one SEA per joint from its actuator file. Expected values come from the URDF dynamics
+(adam-robotics, ``RobotModel.dynamics()``), independent of PyBullet's model of the same file.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet
+import pytest
+
+from purpose_robot.robot_files import shipped_robot
+from sea_driver_sim.errors import InvalidCommand, InvalidReset, InvalidSimInput
+from sea_driver_sim.sim import SeaArmSim, SimConfig
+
+# Poses away from the joint limits (the Panda's joint 4 range excludes 0), payload 2 kg
+POSES = {
+    "planar4_arm": (0.6, 0.4, 0.3, 0.2),
+    "panda": (0.3, -0.5, 0.2, -2.0, 0.1, 1.8, 0.5),
+}
+PAYLOAD_KG = 2.0
+HOLD_S = 1.5
+FORCE_HOLD_S = 2.5  # the force moves the weak PD's pose 0.06-0.09 rad: 1.5 s left 0.14 Nm of motion
+
+
+@pytest.fixture(scope="module", params=sorted(POSES))
+def robot(request):
+    model = shipped_robot(request.param)
+    return model, model.dynamics(), np.array(POSES[request.param])
+
+
+def _hold(sim, dyn, q0, kp, kd, steps, payload_kg=PAYLOAD_KG):
+    """Gravity compensation from the URDF dynamics plus a weak PD to q0, through the SEA torque loop."""
+    for _ in range(steps):
+        m = sim.measure()
+        g = np.asarray(dyn.gravity(m.q_rad, payload_kg)).ravel()
+        sim.step(g + kp * (q0 - m.q_rad) - kd * m.qd_rad_s)
+    return sim.measure()
+
+
+def _gains(model):
+    """PD gains per joint from the joint's continuous torque u (Nm/rad, Nm s/rad): kp = u; kd =
+    0.3 u on the strong joints (u > 50 Nm: 0.1 u left the Panda's joints 1 and 3 ringing at 0.5 Nm
+    after 1.5 s), 0.1 u on the light ones (0.3 u, 11 Nm s/rad, made the 4-link arm's 36 Nm joints
+    buzz, as damping above ~9 Nm s/rad does on the reference arm's joint 3: sea_driver_sim.watchdog)."""
+    u = np.array(model.u_max_nm)
+    return u, np.where(u > 50.0, 0.3, 0.1) * u
+
+
+def test_sizes_and_joint_names_from_the_urdf(robot):
+    model, _, q0 = robot
+    n = model.n_joints
+    with SeaArmSim(SimConfig(model=model, payload_kg=PAYLOAD_KG, q0_rad=tuple(q0))) as sim:
+        assert sim.joint_names == model.joint_names
+        assert sim.n_joints == n
+        names = [pybullet.getJointInfo(sim._body, j, physicsClientId=sim._cid)[1].decode() for j in sim._joints]
+        assert names == list(model.joint_names)
+        sim.step(np.zeros(n))
+        m = sim.measure()
+        for arr in (m.q_rad, m.qd_rad_s, m.tau_nm, m.motor_q_rad, m.saturated, m.tau_ref_nm):
+            assert arr.shape == (n,)
+        assert m.ee_m.shape == (2 if model.planar is not None else 3,)
+        with pytest.raises(InvalidCommand, match=f"{n} values"):
+            sim.step([0.0] * 3)
+        with pytest.raises(InvalidReset, match=f"{n} finite angles"):
+            sim.reset((0.0, 0.0, 0.0))
+        with pytest.raises(InvalidSimInput, match=f"{m.ee_m.shape[0]} finite numbers"):
+            sim.set_external_force((1.0,) * (m.ee_m.shape[0] + 1))
+
+
+def test_ee_is_the_urdf_fk_of_the_payload_frame(robot):
+    """The reported EE (URDF dynamics' FK, base frame) is where PyBullet has the payload frame."""
+    model, dyn, q0 = robot
+    with SeaArmSim(SimConfig(model=model, payload_kg=PAYLOAD_KG, q0_rad=tuple(q0),
+                             encoder_quantization=False)) as sim:
+        for _ in range(20):
+            sim.step(np.zeros(model.n_joints))
+        m = sim.measure()
+        world = np.array(pybullet.getLinkState(sim._body, sim._payload_link, computeForwardKinematics=True,
+                                               physicsClientId=sim._cid)[4])
+        base = sim._base_rotation.T @ world   # the bases sit at the world origin in both files
+        np.testing.assert_allclose(m.ee_m, base[list(dyn.position_axes)], atol=1e-6)
+        np.testing.assert_allclose(m.ee_m, np.asarray(dyn.fk(m.q_rad)).ravel(), atol=1e-12)
+
+
+def test_holds_its_gravity_pose_with_the_torque_loop(robot):
+    """Spring torques equal g(q) of the URDF dynamics with the arm at rest at its pose: the
+    weak PD (1 Nm/rad per Nm of continuous torque) would leave a gravity mismatch of e Nm as
+    an offset of e / kp rad, so the pose check is a check of the simulator's gravity too."""
+    model, dyn, q0 = robot
+    kp, kd = _gains(model)
+    with SeaArmSim(SimConfig(model=model, payload_kg=PAYLOAD_KG, q0_rad=tuple(q0))) as sim:
+        m = _hold(sim, dyn, q0, kp, kd, round(HOLD_S / 1e-3))
+    g = np.asarray(dyn.gravity(m.q_rad, PAYLOAD_KG)).ravel()
+    assert np.abs(g).max() > 5.0                        # a pose that loads the joints
+    np.testing.assert_allclose(m.tau_nm, g, atol=0.3)   # measured (planar4, Panda): 0.017, 0.004 Nm
+    np.testing.assert_allclose(m.q_rad, q0, atol=2e-3)  # measured: 4e-4, 1.5e-4 rad
+    assert np.abs(m.qd_rad_s).max() < 0.02
+    assert not m.saturated.any()
+
+
+def test_an_external_force_in_the_base_frame_loads_the_joints_by_jt_f(robot):
+    """A held EE force f (base frame): at rest the springs carry g(q) - J(q)^T f."""
+    model, dyn, q0 = robot
+    kp, kd = _gains(model)
+    force = np.array([-4.0, -2.5]) if model.planar is not None else np.array([8.0, -5.0, 6.0])
+    with SeaArmSim(SimConfig(model=model, payload_kg=PAYLOAD_KG, q0_rad=tuple(q0))) as sim:
+        sim.set_external_force(force)
+        m = _hold(sim, dyn, q0, kp, kd, round(FORCE_HOLD_S / 1e-3))
+    g = np.asarray(dyn.gravity(m.q_rad, PAYLOAD_KG)).ravel()
+    jt_f = np.asarray(dyn.jac(m.q_rad)).T @ force
+    assert np.abs(jt_f).max() > 2.0
+    np.testing.assert_allclose(m.tau_nm, g - jt_f, atol=0.3)   # measured: 0.016, 0.029 Nm
+    assert np.abs(m.qd_rad_s).max() < 0.02
+
+
+def test_a_payload_change_is_felt_as_its_weight(robot):
+    """set_payload at run time: the held springs then carry g(q) with the new payload."""
+    model, dyn, q0 = robot
+    kp, kd = _gains(model)
+    with SeaArmSim(SimConfig(model=model, payload_kg=0.0, q0_rad=tuple(q0))) as sim:
+        sim.set_payload(PAYLOAD_KG + 1.5)
+        m = _hold(sim, dyn, q0, kp, kd, round(HOLD_S / 1e-3), payload_kg=PAYLOAD_KG + 1.5)
+    g = np.asarray(dyn.gravity(m.q_rad, PAYLOAD_KG + 1.5)).ravel()
+    np.testing.assert_allclose(m.tau_nm, g, atol=0.3)
+    np.testing.assert_allclose(m.q_rad, q0, atol=2e-3)
