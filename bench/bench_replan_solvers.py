@@ -49,6 +49,7 @@ def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argpa
     in_force = rp.InForce(plan, 0.0, lam_x, lam_g)
     pending: rp.InForce | None = None     # published, its splice ahead
     moved = False
+    used = True                           # the iterate is a usable solution
     iterate = in_force                    # the newest solution (published or not)
     solve, viol, qp_it, usable, n, spliced, in_time, fallbacks = [], [], [], 0, 0, 0, 0, 0
     full_next = False
@@ -65,6 +66,8 @@ def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argpa
             continue
         rel = t - in_force.start_s
         q, qd, _, _ = in_force.plan.sample(in_force.plan.t[0] + rel)
+        if not used and iterate.start_s < t + args.lead:
+            iterate = in_force   # (as the loop: a step not used is iterated on its own knot only)
         res = rp.replan(planner, req, in_force, t, q + args.error, qd, opts, target_m=goal,
                         iterate=None if iterate is in_force else iterate, full=full_next)
         if res.status == "horizon_ended":
@@ -83,6 +86,7 @@ def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argpa
         new = res.plan if res.ok else res.candidate
         if new is not None and res.lam is not None:
             iterate = rp.InForce(new, res.splice_s, *res.lam)
+            used = res.ok
         if method == "rti":
             if res.method == "full" and res.ok:
                 full_next = False

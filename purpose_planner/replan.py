@@ -579,14 +579,26 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     Never raises for a failed solve (``ok`` False)."""
     t_wall = time.perf_counter()
     method = "full" if full else options.method
+    asked = options
     if full and options.method == "rti":
         options = replace(options, lead_s=max(options.lead_s, options.fallback_lead_s))
+    elif full:
+        full = False
     old = in_force.plan
     it = in_force if iterate is None else iterate
     t_meas_rel = state_stamp_s - in_force.start_s
     j = splice_knot(it.plan, state_stamp_s + options.lead_s - it.start_s, allow_start=iterate is not None)
     n_left = 0 if j is None else len(it.plan.t) - 1 - j
+    if iterate is not None and (j is None or n_left < MIN_INTERVALS):
+        # an iterate with no knot left that far ahead (a step not used, overtaken): the plan in force
+        it = in_force
+        j = splice_knot(it.plan, state_stamp_s + options.lead_s - it.start_s)
+        n_left = 0 if j is None else len(it.plan.t) - 1 - j
     if j is None or n_left < MIN_INTERVALS or it.plan.t[-1] - it.plan.t[j] < options.min_remaining_s:
+        if full and options.method == "rti":
+            # no knot left the fallback's lead ahead: a real-time iteration at the usual lead
+            return replan(planner, base, in_force, state_stamp_s, q_meas, qd_meas, asked,
+                          target_m, payload_kg, external_force_n, iterate)
         return ReplanResult(False, None, state_stamp_s + options.lead_s, state_stamp_s, status="horizon_ended",
                             total_s=time.perf_counter() - t_wall)
     splice_s = it.start_s + float(it.plan.t[j] - it.plan.t[0])

@@ -46,6 +46,7 @@ class _Segment:
     splice_s: float  # 0: the first plan (starts on receipt)
     lam: tuple[np.ndarray, np.ndarray] | None = None
     on_time: bool = True  # published with READY_MARGIN_S to spare before its splice
+    used: bool = True     # a usable solution (False: an RTI step not used, kept as the iterate)
 
 
 SAME_Q_RAD, SAME_U_NM = 1e-4, 0.02   # a re-iterated segment this close to the pending one is not sent
@@ -209,6 +210,8 @@ class ReplanLoop:
             force = (float(est["force_n"][0]), float(est["force_n"][1]))
         lam = seg.lam if seg.lam is not None else (None, None)
         it = self._iterate
+        if it is not None and not it.used and it.splice_s < stamp_s + self.options.lead_s:
+            it = None   # a step not used is iterated on its own knot only, never shifted on (it diverged)
         iterate = None if it is None or it is seg else InForce(it.plan, it.splice_s, *(it.lam or (None, None)))
         with self.lock:
             res = replan(self.planner, request, InForce(seg.plan, start_s, lam[0], lam[1]),
@@ -229,7 +232,7 @@ class ReplanLoop:
             self.qp_iterations.append(int(res.detail.get("qp_iterations", 0)))
         new = res.plan if res.ok else res.candidate
         if new is not None and res.lam is not None:
-            self._iterate = _Segment(new, res.splice_s, res.lam)
+            self._iterate = _Segment(new, res.splice_s, res.lam, used=res.ok)
         if self.options.method == "rti":
             if res.method == "full" and res.ok:
                 self._full_next = False
