@@ -46,7 +46,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -111,7 +111,11 @@ from sea_driver_sim.watchdog import (  # noqa: E402
     ZERO_TORQUE,
     GravityTorque,
     Watchdog,
+    robot_hold_gains,
 )
+
+if TYPE_CHECKING:
+    from purpose_robot.robot_files import RobotModel
 
 # 1 kHz streams: reliable, keep-last 100 (a stall over 10 ms loses messages at depth 10).
 # Paced sim time with the in-process tracker (the rt host): the longest stall the pacing catches up
@@ -134,10 +138,15 @@ RTF_WINDOW_S = 1.0  # wall-clock window of the achieved real-time factor counter
 
 # Every parameter, declared once: name, default, description with unit.
 PARAMETERS: tuple[Param, ...] = (
+    Param("robot_urdf", "",
+          "the robot's URDF file (kinematics, inertias, limits; with robot_actuators; '' = the reference arm)"),
+    Param("robot_actuators", "",
+          "the robot's actuator file (YAML: one SEA per URDF joint; with robot_urdf; '' = the reference arm)"),
     Param("payload_kg", float(_DEFAULTS.payload_kg), "point mass at the end effector (kg)",
           low=0.0, high=PAYLOAD_MAX_KG),
-    Param("initial_q_rad", [float(v) for v in _DEFAULTS.q0_rad], "initial link angles, 3 floats (rad)",
-          low=-math.pi, high=math.pi, length=3),
+    Param("initial_q_rad", [float(v) for v in _DEFAULTS.q0_rad],
+          "initial link angles, one per joint (rad; the reference arm's 3; another robot left at this "
+          "default starts at 0 clipped into each joint's URDF range)", low=-math.pi, high=math.pi),
     Param("watchdog_timeout_s", 0.05,
            "no fresh command for this long -> the safe mode, safe_mode (s; sim time in sim mode)", low=1e-3, high=10.0),
     Param("zero_torque_damping_nms_rad", 5.0, "joint damping rendered in zero-torque mode (Nm per rad/s)",
@@ -147,11 +156,13 @@ PARAMETERS: tuple[Param, ...] = (
            "with this driver's payload, plus K_p towards the position where the hold began and damping) "
            "or 'zero_torque' (damped zero torque: the arm falls)", choices=(HOLD, ZERO_TORQUE)),
     Param("hold_stiffness_nm_rad", list(HOLD_STIFFNESS_NM_RAD),
-           "hold: K_p per joint towards the position where the hold began (Nm/rad, 3 floats >= 0)",
-          low=0.0, high=1e4, length=3),
+           "hold: K_p per joint towards the position where the hold began (Nm/rad, one float >= 0 per "
+           "joint or one for all; another robot left at this default: its continuous torque per rad)",
+          low=0.0, high=1e4),
     Param("hold_damping_nms_rad", list(HOLD_DAMPING_NMS_RAD),
-           "hold: joint damping per joint (Nm per rad/s, 3 floats >= 0; above ~35 on joints 1-2 or ~9 on "
-           "joint 3 the SEA loop buzzes)", low=0.0, high=1e3, length=3),
+           "hold: joint damping per joint (Nm per rad/s, one float >= 0 per joint or one for all; above ~35 "
+           "on joints 1-2 or ~9 on joint 3 the SEA loop buzzes; another robot left at this default: 0.3 "
+           "(0.1 below 50 Nm) times its continuous torque)", low=0.0, high=1e3),
     Param("hold_blend_s", HOLD_BLEND_S,
            "hold: blend from the last command to the hold torque over this time after a watchdog trip (s)",
           low=0.0, high=10.0),
@@ -212,6 +223,8 @@ PARAMETERS: tuple[Param, ...] = (
 class DriverParameters:
     """The driver node's parameters as its core reads them (one field per row of ``PARAMETERS``)."""
 
+    robot_urdf: str = ""
+    robot_actuators: str = ""
     payload_kg: float = 0.0
     initial_q_rad: tuple[float, ...] = (0.0, 0.0, 0.0)
     watchdog_timeout_s: float = 0.05
@@ -244,10 +257,37 @@ class DriverParameters:
     log_level: str = "info"
 
 
-def sim_config(p: DriverParameters) -> SimConfig:
-    """The simulator's configuration from the node's parameters."""
-    q0 = p.initial_q_rad
-    return SimConfig(payload_kg=p.payload_kg, q0_rad=(q0[0], q0[1], q0[2]), substeps=p.substeps,
+def driver_robot(p: DriverParameters) -> RobotModel | None:
+    """The robot of ``robot_urdf`` + ``robot_actuators`` (None: both empty, the reference arm).
+
+    Raises:
+        InvalidConfig: only one of them given, or a file the robot loader refuses (its message).
+    """
+    if not p.robot_urdf and not p.robot_actuators:
+        return None
+    if not (p.robot_urdf and p.robot_actuators):
+        raise InvalidConfig("robot_urdf and robot_actuators go together (both empty: the reference arm)")
+    from purpose_robot.robot_files import RobotFileError, load_robot
+
+    try:
+        return load_robot(p.robot_urdf, p.robot_actuators)
+    except RobotFileError as exc:
+        raise InvalidConfig(str(exc)) from None
+
+
+def sim_config(p: DriverParameters, model: RobotModel | None = None) -> SimConfig:
+    """The simulator's configuration from the node's parameters (``model``: the robot of
+    :func:`driver_robot`, None for the reference arm)."""
+    q0 = tuple(float(v) for v in p.initial_q_rad)
+    if model is not None:
+        if q0 == tuple(DriverParameters.initial_q_rad) and model.n_joints != len(q0):
+            q0 = tuple(min(max(0.0, lo), hi) for lo, hi in zip(model.q_min_rad, model.q_max_rad, strict=True))
+        if len(q0) != model.n_joints:
+            raise InvalidConfig(f"initial_q_rad has {len(q0)} values; {model.name} has {model.n_joints} joints "
+                                f"{list(model.joint_names)}")
+    elif len(q0) != 3:
+        raise InvalidConfig(f"initial_q_rad must have 3 values for the reference arm, got {list(q0)}")
+    return SimConfig(model=model, payload_kg=p.payload_kg, q0_rad=q0, substeps=p.substeps,
                      dob_enabled=p.dob_enabled, encoder_quantization=p.encoder_quantization,
                      soft_limit_margin_rad=p.soft_limit_margin_rad,
                      soft_limit_stiffness_nm_rad=p.soft_limit_stiffness_nm_rad,
@@ -296,20 +336,30 @@ class SeaDriverNode(Node):
         period_s = _DEFAULTS.control_period_s
         self._diag_every = _every(p.diagnostics_rate_hz, "diagnostics_rate_hz")
         self._clock_every = _every(p.clock_rate_hz, "clock_rate_hz")
-        self.config = sim_config(p)
+        self.robot_model = driver_robot(p)
+        self.config = sim_config(p, self.robot_model)
         self.period_ns = round(period_s * 1e9)
         self.sim = SeaArmSim(self.config)
+        self.joint_names = self.sim.joint_names
+        hold_kp, hold_d = list(p.hold_stiffness_nm_rad), list(p.hold_damping_nms_rad)
+        if self.robot_model is not None:  # the defaults are the reference arm's: scale them to this robot
+            kp_r, d_r = robot_hold_gains(self.robot_model.u_max_nm)
+            if tuple(hold_kp) == DriverParameters.hold_stiffness_nm_rad:
+                hold_kp = kp_r
+            if tuple(hold_d) == DriverParameters.hold_damping_nms_rad:
+                hold_d = d_r
         # The payload the driver is configured with (parameter, /sea/reset): its hold compensates
         # this one. /sim/payload changes the simulated world only, as a real driver would not know.
         self.configured_payload_kg = self.sim.payload_kg
         safe_mode = p.safe_mode
         self.watchdog = Watchdog(p.watchdog_timeout_s, p.zero_torque_damping_nms_rad,
                                  safe_mode=safe_mode,
-                                 hold_torque=(GravityTorque(lambda: self.configured_payload_kg)
+                                 hold_torque=(GravityTorque(lambda: self.configured_payload_kg,
+                                                            dynamics=getattr(self.sim, "_dyn", None))
                                               if safe_mode == HOLD else None),
-                                 hold_stiffness_nm_rad=list(p.hold_stiffness_nm_rad),
-                                 hold_damping_nms_rad=list(p.hold_damping_nms_rad),
-                                 blend_s=p.hold_blend_s)
+                                 hold_stiffness_nm_rad=hold_kp,
+                                 hold_damping_nms_rad=hold_d,
+                                 blend_s=p.hold_blend_s, n_joints=self.sim.n_joints)
         self.counters = {k: 0 for k in ALL_COUNTER_NAMES}
         self.last_rejection: str | None = None
         self._lock = threading.Lock()  # sim, watchdog, counters: the loop thread vs /sea/reset
@@ -350,7 +400,7 @@ class SeaDriverNode(Node):
         self._rec_stamp = array("q")  # the stamp of that state (ns)
 
         self.pub_joint = self.create_publisher(JointState, "/joint_states", QOS_1KHZ)
-        self._js = JointStateEncoder(JOINT_NAMES)  # states go out as CDR bytes (no message object)
+        self._js = JointStateEncoder(self.joint_names)  # states go out as CDR bytes (no message object)
         self.pub_diag = self.create_publisher(String, "/sea/diagnostics", QOS_DIAGNOSTICS)
         self.pub_clock = (self.create_publisher(Clock, "/clock", QOS_1KHZ)
                           if self.clock_mode == "sim" else None)
@@ -364,7 +414,9 @@ class SeaDriverNode(Node):
         # ros2 param set: the live rows of PARAMETERS take effect at once (_apply_live)
         watch_live(self, PARAMETERS, DriverParameters, lambda: self.params, self._apply_live)
         self.get_logger().info(
-            f"SEA driver: clock_mode={self.clock_mode} lockstep={self.lockstep} "
+            f"SEA driver: robot {'reference arm' if self.robot_model is None else self.robot_model.urdf_path} "
+            f"({self.sim.n_joints} joints {list(self.joint_names)}), clock_mode={self.clock_mode} "
+            f"lockstep={self.lockstep} "
             f"{'' if self.clock_mode != 'sim' or self.lockstep else f'sim_speed={self.sim_speed} '}"
             f"payload={self.config.payload_kg} kg "
             f"q0={list(self.config.q0_rad)} rad, watchdog {self.watchdog.timeout_s} s")
@@ -406,14 +458,14 @@ class SeaDriverNode(Node):
             n += 1
             try:
                 msg = decode_joint_state(raw)
-                if _is_abstention(msg.name, msg.position, msg.velocity, msg.effort):
+                if _is_abstention(msg.name, msg.position, msg.velocity, msg.effort, self.joint_names):
                     # the tracker's "no command" (idle, fault): the state is answered (a lockstep
                     # wait ends), the watchdog is not fed, so the safe mode holds the arm
                     self.counters["abstentions"] += 1
                     self._last_cmd_stamp_ns = max(self._last_cmd_stamp_ns or 0,
                                                   min(msg.stamp_ns, self._state_stamp_ns()))
                     continue
-                tau = parse_torque_command(msg.name, msg.effort)
+                tau = parse_torque_command(msg.name, msg.effort, self.joint_names)
             except (CdrError, InvalidCommand) as exc:
                 self.counters["commands_rejected"] += 1
                 self.last_rejection = f"command: {exc}"
@@ -477,7 +529,7 @@ class SeaDriverNode(Node):
     # ----------------------------------------------------------------- callbacks (executor thread)
     def _on_reset(self, msg: String) -> None:
         try:
-            q, payload = parse_reset(msg.data)
+            q, payload = parse_reset(msg.data, self.sim.n_joints)
             with self._lock:
                 self._tick_offset += self.sim.steps
                 self.sim.reset(q, payload)
@@ -505,7 +557,7 @@ class SeaDriverNode(Node):
         """/sim/external_wrench: the held external force (world frame) from the next step on."""
         f, t = msg.wrench.force, msg.wrench.torque
         try:
-            force = parse_external_wrench(msg.header.frame_id, (f.x, f.y, f.z), (t.x, t.y, t.z))
+            force = parse_external_wrench(msg.header.frame_id, (f.x, f.y, f.z), (t.x, t.y, t.z), self.sim.ee_dims)
             with self._lock:
                 self.sim.set_external_force(force)
                 self.counters["external_forces"] += 1
@@ -655,7 +707,8 @@ class SeaDriverNode(Node):
     def _diagnostics(self, m: Measurement, stamp_ns: int) -> dict[str, Any]:
         return diagnostics(m, stamp_s=stamp_ns * 1e-9, mode=self.watchdog.mode, clock_mode=self.clock_mode,
                            lockstep=self.lockstep, payload_kg=self.sim.payload_kg, counters=self.counters,
-                           last_rejection=self.last_rejection, external_force_n=self.sim.external_force_n())
+                           last_rejection=self.last_rejection, external_force_n=self.sim.external_force_n(),
+                           joint_names=self.joint_names)
 
     def _raise_loop_priority(self) -> None:
         priority = self.loop_priority
@@ -808,9 +861,9 @@ class SeaDriverNode(Node):
 
 
 def _is_abstention(names: Sequence[str], position: Sequence[float], velocity: Sequence[float],
-                   effort: Sequence[float]) -> bool:
+                   effort: Sequence[float], joint_names: Sequence[str] = JOINT_NAMES) -> bool:
     """A command message that says "no command": the joint names and nothing else."""
-    return not effort and not position and not velocity and sorted(names) == sorted(JOINT_NAMES)
+    return not effort and not position and not velocity and sorted(names) == sorted(joint_names)
 
 
 def main(args: list[str] | None = None) -> int:

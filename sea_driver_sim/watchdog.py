@@ -58,19 +58,30 @@ def _check_gain(name: str, value: float) -> float:
     return float(value)
 
 
-def _check_gains(name: str, value: float | Sequence[float]) -> list[float]:
-    """One gain for every joint, or three (per joint); each finite and >= 0."""
-    vals = [value] * 3 if isinstance(value, int | float) else list(value)
-    if len(vals) != 3:
-        raise InvalidConfig(f"{name} must be one number or 3 (per joint), got {value!r}")
+def _check_gains(name: str, value: float | Sequence[float], n_joints: int = 3) -> list[float]:
+    """One gain for every joint, or one per joint (n_joints); each finite and >= 0."""
+    vals = [value] * n_joints if isinstance(value, int | float) else list(value)
+    if len(vals) == 1:
+        vals = vals * n_joints
+    if len(vals) != n_joints:
+        raise InvalidConfig(f"{name} must be one number or {n_joints} (per joint), got {value!r}")
     try:
         return [_check_gain(name, float(v)) for v in vals]
     except (TypeError, ValueError) as exc:
         raise InvalidConfig(f"{name} must be numbers, got {value!r}") from exc
 
 
+def robot_hold_gains(continuous_torque_nm: Sequence[float]) -> tuple[list[float], list[float]]:
+    """Default hold gains of a robot other than the reference arm, per joint from its continuous
+    torque u: K_p = u Nm/rad, D = 0.3 u Nm s/rad where u > 50 Nm and 0.1 u on lighter joints (the
+    gains ``tests/test_sea_any_robot.py`` holds the 4-link arm and the Panda with; 0.3 u on the
+    4-link arm's 36 Nm joints buzzed)."""
+    u = [float(v) for v in continuous_torque_nm]
+    return u, [(0.3 if v > 50.0 else 0.1) * v for v in u]
+
+
 class GravityTorque:
-    """g(q) (3,) Nm of ``purpose_robot.model`` for the current payload: one CasADi call per use.
+    """g(q) (n,) Nm of the robot's model for the current payload: one CasADi call per use.
 
     The model's ``gravity(q, payload_kg)`` Function is evaluated through its preallocated
     buffer (``Function.buffer``: about 0.6 us a call instead of 25-40 us for a normal call
@@ -79,18 +90,24 @@ class GravityTorque:
     Args:
         payload_kg: the payload (kg), or a function returning the current one (the driver's
             payload changes with ``/sea/reset``); read at every call.
-        robot: the arm (default the reference robot).
+        robot: the arm (default the reference robot; ``purpose_robot.model``'s hand model); or
+        dynamics: a model with a ``gravity(q, payload_kg)`` Function (a robot's URDF dynamics,
+            ``RobotModel.dynamics()``), used instead.
     """
 
-    def __init__(self, payload_kg: float | Callable[[], float], robot: Any = None):
-        from purpose_robot.description import REFERENCE_ROBOT
-        from purpose_robot.model import arm_model
+    def __init__(self, payload_kg: float | Callable[[], float], robot: Any = None, dynamics: Any = None):
+        if dynamics is not None:
+            self._fn = dynamics.gravity
+        else:
+            from purpose_robot.description import REFERENCE_ROBOT
+            from purpose_robot.model import arm_model
 
-        self._fn = arm_model(REFERENCE_ROBOT if robot is None else robot).gravity
+            self._fn = arm_model(REFERENCE_ROBOT if robot is None else robot).gravity
+        n = self.n_joints = int(self._fn.size1_in(0))
         self._payload = payload_kg if callable(payload_kg) else (lambda m=float(payload_kg): m)
-        self._q = array("d", [0.0, 0.0, 0.0])
+        self._q = array("d", [0.0] * n)
         self._m = array("d", [0.0])
-        self._g = array("d", [0.0, 0.0, 0.0])
+        self._g = array("d", [0.0] * n)
         buf, self._eval = self._fn.buffer()
         # (the stubs ask for a size argument; the SWIG binding takes it from the buffer itself)
         buf.set_arg(0, memoryview(self._q))  # type: ignore[call-arg]
@@ -99,7 +116,10 @@ class GravityTorque:
         self._buf = buf  # keeps the buffer alive
 
     def __call__(self, q_rad: Sequence[float]) -> list[float]:
-        self._q[0], self._q[1], self._q[2] = q_rad[0], q_rad[1], q_rad[2]
+        if self.n_joints == 3:
+            self._q[0], self._q[1], self._q[2] = q_rad[0], q_rad[1], q_rad[2]
+        else:
+            self._q[:] = array("d", q_rad)
         self._m[0] = self._payload()
         self._eval()
         return list(self._g)
@@ -115,8 +135,8 @@ class Watchdog:
         hold_torque: g(q) for the hold (e.g. :class:`GravityTorque`); required for ``"hold"``
             and called only while holding.
         hold_stiffness_nm_rad: K_p of the hold towards the position where it began (Nm/rad, >= 0;
-            one value or 3, per joint).
-        hold_damping_nms_rad: D of the hold (Nm per rad/s, >= 0; one value or 3).
+            one value or one per joint).
+        hold_damping_nms_rad: D of the hold (Nm per rad/s, >= 0; one value or one per joint).
         blend_s: leaving tracking, the hold torque is blended in linearly from the last command
             over this time (s, >= 0; 0: at once).
 
@@ -129,7 +149,7 @@ class Watchdog:
                  hold_torque: HoldTorque | None = None,
                  hold_stiffness_nm_rad: float | Sequence[float] = HOLD_STIFFNESS_NM_RAD,
                  hold_damping_nms_rad: float | Sequence[float] = HOLD_DAMPING_NMS_RAD,
-                 blend_s: float = HOLD_BLEND_S):
+                 blend_s: float = HOLD_BLEND_S, n_joints: int = 3):
         if not (math.isfinite(timeout_s) and timeout_s > 0.0):
             raise InvalidConfig(f"watchdog_timeout_s must be > 0 s, got {timeout_s!r}")
         self.timeout_s = float(timeout_s)
@@ -138,8 +158,9 @@ class Watchdog:
         if self.safe_mode == HOLD and hold_torque is None:
             raise InvalidConfig("safe_mode 'hold' needs a gravity-torque function (hold_torque)")
         self.hold_torque = hold_torque
-        self.hold_stiffness_nm_rad = _check_gains("hold_stiffness_nm_rad", hold_stiffness_nm_rad)
-        self.hold_damping_nms_rad = _check_gains("hold_damping_nms_rad", hold_damping_nms_rad)
+        self.n_joints = int(n_joints)
+        self.hold_stiffness_nm_rad = _check_gains("hold_stiffness_nm_rad", hold_stiffness_nm_rad, self.n_joints)
+        self.hold_damping_nms_rad = _check_gains("hold_damping_nms_rad", hold_damping_nms_rad, self.n_joints)
         self.blend_s = _check_gain("hold_blend_s", blend_s)
         self.trips = 0
         self.reset()
@@ -147,7 +168,7 @@ class Watchdog:
     def reset(self) -> None:
         """Forget the last command: safe mode (a hold re-captures its position) until a fresh one."""
         self._last_t_s: float | None = None
-        self._tau_nm: list[float] = [0.0, 0.0, 0.0]
+        self._tau_nm: list[float] = [0.0] * self.n_joints
         self.mode = self.safe_mode
         self.hold_q_rad: list[float] | None = None  # where the running hold holds (None: not holding)
         self._blend_from: list[float] | None = None  # the last command, blended out of the hold
@@ -160,12 +181,12 @@ class Watchdog:
 
     def command(self, t_s: float, qd_rad_s: Sequence[float],
                 q_rad: Sequence[float] | None = None) -> list[float]:
-        """The torque (3,) Nm to send to the SEAs at ``t_s``; updates ``mode`` and ``trips``.
+        """The torque (n,) Nm to send to the SEAs at ``t_s``; updates ``mode`` and ``trips``.
 
         Args:
             t_s: now (s).
-            qd_rad_s: measured joint velocities (3,).
-            q_rad: measured joint positions (3,); required in hold mode.
+            qd_rad_s: measured joint velocities (n,).
+            q_rad: measured joint positions (n,); required in hold mode.
         """
         # 1 ns slack: times are sums of 1 ms periods, so an age of exactly the timeout is fresh.
         fresh = self._last_t_s is not None and (t_s - self._last_t_s) <= self.timeout_s + 1e-9
@@ -190,7 +211,7 @@ class Watchdog:
         assert self.hold_torque is not None
         g = self.hold_torque(q)
         kp, d, qh = self.hold_stiffness_nm_rad, self.hold_damping_nms_rad, self.hold_q_rad
-        tau = [g[i] + kp[i] * (qh[i] - q[i]) - d[i] * qd[i] for i in range(3)]
+        tau = [g[i] + kp[i] * (qh[i] - q[i]) - d[i] * qd[i] for i in range(self.n_joints)]
         src = self._blend_from
         if src is not None and self._safe_since_s is not None:
             a = 1.0 if self.blend_s <= 0.0 else (t_s - self._safe_since_s) / self.blend_s
@@ -198,5 +219,5 @@ class Watchdog:
                 self._blend_from = None
             else:
                 a = max(a, 0.0)
-                tau = [src[i] + a * (tau[i] - src[i]) for i in range(3)]
+                tau = [src[i] + a * (tau[i] - src[i]) for i in range(self.n_joints)]
         return tau

@@ -126,3 +126,91 @@ def test_a_payload_change_is_felt_as_its_weight(robot):
     g = np.asarray(dyn.gravity(m.q_rad, PAYLOAD_KG + 1.5)).ravel()
     np.testing.assert_allclose(m.tau_nm, g, atol=0.3)
     np.testing.assert_allclose(m.q_rad, q0, atol=2e-3)
+
+
+# ---- the driver node with the Panda (one process; DDS domain of this file) ----
+
+DOMAIN_ID = 124  # this file's own (tests/test_domain_ids.py checks that no other file uses it)
+
+
+def _driver(*params: str):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from purpose_ros.localhost import child_env
+
+    args = [sys.executable, "-m", "sea_driver_sim", "--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    return subprocess.Popen(args, cwd=Path(__file__).resolve().parents[1], env=child_env(domain_id=DOMAIN_ID),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+@pytest.mark.graph
+def test_driver_node_with_the_panda_publishes_its_seven_joints():
+    import json
+    import signal
+    import time
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from purpose_robot.robot_files import ROBOTS_DIR
+
+    model = shipped_robot("panda")
+    proc = _driver(f"robot_urdf:={ROBOTS_DIR / 'panda.urdf'}",
+                   f"robot_actuators:={ROBOTS_DIR / 'panda.actuators.yaml'}", "payload_kg:=1.0")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
+    try:
+        node = rclpy.create_node("sea_any_robot_test", context=ctx)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        states, diags = [], []
+        node.create_subscription(JointState, "/joint_states", states.append, qos)
+        node.create_subscription(String, "/sea/diagnostics", lambda m: diags.append(json.loads(m.data)), qos)
+        deadline = time.monotonic() + 60.0
+        while (len(states) < 200 or not diags) and time.monotonic() < deadline and proc.poll() is None:
+            executor.spin_once(timeout_sec=0.05)
+        assert proc.poll() is None, proc.communicate()[0]
+        assert len(states) >= 200 and diags, f"{len(states)} states, {len(diags)} diagnostics in 60 s"
+        last = states[-1]
+        assert list(last.name) == list(model.joint_names)
+        assert len(last.position) == len(last.velocity) == len(last.effort) == 7
+        # the driver's default hold keeps the Panda where it started: 0 clipped into each URDF range
+        q0 = np.clip(0.0, model.q_min_rad, model.q_max_rad)
+        np.testing.assert_allclose(last.position, q0, atol=0.02)
+        d = diags[-1]
+        assert d["joint_names"] == list(model.joint_names) and d["mode"] == "hold"
+        assert len(d["tau_measured_nm"]) == 7 and len(d["ee_m"]) == 3
+    finally:
+        rclpy.shutdown(context=ctx)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=15)
+            except Exception:
+                proc.kill()
+                proc.wait()
+
+
+@pytest.mark.graph
+def test_driver_node_refuses_half_a_robot_and_a_bad_file(tmp_path):
+    from purpose_robot.robot_files import ROBOTS_DIR
+
+    proc = _driver(f"robot_urdf:={ROBOTS_DIR / 'panda.urdf'}")
+    out = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 2, out
+    assert "robot_urdf and robot_actuators go together" in out and "Traceback" not in out
+    bad = tmp_path / "bad.actuators.yaml"
+    bad.write_text((ROBOTS_DIR / "panda.actuators.yaml").read_text().replace("spring_stiffness_nm_rad",
+                                                                            "spring_stiffness_nm_deg", 1))
+    proc = _driver(f"robot_urdf:={ROBOTS_DIR / 'panda.urdf'}", f"robot_actuators:={bad}")
+    out = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 2, out
+    assert "give it in nm_rad" in out and "Traceback" not in out
