@@ -30,6 +30,7 @@ machine, not the absolutes.
 from __future__ import annotations
 
 import argparse
+import shutil
 import statistics
 import subprocess
 import sys
@@ -179,6 +180,7 @@ def main() -> int:
         print(f"{name:<28}{r_i:7.2f}{r_j:10.2f}{r_vm:7.2f}{r_c:7.2f}{r_cj:7.2f}{r_pin:19.3f}")
     if args.robots:
         robot_table(args, folder)
+    shutil.rmtree(folder, ignore_errors=True)   # the generated C and .so files (tens of MB)
     return 0
 
 
