@@ -4,6 +4,9 @@ Every function runs the real simulator (:class:`~sea_driver_sim.sim.SeaArmSim`) 
 numbers; the tests assert on them and ``python -m sea_driver_sim.identify`` prints them.
 Blocked-output runs (``locked_output=True``) are the usual SEA test bench: the link is clamped
 and the loop acts on the motor, gear and spring only.
+
+Any robot: every function takes a :class:`SimConfig`; with ``model`` set (a robot from its URDF)
+the arrays have one column per joint and the rigid model is the robot's URDF dynamics.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from purpose_robot.model import arm_model, rk4_step
+from purpose_robot.robot_files import RobotModel
 from sea_driver_sim.sim import SeaArmSim, SimConfig
 
 BENCH = SimConfig(locked_output=True, q0_rad=(0.5, 0.5, 0.5))
@@ -22,7 +26,7 @@ BENCH = SimConfig(locked_output=True, q0_rad=(0.5, 0.5, 0.5))
 
 @dataclass(frozen=True)
 class StepResponse:
-    """Spring-torque response to a torque-command step, per joint (3,).
+    """Spring-torque response to a torque-command step, per joint (n,).
 
     Attributes:
         rise_time_s: 10 % to 90 % of the step.
@@ -41,16 +45,17 @@ def step_response(config: SimConfig = BENCH, step_nm: float = 10.0, duration_s: 
     """Command ``step_nm`` on every joint at t = 0 and measure the spring torque."""
     with SeaArmSim(config) as sim:
         n = round(duration_s / config.control_period_s)
-        tau = np.empty((n, 3))
+        nj = sim.n_joints
+        tau = np.empty((n, nj))
         for k in range(n):
-            sim.step([step_nm] * 3)
+            sim.step([step_nm] * nj)
             tau[k] = sim.measure().tau_nm
     t = np.arange(1, n + 1) * config.control_period_s
     y = tau / step_nm
-    rise = np.array([t[np.argmax(y[:, j] >= 0.9)] - t[np.argmax(y[:, j] >= 0.1)] for j in range(3)])
+    rise = np.array([t[np.argmax(y[:, j] >= 0.9)] - t[np.argmax(y[:, j] >= 0.1)] for j in range(nj)])
     overshoot = 100.0 * np.maximum(y.max(axis=0) - 1.0, 0.0)
     settle = []
-    for j in range(3):
+    for j in range(nj):
         outside = np.nonzero(np.abs(y[:, j] - 1.0) > 0.02)[0]
         settle.append(t[outside[-1]] if outside.size else 0.0)
     return StepResponse(rise, overshoot, np.array(settle), step_nm - tau[-1])
@@ -59,24 +64,25 @@ def step_response(config: SimConfig = BENCH, step_nm: float = 10.0, duration_s: 
 def frequency_response(config: SimConfig = BENCH, freqs_hz: tuple[float, ...] = (2, 5, 10, 20, 30, 40, 50, 60,
                                                                                   70, 80, 100, 150),
                        amplitude_nm: float = 4.0, offset_nm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Gain and phase (rad) of measured over commanded torque, (n_freq, 3) each.
+    """Gain and phase (rad) of measured over commanded torque, (n_freq, n) each.
 
     Each frequency runs at least 6 periods (and 0.3 s); the second half is fitted by least
     squares with a sine and a cosine at that frequency. The default 4 Nm amplitude keeps the
     motors below their peak torque up to 150 Hz (joint 3: 70 Nm) and well above friction.
     """
-    gains = np.empty((len(freqs_hz), 3))
-    phases = np.empty((len(freqs_hz), 3))
     dt = config.control_period_s
     with SeaArmSim(config) as sim:
+        nj = sim.n_joints
+        gains = np.empty((len(freqs_hz), nj))
+        phases = np.empty((len(freqs_hz), nj))
         for i, f in enumerate(freqs_hz):
             sim.reset(config.q0_rad)
             n = round(max(0.3, 6.0 / f) / dt)
             t_cmd = np.arange(n) * dt  # the command of step k acts over [k dt, (k+1) dt)
             cmd = offset_nm + amplitude_nm * np.sin(2 * np.pi * f * t_cmd)
-            y = np.empty((n, 3))
+            y = np.empty((n, nj))
             for k in range(n):
-                sim.step([cmd[k]] * 3)
+                sim.step([cmd[k]] * nj)
                 y[k] = sim.measure().tau_nm
             half = n // 2
             basis = np.c_[np.sin(2 * np.pi * f * t_cmd[half:]), np.cos(2 * np.pi * f * t_cmd[half:]),
@@ -101,12 +107,12 @@ def bandwidth_hz(freqs_hz: tuple[float, ...], gains: np.ndarray) -> np.ndarray:
     return out
 
 
-def sinusoid_tracking(config: SimConfig, bias_nm: tuple[float, float, float],
+def sinusoid_tracking(config: SimConfig, bias_nm: tuple[float, ...],
                       amplitude_nm: float, freq_hz: float, duration_s: float) -> np.ndarray:
-    """RMS of (measured - commanded) spring torque over the second half, relative to the amplitude (3,)."""
+    """RMS of (measured - commanded) spring torque over the second half, relative to the amplitude (n,)."""
     dt = config.control_period_s
     n = round(duration_s / dt)
-    err = np.empty((n, 3))
+    err = np.empty((n, len(bias_nm)))
     with SeaArmSim(config) as sim:
         for k in range(n):
             cmd = np.asarray(bias_nm) + amplitude_nm * math.sin(2 * math.pi * freq_hz * k * dt)
@@ -121,19 +127,20 @@ def disturbance_rejection(config: SimConfig = BENCH, amplitude_nm: float = 10.0,
     """Zero-torque command against a motor-side disturbance bias + A sin(2 pi f t) (Nm).
 
     Returns the RMS spring torque over the second half (the residual the link would feel)
-    with the DOB on and off, (3,) each, and the DOB estimate's RMS error (on).
+    with the DOB on and off, (n,) each, and the DOB estimate's RMS error (on).
     """
     dt = config.control_period_s
     n = round(duration_s / dt)
     out: dict[str, np.ndarray] = {}
     for dob in (True, False):
-        tau = np.empty((n, 3))
-        est_err = np.empty((n, 3))
         with SeaArmSim(replace(config, dob_enabled=dob)) as sim:
+            nj = sim.n_joints
+            tau = np.empty((n, nj))
+            est_err = np.empty((n, nj))
             for k in range(n):
                 d = bias_nm + amplitude_nm * math.sin(2 * math.pi * freq_hz * k * dt)
-                sim.set_motor_disturbance([d] * 3)
-                sim.step([0.0, 0.0, 0.0])
+                sim.set_motor_disturbance([d] * nj)
+                sim.step([0.0] * nj)
                 m = sim.measure()
                 tau[k] = m.tau_nm
                 est_err[k] = m.dob_estimate_nm - d
@@ -148,17 +155,19 @@ def disturbance_rejection(config: SimConfig = BENCH, amplitude_nm: float = 10.0,
 FREE_Q0_RAD = (0.3, 0.3, 0.3)
 
 
-def gravity_nm(q_rad: tuple[float, float, float], payload_kg: float) -> tuple[float, float, float]:
-    """Rigid-model gravity torque g(q) (3,) Nm: the command that holds the arm at ``q_rad``."""
-    g = np.asarray(arm_model().gravity(q_rad, payload_kg)).ravel()
-    return (float(g[0]), float(g[1]), float(g[2]))
+def gravity_nm(q_rad: tuple[float, ...], payload_kg: float,
+               model: RobotModel | None = None) -> tuple[float, ...]:
+    """Rigid-model gravity torque g(q) (n,) Nm: the command that holds the arm at ``q_rad`` (the
+    reference arm's hand model, or ``model``'s URDF dynamics)."""
+    fn = arm_model().gravity if model is None else model.dynamics().gravity
+    return tuple(float(v) for v in np.asarray(fn(q_rad, payload_kg)).ravel())
 
 
 # A fall that stays in the actuators' speed range (|qd| < 4 rad/s) for 0.3 s, 6 kg payload.
 FALL_Q0_RAD = (1.2, 0.8, 0.8)
 
 
-def zero_torque_fall(q0_rad: tuple[float, float, float] = FALL_Q0_RAD, payload_kg: float = 6.0,
+def zero_torque_fall(q0_rad: tuple[float, ...] = FALL_Q0_RAD, payload_kg: float = 6.0,
                      duration_s: float = 0.3, **changes: object) -> dict[str, float]:
     """Release the arm with zero command and compare with the rigid model (RK4, u = 0).
 
@@ -170,15 +179,16 @@ def zero_torque_fall(q0_rad: tuple[float, float, float] = FALL_Q0_RAD, payload_k
     """
     cfg = replace(SimConfig(payload_kg=payload_kg, q0_rad=q0_rad, hard_stop_margin_rad=None,
                             soft_limit_margin_rad=1e9), **changes)  # type: ignore[arg-type]
-    model = arm_model()
+    model: Any = arm_model() if cfg.model is None else cfg.model.dynamics()
     dt = cfg.control_period_s
     n = round(duration_s / dt)
-    q, qd = np.array(q0_rad, dtype=float), np.zeros(3)
+    nj = len(q0_rad)
+    q, qd = np.array(q0_rad, dtype=float), np.zeros(nj)
     gap_q = gap_ee = qd_max = 0.0
     with SeaArmSim(cfg) as sim:
         for _ in range(n):
-            q, qd = rk4_step(model, q, qd, np.zeros(3), payload_kg, dt)
-            sim.step([0.0, 0.0, 0.0])
+            q, qd = rk4_step(model, q, qd, np.zeros(nj), payload_kg, dt)
+            sim.step([0.0] * nj)
             m = sim.measure()
             ee_rigid = np.asarray(model.fk(q)).ravel()
             gap_q = max(gap_q, float(np.abs(m.q_rad - q).max()))

@@ -128,6 +128,19 @@ def test_a_payload_change_is_felt_as_its_weight(robot):
     np.testing.assert_allclose(m.q_rad, q0, atol=2e-3)
 
 
+def test_each_joints_torque_loop_settles_on_the_blocked_output_bench(robot):
+    """identify.step_response for any robot: a 10 Nm step on every joint's SEA (link clamped),
+    with each joint's gains from the actuator file. Measured (2026-12-23): rise 6 / 9-11 ms,
+    overshoot <= 1.1 %, settling (2 %) 9 / 17-20 ms, final error <= 0.013 Nm (planar4 / Panda)."""
+    from sea_driver_sim import identify
+
+    model, _, q0 = robot
+    r = identify.step_response(SimConfig(model=model, locked_output=True, q0_rad=tuple(q0)))
+    assert r.rise_time_s.shape == (model.n_joints,)
+    assert np.all(r.rise_time_s < 0.02) and np.all(r.settling_time_s < 0.04)
+    assert np.all(r.overshoot_pct < 5.0) and np.all(np.abs(r.final_error_nm) < 0.05)
+
+
 # ---- the driver node with the Panda (one process; DDS domain of this file) ----
 
 DOMAIN_ID = 124  # this file's own (tests/test_domain_ids.py checks that no other file uses it)
