@@ -187,7 +187,13 @@ def radius_normaliser(robot: Robot = REFERENCE_ROBOT) -> RadiusNormaliser:
 GRID_STEP_3D_M = 0.10
 N_DIRECTIONS_3D = 48
 N_SAMPLES_3D = 40_000
-_EXPONENTS_3D = [(a, b, 4 - a - b) for a in range(4, -1, -1) for b in range(4 - a, -1, -1)]  # 15
+DEGREE_3D = 4              # even degree of the direction polynomials (15 features; 6: 28, 8: 45)
+
+
+def _exponents(degree: int) -> list[tuple[int, int, int]]:
+    """Exponents of the monomials of exactly ``degree`` in (vx, vy, vz): on the unit sphere they span
+    every even polynomial of degree <= ``degree`` (multiply lower ones by |v|^2 = 1)."""
+    return [(a, b, degree - a - b) for a in range(degree, -1, -1) for b in range(degree - a, -1, -1)]
 
 
 def hemisphere_directions(n: int = N_DIRECTIONS_3D) -> np.ndarray:
@@ -199,12 +205,12 @@ def hemisphere_directions(n: int = N_DIRECTIONS_3D) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
-def _sphere_features_np(v: np.ndarray) -> np.ndarray:
-    return np.stack([v[..., 0] ** a * v[..., 1] ** b * v[..., 2] ** c for a, b, c in _EXPONENTS_3D], axis=-1)
+def _sphere_features_np(v: np.ndarray, degree: int = DEGREE_3D) -> np.ndarray:
+    return np.stack([v[..., 0] ** a * v[..., 1] ** b * v[..., 2] ** c for a, b, c in _exponents(degree)], axis=-1)
 
 
-def _sphere_features_ca(v: Any) -> list[Any]:
-    return [v[0] ** a * v[1] ** b * v[2] ** c for a, b, c in _EXPONENTS_3D]
+def _sphere_features_ca(v: Any, degree: int = DEGREE_3D) -> list[Any]:
+    return [v[0] ** a * v[1] ** b * v[2] ** c for a, b, c in _exponents(degree)]
 
 
 def sample_joint_space_3d(model: Any, n_samples: int = N_SAMPLES_3D, seed: int = 0) -> WorkspaceSamples:
@@ -222,9 +228,23 @@ def sample_joint_space_3d(model: Any, n_samples: int = N_SAMPLES_3D, seed: int =
 
 
 class RadiusNormaliser3D:
-    """Smooth kNN-maximum of alpha and beta over a spatial arm's workspace (see the comment above)."""
+    """Smooth kNN-maximum of alpha and beta over a spatial arm's workspace (see the comment above).
 
-    def __init__(self, model: Any, samples: WorkspaceSamples | None = None, grid_step_m: float = GRID_STEP_3D_M):
+    ``degree`` (even, >= 2) sets the direction polynomials and ``n_directions`` the fitted
+    directions (default 48 for degree 4, else about 3.4 per feature): docs/robot_model.md has the
+    measured error against the literal kNN maximum per degree.
+    """
+
+    def __init__(self, model: Any, samples: WorkspaceSamples | None = None, grid_step_m: float = GRID_STEP_3D_M,
+                 degree: int = DEGREE_3D, n_directions: int | None = None):
+        if degree < 2 or degree % 2:
+            raise ValueError(f"degree must be even and >= 2, got {degree}")
+        self.degree = degree
+        n_feat = len(_exponents(degree))
+        if n_directions is None:
+            n_directions = N_DIRECTIONS_3D if degree == DEGREE_3D else int(np.ceil(3.4 * n_feat))
+        if n_directions < n_feat:
+            raise ValueError(f"n_directions {n_directions} < the {n_feat} features of degree {degree}")
         self.samples = samples if samples is not None else sample_joint_space_3d(model)
         lo = self.samples.p.min(axis=0) - grid_step_m
         hi = self.samples.p.max(axis=0) + grid_step_m
@@ -232,8 +252,8 @@ class RadiusNormaliser3D:
         g = np.meshgrid(*self.grid, indexing="ij")
         nodes = np.stack([x.ravel() for x in g], axis=1)
         idx = self.samples.neighbours(nodes)                                   # (m, k)
-        dirs = hemisphere_directions()
-        feats = _sphere_features_np(dirs)                                      # (d, 15)
+        dirs = hemisphere_directions(n_directions)
+        feats = _sphere_features_np(dirs, degree)                              # (d, features)
         rmax = {"alpha": np.empty((len(nodes), len(dirs))), "beta": np.empty((len(nodes), len(dirs)))}
         smooth = SMOOTH_INV_ALPHA
         for start in range(0, len(nodes), 2000):                               # bounded memory
@@ -244,12 +264,10 @@ class RadiusNormaliser3D:
                 inv_a = np.sqrt(np.maximum(_quad3_np(d, adj), 0.0) / det + smooth**2) - smooth
                 rmax["alpha"][start:start + 2000, j] = (1.0 / inv_a).max(axis=1)
                 rmax["beta"][start:start + 2000, j] = (1.0 / np.sqrt(_quad3_np(d, A) + EPS_BETA)).max(axis=1)
-        coefs = {}
-        for name in ("alpha", "beta"):
-            coef, *_ = np.linalg.lstsq(feats, np.log(rmax[name]).T, rcond=None)  # (15, m)
-            coefs[name] = coef.T
+        fit = np.linalg.pinv(feats)                                            # least squares, once
+        coefs = {name: (fit @ np.log(rmax[name]).T).T for name in ("alpha", "beta")}   # (m, features)
         self.n_features = feats.shape[1]
-        both = np.concatenate([coefs["alpha"], coefs["beta"]], axis=1)          # (m, 30), nodes in C order
+        both = np.concatenate([coefs["alpha"], coefs["beta"]], axis=1)          # (m, 2 features), C order
         shape = tuple(len(a) for a in self.grid)
         # Cubic interpolating B-spline, fitted axis by axis (not-a-knot knots, a 1-D solve per axis:
         # ca.interpolant's global fit takes ~30 s on this grid), then handed to CasADi as coefficients.
@@ -270,7 +288,7 @@ class RadiusNormaliser3D:
         """log of the smoothed kNN-maximum alpha along v_alpha and beta along v_beta at p (3,)."""
         coef = self._both(ca.vertcat(p[0], p[1], p[2]))
         n = self.n_features
-        fa, fb = _sphere_features_ca(v_alpha), _sphere_features_ca(v_beta)
+        fa, fb = _sphere_features_ca(v_alpha, self.degree), _sphere_features_ca(v_beta, self.degree)
         return (sum(coef[i] * fa[i] for i in range(n)), sum(coef[n + i] * fb[i] for i in range(n)))
 
     def log_max_radius(self, name: str, p: Any, v: Any) -> Any:

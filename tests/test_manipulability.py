@@ -299,7 +299,8 @@ def test_panda_radii_at_a_known_pose_use_pinocchios_jacobian(panda):
             assert float(fn(ca.DM(J), ca.DM(v))) == pytest.approx(float(fn(ca.DM(J_pin), ca.DM(v))), rel=1e-10)
 
 
-def test_3d_normaliser_is_positive_smooth_and_fits_the_knn_maximum(panda):
+@pytest.mark.parametrize("degree", (4, 6))
+def test_3d_normaliser_is_positive_smooth_and_fits_the_knn_maximum(panda, degree):
     from purpose_planner.workspace import (
         RadiusNormaliser3D,
         _sphere_features_np,
@@ -309,20 +310,22 @@ def test_3d_normaliser_is_positive_smooth_and_fits_the_knn_maximum(panda):
 
     robot, _ = panda
     samples = sample_joint_space_3d(robot, n_samples=6000, seed=3)
-    norm = RadiusNormaliser3D(robot, samples, grid_step_m=0.2)
-    dirs = hemisphere_directions()
+    norm = RadiusNormaliser3D(robot, samples, grid_step_m=0.2, degree=degree)
+    dirs = hemisphere_directions(48 if degree == 4 else 96)
     assert np.allclose(np.linalg.norm(dirs, axis=1), 1.0) and np.all(dirs[:, 2] > 0)
     # at a grid node: exp(fit over the sphere of log of the literal kNN maximum), fitted here independently
     node = np.array([norm.grid[0][8], norm.grid[1][9], norm.grid[2][7]])
     for name, radius in (("alpha", alpha_np), ("beta", beta_np)):
         idx = samples.neighbours(node)[0]
         rmax = np.array([radius(samples.J[idx], d[None, :]).max() for d in dirs])
-        coef, *_ = np.linalg.lstsq(_sphere_features_np(dirs), np.log(rmax), rcond=None)
+        coef, *_ = np.linalg.lstsq(_sphere_features_np(dirs, degree), np.log(rmax), rcond=None)
         v = np.array([0.3, -0.5, 0.8])
         v /= np.linalg.norm(v)
-        expected = float(np.exp(_sphere_features_np(v) @ coef))
+        expected = float(np.exp(_sphere_features_np(v, degree) @ coef))
         assert norm.max_radius_np(name, node, v) == pytest.approx(expected, rel=1e-9)
         assert norm.max_radius_np(name, node, -v) == pytest.approx(expected, rel=1e-9)   # antipodal
+    with pytest.raises(ValueError, match="degree must be even"):
+        RadiusNormaliser3D(robot, samples, degree=3)
     # positive and smooth (finite gradients) at random points and directions, also between nodes
     p_s, v_s = ca.MX.sym("p", 3), ca.MX.sym("v", 3)
     la, lb = norm.log_max_radii(p_s, v_s, v_s)
