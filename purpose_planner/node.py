@@ -123,10 +123,12 @@ PARAMETERS: tuple[Param, ...] = (
           "needs /tracker/status, listens to /planner/target, figures on /planner/replan_status)"),
     Param("replan_rate_hz", float(_RO.rate_hz), "re-plan samples per second (Hz)", low=0.1, high=200.0),
     Param("replan_lead_s", float(_RO.lead_s),
-          "splice time after the measured state's stamp (s): covers the solve, the transport and the gains",
+          "least time from the measured state's stamp to the splice, a knot (s): covers the solve, the "
+          "transport and the gains",
           low=0.01, high=1.99),
     Param("replan_method", str(_RO.method),
-          "'full' (a converged warm re-solve, measured better) or 'rti' (one SQP step)", choices=("full", "rti")),
+          "'rti' (one condensed SQP step, HPIPM; measured better) or 'full' (a converged warm re-solve)",
+          choices=("full", "rti")),
     Param("replan_use_estimate", True, "re-plan with the tracker's payload and force estimate"),
     log_level_param(),
 )
@@ -146,8 +148,8 @@ class PlannerParameters:
     current_state_max_speed_rad_s: float = 0.05
     replan: bool = False
     replan_rate_hz: float = 20.0
-    replan_lead_s: float = 0.8
-    replan_method: str = "full"
+    replan_lead_s: float = 0.5
+    replan_method: str = "rti"
     replan_use_estimate: bool = True
     log_level: str = "info"
 START_CURRENT = "current"  # the value of start_q_rad that asks for the measured state

@@ -68,13 +68,16 @@ class ReplanOptions:
 
     Attributes:
         rate_hz: re-plan samples per second.
-        lead_s: splice time after the measured state's stamp, s: covers the solve, the transport and
-            the tracker's gains; a plan that reaches the tracker after its splice is dropped. The
-            default covers a full warm re-solve on this 2-core machine (0.15-0.5 s measured in the
-            graph, docs/graph.md "Re-planning"), not the 50 ms of the 20 Hz target.
-        method: "full" (a converged warm re-solve, the default: measured better) or "rti" (one
-            SQP step per sample: 0.03 s alone, 0.42-0.46 s in the graph, and its result violated
-            the constraints by 0.01-0.9 in every sample measured, so none was usable).
+        lead_s: the least time from the measured state's stamp to the splice (the first knot at
+            least this far ahead), s: covers the solve, the transport and the tracker's gains; a
+            plan that reaches the tracker after its splice is dropped. The default 0.5 s covers the
+            state -> ready latency at the tracker of a real-time iteration's segment at its median
+            in the graph on this loaded 2-core machine (0.3-0.5 s at load 7-9: the step 0.14 s, the
+            rest transport, decode and gains; docs/graph.md "Re-planning"), not its p99 (0.9-1.6
+            s), nor the 50 ms of 20 Hz; 0.15 s met moving-target once and dropped every segment of
+            the plain lift in another run.
+        method: "rti" (one condensed SQP step per sample, HPIPM; the default: measured better, 0.09
+            vs 0.39 s median and usable in 93 % of the samples) or "full" (a converged warm re-solve).
         min_remaining_s: below this remaining time of the plan in force, re-planning stops (the
             tail runs as planned; the tracker then holds).
         fallback_lead_s: "rti": a sample that must re-solve fully (the target moved: the guess bent
@@ -83,8 +86,8 @@ class ReplanOptions:
     """
 
     rate_hz: float = 20.0
-    lead_s: float = 0.8
-    method: str = "full"
+    lead_s: float = 0.5
+    method: str = "rti"
     min_remaining_s: float = 0.25
     fallback_lead_s: float = 0.8
 
