@@ -14,6 +14,7 @@ import signal
 import struct
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -130,7 +131,7 @@ def decode_trajectory(raw: bytes) -> Any:
     return deserialize_message(raw, JointTrajectory)
 
 
-def _replan_reference(raw: bytes) -> Reference | None:
+def _replan_reference(raw: bytes, joint_names: Sequence[str] = JOINT_NAMES) -> Reference | None:
     """A re-planned segment (``frame_id`` "replan:...") read by the numpy CDR codec (ms instead of
     0.16 s for 3400 points: ``purpose_ros.trajectory_cdr``), as ``Reference.from_joint_trajectory``
     reads it; None for anything else (read the usual way, exactly as before)."""
@@ -142,9 +143,9 @@ def _replan_reference(raw: bytes) -> Reference | None:
         return None
     names = list(d.joint_names)
     if (not d.frame_id.startswith("replan:") or len(d.frame_id) > 64 or len(set(names)) != len(names)
-            or set(names) != set(JOINT_NAMES) or len(d.time_from_start_ns) < 2):
+            or set(names) != set(joint_names) or len(d.time_from_start_ns) < 2):
         return None
-    order = [names.index(j) for j in JOINT_NAMES]
+    order = [names.index(j) for j in joint_names]
     sec, nsec = np.divmod(d.time_from_start_ns, 1_000_000_000)
     t = sec.astype(float) + 1e-9 * nsec.astype(float)
     stamp = float(d.stamp_ns // 1_000_000_000) + 1e-9 * float(d.stamp_ns % 1_000_000_000)
@@ -157,9 +158,10 @@ def prepare_message(raw: bytes, options: TrackerOptions, traj_id: int,
     """Serialised ``JointTrajectory`` -> prepared trajectory, or the reason it is rejected."""
     try:
         check_serialised(raw)
-        ref = _replan_reference(raw)
+        names = tuple(options.robot.joint_names)
+        ref = _replan_reference(raw, names)
         if ref is None:
-            ref = Reference.from_joint_trajectory(decode_trajectory(raw))
+            ref = Reference.from_joint_trajectory(decode_trajectory(raw), names)
         return prepare(ref, options, q_now_rad=q_now_rad, traj_id=traj_id)
     except TrajectoryRejected as exc:
         return Rejection(traj_id, exc.code, _clip(str(exc)))

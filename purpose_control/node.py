@@ -89,10 +89,10 @@ import msgs_json  # noqa: E402
 from purpose_control import gain_worker  # noqa: E402
 from purpose_control.errors import NoCurrentState, StartMismatch  # noqa: E402
 from purpose_control.estimation import EstimatorOptions, ExternalForceEstimator  # noqa: E402
-from purpose_control.reference import ValidationOptions  # noqa: E402
+from purpose_control.reference import UrdfArm, ValidationOptions  # noqa: E402
 from purpose_control.tracker import Mode, PreparedTrajectory, Tracker, TrackerOptions  # noqa: E402
 from purpose_control.tvlqr import LqrOptions  # noqa: E402
-from purpose_robot.description import JOINT_NAMES, PAYLOAD_MAX_KG  # noqa: E402
+from purpose_robot.description import PAYLOAD_MAX_KG, REFERENCE_ROBOT, Robot  # noqa: E402
 
 QOS_1KHZ = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # The tracker's own reader of /joint_states keeps only the newest states: a controller answers
@@ -109,15 +109,22 @@ _E = EstimatorOptions()
 
 # Every parameter, declared once, with its unit; defaults come from the core's options.
 PARAMETERS: tuple[Param, ...] = (
+    Param("robot_urdf", "",
+          "the robot's URDF file (with robot_actuators; '' = the reference arm and its hand model; another "
+          "robot's model is its URDF dynamics)"),
+    Param("robot_actuators", "", "the robot's actuator file (YAML; with robot_urdf; '' = the reference arm)"),
     Param("payload_kg", float(_T.payload_kg), "nominal payload of the tracker's model (kg)",
           low=0.0, high=PAYLOAD_MAX_KG),
     Param("q_position", [float(v) for v in _T.lqr.q_position],
-          "TV-LQR weight on position error per joint (1/rad^2, per 1 ms step)", low=0.0, length=3),
+          "TV-LQR weight on position error per joint (1/rad^2, per 1 ms step; another robot than the reference "
+          "arm takes these defaults as joint 1's weight on its joints above 50 Nm, joint 3's on the others)",
+          low=0.0, length=3),
     Param("q_velocity", [float(v) for v in _T.lqr.q_velocity],
-          "TV-LQR weight on velocity error per joint (1/(rad/s)^2, per step)", low=0.0, length=3),
+          "TV-LQR weight on velocity error per joint (1/(rad/s)^2, per step; another robot: as q_position)",
+          low=0.0, length=3),
     Param("r_torque", [float(v) for v in _T.lqr.r_torque],
-          "TV-LQR weight on torque per joint (1/Nm^2, per step; > 0: the Riccati recursion inverts it)",
-          low=1e-12, length=3),
+          "TV-LQR weight on torque per joint (1/Nm^2, per step; > 0: the Riccati recursion inverts it; another "
+          "robot: as q_position)", low=1e-12, length=3),
     Param("stale_state_timeout_s", float(_T.stale_state_timeout_s),
           "wall-clock gap without /joint_states before fault (s)", low=1e-3, high=1e10),
     Param("start_tolerance_rad", float(_T.validation.start_tolerance_rad),
@@ -177,6 +184,8 @@ PARAMETERS: tuple[Param, ...] = (
 class TrackerParameters:
     """The tracker node's parameters as its core reads them (one field per row of ``PARAMETERS``)."""
 
+    robot_urdf: str = ""
+    robot_actuators: str = ""
     payload_kg: float = 6.0
     q_position: tuple[float, ...] = (200000.0, 200000.0, 100000.0)
     q_velocity: tuple[float, ...] = (200.0, 200.0, 100.0)
@@ -202,21 +211,56 @@ class TrackerParameters:
     log_level: str = "info"
 
 
-def _floats3(v: tuple[float, ...]) -> tuple[float, float, float]:  # (3 values: checked by the table)
-    return (float(v[0]), float(v[1]), float(v[2]))
+def _weights(name: str, v: tuple[float, ...], default: tuple[float, ...],
+             u_max: tuple[float, ...]) -> tuple[float, ...]:
+    """One weight per joint: ``v`` as given (n values, or one for all; the node's table takes 3); for a
+    robot of n != 3 joints left at the reference default, joint 1's value on joints above 50 Nm and
+    joint 3's on the others (other values for such a robot: not yet settable from the node).
+
+    Raises:
+        InvalidParameter: another count."""
+    n = len(u_max)
+    if len(v) == 1:
+        return (float(v[0]),) * n
+    if n != 3 and tuple(v) == tuple(default):
+        return tuple(float(default[0] if u > 50.0 else default[2]) for u in u_max)
+    if len(v) != n:
+        raise InvalidParameter(f"parameter {name} needs {n} values (one per joint) or one, got {list(v)}")
+    return tuple(float(x) for x in v)
 
 
-def tracker_options(p: TrackerParameters) -> TrackerOptions:
-    """The tracker core's options from the node's parameters."""
+def tracker_robot(p: TrackerParameters) -> Robot | UrdfArm:
+    """The reference arm (both robot parameters empty) or the robot of the two files.
+
+    Raises:
+        InvalidParameter: only one given, or a file the robot loader refuses (its message)."""
+    if not p.robot_urdf and not p.robot_actuators:
+        return REFERENCE_ROBOT
+    if not (p.robot_urdf and p.robot_actuators):
+        raise InvalidParameter("robot_urdf and robot_actuators go together (both empty: the reference arm)")
+    from purpose_robot.robot_files import RobotFileError, load_robot
+
+    try:
+        return UrdfArm(load_robot(p.robot_urdf, p.robot_actuators))
+    except RobotFileError as exc:
+        raise InvalidParameter(str(exc)) from None
+
+
+def tracker_options(p: TrackerParameters, robot: Robot | UrdfArm = REFERENCE_ROBOT) -> TrackerOptions:
+    """The tracker core's options from the node's parameters (``robot``: :func:`tracker_robot`'s)."""
+    u_max = tuple(float(v) for v in robot.u_max)
+    d = TrackerParameters
     return TrackerOptions(
+        robot=robot,
         payload_kg=p.payload_kg,
         stale_state_timeout_s=p.stale_state_timeout_s,
         command_delay_ticks=p.command_delay_ticks,
         delay_compensation=p.delay_compensation,
         drop_late_trajectories=p.drop_late_trajectories,
         validation=replace(ValidationOptions(), start_tolerance_rad=p.start_tolerance_rad),
-        lqr=LqrOptions(q_position=_floats3(p.q_position), q_velocity=_floats3(p.q_velocity),
-                       r_torque=_floats3(p.r_torque)),
+        lqr=LqrOptions(q_position=_weights("q_position", p.q_position, d.q_position, u_max),
+                       q_velocity=_weights("q_velocity", p.q_velocity, d.q_velocity, u_max),
+                       r_torque=_weights("r_torque", p.r_torque, d.r_torque, u_max)),
     )
 
 
@@ -271,10 +315,15 @@ class TrackerNode(Node):
             for sub in list(self.subscriptions):
                 if sub.topic_name == "/clock":
                     self.destroy_subscription(sub)
-        self.options = tracker_options(p)
+        self.options = tracker_options(p, tracker_robot(p))
+        self.joint_names: tuple[str, ...] = tuple(self.options.robot.joint_names)
+        self.n_joints = len(self.joint_names)
         self.late_period_s = p.late_period_s
-        # The external EE force and payload from every state answered (issue 14), ~7 us a state.
-        self.estimator = ExternalForceEstimator(estimator_options(p), self.options.robot)
+        # The external EE force and payload from every state answered (issue 14), ~7 us a state
+        # (planar arms; a spatial robot has none yet)
+        self.estimator: ExternalForceEstimator | None = (
+            ExternalForceEstimator(estimator_options(p), self.options.robot)
+            if not isinstance(self.options.robot, UrdfArm) or self.options.robot.model.planar is not None else None)
         self.estimator_no_torque = 0  # states without 3 efforts (no spring torque: not estimated)
         self._estimate_every = p.estimator_every_n_states
         self._estimate_skip = 0
@@ -328,10 +377,10 @@ class TrackerNode(Node):
         self.pool = self._start_pool()
 
         self.pub_cmd = self.create_publisher(JointState, "/sea/torque_command", QOS_1KHZ)
-        self._cmd_cdr = JointStateEncoder(JOINT_NAMES, with_position=False, with_velocity=False)
+        self._cmd_cdr = JointStateEncoder(self.joint_names, with_position=False, with_velocity=False)
         # idle or fault: the answer "no command" (names, no effort), so that a lockstep driver steps on
         # (holding the arm) instead of waiting for a command that will not come
-        self._abstain_cdr = JointStateEncoder(JOINT_NAMES, with_position=False, with_velocity=False,
+        self._abstain_cdr = JointStateEncoder(self.joint_names, with_position=False, with_velocity=False,
                                               with_effort=False)
         self.pub_status = self.create_publisher(String, "/tracker/status", QOS_STATUS)
         self.pub_wrench = self.create_publisher(WrenchStamped, "/estimated_ee_wrench", QOS_STATUS)
@@ -376,7 +425,8 @@ class TrackerNode(Node):
                 self._wrench_slot = None
             if (new.estimator_gain_per_s, new.estimator_payload_time_constant_s) != (
                     old.estimator_gain_per_s, old.estimator_payload_time_constant_s):
-                self.estimator.retune(new.estimator_gain_per_s, new.estimator_payload_time_constant_s)
+                if self.estimator is not None:
+                    self.estimator.retune(new.estimator_gain_per_s, new.estimator_payload_time_constant_s)
         if new.log_level != old.log_level:
             apply_log_level(self, new.log_level)
         changed = {f: getattr(new, f) for f in new.__dataclass_fields__ if getattr(new, f) != getattr(old, f)}
@@ -532,13 +582,18 @@ class TrackerNode(Node):
             self.counters["bad_states"] += 1
             return
         names = msg.name
-        if names != self._names or len(msg.position) != 3 or len(msg.velocity) != 3:
-            if sorted(names) != sorted(JOINT_NAMES) or len(msg.position) != 3 or len(msg.velocity) != 3:
+        n = self.n_joints
+        if names != self._names or len(msg.position) != n or len(msg.velocity) != n:
+            if sorted(names) != sorted(self.joint_names) or len(msg.position) != n or len(msg.velocity) != n:
                 self.counters["bad_states"] += 1
                 return
             self._names = names
-            self._order = [names.index(j) for j in JOINT_NAMES]
+            self._order = [names.index(j) for j in self.joint_names]
         pos, vel, eff, o = msg.position, msg.velocity, msg.effort, self._order
+        if n != 3:
+            self._respond(msg.stamp_ns, tuple(pos[i] for i in o), tuple(vel[i] for i in o), wall,
+                          tuple(eff[i] for i in o) if len(eff) == n else ())
+            return
         tau = (eff[o[0]], eff[o[1]], eff[o[2]]) if len(eff) == 3 else ()
         self._respond(msg.stamp_ns, (pos[o[0]], pos[o[1]], pos[o[2]]), (vel[o[0]], vel[o[1]], vel[o[2]]), wall,
                       tau)
@@ -585,7 +640,9 @@ class TrackerNode(Node):
                   tau_nm: Sequence[float]) -> None:
         """Feed the estimator (after the command went out: it never delays it) and mark a wrench
         due every ``estimated_wrench_rate_hz`` of the states' time."""
-        if len(tau_nm) != 3:
+        if self.estimator is None:
+            return
+        if len(tau_nm) != self.n_joints:
             self.estimator_no_torque += 1
             return
         self._estimate_skip += 1
@@ -729,10 +786,11 @@ class TrackerNode(Node):
             progress = float(min(max(tr.last_progress, 0.0), 1.0))
             out["trajectory"] = {"id": tr.active.traj_id, "progress": progress,
                                  "t_s": float(tr.last_traj_time_s), "duration_s": tr.active.duration_s}
-            out["reference"] = {"q_rad": _vec(tr.last_x_ref[:3]), "qd_rad_s": _vec(tr.last_x_ref[3:]),
+            n = self.n_joints
+            out["reference"] = {"q_rad": _vec(tr.last_x_ref[:n]), "qd_rad_s": _vec(tr.last_x_ref[n:]),
                                 "tau_ff_nm": _vec(tr.last_u_ff)}
             err = x - tr.last_x_ref
-            out["error"] = {"q_rad": _vec(err[:3]), "qd_rad_s": _vec(err[3:])}
+            out["error"] = {"q_rad": _vec(err[:n]), "qd_rad_s": _vec(err[n:])}
             out["gains"]["in_use"] = "tvlqr" if mode == Mode.EXECUTING else "hold"
             out["gains"]["norm"] = float(np.linalg.norm(tr.last_gain))
         return out
@@ -760,7 +818,7 @@ class TrackerNode(Node):
     def _estimate_status(self) -> dict[str, Any] | None:
         """The status's ``estimate`` (``msgs_json/tracker_status.schema.json``); None before the first."""
         est = self.estimator
-        if est.updates == 0:
+        if est is None or est.updates == 0:
             return None
         fx, fy = est.force_n
         return {"stamp_s": float(est.t_s), "force_n": [float(fx), float(fy)], "payload_kg": float(est.payload_kg),

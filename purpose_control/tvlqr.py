@@ -61,7 +61,8 @@ CONTROL_PERIOD_S = 1e-3
 
 @dataclass(frozen=True)
 class LqrOptions:
-    """Every option of the TV-LQR design (weights per joint, joint1..3).
+    """Every option of the TV-LQR design (weights per joint: joint1..3 for the reference arm, one per
+    joint of any other robot).
 
     Attributes:
         dt_s: control period = discretisation step, s.
@@ -73,11 +74,11 @@ class LqrOptions:
     """
 
     dt_s: float = CONTROL_PERIOD_S
-    q_position: tuple[float, float, float] = (2.0e5, 2.0e5, 1.0e5)
-    q_velocity: tuple[float, float, float] = (2.0e2, 2.0e2, 1.0e2)
-    r_torque: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    qf_position: tuple[float, float, float] | None = None
-    qf_velocity: tuple[float, float, float] | None = None
+    q_position: tuple[float, ...] = (2.0e5, 2.0e5, 1.0e5)
+    q_velocity: tuple[float, ...] = (2.0e2, 2.0e2, 1.0e2)
+    r_torque: tuple[float, ...] = (1.0, 1.0, 1.0)
+    qf_position: tuple[float, ...] | None = None
+    qf_velocity: tuple[float, ...] | None = None
 
     @property
     def Q(self) -> np.ndarray:

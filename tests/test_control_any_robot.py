@@ -125,3 +125,30 @@ def test_closed_loop_on_the_sea_simulator_reaches_the_final_state(case):
     dyn = model.dynamics()
     travel = np.linalg.norm(np.asarray(dyn.fk(qf)).ravel() - np.asarray(dyn.fk(q0)).ravel())
     assert travel > 0.1
+
+
+def test_tracker_node_options_for_a_robot_from_its_files():
+    """The tracker node's robot parameters (ROS-free: the options it builds): the weights sized
+    to the robot from the reference defaults, one value for all, or a refusal naming the count."""
+    from dataclasses import replace
+
+    from purpose_control.node import TrackerParameters, tracker_options, tracker_robot
+    from purpose_robot.robot_files import ROBOTS_DIR
+    from purpose_ros.params import InvalidParameter
+
+    p = replace(TrackerParameters(), robot_urdf=str(ROBOTS_DIR / "planar4_arm.urdf"),
+                robot_actuators=str(ROBOTS_DIR / "planar4_arm.actuators.yaml"))
+    robot = tracker_robot(p)
+    assert isinstance(robot, UrdfArm) and robot.joint_names == ("joint1", "joint2", "joint3", "joint4")
+    options = tracker_options(p, robot)
+    assert options.robot is robot
+    # 65 / 65 / 36 / 36 Nm joints: joint 1's weights on the strong ones, joint 3's on the light ones
+    assert options.lqr.q_position == (2e5, 2e5, 1e5, 1e5)
+    assert options.lqr.q_velocity == (2e2, 2e2, 1e2, 1e2)
+    assert tracker_options(replace(p, r_torque=(2.0,)), robot).lqr.r_torque == (2.0,) * 4
+    with pytest.raises(InvalidParameter, match="q_position needs 4 values"):
+        tracker_options(replace(p, q_position=(1.0, 2.0)), robot)
+    with pytest.raises(InvalidParameter, match="go together"):
+        tracker_robot(replace(p, robot_actuators=""))
+    reference = tracker_options(TrackerParameters(), tracker_robot(TrackerParameters()))
+    assert reference.lqr.q_position == (2e5, 2e5, 1e5) and not isinstance(reference.robot, UrdfArm)
