@@ -82,14 +82,15 @@ class ReplanOptions:
             tail runs as planned; the tracker then holds).
         fallback_lead_s: "rti": a sample that must re-solve fully (the target moved: the guess bent
             to the new end has defects one step does not remove; or the last step was far from
-            feasible) splices at least this after its state.
+            feasible) splices at least this after its state (0.8 s: the one after a moved target
+            was ready 0.96-1.0 s after its state in 2 of 3 real-time runs at load 6-9, dropped).
     """
 
     rate_hz: float = 20.0
     lead_s: float = 0.5
     method: str = "rti"
     min_remaining_s: float = 0.25
-    fallback_lead_s: float = 0.8
+    fallback_lead_s: float = 1.2
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:

@@ -145,3 +145,30 @@ def test_a_new_target_is_planned_to(planned: tuple) -> None:
     assert res is not None and res.ok, None if res is None else res.status
     end = np.asarray(forward_kinematics(published[0].q[-1])).ravel()[:2]
     np.testing.assert_allclose(end, [0.02, 0.84], atol=1e-4)
+
+
+def test_rti_re_solves_fully_once_after_a_moved_target(planned: tuple) -> None:
+    """One real-time step does not remove the defects of a guess bent to a moved target (5-56
+    measured): the sample after set_target is a full solve spliced the fallback lead ahead, and
+    ends at the new target; the next sample is a real-time iteration again."""
+    from purpose_robot.model import forward_kinematics
+
+    planner, req, plan = planned
+    published: list[tuple[Any, float, str]] = []
+    opts = ReplanOptions(method="rti", lead_s=0.3)
+    loop = ReplanLoop(planner, opts, lambda p, s, tag: published.append((p, s, tag)), threading.Lock())
+    loop.start_session(req, plan)
+    loop.on_tracker_status(status_at(plan, 0.0, 0.5))
+    assert loop.sample() is None and loop.counters["dual_init"] == 1
+    loop.set_target(0.02, 0.84)
+    loop.on_tracker_status(status_at(plan, 0.0, 0.5))
+    res = loop.sample()
+    assert res is not None and res.ok and res.method == "full", None if res is None else res.status
+    assert published[-1][1] >= 0.5 + opts.fallback_lead_s - 1e-9
+    end = np.asarray(forward_kinematics(published[-1][0].q[-1])).ravel()[:2]
+    np.testing.assert_allclose(end, [0.02, 0.84], atol=1e-4)
+    assert loop.counters["full_fallbacks"] == 1
+    # the next: a real-time iteration on the pending knot (still a lead ahead)
+    loop.on_tracker_status(status_at(plan, 0.0, 0.6))
+    res = loop.sample()
+    assert res is not None and res.method == "rti", None if res is None else res.status
