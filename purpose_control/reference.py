@@ -63,8 +63,8 @@ class UrdfArm:
     Args:
         model: the loaded robot (``purpose_robot.robot_files.load_robot`` / ``shipped_robot``).
 
-    Hashed by identity (the lru caches of the linearisation key on it): build one per robot and
-    reuse it.
+    Equal (and hashed) by its ``RobotModel``'s value, so the lru caches of the linearisation hit
+    for a copy too (the gain worker receives the options pickled with every trajectory).
     """
 
     def __init__(self, model: RobotModel):
@@ -78,6 +78,17 @@ class UrdfArm:
 
     def __repr__(self) -> str:
         return f"UrdfArm({self.model.name!r}, {self.n_joints} joints)"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, UrdfArm) and (other is self or other.model == self.model)
+
+    def __hash__(self) -> int:
+        return hash(self.model)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop("dynamics", None)  # CasADi functions: rebuilt where needed (lru caches hit by value)
+        return state
 
     @property
     def n_joints(self) -> int:

@@ -227,3 +227,107 @@ def test_driver_node_refuses_half_a_robot_and_a_bad_file(tmp_path):
     out = proc.communicate(timeout=60)[0]
     assert proc.returncode == 2, out
     assert "give it in nm_rad" in out and "Traceback" not in out
+
+
+@pytest.mark.graph
+def test_driver_and_tracker_nodes_with_the_four_link_arm_execute_a_trajectory():
+    """Both nodes started with the 4-link arm's files (sim clock, lockstep): a quintic move from
+    the driver's start (hanging, 0) to (0.6, 0.4, 0.3, 0.2) rad with the URDF inverse dynamics as
+    feedforward, published on /planner/trajectory with the URDF's joint names, is executed and held;
+    the driver's /joint_states end within 1e-3 rad of the final pose (~30 s at load ~7, mostly the
+    two nodes' start-up and the lockstep pace)."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    import rclpy
+    from builtin_interfaces.msg import Duration
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from purpose_robot.robot_files import ROBOTS_DIR
+    from purpose_ros.localhost import child_env
+
+    model = shipped_robot("planar4_arm")
+    files = [f"robot_urdf:={ROBOTS_DIR / 'planar4_arm.urdf'}",
+             f"robot_actuators:={ROBOTS_DIR / 'planar4_arm.actuators.yaml'}"]
+    # 1 kg: without a payload the default weights (joint 3's 1e5 / 1e2 on the light joints 3-4) are
+    # too stiff for the 4-link arm's 0.6 kg last link: measured at 0 kg, joint 4 oscillated,
+    # saturated at its 36 Nm and ended 0.16 rad short
+    driver = _driver(*files, "clock_mode:=sim", "lockstep:=true", "payload_kg:=1.0")
+    args = [sys.executable, "-m", "purpose_control", "--ros-args", "-p", "use_sim_time:=true",
+            "-p", "payload_kg:=1.0", "-p", "stale_state_timeout_s:=5.0"]
+    for f in files:
+        args += ["-p", f]
+    tracker = subprocess.Popen(args, cwd=Path(__file__).resolve().parents[1], env=child_env(domain_id=DOMAIN_ID),
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # the move, its feedforward from the URDF dynamics
+    qf = np.array([0.6, 0.4, 0.3, 0.2])
+    T, n = 1.0, 1001
+    t = np.linspace(0.0, T, n)
+    s = t / T
+    q = np.outer(10 * s**3 - 15 * s**4 + 6 * s**5, qf)
+    qd = np.outer((30 * s**2 - 60 * s**3 + 30 * s**4) / T, qf)
+    qdd = np.outer((60 * s - 180 * s**2 + 120 * s**3) / T**2, qf)
+    dyn = model.dynamics()
+    u = np.array([dyn.tau(q[i], qd[i], qdd[i], 1.0) for i in range(n)])
+    msg = JointTrajectory()
+    msg.joint_names = list(model.joint_names)
+    for i in range(n):
+        p = JointTrajectoryPoint(positions=q[i].tolist(), velocities=qd[i].tolist(), accelerations=qdd[i].tolist(),
+                                 effort=u[i].tolist())
+        ns = int(round(t[i] * 1e9))
+        p.time_from_start = Duration(sec=ns // 10**9, nanosec=ns % 10**9)
+        msg.points.append(p)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN_ID)
+    try:
+        node = rclpy.create_node("sea_any_robot_graph", context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        traj_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        states, statuses = [], []
+        node.create_subscription(JointState, "/joint_states", lambda m: states.append(m), qos)
+        node.create_subscription(String, "/tracker/status", lambda m: statuses.append(json.loads(m.data)), 10)
+        pub = node.create_publisher(JointTrajectory, "/planner/trajectory", traj_qos)
+
+        def spin_until(cond, timeout_s, what):
+            end = time.monotonic() + timeout_s
+            while time.monotonic() < end:
+                ex.spin_once(timeout_sec=0.05)
+                for proc, name in ((driver, "driver"), (tracker, "tracker")):
+                    assert proc.poll() is None, f"{name} exited: {proc.communicate()[0]}"
+                if cond():
+                    return
+            raise AssertionError(f"no {what} within {timeout_s} s (last status: {statuses[-1:]})")
+
+        spin_until(lambda: len(states) > 50 and any(st.get("state") == "idle" for st in statuses), 60.0,
+                   "states and an idle tracker")
+        pub.publish(msg)
+        spin_until(lambda: any(st.get("state") == "holding" for st in statuses), 120.0, "finished trajectory")
+        t_hold = states[-1].header.stamp.sec + 1e-9 * states[-1].header.stamp.nanosec
+        spin_until(lambda: states[-1].header.stamp.sec + 1e-9 * states[-1].header.stamp.nanosec > t_hold + 0.3,
+                   60.0, "0.3 s of hold")
+        last = states[-1]
+        assert list(last.name) == list(model.joint_names)
+        np.testing.assert_allclose(last.position, qf, atol=1e-3)   # measured 2.6e-5 rad (2026-12-23)
+        done = [st for st in statuses if st.get("state") == "holding"][-1]
+        assert done["counters"]["accepted"] == 1 and done["counters"]["rejected"] == 0
+    finally:
+        rclpy.shutdown(context=ctx)
+        for proc in (tracker, driver):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=15)
+                except Exception:
+                    proc.kill()
+                    proc.wait()
