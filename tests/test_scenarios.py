@@ -168,7 +168,7 @@ def test_a_target_moved_off_full_reach_is_re_planned_at_the_first_sample() -> No
     rp.warm_up(planner, req, "full")
     assert len({k for k in planner._cache if k[0] == "strong"}) == 2   # full reach and inside, both built
     q, qd, _, _ = plan.sample(plan.t[0] + 1.0)
-    res = rp.replan(planner, req, rp.InForce(plan, 0.0), 1.0, q, qd, rp.ReplanOptions(lead_s=0.8),
+    res = rp.replan(planner, req, rp.InForce(plan, 0.0), 1.0, q, qd, rp.ReplanOptions(method="full", lead_s=0.8),
                     target_m=(0.10, 0.80))
     assert res.ok, res.status
     assert res.plan is not None
@@ -204,7 +204,7 @@ def test_the_replan_loop_waits_for_a_pending_segment_to_take_over() -> None:
     res = loop.sample()
     assert res is not None and res.ok and len(published) == 1
     seg, splice = published[0]
-    assert splice == pytest.approx(1.0)
+    assert 1.0 - 1e-9 <= splice < 1.0 + plan.duration_s / 20 + 1e-9   # the first knot >= state + lead
     # (published with the margin to spare on a fast machine; here the solve's wall time may eat it)
     loop._segments[-1].on_time = True
     # still on the first plan before the splice: nothing planned (it would be off by the pending one)
@@ -214,7 +214,8 @@ def test_the_replan_loop_waits_for_a_pending_segment_to_take_over() -> None:
     loop.on_tracker_status(status(seg, splice, 1.1))
     res = loop.sample()
     assert res is not None and res.ok and len(published) == 2
-    np.testing.assert_allclose(published[1][0].q[0], seg.sample(seg.t[0] + 0.6)[0], atol=1e-9)  # type: ignore[attr-defined]
+    np.testing.assert_allclose(published[1][0].q[0], seg.sample(seg.t[0] + published[1][1] - splice)[0],  # type: ignore[attr-defined]
+                               atol=1e-9)
     # a segment that never took over (its splice passed, the tracker still on the older): planned past
     loop.on_tracker_status(status(seg, splice, published[1][1] + 0.1))
     res = loop.sample()
