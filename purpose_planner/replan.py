@@ -1,28 +1,35 @@
 """Re-planning in the loop (issue 14, item 2): re-solve the rest of a task during its execution.
 
-Shrinking horizon, as a model-predictive controller: at every re-plan sample the planner
+Shrinking horizon, as a model-predictive controller, on the grid of the newest solution (the
+*iterate*: the plan in force, a segment published, or a step not used). At every sample:
 
-1. takes the newest measured state ``x_meas`` at ``t_meas`` and predicts it to the splice time
-   ``t_splice = t_meas + lead`` (``lead`` covers the solve, the transport and the tracker's
-   gains) with the tracking error held: ``x_splice = x_ref(t_splice) + (x_meas - x_ref(t_meas))``
-   of the plan in force (the TV-LQR only shrinks the error over 40 ms; holding it is the
-   conservative guess and makes the reference jump at the splice exactly the tracking error);
-2. fixes the new problem's start to ``x_splice`` and its first knot torque to the plan in
-   force's feedforward at ``t_splice`` (so the feedforward does not step at the splice), keeps
-   the grid (the same transcription: no new solver build) over the remaining duration, which
-   stays free within ``[0.5, 1.5] x`` the remaining time of the plan in force;
-3. takes the current target, payload and force direction (gravity plus the estimated external
-   force: :meth:`purpose_planner.planner.Planner._parameters`);
-4. warm-starts from the plan in force shifted in time: knots, collocation values and torques
-   sampled over ``[t_splice, end]`` on the new grid, and the previous solve's multipliers;
-5. solves either fully (``method="full"``: the warm interior-point pass to convergence) or by
-   one real-time iteration (``method="rti"``: one SQP step, the QP solved by HPIPM, as acados'
-   RTI scheme), and checks the result lean (constraint violation, the 1 ms limits; not the
-   one-off plan's metrics and RK4 consistency check, which cost more than the period).
+1. the splice is the iterate's first knot at least ``lead`` after the newest measured state's
+   stamp (``lead`` covers the solve, the transport and the tracker's gains; the iterate's own
+   start if it is still that far ahead: the same knot iterated again);
+2. the measured state is predicted to the splice with the tracking error held on the plan in
+   force: ``x_splice = x_ref(t_splice) + (x_meas - x_ref(t_meas))`` (the TV-LQR only shrinks the
+   error over 40 ms; holding it is the conservative guess and makes the reference jump at the
+   splice exactly the tracking error); the new problem's start is fixed to it and its first knot
+   torque to the in-force feedforward there (a full solve: within ``U0_BAND_NM``);
+3. the current target, payload and force direction (gravity plus the estimated external force:
+   :meth:`purpose_planner.planner.Planner._parameters`) are the problem's parameters, the
+   duration free within ``[0.5, 1.5] x`` the remaining time;
+4. ``method="rti"`` (the real-time iteration, acados-style): the problem is the iterate's
+   remaining intervals (a grid per length, built at warm-up), warm-started from the iterate's
+   own polynomials on the same intervals (no defects but the start's offset, faded out) and its
+   multipliers shifted with it (:func:`shift_multipliers`); one SQP step whose QP is condensed
+   per stage and solved by HPIPM (:class:`CondensedRti`), with a trust radius and backtracking.
+   A moved target or a step far from feasible makes the next sample a full solve,
+   ``fallback_lead_s`` ahead. ``method="full"``: the warm interior-point pass to convergence on
+   the task's grid over the remaining time (the old polynomials re-gridded: one solver per
+   structure);
+5. the result is checked lean (constraint violation, the 1 ms limits; not the one-off plan's
+   metrics and RK4 consistency check, which cost more than the period).
 
 The result is a :class:`~purpose_planner.plan.Plan` whose ``t = 0`` is the splice. This module is
-ROS-free; the planner node runs it at ``replan_rate_hz`` and publishes the trajectory with
-``header.stamp`` = the splice time.
+ROS-free; the planner node runs it at ``replan_rate_hz`` (``purpose_planner/replan_loop.py``) and
+publishes the trajectory with ``header.stamp`` = the splice time. Measured: docs/graph.md
+"Re-planning".
 """
 
 from __future__ import annotations
