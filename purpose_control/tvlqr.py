@@ -431,6 +431,33 @@ def dare_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tup
     return K, P
 
 
+HOLD_CACHE_SIZE = 16
+_hold_cache: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+hold_cache_stats = {"hits": 0, "misses": 0}
+
+
+def hold_lqr(x_hold: np.ndarray, u_hold: np.ndarray, payload_kg: float, robot: Robot | UrdfArm, dt_s: float,
+             Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A_d, B_d, K, P) of the hold point: its discrete model and infinite-horizon LQR, cached on
+    the exact hold point, payload, period and weights. Re-planned segments of a task end at the
+    same pose, and the DARE and the hold's linearisation were ~15 ms of every segment's gains
+    (the fixed part that dominates short segments)."""
+    key = (robot, x_hold.tobytes(), u_hold.tobytes(), float(payload_kg), float(dt_s), Q.tobytes(), R.tobytes())
+    hit = _hold_cache.get(key)
+    if hit is not None:
+        hold_cache_stats["hits"] += 1
+        return hit[0], hit[1], hit[2].copy(), hit[3].copy()
+    hold_cache_stats["misses"] += 1
+    nq = x_hold.shape[0] // 2
+    Ah_c, Bh_c = linearize(x_hold[None, :nq], x_hold[None, nq:], u_hold[None], payload_kg, robot)
+    Ah, Bh = discretize(Ah_c[0], Bh_c[0], dt_s)
+    K, P = dare_gain(Ah, Bh, Q, R)
+    if len(_hold_cache) >= HOLD_CACHE_SIZE:
+        _hold_cache.pop(next(iter(_hold_cache)))
+    _hold_cache[key] = (Ah, Bh, K, P)
+    return Ah, Bh, K, P
+
+
 def hold_point(ref: Reference, payload_kg: float,
                robot: Robot | UrdfArm = REFERENCE_ROBOT) -> tuple[np.ndarray, np.ndarray]:
     """(x_hold (6,), u_hold (3,)): final position at rest and its static (gravity) torque, Nm."""
@@ -464,11 +491,8 @@ def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOp
     A_c, B_c = linearize(grid.q, grid.qd, grid.u_ff, payload_kg, robot, fast=fast)
     A_d, B_d = discretize(A_c[:-1], B_c[:-1], dt)
     x_hold, u_hold = hold_point(grid, payload_kg, robot)
-    nq = grid.q.shape[1]
-    Ah_c, Bh_c = linearize(x_hold[None, :nq], x_hold[None, nq:], u_hold[None], payload_kg, robot)
-    Ah, Bh = discretize(Ah_c[0], Bh_c[0], dt)
     Q, R = options.Q, options.R
-    K_hold, P_hold = dare_gain(Ah, Bh, Q, R)
+    Ah, Bh, K_hold, P_hold = hold_lqr(x_hold, u_hold, payload_kg, robot, dt, Q, R)
     Qf = options.Qf()
     riccati = riccati_backward_fast if fast else riccati_backward
     K, _ = riccati(A_d, B_d, Q, R, P_hold if Qf is None else Qf)

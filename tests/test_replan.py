@@ -214,3 +214,26 @@ def test_no_replan_once_the_horizon_has_run_out(planned: tuple) -> None:
     q, qd, _, _ = plan.sample(plan.t[0] + t_state)
     res = rp.replan(planner, req, rp.InForce(plan, 0.0), t_state, q, qd, rp.ReplanOptions())
     assert not res.ok and res.status == "horizon_ended"
+
+
+def test_the_hold_point_lqr_is_cached_and_equal_to_a_fresh_one() -> None:
+    """Re-planned segments of a task end at the same pose: the hold point's model and DARE gain are
+    computed once (a fixed ~3-10 ms of every segment's gains) and equal to a fresh computation."""
+    from purpose_control import tvlqr
+
+    ref = quintic_reference(np.array([0.5, 0.4, 0.3]), 1.0, 0.5)
+    opts = tvlqr.LqrOptions()
+    tvlqr._hold_cache.clear()
+    fresh = tvlqr.compute_gains(ref, 6.0, opts)
+    hits = tvlqr.hold_cache_stats["hits"]
+    again = tvlqr.compute_gains(ref, 6.0, opts)
+    assert tvlqr.hold_cache_stats["hits"] == hits + 1
+    np.testing.assert_array_equal(again.k_hold_lqr, fresh.k_hold_lqr)
+    np.testing.assert_array_equal(again.k_lqr, fresh.k_lqr)
+    # another payload is another hold point: computed, and its gain differs
+    other = tvlqr.compute_gains(ref, 2.0, opts)
+    assert tvlqr.hold_cache_stats["hits"] == hits + 1
+    assert np.abs(other.k_hold_lqr - fresh.k_hold_lqr).max() > 1e-6
+    # the reference computation (no cache in its path but the hold point's) agrees
+    ref_gains = tvlqr.compute_gains(ref, 6.0, opts, method="reference")
+    np.testing.assert_allclose(ref_gains.k_hold_lqr, fresh.k_hold_lqr, rtol=1e-10, atol=1e-12)
