@@ -316,7 +316,10 @@ class Phase:
         if d.get("duration_s") is not None:
             kw["duration_s"] = tuple(_vector(f"{where}.duration_s", d["duration_s"], 2).tolist())
         if d.get("initial_guess") is not None:
-            kw["initial_guess"] = InitialGuess.from_dict(d["initial_guess"])
+            try:
+                kw["initial_guess"] = InitialGuess.from_dict(d["initial_guess"])
+            except InvalidRequest as exc:
+                raise InvalidRequest(f"{where}.{exc}") from exc
         return Phase(**kw)
 
     def to_dict(self) -> dict[str, Any]:
@@ -336,7 +339,10 @@ class Phase:
             raise InvalidRequest(f"{where}.duration_s: expected [min, max] with {dlo} <= min <= max <= {dhi} s, "
                                  f"got {dur.tolist()}")
         if self.initial_guess is not None:
-            self.initial_guess.validated(robot)
+            try:
+                self.initial_guess.validated(robot)
+            except InvalidRequest as exc:
+                raise InvalidRequest(f"{where}.{exc}") from exc
         for name, value in asdict(self.task_weights).items():
             for x in np.atleast_1d(value):
                 _finite(f"{where}.weights.{name}", x)
