@@ -227,6 +227,11 @@ def test_driver_node_refuses_half_a_robot_and_a_bad_file(tmp_path):
     out = proc.communicate(timeout=60)[0]
     assert proc.returncode == 2, out
     assert "give it in nm_rad" in out and "Traceback" not in out
+    proc = _driver(f"robot_urdf:={ROBOTS_DIR / 'panda.urdf'}",
+                   f"robot_actuators:={ROBOTS_DIR / 'panda.actuators.yaml'}", "initial_q_rad:=[0.1, 0.2, 0.3]")
+    out = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 2, out
+    assert "initial_q_rad has 3 values" in out and "7 joints" in out and "Traceback" not in out
 
 
 @pytest.mark.graph
