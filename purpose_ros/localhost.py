@@ -71,4 +71,7 @@ def child_env(domain_id: int | None = None, base: dict[str, str] | None = None) 
     env = dict(os.environ if base is None else base)
     env.pop("ROS_LOCALHOST_ONLY", None)
     env.update(loopback_env(domain_id))
+    # numpy's OpenBLAS otherwise starts a spinning thread per core: on two cores shared with the
+    # 1 kHz loop a re-plan's numpy step took 0.5-0.8 s instead of 30 ms (2026-12-23).
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
     return env

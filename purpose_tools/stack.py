@@ -232,9 +232,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--replan-rate", type=float, default=None, metavar="HZ",
                    help="re-plan rate (default: the planner's, 20 Hz)")
     p.add_argument("--replan-lead", type=float, default=None, metavar="S",
-                   help="splice = state stamp + this (default: the planner's, 0.8 s)")
+                   help="splice = state stamp + this (default: the planner's, 0.5 s)")
     p.add_argument("--replan-method", choices=("full", "rti"), default=None,
-                   help="a converged warm re-solve (full, the planner's default) or one SQP step per sample (rti)")
+                   help="one SQP step per sample (rti, the planner's default) or a converged warm re-solve (full)")
     p.add_argument("--markers", action="store_true",
                    help="start the marker node (python -m purpose_viz, docs/visualization.md): the arm, its "
                    "velocity and force ellipses and the plan as visualization_msgs/MarkerArray at 30 Hz, the URDF "
