@@ -22,6 +22,7 @@ what failed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -33,7 +34,7 @@ import numpy as np
 from purpose_planner import phases
 from purpose_planner.collocation import OBJECTIVE_SCALE, Transcription, bounds, build_transcription
 from purpose_planner.errors import InvalidRequest
-from purpose_planner.plan import Plan
+from purpose_planner.plan import Plan, resampled
 from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
 from purpose_robot.description import REFERENCE_ROBOT, Robot
 from purpose_robot.envelope import envelope_excess, slope_nm_s
@@ -63,6 +64,9 @@ FAST_GUESS_BRAKE_S = 0.3
 # fatrop stalls on most cold solves with the barrier stuck at 0.1, where IPOPT takes 5-35 s
 # (docs/planner.md, "Fine grids").
 FATROP_RETRIES: tuple[str, ...] = ("fatrop_push", "fatrop_mu1")
+# Before those retries, a fine grid's failed cold pass restarts warm from the same request solved
+# on this grid, resampled (measured at grid 60: 7 s where IPOPT took 1445 s; docs/planner.md).
+COARSE_GRID = 20
 
 
 @dataclass
@@ -134,6 +138,8 @@ class Planner:
             attempts = [(name, w)]  # the later ones only run when the ones before fail
             if i == 0 and name != first:
                 attempts.append((first, guess))      # a warm start that fails: the cold pass
+            if i == 0 and first == "fatrop" and self._coarse_applies(tr, req):
+                attempts.append(("fatrop_warm", lambda: self._coarse_start(tr, req, lbw, ubw, passes)))
             if i == 0 and first == "fatrop":
                 attempts += [(retry, guess) for retry in FATROP_RETRIES]
             if i == 0 and fallback and fallback not in (name, first):
@@ -141,8 +147,15 @@ class Planner:
             for solver_name, start in attempts:
                 if solver_name != name and best_ok:
                     break
+                coarse = callable(start)
+                if coarse:
+                    start = start()      # the fine-grid start from a coarse solve (None: it failed)
+                    if start is None:
+                        continue
                 result = self._solve_pass(tr, solver_name, start, par, lbw, ubw,
                                           (lam_x, lam_g) if name == "sqp" else None)
+                if coarse:
+                    result["report"]["solver"] = f"fatrop_warm from grid {COARSE_GRID}"
                 passes.append(result["report"])
                 # A later pass only replaces the solution if it is at least as good.
                 if result["converged"] or not best_ok:
@@ -208,6 +221,26 @@ class Planner:
         }
         return {"report": report, "converged": converged, "w": w_new,
                 "lam_x": np.asarray(sol["lam_x"]).ravel(), "lam_g": np.asarray(sol["lam_g"]).ravel()}
+
+    def _coarse_applies(self, tr: Transcription, req: PlanRequest) -> bool:
+        """A fine-grid cold solve that fails is restarted from the grid-``COARSE_GRID`` plan of
+        the same request (one phase only: the fast task's and a phases request's grids are split)."""
+        return tr.grid > COARSE_GRID and tr.n_phases == 1 and req.phases is None
+
+    def _coarse_start(self, tr: Transcription, req: PlanRequest, lbw: np.ndarray, ubw: np.ndarray,
+                      passes: list[dict[str, Any]]) -> np.ndarray | None:
+        """The start of the fine grid's warm pass: the same request solved on grid
+        ``COARSE_GRID`` (cold, the passes and retries as any), resampled onto ``tr``'s grid; its
+        solve is reported as one pass. None if no pass of it converged."""
+        coarse = self.plan(dataclasses.replace(req, grid=COARSE_GRID))
+        converged = any(p["success"] for p in coarse.passes)
+        passes.append({"solver": f"grid {COARSE_GRID}", "status": coarse.status, "success": False,
+                       "iterations": coarse.iterations, "time_s": coarse.solve_time_s,
+                       "objective": next((p["objective"] for p in reversed(coarse.passes) if p["success"]),
+                                         float("nan"))})
+        if not converged:
+            return None
+        return np.clip(self._pack_plan(tr, resampled(coarse, tr.grid)), lbw, ubw)
 
     def _warm_start_unusable(self, tr: Transcription, req: PlanRequest, plan: Plan) -> str | None:
         """Why ``plan`` cannot warm-start ``req`` (None: it can)."""

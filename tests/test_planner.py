@@ -9,7 +9,8 @@ import pytest
 from msgs_json import validate
 from purpose_planner import collocation
 from purpose_planner.errors import InfeasibleTarget, InvalidRequest, PlanningError
-from purpose_planner.planner import Planner, interval_error, limit_excess, max_ee_speed_along
+from purpose_planner.plan import resampled
+from purpose_planner.planner import COARSE_GRID, Planner, interval_error, limit_excess, max_ee_speed_along
 from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
 from purpose_robot.description import REFERENCE_ROBOT
 from purpose_robot.envelope import envelope_excess, motor_torque_limits, motor_torque_needed
@@ -360,6 +361,48 @@ def test_a_failed_cold_fatrop_pass_is_retried_before_the_ipopt_fallback(monkeypa
     reference = Planner().plan(req)   # the default chain, solved by the cold pass itself
     assert [p["solver"] for p in reference.passes] == ["fatrop", "sqp"]
     assert plan.passes[1]["objective"] == pytest.approx(reference.passes[0]["objective"], rel=1e-5)
+
+
+def test_a_fine_grid_whose_cold_pass_fails_restarts_from_the_coarse_grids_plan(monkeypatch):
+    """On a grid finer than COARSE_GRID a failed cold pass (made to fail here) is followed by the
+    same request solved on the coarse grid and resampled: the warm pass from it solves, before
+    any retry or IPOPT, and the plan is not marked as warm-started from a previous plan."""
+    real = Planner._solve_pass
+
+    def cold_fails_on_the_fine_grid(self, tr, name, *args):
+        result = real(self, tr, name, *args)
+        if name == "fatrop" and tr.grid == 24:
+            result["converged"] = result["report"]["success"] = False
+        return result
+
+    monkeypatch.setattr(Planner, "_solve_pass", cold_fails_on_the_fine_grid)
+    req = PlanRequest(task="strong", grid=24, target_m=(0.3, 0.5), payload_kg=2.0)
+    plan = Planner().plan(req)
+    assert plan.ok, plan.message
+    assert [p["solver"] for p in plan.passes] == ["fatrop", f"grid {COARSE_GRID}",
+                                                  f"fatrop_warm from grid {COARSE_GRID}", "sqp"]
+    assert plan.passes[2]["success"] and not plan.warm_started
+    assert len(plan.t) == 25 and plan.metrics["target_error_m"] < 1e-4
+    monkeypatch.setattr(Planner, "_solve_pass", real)
+    cold = Planner().plan(req)      # the same optimum as the fine grid's own cold pass
+    assert [p["solver"] for p in cold.passes] == ["fatrop", "sqp"]
+    assert plan.passes[2]["objective"] == pytest.approx(cold.passes[0]["objective"], rel=1e-4)
+
+
+def test_resampled_plan_follows_the_interpolant_of_the_original(plans):
+    """The resampled plan's knots and collocation values lie on the original's interpolant, and
+    its linear torque equals the original's at the new knots (an independent sampling)."""
+    plan = plans["strong"]
+    fine = resampled(plan, 37)
+    assert fine.q.shape == (38, 3) and fine.colloc_q.shape == (37, plan.colloc_tau.size, 3)
+    times = np.linspace(plan.t[0], plan.t[-1], 38)
+    for k in (0, 5, 17, 37):
+        q, qd, _, u = plan.sample(times[k])
+        np.testing.assert_allclose(fine.q[k], q, atol=1e-12)
+        np.testing.assert_allclose(fine.qd[k], qd, atol=1e-12)
+        np.testing.assert_allclose(fine.u[k], u, atol=1e-9)
+    mid = fine.sample_many(np.array([times[10] + 0.3 * (times[11] - times[10])]))
+    np.testing.assert_allclose(mid["q"][0], plan.sample(times[10] + 0.3 * (times[11] - times[10]))[0], atol=1e-6)
 
 
 def test_initial_guess_picks_the_homotopy_class(planner, plans):
