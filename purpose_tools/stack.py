@@ -121,6 +121,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="FILE",
         help="custom planning request (JSON, planning_request schema); overrides the above",
     )
+    p.add_argument(
+        "--phases",
+        type=Path,
+        metavar="FILE",
+        help="a request with phases, each with its own purpose (JSON: a request with \"phases\" or the list; "
+        "e.g. purpose_planner/examples/lift_then_throw.json, docs/planner.md 'Phases'); not with --request, "
+        "--task, --target, --grid",
+    )
     p.add_argument("--bag", type=Path, metavar="DIR", help="record every topic into this rosbag2 (MCAP) bag")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--realtime", dest="sim_time", action="store_false", help="real time (default)")
@@ -252,6 +260,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                                       or args.target is not None or args.payload is not None):
         p.error("--scenario sets the task (strong), target and payload: "
                 "not with --request, --task, --target, --payload")
+    if args.phases is not None and (args.request is not None or args.task != "strong"
+                                    or args.target is not None or args.grid is not None
+                                    or args.scenario is not None):
+        p.error("--phases sets the task, grid and target from its phases: "
+                "not with --request, --task, --target, --grid, --scenario")
     if args.scenario_data is not None and args.scenario is None:
         p.error("--scenario-data needs --scenario")
     if not 0 <= args.domain_id <= 232:
@@ -284,6 +297,8 @@ def build_request(args: argparse.Namespace, request_id: str) -> dict[str, Any]:
         req = msgs_json.decode(
             "planning_request", json.dumps({"request_id": request_id, **_load_json(args.request)})
         )
+    elif getattr(args, "phases", None) is not None:
+        req = _phases_request(args, request_id)
     else:
         req = {"request_id": request_id, "task": args.task}
         scenario = getattr(args, "scenario", None)
@@ -299,6 +314,27 @@ def build_request(args: argparse.Namespace, request_id: str) -> dict[str, Any]:
             req["start_q_rad"] = _start_arg(args.start)
     msgs_json.encode("planning_request", req)  # validates, refuses NaN
     return req
+
+
+def _phases_request(args: argparse.Namespace, request_id: str) -> dict[str, Any]:
+    """The request of a ``--phases`` file, with the task and target the plan will have (derived from
+    its last phase: ``fast`` after a release, else that phase's task and end target), which the
+    run's summary judges the execution by."""
+    from purpose_planner import phases  # (the planner's core: only for --phases)
+    from purpose_planner.tasks import InfeasibleTarget, InvalidRequest, PlanRequest
+
+    try:
+        doc = phases.load_request(args.phases)
+        derived = PlanRequest.from_dict(doc).validated().derived_phase_fields()
+    except (InvalidRequest, InfeasibleTarget) as exc:
+        raise msgs_json.MessageError("planning_request", "$.phases", str(exc)) from exc
+    req = {"request_id": request_id, **doc}
+    req.setdefault("task", derived["task"])  # (a different one is refused above)
+    if args.payload is not None:
+        req["payload_kg"] = args.payload
+    if derived["target_m"] is not None and "target_m" not in req:
+        req["target_m"] = [float(v) for v in derived["target_m"]]
+    return msgs_json.decode("planning_request", json.dumps(req))
 
 
 def _start_arg(values: list[str]) -> str | list[float]:

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,8 @@ import pytest
 from purpose_robot.model import forward_kinematics, jacobian  # noqa: E402
 from purpose_tools import graph as _graph  # noqa: E402
 from purpose_tools import stack as run_stack  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _ref(duration_s=2.0):
@@ -80,6 +83,30 @@ def test_summary_of_a_perfect_run_matches_the_plan():
                      for k in ("q", "qd"))
     v_end = _graph.ee_velocity_mps(q_end, qd_end)
     assert s2["measured_final_ee_speed_mps"] == pytest.approx(float(np.hypot(*v_end)), rel=1e-2)
+
+
+def test_request_from_a_phases_file(tmp_path):
+    """--phases: the file's request with the task and target its last phase makes (the summary
+    judges the run by them); conflicting options and a bad file are refused, naming the cause."""
+    example = REPO / "purpose_planner" / "examples" / "lift_then_throw.json"
+    req = run_stack.build_request(run_stack.parse_args(["--phases", str(example)]), "p")
+    assert req["request_id"] == "p" and req["task"] == "fast" and "target_m" not in req
+    assert [ph["end"]["type"] for ph in req["phases"]] == ["rest", "release"]
+    # a lift that ends at rest at a target: judged as that phase's task, at its target
+    f = tmp_path / "lift.json"
+    f.write_text('[{"task": "strong", "grid": 12, "end": {"type": "rest", "target_m": [0.2, 0.7]}}]')
+    req = run_stack.build_request(run_stack.parse_args(["--phases", str(f), "--payload", "3"]), "q")
+    assert (req["task"], req["target_m"], req["payload_kg"]) == ("strong", [0.2, 0.7], 3.0)
+    f.write_text('[{"task": "strong", "grid": 12, "end": {"type": "rest", "target_m": [2.0, 0.7]}}]')
+    with pytest.raises(run_stack.msgs_json.MessageError, match="reach"):
+        run_stack.build_request(run_stack.parse_args(["--phases", str(f)]), "r")
+    f.write_text('{"task": "blend", "phases": [{"task": "strong", "grid": 12, '
+                 '"end": {"type": "release", "angle_deg": 45}}]}')
+    with pytest.raises(run_stack.msgs_json.MessageError, match="derived"):
+        run_stack.build_request(run_stack.parse_args(["--phases", str(f)]), "s")
+    for extra in (["--task", "blend"], ["--target", "0.1", "0.8"], ["--grid", "20"], ["--request", str(f)]):
+        with pytest.raises(SystemExit):
+            run_stack.parse_args(["--phases", str(example), *extra])
 
 
 def test_request_from_options_and_file(tmp_path):
