@@ -715,7 +715,8 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
     "fatrop" / "fatrop_warm": interior point exploiting the stage structure (Riccati-based
     linear algebra, the default first pass; warm: small initial barrier and bound push);
     "fatrop_push" / "fatrop_mu1": the retries of a failed cold pass (``FATROP_RETRY_OPTIONS``;
-    never compiled);
+    never compiled); "fatrop_refine": a fine grid from a coarse grid's plan (warm barrier, cold
+    tolerance and cap; never compiled);
     "ipopt" / "ipopt_warm": interior point with MUMPS (the fallback when fatrop fails);
     "sqp": CasADi's sqpmethod with the structure-exploiting QP solver HPIPM, warm-started
     from the previous pass, at most ``options.sqp_max_iter`` iterations (the paper's second pass).
@@ -738,9 +739,9 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
                       "warm_start_slack_bound_push": 1e-6, "warm_start_slack_bound_frac": 1e-6,
                       "warm_start_bound_frac": 1e-6},
         })
-    if name in ("fatrop", "fatrop_warm", *FATROP_RETRY_OPTIONS):
+    if name in ("fatrop", "fatrop_warm", "fatrop_refine", *FATROP_RETRY_OPTIONS):
         # the retries are rare: CasADi's virtual machine, not a compile of minutes in a solve
-        compiled = options.compiled and name not in FATROP_RETRY_OPTIONS
+        compiled = options.compiled and name in ("fatrop", "fatrop_warm")
         log = options.solver_log and not compiled   # the compiled (cached) solvers stay quiet
         fatrop_opts: dict[str, Any] = {"print_level": 5 if log else 0, "max_iter": options.fatrop_max_iter,
                                        "tol": options.tol, **FATROP_RETRY_OPTIONS.get(name, {})}
@@ -749,6 +750,11 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
             fatrop_opts.update({"mu_init": WARM_MU_INIT, "bound_push": WARM_BOUND_PUSH,
                                 "bound_frac": WARM_BOUND_PUSH, "tol": options.warm_tol,
                                 "max_iter": options.warm_max_iter})
+        if name == "fatrop_refine":
+            # a fine grid from a coarse grid's plan: the warm start's barrier, the cold tolerance
+            # and iteration cap (measured at grid 60: 59 iterations, at the warm pass's cap of 60)
+            fatrop_opts.update({"mu_init": WARM_MU_INIT, "bound_push": WARM_BOUND_PUSH,
+                                "bound_frac": WARM_BOUND_PUSH})
         solver_opts: dict[str, Any] = {"expand": EXPAND, "print_time": False, "structure_detection": "auto",
                                        "equality": [bool(e) for e in structure["equality"]], "fatrop": fatrop_opts}
         if compiled:

@@ -188,15 +188,16 @@ U_SAMPLES_PER_INTERVAL = 16  # resampled: the torque of a new knot from the old 
 
 def resampled(plan: Plan, grid: int) -> Plan:
     """``plan`` on ``grid`` equal intervals, as a warm start (one phase): states from its
-    interpolant at the new knots and collocation points; torque linear between knots: its torque
-    at the new knots; constant per interval: its mean over each new interval."""
+    interpolant at the new knots and collocation points; the torque of knot k (and of interval
+    k) its mean over the new interval k, the last knot repeating the last interval's (as
+    ``bench_grid_convergence.resampled``, measured as the fine grid's start)."""
     T, t0, tau = plan.duration_s, plan.t[0], plan.colloc_tau
     knots = plan.sample_many(t0 + T * np.arange(grid + 1) / grid)
     colloc = plan.sample_many((t0 + T * (np.arange(grid)[:, None] + tau[None, :]) / grid).ravel())
     sub = (np.arange(U_SAMPLES_PER_INTERVAL)[None, :] + 0.5) / U_SAMPLES_PER_INTERVAL
     u = plan.sample_many((t0 + T * (np.arange(grid)[:, None] + sub) / grid).ravel())["u"]
     u = u.reshape(grid, U_SAMPLES_PER_INTERVAL, 3).mean(axis=1)
-    u = knots["u"] if plan.torque_interpolation == "linear" else np.vstack([u, u[-1:]])
+    u = np.vstack([u, u[-1:]])
     return Plan(status="ok", message="resampled", task=plan.task, payload_kg=plan.payload_kg,
                 t=t0 + T * np.arange(grid + 1) / grid, q=knots["q"], qd=knots["qd"], u=u,
                 colloc_tau=tau, colloc_q=colloc["q"].reshape(grid, len(tau), 3),

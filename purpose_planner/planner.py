@@ -139,7 +139,7 @@ class Planner:
             if i == 0 and name != first:
                 attempts.append((first, guess))      # a warm start that fails: the cold pass
             if i == 0 and first == "fatrop" and self._coarse_applies(tr, req):
-                attempts.append(("fatrop_warm", lambda: self._coarse_start(tr, req, lbw, ubw, passes)))
+                attempts.append(("fatrop_refine", lambda: self._coarse_start(tr, req, lbw, ubw, passes)))
             if i == 0 and first == "fatrop":
                 attempts += [(retry, guess) for retry in FATROP_RETRIES]
             if i == 0 and fallback and fallback not in (name, first):
@@ -155,7 +155,7 @@ class Planner:
                 result = self._solve_pass(tr, solver_name, start, par, lbw, ubw,
                                           (lam_x, lam_g) if name == "sqp" else None)
                 if coarse:
-                    result["report"]["solver"] = f"fatrop_warm from grid {COARSE_GRID}"
+                    result["report"]["solver"] = f"fatrop_refine from grid {COARSE_GRID}"
                 passes.append(result["report"])
                 # A later pass only replaces the solution if it is at least as good.
                 if result["converged"] or not best_ok:

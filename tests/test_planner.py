@@ -380,7 +380,7 @@ def test_a_fine_grid_whose_cold_pass_fails_restarts_from_the_coarse_grids_plan(m
     plan = Planner().plan(req)
     assert plan.ok, plan.message
     assert [p["solver"] for p in plan.passes] == ["fatrop", f"grid {COARSE_GRID}",
-                                                  f"fatrop_warm from grid {COARSE_GRID}", "sqp"]
+                                                  f"fatrop_refine from grid {COARSE_GRID}", "sqp"]
     assert plan.passes[2]["success"] and not plan.warm_started
     assert len(plan.t) == 25 and plan.metrics["target_error_m"] < 1e-4
     monkeypatch.setattr(Planner, "_solve_pass", real)
@@ -391,7 +391,7 @@ def test_a_fine_grid_whose_cold_pass_fails_restarts_from_the_coarse_grids_plan(m
 
 def test_resampled_plan_follows_the_interpolant_of_the_original(plans):
     """The resampled plan's knots and collocation values lie on the original's interpolant, and
-    its linear torque equals the original's at the new knots (an independent sampling)."""
+    its knot torques are the original's means over the new intervals (a 4000-point average)."""
     plan = plans["strong"]
     fine = resampled(plan, 37)
     assert fine.q.shape == (38, 3) and fine.colloc_q.shape == (37, plan.colloc_tau.size, 3)
@@ -400,7 +400,10 @@ def test_resampled_plan_follows_the_interpolant_of_the_original(plans):
         q, qd, _, u = plan.sample(times[k])
         np.testing.assert_allclose(fine.q[k], q, atol=1e-12)
         np.testing.assert_allclose(fine.qd[k], qd, atol=1e-12)
-        np.testing.assert_allclose(fine.u[k], u, atol=1e-9)
+        if k < 37:
+            inside = np.linspace(times[k], times[k + 1], 4000)
+            np.testing.assert_allclose(fine.u[k], plan.sample_many(inside)["u"].mean(axis=0), atol=0.02)
+    np.testing.assert_array_equal(fine.u[37], fine.u[36])
     mid = fine.sample_many(np.array([times[10] + 0.3 * (times[11] - times[10])]))
     np.testing.assert_allclose(mid["q"][0], plan.sample(times[10] + 0.3 * (times[11] - times[10]))[0], atol=1e-6)
 
