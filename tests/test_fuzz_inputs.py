@@ -60,12 +60,16 @@ RSS_FLOOD_BOUND_MB = 10.0
 # 2026-12-23 (load 4-5, driver alone on domain 77, paced set then 10 floods of 1000 at 1 kHz):
 # with 65/1000 efforts the driver's RSS stayed at 180.9 MB over all 10 floods (4429 commands
 # taken and rejected), 0.0 MB per flood against the 10 MB bound; with the 100 000-effort (800 KB)
-# ones mixed in it grew 4-13 MB per flood and did not level off (142 -> 251 MB), and floods of
-# only 65/100 000 efforts alternating grew it 55-58 MB per flood (4 floods, 142 -> 370 MB), while
-# 100 000 efforts alone did not grow it at all. heaptrack places that memory in Fast DDS 2.14's
-# reader payload pool (TopicPayloadPool::do_get_payload from StatefulReader::processDataFragMsg,
-# 85 MB live at the peak, freed at exit), not in the driver's Python code: a middleware
-# limitation of fragmented samples of mixed sizes, not measured by this bound.
+# ones mixed in it grew 4-16 MB per flood and did not level off (no paced set: 142 -> 351 MB over
+# 25 floods, 8.4 MB per flood), and floods of only 65/100 000 efforts alternating grew it 55-58 MB
+# per flood (4 floods, 142 -> 370 MB), while 100 000 efforts alone did not grow it at all.
+# heaptrack places that memory in Fast DDS 2.14's reader payload pool
+# (TopicPayloadPool::do_get_payload from StatefulReader::processDataFragMsg, received by
+# SharedMemChannelResource; 85 MB live at the peak, freed at exit), not in the driver's Python
+# code; with the driver on UDP loopback only (the profile without its SHM transport) the same
+# 800 KB mix levelled off at +10 MB after 4 floods (140.8 -> 150.8 MB, floods 5-8 +0.0). A
+# middleware limitation (shared memory + fragmented samples of mixed sizes, as in
+# ros2/rosbag2#2366), not measured by this bound.
 FLOOD_LONG_LENGTHS = (65, 1000)
 NAMES = ["joint1", "joint2", "joint3"]
 STARTUP_S = 60.0  # the planner's warm-up (strong) is the slowest
@@ -357,8 +361,12 @@ def test_driver_command_fuzz(nodes: dict[str, NodeProcess]) -> None:
         pub.publish(JointState(name=list(reversed(NAMES)), effort=[0.0, 0.0, 0.0]))  # names in any order
         assert c.spin_until(lambda: diags[-1]["mode"] == "tracking", 2.0)
         accepted = settle(c, lambda: counter("commands_accepted")) - acc0
-        # the driver's reader keeps the newest 2: with five processes on two cores, 55-60 % are taken
-        assert accepted >= len(good) // 3, accepted
+        # the driver's reader keeps the newest 2, so how many are taken depends on the CPU its loop
+        # gets: 55-60 % with five processes on two cores; 2026-12-23 at load 4-10 on the shared
+        # two cores 88-173 of 300 (29-58 %, 9 runs; 88 at load 9 failed the former bound of 1/3),
+        # so the bound is 1/5 (60), a third under the lowest measured; a driver that stopped
+        # taking commands after the flood would accept ~0
+        assert accepted >= len(good) // 5, accepted
         assert counter("commands_rejected") == rej1 + flood_counted
         c.spin_until(lambda: False, 0.3)
         stages.append(driver.rss_mb())
