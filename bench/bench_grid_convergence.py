@@ -13,8 +13,9 @@ the guesses miss. The last table compares the best strong and the best blend per
 takes minutes per solve (IPOPT finishes where fatrop fails): ``--grids 20,40,80`` about 15-25 min.
 
 Reliability (issue 16 item 6): the last table counts, per grid, the solves that ended ok and
-which pass solved them: the cold fatrop pass, one of its retries (``planner.FATROP_RETRIES``)
-or the IPOPT fallback. ``--no-retries`` runs without the retries (fatrop, then IPOPT), as before.
+which pass solved them: the cold fatrop pass, the restart from the grid-20 plan
+(``fatrop_refine``), one of the retries (``planner.FATROP_RETRIES``) or the IPOPT fallback.
+``--no-retries`` runs without the retries and the restart (fatrop, then IPOPT), as before.
 """
 
 from __future__ import annotations
@@ -87,6 +88,7 @@ def main() -> int:
     guesses = {name: GUESSES[name] for name in args.guesses.split(",")}
     if args.no_retries:
         planner_module.FATROP_RETRIES = ()
+        planner_module.COARSE_GRID = 10**6     # no grid is finer: no restart
     planners = {d: Planner(options=PlannerOptions(initial_duration_s=d)) for d in {d for d, _ in guesses.values()}}
     # continuation: IPOPT from the resampled plan (fatrop's warm start usually fails across grids)
     refiner = Planner(options=PlannerOptions(passes=("ipopt", "sqp"), warm_tol=PlannerOptions().tol))
@@ -110,12 +112,14 @@ def main() -> int:
                 candidates.append(plan)
             ok = [p for p in candidates if p.ok]
             best[grid, task] = min(ok, key=cost) if ok else candidates[0]
-    print("\n| grid | cold solves | ok | solved by fatrop | by a fatrop retry | by IPOPT | solve s median (max) |")
-    print("|---|---|---|---|---|---|---|")
+    print("\n| grid | cold solves | ok | solved by fatrop | by the grid-20 restart | by a fatrop retry | by IPOPT "
+          "| solve s median (max) |")
+    print("|---|---|---|---|---|---|---|---|")
     for grid, plans in solved.items():
         by = [solved_by(p) for p in plans]
         times = sorted(p.solve_time_s for p in plans)
         print(f"| {grid} | {len(plans)} | {sum(p.ok for p in plans)} | {by.count('fatrop')} | "
+              f"{sum(b.startswith('fatrop_refine') for b in by)} | "
               f"{sum(b in planner_module.FATROP_RETRIES for b in by)} | {by.count('ipopt')} | "
               f"{float(np.median(times)):.1f} ({times[-1]:.1f}) |")
     if tasks != ["strong", "blend"]:
