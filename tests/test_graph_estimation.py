@@ -155,12 +155,21 @@ def _exercise(client: Client, child: Child, sim_time: bool) -> None:
     assert c.spin_until(lambda: min(p.get_subscription_count() for p in (c.pub_wrench, c.pub_push, c.pub_payload))
                         > 0, 10.0)
     # --- the stream: world frame, planar, stamped with states' stamps (whole ms) at 100 Hz of them
-    stamps = [w[0] for w in c.wrenches[-40:]]
-    steps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+    def last_steps() -> list[int]:
+        stamps = [w[0] for w in c.wrenches[-40:]]
+        return [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+
+    def at_100_hz() -> bool:
+        steps = last_steps()
+        return sum(steps) / len(steps) == pytest.approx(10_000_000, rel=0.1)
+
+    # A separate tracker's first second is irregular (its executor still warming up: 5-44 ms steps
+    # measured, at load 0.1 too); the stream must settle to one per 10 ms slot, and stay whole ms.
+    assert c.spin_until(at_100_hz, 20.0), f"the wrench stream did not settle at 100 Hz: steps {last_steps()}"
+    steps = last_steps()
     assert all(w[1] == "world" and w[4] == 0.0 for w in c.wrenches), c.wrenches[:3]
     # one per 10 ms slot of the states' stamps (the first state in it: a separate tracker skips some)
     assert all(s > 0 and s % 1_000_000 == 0 for s in steps), steps
-    assert (stamps[-1] - stamps[0]) / len(steps) == pytest.approx(10_000_000, rel=0.1), steps
     if sim_time:  # the rt host's tracker answers every state
         assert set(steps) == {10_000_000}, steps
     # the arm settles in the hold (its springs start relaxed): no force, then
