@@ -49,7 +49,7 @@ from purpose_control.errors import (
     StartMismatch,
     TorqueLimitViolation,
 )
-from purpose_robot.description import JOINT_NAMES, REFERENCE_ROBOT, Actuator, JointLimits, Robot
+from purpose_robot.description import JOINT_NAMES, REFERENCE_ROBOT, Actuator, JointLimits, LimitArrays, Robot
 
 if TYPE_CHECKING:
     from purpose_robot.model import ArmModel
@@ -57,7 +57,7 @@ if TYPE_CHECKING:
     from purpose_robot.urdf_dynamics import UrdfDynamics
 
 
-class UrdfArm:
+class UrdfArm(LimitArrays):
     """A robot from its URDF and actuator file, as the tracker core sees a ``Robot``.
 
     Args:
@@ -93,22 +93,6 @@ class UrdfArm:
     @property
     def n_joints(self) -> int:
         return len(self.joint_names)
-
-    @property
-    def q_min(self) -> np.ndarray:
-        return np.array(self.limits.q_min_rad)
-
-    @property
-    def q_max(self) -> np.ndarray:
-        return np.array(self.limits.q_max_rad)
-
-    @property
-    def qd_max(self) -> np.ndarray:
-        return np.array(self.limits.qd_max_rad_s)
-
-    @property
-    def u_max(self) -> np.ndarray:
-        return np.array(self.limits.u_max_nm)
 
     @cached_property
     def dynamics(self) -> UrdfDynamics:

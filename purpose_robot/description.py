@@ -123,8 +123,31 @@ class Actuator:
         return self.gear_ratio**2 * self.rotor_inertia_kgm2
 
 
+class LimitArrays:
+    """The joint limits of ``self.limits`` (a :class:`JointLimits`) as numpy arrays; shared by the
+    planar :class:`Robot` and the tracker's URDF arm."""
+
+    limits: JointLimits
+
+    @property
+    def q_min(self) -> np.ndarray:
+        return np.array(self.limits.q_min_rad)
+
+    @property
+    def q_max(self) -> np.ndarray:
+        return np.array(self.limits.q_max_rad)
+
+    @property
+    def qd_max(self) -> np.ndarray:
+        return np.array(self.limits.qd_max_rad_s)
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return np.array(self.limits.u_max_nm)
+
+
 @dataclass(frozen=True)
-class Robot:
+class Robot(LimitArrays):
     """The arm plus its payload.
 
     Every default is the reference robot's value (from its files); ``Robot()`` is the
@@ -166,22 +189,6 @@ class Robot:
     @property
     def arm_mass_kg(self) -> float:
         return float(self.base_mass_kg + sum(lk.mass_kg for lk in self.links))
-
-    @property
-    def q_min(self) -> np.ndarray:
-        return np.array(self.limits.q_min_rad)
-
-    @property
-    def q_max(self) -> np.ndarray:
-        return np.array(self.limits.q_max_rad)
-
-    @property
-    def qd_max(self) -> np.ndarray:
-        return np.array(self.limits.qd_max_rad_s)
-
-    @property
-    def u_max(self) -> np.ndarray:
-        return np.array(self.limits.u_max_nm)
 
     @property
     def n_joints(self) -> int:
