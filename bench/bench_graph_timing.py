@@ -6,6 +6,8 @@
     .venv/bin/python bench/bench_graph_timing.py --separate-loops      # driver and tracker as 2 processes
     .venv/bin/python bench/bench_graph_timing.py --rt-priority 0       # normal scheduling
     .venv/bin/python bench/bench_graph_timing.py --trajectory out/strong.json   # replay a saved plan
+    .venv/bin/python bench/bench_graph_timing.py --seconds 3.3 --runs 5 --bag \
+        --compare off replan@20 replan@5 replan@2 replan@20/nice10    # side by side, round robin
 
 Starts the whole graph as ``scripts/run_stack.py --realtime`` does (driver, tracker, planner;
 the same child commands, loopback check and shutdown), plans the strong task with the planner
@@ -28,6 +30,14 @@ Rows of the table:
   one period late (then the right command still reached the arm late in wall time: the rt
   host's only way to miss); measured by the driver, one verdict per tick. Goal: at most 0.1 %
   (issue 12).
+
+``--compare CONFIG ...`` runs the configurations round robin (run 1 of each, then run 2 of each,
+...: the other jobs' load falls on all alike) and ends with one row per configuration: ``off`` (no
+re-planning), ``replan@HZ`` (run_stack --replan --replan-rate HZ) and ``/niceN`` (the planner
+child started under ``nice -n N``); with re-planning the row carries the re-planner's figures
+from its status and the tracker's: samples and segments per second, spliced / dropped late,
+state -> segment ready at the tracker p50 / p99 (from the tracker's splice status) and state ->
+splice (when the segment is in force) p50 / p99.
 
 Also the CPU each process used over the window and the load average. Timing depends on the
 machine and its load: say which when quoting (run it under ``flock /tmp/cpu.lock``).
@@ -256,6 +266,8 @@ def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
         argv.append("--separate-loops")
     if a.replan:
         argv += ["--replan", "--replan-rate", str(a.replan_rate)]
+        if a.replan_lead is not None:
+            argv += ["--replan-lead", str(a.replan_lead)]
     if a.markers:
         argv.append("--markers")
     args = run_stack.parse_args(argv)
@@ -265,6 +277,8 @@ def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
     for f in rec.values():
         f.unlink(missing_ok=True)
     cmds = run_stack.child_commands(args, req)
+    if a.planner_nice:
+        cmds["planner"] = ["nice", "-n", str(int(a.planner_nice)), *cmds["planner"]]
     if a.separate_loops:
         for name in ("driver", "tracker"):
             cmds[name] += ["-p", f"timing_record_path:={rec[name]}"]
@@ -290,6 +304,7 @@ def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
                             "clock": f"sim time x{a.sim_speed:g}" if a.sim_time else "real time",
                             "bag": a.bag, "date": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
                             "replan": (f"re-planning at {a.replan_rate:g} Hz" if a.replan else "no re-planning")
+                            + (f", planner at nice {a.planner_nice}" if a.planner_nice else "")
                             + (", marker node" if a.markers else "")}
     rec_summary = log_dir / "record_summary.json"
     rec_summary.unlink(missing_ok=True)
@@ -345,6 +360,10 @@ def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
         info["cpu_cores"] = {k: (cpu1[k] - cpu0[k]) / (t1 - t0) for k in cpu0}
         info["load_end"] = _load()
         info["tracker_state_at_end"] = run_stack._tracker_state(monitor.tracker_last)
+        if a.replan:  # the re-planner's status (2 Hz) after the window, and the tracker's splices
+            time.sleep(0.6)
+            block = run_stack.replan_block(monitor.replan_status, monitor.tracker_last, monitor.replan_segments)
+            info["replan_block"] = json.loads(json.dumps(block, default=str))
     finally:
         codes = stack.stop()
         ex.shutdown()
@@ -385,6 +404,67 @@ def _recorder_line(summary: dict[str, Any]) -> str:
     return "; ".join(parts) if parts else "no counter check (no reports recorded)"
 
 
+def parse_config(text: str) -> dict[str, Any]:
+    """``off`` | ``replan@HZ[/niceN]`` -> the options it sets."""
+    out: dict[str, Any] = {"name": text, "replan": False, "planner_nice": 0}
+    if text == "off":
+        return out
+    head, _, nice = text.partition("/")
+    if not head.startswith("replan@") or (nice and not nice.startswith("nice")):
+        raise ValueError(f"bad --compare configuration {text!r} (off | replan@HZ[/niceN])")
+    out["replan"] = True
+    out["replan_rate"] = float(head[len("replan@"):])
+    if nice:
+        out["planner_nice"] = int(nice[len("nice"):])
+    return out
+
+
+def _q(d: dict[str, Any] | None, unit: float = 1.0, fmt: str = "{:.2f}") -> str:
+    if not d or d.get("p50") is None:
+        return "-"
+    return f"{fmt.format(d['p50'] * unit)} / {fmt.format(d['p99'] * unit)}"
+
+
+def compare_table(by_config: dict[str, list[dict[str, Any]]]) -> str:
+    """One row per configuration over all its runs (issue 14 item 5: the budget against the rate)."""
+    rows = ["| configuration | runs | load (1 min) | command deadline missed | per run | rt host / planner "
+            "CPU (cores) | re-plan samples / s | segments published / s | spliced / dropped late | "
+            "state -> ready p50 / p99 (s) | state -> in force (splice) p50 / p99 (s) | planner step p50 / p99 (s) |",
+            "|" + "---|" * 12]
+    for name, runs in by_config.items():
+        missed = sum(r["driver"]["cmd_misses"] for r in runs)
+        ticks = max(sum(r["driver"]["expected"] for r in runs), 1)
+        per_run = ", ".join(f"{100 * r['driver']['cmd_misses'] / max(r['driver']['expected'], 1):.2f}" for r in runs)
+        loads = [float(r["info"]["load_start"].split()[0]) for r in runs]
+        cpu_rt = np.mean([r["info"]["cpu_cores"].get("rt_host", np.nan) for r in runs])
+        cpu_pl = np.mean([r["info"]["cpu_cores"].get("planner", np.nan) for r in runs])
+        blocks = [r["info"].get("replan_block") for r in runs if r["info"].get("replan_block")]
+        if blocks:
+            win = [r["info"]["window_s"] for r in runs if r["info"].get("replan_block")]
+            samples = [((b.get("planner") or {}).get("counters") or {}).get("samples", 0) for b in blocks]
+            pubs = [b.get("segments_published", 0) for b in blocks]
+            rate_s = f"{sum(samples) / sum(win):.1f}"
+            rate_p = f"{sum(pubs) / sum(win):.1f}"
+            spl = f"{sum(b.get('count', 0) for b in blocks)} / {sum(b.get('dropped', 0) for b in blocks)}"
+            ready = [b["latency_s"] for b in blocks if (b.get("latency_s") or {}).get("p50") is not None]
+            lat = (f"{np.median([x['p50'] for x in ready]):.2f} / {max(x['p99'] for x in ready):.2f}"
+                   if ready else "-")
+            forc: list[dict[str, Any]] = [x for b in blocks
+                                          if (x := (b.get("planner") or {}).get("splice_after_state_s"))
+                                          and x.get("p50") is not None]
+            inforce = (f"{np.median([x['p50'] for x in forc]):.2f} / {max(x['p99'] for x in forc):.2f}"
+                       if forc else "-")
+            st: list[dict[str, Any]] = [x for b in blocks if (x := (b.get("planner") or {}).get("solve_s"))
+                                        and x.get("p50") is not None]
+            step = f"{np.median([x['p50'] for x in st]):.3f} / {max(x['p99'] for x in st):.3f}" if st else "-"
+        else:
+            rate_s = rate_p = spl = lat = inforce = step = "-"
+        rows.append(f"| {name} | {len(runs)} | {min(loads):.1f}-{max(loads):.1f} | **{missed} of {ticks} "
+                    f"({100 * missed / ticks:.3f} %)** | {per_run} | {cpu_rt:.2f} / {cpu_pl:.2f} | {rate_s} | "
+                    f"{rate_p} | {spl} | {lat} | {inforce} | {step} |")
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=WINDOW_S, help="measurement window (s, default 60)")
@@ -397,6 +477,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="the planner re-plans during the execution (run_stack --replan; issue 14: the loops' "
                         "budget while it re-solves); with --seconds 3.3 the window is the execution")
     p.add_argument("--replan-rate", type=float, default=20.0, help="re-plan rate with --replan (Hz, default 20)")
+    p.add_argument("--replan-lead", type=float, default=None, help="run_stack --replan-lead (s; default its own)")
+    p.add_argument("--planner-nice", type=int, default=0, help="start the planner child under nice -n N")
+    p.add_argument("--compare", nargs="+", metavar="CONFIG",
+                   help="configurations run round robin, --runs each: off | replan@HZ[/niceN] (overrides "
+                        "--replan, --replan-rate, --planner-nice); ends with one row per configuration")
     p.add_argument("--markers", action="store_true", help="run the marker node too (run_stack --markers)")
     p.add_argument("--bag", action="store_true", help="run the recorder too (scripts/record.py), as --bag does")
     p.add_argument("--sim-time", action="store_true", help="simulated time, paced at --sim-speed")
@@ -411,6 +496,26 @@ def main(argv: list[str] | None = None) -> int:
                         "the other processes stay free")
     a = p.parse_args(argv)
     base = a.log_dir or Path(tempfile.mkdtemp(prefix="bench_graph_timing_"))
+    if a.compare:
+        configs = [parse_config(c) for c in a.compare]
+        by_config: dict[str, list[dict[str, Any]]] = {c["name"]: [] for c in configs}
+        for i in range(a.runs):
+            for c in configs:
+                ca = argparse.Namespace(**{**vars(a), **{k: v for k, v in c.items() if k != "name"}})
+                tag = c["name"].replace("@", "_").replace("/", "_")
+                r = one_run(ca, base / f"{tag}_run{i + 1}")
+                by_config[c["name"]].append(r)
+                d = r["driver"]
+                print(f"{c['name']} run {i + 1}: {d['cmd_misses']} of {d['expected']} missed, load "
+                      f"{r['info']['load_start']}", flush=True)
+            print(compare_table(by_config), flush=True)
+        print(f"\n{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, window {a.seconds:g} s, logs in {base}\n")
+        print(compare_table(by_config))
+        if a.json is not None:
+            a.json.write_text(json.dumps({k: [{"info": r["info"], "cmd_misses": r["driver"]["cmd_misses"],
+                                               "expected": r["driver"]["expected"]} for r in v]
+                                          for k, v in by_config.items()}, indent=2, default=str))
+        return 0
     runs = []
     for i in range(a.runs):
         r = one_run(a, base / f"run{i + 1}")

@@ -57,7 +57,8 @@ def run_one(name: str, mode: str, out: Path, args: argparse.Namespace) -> dict[s
     stem = out / f"{name}_{mode}"
     cmd = [sys.executable, str(REPO / "scripts" / "run_stack.py"), "--scenario", name,
            "--domain-id", str(args.domain_id), "--summary-json", f"{stem}.json",
-           "--scenario-data", f"{stem}.npz", "--log-dir", f"{stem}_logs"]
+           "--scenario-data", f"{stem}.npz", "--log-dir", f"{stem}_logs",
+           "--startup-timeout", str(args.startup_timeout)]
     if not args.realtime:
         cmd += ["--sim-time", "--sim-speed", str(args.sim_speed)]
     if mode == "replan":
@@ -311,6 +312,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sim-speed", type=float, default=0.2, help="simulated time paced at this x real time")
     ap.add_argument("--realtime", action="store_true", help="real time instead of simulated time")
     ap.add_argument("--domain-id", type=int, default=31)
+    ap.add_argument("--startup-timeout", type=float, default=300.0, metavar="S",
+                    help="run_stack --startup-timeout (default 300 s: the re-planner's warm-up builds a real-time "
+                         "iteration per grid, 120 s were not enough at load 13)")
     ap.add_argument("--out", type=Path, help="keep the runs' summaries and arrays here (default: a temp folder)")
     ap.add_argument("--from", dest="from_dir", type=Path, help="no runs: the table (and figures) from this folder")
     ap.add_argument("--figures", type=Path, metavar="DIR", help="draw DIR/scenario_<name>.png")

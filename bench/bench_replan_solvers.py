@@ -25,6 +25,7 @@ import argparse
 import os
 import time
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -102,7 +103,8 @@ def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argpa
     if pending is not None:
         in_force = pending
         spliced += 1
-    end = fk_np(in_force.plan.q[-1], planner.robot.lengths_m)[0]
+    robot: Any = planner.robot
+    end = fk_np(in_force.plan.q[-1], robot.lengths_m)[0]
     a = np.array(solve) if solve else np.zeros(1)
     return {"method": method, "samples": n, "usable": usable, "spliced": spliced, "in_time": in_time,
             "fallbacks": fallbacks,

@@ -792,9 +792,8 @@ class PlannerNode(Node):
         from purpose_planner import replan
 
         assert self.replanner is not None
-        for req in requests:
-            if req.task != "fast":  # (a task with phases is not re-planned)
-                replan.warm_up(self.replanner.planner, req, self.replanner.options.method)
+        for req in requests:  # (the fast task: the real-time iteration's grids of its throw)
+            replan.warm_up(self.replanner.planner, req, self.replanner.options.method)
 
     def _on_tracker_status(self, msg: String) -> None:
         if self.replanner is None:

@@ -20,7 +20,12 @@ Shrinking horizon, as a model-predictive controller, on the grid of the newest s
    multipliers shifted with it (:func:`shift_multipliers`); one SQP step whose QP is condensed
    per stage and solved by HPIPM (:class:`CondensedRti`), with a trust radius and backtracking.
    A moved target or a step far from feasible makes the next sample a full solve,
-   ``fallback_lead_s`` ahead. ``method="full"``: the warm interior-point pass to convergence on
+   ``fallback_lead_s`` ahead. The fast task (a throw to its release, a braking phase after it)
+   shrinks its throw: the release stays a knot of the grid (the iterate's release less the
+   splice's knot), the braking phase keeps its intervals and its own duration bounds, and the
+   release knot's rows and cost enter the condensed QP as that stage's own; it is re-planned by
+   real-time iterations only (no full fallback), and not past ``MIN_INTERVALS`` before the release.
+   ``method="full"``: the warm interior-point pass to convergence on
    the task's grid over the remaining time (the old polynomials re-gridded: one solver per
    structure);
 5. the result is checked lean (constraint violation, the 1 ms limits; not the one-off plan's
@@ -166,14 +171,16 @@ def warm_up(planner: Planner, request: PlanRequest, method: str) -> None:
         reqs.append(replace(req, target_m=(k * x, k * y)).validated(planner.robot))
     for r in reqs:
         tr = planner._transcription(r)
+        if tr.phases is not None:
+            continue
         if method == "full":
+            if r.task != "fast":   # (the fast task is re-planned by real-time iterations only)
+                tr.solver(_full_pass(planner))
+            continue
+        # the shrinking horizon: every grid from the task's down to MIN_INTERVALS intervals (the
+        # fast task's throw: its braking phase stays); the full fallback's pass on the task's grid
+        if r.task != "fast":
             tr.solver(_full_pass(planner))
-            continue
-        if tr.n_phases > 1:
-            continue
-        # the shrinking horizon: every grid from the task's down to MIN_INTERVALS intervals; the
-        # full fallback's pass on the task's grid
-        tr.solver(_full_pass(planner))
         for n in range(r.grid, MIN_INTERVALS - 1, -1):
             rti_solver(planner._transcription(replace(r, grid=n).validated(planner.robot)))
 
@@ -267,65 +274,98 @@ class CondensedRti:
     """One real-time iteration on a transcription (built once per transcription: ~1-3 s).
 
     The full NLP's stage blocks (Jacobian rows of stage k over its variables, the Lagrangian's
-    Hessian block, which is block-diagonal per stage here) come from one expanded CasADi
-    function; the collocation values are condensed out per stage in numpy, the QP goes to
-    CasADi's HPIPM interface with its stage dimensions given (N, nx, nu, ng), and the step and
-    the multipliers of all rows (the collocation rows' from the stationarity in those values) are
-    expanded back. ``step`` returns the new z, lam_x, lam_g and timings."""
+    Hessian block, which is block-diagonal per stage here) come from the transcription's stage
+    functions (one per phase, expanded); the collocation values are condensed out per stage in
+    numpy, the QP goes to CasADi's HPIPM interface with its stage dimensions given (N, nx, nu, ng),
+    and the step and the multipliers of all rows (the collocation rows' from the stationarity in
+    those values) are expanded back. ``step`` returns the new z, lam_x, lam_g and timings.
+
+    Knots with rows of their own (the fast task's release knot: its EE velocity along 45 deg, and
+    its cost R_v / |pd|^2) get them as the stage's extra general rows on the knot state, their
+    cost's gradient and Hessian added to the stage's blocks (:meth:`_knot_function`), so a task
+    with a braking phase after its release is iterated like a one-phase one."""
 
     def __init__(self, tr: Transcription) -> None:
         S = tr.structure
         N = int(S["N"])
         nx, nu = int(S["nx"][0]), int(S["nu"][0])
-        nc = 6 * tr.degree
+        n_q = int(getattr(tr, "n_joints", 3))
+        nc = 2 * n_q * tr.degree
         ng = [int(v) for v in S["ng"]]
-        if tr.n_phases != 1 or len(set(ng[:N])) != 1:
-            raise ValueError("the real-time iteration needs one phase and the same rows in every stage")
+        if tr.phases is not None:
+            raise ValueError("the real-time iteration does not handle a request's phases")
         self.N, self.nx, self.nc, self.nv, self.ng = N, nx, nc, nu - nc, ng
         self.min_eig = HESSIAN_MIN_EIG
         self.ny = ny = nx + self.nv
         nlp = tr.nlp
         n, m = int(nlp["x"].shape[0]), int(nlp["g"].shape[0])
         self.col0 = [k * (nx + nu) for k in range(N + 1)]
-        self.row0 = [k * (nx + ng[0]) for k in range(N + 1)]
-        ns, nr = nx + nu, nx + ng[0]
-        # One stage's blocks from the transcription's stage function (every interval calls the same
-        # one; built in ~0.1 s, where the derivatives of the whole expanded NLP took 2-7 s per grid).
-        stage = _stage_function(nlp)
-        if stage.size1_out(1) != ng[0] or stage.size1_in(0) != nx or stage.size1_in(1) != nu:
-            raise ValueError("the real-time iteration needs stages without extra rows")
+        self.row0 = [int(v) for v in np.r_[0, np.cumsum([nx + ng[k] for k in range(N)])]]
+        ns = nx + nu
+        # The stage functions, one per phase (every interval of a phase calls the same one; built
+        # in ~0.1 s, where the derivatives of the whole expanded NLP took 2-7 s per grid).
+        funcs = _stage_functions(nlp)
+        phase_of = [tr.phase_of(k) for k in range(N)]
+        n_path = int(funcs[0].size1_out(1))
+        for f in funcs.values():
+            if f.size1_out(1) != n_path or f.size1_in(0) != nx or f.size1_in(1) != nu:
+                raise ValueError("the real-time iteration needs the same stage rows in every phase")
+        if sorted(funcs) != sorted(set(phase_of)):
+            raise ValueError(f"stage functions {sorted(funcs)} for the phases {sorted(set(phase_of))}")
+        self.extra = [ng[k] - n_path for k in range(N)]
+        if min(self.extra) < 0 or self.extra[0] != 0:
+            raise ValueError("unexpected rows at the start knot")
+        nr = nx + n_path
+        self.nr = nr
         xs_, us_ = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
         ps, lam = ca.SX.sym("p", nlp["p"].shape[0]), ca.SX.sym("lam", nr)
-        nxt, path, cost = stage(xs_, us_, ps)
-        rows = ca.vertcat(-nxt, path)          # the gap rows x_k+1 - next(x_k, u_k), less x_k+1
         v = ca.vertcat(xs_, us_)
-        lag = OBJECTIVE_SCALE * cost + ca.dot(lam, rows)
-        blocks = ca.Function("rti_stage", [xs_, us_, ps, lam], [
-            nxt, path, OBJECTIVE_SCALE * ca.gradient(cost, v), ca.densify(ca.jacobian(rows, v)),
-            ca.densify(ca.hessian(lag, v)[0])]).expand()
-        self.stages = blocks.map(N, "serial")
-        # the last knot: its rows and costs (the time, the hand-over to the hold) from the NLP with
-        # every other variable a constant
+        # per phase: its stage blocks mapped over its (contiguous) stages
+        self.stage_maps: list[tuple[Any, int, int]] = []
+        for p in sorted(funcs):
+            nxt, path, cost = funcs[p](xs_, us_, ps)
+            rows = ca.vertcat(-nxt, path)          # the gap rows x_k+1 - next(x_k, u_k), less x_k+1
+            lag = OBJECTIVE_SCALE * cost + ca.dot(lam, rows)
+            blocks = ca.Function(f"rti_stage{p}", [xs_, us_, ps, lam], [
+                nxt, path, OBJECTIVE_SCALE * ca.gradient(cost, v), ca.densify(ca.jacobian(rows, v)),
+                ca.densify(ca.hessian(lag, v)[0])]).expand()
+            ks = [k for k in range(N) if phase_of[k] == p]
+            if ks != list(range(ks[0], ks[-1] + 1)):
+                raise ValueError("a phase's stages are not contiguous")
+            self.stage_maps.append((blocks.map(len(ks), "serial"), ks[0], ks[-1] + 1))
+        # the NLP's f and g with every variable but one knot's a constant (CasADi folds the rest)
         fg = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).expand()
+        # the last knot: its rows and costs (the time, the hand-over to the hold)
         xN, lamN = ca.SX.sym("xN", nx), ca.SX.sym("lamN", m - self.row0[N])
         f_end, g_all = fg(ca.vertcat(ca.DM.ones(self.col0[N]), xN), ps)
         g_end = g_all[self.row0[N]:]
         # the first knot's own cost (the hand-over from the hold): the NLP's f with stage 0's
         # variables free, less stage 0's cost
         x0s, u0s = ca.SX.sym("x0", nx), ca.SX.sym("u0", nu)
-        f_0 = fg(ca.vertcat(x0s, u0s, ca.DM.ones(n - ns)), ps)[0] - OBJECTIVE_SCALE * stage(x0s, u0s, ps)[2]
+        f_0 = (fg(ca.vertcat(x0s, u0s, ca.DM.ones(n - ns)), ps)[0]
+               - OBJECTIVE_SCALE * funcs[phase_of[0]](x0s, u0s, ps)[2])
         self.start = ca.Function("rti_start", [x0s, u0s, ps], [
             ca.gradient(f_0, x0s), ca.densify(ca.hessian(f_0, x0s)[0])])
         self.end = ca.Function("rti_end", [xN, ps, lamN], [
             g_end, ca.gradient(f_end, xN), ca.densify(ca.jacobian(g_end, xN)),
             ca.densify(ca.hessian(f_end + ca.dot(lamN, g_end), xN)[0])])
+        # inner knots with rows of their own: (k, their NLP rows, the knot function)
+        self.knots: list[tuple[int, np.ndarray, Any]] = []
+        for k in range(1, N):
+            if self.extra[k]:
+                rows_k = self.row0[k] + nr + np.arange(self.extra[k])
+                self.knots.append((k, rows_k, self._knot_function(fg, funcs[phase_of[k]], k, rows_k, n, nx, nu, ps)))
         eq = np.asarray(S["equality"], bool)
-        for k in range(N):   # the gap rows, then the 6 d collocation rows: equalities
+        for k in range(N):   # the gap rows, then the collocation rows: equalities
             if not eq[self.row0[k]:self.row0[k] + nx + nc].all():
                 raise ValueError("unexpected row layout of the transcription")
-        # stage rows the QP keeps: the gap rows and the rows after the collocation rows
+        # stage rows the QP keeps: the gap rows and the rows after the collocation rows, then the
+        # knot's own rows
         self.rest = np.r_[np.arange(nx), np.arange(nx + nc, nr)]
-        self.nrow = len(self.rest)
+        self.nrow = nrow = len(self.rest)
+        self.std_rows = np.array([self.row0[k] + np.arange(nr) for k in range(N)])       # (N, nr)
+        self.qrow0 = [int(v) for v in np.r_[0, np.cumsum([nrow + e for e in self.extra])]]
+        self.qp_std = np.array([self.qrow0[k] + np.arange(nrow) for k in range(N)])      # (N, nrow)
         # the condensed QP's sparsity: dense stage blocks; the gap rows negated (-I on x_k+1)
         nz = N * ny + nx
         hr, hc, ar, ac = [], [], [], []
@@ -335,22 +375,27 @@ class CondensedRti:
             hr.append((k * ny + ii).ravel())
             hc.append((k * ny + jj).ravel())
         for k in range(N):
-            ii, jj = np.meshgrid(np.arange(self.nrow), np.arange(ny), indexing="ij")
-            ar.append((k * self.nrow + ii).ravel())
+            ii, jj = np.meshgrid(np.arange(nrow), np.arange(ny), indexing="ij")
+            ar.append((self.qrow0[k] + ii).ravel())
             ac.append((k * ny + jj).ravel())
-            ar.append(k * self.nrow + np.arange(nx))
+            ar.append(self.qrow0[k] + np.arange(nx))
             ac.append((k + 1) * ny + np.arange(nx))
+            if self.extra[k]:
+                ii, jj = np.meshgrid(np.arange(self.extra[k]), np.arange(nx), indexing="ij")
+                ar.append((self.qrow0[k] + nrow + ii).ravel())
+                ac.append((k * ny + jj).ravel())
         if ng[N]:
             ii, jj = np.meshgrid(np.arange(ng[N]), np.arange(nx), indexing="ij")
-            ar.append((N * self.nrow + ii).ravel())
+            ar.append((self.qrow0[N] + ii).ravel())
             ac.append((N * ny + jj).ravel())
-        self.nqrow = N * self.nrow + ng[N]
+        self.nqrow = self.qrow0[N] + ng[N]
         self.nz = nz
         self.h_sp, self.h_perm = _sparsity(np.concatenate(hr), np.concatenate(hc), nz, nz)
         self.a_sp, self.a_perm = _sparsity(np.concatenate(ar), np.concatenate(ac), self.nqrow, nz)
         self.conic = ca.conic("rti_qp", "hpipm", {"h": self.h_sp, "a": self.a_sp}, {
             "N": N, "nx": [nx] * (N + 1), "nu": [self.nv] * N + [0],
-            "ng": [self.nrow - nx] * N + [ng[N]], "error_on_fail": False, "hpipm": dict(HPIPM_OPTIONS)})
+            "ng": [nrow - nx + e for e in self.extra] + [ng[N]], "error_on_fail": False,
+            "hpipm": dict(HPIPM_OPTIONS)})
         keep: list[int] = []
         for k in range(N):
             c0 = self.col0[k]
@@ -358,27 +403,46 @@ class CondensedRti:
         keep += list(range(self.col0[N], n))
         self.keep = np.array(keep)
 
+    @staticmethod
+    def _knot_function(fg: Any, stage: Any, k: int, rows_k: np.ndarray, n: int, nx: int, nu: int, ps: Any) -> Any:
+        """Knot k's own rows and cost as a function of its state alone: the NLP's f and g with
+        every other variable a constant (1), less stage k's cost (which has its own blocks).
+        Returns (rows, cost gradient, rows' Jacobian, Hessian of cost + lam' rows)."""
+        xk, lam = ca.SX.sym(f"x{k}", nx), ca.SX.sym(f"lam{k}", len(rows_k))
+        c0 = k * (nx + nu)
+        ones_u = ca.DM.ones(nu)
+        f, g = fg(ca.vertcat(ca.DM.ones(c0), xk, ones_u, ca.DM.ones(n - c0 - nx - nu)), ps)
+        f_k = f - OBJECTIVE_SCALE * stage(xk, ones_u, ps)[2]
+        g_k = g[[int(r) for r in rows_k]]
+        return ca.Function(f"rti_knot{k}", [xk, ps, lam], [
+            g_k, ca.gradient(f_k, xk), ca.densify(ca.jacobian(g_k, xk)),
+            ca.densify(ca.hessian(f_k + ca.dot(lam, g_k), xk)[0])])
+
     def _qp_rows(self, v: np.ndarray) -> np.ndarray:
         """Values on the full rows -> on the QP's rows (gap rows negated)."""
-        N, nr = self.N, self.nx + self.ng[0]
+        nx = self.nx
         out = np.empty(self.nqrow)
-        st = v[: N * nr].reshape(N, nr)[:, self.rest].copy()
-        st[:, : self.nx] *= -1.0
-        out[: N * self.nrow] = st.ravel()
-        out[N * self.nrow:] = v[N * nr:]
+        st = v[self.std_rows][:, self.rest].copy()
+        st[:, :nx] *= -1.0
+        out[self.qp_std.ravel()] = st.ravel()
+        for k, rows_k, _ in self.knots:
+            out[self.qrow0[k] + self.nrow: self.qrow0[k + 1]] = v[rows_k]
+        out[self.qrow0[self.N]:] = v[self.row0[self.N]:]
         return out
 
     def step(self, z: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, par: np.ndarray, lbz: np.ndarray,
              ubz: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                                           dict[str, Any]]:
         N, nx, nc, nv, ny = self.N, self.nx, self.nc, self.nv, self.ny
-        ns, nr = nx + nc + nv, nx + self.ng[0]
+        ns, nr, nrow = nx + nc + nv, self.nr, self.nrow
         t0 = time.perf_counter()
         zs = z[: N * ns].reshape(N, ns)
-        lgs = lam_g[: N * nr].reshape(N, nr)
-        nxt, path, grc, Jb, Hb = (np.asarray(o) for o in self.stages(
-            zs[:, :nx].T, zs[:, nx:].T, par, lgs.T))
-        g_end, grad_end, JN, HN = (np.asarray(o) for o in self.end(z[self.col0[N]:], par, lam_g[N * nr:]))
+        lgs = lam_g[self.std_rows]
+        outs = [[np.asarray(o) for o in fn(zs[a:b, :nx].T, zs[a:b, nx:].T, par, lgs[a:b].T)]
+                for fn, a, b in self.stage_maps]
+        nxt, path, grc, Jb, Hb = (np.concatenate([o[i] for o in outs], axis=1) for i in range(5))
+        rN = self.row0[N]
+        g_end, grad_end, JN, HN = (np.asarray(o) for o in self.end(z[self.col0[N]:], par, lam_g[rN:]))
         x_next = np.vstack([zs[1:, :nx], z[self.col0[N]:][None, :]])
         gs = np.concatenate([x_next - nxt.T, path.T], axis=1)          # (N, rows)
         grs = grc.T.copy()                                               # (N, stage vars)
@@ -387,7 +451,12 @@ class CondensedRti:
         J = Jb.reshape(nr, N, ns).transpose(1, 0, 2)
         H = Hb.reshape(ns, N, ns).transpose(1, 0, 2).copy()
         H[0, :nx, :nx] += H0
-        g = np.concatenate([gs.ravel(), g_end.ravel()])
+        knot_vals = []
+        for k, rows_k, fn in self.knots:
+            gk, gradk, Jk, Hk = (np.asarray(o) for o in fn(zs[k, :nx], par, lam_g[rows_k]))
+            grs[k, :nx] += gradk.ravel()
+            H[k, :nx, :nx] += Hk
+            knot_vals.append((k, rows_k, gk.ravel(), Jk))
         grad = np.concatenate([grs.ravel(), grad_end.ravel()])
         t_eval = time.perf_counter() - t0
         xs, cs, vs = slice(0, nx), slice(nx, nx + nc), slice(nx + nc, ns)
@@ -412,17 +481,22 @@ class CondensedRti:
         rc = gs[:, self.rest] + np.einsum("kri,ki->kr", R, o)
         Ar[:, :nx] *= -1.0
         a_vals = [np.concatenate([Ar[k].ravel(), -np.ones(nx)]) for k in range(N)]
-        lo = lbg[: N * nr].reshape(N, nr)[:, self.rest] - rc
-        hi = ubg[: N * nr].reshape(N, nr)[:, self.rest] - rc
+        lo = lbg[self.std_rows][:, self.rest] - rc
+        hi = ubg[self.std_rows][:, self.rest] - rc
         lo[:, :nx] = hi[:, :nx] = rc[:, :nx]
         lba, uba = np.empty(self.nqrow), np.empty(self.nqrow)
-        lba[: N * self.nrow], uba[: N * self.nrow] = lo.ravel(), hi.ravel()
+        lba[self.qp_std.ravel()], uba[self.qp_std.ravel()] = lo.ravel(), hi.ravel()
+        for k, rows_k, gk, Jk in knot_vals:
+            a_vals[k] = np.concatenate([a_vals[k], Jk.ravel()])
+            q0 = self.qrow0[k] + nrow
+            lba[q0:q0 + len(rows_k)] = lbg[rows_k] - gk
+            uba[q0:q0 + len(rows_k)] = ubg[rows_k] - gk
         w2, V2 = np.linalg.eigh(0.5 * (HN + HN.T))
         h_vals = [Hr.reshape(N, -1).ravel(), ((V2 * np.maximum(np.abs(w2), self.min_eig)) @ V2.T).ravel()]
         if self.ng[N]:
             a_vals.append(JN.ravel())
-            lba[N * self.nrow:] = lbg[N * nr:] - g[N * nr:]
-            uba[N * self.nrow:] = ubg[N * nr:] - g[N * nr:]
+            lba[self.qrow0[N]:] = lbg[rN:] - g_end.ravel()
+            uba[self.qrow0[N]:] = ubg[rN:] - g_end.ravel()
         zk = z[self.keep]
         lbx, ubx = lbz[self.keep] - zk, ubz[self.keep] - zk
         fix = lbx == ubx
@@ -443,7 +517,7 @@ class CondensedRti:
         # expand: the collocation values, the multipliers of all rows
         dys = dy[: N * ny].reshape(N, ny)
         dzs = np.einsum("kia,ka->ki", T, dys) + o
-        la = lam_a[: N * self.nrow].reshape(N, self.nrow).copy()
+        la = lam_a[self.qp_std].copy()
         la[:, :nx] *= -1.0
         r_c = (np.einsum("kij,kj->ki", H[:, cs, :], dzs) + grs[:, cs]
                + np.einsum("kri,kr->ki", R[:, :, cs], la))
@@ -457,16 +531,18 @@ class CondensedRti:
         full = np.empty((N, nr))
         full[:, self.rest] = la
         full[:, nx:nx + nc] = lam_c
-        lgn[: N * nr] = full.ravel()
-        lgn[N * nr:] = lam_a[N * self.nrow:]
+        lgn[self.std_rows] = full
+        for k, rows_k, _ in self.knots:
+            lgn[rows_k] = lam_a[self.qrow0[k] + nrow: self.qrow0[k + 1]]
+        lgn[rN:] = lam_a[self.qrow0[N]:]
         return z + dz, lx, lgn, {"t_eval_s": t_eval, "t_condense_s": t_cond, "t_qp_s": t_qp,
                                  "t_step_s": time.perf_counter() - t0, "qp_iterations": int(st.get("iter_count", -1)),
                                  "qp_status": st.get("return_status"), "step_max": float(np.abs(dz).max())}
 
 
-def _stage_function(nlp: dict[str, Any]) -> Any:
-    """The stage function (x_k, u_k, par) -> (next state, path rows, cost) every interval of the
-    transcription calls (one phase: one function)."""
+def _stage_functions(nlp: dict[str, Any]) -> dict[int, Any]:
+    """The stage functions (x_k, u_k, par) -> (next state, path rows, cost) the intervals of the
+    transcription call, by phase (``stage0``, ``stage1``, ...: one per phase)."""
     f = ca.Function("g", [nlp["x"], nlp["p"]], [nlp["g"]])
     found = {}
     for k in range(f.n_instructions()):
@@ -474,9 +550,9 @@ def _stage_function(nlp: dict[str, Any]) -> Any:
             fun = f.instruction_MX(k).which_function()
             if fun.n_in() == 3 and fun.n_out() == 3:
                 found[fun.name()] = fun
-    if len(found) != 1:
-        raise ValueError(f"expected one stage function, found {sorted(found)}")
-    return next(iter(found.values()))
+    if not found or not all(name.startswith("stage") and name[5:].isdigit() for name in found):
+        raise ValueError(f"expected stage functions stage0, stage1, ..., found {sorted(found)}")
+    return {int(name[5:]): fun for name, fun in found.items()}
 
 
 def _sparsity(r: np.ndarray, c: np.ndarray, nr: int, nc: int) -> tuple[Any, np.ndarray]:
@@ -506,7 +582,9 @@ def shift_multipliers(tr: Transcription, j: int, lam_x: np.ndarray, lam_g: np.nd
     adds two: zero). None, None if the layouts do not fit."""
     S = tr.structure
     nx, nu, ngs = int(S["nx"][0]), int(S["nu"][0]), int(S["ng"][0])
-    n_stage_rows = int(S["N"]) * (nx + ngs)
+    # the stages' rows (a knot with rows of its own, the fast task's release, has more); the old
+    # problem's stages before the splice have none (the release is after it)
+    n_stage_rows = sum(nx + int(S["ng"][k]) for k in range(int(S["N"])))
     c, r = j * (nx + nu), j * (nx + ngs)
     if len(lam_x) - c != len(tr.order) or len(lam_g) - r < n_stage_rows or j < 0:
         return None, None
@@ -544,6 +622,14 @@ def initial_multipliers(planner: Planner, request: PlanRequest, plan: Plan,
     return lx, lg, step
 
 
+def horizon_end(plan: Plan, fast: bool) -> int:
+    """The knot the shrinking horizon shrinks to: the fast task's release (its braking phase after
+    it keeps its intervals), else the plan's last knot."""
+    if fast and plan.release_index is not None:
+        return int(plan.release_index)
+    return len(plan.t) - 1
+
+
 def splice_knot(plan: Plan, t_rel_min: float, allow_start: bool = False) -> int | None:
     """The first knot of ``plan`` at or after its time ``t_rel_min`` (relative to its start); the
     start itself only with ``allow_start``; None past the last knot."""
@@ -557,7 +643,9 @@ def splice_knot(plan: Plan, t_rel_min: float, allow_start: bool = False) -> int 
 def knot_guess(tr: Transcription, plan: Plan, j: int, x0: np.ndarray, u_max: np.ndarray) -> np.ndarray:
     """w of ``plan`` from its knot ``j`` on, on ``tr``'s grid (``plan``'s intervals less ``j``):
     the same polynomials on the same intervals, so the guess has no defects but those of its
-    start, replaced by ``x0``."""
+    start, replaced by ``x0``. With phases (the fast task's throw, then its braking) each phase
+    keeps its end knot (the release stays on the shrinking grid) and its duration; the start's
+    offset fades out over the first phase."""
     X = np.hstack([plan.q, plan.qd])[j:].copy()
     Xc = np.concatenate([plan.colloc_q[:, 1:, :], plan.colloc_qd[:, 1:, :]], axis=2)[j:].copy()
     U = (plan.u if tr.torque == "linear" else plan.u[:-1])[j:] / u_max
@@ -565,13 +653,18 @@ def knot_guess(tr: Transcription, plan: Plan, j: int, x0: np.ndarray, u_max: np.
     # replacing the first knot alone puts it all into the first interval's collocation rows
     # (3 mrad: 0.25 rad/s there, and steps that diverged mid-lift); faded, every row sees offset / T.
     N = len(X) - 1
-    s_k = np.arange(N + 1) / N
-    s_c = (np.arange(N)[:, None] + tr.tau[None, 1:]) / N
+    if N != tr.grid:
+        raise ValueError(f"the plan has {N} intervals from knot {j}, the transcription {tr.grid}")
+    ends = np.r_[0, tr.phase_end_knots]
+    durations = np.diff(plan.t[j + ends])
+    n1 = int(ends[1])
+    s_k = np.minimum(np.arange(N + 1) / n1, 1.0)
+    s_c = np.minimum((np.arange(N)[:, None] + tr.tau[None, 1:]) / n1, 1.0)
     offset = np.asarray(x0, float) - X[0]
     X += (1.0 - s_k)[:, None] * offset
     Xc += (1.0 - s_c)[:, :, None] * offset
     X[0] = x0
-    return tr.pack(np.array([plan.t[-1] - plan.t[j]]), X, Xc, U)
+    return tr.pack(durations, X, Xc, U)
 
 
 def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s: float,
@@ -589,6 +682,13 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     measured one. ``full``: a converged re-solve whatever the method, ``fallback_lead_s`` ahead.
     Never raises for a failed solve (``ok`` False)."""
     t_wall = time.perf_counter()
+    fast = base.task == "fast"
+    if fast and options.method == "full":
+        return ReplanResult(False, None, state_stamp_s + options.lead_s, state_stamp_s,
+                            status="unsupported: the fast task is re-planned by real-time iterations only (rti)",
+                            total_s=time.perf_counter() - t_wall)
+    if fast:
+        full = False   # (no full fallback: its release knot would need a fatrop solver per grid)
     method = "full" if full else options.method
     asked = options
     if full and options.method == "rti":
@@ -599,13 +699,14 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     it = in_force if iterate is None else iterate
     t_meas_rel = state_stamp_s - in_force.start_s
     j = splice_knot(it.plan, state_stamp_s + options.lead_s - it.start_s, allow_start=iterate is not None)
-    n_left = 0 if j is None else len(it.plan.t) - 1 - j
+    n_left = 0 if j is None else horizon_end(it.plan, fast) - j
     if iterate is not None and (j is None or n_left < MIN_INTERVALS):
         # an iterate with no knot left that far ahead (a step not used, overtaken): the plan in force
         it = in_force
         j = splice_knot(it.plan, state_stamp_s + options.lead_s - it.start_s)
-        n_left = 0 if j is None else len(it.plan.t) - 1 - j
-    if j is None or n_left < MIN_INTERVALS or it.plan.t[-1] - it.plan.t[j] < options.min_remaining_s:
+        n_left = 0 if j is None else horizon_end(it.plan, fast) - j
+    if (j is None or n_left < MIN_INTERVALS
+            or it.plan.t[horizon_end(it.plan, fast)] - it.plan.t[j] < options.min_remaining_s):
         if full and options.method == "rti":
             # no knot left the fallback's lead ahead: a real-time iteration at the usual lead
             return replan(planner, base, in_force, state_stamp_s, q_meas, qd_meas, asked,
@@ -614,16 +715,19 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
                             total_s=time.perf_counter() - t_wall)
     splice_s = it.start_s + float(it.plan.t[j] - it.plan.t[0])
     t_rel = splice_s - in_force.start_s
-    remaining = float(it.plan.t[-1] - it.plan.t[j])
+    # the shrinking phase's remaining time (the fast task's: to its release; the braking after it
+    # keeps its own bounds)
+    remaining = float(it.plan.t[horizon_end(it.plan, fast)] - it.plan.t[j])
     ref_meas = old.sample(old.t[0] + max(t_meas_rel, 0.0))
     ref_splice = old.sample(old.t[0] + t_rel)
     err = np.r_[np.asarray(q_meas, float) - ref_meas[0], np.asarray(qd_meas, float) - ref_meas[1]]
     x0 = np.r_[ref_splice[0], ref_splice[1]] + err
-    robot = planner.robot
+    robot: Any = planner.robot   # (the planar arm's lengths_m below)
     # the start must be inside the NLP's box (the encoders' error at a range bound)
     x0[:3] = np.clip(x0[:3], robot.q_min, robot.q_max)
-    # rti: the iterate's remaining intervals (a shrinking horizon on its grid); full: the task's
-    # grid over the remaining time (one solver per structure, not one per grid: fatrop's build is
+    # rti: the iterate's remaining intervals (a shrinking horizon on its grid; the fast task's
+    # throw intervals to the release, its braking phase after it); full: the task's grid over the
+    # remaining time (one solver per structure, not one per grid: fatrop's build is
     # 1-7 s a grid)
     grid = n_left if method == "rti" else int(base.grid)
     kw: dict[str, Any] = {"start_q_rad": tuple(float(v) for v in x0[:3]), "grid": grid}
@@ -639,8 +743,8 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
         return ReplanResult(False, None, splice_s, state_stamp_s, status=f"invalid: {exc}",
                             total_s=time.perf_counter() - t_wall)
     tr = planner._transcription(req)
-    if tr.n_phases > 1:
-        return ReplanResult(False, None, splice_s, state_stamp_s, status="unsupported: a task with phases (fast)",
+    if tr.phases is not None or (tr.n_phases > 1 and not fast):
+        return ReplanResult(False, None, splice_s, state_stamp_s, status="unsupported: a request with phases",
                             total_s=time.perf_counter() - t_wall)
     final_q = planner._final_pose(req) if tr.fixed_final_pose else None
     T_lo = max(MIN_DURATION_S, DURATION_RANGE[0] * remaining)

@@ -90,6 +90,8 @@ class ReplanLoop:
         self.solve_s: deque[float] = deque(maxlen=MAX_KEPT)
         self.sample_s: deque[float] = deque(maxlen=MAX_KEPT)
         self.jump_q_rad: deque[float] = deque(maxlen=MAX_KEPT)
+        # state stamp -> splice of each published segment (when it is in force if it arrives in time)
+        self.splice_after_state_s: deque[float] = deque(maxlen=MAX_KEPT)
         self.first_publish_wall: float | None = None
         self.last_publish_wall: float | None = None
         self.last_status = ""
@@ -262,6 +264,7 @@ class ReplanLoop:
         self.publish(res.plan, res.splice_s, tag)
         self.counters["published"] += 1
         self.jump_q_rad.append(res.jump_q_rad)
+        self.splice_after_state_s.append(res.splice_s - res.state_stamp_s)
         wall = time.monotonic()
         self.first_publish_wall = self.first_publish_wall or wall
         self.last_publish_wall = wall
@@ -277,6 +280,7 @@ class ReplanLoop:
             "counters": dict(self.counters),
             "rate_hz": (n - 1) / span if n > 1 and span > 0 else None,
             "solve_s": quantiles(self.solve_s), "sample_s": quantiles(self.sample_s),
+            "splice_after_state_s": quantiles(self.splice_after_state_s),
             "max_jump_q_rad": max(self.jump_q_rad) if self.jump_q_rad else None,
             "qp_iterations": quantiles(self.qp_iterations),
             "last_status": self.last_status,

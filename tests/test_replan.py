@@ -237,3 +237,117 @@ def test_the_hold_point_lqr_is_cached_and_equal_to_a_fresh_one() -> None:
     # the reference computation (no cache in its path but the hold point's) agrees
     ref_gains = tvlqr.compute_gains(ref, 6.0, opts, method="reference")
     np.testing.assert_allclose(ref_gains.k_hold_lqr, fresh.k_hold_lqr, rtol=1e-10, atol=1e-12)
+
+
+# ------------------------------------------------------- the fast task: release knot, braking after it
+FAST_GRID = 8   # the throw's intervals (a coarse grid: the plan solves in seconds); braking: options.brake_grid
+
+
+@pytest.fixture(scope="module")
+def planned_fast() -> tuple[object, object, object, np.ndarray, np.ndarray]:
+    from purpose_planner import replan as rp
+    from purpose_planner.planner import Planner, PlanRequest
+
+    planner = Planner()
+    req = PlanRequest(task="fast", grid=FAST_GRID)
+    plan = planner.plan(req)
+    assert plan.ok and plan.release_index == FAST_GRID
+    lx, lg, step = rp.initial_multipliers(planner, req, plan)
+    assert step < 1e-3   # at the KKT point the step is ~0
+    return planner, req, plan, lx, lg
+
+
+def _ee_velocity(planner: object, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    from purpose_planner.manipulability import jacobian_np
+
+    return jacobian_np(q, planner.robot.lengths_m)[0] @ qd  # type: ignore[attr-defined]
+
+
+def test_the_fast_tasks_multipliers_are_its_nlps_with_the_release_knots_rows(planned_fast: tuple) -> None:
+    """The condensed step's QP carries the release knot's own rows (EE velocity along 45 deg) and
+    cost (R_v / |pd|^2) and the braking phase's stage function: at the one-off fast plan the
+    multipliers it returns satisfy the NLP's stationarity (a missing row or cost term would not)."""
+    import casadi as ca
+
+    planner, req, plan, lx, lg = planned_fast
+    r = req.validated(planner.robot)
+    tr = planner._transcription(r)
+    assert tr.n_phases == 2 and tr.release_knot == FAST_GRID
+    z = tr.to_nlp(planner._pack_plan(tr, plan))
+    nlp = tr.nlp
+    kkt = ca.Function("kkt", [nlp["x"], nlp["p"]], [ca.gradient(nlp["f"], nlp["x"]), ca.jacobian(nlp["g"], nlp["x"])])
+    grad, J = (np.asarray(ca.DM(v).full()) for v in kkt(z, planner._parameters(r)))
+    stationarity = grad.ravel() + J.T @ lg + lx
+    assert np.abs(stationarity).max() < 1e-5 * max(1.0, np.abs(lg).max())
+    # the release rows are active: their multipliers are not zero
+    S = tr.structure
+    n_std = int(S["ng"][0])
+    row_rel = FAST_GRID * (int(S["nx"][0]) + n_std) + int(S["nx"][0]) + n_std
+    assert int(S["ng"][FAST_GRID]) == n_std + 2
+    assert np.abs(lg[row_rel:row_rel + 2]).max() > 1e-6
+
+
+def test_the_fast_task_is_re_planned_on_the_shrinking_throw_with_its_release_and_braking(planned_fast: tuple) -> None:
+    """From 0.2 s into the throw with a 3 mrad error: the splice is a knot of the throw, the new
+    plan's release is its knot (the throw's remaining intervals), the braking phase follows with
+    its own intervals and ends at rest; the release condition holds (EE velocity along 45 deg,
+    upwards) to the step's tolerance; iterating on the knot the violation falls."""
+    from purpose_planner import replan as rp
+
+    planner, req, plan, lx, lg = planned_fast
+    brake = planner.options.brake_grid
+    opts = rp.ReplanOptions(method="rti", lead_s=0.1)
+    in_force = rp.InForce(plan, 0.0, lx, lg)
+    t_state = 0.2
+    q, qd, _, _ = plan.sample(plan.t[0] + t_state)
+    err = np.array([0.003, -0.003, 0.003])
+    it: rp.InForce | None = None
+    viols = []
+    first = None
+    for _ in range(3):
+        res = rp.replan(planner, req, in_force, t_state, q + err, qd, opts, iterate=it)
+        assert res.ok, res.status
+        first = first or res
+        viols.append(res.violation)
+        assert res.plan is not None and res.lam is not None
+        it = rp.InForce(res.plan, res.splice_s, *res.lam)
+    assert first is not None and first.plan is not None
+    j = int(np.nonzero(plan.t - plan.t[0] >= t_state + 0.1)[0][0])
+    assert first.knot == j and first.splice_s == pytest.approx(plan.t[j] - plan.t[0])
+    assert first.intervals == FAST_GRID - j     # the throw's intervals left
+    p = first.plan
+    assert p.release_index == FAST_GRID - j and len(p.t) - 1 == FAST_GRID - j + brake
+    # the start: the state predicted to the splice (the error held), the feedforward in force
+    q_s, qd_s, _, u_s = plan.sample(plan.t[j])
+    np.testing.assert_allclose(p.q[0], q_s + err, atol=1e-9)
+    np.testing.assert_allclose(p.qd[0], qd_s, atol=1e-9)
+    np.testing.assert_allclose(p.u[0], u_s, atol=1e-6)
+    # the release: along 45 deg, upwards, about as fast as planned; the braking ends at rest
+    for pl in (p, res.plan):
+        assert pl is not None
+        v = _ee_velocity(planner, pl.q[pl.release_index], pl.qd[pl.release_index])
+        v0 = _ee_velocity(planner, plan.q[FAST_GRID], plan.qd[FAST_GRID])
+        assert v[0] > 0.5 and abs(v[0] - v[1]) < rp.RTI_MAX_VIOLATION
+        assert np.linalg.norm(v) == pytest.approx(np.linalg.norm(v0), rel=0.05)
+        np.testing.assert_allclose(pl.qd[-1], 0.0, atol=1e-6)
+        brake_s = pl.t[-1] - pl.t[pl.release_index]
+        lo, hi = planner.options.brake_duration_s
+        assert lo - 1e-6 <= brake_s <= hi + 1e-6
+    assert viols[0] < rp.RTI_MAX_VIOLATION
+    assert all(b < a for a, b in zip(viols, viols[1:], strict=False)), viols
+
+
+def test_the_fast_task_is_not_re_planned_past_its_release_nor_by_full_solves(planned_fast: tuple) -> None:
+    from purpose_planner import replan as rp
+
+    planner, req, plan, lx, lg = planned_fast
+    in_force = rp.InForce(plan, 0.0, lx, lg)
+    t_rel = plan.t[FAST_GRID] - plan.t[0]
+    # fewer than MIN_INTERVALS throw intervals after the lead: the rest runs as planned
+    t_state = plan.t[FAST_GRID - rp.MIN_INTERVALS + 1] - plan.t[0] - 0.1
+    q, qd, _, _ = plan.sample(plan.t[0] + t_state)
+    res = rp.replan(planner, req, in_force, t_state, q, qd, rp.ReplanOptions(method="rti", lead_s=0.1))
+    assert not res.ok and res.status == "horizon_ended"
+    assert t_state < t_rel   # (still before the release)
+    res = rp.replan(planner, req, in_force, 0.1, plan.q[2], plan.qd[2], rp.ReplanOptions(method="full", lead_s=0.1))
+    assert not res.ok and res.status.startswith("unsupported: the fast task")
