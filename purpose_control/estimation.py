@@ -79,16 +79,18 @@ from purpose_control.reference import UrdfArm, arm_dynamics
 from purpose_robot.description import REFERENCE_ROBOT, Robot
 
 
-# Layout of the observer's state vector (one flat array, carried between calls), for n joints:
-# q, qd, p0, p1, v0, v1, r0 (n each), f0, psi (2 each), dm, info, init.
-def _layout(n: int) -> tuple[list[slice], slice, slice, int, int, int, int]:
+# Layout of the observer's state vector (one flat array, carried between calls), for n joints and
+# a d-dimensional EE force (2 planar, 3 spatial): q, qd, p0, p1, v0, v1, r0 (n each), f0, psi
+# (d each), dm, info, init.
+def _layout(n: int, d: int = 2) -> tuple[list[slice], slice, slice, int, int, int, int]:
     joints = [slice(n * i, n * i + n) for i in range(7)]
-    return joints, slice(7 * n, 7 * n + 2), slice(7 * n + 2, 7 * n + 4), 7 * n + 4, 7 * n + 5, 7 * n + 6, 7 * n + 7
+    e = 7 * n
+    return joints, slice(e, e + d), slice(e + d, e + 2 * d), e + 2 * d, e + 2 * d + 1, e + 2 * d + 2, e + 2 * d + 3
 
 
-N_STATE = 28  # (the reference arm's 3 joints: 7 n + 7)
-# Outputs: force (2), payload (1), observability (1), total EE force of the nominal model (2),
-# re-initialised this call (1), the joint-space residual r_0 (n).
+N_STATE = 28  # (the reference arm's 3 joints, planar: 7 n + 2 d + 3)
+# Outputs: force (d), payload (1), observability (1), total EE force of the nominal model (d),
+# re-initialised this call (1), the joint-space residual r_0 (n): 2 d + 3 + n.
 N_OUT = 10
 N_PAR = 9
 MAX_PAYLOAD_ESTIMATE_KG = 50.0
@@ -154,7 +156,7 @@ class ForceEstimate:
 
     Attributes:
         t_s: time of the state it belongs to (s).
-        force_n: external EE force (fx, fy), world frame (N).
+        force_n: external EE force (fx, fy), world frame (N); (fx, fy, fz) for a spatial arm.
         payload_kg: estimated payload (kg).
         observability: s^2 / (s^2 + lambda^2) of the weakest EE direction (0..1).
         total_force_n: what the nominal model cannot explain, as an EE force (N): external force
@@ -162,14 +164,66 @@ class ForceEstimate:
     """
 
     t_s: float
-    force_n: tuple[float, float]
+    force_n: tuple[float, ...]
     payload_kg: float
     observability: float
-    total_force_n: tuple[float, float]
+    total_force_n: tuple[float, ...]
 
     def as_dict(self) -> dict[str, Any]:
         return {"force_n": list(self.force_n), "payload_kg": self.payload_kg,
                 "observability": self.observability, "t_s": self.t_s}
+
+
+def force_dims(robot: Robot | UrdfArm) -> int:
+    """Components of the EE force the estimator gives for ``robot``: 2 (fx, fy) for a planar arm
+    (its 2 x n Jacobian), 3 (fx, fy, fz) for a spatial one (3 x n)."""
+    return int(arm_dynamics(robot).jac.size1_out(0))
+
+
+def up_direction(robot: Robot | UrdfArm) -> tuple[float, ...]:
+    """The unit vertical (against gravity) in the frame of the EE Jacobian's rows: (0, 1) for a
+    planar arm (gravity along base -y, seed eq. 1), -g / |g| of the URDF's base frame for a
+    spatial one (the Panda: (0, 0, 1))."""
+    if force_dims(robot) == 2:
+        return (0.0, 1.0)
+    g = [float(v) for v in robot.model.gravity_base_mps2]  # type: ignore[union-attr]
+    norm = math.sqrt(sum(v * v for v in g))
+    if norm <= 0.0:
+        raise ValueError(f"{robot!r}: no gravity, no vertical for the payload fit")
+    return tuple(-v / norm for v in g)
+
+
+def _smallest_eigenvalue(a: Any) -> Any:
+    """The smaller eigenvalue of a symmetric 2 x 2 or the smallest of a 3 x 3 SX matrix (closed
+    form; for 3 x 3 the trigonometric solution of the characteristic cubic, Smith 1961)."""
+    if a.size1() == 2:
+        tr = a[0, 0] + a[1, 1]
+        det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+        return 0.5 * tr - ca.sqrt(ca.fmax(0.25 * tr * tr - det, 0))
+    m = (a[0, 0] + a[1, 1] + a[2, 2]) / 3
+    k = a - m * ca.SX.eye(3)
+    p2 = (k[0, 0] ** 2 + k[1, 1] ** 2 + k[2, 2] ** 2 + 2 * (k[0, 1] ** 2 + k[0, 2] ** 2 + k[1, 2] ** 2)) / 6
+    p = ca.sqrt(ca.fmax(p2, 1e-30))
+    half_det = 0.5 * ca.det(k / p)
+    phi = ca.acos(ca.fmin(ca.fmax(half_det, -1), 1)) / 3
+    return m + 2 * p * ca.cos(phi + 2 * math.pi / 3)
+
+
+def _inverse_sym(a: Any) -> Any:
+    """Inverse of a symmetric positive definite 2 x 2 or 3 x 3 SX matrix (adjugate over the
+    determinant, the determinant floored at 1e-12 so the dead branch of a restart stays finite)."""
+    if a.size1() == 2:
+        inv_det = 1 / ca.fmax(a[0, 0] * a[1, 1] - a[0, 1] * a[0, 1], 1e-12)
+        return ca.vertcat(ca.horzcat(a[1, 1], -a[0, 1]), ca.horzcat(-a[0, 1], a[0, 0])) * inv_det
+    c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[1, 2]
+    c01 = a[0, 2] * a[1, 2] - a[0, 1] * a[2, 2]
+    c02 = a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
+    c11 = a[0, 0] * a[2, 2] - a[0, 2] * a[0, 2]
+    c12 = a[0, 1] * a[0, 2] - a[0, 0] * a[1, 2]
+    c22 = a[0, 0] * a[1, 1] - a[0, 1] * a[0, 1]
+    det = a[0, 0] * c00 + a[0, 1] * c01 + a[0, 2] * c02
+    adj = ca.vertcat(ca.horzcat(c00, c01, c02), ca.horzcat(c01, c11, c12), ca.horzcat(c02, c12, c22))
+    return adj / ca.fmax(det, 1e-12)
 
 
 @lru_cache(maxsize=4)
@@ -177,14 +231,19 @@ def observer_function(robot: Robot | UrdfArm = REFERENCE_ROBOT) -> ca.Function:
     """The observer step as one CasADi function (see the module docstring):
     ``step(meas[9] = q, qd, tau; dt; x[28]; par[9]) -> (x_next[28], out[10])`` with
     ``par = [m0, K_o, lambda^2, payload forgetting factor, max_gap_s, max_jump_rad,
-    min_payload_info, estimate_payload, damping_below_m^2]`` (3 joints; n joints: meas[3 n],
-    x[7 n + 7], out[7 + n]). Planar arms only (the force is (fx, fy)); ValueError otherwise."""
+    min_payload_info, estimate_payload, damping_below_m^2]`` (3 joints, planar; n joints and a
+    d-dimensional force, d = :func:`force_dims`: meas[3 n], x[7 n + 2 d + 3], out[2 d + 3 + n]).
+
+    A spatial arm (3 x n position Jacobian): the same observer with the force (fx, fy, fz) in the
+    base frame, the damped pseudo-inverse (J J^T + lambda^2 I)^-1 J of the 3 x 3 J J^T, the
+    observability of its smallest eigenvalue, and the payload fit along :func:`up_direction`."""
     model = arm_dynamics(robot)
     n = robot.n_joints
-    if int(model.jac.size1_out(0)) != 2:
-        raise ValueError(f"the external force estimator supports planar arms (a 2-row EE Jacobian); {robot!r} "
-                         "is spatial")
-    (_Q, _QD, _P0, _P1, _V0, _V1, _R0), _F0, _PSI, _DM, _INFO, _INIT, n_state = _layout(n)
+    d = int(model.jac.size1_out(0))
+    if d not in (2, 3):
+        raise ValueError(f"the external force estimator needs a 2- or 3-row EE Jacobian; {robot!r} has {d}")
+    up = up_direction(robot)
+    (_Q, _QD, _P0, _P1, _V0, _V1, _R0), _F0, _PSI, _DM, _INFO, _INIT, n_state = _layout(n, d)
     meas = ca.SX.sym("meas", 3 * n)
     dt = ca.SX.sym("dt")
     x = ca.SX.sym("x", n_state)
@@ -215,15 +274,10 @@ def observer_function(robot: Robot | UrdfArm = REFERENCE_ROBOT) -> ca.Function:
     y1 = (p1 - x[_P1]) / dt_s + 0.5 * (v1 + x[_V1])
 
     jjt = jac @ jac.T
-    tr = jjt[0, 0] + jjt[1, 1]
-    det = jjt[0, 0] * jjt[1, 1] - jjt[0, 1] * jjt[1, 0]
-    s2_min = 0.5 * tr - ca.sqrt(ca.fmax(0.25 * tr * tr - det, 0))   # smaller eigenvalue of J J^T
+    s2_min = _smallest_eigenvalue(jjt)   # smallest eigenvalue of J J^T (s^2)
     # damping only near a singular pose (Nakamura's variable damping): exact where s >= s_damp
     damp2 = lam2 * ca.fmax(0, 1 - s2_min / s2_damp)
-    a11, a12, a22 = jjt[0, 0] + damp2, jjt[0, 1], jjt[1, 1] + damp2
-    inv_det = 1 / ca.fmax(a11 * a22 - a12 * a12, 1e-12)   # >= (s2_min + damp2)^2 > 0
-    ainv = ca.vertcat(ca.horzcat(a22, -a12), ca.horzcat(-a12, a11)) * inv_det
-    pinv = ainv @ jac
+    pinv = _inverse_sym(jjt + damp2 * ca.SX.eye(d)) @ jac   # (det >= (s2_min + damp2)^d > 0)
     # The low-pass in task space (the force is constant in the world, J^T f is not while the arm
     # moves: filtered in joint space and mapped with today's J it lagged by J's change over 1/K_o,
     # 0.3 N of a 30 N force at 0.3 rad/s). Restart: r = 0, i.e. p(0) = p and the integral starts
@@ -233,14 +287,19 @@ def observer_function(robot: Robot | UrdfArm = REFERENCE_ROBOT) -> ca.Function:
     psi = ca.if_else(restart, 0, a * x[_PSI] + (1 - a) * (pinv @ y1))
     observability = s2_min / (s2_min + damp2)
 
-    # payload: recursive least squares of -f_tot_y = dm psi_y with forgetting; the vertical only,
-    # so that no horizontal force (a push or pull along x, with the arm's horizontal accelerations
-    # in psi_x) ever counts as payload
+    # payload: recursive least squares of -f_tot_v = dm psi_v with forgetting (v: the vertical,
+    # y of a planar arm); the vertical only, so that no horizontal force (a push or pull, with the
+    # arm's horizontal accelerations in psi) ever counts as payload
+    if d == 2:
+        psi_v, f_v = psi[1], f_tot[1]
+    else:
+        upv = ca.DM(list(up))
+        psi_v, f_v = ca.dot(upv, psi), ca.dot(upv, f_tot)
     first = x[_INIT] < 0.5
     dm_prev = ca.if_else(first, 0, x[_DM])
     info_prev = ca.if_else(first, min_info, x[_INFO])
-    info = ca.fmax(forget * info_prev + psi[1] * psi[1], min_info)
-    dm_fit = dm_prev + psi[1] * (-f_tot[1] - dm_prev * psi[1]) / info
+    info = ca.fmax(forget * info_prev + psi_v * psi_v, min_info)
+    dm_fit = dm_prev + psi_v * (-f_v - dm_prev * psi_v) / info
     dm_fit = ca.fmin(ca.fmax(dm_fit, -m0), MAX_PAYLOAD_ESTIMATE_KG - m0)
     dm = ca.if_else(fit > 0.5, dm_fit, 0)
     info = ca.if_else(fit > 0.5, info, info_prev)
@@ -270,13 +329,15 @@ class ExternalForceEstimator:
         opt = self.options
         self._fn = observer_function(robot)
         self.n_joints = n = int(robot.n_joints)
-        self._n_state = _layout(n)[-1]
+        self.force_dims = d = (int(self._fn.size1_out(1)) - 3 - n) // 2   # 2 planar, 3 spatial
+        self._n_state = _layout(n, d)[-1]
         self._meas = array("d", [0.0] * (3 * n))
         self._dt = array("d", [0.0])
         self._x = array("d", [0.0] * self._n_state)
         self._x_next = array("d", [0.0] * self._n_state)
         self._par = array("d", [0.0] * N_PAR)
-        self._out = array("d", [0.0] * (7 + n))
+        self._n_out = 2 * d + 3 + n
+        self._out = array("d", [0.0] * self._n_out)
         buf, self._eval = self._fn.buffer()
         # (the stubs ask for a size argument; the SWIG binding takes it from the buffer itself)
         buf.set_arg(0, memoryview(self._meas))  # type: ignore[call-arg]
@@ -303,8 +364,8 @@ class ExternalForceEstimator:
     def reset(self) -> None:
         """Forget everything (the payload estimate goes back to nominal)."""
         self._x[:] = array("d", [0.0] * self._n_state)
-        self._out[:] = array("d", [0.0] * (7 + self.n_joints))
-        self._out[2] = self.options.payload_kg
+        self._out[:] = array("d", [0.0] * self._n_out)
+        self._out[self.force_dims] = self.options.payload_kg
         self._t_prev: float | None = None
         self.t_s = math.nan
         self.updates = 0      # states taken
@@ -342,33 +403,37 @@ class ExternalForceEstimator:
         self._t_prev = t_s
         self.t_s = t_s
         self.updates += 1
-        if self._out[6] > 0.5:
+        if self._out[2 * self.force_dims + 2] > 0.5:
             self.restarts += 1
         return True
 
     # ------------------------------------------------------------------ results
     @property
-    def force_n(self) -> tuple[float, float]:
-        """External EE force (fx, fy), world frame, N."""
-        return (self._out[0], self._out[1])
+    def force_n(self) -> tuple[float, ...]:
+        """External EE force (fx, fy) of a planar arm, (fx, fy, fz) of a spatial one, world (base) frame, N."""
+        if self.force_dims == 2:
+            return (self._out[0], self._out[1])
+        return tuple(self._out[0:self.force_dims])
 
     @property
     def payload_kg(self) -> float:
-        return self._out[2]
+        return self._out[self.force_dims]
 
     @property
     def observability(self) -> float:
-        return self._out[3]
+        return self._out[self.force_dims + 1]
 
     @property
-    def total_force_n(self) -> tuple[float, float]:
+    def total_force_n(self) -> tuple[float, ...]:
         """External force plus the payload's deviation from nominal, as the nominal model sees it (N)."""
-        return (self._out[4], self._out[5])
+        d = self.force_dims
+        return tuple(self._out[d + 2:2 * d + 2])
 
     @property
     def residual_nm(self) -> tuple[float, ...]:
         """The nominal model's generalized residual r (joint space, low-passed; Nm per joint)."""
-        return tuple(self._out[7:7 + self.n_joints])
+        d = self.force_dims
+        return tuple(self._out[2 * d + 3:2 * d + 3 + self.n_joints])
 
     def estimate(self) -> ForceEstimate:
         return ForceEstimate(self.t_s, self.force_n, self.payload_kg, self.observability, self.total_force_n)

@@ -19,7 +19,8 @@ Topics (``docs/architecture.md``):
   the states' time, default 100 Hz): the external end-effector force the momentum observer
   (:mod:`purpose_control.estimation`) estimates from every 5th state answered (q, qd and the
   spring torques in effort), world frame (``frame_id`` "world"), stamped with the state's stamp;
-  force.z and torque are 0. Sent in the slack after the answer, like the periodic status.
+  force.z is 0 for a planar arm (a spatial one's fz is estimated), torque is 0. Sent in the slack
+  after the answer, like the periodic status.
 
 Two steady-clock timers (they run whatever the ROS clock does): the staleness check and the
 status; they, the trajectory intake and the statuses on change run on the executor (main)
@@ -116,15 +117,16 @@ PARAMETERS: tuple[Param, ...] = (
     Param("payload_kg", float(_T.payload_kg), "nominal payload of the tracker's model (kg)",
           low=0.0, high=PAYLOAD_MAX_KG),
     Param("q_position", [float(v) for v in _T.lqr.q_position],
-          "TV-LQR weight on position error per joint (1/rad^2, per 1 ms step; another robot than the reference "
-          "arm takes these defaults as joint 1's weight on its joints above 50 Nm, joint 3's on the others)",
-          low=0.0, length=3),
+          "TV-LQR weight on position error per joint (1/rad^2, per 1 ms step): one value per joint of the robot "
+          "(base to tip) or one for all; the default is the reference arm's; another robot left at it gets "
+          "joint 1's value scaled by each joint's continuous torque rating u_max_j: x (u_max_j / 65 Nm)^1.17, "
+          "the power that maps the reference arm's 65 / 36 Nm joints onto its tuned 2:1 weights", low=0.0),
     Param("q_velocity", [float(v) for v in _T.lqr.q_velocity],
-          "TV-LQR weight on velocity error per joint (1/(rad/s)^2, per step; another robot: as q_position)",
-          low=0.0, length=3),
+          "TV-LQR weight on velocity error per joint (1/(rad/s)^2, per step; n values or one; another robot "
+          "left at the default: scaled by the torque rating as q_position)", low=0.0),
     Param("r_torque", [float(v) for v in _T.lqr.r_torque],
-          "TV-LQR weight on torque per joint (1/Nm^2, per step; > 0: the Riccati recursion inverts it; another "
-          "robot: as q_position)", low=1e-12, length=3),
+          "TV-LQR weight on torque per joint (1/Nm^2, per step; > 0: the Riccati recursion inverts it; n values "
+          "or one; another robot left at the default: joint 1's value on every joint)", low=1e-12),
     Param("stale_state_timeout_s", float(_T.stale_state_timeout_s),
           "wall-clock gap without /joint_states before fault (s)", low=1e-3, high=1e10),
     Param("start_tolerance_rad", float(_T.validation.start_tolerance_rad),
@@ -211,21 +213,37 @@ class TrackerParameters:
     log_level: str = "info"
 
 
-def _weights(name: str, v: tuple[float, ...], default: tuple[float, ...],
-             u_max: tuple[float, ...]) -> tuple[float, ...]:
-    """One weight per joint: ``v`` as given (n values, or one for all; the node's table takes 3); for a
-    robot of n != 3 joints left at the reference default, joint 1's value on joints above 50 Nm and
-    joint 3's on the others (other values for such a robot: not yet settable from the node).
+# Another robot's default weights: the reference arm's joint-1 weight times (u_max_j / 65 Nm) ** p,
+# p = ln 2 / ln(65 / 36) = 1.17: the power that maps the reference arm's ratings (65, 65, 36 Nm)
+# onto its tuned weights (2e5, 2e5, 1e5) exactly. Measured (docs/robot_model.md "In the graph"):
+# p = 1 (1.11e5 on the 4-link arm's 36 Nm joints) ended 0.05 rad off at 1 kg, p = 1.17 5e-5 rad.
+WEIGHT_REFERENCE_TORQUE_NM = 65.0
+WEIGHT_TORQUE_POWER = math.log(2.0) / math.log(65.0 / 36.0)
+
+
+def _weights(name: str, v: tuple[float, ...], default: tuple[float, ...], u_max: tuple[float, ...],
+             reference_arm: bool = True, scale_by_rating: bool = True) -> tuple[float, ...]:
+    """One weight per joint of the robot (``u_max``: its continuous torques, Nm).
+
+    ``v`` as given: n values (one per joint, base to tip) or one for every joint. Left at the
+    table's default (the reference arm's tuned weights) on another robot: joint 1's default times
+    (u_max_j / ``WEIGHT_REFERENCE_TORQUE_NM``) ** ``WEIGHT_TORQUE_POWER`` (``scale_by_rating``; the
+    position and velocity weights: a stronger joint held stiffer; on the reference arm itself the
+    rule gives its tuned weights), or joint 1's value on every joint (the torque weight).
 
     Raises:
-        InvalidParameter: another count."""
+        InvalidParameter: another count, naming the robot's."""
     n = len(u_max)
     if len(v) == 1:
         return (float(v[0]),) * n
-    if n != 3 and tuple(v) == tuple(default):
-        return tuple(float(default[0] if u > 50.0 else default[2]) for u in u_max)
+    if not reference_arm and tuple(v) == tuple(default):
+        if scale_by_rating:
+            return tuple(float(default[0]) * (float(u) / WEIGHT_REFERENCE_TORQUE_NM) ** WEIGHT_TORQUE_POWER
+                         for u in u_max)
+        return (float(default[0]),) * n
     if len(v) != n:
-        raise InvalidParameter(f"parameter {name} needs {n} values (one per joint) or one, got {list(v)}")
+        raise InvalidParameter(f"parameter {name} needs {n} values (one per joint of the robot) or one, "
+                               f"got {len(v)}: {list(v)}")
     return tuple(float(x) for x in v)
 
 
@@ -246,10 +264,19 @@ def tracker_robot(p: TrackerParameters) -> Robot | UrdfArm:
         raise InvalidParameter(str(exc)) from None
 
 
+def _is_reference_arm(robot: Robot | UrdfArm) -> bool:
+    """The reference arm: the hand model's ``Robot``, or its shipped files loaded as a ``UrdfArm``
+    (the same values: it keeps the weights tuned for it)."""
+    if isinstance(robot, UrdfArm):
+        return robot.model.planar is not None and bool(robot.model.planar == REFERENCE_ROBOT)
+    return bool(robot == REFERENCE_ROBOT)
+
+
 def tracker_options(p: TrackerParameters, robot: Robot | UrdfArm = REFERENCE_ROBOT) -> TrackerOptions:
     """The tracker core's options from the node's parameters (``robot``: :func:`tracker_robot`'s)."""
     u_max = tuple(float(v) for v in robot.u_max)
     d = TrackerParameters
+    ref = _is_reference_arm(robot)
     return TrackerOptions(
         robot=robot,
         payload_kg=p.payload_kg,
@@ -258,9 +285,9 @@ def tracker_options(p: TrackerParameters, robot: Robot | UrdfArm = REFERENCE_ROB
         delay_compensation=p.delay_compensation,
         drop_late_trajectories=p.drop_late_trajectories,
         validation=replace(ValidationOptions(), start_tolerance_rad=p.start_tolerance_rad),
-        lqr=LqrOptions(q_position=_weights("q_position", p.q_position, d.q_position, u_max),
-                       q_velocity=_weights("q_velocity", p.q_velocity, d.q_velocity, u_max),
-                       r_torque=_weights("r_torque", p.r_torque, d.r_torque, u_max)),
+        lqr=LqrOptions(q_position=_weights("q_position", p.q_position, d.q_position, u_max, ref),
+                       q_velocity=_weights("q_velocity", p.q_velocity, d.q_velocity, u_max, ref),
+                       r_torque=_weights("r_torque", p.r_torque, d.r_torque, u_max, ref, scale_by_rating=False)),
     )
 
 
@@ -320,10 +347,9 @@ class TrackerNode(Node):
         self.n_joints = len(self.joint_names)
         self.late_period_s = p.late_period_s
         # The external EE force and payload from every state answered (issue 14), ~7 us a state
-        # (planar arms; a spatial robot has none yet)
-        self.estimator: ExternalForceEstimator | None = (
-            ExternalForceEstimator(estimator_options(p), self.options.robot)
-            if not isinstance(self.options.robot, UrdfArm) or self.options.robot.model.planar is not None else None)
+        # (the reference arm; a planar arm's force is (fx, fy), a spatial arm's (fx, fy, fz))
+        self.estimator: ExternalForceEstimator | None = ExternalForceEstimator(estimator_options(p),
+                                                                               self.options.robot)
         self.estimator_no_torque = 0  # states without 3 efforts (no spring torque: not estimated)
         self._estimate_every = p.estimator_every_n_states
         self._estimate_skip = 0
@@ -331,7 +357,7 @@ class TrackerNode(Node):
         # when the separate tracker skips states)
         self._wrench_every_ns = _wrench_every_ns(p.estimated_wrench_rate_hz)
         self._wrench_slot: int | None = None
-        self._wrench_due: tuple[int, float, float] | None = None  # (stamp ns, fx, fy) not yet sent
+        self._wrench_due: tuple[int, float, float, float] | None = None  # (stamp ns, fx, fy, fz) not yet sent
         self._accept_old = p.accept_trajectories_from_before_start
         self._started_ns = time.time_ns()  # the publishers' source timestamps are wall-clock ns
         # in simulated time the driver's pace is not the wall clock's: late ticks are not counted
@@ -632,9 +658,9 @@ class TrackerNode(Node):
         else:
             self.offload.send(self._send_wrench, due)
 
-    def _send_wrench(self, due: tuple[int, float, float]) -> None:
-        stamp_ns, fx, fy = due
-        self.pub_wrench.publish(self._wrench_cdr.encode(stamp_ns, (fx, fy, 0.0)))
+    def _send_wrench(self, due: tuple[int, float, float, float]) -> None:
+        stamp_ns, fx, fy, fz = due
+        self.pub_wrench.publish(self._wrench_cdr.encode(stamp_ns, (fx, fy, fz)))
 
     def _estimate(self, stamp_ns: int, t_s: float, q_rad: Sequence[float], qd_rad_s: Sequence[float],
                   tau_nm: Sequence[float]) -> None:
@@ -655,8 +681,8 @@ class TrackerNode(Node):
         slot = stamp_ns // self._wrench_every_ns
         if slot != self._wrench_slot:
             self._wrench_slot = slot
-            fx, fy = est.force_n
-            self._wrench_due = (stamp_ns, fx, fy)
+            f = est.force_n
+            self._wrench_due = (stamp_ns, f[0], f[1], f[2] if len(f) > 2 else 0.0)
 
     def _respond(self, stamp_ns: int, q_rad: Sequence[float], qd_rad_s: Sequence[float],
                  wall: float, tau_nm: Sequence[float] = ()) -> list[float] | None:
@@ -820,8 +846,8 @@ class TrackerNode(Node):
         est = self.estimator
         if est is None or est.updates == 0:
             return None
-        fx, fy = est.force_n
-        return {"stamp_s": float(est.t_s), "force_n": [float(fx), float(fy)], "payload_kg": float(est.payload_kg),
+        return {"stamp_s": float(est.t_s), "force_n": [float(v) for v in est.force_n],
+                "payload_kg": float(est.payload_kg),
                 "nominal_payload_kg": float(est.options.payload_kg),
                 "observability": float(min(max(est.observability, 0.0), 1.0)),
                 "counters": {"updates": est.updates, "restarts": est.restarts, "rejected": est.rejected,

@@ -141,9 +141,10 @@ def parse_external_wrench(frame_id: str, force: Sequence[float], torque: Sequenc
     return check_external_force(values[:dims], dims)
 
 
-def parse_push(text: str) -> tuple[tuple[float, ...], float]:
+def parse_push(text: str, dims: int = 2) -> tuple[tuple[float, ...], float]:
     """A ``/sim/external_push`` JSON request ``{"force_n": [fx, fy], "duration_s": d}``
-    (schema ``msgs_json/sim_push.schema.json``): the force (N, world frame) and its duration (s).
+    (schema ``msgs_json/sim_push.schema.json``): the force (N, world frame) and its duration (s);
+    ``dims`` 3 (a spatial robot): ``"force_n": [fx, fy, fz]``.
 
     Raises:
         InvalidSimInput: not JSON, not the schema, or out of range.
@@ -152,7 +153,7 @@ def parse_push(text: str) -> tuple[tuple[float, ...], float]:
         obj = msgs_json.decode("sim_push", text, max_chars=MAX_RESET_CHARS)
     except msgs_json.MessageError as exc:
         raise InvalidSimInput(f"push: {exc}") from exc
-    return check_external_force(obj["force_n"]), check_push_duration(obj["duration_s"])
+    return check_external_force(obj["force_n"], dims), check_push_duration(obj["duration_s"])
 
 
 def parse_sim_payload(value: float) -> float:

@@ -8,10 +8,11 @@ rad/s, effort = measured spring torque Nm), ``/sea/diagnostics`` (JSON, schema
 
 The simulated world's inputs (the simulator's, not a real driver's; docs/sea_driver_sim.md):
 ``/sim/external_wrench`` (``geometry_msgs/WrenchStamped``: force.x/y N at the end effector, world
-frame, held until the next one; a zero wrench ends it), ``/sim/external_push`` (JSON
-``{"force_n": [fx, fy], "duration_s": d}``, schema ``msgs_json/sim_push.schema.json``: added to
-the held force for d s of the driver's time) and ``/sim/payload`` (``std_msgs/Float64``, kg, from
-the next step on). Bad values are refused, counted in the diagnostics and logged; never applied.
+frame, held until the next one; a zero wrench ends it; a spatial robot: force.x/y/z), ``/sim/external_push``
+(JSON ``{"force_n": [fx, fy], "duration_s": d}``, a spatial robot ``[fx, fy, fz]``, schema
+``msgs_json/sim_push.schema.json``: added to the held force for d s of the driver's time) and
+``/sim/payload`` (``std_msgs/Float64``, kg, from the next step on). Bad values are refused,
+counted in the diagnostics and logged; never applied.
 
 Clock modes: ``realtime`` steps every due 1 ms tick against the wall clock on a dedicated
 thread (:class:`~sea_driver_sim.realtime.RealtimeTicker`); ``sim`` publishes ``/clock`` (at
@@ -569,7 +570,7 @@ class SeaDriverNode(Node):
     def _on_external_push(self, msg: String) -> None:
         """/sim/external_push: a force for a duration, on top of the held one."""
         try:
-            force, duration_s = parse_push(msg.data)
+            force, duration_s = parse_push(msg.data, self.sim.ee_dims)
             with self._lock:
                 self.sim.set_external_force(force, duration_s=duration_s)
                 self.counters["external_forces"] += 1

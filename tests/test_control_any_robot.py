@@ -142,12 +142,26 @@ def test_tracker_node_options_for_a_robot_from_its_files():
     assert isinstance(robot, UrdfArm) and robot.joint_names == ("joint1", "joint2", "joint3", "joint4")
     options = tracker_options(p, robot)
     assert options.robot is robot
-    # 65 / 65 / 36 / 36 Nm joints: joint 1's weights on the strong ones, joint 3's on the light ones
-    assert options.lqr.q_position == (2e5, 2e5, 1e5, 1e5)
-    assert options.lqr.q_velocity == (2e2, 2e2, 1e2, 1e2)
+    # 65 / 65 / 36 / 36 Nm joints: joint 1's weights times (u_max_j / 65 Nm)^1.17 (1e5 at 36 Nm)
+    np.testing.assert_allclose(options.lqr.q_position, (2e5, 2e5, 1e5, 1e5), rtol=1e-12)
+    np.testing.assert_allclose(options.lqr.q_velocity, (2e2, 2e2, 1e2, 1e2), rtol=1e-12)
+    assert options.lqr.r_torque == (1.0,) * 4
     assert tracker_options(replace(p, r_torque=(2.0,)), robot).lqr.r_torque == (2.0,) * 4
+    # n values, one per joint (the 0 kg setting of docs/robot_model.md: joint 4 softer)
+    given = tracker_options(replace(p, q_position=(2e5, 2e5, 1e5, 1e4)), robot)
+    assert given.lqr.q_position == (2e5, 2e5, 1e5, 1e4)
     with pytest.raises(InvalidParameter, match="q_position needs 4 values"):
         tracker_options(replace(p, q_position=(1.0, 2.0)), robot)
+    with pytest.raises(InvalidParameter, match="q_velocity needs 4 values"):
+        tracker_options(replace(p, q_velocity=(1.0, 2.0, 3.0)), robot)   # the reference's count
+    panda = replace(p, robot_urdf=str(ROBOTS_DIR / "panda.urdf"),
+                    robot_actuators=str(ROBOTS_DIR / "panda.actuators.yaml"))
+    qp = tracker_options(panda, tracker_robot(panda)).lqr.q_position   # 87 Nm joints 1-4, 12 Nm wrist
+    np.testing.assert_allclose(qp, [2e5 * (87 / 65) ** 1.1731] * 4 + [2e5 * (12 / 65) ** 1.1731] * 3, rtol=1e-3)
+    # the reference arm's shipped files keep its tuned weights
+    ref_files = replace(p, robot_urdf=str(ROBOTS_DIR / "reference_arm.urdf"),
+                        robot_actuators=str(ROBOTS_DIR / "reference_arm.actuators.yaml"))
+    assert tracker_options(ref_files, tracker_robot(ref_files)).lqr.q_position == (2e5, 2e5, 1e5)
     with pytest.raises(InvalidParameter, match="go together"):
         tracker_robot(replace(p, robot_actuators=""))
     reference = tracker_options(TrackerParameters(), tracker_robot(TrackerParameters()))

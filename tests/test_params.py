@@ -61,8 +61,8 @@ def test_an_override_is_parsed_as_rclpy_types_it():
         check_override(TRACKER, "payload_kg", ".nan")
     with pytest.raises(InvalidParameter, match="did you mean 'payload_kg'"):
         check_override(TRACKER, "payload_kgg", "6.0", "tracker")
-    with pytest.raises(InvalidParameter, match="3 values"):
-        check_override(TRACKER, "q_position", "[1.0, 2.0]")
+    with pytest.raises(InvalidParameter, match=">= 0"):  # (the count is the robot's: checked at start)
+        check_override(TRACKER, "q_position", "[1.0, -2.0]")
     assert check_override(TRACKER, "delay_compensation", "false") is False
     assert check_override(TRACKER, "use_sim_time", "true") is True  # rclpy's own
 
