@@ -3,6 +3,7 @@
 Usage (from the repo root)::
 
     python scripts/analyze_bag.py BAG [--plot out.png] [--json out.json] [--plan-index -1]
+    python scripts/analyze_bag.py BAG --robot ARM.urdf --actuators ARM.yaml   # another robot's run
 
 Reads (rosbags, no ROS runtime needed):
 
@@ -22,7 +23,10 @@ Reads (rosbags, no ROS runtime needed):
 
 Prints the metrics of ``purpose_tools.bag_analysis.compute_metrics``; ``--plot`` draws planned vs measured
 joint angles, speeds and torques (feedforward, commanded, measured) per joint, the EE speed and
-the EE path; ``--json`` writes the metrics; ``--report`` (by default ``report.html`` next to the
+the EE path; ``--json`` writes the metrics; ``--robot`` / ``--actuators`` (or ``--robot-name``,
+as run_stack's): the robot of the run (joint names from its URDF, its forward kinematics, its
+actuators; a spatial arm's EE path in 3-D, drawn as x-z); a bag whose plan names other joints
+than the reference arm's is refused without them; ``--report`` (by default ``report.html`` next to the
 ``--plot`` figure) writes one HTML page with the summary table and the figure (``purpose_tools.report``).
 """
 
@@ -151,28 +155,71 @@ def read_bag(path: Path, plan_index: int = -1) -> _Raw:
     return raw
 
 
-def _order(names: list[str], ref: list[str]) -> list[int]:
+@dataclass(frozen=True)
+class Arm:
+    """The robot a bag is analysed for: the reference arm (default) or one from its files.
+
+    Attributes:
+        joint_names: the order of the columns (the URDF's, base to tip).
+        model: forward kinematics and EE velocity (``fk``, ``ee_velocity`` CasADi functions: the
+            reference arm's hand model or the robot's URDF dynamics).
+        actuators: one per joint (the torque-speed plane); qd_max, u_max: the planning caps.
+        spatial: the EE is 3-D (x, y, z) instead of planar (x, y).
+        name: for the figure's title.
+    """
+
+    joint_names: tuple[str, ...]
+    model: Any
+    actuators: tuple[Any, ...]
+    qd_max: tuple[float, ...]
+    u_max: tuple[float, ...]
+    spatial: bool = False
+    name: str = "reference arm"
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+
+def reference_arm() -> Arm:
+    """The reference arm: its hand model, names, actuators."""
+    r = REFERENCE_ROBOT
+    return Arm(tuple(JOINT_NAMES), arm_model(), tuple(r.actuators), tuple(float(v) for v in r.qd_max),
+               tuple(float(v) for v in r.u_max))
+
+
+def robot_arm(model: Any) -> Arm:
+    """The robot of a ``purpose_robot.robot_files.RobotModel`` (its URDF dynamics)."""
+    return Arm(tuple(model.joint_names), model.dynamics(), tuple(model.actuators),
+               tuple(float(v) for v in model.qd_max_rad_s), tuple(float(v) for v in model.u_max_nm),
+               spatial=model.planar is None, name=model.name)
+
+
+def _order(names: list[str], ref: list[str] | tuple[str, ...]) -> list[int]:
     """Indices that put ``names`` in ``ref`` order (identity if names are missing or different)."""
-    if len(names) >= 3 and all(n in names for n in ref):
+    if len(names) >= len(ref) and all(n in names for n in ref):
         return [names.index(n) for n in ref]
-    return [0, 1, 2]
+    return list(range(len(ref)))
 
 
-def _joint_series(msgs: list[tuple[int, Any]], to_ros_ns: Any, attr: str) -> tuple[np.ndarray, np.ndarray]:
-    """(t_ns (n,) int64, values (n, 3)) of one JointState field; rows without 3 values are dropped.
+def _joint_series(msgs: list[tuple[int, Any]], to_ros_ns: Any, attr: str,
+                  joint_names: list[str] | tuple[str, ...] = tuple(JOINT_NAMES)) -> tuple[np.ndarray, np.ndarray]:
+    """(t_ns (k,) int64, values (k, n)) of one JointState field in ``joint_names`` order; rows
+    without n values are dropped.
 
     Times stay integer nanoseconds: a float in seconds since the epoch resolves only 0.24 us.
     """
+    n = len(joint_names)
     ts, rows = [], []
     for t_bag, m in msgs:
         values = np.asarray(getattr(m, attr), dtype=float)
-        if len(values) < 3:
+        if len(values) < n:
             continue
-        idx = _order(list(m.name), JOINT_NAMES)
+        idx = _order(list(m.name), joint_names)
         stamp = _stamp_ns(m.header.stamp)
         ts.append(stamp if stamp > 0 else to_ros_ns(t_bag))
         rows.append(values[idx])
-    return np.asarray(ts, dtype=np.int64), np.asarray(rows, dtype=float).reshape(-1, 3)
+    return np.asarray(ts, dtype=np.int64), np.asarray(rows, dtype=float).reshape(-1, n)
 
 
 def _event_clock(raw: _Raw) -> Callable[[int], int]:
@@ -217,11 +264,13 @@ def _declared_start_ns(status: dict[str, Any]) -> int | None:
     return None
 
 
-def build_recording(raw: _Raw, plan_index: int = -1) -> ba.Recording:
-    """Pick the plan, find its execution start and cut the series.
+def build_recording(raw: _Raw, plan_index: int = -1,
+                    joint_names: list[str] | tuple[str, ...] = tuple(JOINT_NAMES)) -> ba.Recording:
+    """Pick the plan, find its execution start and cut the series (columns in ``joint_names``
+    order: the robot's).
 
     Raises:
-        ba.AnalysisError: no plan or no joint states in the bag.
+        ba.AnalysisError: no plan or no joint states in the bag, or a plan of other joints.
     """
     if not raw.plans:
         raise ba.AnalysisError(f"no {TOPIC_PLAN} message in the bag")
@@ -268,22 +317,27 @@ def build_recording(raw: _Raw, plan_index: int = -1) -> ba.Recording:
         else:
             start_ns, source = to_ros_ns(plan_bag_ns), "plan_receive_time"
 
-    idx = _order(list(plan.joint_names), JOINT_NAMES)
+    names = list(plan.joint_names)
+    if names and (len(names) != len(joint_names) or set(names) != set(joint_names)):
+        raise ba.AnalysisError(f"the plan's joints {names} are not the robot's {list(joint_names)}: give the run's "
+                               "robot (--robot ARM.urdf --actuators ARM.yaml, or --robot-name)")
+    nj = len(joint_names)
+    idx = _order(names, joint_names)
     pts = plan.points
 
     def col(attr: str) -> np.ndarray:
         rows = [np.asarray(getattr(p, attr), dtype=float) for p in pts]
-        if not rows or any(len(r) < 3 for r in rows):
-            return np.full((len(pts), 3), np.nan) if attr != "effort" else np.zeros((len(pts), 3))
+        if not rows or any(len(r) < nj for r in rows):
+            return np.full((len(pts), nj), np.nan) if attr != "effort" else np.zeros((len(pts), nj))
         return np.asarray(rows)[:, idx]
 
     plan_t = np.asarray([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in pts])
-    meas_t, meas_q = _joint_series(raw.states, to_ros_ns, "position")
-    _, meas_qd = _joint_series(raw.states, to_ros_ns, "velocity")
-    _, meas_tau = _joint_series(raw.states, to_ros_ns, "effort")
+    meas_t, meas_q = _joint_series(raw.states, to_ros_ns, "position", joint_names)
+    _, meas_qd = _joint_series(raw.states, to_ros_ns, "velocity", joint_names)
+    _, meas_tau = _joint_series(raw.states, to_ros_ns, "effort", joint_names)
     n = min(len(meas_t), len(meas_q), len(meas_qd), len(meas_tau))
     start_ns = int(start_ns)
-    cmd_t, cmd_tau = _joint_series(raw.commands, to_ros_ns, "effort")
+    cmd_t, cmd_tau = _joint_series(raw.commands, to_ros_ns, "effort", joint_names)
     task = next((str(r.get("task", "")) for t, r in reversed(raw.requests) if t <= plan_bag_ns), "")
     return ba.Recording(
         plan_t_s=plan_t,
@@ -304,28 +358,32 @@ def build_recording(raw: _Raw, plan_index: int = -1) -> ba.Recording:
     )
 
 
-def plot(rec: ba.Recording, metrics: dict[str, Any], out: Path) -> None:
+def plot(rec: ba.Recording, metrics: dict[str, Any], out: Path, arm: Arm | None = None) -> None:
     """Figs. 5-7 style: per joint angle, speed, torque; EE speed and EE path; each joint on the
-    torque-speed plane inside its actuator envelope."""
+    torque-speed plane inside its actuator envelope (``arm``: the robot, default the reference
+    arm; one column per joint, a spatial arm's EE path as x-z)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    model = arm_model()
+    arm = reference_arm() if arm is None else arm
+    model = arm.model
+    nj = arm.n_joints
     T = rec.duration_s
     t_plan = rec.plan_t_s - rec.plan_t_s[0]
     t_meas = rec.meas_t_s - rec.t_start_s
     t_cmd = rec.cmd_t_s - rec.t_start_s
     show = ba._window(t_meas, -PLOT_PRE_S, T + PLOT_POST_S)
     show_cmd = ba._window(t_cmd, -PLOT_PRE_S, T + PLOT_POST_S)
-    u_max = REFERENCE_ROBOT.u_max
+    u_max = arm.u_max
+    cols = max(nj, 3)
 
-    fig = plt.figure(figsize=(15, 17), constrained_layout=True)
-    grid = fig.add_gridspec(5, 3)
+    fig = plt.figure(figsize=(5 * cols, 17), constrained_layout=True)
+    grid = fig.add_gridspec(5, cols)
     rows = (("angle", "rad", rec.plan_q, rec.meas_q), ("speed", "rad/s", rec.plan_qd, rec.meas_qd))
     for r, (what, unit, planned, measured) in enumerate(rows):
-        for j in range(3):
+        for j in range(nj):
             ax = fig.add_subplot(grid[r, j])
             ax.plot(t_plan, planned[:, j], "k--", lw=1.6, label="planned")
             ax.plot(t_meas[show], measured[show, j], "C0", lw=1.2, label="measured")
@@ -335,7 +393,7 @@ def plot(rec: ba.Recording, metrics: dict[str, Any], out: Path) -> None:
             ax.axvline(T, color="0.6", lw=0.8, ls=":")
             ax.grid(alpha=0.3)
             ax.legend(loc="best", fontsize=8)
-    for j in range(3):
+    for j in range(nj):
         ax = fig.add_subplot(grid[2, j])
         ax.plot(t_plan, rec.plan_tau_ff[:, j], "k--", lw=1.6, label="feedforward (plan)")
         if len(rec.cmd_t_s):
@@ -352,7 +410,7 @@ def plot(rec: ba.Recording, metrics: dict[str, Any], out: Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
 
-    ax = fig.add_subplot(grid[3, :2])
+    ax = fig.add_subplot(grid[3, :cols - 1])
     v_plan = np.linalg.norm(ba.ee_velocities(model, rec.plan_q, rec.plan_qd), axis=1)
     v_meas = np.linalg.norm(ba.ee_velocities(model, rec.meas_q[show], rec.meas_qd[show]), axis=1)
     ax.plot(t_plan, v_plan, "k--", lw=1.6, label="planned")
@@ -364,26 +422,27 @@ def plot(rec: ba.Recording, metrics: dict[str, Any], out: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
 
-    ax = fig.add_subplot(grid[3, 2])
+    ax = fig.add_subplot(grid[3, cols - 1])
     p_plan = ba.ee_positions(model, rec.plan_q)
     p_meas = ba.ee_positions(model, rec.meas_q[show])
-    ax.plot(p_plan[:, 0], p_plan[:, 1], "k--", lw=1.6, label="planned")
-    ax.plot(p_meas[:, 0], p_meas[:, 1], "C0", lw=1.2, label="measured")
-    ax.plot(*p_plan[0], "ko", ms=5, label="start")
-    ax.plot(*p_plan[-1], "k*", ms=10, label="plan end")
+    up = 2 if arm.spatial else 1  # (a spatial arm: the x-z plane, z up)
+    ax.plot(p_plan[:, 0], p_plan[:, up], "k--", lw=1.6, label="planned")
+    ax.plot(p_meas[:, 0], p_meas[:, up], "C0", lw=1.2, label="measured")
+    ax.plot(p_plan[0, 0], p_plan[0, up], "ko", ms=5, label="start")
+    ax.plot(p_plan[-1, 0], p_plan[-1, up], "k*", ms=10, label="plan end")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title("end-effector path")
+    ax.set_title("end-effector path" + (" (x-z)" if arm.spatial else ""))
     ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    ax.set_ylabel("z [m]" if arm.spatial else "y [m]")
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
 
     # The torque-speed plane (issue 13): the drive's motor-torque limits and the link torque the
     # envelope leaves at steady speed (purpose_robot.envelope, the planner's and tracker's
     # model), the planned feedforward and the measured spring torque over the run.
-    for j, act in enumerate(REFERENCE_ROBOT.actuators):
+    for j, act in enumerate(arm.actuators):
         ax = fig.add_subplot(grid[4, j])
-        span = 1.15 * max(float(REFERENCE_ROBOT.qd_max[j]), float(np.abs(rec.meas_qd[show, j]).max(initial=0.0)))
+        span = 1.15 * max(float(arm.qd_max[j]), float(np.abs(rec.meas_qd[show, j]).max(initial=0.0)))
         ws = np.linspace(-span, span, 301)
         env_lo, env_hi = link_torque_interval(act, ws)
         m_lo, m_hi = motor_torque_limits(act, ws)
@@ -402,7 +461,8 @@ def plot(rec: ba.Recording, metrics: dict[str, Any], out: Path) -> None:
 
     ff = metrics["torque_feedforward"]
     fig.suptitle(
-        f"task {rec.task or '?'}: planned {T:.2f} s, peak feedforward "
+        ("" if arm.name == "reference arm" else f"{arm.name}, ")
+        + f"task {rec.task or '?'}: planned {T:.2f} s, peak feedforward "
         f"{max(ff['peak_abs_nm']):.1f} Nm, RMS {ff['rms_all_nm']:.1f} Nm; tracking RMS "
         f"{max(metrics['tracking_rms_rad']):.4f} rad (worst joint); "
         f"final EE error {1000 * metrics['ee_error_final_m']:.1f} mm; "
@@ -433,6 +493,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--plan-index", type=int, default=-1, help="which /planner/trajectory message (default: the last)"
     )
+    parser.add_argument("--robot", type=Path, metavar="ARM.urdf", help="the run's robot: its URDF, with --actuators "
+                        "(default: the reference arm)")
+    parser.add_argument("--actuators", type=Path, metavar="ARM.yaml", help="the run's robot: its actuator file")
+    parser.add_argument("--robot-name", default=None, help="a shipped robot (purpose_robot/robots: planar4_arm, panda, "
+                        "reference_arm) instead of --robot / --actuators")
     parser.add_argument(
         "--settle-tol",
         type=float,
@@ -441,12 +506,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     try:
+        arm = _arm_of(args)
+    except ValueError as exc:
+        print(f"analyze_bag.py: bad robot: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    try:
         raw = read_bag(args.bag, args.plan_index)
-        rec = build_recording(raw, args.plan_index)
-        metrics = ba.compute_metrics(rec, arm_model(), settle_tol_rad=args.settle_tol)
+        rec = build_recording(raw, args.plan_index, arm.joint_names)
+        metrics = ba.compute_metrics(rec, arm.model, settle_tol_rad=args.settle_tol)
     except ba.AnalysisError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    if arm.name != "reference arm":
+        metrics["robot"] = arm.name
+        metrics["joint_names"] = list(arm.joint_names)
     metrics["n_plans_in_bag"] = len(raw.plans)
     print(ba.format_metrics(metrics))
     page = None if args.no_report else args.report
@@ -457,12 +530,18 @@ def main(argv: list[str] | None = None) -> int:
         if args.json:
             args.json.write_text(json.dumps(metrics, indent=2) + "\n")
         if figure:
-            plot(rec, metrics, figure)
+            if arm.name == "reference arm":
+                plot(rec, metrics, figure)
+            else:
+                plot(rec, metrics, figure, arm)
             print(f"figure: {figure}")
         if page is not None:
             report.write_report(page, metrics, [figure] if figure else [], source=str(args.bag),
                                 text_summary=ba.format_metrics(metrics))
             print(f"report: {page}")
+        if args.add_markers is not None and arm.name != "reference arm":
+            print("error: --add-markers draws the reference arm only", file=sys.stderr)
+            return 2
         if args.add_markers is not None:
             added = viz_bag.add_markers(args.bag, args.add_markers)
             print(f"markers: {args.add_markers} ({sum(added['added'].values())} messages added)")
@@ -473,6 +552,30 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: cannot write the output: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+def _arm_of(args: argparse.Namespace) -> Arm:
+    """The robot of the options (ValueError with the reason: one of the two files, both with a
+    name, a file the loader refuses)."""
+    from purpose_robot.robot_files import ROBOTS_DIR, load_robot
+
+    urdf, act, name = args.robot, args.actuators, args.robot_name
+    if name is not None:
+        if urdf is not None or act is not None:
+            raise ValueError("--robot-name names the files itself: not with --robot, --actuators")
+        if name == "reference_arm":
+            return reference_arm()
+        urdf, act = ROBOTS_DIR / f"{name}.urdf", ROBOTS_DIR / f"{name}.actuators.yaml"
+        if not urdf.is_file():
+            raise ValueError(f"no shipped robot {name!r}")
+    if urdf is None and act is None:
+        return reference_arm()
+    if urdf is None or act is None:
+        raise ValueError("--robot and --actuators go together")
+    try:
+        return robot_arm(load_robot(urdf, act))
+    except OSError as exc:
+        raise ValueError(str(exc)) from None
 
 
 if __name__ == "__main__":

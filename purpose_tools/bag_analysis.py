@@ -79,6 +79,7 @@ class Recording:
         AnalysisError: shapes disagree or a series is empty.
         """
         n, m = len(self.plan_t_s), len(self.meas_t_s)
+        nj = self.plan_q.shape[1] if self.plan_q.ndim == 2 else 3   # the robot's joints
         if n < 2:
             raise AnalysisError("the plan has fewer than 2 points")
         if m < 2:
@@ -92,8 +93,8 @@ class Recording:
             ("meas_tau", self.meas_tau, m),
             ("cmd_tau", self.cmd_tau, len(self.cmd_t_s)),
         ):
-            if a.shape != (rows, 3):
-                raise AnalysisError(f"{name} has shape {a.shape}, expected ({rows}, 3)")
+            if a.shape != (rows, nj):
+                raise AnalysisError(f"{name} has shape {a.shape}, expected ({rows}, {nj})")
 
 
 def interp_rows(t_s: np.ndarray, t_src_s: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -233,7 +234,8 @@ def format_metrics(m: dict[str, Any]) -> str:
         f"duration: planned {m['planned_duration_s']:.3f} s, measured settling "
         f"{num(m['settling_time_s'])} s (all joints within {m['settle_tol_rad']} rad of the final pose), "
         f"tracker executing {num(m['executing_s'])} s",
-        "torque [Nm]                 joint1  joint2  joint3   RMS all",
+        "torque [Nm]               " + "".join(f"  joint{j + 1}" for j in range(len(m["tracking_rms_rad"])))
+        + "   RMS all",
     ]
     for key, label in (
         ("torque_feedforward", "feedforward (plan)"),

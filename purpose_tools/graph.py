@@ -226,9 +226,14 @@ def udp_socket_count(pids: Sequence[int]) -> int:
     return sum(1 for line in out.splitlines()[1:] if set(_SS_PID.findall(line)) & wanted)
 
 
-def ee_position_m(q_rad: np.ndarray) -> np.ndarray:
-    """EE position p(q) of seed eq. (1) for q (..., 3) rad -> (..., 2) m."""
+def ee_position_m(q_rad: np.ndarray, robot: Any = None) -> np.ndarray:
+    """EE position p(q) for q (..., n) rad -> (..., k) m: seed eq. (1) of the reference arm
+    (``robot`` None: (x, y), the closed form), or the forward kinematics of a
+    ``purpose_robot.robot_files.RobotModel`` (its URDF dynamics: (x, y) of a planar arm, (x, y, z)
+    of a spatial one, base frame)."""
     q = np.asarray(q_rad, dtype=float)
+    if robot is not None:
+        return _urdf_rows(robot, "fk", q)
     phi = np.cumsum(q, axis=-1)
     lengths = REFERENCE_ROBOT.lengths_m
     x = np.sum(lengths * np.sin(phi), axis=-1)
@@ -236,12 +241,40 @@ def ee_position_m(q_rad: np.ndarray) -> np.ndarray:
     return np.stack([x, y], axis=-1)
 
 
-def ee_velocity_mps(q_rad: np.ndarray, qd_rad_s: np.ndarray) -> np.ndarray:
-    """EE velocity J(q) qd for (..., 3) -> (..., 2) m/s."""
+def ee_velocity_mps(q_rad: np.ndarray, qd_rad_s: np.ndarray, robot: Any = None) -> np.ndarray:
+    """EE velocity J(q) qd for (..., n) -> (..., k) m/s (``robot``: as :func:`ee_position_m`)."""
     q = np.asarray(q_rad, dtype=float)
+    if robot is not None:
+        return _urdf_rows(robot, "ee_velocity", q, np.asarray(qd_rad_s, dtype=float))
     phid = np.cumsum(np.asarray(qd_rad_s, dtype=float), axis=-1)
     phi = np.cumsum(q, axis=-1)
     lengths = REFERENCE_ROBOT.lengths_m
     vx = np.sum(lengths * np.cos(phi) * phid, axis=-1)
     vy = np.sum(lengths * np.sin(phi) * phid, axis=-1)
     return np.stack([vx, vy], axis=-1)
+
+
+def _urdf_rows(robot: Any, name: str, *arrays: np.ndarray) -> np.ndarray:
+    """One of the URDF dynamics' functions (``fk``, ``ee_velocity``) of ``robot`` over rows
+    (..., n) -> (..., k), evaluated once for all rows (``Function.map``)."""
+    dyn = _dynamics(robot)
+    fn = getattr(dyn, name)
+    n = dyn.n_joints
+    k = len(dyn.position_axes)
+    lead = arrays[0].shape[:-1]
+    flat = [a.reshape(-1, n) for a in arrays]
+    if flat[0].shape[0] == 0:
+        return np.zeros((*lead, k))
+    out = np.asarray(fn.map(flat[0].shape[0])(*(f.T for f in flat)))
+    return out.T.reshape(*lead, k)
+
+
+_DYNAMICS: dict[Any, Any] = {}
+
+
+def _dynamics(robot: Any) -> Any:
+    """``robot.dynamics()`` built once per robot files (building it takes 1-2 s)."""
+    key = (robot.urdf_path, robot.actuators_path)
+    if key not in _DYNAMICS:
+        _DYNAMICS[key] = robot.dynamics()
+    return _DYNAMICS[key]

@@ -6,6 +6,8 @@
     python scripts/run_stack.py --lockstep               # simulated time, deterministic (lockstep)
     python scripts/run_stack.py --task blend --payload 5 --bag /tmp/run1
     python scripts/run_stack.py --request my_request.json --summary-json out.json
+    python scripts/run_stack.py --robot-name planar4_arm --sim-time     # a shipped robot
+    python scripts/run_stack.py --robot ARM.urdf --actuators ARM.actuators.yaml --target 0.2 0.5
 
 Steps: check the loopback DDS profile; start every node as its own process (own process group,
 ``purpose_ros.localhost.child_env(domain_id)``); wait until the graph is up (planner ``ready``,
@@ -113,7 +115,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--task", choices=("strong", "fast", "blend"), default="strong")
     p.add_argument("--payload", type=float, metavar="KG", help="payload (default: the task's, 6/2/6 kg)")
-    p.add_argument("--target", type=float, nargs=2, metavar=("X", "Y"), help="EE target, m (strong, blend)")
+    p.add_argument("--target", type=float, nargs="+", metavar="X",
+                   help="EE target X Y (a spatial robot: X Y Z), m, in the robot's base frame (strong, blend)")
     p.add_argument("--grid", type=int, help="collocation intervals (default: the planner's, 20)")
     p.add_argument(
         "--request",
@@ -129,6 +132,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "e.g. purpose_planner/examples/lift_then_throw.json, docs/planner.md 'Phases'); not with --request, "
         "--task, --target, --grid",
     )
+    p.add_argument("--robot", type=Path, metavar="ARM.urdf",
+                   help="the robot's URDF (kinematics, inertias, limits), with --actuators (docs/robot_model.md); "
+                   "given to every node as robot_urdf (default: the reference arm)")
+    p.add_argument("--actuators", type=Path, metavar="ARM.yaml",
+                   help="the robot's actuator file (one SEA per URDF joint), with --robot; every node's "
+                   "robot_actuators")
+    p.add_argument("--robot-name", choices=SHIPPED_ROBOTS, default=None,
+                   help="a robot shipped in purpose_robot/robots: its two files (reference_arm is the default "
+                   "without robot parameters); not with --robot, --actuators")
     p.add_argument("--bag", type=Path, metavar="DIR", help="record every topic into this rosbag2 (MCAP) bag")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--realtime", dest="sim_time", action="store_false", help="real time (default)")
@@ -265,6 +277,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                                     or args.scenario is not None):
         p.error("--phases sets the task, grid and target from its phases: "
                 "not with --request, --task, --target, --grid, --scenario")
+    if args.target is not None and len(args.target) not in (2, 3):
+        p.error(f"--target takes X Y (or X Y Z for a spatial robot), got {len(args.target)} numbers")
     if args.scenario_data is not None and args.scenario is None:
         p.error("--scenario-data needs --scenario")
     if not 0 <= args.domain_id <= 232:
@@ -284,6 +298,96 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.startup_timeout is None:
         args.startup_timeout = COMPILED_STARTUP_TIMEOUT_S if args.compiled_planner else STARTUP_TIMEOUT_S
     return args
+
+
+SHIPPED_ROBOTS = ("reference_arm", "planar4_arm", "panda")
+# Options that run the reference arm only (issue 14's scenarios and re-planning, the restart's
+# re-plan): refused with another robot rather than run with the wrong model.
+REFERENCE_ONLY_OPTIONS = (("scenario", "--scenario"), ("replan", "--replan"), ("restart_failed", "--restart-failed"))
+
+
+class RobotArgumentError(ValueError):
+    """--robot / --actuators / --robot-name cannot be used as given (the message says why, one line)."""
+
+
+def robot_files(args: argparse.Namespace) -> tuple[Path, Path] | None:
+    """The (URDF, actuator file) of the options, or None for the reference arm's defaults.
+
+    Raises:
+        RobotArgumentError: one of --robot / --actuators without the other, --robot-name with them,
+            or a file that does not exist.
+    """
+    urdf, act, name = getattr(args, "robot", None), getattr(args, "actuators", None), getattr(args, "robot_name", None)
+    if name is not None:
+        if urdf is not None or act is not None:
+            raise RobotArgumentError("--robot-name names the files itself: not with --robot, --actuators")
+        if name == "reference_arm":
+            return None
+        from purpose_robot.robot_files import ROBOTS_DIR
+
+        return ROBOTS_DIR / f"{name}.urdf", ROBOTS_DIR / f"{name}.actuators.yaml"
+    if urdf is None and act is None:
+        return None
+    if urdf is None or act is None:
+        raise RobotArgumentError("--robot and --actuators go together (a robot is a URDF plus an actuator file)")
+    for flag, path in (("--robot", urdf), ("--actuators", act)):
+        if not Path(path).is_file():
+            raise RobotArgumentError(f"{flag} {path}: no such file")
+    return Path(urdf).resolve(), Path(act).resolve()
+
+
+def load_run_robot(args: argparse.Namespace) -> Any:
+    """The ``RobotModel`` of the options (None: the reference arm, every node at its default),
+    checked against the other options; sets ``args.robot_model``.
+
+    Raises:
+        RobotArgumentError: the files (the loader's message), a start or target of the wrong size,
+            or an option that runs the reference arm only.
+    """
+    files = robot_files(args)
+    args.robot_model = None
+    if files is None:
+        if getattr(args, "target", None) is not None and len(args.target) != 2:
+            raise RobotArgumentError(f"--target: the reference arm is planar: X Y, got {len(args.target)} numbers")
+        return None
+    from purpose_robot.robot_files import RobotFileError, load_robot
+
+    try:
+        model = load_robot(*files)
+    except (RobotFileError, OSError) as exc:
+        raise RobotArgumentError(f"robot files refused: {' '.join(str(exc).split())}") from None
+    for attr, flag in REFERENCE_ONLY_OPTIONS:
+        if getattr(args, attr, None):
+            raise RobotArgumentError(f"{flag} runs the reference arm only (issue 14's code paths): not with "
+                                     f"--robot / --robot-name")
+    dims = 2 if model.planar is not None else 3
+    if getattr(args, "target", None) is not None and len(args.target) != dims:
+        what = "planar: X Y" if dims == 2 else "spatial: X Y Z"
+        raise RobotArgumentError(f"--target: {model.name} is {what}, got {len(args.target)} numbers")
+    start = getattr(args, "start", None)
+    if start is not None and start != ["current"] and len(start) != model.n_joints:
+        raise RobotArgumentError(f"--start: {model.name} has {model.n_joints} joints, got {len(start)} angles")
+    args.robot_model = model
+    return model
+
+
+def robot_request_defaults(model: Any, task: str) -> dict[str, Any]:
+    """The planner's defaults of a ``task`` for another robot than the reference arm, as request
+    fields (``purpose_planner.tasks.PlanRequest.for_robot``: the start, hanging for a planar arm
+    and the ready pose of a spatial one; the strong / blend target; a spatial arm's payload).
+    run_stack writes them into the request, so the driver starts where the plan starts, the
+    tracker carries the planned payload and the summary judges the planner's target."""
+    from purpose_planner.tasks import PlanRequest
+
+    if not hasattr(PlanRequest, "for_robot"):
+        raise RobotArgumentError("this planner plans the reference arm only (no PlanRequest.for_robot)")
+    pr = PlanRequest(task=task).for_robot(model)
+    out: dict[str, Any] = {"start_q_rad": [float(v) for v in pr.start_q_rad]}
+    if pr.payload_kg is not None:
+        out["payload_kg"] = float(pr.payload_kg)
+    if pr.target_m is not None and task != "fast":
+        out["target_m"] = [float(v) for v in pr.target_m]
+    return out
 
 
 def build_request(args: argparse.Namespace, request_id: str) -> dict[str, Any]:
@@ -310,8 +414,13 @@ def build_request(args: argparse.Namespace, request_id: str) -> dict[str, Any]:
             req["target_m"] = list(args.target)
         if args.grid is not None:
             req["grid"] = args.grid
+        model = getattr(args, "robot_model", None)
         if getattr(args, "start", None) is not None:
-            req["start_q_rad"] = _start_arg(args.start)
+            req["start_q_rad"] = _start_arg(args.start, 3 if model is None else model.n_joints)
+    model = getattr(args, "robot_model", None)
+    if model is not None:  # another robot: the planner's defaults written out (the driver starts there)
+        for key, value in robot_request_defaults(model, str(req.get("task", "strong"))).items():
+            req.setdefault(key, value)
     msgs_json.encode("planning_request", req)  # validates, refuses NaN
     return req
 
@@ -337,17 +446,18 @@ def _phases_request(args: argparse.Namespace, request_id: str) -> dict[str, Any]
     return msgs_json.decode("planning_request", json.dumps(req))
 
 
-def _start_arg(values: list[str]) -> str | list[float]:
-    """``--start current`` or ``--start Q1 Q2 Q3`` (rad) -> the request's ``start_q_rad``."""
+def _start_arg(values: list[str], n_joints: int = 3) -> str | list[float]:
+    """``--start current`` or ``--start Q1 .. Qn`` (rad, one per joint) -> the request's ``start_q_rad``."""
     if values == ["current"]:
         return "current"
     try:
         q = [float(v) for v in values]
     except ValueError:
         q = []
-    if len(q) != 3:
+    if len(q) != n_joints:
         raise msgs_json.MessageError("planning_request", "$.start_q_rad",
-                                     f"--start takes 'current' or three angles in rad, got {' '.join(values)!r}")
+                                     f"--start takes 'current' or {n_joints} angles in rad (one per joint), "
+                                     f"got {' '.join(values)!r}")
     return q
 
 
@@ -370,9 +480,11 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
     """argv of every node (the recorder separately)."""
     task = req.get("task", "strong")
     payload_kg = float(req.get("payload_kg", TASK_PAYLOAD_KG[task]))
-    start_q = req.get("start_q_rad", list(HANGING_Q))
+    model = getattr(args, "robot_model", None)
+    home = list(HANGING_Q) if model is None else robot_request_defaults(model, task)["start_q_rad"]
+    start_q = req.get("start_q_rad", home)
     if isinstance(start_q, str):  # "current": the driver starts where it always does
-        start_q = list(HANGING_Q)
+        start_q = home
     py = _graph.PYTHON
     sim = "true" if args.sim_time else "false"
     lockstep = "true" if getattr(args, "lockstep", False) else "false"
@@ -432,6 +544,13 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
             planner += ["-p", f"replan_method:={args.replan_method}"]
         tracker += ["-p", "drop_late_trajectories:=true"]
     viz = {"viz": [py, "-m", "purpose_viz"]} if getattr(args, "markers", False) else {}
+    if model is not None:  # the robot's two files, to every node (the estimator runs in the tracker)
+        files = ["-p", f"robot_urdf:={model.urdf_path}", "-p", f"robot_actuators:={model.actuators_path}"]
+        driver += files
+        tracker += files
+        planner += files
+        if viz:
+            viz["viz"] += ["--ros-args", *files]
     if separate:
         return {
             "driver": [py, "-m", "sea_driver_sim", "--ros-args", *driver],
@@ -446,19 +565,42 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
     }
 
 
-def check_child_parameters(cmds: dict[str, list[str]]) -> None:
-    """Every ``-p [node:]name:=value`` of the children against the nodes' parameter tables
-    (``purpose_ros.params``): an unknown name or a value out of range stops the run before any
-    process starts, with the node's own message. Raises ``purpose_ros.params.InvalidParameter``."""
+def _node_tables() -> tuple[dict[str, Any], dict[str, tuple[str, ...]]]:
+    """Every node's parameter table by node name, and the nodes of each child."""
     from purpose_control.node import PARAMETERS as TRACKER
     from purpose_planner.node import PARAMETERS as PLANNER
-    from purpose_ros.params import InvalidParameter, check_override
     from purpose_viz.node import PARAMETERS as VIZ
     from sea_driver_sim.node import PARAMETERS as DRIVER
 
     tables = {"sea_driver_sim": DRIVER, "tracker": TRACKER, "planner": PLANNER, "purpose_viz": VIZ}
     by_child = {"rt_host": ("sea_driver_sim", "tracker"), "driver": ("sea_driver_sim",),
                 "tracker": ("tracker",), "planner": ("planner",), "viz": ("purpose_viz",)}
+    return tables, by_child
+
+
+def check_robot_support(cmds: dict[str, list[str]]) -> None:
+    """With another robot: every node of the run must take its files (a ``robot_urdf`` row in its
+    parameter table); a node that does not yet (it would run the reference arm) is refused by name.
+
+    Raises:
+        RobotArgumentError: the first such node."""
+    tables, by_child = _node_tables()
+    for child, cmd in cmds.items():
+        if not any("robot_urdf:=" in a for a in cmd):
+            continue
+        for node in by_child.get(child, ()):
+            if not any(prm.name == "robot_urdf" for prm in tables[node]):
+                raise RobotArgumentError(f"the {node} node takes no robot files yet (no robot_urdf parameter): "
+                                         f"it runs the reference arm only")
+
+
+def check_child_parameters(cmds: dict[str, list[str]]) -> None:
+    """Every ``-p [node:]name:=value`` of the children against the nodes' parameter tables
+    (``purpose_ros.params``): an unknown name or a value out of range stops the run before any
+    process starts, with the node's own message. Raises ``purpose_ros.params.InvalidParameter``."""
+    from purpose_ros.params import InvalidParameter, check_override
+
+    tables, by_child = _node_tables()
     for child, cmd in cmds.items():
         nodes = by_child.get(child)
         if nodes is None:  # not a ROS node with a table (the recorder)
@@ -559,6 +701,7 @@ def make_monitor(rclpy: Any) -> Any:
             self.scenario_pubs: dict[str, Any] = {}
             self.joint_raw: list[bytes] = []
             self.cmd_raw: list[bytes] = []
+            self.joint_names: tuple[str, ...] = tuple(JOINT_NAMES)  # the robot's (run_stack --robot)
             self.record_streams = False
             self._stream_qos = stream_qos
             self.request_pub = self.create_publisher(String, "/planner/request", latched)
@@ -697,11 +840,13 @@ def make_monitor(rclpy: Any) -> Any:
                 self.diag_history.append((float(st), float(f[0]), float(f[1]), float(pl)))
 
         def joint_samples(self) -> dict[str, np.ndarray]:
-            """Recorded /joint_states as arrays: t_s (n,), q, qd, effort (n, 3), sorted by stamp."""
-            return _decode_states([deserialize_message(b, JointState) for b in list(self.joint_raw)])
+            """Recorded /joint_states as arrays: t_s (k,), q, qd, effort (k, n joints), sorted by stamp."""
+            return _decode_states([deserialize_message(b, JointState) for b in list(self.joint_raw)],
+                                  self.joint_names)
 
         def command_samples(self) -> dict[str, np.ndarray]:
-            return _decode_states([deserialize_message(b, JointState) for b in list(self.cmd_raw)])
+            return _decode_states([deserialize_message(b, JointState) for b in list(self.cmd_raw)],
+                                  self.joint_names)
 
         def send(self, req: dict[str, Any]) -> None:
             self.request_pub.publish(String(data=msgs_json.encode("planning_request", req)))
@@ -709,25 +854,29 @@ def make_monitor(rclpy: Any) -> Any:
     return Monitor
 
 
-def _decode_states(msgs: list[Any]) -> dict[str, np.ndarray]:
+def _decode_states(msgs: list[Any], joint_names: tuple[str, ...] | list[str] = tuple(JOINT_NAMES)
+                   ) -> dict[str, np.ndarray]:
+    """JointState messages -> t_s (k,), q, qd, effort (k, n) in the order of ``joint_names`` (the
+    robot's, from its URDF); a message without all of them is skipped."""
+    n = len(joint_names)
     rows_t: list[float] = []
     rows_q: list[list[float]] = []
     rows_qd: list[list[float]] = []
     rows_e: list[list[float]] = []
     for m in msgs:
         try:
-            idx = [list(m.name).index(j) for j in JOINT_NAMES]
+            idx = [list(m.name).index(j) for j in joint_names]
         except ValueError:
             continue
         rows_t.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
         for rows, arr in ((rows_q, m.position), (rows_qd, m.velocity), (rows_e, m.effort)):
             a = list(arr)
-            rows.append([a[i] for i in idx] if len(a) == len(m.name) else [math.nan] * 3)
+            rows.append([a[i] for i in idx] if len(a) == len(m.name) else [math.nan] * n)
     t = np.array(rows_t)
     order = np.argsort(t, kind="stable")
     out = {"t_s": t[order]}
     for key, rows in (("q", rows_q), ("qd", rows_qd), ("effort", rows_e)):
-        out[key] = np.array(rows, dtype=float).reshape(-1, 3)[order]
+        out[key] = np.array(rows, dtype=float).reshape(-1, n)[order]
     return out
 
 
@@ -800,6 +949,7 @@ def summarise(
     tol_m: float = TARGET_TOLERANCE_M,
     realtime: bool = True,
     counters_at_start: tuple[dict[str, Any] | None, dict[str, Any] | None] = (None, None),
+    robot: Any = None,
 ) -> dict[str, Any]:
     """Planned vs measured figures of one run.
 
@@ -811,8 +961,12 @@ def summarise(
         driver_diag, tracker_status: the last ones of the run; counters_at_start: the ones at the
             execution start (deadline counters are reported as the difference).
         realtime: False in simulated time (wall-clock deadline counters left out).
+        robot: the run's ``RobotModel`` (run_stack --robot; None: the reference arm): joint count,
+            EE kinematics (2-D planar, 3-D spatial), actuators; ``robot`` and ``joint_names`` in the
+            summary name it.
     """
     m = result.get("metrics", {})
+    n = int(ref["q"].shape[1]) if ref["q"].ndim == 2 else 3
     T = float(ref["t_s"][-1])
     in_exec = (joints["t_s"] >= t0_s) & (joints["t_s"] <= t0_s + T)
     tj, qj, qdj, ej = (joints[k][in_exec] for k in ("t_s", "q", "qd", "effort"))
@@ -837,15 +991,19 @@ def summarise(
         "commanded_rms_torque_nm": _rms_torque_nm(tc, ec) if len(ec) > 1 else None,
     }
     if len(tj):
-        q_ref = np.stack([np.interp(tj - t0_s, ref["t_s"], ref["q"][:, i]) for i in range(3)], axis=1)
+        q_ref = np.stack([np.interp(tj - t0_s, ref["t_s"], ref["q"][:, i]) for i in range(n)], axis=1)
         err = qj - q_ref
         summary["rms_tracking_error_rad"] = float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
         summary["max_abs_tracking_error_rad"] = np.abs(err).max(axis=0).tolist()
     after = joints["t_s"] >= t0_s
-    p_all = _graph.ee_position_m(joints["q"][after])
+    p_all = _graph.ee_position_m(joints["q"][after], robot)
     t_all = joints["t_s"][after] - t0_s
+    if robot is not None:
+        summary["robot"] = {"name": robot.name, "urdf": robot.urdf_path, "actuators": robot.actuators_path,
+                            "n_joints": robot.n_joints, "planar": robot.planar is not None}
+    summary["joint_names"] = list(JOINT_NAMES if robot is None else robot.joint_names)
     if task != "fast" and len(p_all):
-        target = np.array(req.get("target_m", UPRIGHT_TARGET_M), dtype=float)
+        target = np.array(run_target_m(req, result, robot), dtype=float)
         dist = np.linalg.norm(p_all - target, axis=1)
         summary["target_m"] = target.tolist()
         summary["planned_final_ee_error_m"] = m.get("target_error_m")
@@ -862,17 +1020,19 @@ def summarise(
         # The measured spring torque against the actuators' torque-speed envelope at the measured
         # speed (zero acceleration), over the execution and the settling after it (a braking spike
         # at the end shows here): the largest excess per joint, Nm and % of the continuous torque.
-        robot = REFERENCE_ROBOT
-        excess = envelope_excess(robot, joints["effort"][after], joints["qd"][after], np.zeros(3))
+        # (envelope_excess reads only the actuators, which a RobotModel has too)
+        arm: Any = REFERENCE_ROBOT if robot is None else robot
+        u_max = np.asarray(REFERENCE_ROBOT.u_max if robot is None else robot.u_max_nm, dtype=float)
+        excess = envelope_excess(arm, joints["effort"][after], joints["qd"][after], np.zeros(n))
         worst = np.maximum(excess.max(axis=0), 0.0)
         summary["envelope_excess_max_nm"] = worst.tolist()
-        summary["envelope_excess_max_pct"] = (100.0 * worst / robot.u_max).tolist()
+        summary["envelope_excess_max_pct"] = (100.0 * worst / u_max).tolist()
         summary["measured_peak_abs_torque_with_settling_nm"] = np.abs(joints["effort"][after]).max(axis=0).tolist()
     release = m.get("release")
     if task == "fast" and len(tj) and isinstance(release, dict) and release.get("time_s") is not None:
         # a throw that brakes after the release: measured at the planned release time
         tr_s = float(release["time_s"])
-        v_all = _graph.ee_velocity_mps(joints["q"][after], joints["qd"][after])
+        v_all = _graph.ee_velocity_mps(joints["q"][after], joints["qd"][after], robot)
         i_rel = int(np.argmin(np.abs(t_all - tr_s)))
         summary["planned_release"] = {k: release.get(k) for k in ("time_s", "speed_mps", "angle_deg")}
         summary["measured_release_speed_mps"] = float(np.linalg.norm(v_all[i_rel]))
@@ -881,11 +1041,11 @@ def summarise(
         if m.get("release_speed_bound_mps") is not None:
             summary["release_speed_bound_mps"] = m.get("release_speed_bound_mps")
     if task == "fast" and len(tj):
-        v = _graph.ee_velocity_mps(qj, qdj)
+        v = _graph.ee_velocity_mps(qj, qdj, robot)
         speed = np.linalg.norm(v, axis=1)
         i_end = int(np.argmin(np.abs(tj - (t0_s + T))))
         planned_v = m.get("ee_final_velocity_mps")
-        summary["planned_final_ee_speed_mps"] = None if planned_v is None else float(np.hypot(*planned_v))
+        summary["planned_final_ee_speed_mps"] = None if planned_v is None else float(np.linalg.norm(planned_v))
         summary["planned_final_ee_direction_deg"] = (
             None if planned_v is None else math.degrees(math.atan2(planned_v[1], planned_v[0]))
         )
@@ -896,6 +1056,21 @@ def summarise(
         summary["measured_final_sample_offset_s"] = float(tj[i_end] - (t0_s + T))
     summary["deadline_misses"] = deadline_misses((driver_diag, tracker_status), counters_at_start, realtime)
     return summary
+
+
+def run_target_m(req: dict[str, Any], result: dict[str, Any], robot: Any = None) -> list[float]:
+    """The EE target the run is judged by: the request's ``target_m``; without one, the reference
+    arm's upright target, or for another robot the planner's (its result's ``metrics.target_m``, else
+    the plan's final EE position ``metrics.ee_final_position_m``: the planner ends at its target)."""
+    if "target_m" in req:
+        return [float(v) for v in req["target_m"]]
+    if robot is None:
+        return list(UPRIGHT_TARGET_M)
+    m = result.get("metrics", {})
+    for key in ("target_m", "ee_final_position_m"):
+        if isinstance(m.get(key), list):
+            return [float(v) for v in m[key]]
+    raise GraphError("the planner's result names no target (metrics.target_m) for this robot: give --target")
 
 
 def _fmt(x: Any, unit: str = "", nd: int = 3) -> str:
@@ -1126,7 +1301,15 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_NETWORK
     request_id = f"run_stack-{os.getpid()}-{int(time.time())}"
     try:
+        load_run_robot(args)
+    except RobotArgumentError as exc:
+        print(f"run_stack: bad robot: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
         req = build_request(args, request_id)
+    except RobotArgumentError as exc:
+        print(f"run_stack: bad robot: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except (msgs_json.MessageError, OSError) as exc:
         print(f"error: bad planning request: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -1136,6 +1319,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"error: bag folder {args.bag} exists already", file=sys.stderr)
             return EXIT_USAGE
     try:  # before any DDS configuration: reading the tables imports the node modules
+        check_robot_support(child_commands(args, req))
+    except RobotArgumentError as exc:
+        print(f"run_stack: bad robot: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
         check_child_parameters(child_commands(args, req))
     except ValueError as exc:
         print(f"run_stack: invalid node parameter: {exc}", file=sys.stderr)
@@ -1241,6 +1429,9 @@ def run(args: argparse.Namespace) -> int:
             "--plot",
             str(args.bag / "analysis.png"),
         ]
+        model = getattr(args, "robot_model", None)
+        if model is not None:  # the run's robot: its joints, kinematics and actuators
+            cmd += ["--robot", model.urdf_path, "--actuators", model.actuators_path]
         print(f"running {' '.join(cmd[1:])}", file=sys.stderr)
         rc = subprocess.run(cmd, env=localhost.child_env(args.domain_id), check=False, timeout=300).returncode
         if rc != 0:
@@ -1307,6 +1498,11 @@ def _run_steps(
     scenario = _scenarios.SCENARIOS[args.scenario] if getattr(args, "scenario", None) else None
     if scenario is not None:
         monitor.make_scenario_publishers()
+    model = getattr(args, "robot_model", None)
+    if model is not None:
+        monitor.joint_names = tuple(model.joint_names)
+        print(f"robot: {model.name} ({model.n_joints} joints, {'planar' if model.planar is not None else 'spatial'}; "
+              f"{model.urdf_path}, {model.actuators_path})", file=sys.stderr)
     for name, cmd in child_commands(args, req).items():
         stack.start(name, cmd)
 
@@ -1473,7 +1669,7 @@ def _run_steps(
     )
     summary = summarise(task, req, result, ref, joints, cmds, t0, t_hold, monitor.diagnostics_last,
                         monitor.tracker_last, realtime=not args.sim_time,
-                        counters_at_start=(diag_start, first_exec))
+                        counters_at_start=(diag_start, first_exec), robot=getattr(args, "robot_model", None))
     summary["clock"] = ("lockstep" if args.lockstep else "sim") if args.sim_time else "realtime"
     if args.sim_time and not args.lockstep:
         summary["sim_speed_target"] = args.sim_speed
@@ -1487,7 +1683,7 @@ def _run_steps(
     summary["replan"]["enabled"] = bool(getattr(args, "replan", False))
     summary["scenario"] = None if scenario is None else scenario.name
     final_target = (scenario.final_target_m if scenario is not None
-                    else tuple(req.get("target_m", UPRIGHT_TARGET_M)))
+                    else tuple(run_target_m(req, result, getattr(args, "robot_model", None))))
     p_final = summary.get("measured_final_ee_position_m")
     summary["final_target_m"] = None if task == "fast" else list(final_target)
     summary["final_ee_error_m"] = (None if task == "fast" or p_final is None
