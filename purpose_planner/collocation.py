@@ -50,6 +50,11 @@ The pose terms are weights that steer the pose, not a physical quantity. Integra
 collocation points instead (measured, reference tasks, constant torque): strong and fast end at
 the same plans (2.961 s; 1.387 vs 1.386 s), blend at another of its many local optima, and the
 blend solve takes 1.5x as long (d pose and normaliser evaluations per interval instead of one).
+``options.pose_quadrature = "collocation"`` (off by default) integrates them so: Gauss weights at
+the d Legendre points, the torque interpolated, v_m the direction of the EE velocity (h J qd, the
+same regulariser); the knot rule is exploited between knots on blend (its default plan's pose
+terms integrated on the interpolant are 23 % above the NLP's sum; docs/planner.md, "Plans near
+the optimum").
 
 The solvers see the NLP stage by stage (see ``build_transcription``), the layout fatrop's
 Riccati-based linear algebra exploits; the planner works in the layout below and converts at
@@ -92,6 +97,10 @@ FATROP_RETRY_OPTIONS: dict[str, dict[str, float]] = {
     "fatrop_mu1": {"mu_init": 1.0},
 }
 JIT_FLAGS = ("-O1",)     # -O1: 4-5x faster than CasADi's virtual machine; -O2 compiles far longer
+# Gauss-Legendre weights on [0, 1] of the d Legendre collocation points (the pose terms'
+# "collocation" quadrature, options.pose_quadrature)
+GAUSS_WEIGHTS = {d: np.polynomial.legendre.leggauss(d)[1] / 2.0 for d in range(1, 10)}
+POSE_QUADRATURES = ("knot", "collocation")
 OBJECTIVE_SCALE = 1e-3  # the Table I costs are O(1e4); IPOPT converges better near O(10)
 N_PARAM = 2 + 1 + 2 + 7  # target (2), payload (1), force direction (2), weights (7)
 TORQUE_INTERPOLATIONS = ("linear", "constant")
@@ -325,6 +334,8 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         raise ValueError(f"force_margin must be one of {FORCE_MARGINS}, got {force_margin!r}")
     if direction not in DIRECTION_MODES:
         raise ValueError(f"direction must be one of {DIRECTION_MODES}, got {direction!r}")
+    if options.pose_quadrature not in POSE_QUADRATURES:
+        raise ValueError(f"pose_quadrature must be one of {POSE_QUADRATURES}, got {options.pose_quadrature!r}")
     if phases is not None:
         if force_margin is not None:
             raise ValueError("force_margin is not available with phases")
@@ -482,19 +493,38 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
                 force = payload * a_k - load
                 w_f = w_f * ca.sqrt(ca.dot(force, force) + 1.0) / ca.sqrt(ca.dot(load, load) + 1.0)
                 w_v = w_v * ca.sqrt(ca.dot(pd_k, pd_k) + options.direction_eps_m**2) / MAGNITUDE_SPEED_MPS
-            if normaliser is not None and kind == "blend":
-                # The relative radii divide by the neighbourhood maximum at each grid point (the
-                # knot), as in the paper.
-                log_alpha_max, log_beta_max = normaliser.log_max_radii(model.fk(q_k[0:3]), v_m, fdir)
-                alpha_max, beta_max = ca.exp(log_alpha_max), ca.exp(log_beta_max)
-            if kind == "strong":
-                cost += w_f * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir)
-            elif kind == "fast":
-                cost += w_v * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m)
-            else:
-                # 1 / alpha_bar = alpha_max(p, v) / alpha(q, v); the same for beta
-                cost += w_v * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m) * alpha_max
-                cost += w_f * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * beta_max
+            # (point weight, state, torque / u_max, motion direction) of each pose-term evaluation
+            # (options.pose_quadrature): the knot (the paper's), or the d Legendre points with
+            # their Gauss weights, the torque interpolated and v_m the EE velocity's direction
+            nq = len(qd_max)
+            evals = [(1.0, q_k, ub, v_m)]
+            if options.pose_quadrature == "collocation":
+                evals = []
+                for j in range(1, d + 1):
+                    x_j = pts[j]
+                    v_j = v_m
+                    if direction == "next_point":
+                        dp_j = model.jac(x_j[0:nq]) @ x_j[nq:2 * nq] * h
+                        v_j = dp_j / ca.sqrt(ca.dot(dp_j, dp_j) + options.direction_eps_m**2)
+                    evals.append((float(GAUSS_WEIGHTS[d][j - 1]), x_j,
+                                  ub0 + tau[j] * (ub1 - ub0) if linear else ub1, v_j))
+            for weight, x_e, ub, v_m in evals:
+                if x_e is not q_k:
+                    qdbar = x_e[nq:2 * nq] / qd_max
+                    Jq = model.jac(x_e[0:nq])
+                if normaliser is not None and kind == "blend":
+                    # The relative radii divide by the neighbourhood maximum at each grid point (the
+                    # knot), as in the paper (or at each collocation point).
+                    log_alpha_max, log_beta_max = normaliser.log_max_radii(model.fk(x_e[0:nq]), v_m, fdir)
+                    alpha_max, beta_max = ca.exp(log_alpha_max), ca.exp(log_beta_max)
+                if kind == "strong":
+                    cost += weight * w_f * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir)
+                elif kind == "fast":
+                    cost += weight * w_v * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m)
+                else:
+                    # 1 / alpha_bar = alpha_max(p, v) / alpha(q, v); the same for beta
+                    cost += weight * w_v * ca.dot(qdbar, qdbar) * mp.inv_alpha(Jq, v_m) * alpha_max
+                    cost += weight * w_f * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * beta_max
         path += [sum(to_bernstein[k, r] * pts[r] for r in range(d + 1)) for k in range(d - 1)]
         path += env
         nxt = [x_end, xk[6:6 + P]] + ([ub1] if linear else [])
