@@ -1036,7 +1036,7 @@ def summarise(
         i_rel = int(np.argmin(np.abs(t_all - tr_s)))
         summary["planned_release"] = {k: release.get(k) for k in ("time_s", "speed_mps", "angle_deg")}
         summary["measured_release_speed_mps"] = float(np.linalg.norm(v_all[i_rel]))
-        summary["measured_release_angle_deg"] = math.degrees(math.atan2(v_all[i_rel, 1], v_all[i_rel, 0]))
+        summary["measured_release_angle_deg"] = _direction_deg(v_all[i_rel])
         summary["measured_release_sample_offset_s"] = float(t_all[i_rel] - tr_s)
         if m.get("release_speed_bound_mps") is not None:
             summary["release_speed_bound_mps"] = m.get("release_speed_bound_mps")
@@ -1047,15 +1047,24 @@ def summarise(
         planned_v = m.get("ee_final_velocity_mps")
         summary["planned_final_ee_speed_mps"] = None if planned_v is None else float(np.linalg.norm(planned_v))
         summary["planned_final_ee_direction_deg"] = (
-            None if planned_v is None else math.degrees(math.atan2(planned_v[1], planned_v[0]))
+            None if planned_v is None else _direction_deg(planned_v)
         )
         summary["measured_final_ee_speed_mps"] = float(speed[i_end])
-        summary["measured_final_ee_direction_deg"] = math.degrees(math.atan2(v[i_end, 1], v[i_end, 0]))
+        summary["measured_final_ee_direction_deg"] = _direction_deg(v[i_end])
         summary["measured_peak_ee_speed_mps"] = float(speed.max())
         summary["measured_time_of_peak_speed_s"] = float(tj[int(np.argmax(speed))] - t0_s)
         summary["measured_final_sample_offset_s"] = float(tj[i_end] - (t0_s + T))
     summary["deadline_misses"] = deadline_misses((driver_diag, tracker_status), counters_at_start, realtime)
     return summary
+
+
+def _direction_deg(v: Any) -> float:
+    """The direction of an EE velocity, deg: from +x toward +y (up) for a planar arm; for a
+    spatial one (3 components) its elevation above the horizontal x-y plane (z up)."""
+    v = [float(x) for x in v]
+    if len(v) == 3:
+        return math.degrees(math.atan2(v[2], math.hypot(v[0], v[1])))
+    return math.degrees(math.atan2(v[1], v[0]))
 
 
 def run_target_m(req: dict[str, Any], result: dict[str, Any], robot: Any = None) -> list[float]:
