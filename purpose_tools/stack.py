@@ -65,6 +65,9 @@ STARTUP_TIMEOUT_S = 120.0  # every node up and the planner's solvers built
 COMPILED_STARTUP_TIMEOUT_S = 1200.0  # ... compiled: a machine's first run compiles them (minutes)
 PLAN_TIMEOUT_S = 240.0  # the planner's answer
 EXECUTION_START_TIMEOUT_S = 30.0  # tracker in "executing" after the plan was published
+# ... another robot's first trajectory on a machine compiles its gain linearisation (gcc, once,
+# cached in ~/.cache/purpose; the Panda's: about 5 min at load 10, docs/purpose_control.md)
+ROBOT_EXECUTION_START_TIMEOUT_S = 900.0
 SETTLE_S = 1.0  # measured time (sim or real) after the tracker holds, before measuring the final pose
 TARGET_TOLERANCE_M = 0.02  # "at the target" for the time-to-target figure
 RECORDER_START_TIMEOUT_S = 20.0
@@ -1618,7 +1621,7 @@ def _run_steps(
     stack.wait_for(
         "the tracker to start executing",
         executing_seen,
-        EXECUTION_START_TIMEOUT_S,
+        EXECUTION_START_TIMEOUT_S if getattr(args, "robot_model", None) is None else ROBOT_EXECUTION_START_TIMEOUT_S,
         lambda el: f"waiting for the tracker... {el:.1f} s (state {state_now()})",
     )
     wall_exec, first_exec = next(
