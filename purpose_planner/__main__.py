@@ -1,13 +1,19 @@
 """Command line of the planning core (no ROS graph needed).
 
-    python -m purpose_planner plan --task strong [--payload KG] [--target X Y] [--grid N]
-                                   [--guess-end Q1 Q2 Q3] [--guess-bend B2 B3] [--guess-duration S]
+    python -m purpose_planner plan --task strong [--payload KG] [--target X Y [Z]] [--grid N]
+                                   [--robot ARM.urdf --actuators ARM.yaml] [--release-direction X Y Z]
+                                   [--guess-end Q1 .. Qn] [--guess-bend B2 .. Bn] [--guess-duration S]
                                    [--force-margin M [--force-margin-on-path]]
                                    [--direction-mode toward_target] [--pose-magnitude]
                                    [--out plan.json] [--plot plan.png] [--quiet]
     python -m purpose_planner plan --phases FILE [--payload KG] [--start Q1 Q2 Q3] [--out ...]
                                    # stages with their own purpose, solved as one optimisation
     python -m purpose_planner poses [--plot-dir DIR]      # kinematic pose selection, Figs. 2-3
+
+Vectors are sized by the robot (default: the reference arm, 3 joints, planar): joint vectors
+(--start, --guess-end) one value per joint, --guess-bend one per joint after the first, points and
+forces (--target, --force) 2 values (x, y) for a planar arm and 3 (x, y, z) for a spatial one; a
+mismatch is a clear error (exit 2).
 
 A solve longer than 0.5 s prints the solver's progress on stderr every 0.5 s (--quiet: none).
 
@@ -25,8 +31,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from purpose_planner.arm import Arm
     from purpose_planner.planner import Planner
-    from purpose_robot.description import Robot
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -59,19 +65,27 @@ def _parser() -> argparse.ArgumentParser:
                    help="weight the pose terms by the required force / speed magnitude at each knot")
     p.add_argument("--payload", type=_finite_float, default=None, metavar="KG",
                    help="EE payload in kg (default: 6 strong/blend, 2 fast)")
-    p.add_argument("--target", type=_finite_float, nargs=2, default=None, metavar=("X", "Y"),
-                   help="EE target in m (default: upright 0 0.86; not used by fast)")
-    p.add_argument("--start", type=_finite_float, nargs=3, default=None, metavar=("Q1", "Q2", "Q3"),
-                   help="start joint angles in rad, at rest (default: hanging 0 0 0)")
-    p.add_argument("--grid", type=int, default=20, metavar="N", help="collocation intervals (default 20)")
+    p.add_argument("--target", type=_finite_float, nargs="+", default=None, metavar="X",
+                   help="EE target in m, X Y (planar) or X Y Z (spatial) (default: the reference arm's upright "
+                        "0 0.86, another planar arm's upright at full reach, a spatial arm's in front and above; "
+                        "not used by fast)")
+    p.add_argument("--start", type=_finite_float, nargs="+", default=None, metavar="Q",
+                   help="start joint angles in rad, one per joint, at rest (default: hanging 0 .. 0; a spatial "
+                        "arm: its ready pose)")
+    p.add_argument("--release-direction", type=_finite_float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="fast task on a spatial arm: the release direction (normalised; default forward and up "
+                        "at 45 deg, 1 0 1)")
+    p.add_argument("--grid", type=int, default=None, metavar="N",
+                   help="collocation intervals (default 20; another planar arm than a 3-joint one: 30)")
     p.add_argument("--degree", type=int, default=None, help="collocation degree (default 5)")
-    p.add_argument("--force", type=_finite_float, nargs=2, default=None, metavar=("FX", "FY"),
-                   help="expected external EE force in N (sets the strong-pose force direction)")
-    p.add_argument("--guess-end", type=_finite_float, nargs=3, default=None, metavar=("Q1", "Q2", "Q3"),
-                   help="initial guess: end of its joint-space path, rad (default: upright 3.14 0 0; "
+    p.add_argument("--force", type=_finite_float, nargs="+", default=None, metavar="F",
+                   help="expected external EE force in N, FX FY (planar) or FX FY FZ (spatial) (sets the "
+                        "strong-pose force direction)")
+    p.add_argument("--guess-end", type=_finite_float, nargs="+", default=None, metavar="Q",
+                   help="initial guess: end of its joint-space path, rad, one per joint (default: upright 3.14 0 0; "
                         "-3.14 0 0 swings the other way)")
-    p.add_argument("--guess-bend", type=_finite_float, nargs=2, default=None, metavar=("B2", "B3"),
-                   help="initial guess: extra bend of joints 2, 3 at mid-path, rad (default 0 0)")
+    p.add_argument("--guess-bend", type=_finite_float, nargs="+", default=None, metavar="B",
+                   help="initial guess: extra bend of joints 2..n at mid-path, rad (default 0 .. 0)")
     p.add_argument("--guess-duration", type=_finite_float, default=None, metavar="S",
                    help="initial guess: duration, s (default 3; fast 2)")
     p.add_argument("--weight", action="append", default=[], metavar="NAME=VALUE",
@@ -90,8 +104,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="write the plan JSON here")
     p.add_argument("--plot", type=Path, default=None, help="write a PNG of the plan here")
     p.add_argument("--robot", type=Path, default=None, metavar="ARM.urdf",
-                   help="plan for this robot's URDF (with --actuators; default: the reference arm); "
-                        "planning supports N=3 planar arms today (docs/robot_model.md)")
+                   help="plan for this robot's URDF (with --actuators; default: the reference arm): a planar "
+                        "arm in the reference convention (any number of links) or a spatial serial arm "
+                        "(docs/robot_model.md)")
     p.add_argument("--actuators", type=Path, default=None, metavar="ARM.yaml",
                    help="the robot's actuator file (with --robot)")
     k = sub.add_parser("poses", help="kinematic pose selection of sec. II-A (Figs. 2 and 3)")
@@ -115,14 +130,17 @@ def _summary(plan: object) -> str:
         peak = ", ".join(f"{x:.1f}" for x in m["peak_abs_torque_nm"])
         lines.append(f"  duration {m['duration_s']:.2f} s, peak |u| [{peak}] Nm, RMS {m['rms_torque_nm']:.1f} Nm")
         pF, vF = m["ee_final_position_m"], m["ee_final_velocity_mps"]
-        lines.append(f"  final EE ({pF[0]:.3f}, {pF[1]:.3f}) m, velocity ({vF[0]:.2f}, {vF[1]:.2f}) m/s, "
-                     f"speed {m['ee_final_speed_mps']:.2f} m/s")
+        lines.append(f"  final EE ({', '.join(f'{x:.3f}' for x in pF)}) m, velocity "
+                     f"({', '.join(f'{x:.2f}' for x in vF)}) m/s, speed {m['ee_final_speed_mps']:.2f} m/s")
         if "target_error_m" in m:
             lines.append(f"  target error {1000 * m['target_error_m']:.2f} mm; naive horizontal hold "
                          f"{m['naive_horizontal_hold_torque_nm']:.1f} Nm at joint 1")
         if "release" in m:
             r = m["release"]
-            lines.append(f"  release at t = {r['time_s']:.3f} s: {r['speed_mps']:.2f} m/s at {r['angle_deg']:.1f} deg, "
+            angle = (f"{r['angle_deg']:.1f} deg" if "direction_error_deg" not in r else
+                     f"{r['angle_deg']:.1f} deg elevation, {r['direction_error_deg']:.2f} deg from the "
+                     f"release direction")
+            lines.append(f"  release at t = {r['time_s']:.3f} s: {r['speed_mps']:.2f} m/s at {angle}, "
                          f"{100 * r['speed_mps'] / m['release_speed_bound_mps']:.1f} % of the "
                          f"{m['release_speed_bound_mps']:.2f} m/s the speed caps and the actuator envelope allow "
                          f"({m['release_pose_speed_limit_mps']:.2f} m/s at the release pose); then braking to rest")
@@ -134,7 +152,7 @@ def _summary(plan: object) -> str:
     return "\n".join(lines)
 
 
-def _planner(args: argparse.Namespace, robot: Robot) -> Planner:
+def _planner(args: argparse.Namespace, robot: Arm) -> Planner:
     """The planner of ``plan``: with the solver's progress on stderr unless --quiet."""
     from purpose_planner.collocation import OBJECTIVE_SCALE
     from purpose_planner.planner import Planner
@@ -146,8 +164,9 @@ def _planner(args: argparse.Namespace, robot: Robot) -> Planner:
                    progress=SolverProgress(objective_scale=OBJECTIVE_SCALE) if log else None)
 
 
-def _robot(args: argparse.Namespace) -> Robot:
+def _robot(args: argparse.Namespace) -> Arm:
     """The arm of ``--robot ARM.urdf --actuators ARM.yaml`` (both or neither; RobotFileError)."""
+    from purpose_planner.arm import planner_robot
     from purpose_robot.description import REFERENCE_ROBOT
     from purpose_robot.robot_files import RobotFileError, planning_robot
 
@@ -155,7 +174,7 @@ def _robot(args: argparse.Namespace) -> Robot:
         return REFERENCE_ROBOT
     if args.robot is None or args.actuators is None:
         raise RobotFileError("--robot ARM.urdf and --actuators ARM.yaml go together")
-    return planning_robot(args.robot, args.actuators)
+    return planner_robot(planning_robot(args.robot, args.actuators))
 
 
 def _plan(args: argparse.Namespace) -> int:
@@ -167,12 +186,14 @@ def _plan(args: argparse.Namespace) -> int:
     except ValueError as exc:  # a RobotFileError: what is wrong with the robot files
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    fields: dict[str, object] = {"task": args.task, "grid": args.grid}
+    from purpose_planner.arm import default_grid
+
+    fields: dict[str, object] = {"task": args.task, "grid": default_grid(robot) if args.grid is None else args.grid}
     try:
         if args.phases is not None:
             from purpose_planner.phases import load_request
 
-            if args.task is not None or args.grid != 20:
+            if args.task is not None or args.grid is not None:
                 raise PlanningError("--task and --grid are not used with --phases (each phase has its own)")
             fields = load_request(args.phases)
         elif args.task is None:
@@ -194,6 +215,14 @@ def _plan(args: argparse.Namespace) -> int:
         fields["degree"] = args.degree
     if args.force is not None:
         fields["external_force_n"] = list(args.force)
+    if args.release_direction is not None:
+        import numpy as np
+
+        norm = float(np.linalg.norm(args.release_direction))
+        if norm < 1e-9:
+            print("error: --release-direction: a direction, not the zero vector", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        fields["release_direction"] = [x / norm for x in args.release_direction]
     if args.force_margin is not None:
         fields["force_margin_m"] = args.force_margin
     if args.force_margin_on_path:
@@ -222,7 +251,7 @@ def _plan(args: argparse.Namespace) -> int:
     if args.plot is not None and plan.metrics:
         from purpose_planner.plotting import plot_plan
 
-        print(f"  plot written to {plot_plan(plan, args.plot, margin=PlannerOptions().envelope_margin)}")
+        print(f"  plot written to {plot_plan(plan, args.plot, robot=robot, margin=PlannerOptions().envelope_margin)}")
     return EXIT_OK if plan.ok else EXIT_FAILED
 
 

@@ -60,8 +60,9 @@ The solvers see the NLP stage by stage (see ``build_transcription``), the layout
 Riccati-based linear algebra exploits; the planner works in the layout below and converts at
 the solver boundary (``Transcription.to_nlp`` / ``from_nlp``).
 
-Decision vector ``w`` (all scaled ~1): [T_1..T_P (one per phase), X (N+1, 6), Xc (N, d, 6),
-Ubar (N+1, 3) linear / (N, 3) constant] with Ubar = u / u_max and N all intervals.
+Decision vector ``w`` (all scaled ~1): [T_1..T_P (one per phase), X (N+1, 2n), Xc (N, d, 2n),
+Ubar (N+1, n) linear / (N, n) constant] with Ubar = u / u_max, N all intervals and n the robot's
+joints (3 for the reference arm).
 """
 
 from __future__ import annotations
@@ -81,11 +82,10 @@ import casadi as ca
 import numpy as np
 
 from purpose_planner import manipulability as mp
+from purpose_planner.arm import Arm, is_spatial, planner_model, task_dims
 from purpose_planner.tasks import PlannerOptions
-from purpose_planner.workspace import radius_normaliser
-from purpose_robot.description import Robot
+from purpose_planner.workspace import radius_normaliser, radius_normaliser_3d
 from purpose_robot.envelope import envelope_rows, slope_nm_s
-from purpose_robot.model import arm_model
 
 QP_MAX_ITER = 100       # HPIPM iterations per QP of the SQP pass
 WARM_MU_INIT = 1e-4     # fatrop warm start: initial barrier parameter ...
@@ -102,7 +102,14 @@ JIT_FLAGS = ("-O1",)     # -O1: 4-5x faster than CasADi's virtual machine; -O2 c
 GAUSS_WEIGHTS = {d: np.polynomial.legendre.leggauss(d)[1] / 2.0 for d in range(1, 10)}
 POSE_QUADRATURES = ("knot", "collocation")
 OBJECTIVE_SCALE = 1e-3  # the Table I costs are O(1e4); IPOPT converges better near O(10)
-N_PARAM = 2 + 1 + 2 + 7  # target (2), payload (1), force direction (2), weights (7)
+N_PARAM = 2 + 1 + 2 + 7  # the reference arm's: target (2), payload (1), force direction (2), weights (7)
+N_RELEASE_PARAM = 9      # a spatial arm's fast task: release direction r (3), two unit normals of it (3 + 3)
+
+
+def n_base_param(n_joints: int = 3, dims: int = 2) -> int:
+    """Parameters of a task transcription before the optional ones: target (dims), payload,
+    force direction (dims), R_t, R_u (n_joints), R_v, R_pf, R_pv (N_PARAM for the reference arm)."""
+    return 2 * dims + 5 + n_joints
 TORQUE_INTERPOLATIONS = ("linear", "constant")
 FORCE_MARGINS = (None, "end", "path")   # where the disturbance margin holds (None: off)
 # Motion direction v_m of the velocity pose term (the paper's discussion): "next_point", from the
@@ -166,6 +173,8 @@ class Transcription:
     direction: str = "next_point"      # the motion direction of the velocity pose term (DIRECTION_MODES)
     magnitude: bool = False            # pose terms weighted by the required force / speed magnitude
     phases: tuple[PhaseSpec, ...] | None = None   # a request's phases (None: the task's own phases)
+    n_joints: int = 3                  # joints of the robot (q has n_joints entries, x = [q, qd] 2 n_joints)
+    dims: int = 2                      # task-space dimensions: 2 planar (x, y), 3 spatial (x, y, z)
 
     def __post_init__(self) -> None:
         if not self.phase_grid:
@@ -239,32 +248,32 @@ class Transcription:
 
     # --- layout of w ---------------------------------------------------------------
     def index(self) -> dict[str, Any]:
-        return _layout(self.grid, self.degree, self.n_phases, self.n_torque_knots)
+        return _layout(self.grid, self.degree, self.n_phases, self.n_torque_knots, self.n_joints)
 
     def unpack(self, w: np.ndarray) -> dict[str, Any]:
         ix = self.index()
-        N, d = self.grid, self.degree
+        N, d, n = self.grid, self.degree, self.n_joints
         T = np.asarray(w[ix["T"]:ix["X"]], dtype=float)
         return {
             "T": float(T.sum()),
             "durations": T,
-            "X": w[ix["X"]:ix["Xc"]].reshape(N + 1, 6),
-            "Xc": w[ix["Xc"]:ix["U"]].reshape(N, d, 6),
-            "Ubar": w[ix["U"]:ix["end"]].reshape(self.n_torque_knots, 3),
+            "X": w[ix["X"]:ix["Xc"]].reshape(N + 1, 2 * n),
+            "Xc": w[ix["Xc"]:ix["U"]].reshape(N, d, 2 * n),
+            "Ubar": w[ix["U"]:ix["end"]].reshape(self.n_torque_knots, n),
         }
 
     def pack(self, T: float | np.ndarray, X: np.ndarray, Xc: np.ndarray, Ubar: np.ndarray) -> np.ndarray:
         """w from the phases' durations (a number: one duration for every phase), the knots, the
-        collocation values and the torques (n_torque_knots, 3)."""
+        collocation values and the torques (n_torque_knots, n_joints)."""
         durations = np.broadcast_to(np.asarray(T, dtype=float).ravel(), (self.n_phases,))
         return np.concatenate([durations, np.ravel(X), np.ravel(Xc), np.ravel(Ubar)])
 
 
-def _layout(N: int, d: int, n_phases: int, n_uk: int) -> dict[str, int]:
+def _layout(N: int, d: int, n_phases: int, n_uk: int, n: int = 3) -> dict[str, int]:
     i_X = n_phases
-    i_Xc = i_X + (N + 1) * 6
-    i_U = i_Xc + N * d * 6
-    return {"T": 0, "X": i_X, "Xc": i_Xc, "U": i_U, "end": i_U + n_uk * 3}
+    i_Xc = i_X + (N + 1) * 2 * n
+    i_U = i_Xc + N * d * 2 * n
+    return {"T": 0, "X": i_X, "Xc": i_Xc, "U": i_U, "end": i_U + n_uk * n}
 
 
 EXPAND = True
@@ -278,8 +287,8 @@ def bernstein_matrix(s: np.ndarray, d: int) -> np.ndarray:
     return binom * s**k * (1.0 - s) ** (d - k)
 
 
-def envelope_bounds(robot: Robot, options: PlannerOptions) -> np.ndarray:
-    """(3,) bound b of the envelope rows |u + B a + c w| <= b per joint (``purpose_robot.envelope``),
+def envelope_bounds(robot: Arm, options: PlannerOptions) -> np.ndarray:
+    """(n,) bound b of the envelope rows |u + B a + c w| <= b per joint (``purpose_robot.envelope``),
     less the planner's headroom ``options.envelope_margin`` (a fraction of the peak torque)."""
     return np.array([envelope_rows(a, options.envelope_margin * a.peak_torque_nm)[0, 3] for a in robot.actuators])
 
@@ -303,7 +312,7 @@ def force_margin_rows(J: Any, margin_sq: Any) -> Any:
 
 
 def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: bool,
-                        robot: Robot, options: PlannerOptions, force_margin: str | None = None,
+                        robot: Arm, options: PlannerOptions, force_margin: str | None = None,
                         direction: str = "next_point", magnitude: bool = False,
                         phases: tuple[PhaseSpec, ...] | None = None) -> Transcription:
     """Build and compile the NLP; parameters are set per solve (see :data:`N_PARAM`).
@@ -325,6 +334,13 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     all of them, each phase with its own duration, pose terms, weights and end condition, the
     knots shared at the boundaries (state and torque continuous); its parameters are laid out as
     :data:`PHASE_PAR0` + :data:`PHASE_NPAR` per phase. ``task`` is then only the plan's label.
+
+    ``robot``: a planar ``Robot`` (any number of links; the hand model) or a spatial
+    ``purpose_planner.arm.SpatialArm`` (generic RNEA, 3-D task space: targets, force and release
+    directions are 3-vectors; the fast task's release direction and two unit normals of it are
+    :data:`N_RELEASE_PARAM` more parameters). Sizes come from its joint count n: x = [q, qd] has
+    2 n entries, the torque n; for the reference arm the NLP is the one of before, bit for bit.
+    Phases and the force margin need a 3-joint planar arm.
     """
     if options.torque_interpolation not in TORQUE_INTERPOLATIONS:
         raise ValueError(f"torque_interpolation must be one of {TORQUE_INTERPOLATIONS}, "
@@ -342,11 +358,21 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         for ph in phases:
             if ph.kind not in PHASE_KINDS or ph.end not in PHASE_ENDS or ph.grid < 1:
                 raise ValueError(f"bad phase {ph}")
-    model = arm_model(robot)
+    n = robot.n_joints
+    D = task_dims(robot)
+    spatial = is_spatial(robot)
+    if phases is not None and (n != 3 or spatial):
+        raise ValueError(f"phases need a 3-joint planar arm (this robot: {n} joints, {D}-D)")
+    if force_margin is not None and spatial:
+        raise ValueError("the force margin needs a planar arm (its rows are the 2 x n Jacobian's)")
+    model = planner_model(robot)
+    n_base = n_base_param(n, D)
+    i_Rt, i_Ru, i_Rv = 2 * D + 1, 2 * D + 2, 2 * D + 2 + n
+    n_release = N_RELEASE_PARAM if spatial and task == "fast" and phases is None else 0
     if phases is None:
         phase_grid = phase_grid_of(task, grid, options)
         kinds = [task] + ["brake"] * (len(phase_grid) - 1)
-        n_par = N_PARAM + (0 if force_margin is None else 1) + (2 if magnitude else 0)
+        n_par = n_base + (0 if force_margin is None else 1) + (D if magnitude else 0) + n_release
     else:
         phase_grid = tuple(ph.grid for ph in phases)
         kinds = [ph.kind for ph in phases]
@@ -355,13 +381,13 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     N, d = sum(phase_grid), degree
     tau = np.append(0.0, ca.collocation_points(d, "legendre"))
     C = np.zeros((d + 1, d + 1))  # C[r, j]: derivative of basis r at point j
-    D = np.zeros(d + 1)           # D[r]: basis r at s = 1
+    D_end = np.zeros(d + 1)       # D_end[r]: basis r at s = 1
     for r in range(d + 1):
         coeff = np.poly1d([1.0])
         for m in range(d + 1):
             if m != r:
                 coeff *= np.poly1d([1.0, -tau[m]]) / (tau[r] - tau[m])
-        D[r] = coeff(1.0)
+        D_end[r] = coeff(1.0)
         dcoeff = np.polyder(coeff)
         for j in range(d + 1):
             C[r, j] = dcoeff(tau[j])
@@ -370,12 +396,14 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     qd_max = robot.qd_max
     par = ca.SX.sym("par", n_par)
     if phases is None:
-        # par = [target (2), payload, force direction (2), R_t, R_u (3), R_v, R_pf, R_pv, (margin^2), (load (2))]
-        payload, fdir = par[2], par[3:5]
-        i_load = n_par - 2
+        # par = [target (D), payload, force direction (D), R_t, R_u (n), R_v, R_pf, R_pv, (margin^2), (load (D)),
+        #        (release direction, its normals (3 + 3 + 3): a spatial arm's fast task)]
+        payload, fdir = par[D], par[D + 1:2 * D + 1]
+        i_load = n_par - n_release - D
+        i_release = n_par - n_release
 
         def slot(p: int) -> dict[str, Any]:
-            return {"R_u": par[6:9], "R_pf": par[10], "R_pv": par[11], "target": par[0:2]}
+            return {"R_u": par[i_Ru:i_Ru + n], "R_pf": par[i_Rv + 1], "R_pv": par[i_Rv + 2], "target": par[0:D]}
     else:
         # par = [payload, force direction (2), load (2), per phase: R_t, R_u (3), R_v, R_pf, R_pv,
         #        target (2), release direction (2), release speed]
@@ -416,18 +444,21 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     # ubar the torque at the interval's end (linear) or on the interval (constant). The motion
     # direction v_m points from the knot to the polynomial's end, which equals the next knot at
     # any feasible point.
-    nx = 6 + P + (3 if linear else 0)
-    nu = 6 * d + 3
+    n2 = 2 * n
+    nx = n2 + P + (n if linear else 0)
+    nu = n2 * d + n
     xk = ca.SX.sym("xk", nx)
     uk = ca.SX.sym("uk", nu)
-    q_k = xk[0:6]
-    xc = ca.reshape(uk[: 6 * d], 6, d)
-    ub1 = uk[6 * d:]
-    ub0 = xk[6 + P: 6 + P + 3] if linear else ub1
-    normaliser = radius_normaliser(robot) if "blend" in kinds else None
+    q_k = xk[0:n2]
+    xc = ca.reshape(uk[: n2 * d], n2, d)
+    ub1 = uk[n2 * d:]
+    ub0 = xk[n2 + P: n2 + P + n] if linear else ub1
+    normaliser: Any = None
+    if "blend" in kinds:
+        normaliser = radius_normaliser_3d(robot.model) if spatial else radius_normaliser(robot)  # type: ignore[union-attr]
     pts = [q_k] + [xc[:, j] for j in range(d)]
-    x_end = sum(D[r] * pts[r] for r in range(d + 1))
-    dp = model.fk(x_end[0:3]) - model.fk(q_k[0:3])
+    x_end = sum(D_end[r] * pts[r] for r in range(d + 1))
+    dp = model.fk(x_end[0:n]) - model.fk(q_k[0:n])
     v_next = dp / ca.sqrt(ca.dot(dp, dp) + options.direction_eps_m**2)   # motion direction, knot -> next
 
     def motion_direction(p: int) -> Any:
@@ -436,37 +467,39 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
             return v_next
         if phases is None:
             if task == "fast":
+                if spatial:
+                    return par[i_release:i_release + 3]
                 return ca.DM([1.0 / math.sqrt(2.0), 1.0 / math.sqrt(2.0)])
-            to_target = slot(p)["target"] - model.fk(q_k[0:3])
+            to_target = slot(p)["target"] - model.fk(q_k[0:n])
         else:
             if phases[p].end == "release":
                 return slot(p)["rdir"]
-            to_target = slot(p)["target"] - model.fk(q_k[0:3])
+            to_target = slot(p)["target"] - model.fk(q_k[0:n])
         return to_target / ca.sqrt(ca.dot(to_target, to_target) + options.direction_eps_m**2)
 
     stages = []
-    n_eq = 6 * d
-    n_env = 2 * 3 * (d + 1)
+    n_eq = n2 * d
+    n_env = 2 * n * (d + 1)
     for p in range(P):
-        h = xk[6 + p] / phase_grid[p]
+        h = xk[n2 + p] / phase_grid[p]
         W = slot(p)
         R_u, R_pf, R_pv = W["R_u"], W["R_pf"], W["R_pv"]
         u0, u1 = ub0 * u_max, ub1 * u_max
-        udot = (u1 - u0) / h if linear else ca.DM.zeros(3)
+        udot = (u1 - u0) / h if linear else ca.DM.zeros(n)
         path = []
         env_vals = []
         qdd_knot = None
         for j in range(d + 1):
             xdot = sum(C[r, j] * pts[r] for r in range(d + 1)) / h
-            q_j, qd_j = pts[j][0:3], pts[j][3:6]
+            q_j, qd_j = pts[j][0:n], pts[j][n:n2]
             u_j = u0 + tau[j] * (u1 - u0) if linear else u1
             if j > 0:
-                path.append(xdot[0:3] - qd_j)
-                path.append(model.rnea(q_j, qd_j, xdot[3:6], payload) - u_j)
+                path.append(xdot[0:n] - qd_j)
+                path.append(model.rnea(q_j, qd_j, xdot[n:n2], payload) - u_j)
             else:
-                qdd_knot = xdot[3:6]
+                qdd_knot = xdot[n:n2]
             w_j = qd_j + udot / stiffness
-            base = u_j + inertia * xdot[3:6] + visc * w_j
+            base = u_j + inertia * xdot[n:n2] + visc * w_j
             env_vals.append(ca.vertcat(base, base + slope * w_j))
         env = [sum(to_bernstein_all[k, r] * env_vals[r] for r in range(d + 1)) for k in range(d + 1)]
         # Torque cost: exact for the interpolation (linear: h/3 (u0'R u0 + u0'R u1 + u1'R u1)).
@@ -482,14 +515,14 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
             # Hessian cheap. (The fast task's braking phase has no pose term: it only stops.)
             v_m = motion_direction(p)
             ub = ub0
-            qdbar = q_k[3:6] / qd_max
-            Jq = model.jac(q_k[0:3])
+            qdbar = q_k[n:n2] / qd_max
+            Jq = model.jac(q_k[0:n])
             w_f, w_v = h * R_pf, h * R_pv
             if magnitude:
                 assert qdd_knot is not None
-                pd_k = Jq @ q_k[3:6]
-                a_k = Jq @ qdd_knot + ca.jtimes(pd_k, q_k[0:3], q_k[3:6])
-                load = par[i_load:i_load + 2]
+                pd_k = Jq @ q_k[n:n2]
+                a_k = Jq @ qdd_knot + ca.jtimes(pd_k, q_k[0:n], q_k[n:n2])
+                load = par[i_load:i_load + D]
                 force = payload * a_k - load
                 w_f = w_f * ca.sqrt(ca.dot(force, force) + 1.0) / ca.sqrt(ca.dot(load, load) + 1.0)
                 w_v = w_v * ca.sqrt(ca.dot(pd_k, pd_k) + options.direction_eps_m**2) / MAGNITUDE_SPEED_MPS
@@ -527,7 +560,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
                     cost += weight * w_f * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * beta_max
         path += [sum(to_bernstein[k, r] * pts[r] for r in range(d + 1)) for k in range(d - 1)]
         path += env
-        nxt = [x_end, xk[6:6 + P]] + ([ub1] if linear else [])
+        nxt = [x_end, xk[n2:n2 + P]] + ([ub1] if linear else [])
         stages.append(ca.Function(f"stage{p}", [xk, uk, par], [ca.vertcat(*nxt), ca.vertcat(*path), cost]))
 
     # --- the NLP, stage by stage: [x_0, u_0, x_1, u_1, ..., x_N] and, per stage, the
@@ -557,11 +590,17 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         ng[k] += len(lo)
 
     def release_rows(k: int) -> None:
-        """The fast task's release at knot k: EE velocity along 45 deg, pd_x = pd_y > 0, and the
+        """The fast task's release at knot k: EE velocity along 45 deg, pd_x = pd_y > 0 (a
+        spatial arm: along the release direction r, n1'pd = n2'pd = 0, r'pd >= 0), and the
         final-speed cost R_v / (pd'pd + eps) of eq. (7)."""
         nonlocal J_cost
-        pd_r = model.jac(xs[k][0:3]) @ xs[k][3:6]
-        J_cost = J_cost + pm[9] / (ca.dot(pd_r, pd_r) + options.speed_eps_m2_s2)
+        pd_r = model.jac(xs[k][0:n]) @ xs[k][n:n2]
+        J_cost = J_cost + pm[i_Rv] / (ca.dot(pd_r, pd_r) + options.speed_eps_m2_s2)
+        if spatial:
+            r, n1, n_2 = (pm[i_release + 3 * i:i_release + 3 * i + 3] for i in range(3))
+            add_rows(k, ca.vertcat(ca.dot(n1, pd_r), ca.dot(n_2, pd_r), ca.dot(r, pd_r)),
+                     [0.0, 0.0, 0.0], [0.0, 0.0, ca.inf])
+            return
         g_list.append(ca.vertcat(pd_r[0] - pd_r[1], pd_r[0]))
         lbg.extend([0.0, 0.0])
         ubg.extend([0.0, ca.inf])
@@ -590,7 +629,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
 
     def margin_rows(k: int) -> None:
         """The disturbance margin at knot k: sigma_min(J(q_k)) >= sqrt(par[N_PARAM])."""
-        g_list.append(force_margin_rows(model.jac(xs[k][0:3]), pm[N_PARAM]))
+        g_list.append(force_margin_rows(model.jac(xs[k][0:n]), pm[n_base]))
         lbg.extend([0.0, 0.0])
         ubg.extend([ca.inf, ca.inf])
         equality.extend([False, False])
@@ -611,21 +650,21 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         if force_margin == "path" and k > 0:
             margin_rows(k)      # (the start is given: often the singular hanging pose)
     x_F = xs[N]
-    q_F = x_F[0:3]
+    q_F = x_F[0:n]
     if phases is None:
-        J_cost = J_cost + pm[5] * ca.sum1(x_F[6:6 + P])
+        J_cost = J_cost + pm[i_Rt] * ca.sum1(x_F[n2:n2 + P])
     else:
         for p in range(P):
-            J_cost = J_cost + slot_index_rt(pm, phases, p) * x_F[6 + p]
+            J_cost = J_cost + slot_index_rt(pm, phases, p) * x_F[n2 + p]
         phase_end_rows(P - 1)
     if release == N:
         release_rows(N)      # fast without braking: the plan ends at the release
     elif task != "fast" and not fixed_final_pose and phases is None:
-        g_list.append(model.fk(q_F) - pm[0:2])
-        lbg += [0.0, 0.0]
-        ubg += [0.0, 0.0]
-        equality += [True, True]
-        ng[N] += 2
+        g_list.append(model.fk(q_F) - pm[0:D])
+        lbg += [0.0] * D
+        ubg += [0.0] * D
+        equality += [True] * D
+        ng[N] += D
     if force_margin is not None:
         margin_rows(N)
     ends_at_rest = release != N and (phases is None or phases[-1].end in ("rest", "stop"))
@@ -635,11 +674,11 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         # steps. As costs, not constraints: with a joint riding its range bound (the strong task
         # keeps q2 = q3 = 0 at both ends) fixed end torques make the active constraints linearly
         # dependent (fatrop's multipliers diverge).
-        zero = ca.DM.zeros(3)
-        i_pay = 2 if phases is None else 0
+        zero = ca.DM.zeros(n)
+        i_pay = D if phases is None else 0
 
         def hold_gap(x: Any) -> Any:
-            return x[6 + P: 6 + P + 3] - model.rnea(x[0:3], zero, zero, pm[i_pay]) / u_max
+            return x[n2 + P: n2 + P + n] - model.rnea(x[0:n], zero, zero, pm[i_pay]) / u_max
 
         J_cost = J_cost + options.end_torque_weight * ca.sumsqr(hold_gap(xs[0]))
         if ends_at_rest:
@@ -657,13 +696,13 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     solvers: dict[str, Any] = {}
     funcs = {"g": ca.Function("g", [z, pm], [g]), "f": ca.Function("f", [z, pm], [f / OBJECTIVE_SCALE])}
     n_uk = N + 1 if linear else N
-    lay = _layout(N, d, P, n_uk)
+    lay = _layout(N, d, P, n_uk, n)
     return Transcription(task, N, d, fixed_final_pose, tau, solvers, lay["end"],
                          np.array(lbg), np.array(ubg), funcs, options, nlp,
                          {"N": N, "nx": [nx] * (N + 1), "nu": [nu] * N + [0], "ng": ng,
                           "equality": np.array(equality)},
-                         _nlp_order(N, d, P, linear), options.torque_interpolation, phase_grid, force_margin,
-                         direction, magnitude, phases)
+                         _nlp_order(N, d, P, linear, n), options.torque_interpolation, phase_grid, force_margin,
+                         direction, magnitude, phases, n, D)
 
 
 def slot_index_rt(pm: Any, phases: tuple[PhaseSpec, ...], p: int) -> Any:
@@ -672,30 +711,31 @@ def slot_index_rt(pm: Any, phases: tuple[PhaseSpec, ...], p: int) -> Any:
     return pm[PHASE_PAR0 + PHASE_NPAR * (p if ph.weights_of is None else ph.weights_of)]
 
 
-def _nlp_order(N: int, d: int, P: int, linear: bool) -> np.ndarray:
+def _nlp_order(N: int, d: int, P: int, linear: bool, n: int = 3) -> np.ndarray:
     """z[i] = w[order[i]]: the solver's stage-wise vector z from the planner's layout w."""
-    lay = _layout(N, d, P, N + 1 if linear else N)
+    lay = _layout(N, d, P, N + 1 if linear else N, n)
     i_X, i_Xc, i_U = lay["X"], lay["Xc"], lay["U"]
+    n2 = 2 * n
     order: list[int] = []
     for k in range(N + 1):
-        order += list(range(i_X + 6 * k, i_X + 6 * k + 6)) + list(range(P))    # q, qd, durations
+        order += list(range(i_X + n2 * k, i_X + n2 * k + n2)) + list(range(P))    # q, qd, durations
         if linear:
-            order += list(range(i_U + 3 * k, i_U + 3 * k + 3))                # knot torque
+            order += list(range(i_U + n * k, i_U + n * k + n))                # knot torque
         if k < N:
-            order += list(range(i_Xc + 6 * d * k, i_Xc + 6 * d * (k + 1)))     # d points x 6
+            order += list(range(i_Xc + n2 * d * k, i_Xc + n2 * d * (k + 1)))   # d points x 2n
             j = k + 1 if linear else k
-            order += list(range(i_U + 3 * j, i_U + 3 * j + 3))
+            order += list(range(i_U + n * j, i_U + n * j + n))
     return np.array(order)
 
 
-def state_box(robot: Robot, options: PlannerOptions) -> tuple[np.ndarray, np.ndarray]:
+def state_box(robot: Arm, options: PlannerOptions) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of x = [q, qd] used in the NLP: the joint range, and the speed caps shrunk by
     ``options.speed_margin`` (headroom for the tracker's feedback on top of the plan)."""
     qd_cap = robot.qd_max * (1.0 - options.speed_margin)
     return np.concatenate([robot.q_min, -qd_cap]), np.concatenate([robot.q_max, qd_cap])
 
 
-def bounds(tr: Transcription, robot: Robot, start_q: np.ndarray, final_q: np.ndarray | None,
+def bounds(tr: Transcription, robot: Arm, start_q: np.ndarray, final_q: np.ndarray | None,
            min_duration_s: float, max_duration_s: float, payload_kg: float = 0.0,
            phase_durations_s: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """Box bounds on w: limits, the fixed start at rest, rest (and pose) at the end; the fast
@@ -703,35 +743,35 @@ def bounds(tr: Transcription, robot: Robot, start_q: np.ndarray, final_q: np.nda
     kept for callers.) A phases transcription: every phase ending at rest ends with qd = 0, and
     ``phase_durations_s`` (one (lo, hi) per phase of the request; a braking phase's are
     ``options.brake_duration_s``) bounds the durations instead of the two numbers."""
-    N, d = tr.grid, tr.degree
+    N, d, n = tr.grid, tr.degree, tr.n_joints
     xlo, xhi = state_box(robot, tr.options)
     Xlo = np.tile(xlo, (N + 1, 1))
     Xhi = np.tile(xhi, (N + 1, 1))
-    Xlo[0] = Xhi[0] = np.concatenate([start_q, np.zeros(3)])
+    Xlo[0] = Xhi[0] = np.concatenate([start_q, np.zeros(n)])
     if tr.phases is not None:
         spans = iter(phase_durations_s or [])
         T_lo, T_hi = [], []
         for ph, k in zip(tr.phases, tr.phase_end_knots, strict=True):
             if ph.end in ("rest", "stop"):
-                Xlo[k, 3:] = Xhi[k, 3:] = 0.0
+                Xlo[k, n:] = Xhi[k, n:] = 0.0
             span = (min_duration_s, max_duration_s)
             lo, hi = tr.options.brake_duration_s if ph.kind == "brake" else next(spans, span)
             T_lo.append(lo)
             T_hi.append(hi)
-        Xclo = np.full((N, d, 6), -np.inf)
-        Ulo = -np.ones((tr.n_torque_knots, 3))
+        Xclo = np.full((N, d, 2 * n), -np.inf)
+        Ulo = -np.ones((tr.n_torque_knots, n))
         return tr.pack(np.array(T_lo), Xlo, Xclo, Ulo), tr.pack(np.array(T_hi), Xhi, -Xclo, -Ulo)
     if tr.task != "fast" or tr.n_phases > 1:
-        Xlo[N, 3:] = Xhi[N, 3:] = 0.0
+        Xlo[N, n:] = Xhi[N, n:] = 0.0
         if final_q is not None:
-            Xlo[N, :3] = Xhi[N, :3] = final_q
+            Xlo[N, :n] = Xhi[N, :n] = final_q
     # The collocation values are bounded through the Bernstein rows of g; boxing them as well
     # would make the active constraints of a polynomial resting on a limit linearly dependent
     # (unbounded multipliers, IPOPT stalls).
-    Xclo = np.full((N, d, 6), -np.inf)
-    Xchi = np.full((N, d, 6), np.inf)
-    Ulo = -np.ones((tr.n_torque_knots, 3))
-    Uhi = np.ones((tr.n_torque_knots, 3))
+    Xclo = np.full((N, d, 2 * n), -np.inf)
+    Xchi = np.full((N, d, 2 * n), np.inf)
+    Ulo = -np.ones((tr.n_torque_knots, n))
+    Uhi = np.ones((tr.n_torque_knots, n))
     T_lo = [min_duration_s] + [tr.options.brake_duration_s[0]] * (tr.n_phases - 1)
     T_hi = [max_duration_s] + [tr.options.brake_duration_s[1]] * (tr.n_phases - 1)
     lbw = tr.pack(np.array(T_lo), Xlo, Xclo, Ulo)

@@ -1,6 +1,7 @@
 """The planner's result: knots, the transcription's interpolant, diagnostics and metrics.
 
-Shapes: ``t: (n_knot,)`` s, ``q, qd: (n_knot, 3)`` rad, rad/s, ``u: (n_knot, 3)`` Nm where
+Shapes: ``t: (n_knot,)`` s, ``q, qd: (n_knot, n)`` rad, rad/s, ``u: (n_knot, n)`` Nm (n joints, 3 for
+the reference arm) where
 ``n_knot = grid + 1`` (the fast task's braking adds its intervals). The torque is, by
 ``torque_interpolation``, "linear": continuous, ``u[k]`` at knot k and linear between knots (a
 first-order hold), or "constant": ``u[k]`` acts on ``[t[k], t[k+1])`` and the last row repeats
@@ -30,7 +31,7 @@ class Plan:
         payload_kg: payload the plan was made for.
         t, q, qd, u: knots, see module docstring.
         colloc_tau: (degree + 1,) collocation points in [0, 1] (0 first), the interpolant's basis.
-        colloc_q, colloc_qd: (grid, degree + 1, 3) state at the collocation points of each interval.
+        colloc_q, colloc_qd: (grid, degree + 1, n) state at the collocation points of each interval.
         solve_time_s: wall time of all solver passes (not the one-off solver build).
         iterations: total solver iterations.
         passes: one dict per solver pass (solver, status, iterations, time, objective).
@@ -116,12 +117,12 @@ class Plan:
         }
 
     def torque_rate_many(self, t_s: np.ndarray) -> np.ndarray:
-        """du/dt (m, 3) at the times ``t_s`` (Nm/s; at a knot the rate of the interval it starts;
+        """du/dt (m, n) at the times ``t_s`` (Nm/s; at a knot the rate of the interval it starts;
         0 for piecewise-constant torque, whose steps have no rate)."""
         t_s = np.clip(np.asarray(t_s, dtype=float), self.t[0], self.t[-1])
         k = np.clip(np.searchsorted(self.t, t_s, side="right") - 1, 0, len(self.t) - 2)
         if self.torque_interpolation != "linear":
-            return np.zeros((len(t_s), 3))
+            return np.zeros((len(t_s), self.u.shape[1]))
         return (self.u[k + 1] - self.u[k]) / (self.t[k + 1] - self.t[k])[:, None]
 
     def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -196,9 +197,10 @@ def resampled(plan: Plan, grid: int) -> Plan:
     colloc = plan.sample_many((t0 + T * (np.arange(grid)[:, None] + tau[None, :]) / grid).ravel())
     sub = (np.arange(U_SAMPLES_PER_INTERVAL)[None, :] + 0.5) / U_SAMPLES_PER_INTERVAL
     u = plan.sample_many((t0 + T * (np.arange(grid)[:, None] + sub) / grid).ravel())["u"]
-    u = u.reshape(grid, U_SAMPLES_PER_INTERVAL, 3).mean(axis=1)
+    n = plan.u.shape[1]
+    u = u.reshape(grid, U_SAMPLES_PER_INTERVAL, n).mean(axis=1)
     u = np.vstack([u, u[-1:]])
     return Plan(status="ok", message="resampled", task=plan.task, payload_kg=plan.payload_kg,
                 t=t0 + T * np.arange(grid + 1) / grid, q=knots["q"], qd=knots["qd"], u=u,
-                colloc_tau=tau, colloc_q=colloc["q"].reshape(grid, len(tau), 3),
-                colloc_qd=colloc["qd"].reshape(grid, len(tau), 3), torque_interpolation=plan.torque_interpolation)
+                colloc_tau=tau, colloc_q=colloc["q"].reshape(grid, len(tau), n),
+                colloc_qd=colloc["qd"].reshape(grid, len(tau), n), torque_interpolation=plan.torque_interpolation)

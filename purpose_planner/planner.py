@@ -32,13 +32,23 @@ import casadi as ca
 import numpy as np
 
 from purpose_planner import phases
+from purpose_planner.arm import (
+    Arm,
+    SpatialArm,
+    gravity_vector,
+    ik_numeric,
+    is_spatial,
+    lever_arms,
+    planner_model,
+    planner_robot,
+    release_frame,
+)
 from purpose_planner.collocation import OBJECTIVE_SCALE, Transcription, bounds, build_transcription
 from purpose_planner.errors import InvalidRequest
 from purpose_planner.plan import Plan, resampled
 from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
 from purpose_robot.description import REFERENCE_ROBOT, Robot
 from purpose_robot.envelope import envelope_excess, slope_nm_s
-from purpose_robot.model import arm_model
 
 INTERVAL_CHECK_DT_S = 5e-4  # RK4 step of the dynamic-consistency check
 CONSTRAINT_TOL = 1e-5       # NLP constraint violation accepted as converged
@@ -55,6 +65,11 @@ RANGE_TOL_RAD = 2e-3
 # on the reference task, 641 instead of 702 over nine fast problems (moved starts, payloads
 # 1-3 kg; docs/planner.md, "Solve times").
 FAST_RELEASE_Q = (0.25 * math.pi, 0.3, 0.3)
+# Another planar arm's release pose: joint 1 at 45 deg, the same 0.6 rad of bend shared by the
+# other joints. A spatial arm's: the pose reaching FAST_SPATIAL_RELEASE_M times its reach bound
+# from joint 1 along the release direction's horizontal part (then up), found numerically.
+FAST_PLANAR_BEND_RAD = 0.6
+FAST_SPATIAL_RELEASE_M = (0.45, 0.0, 0.25)
 FAST_WINDUP_RAD = 0.0
 FAST_BACKSWING_RAD = 1.5
 FAST_GUESS_DURATION_S = 3.0
@@ -73,11 +88,15 @@ COARSE_GRID = 20
 class Planner:
     """Task-specific trajectory optimiser with a cache of compiled transcriptions."""
 
-    robot: Robot = REFERENCE_ROBOT
+    robot: Arm = REFERENCE_ROBOT   # a planar Robot, a SpatialArm, or a RobotModel (converted)
     options: PlannerOptions = field(default_factory=PlannerOptions)
     _cache: dict[tuple[Any, ...], Transcription] = field(default_factory=dict, repr=False)
     _limit_where: str = field(default="", repr=False)
     progress: Any = None   # a purpose_planner.progress.SolverProgress: runs each pass (CLI)
+
+    def __post_init__(self) -> None:
+        # a RobotModel (or the tracker's UrdfArm): its planar Robot or a SpatialArm
+        self.robot = planner_robot(self.robot)
 
     # --- public API -----------------------------------------------------------------
     def warm_up(self, requests: list[PlanRequest] | None = None, warm_start_pass: bool = False) -> float:
@@ -261,7 +280,7 @@ class Planner:
         degree = req.degree or self.options.degree
         if req.phases is not None:
             return phases.structure_key(req, degree, self.options)
-        fixed = req.task != "fast" and self._at_full_reach(req.target)
+        fixed = req.task != "fast" and not is_spatial(self.robot) and self._at_full_reach(req.target)
         margin = None if req.force_margin_m is None else "path" if req.force_margin_on_path else "end"
         key: tuple[Any, ...] = (req.task, req.grid, degree, fixed)      # the default NLP (and compiled cache)
         if margin is not None:
@@ -284,7 +303,9 @@ class Planner:
                                                        direction=req.direction_mode, magnitude=req.pose_magnitude)
         return self._cache[key]
 
-    def _at_full_reach(self, target: tuple[float, float]) -> bool:
+    def _at_full_reach(self, target: Any) -> bool:
+        if is_spatial(self.robot):
+            return False     # (a spatial arm's reach_m is a bound, not its reach)
         return float(np.hypot(*target)) >= self.robot.reach_m - self.options.full_reach_tol_m
 
     def _final_pose(self, req: PlanRequest) -> np.ndarray:
@@ -297,19 +318,30 @@ class Planner:
         turns = [q1 + 2 * math.pi * n for n in (-1, 0, 1)]
         inside = [t for t in turns if self.robot.q_min[0] - 1e-9 <= t <= self.robot.q_max[0] + 1e-9]
         q1 = min(inside, key=lambda t: (abs(t - near), -t))
-        return np.array([q1, 0.0, 0.0])
+        return np.array([q1] + [0.0] * (self.robot.n_joints - 1))
 
     def _parameters(self, req: PlanRequest) -> np.ndarray:
         if req.phases is not None:
+            assert isinstance(self.robot, Robot)     # (phases: 3-joint planar arms, PlanRequest.validated)
             return phases.parameters(req, self.robot, self.options)
         m = req.payload
-        force = np.array([0.0, -m * self.robot.gravity_mps2]) + np.array(req.external_force_n)
-        norm = float(np.hypot(*force))
-        fdir = force / norm if norm > 1e-9 else np.array([0.0, -1.0])
-        target = np.array(req.target if req.task != "fast" else (0.0, 0.0))
+        release: list[float] = []
+        if not is_spatial(self.robot):
+            force = np.array([0.0, -m * self.robot.gravity_mps2]) + np.array(req.external_force_n)
+            norm = float(np.hypot(*force))
+            fdir = force / norm if norm > 1e-9 else np.array([0.0, -1.0])
+            target = np.array(req.target if req.task != "fast" else (0.0, 0.0))
+        else:
+            # the strong direction: gravity on the payload (the base frame's, -z) plus the external force
+            g = gravity_vector(self.robot)
+            force = m * g + np.array(req.external_force_n)
+            norm = float(np.linalg.norm(force))
+            fdir = force / norm if norm > 1e-9 else g / np.linalg.norm(g)
+            target = np.array(req.target if req.task != "fast" else (0.0, 0.0, 0.0))
+            release = release_frame(np.array(req.release_direction)).tolist() if req.task == "fast" else []
         margin = [] if req.force_margin_m is None else [req.force_margin_m**2]
         load = force.tolist() if req.pose_magnitude else []     # the magnitude weights' load force
-        return np.concatenate([target, [m], fdir, req.task_weights.as_vector(), margin, load])
+        return np.concatenate([target, [m], fdir, req.task_weights.as_vector(), margin, load, release])
 
     def _initial_guess(self, tr: Transcription, req: PlanRequest, final_q: np.ndarray | None) -> np.ndarray:
         """Initial guess of the first pass.
@@ -327,12 +359,13 @@ class Planner:
         if req.phases is not None:
             return phases.initial_guess(self, tr, req)
         N1 = tr.phase_grid[0]
+        n = self.robot.n_joints
         q0 = np.array(req.start_q_rad)
         g = req.initial_guess or InitialGuess()
         backswing = 0.0
         if req.task == "fast":
-            q_end = np.array(g.final_q_rad or FAST_RELEASE_Q)
-            bend = np.array(g.bend_rad or (FAST_WINDUP_RAD, FAST_WINDUP_RAD))
+            q_end = np.array(g.final_q_rad or self._fast_release_q(req))
+            bend = np.array(g.bend_rad or (FAST_WINDUP_RAD,) * (n - 1))
             T0 = g.duration_s or FAST_GUESS_DURATION_S
             if g.final_q_rad is None:
                 backswing = FAST_BACKSWING_RAD
@@ -342,10 +375,10 @@ class Planner:
             elif g.final_q_rad is not None:
                 q_end = np.array(g.final_q_rad)
             else:
-                q_end = self._ik_guess(np.array(req.target))
-            bend = np.array(g.bend_rad or (0.0, 0.0))
+                q_end = self._ik_guess(np.array(req.target), q0)
+            bend = np.array(g.bend_rad or (0.0,) * (n - 1))
             T0 = g.duration_s or self.options.initial_duration_s
-        bend3 = np.array([-backswing, bend[0], bend[1]])
+        bend3 = np.array([-backswing, *bend])
 
         def state(s: np.ndarray) -> np.ndarray:
             bump = np.sin(np.pi * s)[:, None] * bend3
@@ -365,22 +398,44 @@ class Planner:
             x_r = X[-1]
 
             def brake(s: np.ndarray) -> np.ndarray:
-                q = x_r[:3] + np.outer(T2 * (s - s**2 / 2), x_r[3:])
+                q = x_r[:n] + np.outer(T2 * (s - s**2 / 2), x_r[n:])
                 q = np.clip(q, self.robot.q_min, self.robot.q_max)
-                return np.hstack([q, np.outer(1.0 - s, x_r[3:])])
+                return np.hstack([q, np.outer(1.0 - s, x_r[n:])])
 
             X = np.vstack([X, brake(np.linspace(0.0, 1.0, N2 + 1))[1:]])
             Xc = np.concatenate([Xc, np.stack([brake((k + tr.tau[1:]) / N2) for k in range(N2)])])
             durations.append(T2)
-        return tr.pack(np.array(durations), X, Xc, np.zeros((tr.n_torque_knots, 3)))
+        return tr.pack(np.array(durations), X, Xc, np.zeros((tr.n_torque_knots, n)))
 
-    def _ik_guess(self, target: np.ndarray) -> np.ndarray:
-        """A pose reaching ``target``: equal bends of joints 2 and 3, joint 1 aimed at it."""
+    def _fast_release_q(self, req: PlanRequest) -> np.ndarray:
+        """The fast guess's release pose (see :data:`FAST_RELEASE_Q`)."""
+        n = self.robot.n_joints
+        if isinstance(self.robot, SpatialArm):
+            r = np.array(req.release_direction, dtype=float)
+            horizontal = np.array([r[0], r[1], 0.0])
+            h = horizontal / np.linalg.norm(horizontal) if np.linalg.norm(horizontal) > 1e-6 else np.array([1.0, 0, 0])
+            a, _, c = FAST_SPATIAL_RELEASE_M
+            point = self.robot.reach_centre_m + self.robot.reach_m * (a * h + np.array([0.0, 0.0, c]))
+            q = ik_numeric(self.robot, point, [np.array(req.start_q_rad)])
+            return np.array(req.start_q_rad) if q is None else q
+        if n == 3:
+            return np.array(FAST_RELEASE_Q)
+        return np.array([0.25 * math.pi] + [FAST_PLANAR_BEND_RAD / (n - 1)] * (n - 1))
+
+    def _ik_guess(self, target: np.ndarray, start_q: np.ndarray | None = None) -> np.ndarray:
+        """A pose reaching ``target``: planar: equal bends of joints 2..n, joint 1 aimed at it;
+        spatial: damped least squares from the start (``arm.ik_numeric``)."""
+        if isinstance(self.robot, SpatialArm):
+            seeds = [np.asarray(start_q if start_q is not None else self.robot.default_start_q())]
+            seeds.append(0.5 * (self.robot.q_min + self.robot.q_max))
+            q = ik_numeric(self.robot, np.asarray(target, dtype=float), seeds)
+            return seeds[0] if q is None else q
         lengths = self.robot.lengths_m
+        n = len(lengths)
         r = float(np.hypot(*target))
 
         def reach(b: float) -> tuple[float, float]:
-            phi = np.cumsum([0.0, b, b])
+            phi = np.cumsum([0.0] + [b] * (n - 1))
             px, py = np.sum(lengths * np.sin(phi)), -np.sum(lengths * np.cos(phi))
             return float(np.hypot(px, py)), float(math.atan2(px, -py))
 
@@ -391,7 +446,7 @@ class Planner:
         b = 0.5 * (lo + hi)
         q1 = math.atan2(target[0], -target[1]) - reach(b)[1]
         q1 = (q1 + math.pi) % (2 * math.pi) - math.pi
-        return np.array([q1, b, b])
+        return np.array([q1] + [b] * (n - 1))
 
     def _pack_plan(self, tr: Transcription, plan: Plan) -> np.ndarray:
         X = np.hstack([plan.q, plan.qd])
@@ -420,11 +475,12 @@ class Planner:
         X, Xc = parts["X"], parts["Xc"]
         u = parts["Ubar"] * self.robot.u_max
         t = tr.knot_times(T)
-        colloc = np.concatenate([X[:-1, None, :], Xc], axis=1)        # (N, d+1, 6)
+        n = tr.n_joints
+        colloc = np.concatenate([X[:-1, None, :], Xc], axis=1)        # (N, d+1, 2n)
         plan = Plan(
             status="pending", message="", task=req.task, payload_kg=req.payload,
-            t=t, q=X[:, :3].copy(), qd=X[:, 3:].copy(), u=u if tr.torque == "linear" else np.vstack([u, u[-1:]]),
-            colloc_tau=tr.tau.copy(), colloc_q=colloc[:, :, :3].copy(), colloc_qd=colloc[:, :, 3:].copy(),
+            t=t, q=X[:, :n].copy(), qd=X[:, n:].copy(), u=u if tr.torque == "linear" else np.vstack([u, u[-1:]]),
+            colloc_tau=tr.tau.copy(), colloc_q=colloc[:, :, :n].copy(), colloc_qd=colloc[:, :, n:].copy(),
             request=req.to_dict(), torque_interpolation=tr.torque, release_index=tr.release_knot,
         )
         plan.max_constraint_violation = self._violation(tr, w, par, lbw, ubw)
@@ -438,6 +494,7 @@ class Planner:
             {**dense, "udot": plan.torque_rate_many(dense["t"] + plan.t[0])}, self.robot)
         plan.metrics = compute_metrics(plan, dense, req, self.robot)
         if req.phases is not None:
+            assert isinstance(self.robot, Robot)
             plan.metrics["phases"] = phases.phase_report(plan, req, self.robot)
         return plan
 
@@ -450,35 +507,67 @@ def _return_status(name: str, stats: dict[str, Any]) -> str:
     return status
 
 
-def interval_error(plan: Plan, robot: Robot = REFERENCE_ROBOT,
+def _rk4_step(robot: Arm) -> ca.Function:
+    """One RK4 step of the true dynamics, x = [q, qd], torque u0 + t du over the step. A planar
+    arm: its hand model's forward dynamics, expanded; a spatial arm: M and the bias from the
+    generic RNEA with a numeric linear solve (MX: no symbolic 7 x 7 inverse)."""
+    model = planner_model(robot)
+    n = robot.n_joints
+    x: Any
+    u0: Any
+    du: Any
+    dt: Any
+    m: Any
+    if isinstance(robot, SpatialArm):
+        x = ca.MX.sym("x", 2 * n)
+        u0, du = ca.MX.sym("u0", n), ca.MX.sym("du", n)
+        dt, m = ca.MX.sym("dt"), ca.MX.sym("m")
+
+        def f(xx: Any, uu: Any) -> Any:
+            M = model.mass(xx[:n], m)
+            return ca.vertcat(xx[n:], ca.solve(M, uu - model.bias(xx[:n], xx[n:], m)))
+    else:
+        x = ca.SX.sym("x", 2 * n)
+        u0 = ca.SX.sym("u0", n)
+        du = ca.SX.sym("du", n)      # torque rate, Nm/s
+        dt = ca.SX.sym("dt")
+        m = ca.SX.sym("m")
+
+        def f(xx: Any, uu: Any) -> Any:
+            return ca.vertcat(xx[n:], model.forward_dynamics(xx[:n], xx[n:], uu, m))
+
+    k1 = f(x, u0)
+    k2 = f(x + dt / 2 * k1, u0 + dt / 2 * du)
+    k3 = f(x + dt / 2 * k2, u0 + dt / 2 * du)
+    k4 = f(x + dt * k3, u0 + dt * du)
+    rk4 = ca.Function("rk4", [x, u0, du, dt, m], [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    return rk4 if isinstance(robot, SpatialArm) else rk4.expand()
+
+
+_RK4_CACHE: dict[Any, ca.Function] = {}
+
+
+def interval_error(plan: Plan, robot: Any = REFERENCE_ROBOT,
                    dt_s: float = INTERVAL_CHECK_DT_S) -> tuple[float, float]:
     """Largest knot-to-knot gap between the plan and RK4 of the true dynamics (rad, rad/s).
 
     Every interval is integrated from its own knot under its planned torque (linear between
     the knots or constant, as the plan's ``torque_interpolation``), with the step
     ``h / ceil(h / dt_s)``; all intervals advance together (one mapped CasADi call per step).
+    ``robot``: any robot the planner takes (sizes from its joint count).
     """
-    model = arm_model(robot)
+    robot = planner_robot(robot)
+    n = robot.n_joints
     N = len(plan.t) - 1
     h = np.diff(plan.t)
     n_steps = int(np.ceil(h.max() / dt_s))
     step = h / n_steps
-    x = ca.SX.sym("x", 6)
-    u0 = ca.SX.sym("u0", 3)
-    du = ca.SX.sym("du", 3)      # torque rate, Nm/s
-    dt = ca.SX.sym("dt")
-    m = ca.SX.sym("m")
-
-    def f(xx: Any, uu: Any) -> Any:
-        return ca.vertcat(xx[3:], model.forward_dynamics(xx[:3], xx[3:], uu, m))
-
-    k1 = f(x, u0)
-    k2 = f(x + dt / 2 * k1, u0 + dt / 2 * du)
-    k3 = f(x + dt / 2 * k2, u0 + dt / 2 * du)
-    k4 = f(x + dt * k3, u0 + dt * du)
-    rk4 = ca.Function("rk4", [x, u0, du, dt, m], [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)]).expand()
-    rk4_map = rk4.map(N)
-    xs = np.hstack([plan.q[:-1], plan.qd[:-1]]).T           # (6, N)
+    if robot not in _RK4_CACHE:
+        if len(_RK4_CACHE) > 8:
+            _RK4_CACHE.clear()
+        _RK4_CACHE[robot] = _rk4_step(robot)
+    rk4_map = _RK4_CACHE[robot].map(N)
+    xs = np.hstack([plan.q[:-1], plan.qd[:-1]]).T           # (2n, N)
     us = plan.u[:-1].T.copy()
     if plan.torque_interpolation == "linear":
         rate = (np.diff(plan.u, axis=0) / h[:, None]).T
@@ -491,15 +580,15 @@ def interval_error(plan: Plan, robot: Robot = REFERENCE_ROBOT,
     err = np.abs(xs - target)
     if not np.all(np.isfinite(err)):
         return float("inf"), float("inf")
-    return float(err[:3].max()), float(err[3:].max())
+    return float(err[:n].max()), float(err[n:].max())
 
 
-def limit_violation(dense: dict[str, np.ndarray], robot: Robot = REFERENCE_ROBOT) -> float:
+def limit_violation(dense: dict[str, np.ndarray], robot: Any = REFERENCE_ROBOT) -> float:
     """Largest excess of the dense plan over a limit (0 if none); see :func:`limit_excess`."""
     return limit_excess(dense, robot)[0]
 
 
-def motor_speed(dense: dict[str, np.ndarray], robot: Robot = REFERENCE_ROBOT) -> np.ndarray:
+def motor_speed(dense: dict[str, np.ndarray], robot: Any = REFERENCE_ROBOT) -> np.ndarray:
     """Joint-side motor speed of dense samples, w = qd + u'/k (the spring winds at the torque rate
     ``dense["udot"]``; without it, w = qd)."""
     if "udot" not in dense:
@@ -508,13 +597,15 @@ def motor_speed(dense: dict[str, np.ndarray], robot: Robot = REFERENCE_ROBOT) ->
     return np.asarray(dense["qd"], dtype=float) + np.asarray(dense["udot"], dtype=float) / k
 
 
-def limit_excess(dense: dict[str, np.ndarray], robot: Robot = REFERENCE_ROBOT) -> tuple[float, str]:
+def limit_excess(dense: dict[str, np.ndarray], robot: Any = REFERENCE_ROBOT) -> tuple[float, str]:
     """Largest excess over a limit and which one ("joint 2 speed at t = 1.234 s").
 
     Joint range excess is in rad beyond ``RANGE_TOL_RAD`` (relative to 1 rad); speed and
     torque excess relative to their caps; the actuator envelope (``purpose_robot.envelope``, at
     the motor speed :func:`motor_speed` and the acceleration qdd) relative to the peak torque.
+    Any robot (per joint of its actuators and limits).
     """
+    robot = planner_robot(robot)
     peak = np.array([a.peak_torque_nm for a in robot.actuators])
     checks = {
         "range": np.maximum(dense["q"] - robot.q_max, robot.q_min - dense["q"]) - RANGE_TOL_RAD,
@@ -535,7 +626,7 @@ def limit_excess(dense: dict[str, np.ndarray], robot: Robot = REFERENCE_ROBOT) -
 
 
 def _torque_rms(plan: Plan) -> np.ndarray:
-    """(3,) RMS over the plan of its torque as interpolated (exact for linear and constant)."""
+    """(n,) RMS over the plan of its torque as interpolated (exact for linear and constant)."""
     u0, h = plan.u[:-1], np.diff(plan.t)
     if plan.torque_interpolation == "linear":
         u1 = plan.u[1:]
@@ -545,23 +636,33 @@ def _torque_rms(plan: Plan) -> np.ndarray:
     return np.sqrt((h[:, None] * sq).sum(axis=0) / plan.duration_s)
 
 
-def compute_metrics(plan: Plan, dense: dict[str, np.ndarray], req: PlanRequest, robot: Robot) -> dict[str, Any]:
+def compute_metrics(plan: Plan, dense: dict[str, np.ndarray], req: PlanRequest, robot: Any) -> dict[str, Any]:
     """The paper's figures of a plan (units in the key names).
 
     Fast task: ``release`` = {time_s, speed_mps, angle_deg} of the EE at the release knot, next
     to two bounds computed without the solver: ``speed_cap_limit_mps`` (the speed caps alone)
     and ``release_speed_bound_mps`` (the caps and the actuator envelope,
     :func:`release_speed_bound`); ``ee_final_*`` is where the plan ends (at rest after braking).
+    Positions and velocities have the robot's task-space size (2 planar, 3 spatial); a spatial
+    arm's release ``angle_deg`` is its elevation above the horizontal and
+    ``direction_error_deg`` its angle from the requested release direction.
     """
-    model = arm_model(robot)
+    robot = planner_robot(robot)
+    model = planner_model(robot)
+    n = robot.n_joints
     T = plan.duration_s
     rms_joint = _torque_rms(plan)
     p_F = np.asarray(model.fk(plan.q[-1])).ravel()
     pd_F = np.asarray(model.ee_velocity(plan.q[-1], plan.qd[-1])).ravel()
     # Smallest singular value of J along the plan: ~0 where the arm passes a singular pose.
     sig_min = min(float(np.linalg.svd(np.asarray(model.jac(q)), compute_uv=False)[-1]) for q in dense["q"][::10])
-    hold_q = np.array([math.pi / 2, 0.0, 0.0])  # straight out horizontally
-    naive_hold = float(abs(np.asarray(model.gravity(hold_q, req.payload)).ravel()[0]))
+    if isinstance(robot, SpatialArm):
+        # straight out horizontally: the payload at the reach bound, joint 2's lever arm
+        naive_hold = float(req.payload * robot.gravity_mps2 * robot.lever_arms_m[1]
+                           + abs(np.asarray(model.gravity(plan.q[-1], 0.0)).ravel()[1]))
+    else:
+        hold_q = np.array([math.pi / 2] + [0.0] * (n - 1))  # straight out horizontally
+        naive_hold = float(abs(np.asarray(model.gravity(hold_q, req.payload)).ravel()[0]))
     metrics: dict[str, Any] = {
         "duration_s": T,
         "peak_abs_torque_nm": np.abs(plan.u).max(axis=0).tolist(),
@@ -569,39 +670,60 @@ def compute_metrics(plan: Plan, dense: dict[str, np.ndarray], req: PlanRequest, 
         "rms_torque_per_joint_nm": rms_joint.tolist(),
         "ee_final_position_m": p_F.tolist(),
         "ee_final_velocity_mps": pd_F.tolist(),
-        "ee_final_speed_mps": float(np.hypot(*pd_F)),
+        "ee_final_speed_mps": _norm(pd_F),
         "peak_abs_speed_rad_s": np.abs(dense["qd"]).max(axis=0).tolist(),
         "min_jacobian_singular_value_m": sig_min,
         "naive_horizontal_hold_torque_nm": naive_hold,
     }
+    spatial = isinstance(robot, SpatialArm)
     if req.task != "fast":
-        metrics["target_error_m"] = float(np.hypot(*(p_F - np.array(req.target))))
+        metrics["target_error_m"] = _norm(p_F - np.array(req.target))
     else:
         k = len(plan.t) - 1 if plan.release_index is None else plan.release_index
         pd_r = np.asarray(model.ee_velocity(plan.q[k], plan.qd[k])).ravel()
-        metrics["release"] = {"time_s": float(plan.t[k] - plan.t[0]), "speed_mps": float(np.hypot(*pd_r)),
-                              "angle_deg": float(math.degrees(math.atan2(pd_r[1], pd_r[0]))),
+        if spatial:
+            r_dir = np.asarray(req.release_direction, dtype=float)
+            direction: Any = tuple(float(x) for x in r_dir / np.linalg.norm(r_dir))
+            angle = math.degrees(math.atan2(pd_r[2], float(np.hypot(pd_r[0], pd_r[1]))))
+        else:
+            direction = (1 / math.sqrt(2), 1 / math.sqrt(2))
+            angle = math.degrees(math.atan2(pd_r[1], pd_r[0]))
+        metrics["release"] = {"time_s": float(plan.t[k] - plan.t[0]), "speed_mps": _norm(pd_r),
+                              "angle_deg": float(angle),
                               "position_m": np.asarray(model.fk(plan.q[k])).ravel().tolist(),
                               "velocity_mps": pd_r.tolist()}
-        direction = (1 / math.sqrt(2), 1 / math.sqrt(2))
+        if spatial:
+            cos = float(np.dot(pd_r, direction) / max(float(np.linalg.norm(pd_r)), 1e-12))
+            metrics["release"]["direction_error_deg"] = float(math.degrees(math.acos(min(1.0, max(-1.0, cos)))))
         metrics["speed_cap_limit_mps"] = max_ee_speed_along(direction, robot)
         metrics["release_speed_bound_mps"] = release_speed_bound(direction, robot)
         metrics["release_pose_speed_limit_mps"] = pose_speed_limit(direction, plan.q[k], robot)
-        metrics["ee_final_direction_deg"] = float(math.degrees(math.atan2(pd_F[1], pd_F[0])))
+        if spatial:
+            metrics["ee_final_direction_deg"] = float(math.degrees(math.atan2(pd_F[2], float(np.hypot(*pd_F[:2])))))
+        else:
+            metrics["ee_final_direction_deg"] = float(math.degrees(math.atan2(pd_F[1], pd_F[0])))
     return metrics
 
 
-def max_ee_speed_along(v: tuple[float, float], robot: Robot = REFERENCE_ROBOT) -> float:
+def _norm(v: np.ndarray) -> float:
+    """|v|: hypot in 2-D (the reference arm's metrics as before), the 2-norm otherwise."""
+    v = np.asarray(v, dtype=float).ravel()
+    return float(np.hypot(*v)) if len(v) == 2 else float(np.linalg.norm(v))
+
+
+def max_ee_speed_along(v: tuple[float, ...], robot: Any = REFERENCE_ROBOT) -> float:
     """Largest EE speed along unit v the speed caps allow over all poses: sum_i |v.J_i| qd_max_i.
 
     Fully extended perpendicular to v every column of J is perpendicular to v with the longest
-    lever arms, which gives the 5.16 m/s of robot-model.md.
+    lever arms, which gives the 5.16 m/s of robot-model.md. (A spatial arm: its lever-arm bounds,
+    ``SpatialArm.lever_arms_m``, so an upper bound.)
     """
-    lever = np.cumsum(robot.lengths_m[::-1])[::-1]  # distance from joint i to the EE, extended
+    robot = planner_robot(robot)
+    lever = lever_arms(robot)  # distance from joint i to the EE, extended
     return float(np.sum(lever * robot.qd_max))
 
 
-def release_speed_bound(v: tuple[float, float], robot: Robot = REFERENCE_ROBOT) -> float:
+def release_speed_bound(v: tuple[float, ...], robot: Any = REFERENCE_ROBOT) -> float:
     """Largest EE speed along unit v that the speed caps and the actuator envelope allow, over
     all poses: sum_i lever_i min(qd_max_i, w0_i), computed without the solver.
 
@@ -614,15 +736,17 @@ def release_speed_bound(v: tuple[float, float], robot: Robot = REFERENCE_ROBOT) 
     pointwise bound sees; ``compute_metrics`` adds ``release_pose_speed_limit_mps``, the caps'
     limit at the plan's own release pose.
     """
-    lever = np.cumsum(robot.lengths_m[::-1])[::-1]
+    robot = planner_robot(robot)
+    lever = lever_arms(robot)
     w0 = np.array([(a.peak_torque_nm - a.gear_coulomb_nm) / (a.gear_viscous_nms_rad + slope_nm_s(a))
                    for a in robot.actuators])
     return float(np.sum(lever * np.minimum(robot.qd_max, w0)))
 
 
-def pose_speed_limit(v: tuple[float, float], q: np.ndarray, robot: Robot = REFERENCE_ROBOT) -> float:
+def pose_speed_limit(v: tuple[float, ...], q: np.ndarray, robot: Any = REFERENCE_ROBOT) -> float:
     """Largest EE speed along unit v the speed caps allow at the pose q: sum_i |v.J_i(q)| qd_max_i."""
-    J = np.asarray(arm_model(robot).jac(q))
+    robot = planner_robot(robot)
+    J = np.asarray(planner_model(robot).jac(q))
     return float(np.sum(np.abs(np.asarray(v) @ J) * robot.qd_max))
 
 

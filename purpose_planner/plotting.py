@@ -24,7 +24,7 @@ ELLIPSE_MAX_AXIS_M = 0.35       # singular force ellipses are infinite: clip the
 
 
 def arm_points(q: np.ndarray, robot: Robot = REFERENCE_ROBOT) -> np.ndarray:
-    """Joint and EE positions (4, 2) of one configuration."""
+    """Joint and EE positions (n + 1, 2) of one configuration of a planar arm."""
     phi = np.cumsum(q)
     pts = [np.zeros(2)]
     for length, angle in zip(robot.lengths_m, phi, strict=True):
@@ -65,7 +65,7 @@ def draw_arm(ax: Any, q: np.ndarray, robot: Robot = REFERENCE_ROBOT, alpha: floa
                 color=FORCE_COLOUR, alpha=alpha, lw=1)
 
 
-def draw_envelope(ax: Any, plan: Plan, joint: int, robot: Robot = REFERENCE_ROBOT,
+def draw_envelope(ax: Any, plan: Plan, joint: int, robot: Any = REFERENCE_ROBOT,
                   measured: dict[str, np.ndarray] | None = None, margin: float | None = None) -> None:
     """Joint ``joint``'s plan on the torque-speed plane (x: motor speed qd + u'/k, joint side).
 
@@ -112,25 +112,30 @@ def draw_envelope(ax: Any, plan: Plan, joint: int, robot: Robot = REFERENCE_ROBO
                  f"continuous {act.continuous_torque_nm:g} Nm", fontsize=8)
 
 
-def plot_plan(plan: Plan, path: str | Path, robot: Robot = REFERENCE_ROBOT, n_frames: int = 7,
+def plot_plan(plan: Plan, path: str | Path, robot: Any = REFERENCE_ROBOT, n_frames: int = 7,
               measured: dict[str, np.ndarray] | None = None, margin: float | None = None) -> Path:
     """Joint angles, speeds and torques against time, the arm at ``n_frames`` instants, and each
     joint's plan in its actuator envelope (:func:`draw_envelope`; ``measured`` and ``margin`` are
-    passed on)."""
+    passed on). Any number of joints; a spatial arm (``purpose_planner.arm.SpatialArm``): the EE
+    path projected on the x-z and x-y planes instead of the arm drawing."""
+    from purpose_planner.arm import is_spatial, planner_model, planner_robot
+
+    robot = planner_robot(robot)
+    n = robot.n_joints
     dense = plan.dense()
     t = dense["t"]
     fig = plt.figure(figsize=(13, 12))
     outer = fig.add_gridspec(2, 1, height_ratios=[3.0, 1.25], hspace=0.25)
     grid = outer[0].subgridspec(3, 2, width_ratios=[1.0, 1.15])
-    labels = ["q1", "q2", "q3"]
+    labels = [f"q{i + 1}" for i in range(n)]
     ax_q = fig.add_subplot(grid[0, 0])
     ax_qd = fig.add_subplot(grid[1, 0], sharex=ax_q)
     ax_u = fig.add_subplot(grid[2, 0], sharex=ax_q)
-    for i in range(3):
+    for i in range(n):
         ax_q.plot(t, dense["q"][:, i], label=labels[i])
         ax_qd.plot(t, dense["qd"][:, i], label=labels[i].replace("q", "qd"))
         ax_u.plot(t, dense["u"][:, i], label=f"u{i + 1}")
-    for i, c in enumerate(("C0", "C1", "C2")):
+    for i, c in enumerate(f"C{j}" for j in range(n)):
         ax_qd.axhline(robot.qd_max[i], color=c, ls=":", lw=0.8)
         ax_qd.axhline(-robot.qd_max[i], color=c, ls=":", lw=0.8)
         ax_u.axhline(robot.u_max[i], color=c, ls=":", lw=0.8)
@@ -151,9 +156,53 @@ def plot_plan(plan: Plan, path: str | Path, robot: Robot = REFERENCE_ROBOT, n_fr
     ax_u.plot(plan.t, plan.u, "k.", ms=3)
     ax_q.set_title(
         f"{plan.task}: {plan.payload_kg:g} kg, {plan.duration_s:.2f} s, peak |u| "
-        f"{np.round(m.get('peak_abs_torque_nm', [np.nan] * 3), 1).tolist()} Nm, "
+        f"{np.round(m.get('peak_abs_torque_nm', [np.nan] * n), 1).tolist()} Nm, "
         f"RMS {m.get('rms_torque_nm', float('nan')):.1f} Nm", fontsize=9)
 
+    if is_spatial(robot):
+        _plot_spatial_paths(fig, grid, plan, dense, planner_model(robot))
+    else:
+        _plot_planar_arm(fig, grid, plan, dense, robot, n_frames)
+    env_grid = outer[1].subgridspec(1, n, wspace=0.3)
+    for j in range(n):
+        ax_env = fig.add_subplot(env_grid[0, j])
+        draw_envelope(ax_env, plan, j, robot, measured, margin)
+        if j == 0:
+            ax_env.legend(loc="lower left", fontsize=6)
+    fig.subplots_adjust(left=0.06, right=0.98, top=0.96, bottom=0.05)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def _plot_spatial_paths(fig: Any, grid: Any, plan: Plan, dense: dict[str, np.ndarray], model: Any) -> None:
+    """A spatial arm's EE path, projected on x-z (top) and x-y (bottom), with the release."""
+    ee = np.asarray(model.fk.map(len(dense["q"]))(dense["q"].T)).T
+    m = plan.metrics
+    for row, (a, b, name) in enumerate(((0, 2, "z"), (0, 1, "y"))):
+        ax = fig.add_subplot(grid[slice(0, 2) if row == 0 else slice(2, 3), 1])
+        ax.plot(ee[:, a], ee[:, b], "-", color="grey", lw=1.5, label="EE path")
+        ax.plot(ee[0, a], ee[0, b], "go", label="start")
+        ax.plot(ee[-1, a], ee[-1, b], "ks", label="end")
+        if plan.task == "fast" and "release" in m:
+            r = m["release"]
+            p_r, v = np.array(r["position_m"]), np.array(r["velocity_mps"])
+            ax.arrow(p_r[a], p_r[b], 0.05 * v[a], 0.05 * v[b], width=0.005, color="m",
+                     label=f"release {r['speed_mps']:.2f} m/s, t = {r['time_s']:.2f} s")
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel(f"{name} (m)")
+        ax.legend(loc="lower right", fontsize=8)
+    fig.axes[-2].set_title("EE path (base frame), projected on x-z and x-y", fontsize=9)
+
+
+def _plot_planar_arm(fig: Any, grid: Any, plan: Plan, dense: dict[str, np.ndarray], robot: Robot,
+                     n_frames: int) -> None:
+    m = plan.metrics
+    t = dense["t"]
     ax_arm = fig.add_subplot(grid[:, 1])
     idx = np.linspace(0, len(t) - 1, n_frames).round().astype(int)
     cmap = plt.get_cmap("viridis")
@@ -175,15 +224,3 @@ def plot_plan(plan: Plan, path: str | Path, robot: Robot = REFERENCE_ROBOT, n_fr
     style_workspace_axes(ax_arm, robot.reach_m + 0.15)
     ax_arm.legend(loc="lower right", fontsize=8)
     ax_arm.set_title(f"frames 1-{n_frames} (light to dark), ellipses at the EE", fontsize=9)
-    env_grid = outer[1].subgridspec(1, 3, wspace=0.3)
-    for j in range(3):
-        ax_env = fig.add_subplot(env_grid[0, j])
-        draw_envelope(ax_env, plan, j, robot, measured, margin)
-        if j == 0:
-            ax_env.legend(loc="lower left", fontsize=6)
-    fig.subplots_adjust(left=0.06, right=0.98, top=0.96, bottom=0.05)
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out

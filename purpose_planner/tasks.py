@@ -8,6 +8,16 @@ from typing import Any
 
 import numpy as np
 
+from purpose_planner.arm import (
+    Arm,
+    default_payload_kg,
+    default_start_q,
+    default_target,
+    is_spatial,
+    planner_robot,
+    reach_centre,
+    task_dims,
+)
 from purpose_planner.errors import InfeasibleTarget, InvalidRequest
 from purpose_robot.description import (
     HANGING_Q,
@@ -33,6 +43,7 @@ MAX_PHASES = 6
 PHASE_GRID_RANGE = (2, 40)
 PHASE_DURATION_RANGE_S = (0.1, 30.0)
 PHASE_END_TYPES = ("rest", "via", "release")
+MAX_JOINTS = 64                # the largest joint count a request's vectors may have (the schemas' 1..64)
 RELEASE_SPEED_MAX_MPS = 5.16   # the speed caps' bound over all poses (planner.max_ee_speed_along)
 FULL_REACH_MARGIN_M = 1e-3     # a phase target closer to full reach: its end-point rows are degenerate
 
@@ -192,20 +203,21 @@ class InitialGuess:
     plans show", and ``bench/bench_blend_vs_strong.py``).
     """
 
-    final_q_rad: tuple[float, float, float] | None = None
-    bend_rad: tuple[float, float] | None = None
+    final_q_rad: tuple[float, ...] | None = None
+    bend_rad: tuple[float, ...] | None = None
     duration_s: float | None = None
 
-    def validated(self, robot: Robot) -> InitialGuess:
+    def validated(self, robot: Arm) -> InitialGuess:
         lo, hi = GUESS_DURATION_RANGE_S
+        n = robot.n_joints
         if self.final_q_rad is not None:
-            q = _vector("initial_guess.final_q_rad", self.final_q_rad, 3)
+            q = _vector("initial_guess.final_q_rad", self.final_q_rad, n)
             # a guess is clipped into the bounds anyway; the tolerance admits a rounded pi
             if np.any(q < robot.q_min - 1e-3) or np.any(q > robot.q_max + 1e-3):
                 raise InvalidRequest(f"initial_guess.final_q_rad: {q.tolist()} is outside the joint range "
                                      f"[{robot.q_min.tolist()}, {robot.q_max.tolist()}]")
         if self.bend_rad is not None:
-            b = _vector("initial_guess.bend_rad", self.bend_rad, 2)
+            b = _vector("initial_guess.bend_rad", self.bend_rad, n - 1)
             if np.any(np.abs(b) > math.pi):
                 raise InvalidRequest(f"initial_guess.bend_rad: {b.tolist()} exceeds pi in magnitude")
         if self.duration_s is not None:
@@ -223,9 +235,9 @@ class InitialGuess:
             raise InvalidRequest(f"initial_guess.{unknown[0]}: unknown field")
         kw: dict[str, Any] = {}
         if d.get("final_q_rad") is not None:
-            kw["final_q_rad"] = tuple(_vector("initial_guess.final_q_rad", d["final_q_rad"], 3).tolist())
+            kw["final_q_rad"] = tuple(_vector_of("initial_guess.final_q_rad", d["final_q_rad"], 1, MAX_JOINTS).tolist())
         if d.get("bend_rad") is not None:
-            kw["bend_rad"] = tuple(_vector("initial_guess.bend_rad", d["bend_rad"], 2).tolist())
+            kw["bend_rad"] = tuple(_vector_of("initial_guess.bend_rad", d["bend_rad"], 1, MAX_JOINTS - 1).tolist())
         if d.get("duration_s") is not None:
             kw["duration_s"] = _finite("initial_guess.duration_s", d["duration_s"])
         return InitialGuess(**kw)
@@ -434,10 +446,10 @@ class PlanRequest:
 
     task: str = "strong"
     payload_kg: float | None = None
-    start_q_rad: tuple[float, float, float] = HANGING_Q
-    target_m: tuple[float, float] | None = None
+    start_q_rad: tuple[float, ...] = HANGING_Q
+    target_m: tuple[float, ...] | None = None
     grid: int = 20
-    external_force_n: tuple[float, float] = (0.0, 0.0)
+    external_force_n: tuple[float, ...] = (0.0, 0.0)
     weights: Weights | None = None
     max_duration_s: float | None = None
     degree: int | None = None
@@ -447,28 +459,77 @@ class PlanRequest:
     direction_mode: str = "next_point"
     pose_magnitude: bool = False
     phases: tuple[Phase, ...] | None = None
+    release_direction: tuple[float, ...] | None = None
 
     @property
     def payload(self) -> float:
         return float(TASK_PAYLOAD_KG[self.task] if self.payload_kg is None else self.payload_kg)
 
     @property
-    def target(self) -> tuple[float, float]:
+    def target(self) -> tuple[float, ...]:
         return UPRIGHT_TARGET_M if self.target_m is None else self.target_m
+
+    def for_robot(self, robot: Any) -> PlanRequest:
+        """The request with the defaults of ``robot`` filled in where they differ from the
+        reference arm's (a robot other than a 3-joint planar arm): the start (the reference's
+        hanging (0, 0, 0) stands for the robot's own default start: hanging for a planar arm, the
+        ready pose of a spatial one), the target (``arm.default_target``: upright at full reach
+        for a planar arm), the payload of a spatial arm (3 / 1 / 3 kg), R_u per joint (the Table I
+        5.0 for every joint), zero external force in 3-D and a spatial arm's release direction
+        (forward and up at 45 deg). The reference arm (and any 3-joint planar arm): unchanged."""
+        robot = planner_robot(robot)
+        n, D = robot.n_joints, task_dims(robot)
+        if n == 3 and D == 2:
+            return self
+        kw: dict[str, Any] = {}
+        if tuple(self.start_q_rad) == HANGING_Q:
+            kw["start_q_rad"] = tuple(default_start_q(robot).tolist())
+        if self.target_m is None and self.task != "fast" and self.phases is None:
+            kw["target_m"] = tuple(default_target(robot).tolist())
+        if self.payload_kg is None and default_payload_kg(robot, self.task) is not None and self.task in TASKS:
+            kw["payload_kg"] = default_payload_kg(robot, self.task)
+        if tuple(self.external_force_n) == (0.0, 0.0) and D == 3:
+            kw["external_force_n"] = (0.0, 0.0, 0.0)
+        if self.task in TASKS or self.weights is not None:
+            w = self.task_weights
+            if isinstance(w, Weights) and len(np.atleast_1d(w.R_u)) == 3 and len(set(w.R_u)) == 1 and n != 3:
+                kw["weights"] = replace(w, R_u=(float(w.R_u[0]),) * n)
+        if self.release_direction is None and D == 3 and self.task == "fast":
+            from purpose_planner.arm import SPATIAL_RELEASE_DIRECTION
+
+            kw["release_direction"] = SPATIAL_RELEASE_DIRECTION
+        return replace(self, **kw) if kw else self
 
     @property
     def task_weights(self) -> Weights:
         return TABLE_I[self.task] if self.weights is None else self.weights
 
-    def validated(self, robot: Robot = REFERENCE_ROBOT) -> PlanRequest:
+    def validated(self, robot: Any = REFERENCE_ROBOT) -> PlanRequest:
         """Return self if every field is valid (a phases request: with its derived task, grid and
-        target), else raise InvalidRequest / InfeasibleTarget."""
+        target; another robot than a 3-joint planar arm: with its defaults, :meth:`for_robot`),
+        else raise InvalidRequest / InfeasibleTarget. Vectors are sized by ``robot``: joint
+        vectors n, task-space vectors 2 (planar) or 3 (spatial)."""
+        robot = planner_robot(robot)
+        n, D = robot.n_joints, task_dims(robot)
+        if (n != 3 or D != 2) and self.phases is not None:
+            raise InvalidRequest(f"phases: available for 3-joint planar arms (this robot has {n} joints"
+                                 f"{', spatial' if D == 3 else ''})")
+        if n != 3 or D != 2:
+            return self.for_robot(robot)._validated_task(robot)
+        if self.release_direction is not None:
+            raise InvalidRequest("release_direction: a planar arm's fast task releases at 45 deg in its plane; "
+                                 "the field is for spatial arms")
+        return self._validated_task(robot)
+
+    def _validated_task(self, robot: Arm) -> PlanRequest:
+        n, D = robot.n_joints, task_dims(robot)
         if self.direction_mode not in DIRECTION_MODES:
             raise InvalidRequest(f"direction_mode: expected one of {', '.join(DIRECTION_MODES)}, "
                                  f"got {self.direction_mode!r}")
         if not isinstance(self.pose_magnitude, bool):
             raise InvalidRequest(f"pose_magnitude: must be true or false, got {self.pose_magnitude!r}")
         if self.phases is not None:
+            assert isinstance(robot, Robot)     # (validated() refused phases on other arms)
             return self._validated_phases(robot)
         if self.direction_mode != "next_point" and self.task == "strong":
             raise InvalidRequest("direction_mode: the strong task has no motion-direction term (its pose "
@@ -484,13 +545,20 @@ class PlanRequest:
             raise InvalidRequest(f"grid: {self.grid} intervals is outside [{GRID_MIN}, {GRID_MAX}]")
         if self.degree is not None and not DEGREE_MIN <= self.degree <= DEGREE_MAX:
             raise InvalidRequest(f"degree: {self.degree} is outside [{DEGREE_MIN}, {DEGREE_MAX}]")
-        q0 = _vector("start_q_rad", self.start_q_rad, 3)
+        q0 = _sized("start_q_rad", self.start_q_rad, n, robot)
         if np.any(q0 < robot.q_min - 1e-9) or np.any(q0 > robot.q_max + 1e-9):
             raise InvalidRequest(
                 f"start_q_rad: {q0.tolist()} is outside the joint range "
                 f"[{robot.q_min.tolist()}, {robot.q_max.tolist()}]"
             )
-        _vector("external_force_n", self.external_force_n, 2)
+        _sized("external_force_n", self.external_force_n, D, robot)
+        if self.release_direction is not None:
+            r = _sized("release_direction", self.release_direction, D, robot)
+            if abs(float(np.linalg.norm(r)) - 1.0) > 1e-6:
+                raise InvalidRequest(f"release_direction: {r.tolist()} is not a unit vector (norm "
+                                     f"{float(np.linalg.norm(r)):.6f})")
+            if self.task != "fast":
+                raise InvalidRequest("release_direction: only the fast task releases")
         if self.max_duration_s is not None:
             _finite("max_duration_s", self.max_duration_s)
             if not 0.5 <= self.max_duration_s <= 30.0:
@@ -501,18 +569,19 @@ class PlanRequest:
             self.initial_guess.validated(robot)
         self._validate_force_margin(robot)
         w = self.task_weights
+        _sized("weights.R_u", w.R_u, n, robot)
         for name, value in asdict(w).items():
             for x in np.atleast_1d(value):
                 _finite(f"weights.{name}", x)
                 if x < 0:
                     raise InvalidRequest(f"weights.{name}: must be >= 0, got {x}")
         if self.task != "fast":
-            target = _vector("target_m", self.target, 2)
-            dist = float(np.hypot(*target))
+            target = _sized("target_m", self.target, D, robot)
+            dist = float(np.hypot(*target)) if D == 2 else float(np.linalg.norm(target - reach_centre(robot)))
             if dist > robot.reach_m + 1e-9:
                 raise InfeasibleTarget(
-                    f"target_m: {target.tolist()} is {dist:.3f} m from the base, beyond the "
-                    f"arm's reach of {robot.reach_m:.2f} m"
+                    f"target_m: {target.tolist()} is {dist:.3f} m from the "
+                    f"{'base' if D == 2 else 'first joint'}, beyond the arm's reach of {robot.reach_m:.2f} m"
                 )
         return self
 
@@ -566,20 +635,23 @@ class PlanRequest:
         _vector("external_force_n", self.external_force_n, 2)
         return replace(self, phases=tuple(phases), **derived)
 
-    def _validate_force_margin(self, robot: Robot) -> None:
+    def _validate_force_margin(self, robot: Arm) -> None:
         if not isinstance(self.force_margin_on_path, bool):
             raise InvalidRequest(f"force_margin_on_path: must be true or false, got {self.force_margin_on_path!r}")
         if self.force_margin_m is None:
             if self.force_margin_on_path:
                 raise InvalidRequest("force_margin_on_path: needs force_margin_m (the margin to keep)")
             return
+        if robot.n_joints != 3 or is_spatial(robot):
+            raise InvalidRequest(f"force_margin_m: available for 3-joint planar arms (this robot has "
+                                 f"{robot.n_joints} joints{', spatial' if is_spatial(robot) else ''})")
         lo, hi = FORCE_MARGIN_RANGE_M
         m = _finite("force_margin_m", self.force_margin_m)
         if not lo < m <= hi:
             raise InvalidRequest(f"force_margin_m: {m} m is outside ({lo}, {hi}] m (the smallest singular value "
                                  f"of J this arm reaches anywhere is 0.32 m)")
         if self.task != "fast":
-            dist = float(np.hypot(*self.target))
+            dist = float(np.hypot(*np.asarray(self.target, dtype=float)))
             if dist > robot.reach_m + 1e-9:
                 return      # beyond the reach: the target's own check says so
             if dist >= robot.reach_m - 1e-3:
@@ -587,6 +659,7 @@ class PlanRequest:
                     f"force_margin_m: the target {list(map(float, self.target))} is at full reach, where the "
                     f"only end pose is the extended arm, a singular pose (smallest singular value of J = 0): "
                     f"no margin can be kept there; move the target inside the reach or drop the margin")
+            assert isinstance(robot, Robot)     # (a 3-joint planar arm, checked above)
             best = max_sigma_min_at_distance(robot, dist)
             if m > best:
                 raise InfeasibleTarget(
@@ -601,16 +674,19 @@ class PlanRequest:
             raise InvalidRequest(f"request: expected an object, got {type(d).__name__}")
         known = {"task", "payload_kg", "start_q_rad", "target_m", "grid", "external_force_n",
                  "weights", "max_duration_s", "degree", "initial_guess", "request_id",
-                 "force_margin_m", "force_margin_on_path", "direction_mode", "pose_magnitude", "phases"}
+                 "force_margin_m", "force_margin_on_path", "direction_mode", "pose_magnitude", "phases",
+                 "release_direction"}
         unknown = sorted(set(d) - known)
         if unknown:
             raise InvalidRequest(f"{unknown[0]}: unknown field")
         kw: dict[str, Any] = {k: v for k, v in d.items() if k in known and k != "request_id"}
         if "task" in kw and not isinstance(kw["task"], str):
             raise InvalidRequest(f"task: must be a string, got {kw['task']!r}")
-        for key, n in (("start_q_rad", 3), ("target_m", 2), ("external_force_n", 2)):
+        # sizes checked against the robot by validated(): joints 1..MAX_JOINTS, task space 2 or 3
+        for key, lo, hi in (("start_q_rad", 1, MAX_JOINTS), ("target_m", 2, 3), ("external_force_n", 2, 3),
+                            ("release_direction", 2, 3)):
             if key in kw and kw[key] is not None:
-                kw[key] = tuple(_vector(key, kw[key], n).tolist())
+                kw[key] = tuple(_vector_of(key, kw[key], lo, hi).tolist())
         for key in ("payload_kg", "max_duration_s", "force_margin_m"):
             if key in kw and kw[key] is not None:
                 kw[key] = _finite(key, kw[key])
@@ -659,6 +735,8 @@ class PlanRequest:
             "max_duration_s": self.max_duration_s,
             "degree": self.degree,
             "initial_guess": None if self.initial_guess is None else self.initial_guess.to_dict(),
+            **({} if self.release_direction is None
+               else {"release_direction": list(map(float, self.release_direction))}),
         }
 
 
@@ -668,7 +746,7 @@ def _weights_from_dict(wd: Any, base: Weights, where: str) -> Weights:
         raise InvalidRequest(f"{where}: expected an object")
     try:
         if "R_u" in wd:
-            wd = {**wd, "R_u": tuple(_vector(f"{where}.R_u", wd["R_u"], 3).tolist())}
+            wd = {**wd, "R_u": tuple(_vector_of(f"{where}.R_u", wd["R_u"], 1, MAX_JOINTS).tolist())}
         return replace(base, **wd)
     except TypeError as exc:
         raise InvalidRequest(f"{where}: {exc}") from exc
@@ -721,3 +799,22 @@ def _vector(name: str, x: Any, n: int) -> np.ndarray:
         raise InvalidRequest(f"{name}: expected a list of {n} numbers, got {x!r}")
     return np.array([_finite(f"{name}[{i}]", v) for i, v in enumerate(x)])
 
+
+def _vector_of(name: str, x: Any, lo: int, hi: int) -> np.ndarray:
+    """A list of lo..hi finite numbers (its exact size is checked against the robot later)."""
+    if not isinstance(x, list | tuple | np.ndarray) or not lo <= len(x) <= hi:
+        size = f"{lo}" if lo == hi else f"{lo} to {hi}"
+        raise InvalidRequest(f"{name}: expected a list of {size} numbers, got {x!r}")
+    return np.array([_finite(f"{name}[{i}]", v) for i, v in enumerate(x)])
+
+
+def _sized(name: str, x: Any, n: int, robot: Arm) -> np.ndarray:
+    """``x`` as n finite numbers, the size of ``robot``'s joints or task space (a clear error
+    naming the robot's size otherwise)."""
+    if isinstance(x, list | tuple | np.ndarray) and len(x) != n and all(
+            isinstance(v, int | float | np.floating | np.integer) and not isinstance(v, bool) for v in x):
+        spatial = is_spatial(robot)
+        what = (f"{robot.n_joints} joints" + (", spatial: 3-D task space (x, y, z)" if spatial
+                                              else ", planar: task space (x, y)"))
+        raise InvalidRequest(f"{name}: expected {n} numbers for this robot ({what}), got {len(x)}: {list(x)!r}")
+    return _vector(name, x, n)

@@ -303,3 +303,9 @@ class RadiusNormaliser3D:
         idx = self.samples.neighbours(np.asarray(p))[0]
         radius = alpha_np if name == "alpha" else beta_np
         return float(radius(self.samples.J[idx], np.asarray(v)[None, :]).max())
+
+
+@lru_cache(maxsize=2)
+def radius_normaliser_3d(model: Any) -> RadiusNormaliser3D:
+    """Cached 3-D normaliser of a spatial arm (a ``RobotModel``; 7-65 s to build for the Panda)."""
+    return RadiusNormaliser3D(model)

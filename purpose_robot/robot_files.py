@@ -510,17 +510,10 @@ def shipped_robot(name: str) -> RobotModel:
     return load_robot(urdf, act)
 
 
-PLANNING_JOINTS = 3
-
-
-def planning_robot(urdf_path: str | Path, actuators_path: str | Path) -> Robot:
-    """The planar ``Robot`` the planner can plan with today, from a URDF and an actuator file:
-    a 3-joint planar arm in the reference convention; anything else is a RobotFileError saying
-    "planning supports N=3 planar arms today" (the N-joint stack is issue 15 item 4)."""
+def planning_robot(urdf_path: str | Path, actuators_path: str | Path) -> Robot | RobotModel:
+    """What the planner plans with, from a URDF and an actuator file: the planar ``Robot`` of a
+    planar arm in the reference convention (any number of links; the hand model), else the
+    ``RobotModel`` itself (``purpose_planner.arm.planner_robot`` makes it a spatial arm: URDF
+    kinematics, the generic RNEA, 3-D targets)."""
     model = load_robot(urdf_path, actuators_path)
-    if model.planar is None or model.n_joints != PLANNING_JOINTS:
-        what = (f"{model.n_joints} joints" if model.planar is not None
-                else f"{model.n_joints} joints, not planar ({model.planar_reason})")
-        raise RobotFileError(f"{model.urdf_path}: planning supports N={PLANNING_JOINTS} planar arms today; "
-                             f"this robot has {what}")
-    return model.planar
+    return model.planar if model.planar is not None else model

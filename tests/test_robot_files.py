@@ -232,15 +232,20 @@ def test_planner_cli_plans_for_a_loaded_three_joint_arm(tmp_path, capsys):
     np.testing.assert_allclose(p_end, [0.0, 0.91], atol=1e-3)
 
 
-@pytest.mark.parametrize(("name", "message"), [
-    ("planar4_arm", r"planning supports N=3 planar arms today; this robot has 4 joints"),
-    ("panda", r"planning supports N=3 planar arms today; this robot has 7 joints, not planar"),
+@pytest.mark.parametrize(("name", "args", "message"), [
+    ("planar4_arm", ["--start", "0.1", "0.2", "0.3"],
+     r"start_q_rad: expected 4 numbers for this robot \(4 joints, planar"),
+    ("panda", ["--target", "0.3", "0.5"], r"target_m: expected 3 numbers for this robot \(7 joints, spatial"),
+    ("panda", ["--force", "0", "0", "0", "1"], r"external_force_n: expected a list of 2 to 3 numbers"),
 ])
-def test_planner_cli_refuses_other_arms_clearly(capsys, name, message):
+def test_planner_cli_sizes_vectors_by_the_robot(capsys, name, args, message):
+    """The planner CLI plans any shipped robot (issue 15 item 4; tests/test_planner_any_robot.py
+    solves them); vectors of the wrong size for the robot exit 2 with a message naming the sizes,
+    before any solve."""
     from purpose_planner.__main__ import EXIT_BAD_INPUT, main
 
     rc = main(["plan", "--task", "strong", "--robot", str(ROBOTS_DIR / f"{name}.urdf"),
-               "--actuators", str(ROBOTS_DIR / f"{name}.actuators.yaml")])
+               "--actuators", str(ROBOTS_DIR / f"{name}.actuators.yaml"), *args])
     err = capsys.readouterr().err
     assert rc == EXIT_BAD_INPUT and re.search(message, err), err
     assert "Traceback" not in err
