@@ -262,6 +262,8 @@ def one_run(a: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
     """Start the graph, execute the plan, measure the window, stop; the figures of the run."""
     argv = ["--sim-time", "--sim-speed", str(a.sim_speed)] if a.sim_time else ["--realtime"]
     argv += ["--rt-priority", str(a.rt_priority), "--domain-id", str(a.domain_id)]
+    if a.startup_timeout is not None:
+        argv += ["--startup-timeout", str(a.startup_timeout)]
     if a.separate_loops:
         argv.append("--separate-loops")
     if a.replan:
@@ -429,9 +431,12 @@ def compare_table(by_config: dict[str, list[dict[str, Any]]]) -> str:
     """One row per configuration over all its runs (issue 14 item 5: the budget against the rate)."""
     rows = ["| configuration | runs | load (1 min) | command deadline missed | per run | rt host / planner "
             "CPU (cores) | re-plan samples / s | segments published / s | spliced / dropped late | "
-            "state -> ready p50 / p99 (s) | state -> in force (splice) p50 / p99 (s) | planner step p50 / p99 (s) |",
-            "|" + "---|" * 12]
+            "state -> ready p50 / p99 (s) | state -> in force (splice) p50 / p99 (s) | planner step p50 / p99 (s) | "
+            "late tick starts: after an overrun / after a late wake-up |",
+            "|" + "---|" * 13]
     for name, runs in by_config.items():
+        if not runs:
+            continue
         missed = sum(r["driver"]["cmd_misses"] for r in runs)
         ticks = max(sum(r["driver"]["expected"] for r in runs), 1)
         per_run = ", ".join(f"{100 * r['driver']['cmd_misses'] / max(r['driver']['expected'], 1):.2f}" for r in runs)
@@ -461,7 +466,9 @@ def compare_table(by_config: dict[str, list[dict[str, Any]]]) -> str:
             rate_s = rate_p = spl = lat = inforce = step = "-"
         rows.append(f"| {name} | {len(runs)} | {min(loads):.1f}-{max(loads):.1f} | **{missed} of {ticks} "
                     f"({100 * missed / ticks:.3f} %)** | {per_run} | {cpu_rt:.2f} / {cpu_pl:.2f} | {rate_s} | "
-                    f"{rate_p} | {spl} | {lat} | {inforce} | {step} |")
+                    f"{rate_p} | {spl} | {lat} | {inforce} | {step} | "
+                    f"{sum(r['driver']['late_after_overrun'] for r in runs)} / "
+                    f"{sum(r['driver']['late_after_sleep'] for r in runs)} |")
     return "\n".join(rows)
 
 
@@ -478,6 +485,8 @@ def main(argv: list[str] | None = None) -> int:
                         "budget while it re-solves); with --seconds 3.3 the window is the execution")
     p.add_argument("--replan-rate", type=float, default=20.0, help="re-plan rate with --replan (Hz, default 20)")
     p.add_argument("--replan-lead", type=float, default=None, help="run_stack --replan-lead (s; default its own)")
+    p.add_argument("--startup-timeout", type=float, default=None, metavar="S",
+                   help="run_stack --startup-timeout (the re-planner's warm-up took > 120 s at load 20)")
     p.add_argument("--planner-nice", type=int, default=0, help="start the planner child under nice -n N")
     p.add_argument("--compare", nargs="+", metavar="CONFIG",
                    help="configurations run round robin, --runs each: off | replan@HZ[/niceN] (overrides "
@@ -499,11 +508,17 @@ def main(argv: list[str] | None = None) -> int:
     if a.compare:
         configs = [parse_config(c) for c in a.compare]
         by_config: dict[str, list[dict[str, Any]]] = {c["name"]: [] for c in configs}
+        failed: dict[str, int] = {}
         for i in range(a.runs):
             for c in configs:
                 ca = argparse.Namespace(**{**vars(a), **{k: v for k, v in c.items() if k != "name"}})
                 tag = c["name"].replace("@", "_").replace("/", "_")
-                r = one_run(ca, base / f"{tag}_run{i + 1}")
+                try:
+                    r = one_run(ca, base / f"{tag}_run{i + 1}")
+                except _graph.GraphError as exc:   # (a graph that did not come up: counted, not measured)
+                    failed[c["name"]] = failed.get(c["name"], 0) + 1
+                    print(f"{c['name']} run {i + 1}: not measured: {exc}", flush=True)
+                    continue
                 by_config[c["name"]].append(r)
                 d = r["driver"]
                 print(f"{c['name']} run {i + 1}: {d['cmd_misses']} of {d['expected']} missed, load "
@@ -511,6 +526,8 @@ def main(argv: list[str] | None = None) -> int:
             print(compare_table(by_config), flush=True)
         print(f"\n{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, window {a.seconds:g} s, logs in {base}\n")
         print(compare_table(by_config))
+        if failed:
+            print("runs not measured (the graph did not come up): " + ", ".join(f"{k} {v}" for k, v in failed.items()))
         if a.json is not None:
             a.json.write_text(json.dumps({k: [{"info": r["info"], "cmd_misses": r["driver"]["cmd_misses"],
                                                "expected": r["driver"]["expected"]} for r in v]
