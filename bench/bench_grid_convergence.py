@@ -39,6 +39,8 @@ GUESSES: dict[str, tuple[float, InitialGuess | None]] = {
     "line 2 s": (2.0, None), "line 3 s": (3.0, None), "line 4 s": (4.0, None),
     "mirrored 3 s": (3.0, InitialGuess(final_q_rad=(-math.pi, 0.0, 0.0))),
 }
+# the fast task has its own guess (the underhand swing; a final pose would override its release pose)
+FAST_GUESS = "default"
 U_SAMPLES_PER_INTERVAL = 16  # the torque of a new interval: the mean of the old plan's over it
 
 
@@ -68,11 +70,17 @@ def solved_by(plan: Any) -> str:
     return done[-1] if done else ""
 
 
+def passes_text(plan: Any) -> str:
+    """Each pass: its solver (x: failed), iterations and time."""
+    return ", ".join(f"{p['solver']}{'' if p['success'] else ' x'} {p['iterations']} it {p['time_s']:.1f} s"
+                     for p in plan.passes)
+
+
 def row(grid: int, task: str, source: str, plan: Any) -> str:
     return (f"| {grid} | {task} | {source} | {plan.status} | {plan.duration_s:.2f} | {cost(plan):.0f} | "
             f"{plan.metrics['rms_torque_nm']:.2f} | {plan.metrics['peak_abs_torque_nm'][0]:.1f} | "
             f"{plan.interval_error_q_rad:.1e} | {plan.solve_time_s:.1f} | "
-            f"{' '.join(p['solver'] + ('' if p['success'] else ' x') for p in plan.passes)} |")
+            f"{passes_text(plan)} |")
 
 
 def main() -> int:
@@ -89,7 +97,8 @@ def main() -> int:
     if args.no_retries:
         planner_module.FATROP_RETRIES = ()
         planner_module.COARSE_GRID = 10**6     # no grid is finer: no restart
-    planners = {d: Planner(options=PlannerOptions(initial_duration_s=d)) for d in {d for d, _ in guesses.values()}}
+    durations = {d for d, _ in guesses.values()} | ({3.0} if "fast" in tasks else set())
+    planners = {d: Planner(options=PlannerOptions(initial_duration_s=d)) for d in durations}
     # continuation: IPOPT from the resampled plan (fatrop's warm start usually fails across grids)
     refiner = Planner(options=PlannerOptions(passes=("ipopt", "sqp"), warm_tol=PlannerOptions().tol))
     print("| grid | task | from | status | duration s | cost | RMS Nm | peak u1 Nm | interval error rad "
@@ -100,12 +109,12 @@ def main() -> int:
     for i, grid in enumerate(grids):
         for task in tasks:
             candidates = []
-            for name, (duration_s, guess) in guesses.items():
+            for name, (duration_s, guess) in (guesses.items() if task != "fast" else [(FAST_GUESS, (3.0, None))]):
                 plan = planners[duration_s].plan(PlanRequest(task=task, grid=grid, initial_guess=guess))
                 print(row(grid, task, name, plan), flush=True)
                 candidates.append(plan)
                 solved[grid].append(plan)
-            if args.continuation and i > 0:
+            if args.continuation and i > 0 and task != "fast":
                 start = resampled(best[grids[i - 1], task], grid)
                 plan = refiner.plan(PlanRequest(task=task, grid=grid), warm_start=start)
                 print(row(grid, task, f"grid {grids[i - 1]}'s best", plan), flush=True)

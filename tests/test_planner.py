@@ -465,3 +465,60 @@ def test_linear_torque_executes_smoother_than_constant_on_the_simulated_arm(plan
     assert linear["release_mps"] == pytest.approx(planned["speed_mps"], rel=0.03)
     assert linear["release_deg"] == pytest.approx(45.0, abs=2.0)
     assert linear["envelope_excess"] < 0.0   # measured spring torque inside the envelope
+
+
+def _pose_terms_nlp_and_integral(planner, req, plan, pieces=4):
+    """The blend plan's pose terms as its NLP sums them, and their integral on its interpolant
+    (5-point Gauss on ``pieces`` pieces of every interval, v_m the EE velocity's direction),
+    evaluated with the NumPy radii (manipulability.alpha_np / beta_np, the normaliser's maxima)."""
+    from purpose_planner.manipulability import alpha_np, beta_np
+    from purpose_planner.workspace import radius_normaliser
+
+    req = req.validated(planner.robot)
+    tr = planner._transcription(req)
+    z = tr.to_nlp(planner._pack_plan(tr, plan))
+    par = np.asarray(planner._parameters(req), dtype=float)
+    no_pose = par.copy()
+    no_pose[10:12] = 0.0                       # R_pf, R_pv (after target, payload, force direction, R_t, R_u, R_v)
+    w = req.task_weights
+    assert (par[10], par[11]) == (w.R_pf, w.R_pv)
+    nlp_pose = float(tr.funcs["f"](z, par)) - float(tr.funcs["f"](z, no_pose))
+    model, norm = arm_model(REFERENCE_ROBOT), radius_normaliser(REFERENCE_ROBOT)
+    gx, gw = np.polynomial.legendre.leggauss(5)
+    fdir = par[3:5]
+    total = 0.0
+    for a, b in zip(plan.t[:-1], plan.t[1:], strict=True):
+        for s in range(pieces):
+            lo, width = a + (b - a) * s / pieces, (b - a) / pieces
+            smp = plan.sample_many(lo + width * (gx + 1) / 2)
+            for k in range(5):
+                q, qd, ub = smp["q"][k], smp["qd"][k], smp["u"][k] / REFERENCE_ROBOT.u_max
+                J = np.asarray(model.jac(q))
+                p = np.asarray(model.fk(q)).ravel()
+                pd = J @ qd
+                v = pd / np.sqrt(pd @ pd + 1e-12)
+                qdbar = qd / REFERENCE_ROBOT.qd_max
+                e = w.R_pv * (qdbar @ qdbar) * norm.max_radius_np("alpha", p, v) / float(alpha_np(J, v))
+                e += w.R_pf * (ub @ ub) * norm.max_radius_np("beta", p, fdir) / float(beta_np(J, fdir))
+                total += width * gw[k] / 2 * e
+    return nlp_pose, total
+
+
+def test_collocation_pose_quadrature_integrates_the_pose_terms_the_knot_rule_misses(planner, plans):
+    """pose_quadrature="collocation": the NLP's pose terms are their integral along the plan (to
+    2 %), and blend's plan costs less in that integral than the default's, whose knot sum leaves
+    out more than 10 % of it (the plan is costly between the knots, where the knot rule looks away)."""
+    req = PlanRequest(task="blend")
+    gauss = Planner(options=PlannerOptions(pose_quadrature="collocation"))
+    plan = gauss.plan(req)
+    assert plan.ok, plan.message
+    nlp_g, integral_g = _pose_terms_nlp_and_integral(gauss, req, plan)
+    nlp_k, integral_k = _pose_terms_nlp_and_integral(planner, req, plans["blend"])
+    assert abs(nlp_g - integral_g) < 0.02 * integral_g
+    assert integral_k > 1.1 * nlp_k
+    objective = {name: next(p["objective"] for p in reversed(pl.passes) if p["success"])
+                 for name, pl in (("gauss", plan), ("knot", plans["blend"]))}
+    # the whole cost with the pose terms integrated: the collocation plan's is lower by > 5 %
+    assert objective["gauss"] - nlp_g + integral_g < 0.95 * (objective["knot"] - nlp_k + integral_k)
+    with pytest.raises(ValueError, match="pose_quadrature"):
+        Planner(options=PlannerOptions(pose_quadrature="simpson")).plan(req)

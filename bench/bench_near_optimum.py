@@ -1,0 +1,251 @@
+"""How far are the plans from the grid-converged optimum of their own cost? (issue 16 item 5)
+
+    python bench/bench_near_optimum.py [--tasks strong,blend,fast] [--settings "grid 20,grid 40"]
+                                       [--no-reference] [--timing --compiled --runs 3]
+
+For each task (the reference problems) it solves the problem with each setting (``SETTINGS``:
+the default grid 20, the pose terms at the collocation points, grid 40, grid 20 refined to 40)
+and prints the status, duration, the NLP's cost, the same plan's cost with the pose terms
+integrated on its interpolant (``integrated_cost``: 5-point Gauss on 8 pieces of every interval,
+the motion direction the EE velocity's; the torque and duration terms are exact already), the
+gaps to the converged optimum, iterations and solve time. The converged optimum (``--no-reference``
+skips it, minutes): the default plan carried to grid 40 and 80 (resampled, then ``fatrop_refine``;
+IPOPT warm from the same start if that fails), for the knot rule and for the collocation-point
+quadrature; the gaps are to the grid-80 NLP cost of the same quadrature and to the lowest
+integrated cost of the grid-80 plans.
+
+``--timing`` instead times each setting (``--compiled``: fatrop compiled to C, minutes per
+problem structure the first time): the median cold solve over ``--runs`` and the warm re-solves
+of ``bench_planner.py`` (target moved 2 cm four ways; fast: start moved 0.02 rad).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_planner import resolve_moves  # noqa: E402
+
+from purpose_planner import manipulability as mp  # noqa: E402
+from purpose_planner.plan import Plan  # noqa: E402
+from purpose_planner.planner import Planner  # noqa: E402
+from purpose_planner.tasks import PlannerOptions, PlanRequest  # noqa: E402
+from purpose_planner.workspace import radius_normaliser  # noqa: E402
+from purpose_robot.model import arm_model  # noqa: E402
+
+# name: (grid, pose quadrature, refined from grid 20)
+SETTINGS: dict[str, tuple[int, str, bool]] = {
+    "grid 20": (20, "knot", False),
+    "grid 20, collocation": (20, "collocation", False),
+    "grid 40": (40, "knot", False),
+    "grid 40, collocation": (40, "collocation", False),
+    "grid 20 -> 40": (40, "knot", True),
+    "grid 20 -> 40, collocation": (40, "collocation", True),
+}
+PIECES = 8          # integrated_cost: Gauss pieces per interval
+
+
+def subdivided(plan: Plan, factors: tuple[int, int]) -> Plan:
+    """``plan`` with each interval of its motion (fast: the throw) split into ``factors[0]`` and
+    each braking interval into ``factors[1]`` equal ones: states on its interpolant, the linear
+    torque exact at the new knots (a warm start for a finer grid)."""
+    t, rel = plan.t, plan.release_index
+    ts, new_rel = [t[0]], None
+    for k in range(len(t) - 1):
+        r = factors[0 if rel is None or k < rel else 1]
+        ts += list(t[k] + (t[k + 1] - t[k]) * np.arange(1, r + 1) / r)
+        if rel is not None and k + 1 == rel:
+            new_rel = len(ts) - 1
+    t_new = np.array(ts)
+    tau = plan.colloc_tau
+    M = len(t_new) - 1
+    knots = plan.sample_many(t_new)
+    tc = t_new[:-1, None] + np.diff(t_new)[:, None] * tau[None, :]
+    tc[:, 0] += 1e-12            # a new interval's first point: in it, not in the one before
+    col = plan.sample_many(tc.ravel())
+    out = Plan(status="ok", message="subdivided", task=plan.task, payload_kg=plan.payload_kg, t=t_new,
+               q=knots["q"], qd=knots["qd"], u=knots["u"], colloc_tau=tau,
+               colloc_q=col["q"].reshape(M, len(tau), 3), colloc_qd=col["qd"].reshape(M, len(tau), 3),
+               torque_interpolation=plan.torque_interpolation, release_index=new_rel, request=plan.request)
+    out.metrics = plan.metrics
+    return out
+
+
+_INTEGRANDS: dict[str, Any] = {}
+
+
+def pose_integrand(planner: Planner, task: str) -> Any:
+    """The pose terms' integrand (per second) at (q, qd, u / u_max), v_m the EE velocity's
+    direction: the continuous limit of the NLP's pose terms."""
+    if task not in _INTEGRANDS:
+        robot = planner.robot
+        model = arm_model(robot)
+        q, qd, ub, fdir = ca.SX.sym("q", 3), ca.SX.sym("qd", 3), ca.SX.sym("ub", 3), ca.SX.sym("fdir", 2)
+        R_pf, R_pv = ca.SX.sym("R_pf"), ca.SX.sym("R_pv")
+        J = model.jac(q)
+        pd = J @ qd
+        v = pd / ca.sqrt(ca.dot(pd, pd) + 1e-6)
+        qdbar = qd / robot.qd_max
+        if task == "strong":
+            e = R_pf * ca.dot(ub, ub) * mp.inv_beta(J, fdir)
+        elif task == "fast":
+            e = R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(J, v)
+        else:
+            la, lb = radius_normaliser(robot).log_max_radii(model.fk(q), v, fdir)
+            e = (R_pv * ca.dot(qdbar, qdbar) * mp.inv_alpha(J, v) * ca.exp(la)
+                 + R_pf * ca.dot(ub, ub) * mp.inv_beta(J, fdir) * ca.exp(lb))
+        _INTEGRANDS[task] = ca.Function("pose_integrand", [q, qd, ub, fdir, R_pf, R_pv], [e])
+    return _INTEGRANDS[task]
+
+
+def integrated_cost(planner: Planner, req: PlanRequest, plan: Plan) -> tuple[float, float, float]:
+    """(the plan's cost with its pose terms integrated, the NLP's cost, the NLP's pose terms)."""
+    req = req.validated(planner.robot)
+    tr = planner._transcription(req)
+    z = tr.to_nlp(planner._pack_plan(tr, plan))
+    par = np.asarray(planner._parameters(req), dtype=float)
+    weights = req.task_weights
+    i_w = 5                                  # par: target (2), payload, force direction (2), weights
+    no_pose = par.copy()
+    no_pose[i_w + 5:i_w + 7] = 0.0           # R_pf, R_pv
+    assert np.isclose(par[i_w + 5], weights.R_pf) and np.isclose(par[i_w + 6], weights.R_pv)
+    nlp = float(tr.funcs["f"](z, par))
+    rest = float(tr.funcs["f"](z, no_pose))
+    end = plan.release_index if plan.release_index is not None else len(plan.t) - 1
+    gx, gw = np.polynomial.legendre.leggauss(5)
+    a, b = plan.t[:end], plan.t[1:end + 1]
+    lo = a[:, None] + (b - a)[:, None] * np.arange(PIECES)[None, :] / PIECES       # (end, PIECES)
+    width = ((b - a) / PIECES)[:, None, None]
+    ts = (lo[:, :, None] + width * (gx + 1)[None, None, :] / 2).ravel()
+    ws = (np.broadcast_to(width, (end, PIECES, 5)) * gw[None, None, :] / 2).ravel()
+    s = plan.sample_many(ts)
+    f = pose_integrand(planner, req.task).map(len(ts))
+    vals = np.asarray(f(s["q"].T, s["qd"].T, (s["u"] / planner.robot.u_max).T,
+                        np.tile(par[3:5, None], (1, len(ts))), weights.R_pf, weights.R_pv)).ravel()
+    return rest + float(vals @ ws), nlp, nlp - rest
+
+
+def planner_for(quadrature: str, **kw: Any) -> Planner:
+    return Planner(options=PlannerOptions(pose_quadrature=quadrature, **kw))
+
+
+def refined(planners: dict[str, Planner], req: PlanRequest, start: Plan) -> Plan:
+    """``req`` (a finer grid) solved from ``start`` (subdivided onto it): fatrop_refine, else IPOPT warm."""
+    plan = planners["refine"].plan(req, warm_start=start)
+    if not plan.ok:
+        plan = planners["ipopt"].plan(req, warm_start=start)
+        plan.passes = [{"solver": "fatrop_refine", "success": False, "iterations": 0, "time_s": 0.0}] + plan.passes
+    return plan
+
+
+def solve(setting: str, task: str, cache: dict[str, dict[str, Planner]]) -> Plan:
+    grid, quad, refine = SETTINGS[setting]
+    planners = cache.setdefault(quad, {
+        "cold": planner_for(quad),
+        "refine": planner_for(quad, passes=("fatrop_refine",), fallback=None),
+        "ipopt": planner_for(quad, passes=("ipopt",), fallback=None, warm_tol=PlannerOptions().tol)})
+    if not refine:
+        return planners["cold"].plan(PlanRequest(task=task, grid=grid))
+    coarse = planners["cold"].plan(PlanRequest(task=task, grid=20))
+    plan = refined(planners, PlanRequest(task=task, grid=grid), subdivided(coarse, (grid // 20, 1)))
+    plan.passes = [{**p, "solver": "grid 20 " + p["solver"]} for p in coarse.passes] + plan.passes
+    plan.iterations += coarse.iterations
+    plan.solve_time_s += coarse.solve_time_s
+    return plan
+
+
+def passes_text(plan: Plan) -> str:
+    return ", ".join(f"{p['solver']}{'' if p['success'] else ' x'} {p['iterations']}" for p in plan.passes)
+
+
+def reference(task: str, quad: str, cache: dict[str, dict[str, Planner]]) -> Plan:
+    """The continuation of the grid-20 plan to grid 40 and 80."""
+    plan = solve("grid 20" if quad == "knot" else "grid 20, collocation", task, cache)
+    for grid in (40, 80):
+        f = grid // (plan.release_index or len(plan.t) - 1)
+        plan = refined(cache[quad], PlanRequest(task=task, grid=grid), subdivided(plan, (f, 1)))
+        print(f"  reference {task} {quad} grid {grid}: {plan.status}, {plan.duration_s:.3f} s, "
+              f"{passes_text(plan)} ({plan.solve_time_s:.1f} s)", flush=True)
+    return plan
+
+
+def timing(args: argparse.Namespace, settings: list[str], tasks: list[str]) -> int:
+    print(f"{args.runs} runs, fatrop {'compiled' if args.compiled else 'uncompiled'}")
+    print("| task | setting | status | cold median s (min) | iterations | warm median s (max), ok | warm iterations |")
+    print("|---|---|---|---|---|---|---|")
+    for setting in settings:
+        grid, quad, refine = SETTINGS[setting]
+        if refine:
+            continue
+        planner = planner_for(quad, compiled=args.compiled)
+        for task in tasks:
+            req = PlanRequest(task=task, grid=grid)
+            planner.warm_up([req])
+            plans = [planner.plan(req) for _ in range(args.runs)]
+            times = [p.solve_time_s for p in plans]
+            near, moved = resolve_moves(req)
+            planner.warm_up([near], warm_start_pass=True)
+            base = planner.plan(near)
+            warm = [planner.plan(m, warm_start=base) for m in moved for _ in range(max(1, args.runs // 2))]
+            wt = [p.solve_time_s for p in warm]
+            print(f"| {task} | {setting} | {plans[0].status} | {statistics.median(times):.3f} ({min(times):.3f}) | "
+                  f"{plans[0].iterations} | {statistics.median(wt):.3f} ({max(wt):.3f}), {sum(p.ok for p in warm)}"
+                  f"/{len(warm)} | {statistics.median([p.iterations for p in warm]):g} |", flush=True)
+    return 0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", default="strong,blend,fast")
+    ap.add_argument("--settings", default=",".join(SETTINGS), help="comma-separated names of SETTINGS")
+    ap.add_argument("--no-reference", action="store_true", help="skip the continuation to grid 80")
+    ap.add_argument("--timing", action="store_true", help="time the settings instead (cold, warm)")
+    ap.add_argument("--compiled", action="store_true")
+    ap.add_argument("--runs", type=int, default=3)
+    args = ap.parse_args()
+    tasks, settings = args.tasks.split(","), args.settings.split(",")
+    if args.timing:
+        return timing(args, settings, tasks)
+    cache: dict[str, dict[str, Planner]] = {}
+    judge = {quad: planner_for(quad) for quad in ("knot", "collocation")}
+    rows = []
+    for task in tasks:
+        ref: dict[str, tuple[float, float]] = {}
+        if not args.no_reference:
+            for quad in ("knot", "collocation"):
+                plan = reference(task, quad, cache)
+                req = PlanRequest(task=task, grid=80)
+                integ, nlp, _ = integrated_cost(judge[quad], req, plan)
+                ref[quad] = (nlp, integ)
+                rows.append(f"| {task} | converged (grid 80), {quad} | {plan.status} | {plan.duration_s:.3f} | "
+                            f"{nlp:.1f} | - | {integ:.1f} | | {plan.iterations} | {plan.solve_time_s:.1f} | "
+                            f"{passes_text(plan)} |")
+        best_integ = min((v[1] for v in ref.values()), default=float("nan"))
+        for setting in settings:
+            grid, quad, _ = SETTINGS[setting]
+            plan = solve(setting, task, cache)
+            req = PlanRequest(task=task, grid=grid)
+            integ, nlp, _ = integrated_cost(judge[quad], req, plan) if plan.ok else (float("nan"),) * 3
+            gap = 100 * (nlp / ref[quad][0] - 1) if quad in ref else float("nan")
+            rows.append(f"| {task} | {setting} | {plan.status} | {plan.duration_s:.3f} | {nlp:.1f} | {gap:+.1f} % | "
+                        f"{integ:.1f} | {100 * (integ / best_integ - 1):+.1f} % | {plan.iterations} | "
+                        f"{plan.solve_time_s:.1f} | {passes_text(plan)} |")
+            print(rows[-1], flush=True)
+    print("\n| task | setting | status | duration s | NLP cost | vs converged NLP (same quadrature) "
+          "| integrated cost | vs lowest converged integrated | iterations | solve s | passes |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
