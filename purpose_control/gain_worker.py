@@ -66,12 +66,16 @@ def warm_up(lqr: Any = None) -> float:
         fast_linearization_function,
         linearization_function,
         riccati_chunk_function,
+        riccati_chunk_steps,
     )
 
     linearization_function()
     fast_linearization_function()
     o = lqr if lqr is not None else LqrOptions()
-    riccati_chunk_function(tuple(float(v) for v in np.diag(o.Q)), tuple(float(v) for v in np.diag(o.R)))
+    # the chunk the gains will use for this state count (a 16-step chunk of the Panda's 14 states
+    # took 2.5-15 min of gcc; riccati_backward_fast uses 1 step there)
+    riccati_chunk_function(tuple(float(v) for v in np.diag(o.Q)), tuple(float(v) for v in np.diag(o.R)),
+                           riccati_chunk_steps(o.Q.shape[0]))
     from rclpy.serialization import deserialize_message  # noqa: F401
     from trajectory_msgs.msg import JointTrajectory  # noqa: F401
     return time.perf_counter() - t0
