@@ -82,6 +82,13 @@ FATROP_RETRIES: tuple[str, ...] = ("fatrop_push", "fatrop_mu1")
 # Before those retries, a fine grid's failed cold pass restarts warm from the same request solved
 # on this grid, resampled (measured at grid 60: 7 s where IPOPT took 1445 s; docs/planner.md).
 COARSE_GRID = 20
+# A fine grid's fatrop passes stop after FINE_MAX_ITER_BASE + FINE_MAX_ITER_PER_INTERVAL x grid
+# iterations (180 at grid 40, 260 at 80) instead of options.fatrop_max_iter (400): every cold pass
+# that converged on grids 40-80 did so within 121 (grid 40) and 179 (grid 80) iterations, the
+# others stalled to the cap, and those stalls were most of a failed fine solve's time before the
+# restart from grid 20 (docs/planner.md, "Fine grids"). The restart's fatrop_refine shares the cap.
+FINE_MAX_ITER_BASE = 100
+FINE_MAX_ITER_PER_INTERVAL = 2
 
 
 @dataclass
@@ -299,7 +306,11 @@ class Planner:
             else:
                 task, grid, degree, fixed = key[:4]
                 margin = None if req.force_margin_m is None else "path" if req.force_margin_on_path else "end"
-                self._cache[key] = build_transcription(task, grid, degree, fixed, self.robot, self.options, margin,
+                options = self.options
+                if grid > COARSE_GRID:     # a fine grid's stalling cold pass stops early (FINE_MAX_ITER_*)
+                    options = dataclasses.replace(options, fatrop_max_iter=min(
+                        options.fatrop_max_iter, FINE_MAX_ITER_BASE + FINE_MAX_ITER_PER_INTERVAL * grid))
+                self._cache[key] = build_transcription(task, grid, degree, fixed, self.robot, options, margin,
                                                        direction=req.direction_mode, magnitude=req.pose_magnitude)
         return self._cache[key]
 

@@ -1,5 +1,6 @@
 """The planning core on the three reference tasks: convergence, dynamic consistency, the paper's claims."""
 
+import dataclasses
 import json
 import math
 
@@ -522,3 +523,15 @@ def test_collocation_pose_quadrature_integrates_the_pose_terms_the_knot_rule_mis
     assert objective["gauss"] - nlp_g + integral_g < 0.95 * (objective["knot"] - nlp_k + integral_k)
     with pytest.raises(ValueError, match="pose_quadrature"):
         Planner(options=PlannerOptions(pose_quadrature="simpson")).plan(req)
+
+
+def test_a_fine_grids_fatrop_passes_stop_earlier_than_grid_20s(planner):
+    """A fine grid's stalling cold pass stops at FINE_MAX_ITER_BASE + FINE_MAX_ITER_PER_INTERVAL x
+    grid iterations (grid 60: 220), not at the 400 of grid 20 (whose NLP and passes are unchanged)."""
+    from purpose_planner.planner import FINE_MAX_ITER_BASE, FINE_MAX_ITER_PER_INTERVAL
+
+    coarse = planner._transcription(PlanRequest(task="strong").validated(planner.robot))
+    fine = planner._transcription(PlanRequest(task="strong", grid=60).validated(planner.robot))
+    assert coarse.options.fatrop_max_iter == PlannerOptions().fatrop_max_iter == 400
+    assert fine.options.fatrop_max_iter == FINE_MAX_ITER_BASE + 60 * FINE_MAX_ITER_PER_INTERVAL == 220
+    assert fine.options == dataclasses.replace(PlannerOptions(), fatrop_max_iter=220)
