@@ -101,6 +101,7 @@ class ReplanLoop:
         self._dual_init = False
         self._full_next = False   # rti: the next sample re-solves fully (a moved target, a far step)
         self.qp_iterations: deque[int] = deque(maxlen=MAX_KEPT)
+        self.failures: dict[str, int] = {}   # samples not published, by why (the status's head)
 
     # -- inputs (executor thread) -----------------------------------------------------------
     def start_session(self, request: Any, plan: Any) -> None:
@@ -243,6 +244,8 @@ class ReplanLoop:
                 self._full_next = True
         if not res.ok or res.plan is None:
             self.counters["failed"] += 1
+            why = res.status.split(":")[0]   # "not used", "limit_violation", "invalid", ...
+            self.failures[why] = self.failures.get(why, 0) + 1
             return res
         with self._mx:
             same = [s for s in self._segments if s.on_time and abs(s.splice_s - res.splice_s) < MATCH_TOL_S
@@ -283,7 +286,7 @@ class ReplanLoop:
             "splice_after_state_s": quantiles(self.splice_after_state_s),
             "max_jump_q_rad": max(self.jump_q_rad) if self.jump_q_rad else None,
             "qp_iterations": quantiles(self.qp_iterations),
-            "last_status": self.last_status,
+            "last_status": self.last_status, "failures": dict(self.failures),
         }
 
 
