@@ -92,6 +92,7 @@ REALTIME_SUBSTEPS = 5
 POLL_S = 0.05
 PROGRESS_PERIOD_S = 1.0  # progress line period when stderr is not a terminal
 STREAM_POLL_S = 0.005  # the monitor takes the 1 kHz streams every 5 ms (keep-last 1000 readers)
+STREAM_KEEP_BEFORE_EXECUTION = 5000  # raw states kept from before the execution start (5 s at 1 kHz)
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NETWORK, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -772,6 +773,14 @@ def make_monitor(rclpy: Any) -> Any:
             self._stream_thread.start()
             if dds_priority > 0:  # the receive threads exist once the subscriptions matched
                 self.dds_scheduling = raise_dds_threads(dds_priority)
+
+        def trim_streams(self, keep: int) -> None:
+            """Keep only the newest ``keep`` raw messages of each 1 kHz stream (while waiting for
+            the execution: the summary reads the samples from its start on; another robot's first
+            trajectory can wait minutes for its compiled gains, 1,000 states a second)."""
+            for raw in (self.joint_raw, self.cmd_raw):
+                if len(raw) > 2 * keep:
+                    del raw[:-keep]
 
         def stop_streams(self) -> None:
             """Stop recording the 1 kHz streams (and the thread taking them)."""
@@ -1616,6 +1625,7 @@ def _run_steps(
         last = monitor.tracker_last
         if _counter(last, "rejected") > rejected_before:
             raise GraphError(f"the tracker rejected the trajectory: {last.get('last_rejection')}")
+        monitor.trim_streams(STREAM_KEEP_BEFORE_EXECUTION)
         return any(_tracker_state(s) == "executing" for _, s in monitor.tracker_status[n_status_before:])
 
     stack.wait_for(
