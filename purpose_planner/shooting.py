@@ -417,11 +417,12 @@ class ShootingPlanner:
             z0 = np.clip(st.pack(parts["durations"], parts["X"], ubar), lbz, ubz)
         return st, z0, lbz, ubz, self.planner._parameters(req)
 
-    def solve(self, req: PlanRequest, warm_start: np.ndarray | None = None) -> ShootingResult:
+    def solve(self, req: PlanRequest, warm_start: np.ndarray | None = None, name: str | None = None) -> ShootingResult:
         """Solve cold from the planner's guess, or (``warm_start``: a previous solution z of the
-        same structure, clipped into the new bounds) with the warm fatrop pass."""
+        same structure, clipped into the new bounds) with the warm fatrop pass; ``name``: another
+        of the collocation's passes ("fatrop_refine": the warm barrier, the cold tolerance and cap)."""
         st, z0, lbz, ubz, par = self.problem(req)
-        name = "fatrop" if warm_start is None else "fatrop_warm"
+        name = name or ("fatrop" if warm_start is None else "fatrop_warm")
         if warm_start is not None:
             z0 = np.clip(warm_start, lbz, ubz)
         solver = st.solver(name)
