@@ -1,6 +1,7 @@
 """Planner benchmark: solve time, iterations and the paper's figures for each reference task.
 
     python bench/bench_planner.py [--runs 5] [--tasks strong,fast,blend] [--grid 20] [--degree 5] [--compiled]
+    python bench/bench_planner.py --robots reference_arm,planar4_arm,panda [--tasks strong] [--runs 3] [--compiled]
 
 Prints one table row per task: compile time (once per problem structure, cached by the
 planner), median / min cold solve time over ``--runs`` (both passes: fatrop, then SQP), the
@@ -10,6 +11,14 @@ moving the target by 2 cm in four directions (fast: start pose moved by 0.02 rad
 plan's accuracy and metrics. Timings on a shared 2-core machine are noisy: compare ratios
 measured in the same run, not absolutes across runs. ``--compiled`` compiles each structure's
 fatrop passes once (minutes, cached in ~/.cache/purpose): run it once before timing.
+
+``--robots`` (shipped robot names; issue 15 item 6): the cost as the arm grows, one row per robot
+and task in one run: its joints, the build (transcription and solvers, or the compile / cache
+load), cold solve median and min over ``--runs`` with its iterations and time per iteration,
+and the warm re-solves after moving the target by 2 cm along each task-space axis and one
+diagonal (fast: joints 1 and 2 of the start moved by 0.02 rad), median and max, iterations and
+time per iteration. Each robot's default request for the task (``PlanRequest.for_robot``; a
+full-reach target is moved 2 cm inward first, as above) on ``--grid`` intervals.
 """
 
 from __future__ import annotations
@@ -19,6 +28,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -42,16 +52,97 @@ def resolve_moves(req: PlanRequest) -> tuple[PlanRequest, list[PlanRequest]]:
             [PlanRequest(task=req.task, grid=req.grid, target_m=(dx, 0.84 + dy)) for dx, dy in moves])
 
 
+def robot_moves(req: PlanRequest, robot: Any) -> tuple[PlanRequest, list[PlanRequest]]:
+    """``resolve_moves`` for any robot: the base request (a full-reach target moved 2 cm toward
+    joint 1) and its 2 cm moves along each task-space axis and one diagonal (fast: 0.02 rad of
+    joints 1 and 2 of the start)."""
+    import dataclasses
+
+    import numpy as np
+
+    from purpose_planner.arm import reach_centre
+
+    base = req.validated(robot)
+    if base.task == "fast":
+        q = np.array(base.start_q_rad)
+        moves = []
+        for dq in ((0.02, 0.0), (-0.02, 0.0), (0.0, 0.02), (0.014, 0.014)):
+            moved = q.copy()
+            moved[:2] += dq
+            moves.append(dataclasses.replace(base, start_q_rad=tuple(np.clip(moved, robot.q_min, robot.q_max))))
+        return base, moves
+    target = np.array(base.target)
+    centre = reach_centre(robot)
+    if np.linalg.norm(target - centre) > robot.reach_m - 0.02:
+        target = centre + (target - centre) * (1 - 0.02 / np.linalg.norm(target - centre))
+    base = dataclasses.replace(base, target_m=tuple(target.tolist()))
+    dims = len(target)
+    steps = [0.02 * np.eye(dims)[i] for i in range(dims)] + [-0.02 * np.eye(dims)[0], 0.014 * np.ones(dims)]
+    moves = []
+    for st in steps:
+        if np.linalg.norm(target + st - centre) > robot.reach_m - 0.005:
+            st = -st                                   # stay inside the reach
+        moves.append(dataclasses.replace(base, target_m=tuple((target + st).tolist())))
+    return base, moves
+
+
+def by_robot(args: argparse.Namespace) -> int:
+    """The ``--robots`` table (see the module docstring)."""
+    from purpose_planner.arm import planner_robot
+    from purpose_robot.robot_files import shipped_robot
+
+    print(f"grid {args.grid}, degree {args.degree}, {args.runs} runs"
+          + (", fatrop passes compiled to C" if args.compiled else ", uncompiled") + f", load {_load()}")
+    head = ("| robot | joints | task | status | build s | cold median s (min) | cold iters | cold ms/iter "
+            "| warm median s (max) | warm median iters | warm ms/iter | interval err rad, rad/s |")
+    print(head)
+    print("|" + "|".join(["---"] * (head.count("|") - 1)) + "|", flush=True)
+    for name in args.robots.split(","):
+        planner = Planner(robot=planner_robot(shipped_robot(name)),
+                          options=PlannerOptions(degree=args.degree, compiled=args.compiled))
+        for task in args.tasks.split(","):
+            base, moved = robot_moves(PlanRequest(task=task, grid=args.grid), planner.robot)
+            t0 = time.perf_counter()
+            planner.warm_up([base], warm_start_pass=True)
+            build = time.perf_counter() - t0
+            cold = [planner.plan(base) for _ in range(args.runs)]
+            times = [p.solve_time_s for p in cold]
+            plan = cold[-1]
+            warm = [planner.plan(m, warm_start=plan) for _ in range(args.runs) for m in moved] if plan.ok else []
+            w_t = [w.solve_time_s for w in warm] or [float("nan")]
+            w_it = [w.iterations for w in warm] or [0]
+            ok = sum(w.ok and w.warm_started for w in warm)
+            print(f"| {name} | {planner.robot.n_joints} | {task} | {plan.status} | {build:.1f} | "
+                  f"{statistics.median(times):.2f} ({min(times):.2f}) | {plan.iterations} | "
+                  f"{1000 * statistics.median(times) / max(plan.iterations, 1):.1f} | "
+                  f"{statistics.median(w_t):.3f} ({max(w_t):.3f}; {ok}/{len(warm)} warm ok) | "
+                  f"{statistics.median(w_it):g} | "
+                  f"{1000 * statistics.median([t / max(i, 1) for t, i in zip(w_t, w_it, strict=True)]):.1f} | "
+                  f"{plan.interval_error_q_rad:.1e}, {plan.interval_error_qd_rad_s:.1e} |", flush=True)
+    print(f"load after: {_load()}")
+    return 0
+
+
+def _load() -> str:
+    import os
+
+    return " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--tasks", default="strong,fast,blend")
+    ap.add_argument("--robots", default=None, metavar="NAMES",
+                    help="shipped robots (reference_arm,planar4_arm,panda): the by-joint-count table")
     ap.add_argument("--grid", type=int, default=20)
     ap.add_argument("--degree", type=int, default=5)
     ap.add_argument("--compiled", action="store_true",
                     help="fatrop passes compiled to C (PlannerOptions.compiled); the compile column is then "
                          "the one-off compile, or the load from the cache on later runs")
     args = ap.parse_args()
+    if args.robots is not None:
+        return by_robot(args)
     planner = Planner(options=PlannerOptions(degree=args.degree, compiled=args.compiled))
     # the same NLP with IPOPT + MUMPS as the interior-point pass, timed in the same run
     # the comparison, timed in the same run: the same NLP with IPOPT + MUMPS as the interior-point

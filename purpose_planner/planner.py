@@ -70,6 +70,7 @@ FAST_RELEASE_Q = (0.25 * math.pi, 0.3, 0.3)
 # from joint 1 along the release direction's horizontal part (then up), found numerically.
 FAST_PLANAR_BEND_RAD = 0.6
 FAST_SPATIAL_RELEASE_M = (0.45, 0.0, 0.25)
+FAST_SPATIAL_GUESS_DURATION_S = 1.0   # a spatial arm's guess: the line from the start to it, no backswing
 FAST_WINDUP_RAD = 0.0
 FAST_BACKSWING_RAD = 1.5
 FAST_GUESS_DURATION_S = 3.0
@@ -377,8 +378,10 @@ class Planner:
         if req.task == "fast":
             q_end = np.array(g.final_q_rad or self._fast_release_q(req))
             bend = np.array(g.bend_rad or (FAST_WINDUP_RAD,) * (n - 1))
-            T0 = g.duration_s or FAST_GUESS_DURATION_S
-            if g.final_q_rad is None:
+            spatial = isinstance(self.robot, SpatialArm)
+            T0 = g.duration_s or (FAST_SPATIAL_GUESS_DURATION_S if spatial else FAST_GUESS_DURATION_S)
+            if g.final_q_rad is None and not spatial:
+                # (a spatial arm's joint 1 turns about the vertical: no wind-up in the throw's plane)
                 backswing = FAST_BACKSWING_RAD
         else:
             if final_q is not None:

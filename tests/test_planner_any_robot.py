@@ -1,0 +1,184 @@
+"""The planner for every shipped robot (issue 15 item 4): the 4-link planar arm and the 7-DOF
+Panda plan the tasks, sized from the robot; the reference arm's NLP is the one of before.
+
+Each plan is checked on its own, not only by its status: the target reached by the robot's FK
+at the dense plan's last sample, the interval error (RK4 of the true dynamics between knots)
+within the planner's tolerance, the 1 ms dense plan inside every joint, speed, torque and
+actuator-envelope limit, and (fast) the release along the requested direction. Small grids
+(10-16 intervals) and the fatrop pass alone keep the file's cost down (docs/robot_model.md
+has the times); iteration counts are deterministic, times are not asserted.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from purpose_planner.arm import SpatialArm, default_target, planner_model, planner_robot
+from purpose_planner.collocation import build_transcription
+from purpose_planner.errors import InvalidRequest
+from purpose_planner.planner import Planner, interval_error, limit_excess
+from purpose_planner.tasks import PlannerOptions, PlanRequest
+from purpose_robot.description import REFERENCE_ROBOT
+from purpose_robot.robot_files import ROBOTS_DIR, shipped_robot
+
+OPTIONS = PlannerOptions(passes=("fatrop",))    # the SQP pass stops at once after a converged fatrop pass
+
+
+@pytest.fixture(scope="module")
+def planar4() -> Planner:
+    return Planner(robot=shipped_robot("planar4_arm"), options=OPTIONS)
+
+
+@pytest.fixture(scope="module")
+def panda() -> Planner:
+    return Planner(robot=shipped_robot("panda"), options=OPTIONS)
+
+
+def _check(planner: Planner, plan, req: PlanRequest) -> None:
+    """A plan's own checks, recomputed: converged, accurate, within limits, at its target."""
+    robot = planner.robot
+    opts = planner.options
+    assert plan.ok, (plan.status, plan.message)
+    n = robot.n_joints
+    assert plan.q.shape[1] == plan.qd.shape[1] == plan.u.shape[1] == n
+    e_q, e_qd = interval_error(plan, robot)
+    assert e_q <= opts.max_interval_error_q_rad and e_qd <= opts.max_interval_error_qd_rad_s, (e_q, e_qd)
+    dense = plan.dense()
+    worst, where = limit_excess({**dense, "udot": plan.torque_rate_many(dense["t"] + plan.t[0])}, robot)
+    assert worst <= opts.limit_tol, where
+    assert np.all(dense["q"] >= robot.q_min - 2e-3) and np.all(dense["q"] <= robot.q_max + 2e-3)
+    model = planner_model(robot)
+    req = req.validated(robot)
+    assert np.allclose(dense["q"][0], req.start_q_rad, atol=1e-9)
+    p_end = np.asarray(model.fk(dense["q"][-1])).ravel()
+    if req.task != "fast":
+        assert np.linalg.norm(p_end - np.array(req.target)) < 1e-4, (p_end, req.target)
+        assert np.abs(dense["qd"][-1]).max() < 1e-6          # at rest
+    else:
+        k = plan.release_index
+        pd = np.asarray(model.ee_velocity(plan.q[k], plan.qd[k])).ravel()
+        r = (np.array(req.release_direction) if req.release_direction is not None
+             else np.array([1.0, 1.0]) / np.sqrt(2.0))
+        speed = float(np.linalg.norm(pd))
+        assert speed > 1.0 and np.linalg.norm(pd / speed - r) < 1e-4, (pd, r)
+        assert np.abs(dense["qd"][-1]).max() < 1e-6          # braked to rest
+
+
+# --------------------------------------------------------------------------- the reference arm
+
+# sha256 (first 16 hex digits) of the serialised NLP (x, p) -> (f, g) of the reference arm's
+# default transcriptions: what the compiled-solver cache keys on (collocation.solver_cache_path).
+# Recorded from the 3-joint-only planner (the commit before the N-joint planner) and equal after
+# it; a CasADi upgrade changes the serialisation, and only then may these be re-recorded.
+REFERENCE_NLP_SHA = {
+    ("strong", 20, True, None): "66a530db014f7974",      # the default strong NLP (compiled and cached)
+    ("strong", 6, True, None): "5f4b35a8e7e4fd81",
+    ("fast", 6, False, None): "637254bbdd230259",
+    ("blend", 6, True, None): "c0aa8c6abc269b45",
+    ("strong", 6, False, "end"): "b7b7af9f2eb674a1",     # with the force margin's rows
+}
+NLP_CASADI = "3.8.2"
+
+
+@pytest.mark.parametrize("key", list(REFERENCE_NLP_SHA))
+def test_reference_arm_nlp_is_bit_for_bit_the_one_of_before(key):
+    if not ca.__version__.startswith(NLP_CASADI):
+        pytest.skip(f"hashes recorded with CasADi {NLP_CASADI}, this is {ca.__version__}")
+    task, grid, fixed, margin = key
+    tr = build_transcription(task, grid, 5, fixed, REFERENCE_ROBOT, PlannerOptions(), margin)
+    nlp = ca.Function("nlp", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"], tr.nlp["g"]]).serialize()
+    assert hashlib.sha256(nlp.encode()).hexdigest()[:16] == REFERENCE_NLP_SHA[key]
+    assert tr.n_joints == 3 and tr.dims == 2
+
+
+def test_planner_takes_a_robot_model_and_keeps_the_planar_robot():
+    assert Planner().robot is REFERENCE_ROBOT
+    assert Planner(robot=shipped_robot("reference_arm")).robot == REFERENCE_ROBOT
+    assert isinstance(Planner(robot=shipped_robot("panda")).robot, SpatialArm)
+    # the reference request is not rewritten for the reference arm
+    req = PlanRequest(task="strong")
+    assert req.validated(REFERENCE_ROBOT) is req
+
+
+# --------------------------------------------------------------------------- requests sized by the robot
+
+@pytest.mark.parametrize(("robot", "fields", "words"), [
+    ("planar4_arm", {"start_q_rad": [0.1, 0.2, 0.3]}, "start_q_rad: expected 4 numbers for this robot (4 joints"),
+    ("planar4_arm", {"target_m": [0.1, 0.2, 0.3]}, "target_m: expected 2 numbers for this robot (4 joints, planar"),
+    ("panda", {"target_m": [0.3, 0.5]}, "target_m: expected 3 numbers for this robot (7 joints, spatial"),
+    ("panda", {"external_force_n": [0.0, 1.0]}, "external_force_n: expected 3 numbers"),
+    ("panda", {"task": "fast", "release_direction": [1.0, 0.0, 1.0]},
+     "release_direction: [1.0, 0.0, 1.0] is not a unit"),
+    ("panda", {"weights": {"R_u": [5.0, 5.0, 1.0]}}, "weights.R_u: expected 7 numbers"),
+    ("panda", {"force_margin_m": 0.1}, "force_margin_m: available for 3-joint planar arms"),
+    ("reference_arm", {"target_m": [0.1, 0.2, 0.3]}, "target_m: expected 2 numbers for this robot (3 joints"),
+    ("reference_arm", {"task": "fast", "release_direction": [1.0, 0.0]}, "release_direction: a planar arm"),
+])
+def test_requests_of_the_wrong_size_for_the_robot_are_refused_clearly(robot, fields, words):
+    arm = planner_robot(shipped_robot(robot))
+    with pytest.raises(InvalidRequest) as err:
+        PlanRequest.from_dict(fields).validated(arm)
+    assert words in str(err.value)
+
+
+def test_robot_defaults():
+    panda = planner_robot(shipped_robot("panda"))
+    req = PlanRequest(task="strong").validated(panda)
+    assert len(req.start_q_rad) == 7 and len(req.target) == 3 and len(req.task_weights.R_u) == 7
+    assert req.payload == 3.0
+    assert np.allclose(req.target, default_target(panda))
+    fast = PlanRequest(task="fast").validated(panda)
+    assert np.allclose(fast.release_direction, [2**-0.5, 0.0, 2**-0.5])
+    four = planner_robot(shipped_robot("planar4_arm"))
+    req4 = PlanRequest(task="strong").validated(four)
+    assert req4.start_q_rad == (0.0,) * 4 and req4.target == (0.0, 0.9)    # the reference's upright, scaled
+
+
+def test_spatial_fk_equals_pinocchio():
+    pin = pytest.importorskip("pinocchio")
+    arm = planner_robot(shipped_robot("panda"))
+    model = pin.buildModelFromUrdf(str(ROBOTS_DIR / "panda.urdf"))
+    data = model.createData()
+    frame = model.getFrameId("panda_link8")
+    fk = planner_model(arm).fk
+    assert np.allclose(np.asarray(fk(np.zeros(7))).ravel(), [0.088, 0.0, 0.926], atol=1e-12)
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        q = rng.uniform(arm.q_min, arm.q_max)
+        pin.framesForwardKinematics(model, data, q)
+        assert np.allclose(np.asarray(fk(q)).ravel(), data.oMf[frame].translation, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- plans
+
+PLANAR4_REQUESTS = {
+    # (the lift to upright needs 30 intervals on this arm: docs/robot_model.md; a shorter lift here)
+    "strong": PlanRequest(task="strong", grid=16, payload_kg=2.0, target_m=(0.35, -0.55)),
+    "fast": PlanRequest(task="fast", grid=16),
+    "blend": PlanRequest(task="blend", grid=16, payload_kg=4.0, target_m=(0.45, 0.55)),
+}
+
+
+@pytest.mark.parametrize("task", list(PLANAR4_REQUESTS))
+def test_planar4_arm_plans(planar4, task):
+    req = PLANAR4_REQUESTS[task]
+    plan = planar4.plan(req)
+    _check(planar4, plan, req)
+
+
+PANDA_REQUESTS = {
+    "strong": PlanRequest(task="strong", grid=12),
+    "fast": PlanRequest(task="fast", grid=12),
+}
+
+
+@pytest.mark.parametrize("task", list(PANDA_REQUESTS))
+def test_panda_plans(panda, task):
+    req = PANDA_REQUESTS[task]
+    plan = panda.plan(req)
+    _check(panda, plan, req)
+    assert plan.q.shape[1] == 7 and len(plan.metrics["ee_final_position_m"]) == 3
