@@ -88,10 +88,10 @@ def robot_moves(req: PlanRequest, robot: Any) -> tuple[PlanRequest, list[PlanReq
 
 def by_robot(args: argparse.Namespace) -> int:
     """The ``--robots`` table (see the module docstring)."""
-    from purpose_planner.arm import planner_robot
+    from purpose_planner.arm import default_grid, planner_robot
     from purpose_robot.robot_files import shipped_robot
 
-    print(f"grid {args.grid}, degree {args.degree}, {args.runs} runs"
+    print(f"grid {args.grid or 'per robot (arm.default_grid)'}, degree {args.degree}, {args.runs} runs"
           + (", fatrop passes compiled to C" if args.compiled else ", uncompiled") + f", load {_load()}")
     head = ("| robot | joints | task | status | build s | cold median s (min) | cold iters | cold ms/iter "
             "| warm median s (max) | warm median iters | warm ms/iter | interval err rad, rad/s |")
@@ -101,7 +101,8 @@ def by_robot(args: argparse.Namespace) -> int:
         planner = Planner(robot=planner_robot(shipped_robot(name)),
                           options=PlannerOptions(degree=args.degree, compiled=args.compiled))
         for task in args.tasks.split(","):
-            base, moved = robot_moves(PlanRequest(task=task, grid=args.grid), planner.robot)
+            grid = args.grid if args.grid is not None else default_grid(planner.robot)
+            base, moved = robot_moves(PlanRequest(task=task, grid=grid), planner.robot)
             t0 = time.perf_counter()
             planner.warm_up([base], warm_start_pass=True)
             build = time.perf_counter() - t0
@@ -112,7 +113,7 @@ def by_robot(args: argparse.Namespace) -> int:
             w_t = [w.solve_time_s for w in warm] or [float("nan")]
             w_it = [w.iterations for w in warm] or [0]
             ok = sum(w.ok and w.warm_started for w in warm)
-            print(f"| {name} | {planner.robot.n_joints} | {task} | {plan.status} | {build:.1f} | "
+            print(f"| {name} | {planner.robot.n_joints} | {task}, grid {grid} | {plan.status} | {build:.1f} | "
                   f"{statistics.median(times):.2f} ({min(times):.2f}) | {plan.iterations} | "
                   f"{1000 * statistics.median(times) / max(plan.iterations, 1):.1f} | "
                   f"{statistics.median(w_t):.3f} ({max(w_t):.3f}; {ok}/{len(warm)} warm ok) | "
@@ -135,7 +136,8 @@ def main() -> int:
     ap.add_argument("--tasks", default="strong,fast,blend")
     ap.add_argument("--robots", default=None, metavar="NAMES",
                     help="shipped robots (reference_arm,planar4_arm,panda): the by-joint-count table")
-    ap.add_argument("--grid", type=int, default=20)
+    ap.add_argument("--grid", type=int, default=None,
+                    help="collocation intervals (default 20; --robots: each robot's arm.default_grid)")
     ap.add_argument("--degree", type=int, default=5)
     ap.add_argument("--compiled", action="store_true",
                     help="fatrop passes compiled to C (PlannerOptions.compiled); the compile column is then "
@@ -143,6 +145,7 @@ def main() -> int:
     args = ap.parse_args()
     if args.robots is not None:
         return by_robot(args)
+    args.grid = 20 if args.grid is None else args.grid
     planner = Planner(options=PlannerOptions(degree=args.degree, compiled=args.compiled))
     # the same NLP with IPOPT + MUMPS as the interior-point pass, timed in the same run
     # the comparison, timed in the same run: the same NLP with IPOPT + MUMPS as the interior-point
