@@ -15,7 +15,10 @@ takes minutes per solve (IPOPT finishes where fatrop fails): ``--grids 20,40,80`
 Reliability (issue 16 item 6): the last table counts, per grid, the solves that ended ok and
 which pass solved them: the cold fatrop pass, the restart from the grid-20 plan
 (``fatrop_refine``), one of the retries (``planner.FATROP_RETRIES``) or the IPOPT fallback.
-``--no-retries`` runs without the retries and the restart (fatrop, then IPOPT), as before.
+``--no-retries`` runs without the retries, the restart and the fine grids' early stop
+(``planner.FINE_MAX_ITER_*``): fatrop (400 iterations), then IPOPT, as before. ``--tasks`` may
+include fast, solved from its own guess (the underhand swing) only. Each row lists every pass
+with its iterations and seconds.
 """
 
 from __future__ import annotations
