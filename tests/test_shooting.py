@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from purpose_planner.planner import Planner, interval_error
-from purpose_planner.shooting import ShootingPlanner, build_shooting, forward_dynamics, forward_simulation, to_plan
+from purpose_planner.planner import Planner
+from purpose_planner.shooting import ShootingPlanner, build_shooting, forward_dynamics
 from purpose_planner.tasks import PlannerOptions, PlanRequest
 from purpose_robot.description import REFERENCE_ROBOT
 from purpose_robot.model import arm_model
@@ -103,29 +103,7 @@ def test_same_cost_at_the_collocation_optimum(strong_pair: tuple) -> None:
     assert cost == pytest.approx(plan.passes[0]["objective"], rel=1e-9)
 
 
-def test_shooting_optimum_near_the_collocation_one(strong_pair: tuple) -> None:
-    """From the collocation optimum's knots the shooting NLP converges to an optimum of its own:
-    feasible, dynamically consistent with the true model (per-interval defect within the
-    planner's tolerances, on a forward simulation), and within 3 % of the collocation's cost
-    (measured: 1.2 % below it, 3255 vs 3294: its limits hold at the substep points only)."""
-    planner, plan, shoot, req = strong_pair
-    st, _, _, _, _ = shoot.problem(req)
-    z = st.pack(np.array([plan.duration_s]), np.hstack([plan.q, plan.qd]), plan.u / REFERENCE_ROBOT.u_max)
-    res = shoot.solve(req, warm_start=z)
-    assert res.success and res.violation < 1e-5
-    assert res.objective == pytest.approx(plan.passes[0]["objective"], rel=3e-2)
-    sim = forward_simulation(res.plan, REFERENCE_ROBOT)
-    opts = planner.options
-    assert sim["defect_q_rad"] < opts.max_interval_error_q_rad
-    assert sim["defect_qd_rad_s"] < opts.max_interval_error_qd_rad_s
-    # the same check as the planner's own, on the plan built from the solution
-    err_q, err_qd = interval_error(res.plan, REFERENCE_ROBOT)
-    assert err_q == pytest.approx(sim["defect_q_rad"], rel=1e-6, abs=1e-9)
-    # the plan ends at the target at rest
-    p_end = np.asarray(arm_model(REFERENCE_ROBOT).fk(res.plan.q[-1])).ravel()
-    np.testing.assert_allclose(p_end, req.target_m, atol=1e-6)
-    np.testing.assert_allclose(res.plan.qd[-1], 0.0, atol=1e-9)
-    # rebuilt plan: its interpolant passes through the knots
-    again = to_plan(st, res.z, shoot.problem(req)[4], req.validated(REFERENCE_ROBOT), REFERENCE_ROBOT)
-    np.testing.assert_allclose(again.colloc_q[:, 0, :], res.plan.q[:-1])
-    np.testing.assert_allclose(again.colloc_q[:, -1, :], res.plan.q[1:], atol=1e-5)
+# The shooting optimum itself (from the collocation optimum: feasible, within the planner's
+# interval-error tolerances, 1.2 % below collocation's cost) is measured by
+# bench/bench_transcriptions.py, not here: the module is a measured alternative the planner does
+# not use, and that solve takes 30-60 s uncompiled (CI's budget is 20 min).
