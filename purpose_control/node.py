@@ -377,6 +377,7 @@ class TrackerNode(Node):
         self._computing_id: int | None = None
         self._gains_info: dict[str, Any] = {"state": "none", "trajectory_id": None, "compute_time_s": None}
         self._last_rejection: dict[str, Any] | None = None
+        self._splices_seen = 0  # tracker.splice.count at the last forced status (a splice's is quiet)
         self._worker_ready = False
         self._worker_rejected = 0
         self._superseded_rejected = 0  # rejections no tick took (a newer trajectory came first)
@@ -491,7 +492,8 @@ class TrackerNode(Node):
             self._computing_id = traj_id
             self._gains_info = {"state": "computing", "trajectory_id": traj_id, "compute_time_s": None}
         q_now = self.tracker.last_state_q
-        if self.options.drop_late_trajectories and _header_stamp_ns(raw) > 0:
+        splice = self.options.drop_late_trajectories and _header_stamp_ns(raw) > 0
+        if splice:
             # a splice (re-planning): its start is where the arm will be at its stamp, not where it
             # is now; activation checks it against the measured state predicted to the stamp
             q_now = None
@@ -504,6 +506,11 @@ class TrackerNode(Node):
             self._reject(traj_id, "gains_failed", f"gain worker died ({exc}); restarted, send again")
             return
         fut.add_done_callback(self._on_prepared)
+        if splice:
+            # A re-planned segment (several a second): no log line and no schema-checked status of
+            # its own (the next periodic status shows "computing"): they took 3-6 and 5-9 ms of the
+            # executor thread per segment, in the GIL the loop shares (docs/results.md).
+            return
         self.get_logger().info(f"trajectory {traj_id} received ({len(raw)} bytes); computing gains")
         self._publish_status(force=True)
 
@@ -869,12 +876,24 @@ class TrackerNode(Node):
         with self._tick_lock:
             status = self.status()
             key = (self.tracker.mode.value, self.tracker.reason)
+            spliced = self.tracker.splice.count
             if not force:  # timing figures are per status period
                 self._max_period_s = 0.0
                 self._max_compute_s = 0.0
                 self._sum_compute_s = 0.0
                 self._n_compute = 0
                 self._last_periodic = time.monotonic()
+        if force and spliced != self._splices_seen and key[0] == Mode.EXECUTING.value:
+            # A splice (re-planning, several a second) changed the reason: published without the
+            # log line and the immediate schema check (the periodic check covers its layout): they
+            # cost the executor thread 3-4 and 6-9 ms per segment, in the GIL the loop shares.
+            self._splices_seen = spliced
+            self._last_state_key = key
+            self._unvalidated = status
+            self._send_status(status)
+            return
+        if force:
+            self._splices_seen = spliced
         if force and key != self._last_state_key:
             # Logged by the executor thread only (a change triggers a forced status there): a log
             # call writes a file and /rosout, and on the 1 kHz thread it stalled ticks for 3-5 ms

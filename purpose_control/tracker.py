@@ -49,6 +49,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -125,6 +126,11 @@ class PreparedTrajectory:
         table = np.ascontiguousarray(np.hstack([r.q, r.qd, r.u_ff]))
         object.__setattr__(self, "table", table)
         object.__setattr__(self, "delta", np.vstack([np.diff(table, axis=0), np.zeros((1, table.shape[1]))]))
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickled without ``table`` and ``delta`` (rebuilt from the reference on unpickling): the gain
+        worker's answer crosses the pipe and is unpickled in the rt host, in the GIL its loop shares."""
+        return (type(self), (self.traj_id, self.reference, self.gains))
 
     @property
     def duration_s(self) -> float:

@@ -127,6 +127,11 @@ class GainSchedule:
         fb = -np.concatenate([self.k_lqr, self.k_hold_lqr[None]], axis=0)
         object.__setattr__(self, "feedback", np.ascontiguousarray(fb))
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickled without ``feedback`` (rebuilt): the gain worker's answer is unpickled in the rt host."""
+        return (type(self), (self.dt_s, self.k_lqr, self.k_hold_lqr, self.x_hold, self.u_hold, self.payload_kg,
+                             self.compute_time_s, self.a_d, self.b_d))
+
     @property
     def n_steps(self) -> int:
         return int(self.k_lqr.shape[0])
