@@ -1,6 +1,6 @@
 """How far are the plans from the grid-converged optimum of their own cost? (issue 16 item 5)
 
-    python bench/bench_near_optimum.py [--tasks strong,blend,fast] [--settings "grid 20,grid 40"]
+    python bench/bench_near_optimum.py [--tasks strong,blend,fast] [--settings "grid 20;grid 40"]
                                        [--no-reference] [--timing --compiled --runs 3]
 
 For each task (the reference problems) it solves the problem with each setting (``SETTINGS``:
@@ -206,13 +206,13 @@ def timing(args: argparse.Namespace, settings: list[str], tasks: list[str]) -> i
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", default="strong,blend,fast")
-    ap.add_argument("--settings", default=",".join(SETTINGS), help="comma-separated names of SETTINGS")
+    ap.add_argument("--settings", default=";".join(SETTINGS), help="names of SETTINGS, separated by ';'")
     ap.add_argument("--no-reference", action="store_true", help="skip the continuation to grid 80")
     ap.add_argument("--timing", action="store_true", help="time the settings instead (cold, warm)")
     ap.add_argument("--compiled", action="store_true")
     ap.add_argument("--runs", type=int, default=3)
     args = ap.parse_args()
-    tasks, settings = args.tasks.split(","), args.settings.split(",")
+    tasks, settings = args.tasks.split(","), args.settings.split(";")
     if args.timing:
         return timing(args, settings, tasks)
     cache: dict[str, dict[str, Planner]] = {}
