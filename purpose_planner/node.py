@@ -130,6 +130,10 @@ PARAMETERS: tuple[Param, ...] = (
           "'rti' (one condensed SQP step, HPIPM; measured better) or 'full' (a converged warm re-solve)",
           choices=("full", "rti")),
     Param("replan_use_estimate", True, "re-plan with the tracker's payload and force estimate"),
+    Param("robot_urdf", "",
+          "the robot's URDF file (with robot_actuators; '' = the reference arm); plans, trajectories and "
+          "joint names are the robot's; re-planning is for the reference arm only"),
+    Param("robot_actuators", "", "the robot's actuator file (YAML; with robot_urdf; '' = the reference arm)"),
     log_level_param(),
 )
 
@@ -151,6 +155,8 @@ class PlannerParameters:
     replan_lead_s: float = 0.5
     replan_method: str = "rti"
     replan_use_estimate: bool = True
+    robot_urdf: str = ""
+    robot_actuators: str = ""
     log_level: str = "info"
 START_CURRENT = "current"  # the value of start_q_rad that asks for the measured state
 # start "current": a measured pose this close outside the joint range (the hold's and the
@@ -266,7 +272,7 @@ def trajectory_arrays(plan: Any) -> dict[str, np.ndarray]:
 
     Returns:
         dict with ``t_s`` (n,) s from 0, ``q_rad``, ``qd_rad_s``, ``qdd_rad_s2``, ``tau_ff_nm``
-        (n, 3). Raises :class:`PlanningError` if any sample is non-finite or times do not
+        (n, joints). Raises :class:`PlanningError` if any sample is non-finite or times do not
         strictly increase (a plan the tracker would refuse is never published).
     """
     d = plan.dense()
@@ -280,9 +286,10 @@ def trajectory_arrays(plan: Any) -> dict[str, np.ndarray]:
     n = len(out["t_s"])
     if n < 2 or not np.all(np.diff(out["t_s"]) > 0.0):
         raise PlanningError("dense plan has fewer than 2 points or non-increasing times")
+    joints = out["q_rad"].shape[1] if out["q_rad"].ndim == 2 else 0
     for name, arr in out.items():
-        if name != "t_s" and arr.shape != (n, 3):
-            raise PlanningError(f"dense plan field {name} has shape {arr.shape}, expected ({n}, 3)")
+        if name != "t_s" and (arr.shape != (n, joints) or joints == 0):
+            raise PlanningError(f"dense plan field {name} has shape {arr.shape}, expected ({n}, {joints or 3})")
         if not np.all(np.isfinite(arr)):
             raise PlanningError(f"dense plan field {name} has non-finite values")
     return out
@@ -578,7 +585,7 @@ class PlannerService:
                 f"{self.max_start_speed_rad_s:g} rad/s at rest); the plans start at rest: retry when it holds")
         if not np.all(np.isfinite(q)):
             raise NoCurrentState("start_q_rad 'current': the measured position is not finite")
-        lim = REFERENCE_ROBOT.limits
+        lim = getattr(getattr(self.planner, "robot", None), "limits", REFERENCE_ROBOT.limits)
         lo, hi = np.asarray(lim.q_min_rad, dtype=float), np.asarray(lim.q_max_rad, dtype=float)
         near = (q >= lo - CURRENT_RANGE_SLACK_RAD) & (q <= hi + CURRENT_RANGE_SLACK_RAD)
         q = np.where(near, np.clip(q, lo, hi), q)  # farther outside: refused by parse_request
@@ -649,11 +656,12 @@ STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=R
 CURRENT_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
-def to_joint_trajectory(arrays: dict[str, np.ndarray], stamp_s: float = 0.0, frame_id: str = "") -> JointTrajectory:
-    """``trajectory_arrays`` -> ``JointTrajectory`` (joint1..3, effort = feedforward Nm; stamp 0 =
-    start on receipt, or a re-plan's splice time with its tag in ``frame_id``)."""
+def to_joint_trajectory(arrays: dict[str, np.ndarray], stamp_s: float = 0.0, frame_id: str = "",
+                        joint_names: Sequence[str] = JOINT_NAMES) -> JointTrajectory:
+    """``trajectory_arrays`` -> ``JointTrajectory`` (the robot's joint names, effort = feedforward
+    Nm; stamp 0 = start on receipt, or a re-plan's splice time with its tag in ``frame_id``)."""
     msg = JointTrajectory()
-    msg.joint_names = list(JOINT_NAMES)
+    msg.joint_names = list(joint_names)
     if stamp_s > 0.0:
         ns = round(stamp_s * 1e9)
         msg.header.stamp.sec, msg.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
@@ -677,10 +685,12 @@ class PlannerNode(Node):
     """Thin ROS shell around :class:`PlannerService`.
 
     Parameters: the table ``PARAMETERS`` (units, ranges, choices; docs/parameters.md).
+    ``make_planner(compiled, cache_dir)`` and ``parse_request(fields)`` get the planner's robot
+    as a third / second argument when ``robot_urdf`` and ``robot_actuators`` name another arm.
     """
 
-    def __init__(self, make_planner: Callable[[bool, str | None], Any],
-                 parse_request: Callable[[dict[str, Any]], Any], node_name: str = "planner",
+    def __init__(self, make_planner: Callable[..., Any],
+                 parse_request: Callable[..., Any], node_name: str = "planner",
                  context: Any = None) -> None:
         super().__init__(node_name, context=context)
         v = self.params = build(PlannerParameters, declare_all(self, PARAMETERS), PARAMETERS)
@@ -701,7 +711,18 @@ class PlannerNode(Node):
         replan_on = v.replan
         replan_opts = ReplanOptions(rate_hz=v.replan_rate_hz, lead_s=v.replan_lead_s, method=v.replan_method)
         use_estimate = v.replan_use_estimate
-        planner = make_planner(compiled, cache_dir)
+        robot = planner_node_robot(v)
+        if robot is None:
+            planner = make_planner(compiled, cache_dir)
+            self.joint_names: tuple[str, ...] = tuple(JOINT_NAMES)
+        else:  # another robot (issue 15): its planner, its requests' sizes, its joint names
+            if replan_on:
+                raise InvalidParameter(f"parameter {node_name}:replan: re-planning is for the reference arm only "
+                                       f"(robot_urdf {v.robot_urdf})")
+            planner = make_planner(compiled, cache_dir, robot)
+            parse_for_robot = parse_request
+            parse_request = lambda d: parse_for_robot(d, robot)  # noqa: E731
+            self.joint_names = tuple(robot.joint_names)
         self._t0_s = time.monotonic()
         self._result_pub = self.create_publisher(String, "/planner/result", LATCHED_QOS)
         self._traj_pub = self.create_publisher(JointTrajectory, "/planner/trajectory", LATCHED_QOS)
@@ -778,9 +799,9 @@ class PlannerNode(Node):
             self.destroy_subscription(sub.sub)
         try:
             st = decode_joint_state(raw)
-            idx = [st.name.index(j) for j in JOINT_NAMES]
+            idx = [st.name.index(j) for j in self.joint_names]
             q = np.array([st.position[i] for i in idx])
-            qd = np.array([st.velocity[i] for i in idx]) if len(st.velocity) == len(st.name) else np.zeros(3)
+            qd = np.array([st.velocity[i] for i in idx]) if len(st.velocity) == len(st.name) else np.zeros(len(idx))
         except (CdrError, ValueError, IndexError) as exc:
             raise NoCurrentState(f"start_q_rad 'current': unusable /joint_states: {exc}") from exc
         LOG.info("start 'current': q=%s rad, |qd|max=%.2g rad/s (stamp %.3f s, %.1f ms to get it)",
@@ -843,7 +864,7 @@ class PlannerNode(Node):
             self.get_logger().warning(f"request {rid!r}: {status}: {message}")
 
     def _publish_trajectory(self, request_id: str, arrays: dict[str, np.ndarray]) -> None:
-        self._publish(self._traj_pub, to_joint_trajectory(arrays))
+        self._publish(self._traj_pub, to_joint_trajectory(arrays, joint_names=self.joint_names))
 
     def _publish_status(self) -> None:
         now_s = self.get_clock().now().nanoseconds * 1e-9
@@ -862,17 +883,41 @@ class PlannerNode(Node):
         return stopped
 
 
-def _default_parse_request(d: dict[str, Any]) -> Any:
-    """JSON dict -> validated PlanRequest (ranges and reach checked here, on the executor thread)."""
+def _default_parse_request(d: dict[str, Any], robot: Any = None) -> Any:
+    """JSON dict -> validated PlanRequest (ranges and reach checked here, on the executor thread),
+    sized by ``robot`` (None: the reference arm)."""
     from purpose_planner.planner import PlanRequest
 
-    return PlanRequest.from_dict(d).validated()
+    req = PlanRequest.from_dict(d)
+    return req.validated() if robot is None else req.validated(robot)
 
 
-def _default_planner(compiled: bool, cache_dir: str | None) -> Any:
+def _default_planner(compiled: bool, cache_dir: str | None, robot: Any = None) -> Any:
     from purpose_planner.planner import Planner, PlannerOptions
 
-    return Planner(options=PlannerOptions(compiled=compiled, cache_dir=cache_dir))
+    options = PlannerOptions(compiled=compiled, cache_dir=cache_dir)
+    return Planner(options=options) if robot is None else Planner(options=options, robot=robot)
+
+
+def planner_node_robot(p: PlannerParameters) -> Any:
+    """None for the reference arm (both robot parameters empty), else the planner's robot of the
+    two files (``purpose_planner.arm.planner_robot``).
+
+    Raises:
+        InvalidParameter: only one given, or a file the robot loader refuses (its message)."""
+    if not p.robot_urdf and not p.robot_actuators:
+        return None
+    if not (p.robot_urdf and p.robot_actuators):
+        raise InvalidParameter("robot_urdf and robot_actuators go together (both empty: the reference arm)")
+    from purpose_planner.arm import planner_robot
+    from purpose_robot.robot_files import RobotFileError, load_robot
+
+    try:
+        model = load_robot(p.robot_urdf, p.robot_actuators)
+    except RobotFileError as exc:
+        raise InvalidParameter(str(exc)) from None
+    arm = planner_robot(model)
+    return None if arm == REFERENCE_ROBOT else arm  # the shipped reference files: the reference arm
 
 
 def main(args: list[str] | None = None) -> int:

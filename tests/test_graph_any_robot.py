@@ -162,13 +162,6 @@ def test_analysis_of_a_4_link_recording_uses_the_robot():
         analyze_bag.build_recording(raw, -1)
 
 
-def _planner_takes_robot_files() -> bool:
-    from purpose_planner.node import PARAMETERS
-
-    return any(p.name == "robot_urdf" for p in PARAMETERS)
-
-
-@pytest.mark.skipif(not _planner_takes_robot_files(), reason="the planner node takes no robot files yet")
 def test_4_link_arm_strong_task_end_to_end_reaches_the_target(tmp_path):
     """run_stack --robot-name planar4_arm --task strong --target 0.3 0.6 --sim-time: the planner
     node plans the 4-link arm's strong task, the rt host executes it on the simulated 4-link SEA

@@ -41,9 +41,10 @@ def test_minimal_request_is_only_an_id():
         ({"grid": 1000}, "$.grid"),
         ({"grid": 2}, "$.grid"),
         ({"grid": 20.5}, "$.grid"),
-        ({"start_q_rad": [0.0, 0.0]}, "$.start_q_rad"),
+        ({"start_q_rad": []}, "$.start_q_rad"),
         ({"target_m": [0.0, "a"]}, "$.target_m[1]"),
-        ({"weights": {"R_u": [1.0, 2.0]}}, "$.weights.R_u"),
+        ({"weights": {"R_u": []}}, "$.weights.R_u"),
+        ({"target_m": [0.0, 0.1, 0.2, 0.3]}, "$.target_m"),
         ({"weights": {"R_x": 1.0}}, "$.weights"),
         ({"colour": "red"}, "$"),
         ({"max_duration_s": 0.0}, "$.max_duration_s"),
@@ -54,6 +55,22 @@ def test_bad_request_names_the_field(patch, field):
     with pytest.raises(msgs_json.MessageError) as info:
         msgs_json.decode("planning_request", json.dumps(bad))
     assert info.value.field == field
+
+
+@pytest.mark.parametrize(("fields", "name"), [
+    ({"start_q_rad": [0.0, 0.0]}, "start_q_rad"),
+    ({"target_m": [0.0, 0.8, 0.1]}, "target_m"),
+    ({"weights": {"R_u": [1.0, 2.0]}}, "R_u"),
+])
+def test_sizes_the_schema_leaves_to_the_robot_are_refused_by_the_planner(fields, name):
+    """The schema takes 1-64 joints and 2-3 task-space values (any robot, issue 15); the planner
+    node's parser sizes them by its robot (here the reference arm) and names the field."""
+    from purpose_planner.errors import InvalidRequest
+    from purpose_planner.node import _default_parse_request
+
+    msgs_json.validate("planning_request", {"request_id": "x", **fields})  # valid as JSON
+    with pytest.raises(InvalidRequest, match=name):
+        _default_parse_request(fields)
 
 
 def test_missing_request_id_is_refused():
@@ -81,8 +98,13 @@ def test_result_and_status_schemas():
         msgs_json.validate("planning_result", {**result, "status": "Not OK"})
     assert info.value.field == "$.status"
     with pytest.raises(msgs_json.MessageError) as info:
-        msgs_json.validate("planning_result", {**result, "metrics": {"peak_abs_torque_nm": [1.0]}})
+        msgs_json.validate("planning_result", {**result, "metrics": {"peak_abs_torque_nm": []}})
     assert info.value.field == "$.metrics.peak_abs_torque_nm"
+    with pytest.raises(msgs_json.MessageError) as info:  # task space: 2 (planar) or 3 (spatial)
+        msgs_json.validate("planning_result", {**result, "metrics": {"ee_final_position_m": [0.0, 0.1, 0.2, 0.3]}})
+    assert info.value.field == "$.metrics.ee_final_position_m"
+    spatial = {**result, "metrics": {"peak_abs_torque_nm": [1.0] * 7, "ee_final_position_m": [0.5, 0.0, 0.4]}}
+    msgs_json.validate("planning_result", spatial)  # a 7-joint spatial arm's result
     status = {"node": "planner", "state": "ready", "stamp_s": 1.0, "queue_length": 0, "queue_depth": 4,
               "current_request_id": None, "counters": {"received": 3}}
     assert msgs_json.validate("node_status", status) is status
