@@ -154,6 +154,9 @@ def main() -> None:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # noqa: BLE001 - an rcl error raised because SIGINT shut the context down is a clean stop
+        if rclpy.ok():
+            raise
     finally:
         node.stop.set()
         node.thread.join(timeout=1.0)

@@ -115,7 +115,8 @@ def test_sigkilled_recorder_leaves_a_bag_that_bag_recover_makes_whole(tmp_path: 
         if rec is not None and rec.poll() is None:
             rec.kill()
             rec.wait()
-        assert _stop(pub) == 0
+        code = _stop(pub)
+        assert code == 0, f"the demo publisher exited {code}:\n{pub_out.rest()}"
         _clean_shm_after_kill()
     assert "SCHED_FIFO" in rec_report  # the polling thread asked for its priority (granted or refused)
 

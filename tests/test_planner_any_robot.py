@@ -11,14 +11,15 @@ has the times); iteration counts are deterministic, times are not asserted.
 
 from __future__ import annotations
 
-import hashlib
+import json
+import subprocess
+import sys
 
 import casadi as ca
 import numpy as np
 import pytest
 
 from purpose_planner.arm import SpatialArm, default_target, planner_model, planner_robot
-from purpose_planner.collocation import build_transcription
 from purpose_planner.errors import InvalidRequest
 from purpose_planner.planner import Planner, interval_error, limit_excess
 from purpose_planner.tasks import PlannerOptions, PlanRequest
@@ -84,15 +85,35 @@ REFERENCE_NLP_SHA = {
 NLP_CASADI = "3.8.2"
 
 
-@pytest.mark.parametrize("key", list(REFERENCE_NLP_SHA))
-def test_reference_arm_nlp_is_bit_for_bit_the_one_of_before(key):
-    if not ca.__version__.startswith(NLP_CASADI):
-        pytest.skip(f"hashes recorded with CasADi {NLP_CASADI}, this is {ca.__version__}")
-    task, grid, fixed, margin = key
+# Built in a fresh process, as a planner node computes its cache keys at start: inside the test
+# session the blend NLP's serialisation depends on what other tests built before (measured: a
+# different hash after the full suite, the recorded one alone), so the key is what a new process sees.
+_HASH_SCRIPT = """
+import hashlib, json, sys
+import casadi as ca
+from purpose_planner.collocation import build_transcription
+from purpose_planner.tasks import PlannerOptions
+from purpose_robot.description import REFERENCE_ROBOT
+out = []
+for task, grid, fixed, margin in json.loads(sys.argv[1]):
     tr = build_transcription(task, grid, 5, fixed, REFERENCE_ROBOT, PlannerOptions(), margin)
     nlp = ca.Function("nlp", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"], tr.nlp["g"]]).serialize()
-    assert hashlib.sha256(nlp.encode()).hexdigest()[:16] == REFERENCE_NLP_SHA[key]
-    assert tr.n_joints == 3 and tr.dims == 2
+    out.append([hashlib.sha256(nlp.encode()).hexdigest()[:16], tr.n_joints, tr.dims])
+print(json.dumps(out))
+"""
+
+
+def test_reference_arm_nlp_is_bit_for_bit_the_one_of_before():
+    if not ca.__version__.startswith(NLP_CASADI):
+        pytest.skip(f"hashes recorded with CasADi {NLP_CASADI}, this is {ca.__version__}")
+    keys = list(REFERENCE_NLP_SHA)
+    run = subprocess.run([sys.executable, "-c", _HASH_SCRIPT, json.dumps(keys)], capture_output=True, text=True,
+                         timeout=600, check=False)
+    assert run.returncode == 0, run.stderr
+    got = json.loads(run.stdout.strip().splitlines()[-1])
+    for key, (sha, n_joints, dims) in zip(keys, got, strict=True):
+        assert sha == REFERENCE_NLP_SHA[key], key
+        assert n_joints == 3 and dims == 2
 
 
 def test_planner_takes_a_robot_model_and_keeps_the_planar_robot():
