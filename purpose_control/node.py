@@ -252,16 +252,13 @@ def tracker_robot(p: TrackerParameters) -> Robot | UrdfArm:
 
     Raises:
         InvalidParameter: only one given, or a file the robot loader refuses (its message)."""
-    if not p.robot_urdf and not p.robot_actuators:
-        return REFERENCE_ROBOT
-    if not (p.robot_urdf and p.robot_actuators):
-        raise InvalidParameter("robot_urdf and robot_actuators go together (both empty: the reference arm)")
-    from purpose_robot.robot_files import RobotFileError, load_robot
+    from purpose_robot.robot_files import RobotFileError, robot_from_parameters
 
     try:
-        return UrdfArm(load_robot(p.robot_urdf, p.robot_actuators))
+        model = robot_from_parameters(p.robot_urdf, p.robot_actuators)
     except RobotFileError as exc:
         raise InvalidParameter(str(exc)) from None
+    return REFERENCE_ROBOT if model is None else UrdfArm(model)
 
 
 def _is_reference_arm(robot: Robot | UrdfArm) -> bool:

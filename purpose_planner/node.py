@@ -905,17 +905,15 @@ def planner_node_robot(p: PlannerParameters) -> Any:
 
     Raises:
         InvalidParameter: only one given, or a file the robot loader refuses (its message)."""
-    if not p.robot_urdf and not p.robot_actuators:
-        return None
-    if not (p.robot_urdf and p.robot_actuators):
-        raise InvalidParameter("robot_urdf and robot_actuators go together (both empty: the reference arm)")
     from purpose_planner.arm import planner_robot
-    from purpose_robot.robot_files import RobotFileError, load_robot
+    from purpose_robot.robot_files import RobotFileError, robot_from_parameters
 
     try:
-        model = load_robot(p.robot_urdf, p.robot_actuators)
+        model = robot_from_parameters(p.robot_urdf, p.robot_actuators)
     except RobotFileError as exc:
         raise InvalidParameter(str(exc)) from None
+    if model is None:
+        return None
     arm = planner_robot(model)
     return None if arm == REFERENCE_ROBOT else arm  # the shipped reference files: the reference arm
 

@@ -510,6 +510,19 @@ def shipped_robot(name: str) -> RobotModel:
     return load_robot(urdf, act)
 
 
+def robot_from_parameters(urdf_path: str, actuators_path: str) -> RobotModel | None:
+    """The robot a node's ``robot_urdf`` + ``robot_actuators`` parameters name: None when both are
+    empty (the reference arm, the nodes' default), else the two files loaded.
+
+    Raises:
+        RobotFileError: only one of the two given, or a file the loader refuses (its message)."""
+    if not urdf_path and not actuators_path:
+        return None
+    if not (urdf_path and actuators_path):
+        raise RobotFileError("robot_urdf and robot_actuators go together (both empty: the reference arm)")
+    return load_robot(urdf_path, actuators_path)
+
+
 def planning_robot(urdf_path: str | Path, actuators_path: str | Path) -> Robot | RobotModel:
     """What the planner plans with, from a URDF and an actuator file: the planar ``Robot`` of a
     planar arm in the reference convention (any number of links; the hand model), else the

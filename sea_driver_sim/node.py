@@ -264,14 +264,10 @@ def driver_robot(p: DriverParameters) -> RobotModel | None:
     Raises:
         InvalidConfig: only one of them given, or a file the robot loader refuses (its message).
     """
-    if not p.robot_urdf and not p.robot_actuators:
-        return None
-    if not (p.robot_urdf and p.robot_actuators):
-        raise InvalidConfig("robot_urdf and robot_actuators go together (both empty: the reference arm)")
-    from purpose_robot.robot_files import RobotFileError, load_robot
+    from purpose_robot.robot_files import RobotFileError, robot_from_parameters
 
     try:
-        return load_robot(p.robot_urdf, p.robot_actuators)
+        return robot_from_parameters(p.robot_urdf, p.robot_actuators)
     except RobotFileError as exc:
         raise InvalidConfig(str(exc)) from None
 

@@ -12,7 +12,7 @@ import pytest
 
 from purpose_robot.description import REFERENCE_ROBOT, Robot
 from purpose_robot.model import build_arm_model
-from purpose_robot.robot_files import ROBOTS_DIR, RobotFileError, load_robot, shipped_robot
+from purpose_robot.robot_files import ROBOTS_DIR, RobotFileError, load_robot, robot_from_parameters, shipped_robot
 
 REF_URDF = ROBOTS_DIR / "reference_arm.urdf"
 REF_ACT = ROBOTS_DIR / "reference_arm.actuators.yaml"
@@ -256,3 +256,31 @@ def test_planner_cli_needs_both_robot_files(capsys):
 
     assert main(["plan", "--task", "strong", "--robot", str(REF_URDF)]) == EXIT_BAD_INPUT
     assert "go together" in capsys.readouterr().err
+
+
+def test_robot_from_parameters_is_the_nodes_one_loader() -> None:
+    """Planner, tracker and driver read their robot_urdf / robot_actuators through one function:
+    both empty is the reference arm (None), one alone is refused, a bad file gives its message; the
+    planner node turns those into InvalidParameter naming the cause."""
+    from dataclasses import replace
+
+    from purpose_planner.node import PlannerParameters, planner_node_robot
+    from purpose_ros.params import InvalidParameter
+
+    urdf, act = str(ROBOTS_DIR / "planar4_arm.urdf"), str(ROBOTS_DIR / "planar4_arm.actuators.yaml")
+    assert robot_from_parameters("", "") is None
+    assert robot_from_parameters(urdf, act).n_joints == 4
+    for only in ((urdf, ""), ("", act)):
+        with pytest.raises(RobotFileError, match="go together"):
+            robot_from_parameters(*only)
+    with pytest.raises(RobotFileError, match="nothing.urdf"):
+        robot_from_parameters("/nonexistent/nothing.urdf", act)
+    p = PlannerParameters()
+    assert planner_node_robot(p) is None
+    assert planner_node_robot(replace(p, robot_urdf=urdf, robot_actuators=act)).n_joints == 4
+    with pytest.raises(InvalidParameter, match="go together"):
+        planner_node_robot(replace(p, robot_urdf=urdf))
+    # the shipped reference files are the reference arm (its hand model, its tuned planner)
+    ref = replace(p, robot_urdf=str(ROBOTS_DIR / "reference_arm.urdf"),
+                  robot_actuators=str(ROBOTS_DIR / "reference_arm.actuators.yaml"))
+    assert planner_node_robot(ref) is None
