@@ -28,6 +28,16 @@ Model: the same rigid-body arm the planner uses (``purpose_robot.model``), state
 5. **Hold.** After the end, the final state ``(q_N, 0)`` is held with the infinite-horizon gain
    of the DARE at ``(q_N, qd = 0, u = g(q_N))``; by default ``Q_f`` is that DARE's solution, so
    the schedule joins the hold gain without a jump.
+6. **A planned external force** (issue 14's pull: the planner puts an expected force F on the
+   EE into its dynamics, M qdd + h = u + J' F, so the feedforward carries J' F). The tracker is
+   not told F; it reads it off the reference (:func:`planned_external_force`): a reference that
+   ends at rest, where the imbalance between the model's inverse dynamics and the feedforward
+   along the reference is one constant EE force (least squares, residual within
+   ``PLANNED_FORCE_FIT_*``) whose joint torques reach ``PLANNED_FORCE_MIN_NM``. With it the
+   model is M qdd + h = u + J(q)' F: the linearisation adds J' F to the input and M^-1 d(J' F)/dq
+   to A's position columns (the force's stiffness, ~17 Nm/rad at full reach for 20 N), and the
+   hold is ``(q_N, 0, g(q_N) - J(q_N)' F)``. A gravity-only plan (and any reference whose
+   imbalance is no EE force) is tracked and held as before.
 
 Sign convention: the LQR gives ``du = -K_lqr dx``; eq. (9) is written
 ``tau_cmd = tau_ref + K(t) (x - x_ref)``, so ``K(t) := -K_lqr(t)`` (stored in
@@ -57,6 +67,16 @@ from purpose_robot.description import REFERENCE_ROBOT, Robot
 N_STATE = 6
 N_INPUT = 3
 CONTROL_PERIOD_S = 1e-3
+# A planned external force (module docstring, 6): its joint torques J' F somewhere along the
+# reference at least this (20 N at full reach is 17 Nm; a gravity-only plan's fit of its
+# collocation error is far below) ...
+PLANNED_FORCE_MIN_NM = 0.5
+# ... at rest (rad/s) ...
+PLANNED_FORCE_REST_RAD_S = 1e-3
+# ... and the imbalance along the reference one EE force to within this RMS (Nm) + this fraction
+PLANNED_FORCE_FIT_NM = 0.1
+PLANNED_FORCE_FIT_REL = 0.05
+PLANNED_FORCE_SAMPLES = 200   # reference points the force is fitted on (evenly spread, the end included)
 
 
 @dataclass(frozen=True)
@@ -313,9 +333,21 @@ def riccati_backward_fast(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.nda
 
 
 def linearize(q: np.ndarray, qd: np.ndarray, u: np.ndarray, payload_kg: float,
-              robot: Robot | UrdfArm = REFERENCE_ROBOT, fast: bool = False) -> tuple[np.ndarray, np.ndarray]:
+              robot: Robot | UrdfArm = REFERENCE_ROBOT, fast: bool = False,
+              external_force_n: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Continuous Jacobians along n points: q, qd, u (n, 3) -> A_c (n, 6, 6), B_c (n, 6, 3)
-    (``fast``: the compiled function, same expression graph)."""
+    (``fast``: the compiled function, same expression graph). ``external_force_n``: a constant
+    force F on the EE (a planar ``Robot``), the model M qdd + h = u + J(q)' F: the Jacobians at
+    u + J' F, and M^-1 d(J' F)/dq added to A's position columns (B = [0; M^-1])."""
+    if external_force_n is not None:
+        if isinstance(robot, UrdfArm):
+            raise ValueError("an external force in the linearisation needs a planar Robot")
+        tau_f, dtau_f = force_torques(q, np.asarray(external_force_n, dtype=float), robot)
+        A, B = linearize(q, qd, u + tau_f, payload_kg, robot, fast)
+        nj = q.shape[1]
+        A = np.array(A)
+        A[:, nj:, :nj] += B[:, nj:, :] @ dtau_f
+        return A, B
     n = q.shape[0]
     if fast:
         return _linearize_buffered(q, qd, u, payload_kg, robot)
@@ -442,19 +474,22 @@ hold_cache_stats = {"hits": 0, "misses": 0}
 
 
 def hold_lqr(x_hold: np.ndarray, u_hold: np.ndarray, payload_kg: float, robot: Robot | UrdfArm, dt_s: float,
-             Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+             Q: np.ndarray, R: np.ndarray, external_force_n: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(A_d, B_d, K, P) of the hold point: its discrete model and infinite-horizon LQR, cached on
-    the exact hold point, payload, period and weights. Re-planned segments of a task end at the
-    same pose, and the DARE and the hold's linearisation were ~15 ms of every segment's gains
-    (the fixed part that dominates short segments)."""
-    key = (robot, x_hold.tobytes(), u_hold.tobytes(), float(payload_kg), float(dt_s), Q.tobytes(), R.tobytes())
+    the exact hold point, payload, period, weights and external force. Re-planned segments of a
+    task end at the same pose, and the DARE and the hold's linearisation were ~15 ms of every
+    segment's gains (the fixed part that dominates short segments)."""
+    f_key = b"" if external_force_n is None else np.asarray(external_force_n, dtype=float).tobytes()
+    key = (robot, x_hold.tobytes(), u_hold.tobytes(), float(payload_kg), float(dt_s), Q.tobytes(), R.tobytes(), f_key)
     hit = _hold_cache.get(key)
     if hit is not None:
         hold_cache_stats["hits"] += 1
         return hit[0], hit[1], hit[2].copy(), hit[3].copy()
     hold_cache_stats["misses"] += 1
     nq = x_hold.shape[0] // 2
-    Ah_c, Bh_c = linearize(x_hold[None, :nq], x_hold[None, nq:], u_hold[None], payload_kg, robot)
+    Ah_c, Bh_c = linearize(x_hold[None, :nq], x_hold[None, nq:], u_hold[None], payload_kg, robot,
+                           external_force_n=external_force_n)
     Ah, Bh = discretize(Ah_c[0], Bh_c[0], dt_s)
     K, P = dare_gain(Ah, Bh, Q, R)
     if len(_hold_cache) >= HOLD_CACHE_SIZE:
@@ -463,17 +498,74 @@ def hold_lqr(x_hold: np.ndarray, u_hold: np.ndarray, payload_kg: float, robot: R
     return Ah, Bh, K, P
 
 
-def hold_point(ref: Reference, payload_kg: float,
-               robot: Robot | UrdfArm = REFERENCE_ROBOT) -> tuple[np.ndarray, np.ndarray]:
-    """(x_hold (6,), u_hold (3,)): final position at rest and its static (gravity) torque, Nm."""
+def hold_point(ref: Reference, payload_kg: float, robot: Robot | UrdfArm = REFERENCE_ROBOT,
+               external_force_n: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(x_hold (6,), u_hold (3,)): final position at rest and its static torque, Nm: gravity's,
+    less J' F under an external force F on the EE."""
     q_f = ref.q[-1].copy()
     zero = np.zeros_like(q_f)
     u = arm_dynamics(robot).tau(q_f, zero, zero, payload_kg)
+    if external_force_n is not None:
+        u = u - force_torques(q_f[None], np.asarray(external_force_n, dtype=float), robot)[0][0]
     return np.r_[q_f, zero], u
 
 
+def force_torques(q: np.ndarray, force_n: np.ndarray, robot: Robot | UrdfArm = REFERENCE_ROBOT
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """J(q)' F of a planar arm at n poses q (n, J) and its derivative d(J' F)/dq (n, J, J).
+
+    With the absolute link angles phi_k = q_1 + ... + q_k and p = sum_k L_k (sin phi_k, -cos phi_k):
+    (J' F)_i = sum_{k >= i} L_k (cos phi_k, sin phi_k).F and d(J' F)_i/dq_j =
+    sum_{k >= max(i, j)} L_k (-sin phi_k, cos phi_k).F."""
+    if isinstance(robot, UrdfArm):
+        raise ValueError("force_torques needs a planar Robot")
+    lengths = np.asarray(robot.lengths_m, dtype=float)
+    phi = np.cumsum(np.asarray(q, dtype=float), axis=1)
+    fx, fy = float(force_n[0]), float(force_n[1])
+    along = lengths * (np.cos(phi) * fx + np.sin(phi) * fy)
+    across = lengths * (-np.sin(phi) * fx + np.cos(phi) * fy)
+    tau = np.cumsum(along[:, ::-1], axis=1)[:, ::-1]
+    tail = np.cumsum(across[:, ::-1], axis=1)[:, ::-1]
+    nj = q.shape[1]
+    ij = np.maximum.outer(np.arange(nj), np.arange(nj))
+    return tau, tail[:, ij]
+
+
+def planned_external_force(ref: Reference, payload_kg: float,
+                           robot: Robot | UrdfArm = REFERENCE_ROBOT) -> np.ndarray | None:
+    """The constant force on the EE (N, (2,)) a reference was planned against, or None (module
+    docstring, 6): it ends at rest, and the model's inverse dynamics less the feedforward along
+    it, at ``PLANNED_FORCE_SAMPLES`` points, is J(q)' F for one F (least squares; residual RMS
+    within ``PLANNED_FORCE_FIT_NM`` + ``PLANNED_FORCE_FIT_REL`` of the imbalance's) with joint
+    torques of at least ``PLANNED_FORCE_MIN_NM``. A planar ``Robot`` only (None otherwise).
+    Costs ~1-2 ms (one mapped inverse dynamics)."""
+    if isinstance(robot, UrdfArm) or ref.n_points < 2:
+        return None
+    if float(np.abs(ref.qd[-1]).max()) > PLANNED_FORCE_REST_RAD_S:
+        return None
+    idx = np.unique(np.linspace(0, ref.n_points - 1, PLANNED_FORCE_SAMPLES).round().astype(int))
+    tau = np.asarray(_inverse_dynamics_map(robot, len(idx))(ref.q[idx].T, ref.qd[idx].T, ref.qdd[idx].T,
+                                                             payload_kg)).T
+    imbalance = tau - ref.u_ff[idx]                      # what the plan expects the world to add
+    jt = np.stack([force_torques(ref.q[idx], e, robot)[0] for e in np.eye(2)], axis=2)   # (n, J, 2): J'
+    force, *_ = np.linalg.lstsq(jt.reshape(-1, 2), imbalance.ravel(), rcond=None)
+    explained = jt @ force
+    if float(np.abs(explained).max()) < PLANNED_FORCE_MIN_NM:
+        return None    # (a gravity-only plan: the fit of its collocation error)
+    rms_fit = float(np.sqrt(np.mean((explained - imbalance) ** 2)))
+    if rms_fit > PLANNED_FORCE_FIT_NM + PLANNED_FORCE_FIT_REL * float(np.sqrt(np.mean(imbalance**2))):
+        return None
+    return np.asarray(force, dtype=float)
+
+
+@lru_cache(maxsize=8)
+def _inverse_dynamics_map(robot: Robot, n: int) -> ca.Function:
+    return arm_dynamics(robot).inverse_dynamics.map(n)
+
+
 def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOptions(),
-                  robot: Robot | UrdfArm = REFERENCE_ROBOT, method: str = "fast") -> GainSchedule:
+                  robot: Robot | UrdfArm = REFERENCE_ROBOT, method: str = "fast",
+                  external_force_n: np.ndarray | None = None, infer_force: bool = True) -> GainSchedule:
     """TV-LQR schedule along ``ref`` (resampled to ``options.dt_s`` if it is not on that grid).
 
     Args:
@@ -483,6 +575,8 @@ def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOp
         robot: geometry.
         method: "fast" (compiled linearisation and Riccati recursion, module docstring) or
             "reference" (the numpy recursion); equal to round-off.
+        external_force_n: a constant force on the EE in the model (N); None: the one the reference
+            was planned against (:func:`planned_external_force`) if ``infer_force``, else none.
 
     Raises:
         GainComputationError: the Riccati pass or the hold DARE failed.
@@ -493,11 +587,14 @@ def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOp
     t0 = time.perf_counter()
     dt = options.dt_s
     grid = ref if _on_grid(ref.t_s, dt) else ref.resample(dt)
-    A_c, B_c = linearize(grid.q, grid.qd, grid.u_ff, payload_kg, robot, fast=fast)
+    force = external_force_n
+    if force is None and infer_force:
+        force = planned_external_force(grid, payload_kg, robot)
+    A_c, B_c = linearize(grid.q, grid.qd, grid.u_ff, payload_kg, robot, fast=fast, external_force_n=force)
     A_d, B_d = discretize(A_c[:-1], B_c[:-1], dt)
-    x_hold, u_hold = hold_point(grid, payload_kg, robot)
+    x_hold, u_hold = hold_point(grid, payload_kg, robot, force)
     Q, R = options.Q, options.R
-    Ah, Bh, K_hold, P_hold = hold_lqr(x_hold, u_hold, payload_kg, robot, dt, Q, R)
+    Ah, Bh, K_hold, P_hold = hold_lqr(x_hold, u_hold, payload_kg, robot, dt, Q, R, force)
     Qf = options.Qf()
     riccati = riccati_backward_fast if fast else riccati_backward
     K, _ = riccati(A_d, B_d, Q, R, P_hold if Qf is None else Qf)

@@ -11,7 +11,13 @@ per interval ("constant"). At every collocation point:
     qd_poly'(t) = qd                                   (kinematics)
     M(q) qd_poly'(t) + C(q, qd) qd + g(q) = u(t)       (eq. 4, implicit: no inverse of M)
 
-The left side is evaluated by recursive Newton-Euler (``purpose_robot.model.rnea``).
+The left side is evaluated by recursive Newton-Euler (``purpose_robot.model.rnea``). With
+``external_force=True`` (a request's nonzero ``external_force_n``; issue 14's pull) the right
+side is ``u(t) + J(q)' F_ext``, F_ext a constant force on the EE over the plan (D more
+parameters, the last ones), and the hand-over costs aim at the hold under it, g(q) - J(q)' F_ext.
+Off (the default) the NLP is the one of before, bit for bit (its hashes are pinned in
+tests/test_planner_any_robot.py): the force is a switch of the problem structure, not a
+parameter that is zero, so the compiled default solvers keep their cache keys.
 
 The implicit form keeps every constraint a short polynomial of sin/cos terms, so the exact
 derivatives are cheap and sparse. Joint range and speed limits hold on the whole interval, not
@@ -175,6 +181,7 @@ class Transcription:
     phases: tuple[PhaseSpec, ...] | None = None   # a request's phases (None: the task's own phases)
     n_joints: int = 3                  # joints of the robot (q has n_joints entries, x = [q, qd] 2 n_joints)
     dims: int = 2                      # task-space dimensions: 2 planar (x, y), 3 spatial (x, y, z)
+    external_force: bool = False       # J(q)' F_ext in the dynamics, F_ext the last ``dims`` parameters
 
     def __post_init__(self) -> None:
         if not self.phase_grid:
@@ -314,7 +321,8 @@ def force_margin_rows(J: Any, margin_sq: Any) -> Any:
 def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: bool,
                         robot: Arm, options: PlannerOptions, force_margin: str | None = None,
                         direction: str = "next_point", magnitude: bool = False,
-                        phases: tuple[PhaseSpec, ...] | None = None) -> Transcription:
+                        phases: tuple[PhaseSpec, ...] | None = None,
+                        external_force: bool = False) -> Transcription:
     """Build and compile the NLP; parameters are set per solve (see :data:`N_PARAM`).
 
     ``force_margin`` ("end", "path"; None: off, the NLP of before) adds the disturbance margin
@@ -341,6 +349,10 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     :data:`N_RELEASE_PARAM` more parameters). Sizes come from its joint count n: x = [q, qd] has
     2 n entries, the torque n; for the reference arm the NLP is the one of before, bit for bit.
     Phases and the force margin need a 3-joint planar arm.
+
+    ``external_force``: the dynamics rows carry J(q)' F_ext, F_ext (N, the robot's task-space
+    size) the last parameters, constant over the plan; so does the hold the end-torque costs aim
+    at. Not with phases. False: no such term and no such parameters (the NLP of before).
     """
     if options.torque_interpolation not in TORQUE_INTERPOLATIONS:
         raise ValueError(f"torque_interpolation must be one of {TORQUE_INTERPOLATIONS}, "
@@ -355,6 +367,8 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     if phases is not None:
         if force_margin is not None:
             raise ValueError("force_margin is not available with phases")
+        if external_force:
+            raise ValueError("the external force in the dynamics is not available with phases")
         for ph in phases:
             if ph.kind not in PHASE_KINDS or ph.end not in PHASE_ENDS or ph.grid < 1:
                 raise ValueError(f"bad phase {ph}")
@@ -377,6 +391,10 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         phase_grid = tuple(ph.grid for ph in phases)
         kinds = [ph.kind for ph in phases]
         n_par = PHASE_PAR0 + PHASE_NPAR * len(phases)
+    # F_ext: the last D parameters (after every other, so the indices above stay as they were)
+    i_fext = n_par
+    if external_force:
+        n_par += D
     P = len(phase_grid)
     N, d = sum(phase_grid), degree
     tau = np.append(0.0, ca.collocation_points(d, "legendre"))
@@ -395,12 +413,18 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     u_max = robot.u_max
     qd_max = robot.qd_max
     par = ca.SX.sym("par", n_par)
+    f_ext = par[i_fext:i_fext + D] if external_force else None
+
+    def external_torque(q: Any) -> Any:
+        """J(q)' F_ext: the joint torques of the external force on the EE (0 without it)."""
+        return model.jac(q).T @ f_ext
+
     if phases is None:
         # par = [target (D), payload, force direction (D), R_t, R_u (n), R_v, R_pf, R_pv, (margin^2), (load (D)),
         #        (release direction, its normals (3 + 3 + 3): a spatial arm's fast task)]
         payload, fdir = par[D], par[D + 1:2 * D + 1]
-        i_load = n_par - n_release - D
-        i_release = n_par - n_release
+        i_load = i_fext - n_release - D
+        i_release = i_fext - n_release
 
         def slot(p: int) -> dict[str, Any]:
             return {"R_u": par[i_Ru:i_Ru + n], "R_pf": par[i_Rv + 1], "R_pv": par[i_Rv + 2], "target": par[0:D]}
@@ -495,7 +519,10 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
             u_j = u0 + tau[j] * (u1 - u0) if linear else u1
             if j > 0:
                 path.append(xdot[0:n] - qd_j)
-                path.append(model.rnea(q_j, qd_j, xdot[n:n2], payload) - u_j)
+                if f_ext is None:
+                    path.append(model.rnea(q_j, qd_j, xdot[n:n2], payload) - u_j)
+                else:
+                    path.append(model.rnea(q_j, qd_j, xdot[n:n2], payload) - u_j - external_torque(q_j))
             else:
                 qdd_knot = xdot[n:n2]
             w_j = qd_j + udot / stiffness
@@ -678,7 +705,10 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         i_pay = D if phases is None else 0
 
         def hold_gap(x: Any) -> Any:
-            return x[n2 + P: n2 + P + n] - model.rnea(x[0:n], zero, zero, pm[i_pay]) / u_max
+            hold = model.rnea(x[0:n], zero, zero, pm[i_pay])
+            if external_force:   # the hold under the external force: g(q) - J(q)' F_ext
+                hold = hold - model.jac(x[0:n]).T @ pm[i_fext:i_fext + D]
+            return x[n2 + P: n2 + P + n] - hold / u_max
 
         J_cost = J_cost + options.end_torque_weight * ca.sumsqr(hold_gap(xs[0]))
         if ends_at_rest:
@@ -702,7 +732,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
                          {"N": N, "nx": [nx] * (N + 1), "nu": [nu] * N + [0], "ng": ng,
                           "equality": np.array(equality)},
                          _nlp_order(N, d, P, linear, n), options.torque_interpolation, phase_grid, force_margin,
-                         direction, magnitude, phases, n, D)
+                         direction, magnitude, phases, n, D, external_force)
 
 
 def slot_index_rt(pm: Any, phases: tuple[PhaseSpec, ...], p: int) -> Any:

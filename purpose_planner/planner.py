@@ -14,6 +14,11 @@ warm-started interior-point pass (receding-horizon use); if that fails (a start 
 linearises badly, e.g. the fully extended end of an upright plan for a target just inside it),
 the cold pass and then the fallback run from the initial guess.
 
+A request's nonzero ``external_force_n`` (the expected force on the EE, constant over the plan)
+enters the dynamics, M qdd + C qd + g = u + J' F_ext, and so the planned torque carries its share
+(another problem structure, ``collocation.build_transcription(external_force=True)``; zero: the
+NLP of before); with phases it sets the strong cost's force direction only.
+
 A plan is "ok" only if a pass converged, the NLP constraints hold, the plan is dynamically
 consistent (interval error within tolerance) and the 1 ms dense plan respects every joint, speed
 and torque limit; otherwise its status ("solver_failed", "inaccurate", "limit_violation") says
@@ -134,7 +139,7 @@ class Planner:
         lbw, ubw = bounds(tr, self.robot, np.array(req.start_q_rad), final_q,
                           self.options.min_duration_s, max_T, req.payload,
                           None if req.phases is None else [ph.duration_s for ph in req.phases])
-        par = self._parameters(req)
+        par = self._parameters(req, tr.external_force)
         passes: list[dict[str, Any]] = []
         lam_x = lam_g = None
         guess = np.clip(self._initial_guess(tr, req, final_q), lbw, ubw)
@@ -284,7 +289,16 @@ class Planner:
                     "end-point constraint cannot be linearised")
         return None
 
-    def _structure(self, req: PlanRequest) -> tuple[Any, ...]:
+    @staticmethod
+    def force_dynamics(req: PlanRequest) -> bool:
+        """Whether ``req``'s transcription carries its external force in the dynamics: a nonzero
+        force, not with phases (their parameters have no room for it: the force direction only)."""
+        return req.phases is None and any(float(f) != 0.0 for f in req.external_force_n)
+
+    def _structure(self, req: PlanRequest, force_dynamics: bool | None = None) -> tuple[Any, ...]:
+        """The cache key of ``req``'s problem structure; ``force_dynamics`` (None: from the request,
+        :meth:`force_dynamics`) puts J' F_ext into the dynamics (the re-planning's: one structure
+        whatever the estimated force, zero included)."""
         degree = req.degree or self.options.degree
         if req.phases is not None:
             return phases.structure_key(req, degree, self.options)
@@ -295,10 +309,12 @@ class Planner:
             key += (margin,)
         if req.direction_mode != "next_point" or req.pose_magnitude:
             key += (req.direction_mode, req.pose_magnitude, margin)
+        if self.force_dynamics(req) if force_dynamics is None else force_dynamics:
+            key += ("external_force",)
         return key
 
-    def _transcription(self, req: PlanRequest) -> Transcription:
-        key = self._structure(req)
+    def _transcription(self, req: PlanRequest, force_dynamics: bool | None = None) -> Transcription:
+        key = self._structure(req, force_dynamics)
         if key not in self._cache:
             if req.phases is not None:
                 self._cache[key] = build_transcription(req.task, req.grid, key[2], False, self.robot, self.options,
@@ -312,7 +328,8 @@ class Planner:
                     options = dataclasses.replace(options, fatrop_max_iter=min(
                         options.fatrop_max_iter, FINE_MAX_ITER_BASE + FINE_MAX_ITER_PER_INTERVAL * grid))
                 self._cache[key] = build_transcription(task, grid, degree, fixed, self.robot, options, margin,
-                                                       direction=req.direction_mode, magnitude=req.pose_magnitude)
+                                                       direction=req.direction_mode, magnitude=req.pose_magnitude,
+                                                       external_force=key[-1] == "external_force")
         return self._cache[key]
 
     def _at_full_reach(self, target: Any) -> bool:
@@ -332,7 +349,9 @@ class Planner:
         q1 = min(inside, key=lambda t: (abs(t - near), -t))
         return np.array([q1] + [0.0] * (self.robot.n_joints - 1))
 
-    def _parameters(self, req: PlanRequest) -> np.ndarray:
+    def _parameters(self, req: PlanRequest, force_dynamics: bool = False) -> np.ndarray:
+        """The NLP parameters of ``req``; ``force_dynamics``: for a transcription with the external
+        force in its dynamics (``Transcription.external_force``: F_ext appended)."""
         if req.phases is not None:
             assert isinstance(self.robot, Robot)     # (phases: 3-joint planar arms, PlanRequest.validated)
             return phases.parameters(req, self.robot, self.options)
@@ -353,7 +372,8 @@ class Planner:
             release = release_frame(np.array(req.release_direction)).tolist() if req.task == "fast" else []
         margin = [] if req.force_margin_m is None else [req.force_margin_m**2]
         load = force.tolist() if req.pose_magnitude else []     # the magnitude weights' load force
-        return np.concatenate([target, [m], fdir, req.task_weights.as_vector(), margin, load, release])
+        f_ext = list(map(float, req.external_force_n)) if force_dynamics else []
+        return np.concatenate([target, [m], fdir, req.task_weights.as_vector(), margin, load, release, f_ext])
 
     def _initial_guess(self, tr: Transcription, req: PlanRequest, final_q: np.ndarray | None) -> np.ndarray:
         """Initial guess of the first pass.
@@ -502,7 +522,9 @@ class Planner:
             plan.interval_error_q_rad = plan.interval_error_qd_rad_s = float("inf")
             plan.limit_violation = float("inf")
             return plan
-        plan.interval_error_q_rad, plan.interval_error_qd_rad_s = interval_error(plan, self.robot)
+        f_ext = np.array(req.external_force_n, dtype=float) if tr.external_force else None
+        plan.interval_error_q_rad, plan.interval_error_qd_rad_s = interval_error(plan, self.robot,
+                                                                                 external_force_n=f_ext)
         dense = plan.dense()
         plan.limit_violation, self._limit_where = limit_excess(
             {**dense, "udot": plan.torque_rate_many(dense["t"] + plan.t[0])}, self.robot)
@@ -521,10 +543,11 @@ def _return_status(name: str, stats: dict[str, Any]) -> str:
     return status
 
 
-def _rk4_step(robot: Arm) -> ca.Function:
-    """One RK4 step of the true dynamics, x = [q, qd], torque u0 + t du over the step. A planar
-    arm: its hand model's forward dynamics, expanded; a spatial arm: M and the bias from the
-    generic RNEA with a numeric linear solve (MX: no symbolic 7 x 7 inverse)."""
+def _rk4_step(robot: Arm, with_force: bool = False) -> ca.Function:
+    """One RK4 step of the true dynamics, x = [q, qd], torque u0 + t du over the step (with
+    ``with_force`` plus the joint torques J(q)' f of a constant force f on the EE, one more input).
+    A planar arm: its hand model's forward dynamics, expanded; a spatial arm: M and the bias from
+    the generic RNEA with a numeric linear solve (MX: no symbolic 7 x 7 inverse)."""
     model = planner_model(robot)
     n = robot.n_joints
     x: Any
@@ -532,29 +555,35 @@ def _rk4_step(robot: Arm) -> ca.Function:
     du: Any
     dt: Any
     m: Any
+    fe: Any
     if isinstance(robot, SpatialArm):
         x = ca.MX.sym("x", 2 * n)
         u0, du = ca.MX.sym("u0", n), ca.MX.sym("du", n)
         dt, m = ca.MX.sym("dt"), ca.MX.sym("m")
+        fe = ca.MX.sym("f_ext", 3)
 
         def f(xx: Any, uu: Any) -> Any:
             M = model.mass(xx[:n], m)
-            return ca.vertcat(xx[n:], ca.solve(M, uu - model.bias(xx[:n], xx[n:], m)))
+            tau = uu + model.jac(xx[:n]).T @ fe if with_force else uu
+            return ca.vertcat(xx[n:], ca.solve(M, tau - model.bias(xx[:n], xx[n:], m)))
     else:
         x = ca.SX.sym("x", 2 * n)
         u0 = ca.SX.sym("u0", n)
         du = ca.SX.sym("du", n)      # torque rate, Nm/s
         dt = ca.SX.sym("dt")
         m = ca.SX.sym("m")
+        fe = ca.SX.sym("f_ext", 2)
 
         def f(xx: Any, uu: Any) -> Any:
-            return ca.vertcat(xx[n:], model.forward_dynamics(xx[:n], xx[n:], uu, m))
+            tau = uu + model.jac(xx[:n]).T @ fe if with_force else uu
+            return ca.vertcat(xx[n:], model.forward_dynamics(xx[:n], xx[n:], tau, m))
 
     k1 = f(x, u0)
     k2 = f(x + dt / 2 * k1, u0 + dt / 2 * du)
     k3 = f(x + dt / 2 * k2, u0 + dt / 2 * du)
     k4 = f(x + dt * k3, u0 + dt * du)
-    rk4 = ca.Function("rk4", [x, u0, du, dt, m], [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    inputs = [x, u0, du, dt, m] + ([fe] if with_force else [])
+    rk4 = ca.Function("rk4", inputs, [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
     return rk4 if isinstance(robot, SpatialArm) else rk4.expand()
 
 
@@ -562,13 +591,15 @@ _RK4_CACHE: dict[Any, ca.Function] = {}
 
 
 def interval_error(plan: Plan, robot: Any = REFERENCE_ROBOT,
-                   dt_s: float = INTERVAL_CHECK_DT_S) -> tuple[float, float]:
+                   dt_s: float = INTERVAL_CHECK_DT_S,
+                   external_force_n: Any = None) -> tuple[float, float]:
     """Largest knot-to-knot gap between the plan and RK4 of the true dynamics (rad, rad/s).
 
     Every interval is integrated from its own knot under its planned torque (linear between
     the knots or constant, as the plan's ``torque_interpolation``), with the step
     ``h / ceil(h / dt_s)``; all intervals advance together (one mapped CasADi call per step).
-    ``robot``: any robot the planner takes (sizes from its joint count).
+    ``robot``: any robot the planner takes (sizes from its joint count). ``external_force_n``:
+    a constant force on the EE in the true dynamics (a plan made with it in its dynamics), N.
     """
     robot = planner_robot(robot)
     n = robot.n_joints
@@ -576,11 +607,13 @@ def interval_error(plan: Plan, robot: Any = REFERENCE_ROBOT,
     h = np.diff(plan.t)
     n_steps = int(np.ceil(h.max() / dt_s))
     step = h / n_steps
-    if robot not in _RK4_CACHE:
+    force = () if external_force_n is None else (np.asarray(external_force_n, dtype=float),)
+    key = (robot, bool(force))
+    if key not in _RK4_CACHE:
         if len(_RK4_CACHE) > 8:
             _RK4_CACHE.clear()
-        _RK4_CACHE[robot] = _rk4_step(robot)
-    rk4_map = _RK4_CACHE[robot].map(N)
+        _RK4_CACHE[key] = _rk4_step(robot, bool(force))
+    rk4_map = _RK4_CACHE[key].map(N)
     xs = np.hstack([plan.q[:-1], plan.qd[:-1]]).T           # (2n, N)
     us = plan.u[:-1].T.copy()
     if plan.torque_interpolation == "linear":
@@ -588,7 +621,7 @@ def interval_error(plan: Plan, robot: Any = REFERENCE_ROBOT,
     else:
         rate = np.zeros_like(us)
     for _ in range(n_steps):
-        xs = np.asarray(rk4_map(xs, us, rate, step[None, :], plan.payload_kg))
+        xs = np.asarray(rk4_map(xs, us, rate, step[None, :], plan.payload_kg, *force))
         us = us + rate * step[None, :]
     target = np.hstack([plan.q[1:], plan.qd[1:]]).T
     err = np.abs(xs - target)

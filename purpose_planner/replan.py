@@ -11,9 +11,12 @@ Shrinking horizon, as a model-predictive controller, on the grid of the newest s
    error over 40 ms; holding it is the conservative guess and makes the reference jump at the
    splice exactly the tracking error); the new problem's start is fixed to it and its first knot
    torque to the in-force feedforward there (a full solve: within ``U0_BAND_NM``);
-3. the current target, payload and force direction (gravity plus the estimated external force:
-   :meth:`purpose_planner.planner.Planner._parameters`) are the problem's parameters, the
-   duration free within ``[0.5, 1.5] x`` the remaining time;
+3. the current target, payload, force direction (gravity plus the estimated external force:
+   :meth:`purpose_planner.planner.Planner._parameters`) and the external force itself are the
+   problem's parameters, the duration free within ``[0.5, 1.5] x`` the remaining time. The
+   force is in the dynamics, M qdd + C qd + g = u + J' F_ext (``FORCE_DYNAMICS``: every re-plan's
+   transcription has the term, zero force included, so one structure per grid serves whatever
+   the estimate is), so a held force's torque is in the new feedforward;
 4. ``method="rti"`` (the real-time iteration, acados-style): the problem is the iterate's
    remaining intervals (a grid per length, built at warm-up), warm-started from the iterate's
    own polynomials on the same intervals (no defects but the start's offset, faded out) and its
@@ -72,6 +75,10 @@ MIN_DURATION_S = 0.05
 # 6 samples from the shifted plan alone: the end-point constraint is singular there).
 RETARGET_MIN_M = 1e-3
 MIN_INTERVALS = 3   # the shrinking horizon's shortest grid (the request's GRID_MIN)
+# Re-plans put the (estimated) external force into the dynamics (J' F_ext; issue 14's pull): one
+# transcription per grid with F_ext a parameter, built at warm-up (zero force: the same numbers as
+# the NLP without the term, J' 0 = 0).
+FORCE_DYNAMICS = True
 
 
 @dataclass(frozen=True)
@@ -164,13 +171,13 @@ def warm_up(planner: Planner, request: PlanRequest, method: str) -> None:
     first re-plan miss its splice."""
     req = request.validated(planner.robot)
     reqs = [req]
-    tr = planner._transcription(req)
+    tr = planner._transcription(req, FORCE_DYNAMICS)
     if tr.fixed_final_pose and req.task != "fast":
         x, y = req.target
         k = (planner.robot.reach_m - 0.05) / max(float(np.hypot(x, y)), 1e-9)
         reqs.append(replace(req, target_m=(k * x, k * y)).validated(planner.robot))
     for r in reqs:
-        tr = planner._transcription(r)
+        tr = planner._transcription(r, FORCE_DYNAMICS)
         if tr.phases is not None:
             continue
         if method == "full":
@@ -182,7 +189,7 @@ def warm_up(planner: Planner, request: PlanRequest, method: str) -> None:
         if r.task != "fast":
             tr.solver(_full_pass(planner))
         for n in range(r.grid, MIN_INTERVALS - 1, -1):
-            rti_solver(planner._transcription(replace(r, grid=n).validated(planner.robot)))
+            rti_solver(planner._transcription(replace(r, grid=n).validated(planner.robot), FORCE_DYNAMICS))
 
 
 def _full_pass(planner: Planner) -> str:
@@ -606,12 +613,12 @@ def initial_multipliers(planner: Planner, request: PlanRequest, plan: Plan,
     Hessian, and its multipliers are the NLP's; the second step has the Lagrangian's curvature.
     Returns lam_x, lam_g (the solver's layout) and the largest step (rad, a check)."""
     req = request.validated(planner.robot)
-    tr = planner._transcription(req)
+    tr = planner._transcription(req, FORCE_DYNAMICS)   # (the re-plans' structure, its rows the plan's)
     final_q = planner._final_pose(req) if tr.fixed_final_pose else None
     max_T = req.max_duration_s or planner.options.max_duration_s
     lbw, ubw = bounds(tr, planner.robot, np.array(req.start_q_rad), final_q, planner.options.min_duration_s, max_T)
     lbz, ubz = tr.bounds_to_nlp(lbw, ubw)
-    par = planner._parameters(req)
+    par = planner._parameters(req, tr.external_force)
     z = tr.to_nlp(np.clip(planner._pack_plan(tr, plan), lbw, ubw))
     lx, lg = np.zeros_like(z), np.zeros(len(tr.lbg))
     step = 0.0
@@ -665,6 +672,23 @@ def knot_guess(tr: Transcription, plan: Plan, j: int, x0: np.ndarray, u_max: np.
     Xc += (1.0 - s_c)[:, :, None] * offset
     X[0] = x0
     return tr.pack(durations, X, Xc, U)
+
+
+def with_force_share(tr: Transcription, w: np.ndarray, plan: Plan, req: PlanRequest, robot: Any) -> np.ndarray:
+    """``w`` (a guess from ``plan``) with the torque of every knot after the first shifted by the
+    change of the external force since ``plan`` was made, -J(q_k)' (F_new - F_old): the held part
+    of the force's share, so a new estimate (the pull's 20 N: up to 17 Nm at full reach) does not
+    start the step as defects of the dynamics rows (the first knot is the feedforward in force)."""
+    old = np.asarray(plan.request.get("external_force_n") or (0.0, 0.0), dtype=float)
+    delta = np.asarray(req.external_force_n, dtype=float) - old
+    if not tr.external_force or not np.any(delta):
+        return w
+    parts = tr.unpack(w)
+    U = parts["Ubar"].copy()
+    k = np.arange(1, len(U))
+    J = jacobian_np(parts["X"][k, :3], robot.lengths_m)          # (knots, 2, 3)
+    U[k] -= np.einsum("kij,i->kj", J, delta) / robot.u_max
+    return tr.pack(parts["durations"], parts["X"], parts["Xc"], np.clip(U, -1.0, 1.0))
 
 
 def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s: float,
@@ -742,7 +766,7 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     except Exception as exc:  # noqa: BLE001 - an unreachable target etc.: no re-plan this sample
         return ReplanResult(False, None, splice_s, state_stamp_s, status=f"invalid: {exc}",
                             total_s=time.perf_counter() - t_wall)
-    tr = planner._transcription(req)
+    tr = planner._transcription(req, FORCE_DYNAMICS)
     if tr.phases is not None or (tr.n_phases > 1 and not fast):
         return ReplanResult(False, None, splice_s, state_stamp_s, status="unsupported: a request with phases",
                             total_s=time.perf_counter() - t_wall)
@@ -764,12 +788,13 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     band = (U0_BAND_NM if method == "full" else 0.0) / robot.u_max
     lbw[ix["U"]:ix["U"] + 3] = np.clip(u0_bar - band, -1.0, 1.0)
     ubw[ix["U"]:ix["U"] + 3] = np.clip(u0_bar + band, -1.0, 1.0)
-    par = planner._parameters(req)
+    par = planner._parameters(req, tr.external_force)
     if grid == n_left:
         w0 = knot_guess(tr, it.plan, j, x0, robot.u_max)
     else:
         w0 = shifted_guess(tr, it.plan, float(it.plan.t[j] - it.plan.t[0]), remaining, x0,
                            u0_bar * robot.u_max, robot.u_max)
+    w0 = with_force_share(tr, w0, it.plan, req, robot)
     if final_q is None and req.task != "fast":
         target = np.asarray(req.target, float)
         if np.linalg.norm(fk_np(it.plan.q[-1], robot.lengths_m)[0] - target) > RETARGET_MIN_M:

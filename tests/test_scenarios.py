@@ -166,7 +166,8 @@ def test_a_target_moved_off_full_reach_is_re_planned_at_the_first_sample() -> No
     plan = planner.plan(req)
     assert plan.ok
     rp.warm_up(planner, req, "full")
-    assert len({k for k in planner._cache if k[0] == "strong"}) == 2   # full reach and inside, both built
+    # full reach and inside, both built (the re-plans' structures: the force in the dynamics)
+    assert len({k for k in planner._cache if k[0] == "strong" and k[-1] == "external_force"}) == 2
     q, qd, _, _ = plan.sample(plan.t[0] + 1.0)
     res = rp.replan(planner, req, rp.InForce(plan, 0.0), 1.0, q, qd, rp.ReplanOptions(method="full", lead_s=0.8),
                     target_m=(0.10, 0.80))
