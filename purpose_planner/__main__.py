@@ -79,8 +79,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="collocation intervals (default 20; another planar arm than a 3-joint one: 30)")
     p.add_argument("--degree", type=int, default=None, help="collocation degree (default 5)")
     p.add_argument("--force", type=_finite_float, nargs="+", default=None, metavar="F",
-                   help="expected external EE force in N, FX FY (planar) or FX FY FZ (spatial) (sets the "
-                        "strong-pose force direction)")
+                   help="expected external EE force in N, FX FY (planar) or FX FY FZ (spatial), constant over "
+                        "the plan: in the dynamics (the torque carries J' F) and the strong-pose force "
+                        "direction")
     p.add_argument("--guess-end", type=_finite_float, nargs="+", default=None, metavar="Q",
                    help="initial guess: end of its joint-space path, rad, one per joint (default: upright 3.14 0 0; "
                         "-3.14 0 0 swings the other way)")

@@ -416,7 +416,8 @@ class PlanRequest:
         start_q_rad: start configuration, at rest (default hanging, p = (0, -0.86)).
         target_m: EE target (strong, blend), default upright (0, 0.86); ignored by fast.
         grid: number of collocation intervals (paper: 20).
-        external_force_n: expected external force on the EE (N); with gravity it sets the
+        external_force_n: expected external force on the EE (N), constant over the plan: in
+            the dynamics (M qdd + C qd + g = u + J' F; not with phases) and, with gravity, the
             force direction of the "strong" pose cost.
         weights: cost weights; default Table I for the task.
         max_duration_s: upper bound of the free duration.

@@ -198,12 +198,40 @@ def test_a_replan_with_the_estimated_pull_carries_it_in_its_dynamics(pulled, pla
     # close the gap (10.7, 6.4, 2.4, 0.33, 0.016 Nm measured; 0.0095 after 10)
     assert viols[0] > rp.RTI_FALLBACK_VIOLATION and all(b < a for a, b in zip(viols, viols[1:], strict=False))
     assert viols[-1] < viols[0] / 100, viols
+    assert res.candidate is not None
     e_pull, e_none = interval_error(res.candidate, external_force_n=PULL_N)[0], interval_error(res.candidate)[0]
     assert e_pull < 0.01 < e_none
     full = rp.replan(planner, req, in_force, 0.3, q, qd, opts, external_force_n=PULL_N, full=True)
-    assert full.ok and full.method == "full", full.status
+    assert full.ok and full.method == "full" and full.plan is not None, full.status
     assert interval_error(full.plan, external_force_n=PULL_N)[0] < 1e-3 < interval_error(full.plan)[0]
     # the end at rest, upright: the pull's share there is J' F (gravity's is 0)
     model = arm_model()
     JtF = np.asarray(model.jac(full.plan.q[-1])).T @ np.array(PULL_N)
     assert np.abs(full.plan.u[-1] + JtF).max() < 0.2 * np.abs(JtF).max()
+
+
+def test_the_replan_loop_puts_the_estimated_force_into_the_dynamics(pulled, planner: Planner):
+    """The tracker status's estimate (payload, force) reaches the re-plan's dynamics: the
+    published segment is consistent with the pull and ends holding against it."""
+    import threading
+
+    from purpose_planner.replan import ReplanOptions
+    from purpose_planner.replan_loop import ReplanLoop
+
+    _, plan0 = pulled
+    req = PlanRequest(task="strong", grid=GRID)
+    published: list = []
+    loop = ReplanLoop(planner, ReplanOptions(method="full", lead_s=0.5),
+                      lambda p, s, tag: published.append((p, s)), threading.Lock())
+    loop.start_session(req, plan0)
+    q, qd, _, _ = plan0.sample(plan0.t[0] + 0.5)
+    loop.on_tracker_status({"stamp_s": 0.5, "state": "executing", "trajectory": {"t_s": 0.5},
+                            "measured": {"q_rad": q.tolist(), "qd_rad_s": qd.tolist()},
+                            "estimate": {"payload_kg": 6.0, "force_n": list(PULL_N)}})
+    res = loop.sample()
+    assert res is not None and res.ok and len(published) == 1, None if res is None else res.status
+    seg = published[0][0]
+    assert tuple(seg.request["external_force_n"]) == PULL_N
+    assert interval_error(seg, external_force_n=PULL_N)[0] < 1e-3 < interval_error(seg)[0]
+    f = planned_external_force(Reference.from_plan(seg), 6.0)
+    assert f is not None and np.allclose(f, PULL_N, atol=0.5)
