@@ -114,8 +114,10 @@ def row(name: str, mode: str, out: Path) -> str | None:
         own = f"estimate {_f(at1, '{:.2f}')} kg at 1 s, {_f(pe['final'], '{:.2f}')} kg final (7.5 applied)"
     elif name == "pull" and fig.get("pull"):
         pu = fig["pull"]
+        lim = fig.get("limit_excursions") or {}
         own = (f"estimated {_f(pu['estimated_force_mean_n'], '{:.1f}')} N, direction "
-               f"{_f(pu['force_direction_deg_from_down'], '{:.1f}')} deg from down")
+               f"{_f(pu['force_direction_deg_from_down'], '{:.1f}')} deg from down; outside the range "
+               f"{_f(lim.get('range_max_rad'), '{:.3f}')} rad ({lim.get('range_samples', '-')} samples)")
     elif name == "moving-target":
         own = f"final q {_f(s.get('measured_final_ee_position_m'), '{:.3f}')} m"
     misses = s.get("deadline_misses") or {}
