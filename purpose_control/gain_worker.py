@@ -73,9 +73,10 @@ def warm_up(lqr: Any = None) -> float:
     fast_linearization_function()
     o = lqr if lqr is not None else LqrOptions()
     # the chunk the gains will use for this state count (a 16-step chunk of the Panda's 14 states
-    # took 2.5-15 min of gcc; riccati_backward_fast uses 1 step there)
-    riccati_chunk_function(tuple(float(v) for v in np.diag(o.Q)), tuple(float(v) for v in np.diag(o.R)),
-                           riccati_chunk_steps(o.Q.shape[0]))
+    # took 2.5-15 min of gcc); at 1 step (14 states) compute_gains takes the numpy steps: none
+    steps = riccati_chunk_steps(o.Q.shape[0])
+    if steps > 1:
+        riccati_chunk_function(tuple(float(v) for v in np.diag(o.Q)), tuple(float(v) for v in np.diag(o.R)), steps)
     from rclpy.serialization import deserialize_message  # noqa: F401
     from trajectory_msgs.msg import JointTrajectory  # noqa: F401
     return time.perf_counter() - t0

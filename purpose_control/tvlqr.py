@@ -172,6 +172,8 @@ class GainSchedule:
 def linearization_function(robot: Robot | UrdfArm = REFERENCE_ROBOT) -> ca.Function:
     """``(q, qd, u, payload_kg) -> (A_c (6, 6), B_c (6, 3))`` of the continuous dynamics (an
     n-joint robot: (2n, 2n), (2n, n); a UrdfArm's from its URDF dynamics)."""
+    if isinstance(robot, UrdfArm):
+        return _rnea_linearization_function(robot)
     model = arm_dynamics(robot)
     nj = robot.n_joints
     q = ca.SX.sym("q", nj)
@@ -183,6 +185,35 @@ def linearization_function(robot: Robot | UrdfArm = REFERENCE_ROBOT) -> ca.Funct
     # common-subexpression elimination halves the instruction count (6616 -> 3038)
     A, B = ca.cse([ca.jacobian(f, x), ca.jacobian(f, u)])
     return ca.Function("linearization", [q, qd, u, m_p], [A, B], ["q", "qd", "u", "payload_kg"], ["A", "B"])
+
+
+def _rnea_linearization_function(robot: UrdfArm) -> ca.Function:
+    """A UrdfArm's ``(A_c, B_c)`` from the derivatives of its inverse dynamics (the generic RNEA,
+    ``RobotModel.rnea()``): with qdd = M^-1 (u - h), d qdd / d(q, qd) = -M^-1 d ID / d(q, qd) at
+    that qdd and d qdd / du = M^-1, the 7x7 solves numeric (MX, QR) instead of symbolic. The same
+    Jacobians to round-off (1e-13 relative on the Panda) in 12.4 k SX instructions instead of the
+    symbolic M^-1's 115.6 k: 1500 Panda points in 0.16 s uncompiled, against 1.08 s for the
+    symbolic form uncompiled and 0.063 s compiled after ~5 min of gcc (once per machine), so a
+    robot's first trajectory waits for no compiler."""
+    n = robot.n_joints
+    rnea = robot.model.rnea()
+    q, qd, qdd = (ca.SX.sym(s, n) for s in ("q", "qd", "qdd"))
+    m_p = ca.SX.sym("payload_kg")
+    tau = rnea(q, qd, qdd, m_p)
+    d_state = ca.jacobian(tau, ca.vertcat(q, qd))
+    zero = ca.SX.zeros(n)
+    mass = ca.substitute(ca.jacobian(tau, qdd), qdd, zero)  # ID is linear in qdd: M (q)
+    mass_bias = ca.Function("mass_bias", [q, qd, m_p], ca.cse([ca.densify(mass), ca.substitute(tau, qdd, zero)]))
+    id_state = ca.Function("id_state_jacobian", [q, qd, qdd, m_p], ca.cse([ca.densify(d_state)]))
+    Q, QD, U = (ca.MX.sym(s, n) for s in ("q", "qd", "u"))
+    M_P = ca.MX.sym("payload_kg")
+    M, h = mass_bias(Q, QD, M_P)
+    m_inv = ca.solve(M, ca.MX.eye(n), "qr")
+    d_x = id_state(Q, QD, m_inv @ (U - h), M_P)
+    A = ca.vertcat(ca.horzcat(ca.MX.zeros(n, n), ca.MX.eye(n)), -m_inv @ d_x)
+    B = ca.vertcat(ca.MX.zeros(n, n), m_inv)
+    return ca.Function("linearization", [Q, QD, U, M_P], [ca.densify(A), ca.densify(B)],
+                       ["q", "qd", "u", "payload_kg"], ["A", "B"])  # dense: the fast path's buffer writes all
 
 
 COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")
@@ -217,8 +248,11 @@ def compiled(fn: ca.Function, cache_dir: str | None = None) -> ca.Function:
 
 @lru_cache(maxsize=4)
 def fast_linearization_function(robot: Robot | UrdfArm = REFERENCE_ROBOT) -> ca.Function:
-    """:func:`linearization_function` compiled to C (the same expression graph: equal results)."""
+    """:func:`linearization_function` compiled to C (the same expression graph: equal results);
+    a UrdfArm's RNEA form uncompiled (0.16 s per 1500 Panda points, no gcc; see above)."""
     fn = linearization_function(robot)
+    if isinstance(robot, UrdfArm):
+        return fn
     args = fn.sx_in()
     dense = ca.Function("linearization_dense", args, [ca.densify(v) for v in fn.call(args)],
                         fn.name_in(), fn.name_out())  # dense outputs: the buffer writes every entry
@@ -596,7 +630,9 @@ def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOp
     Q, R = options.Q, options.R
     Ah, Bh, K_hold, P_hold = hold_lqr(x_hold, u_hold, payload_kg, robot, dt, Q, R, force)
     Qf = options.Qf()
-    riccati = riccati_backward_fast if fast else riccati_backward
+    # one compiled step per call (14 states and more: riccati_chunk_steps) is slower than the numpy
+    # steps (Panda, 757 steps: 0.75 vs 0.33 s for the whole schedule) and costs a gcc run of its own
+    riccati = riccati_backward_fast if fast and riccati_chunk_steps(A_d.shape[1]) > 1 else riccati_backward
     K, _ = riccati(A_d, B_d, Q, R, P_hold if Qf is None else Qf)
     return GainSchedule(dt_s=dt, k_lqr=K, k_hold_lqr=K_hold, x_hold=x_hold, u_hold=u_hold,
                         payload_kg=float(payload_kg), compute_time_s=time.perf_counter() - t0,
