@@ -318,6 +318,23 @@ def force_margin_rows(J: Any, margin_sq: Any) -> Any:
     return ca.vertcat(10.0 * ((a11 - margin_sq) * (a22 - margin_sq) - a12**2), 4.0 * (a11 + a22 - 2.0 * margin_sq))
 
 
+def stagewise_nlp(xs: list[Any], us: list[Any], g_list: list[Any], J_cost: Any,
+                  pm: Any) -> tuple[Any, Any, Any, dict[str, Any]]:
+    """The NLP in fatrop's stage order: w = [x_0, u_0, x_1, u_1, ..., x_N], the constraints as
+    listed, the cost scaled by ``OBJECTIVE_SCALE`` (shared by every stage-wise transcription).
+
+    Returns:
+        (w, g, f, the nlp dict for ``ca.nlpsol``)."""
+    parts: list[Any] = []
+    for k in range(len(us)):
+        parts += [xs[k], us[k]]
+    parts.append(xs[len(us)])
+    z = ca.vertcat(*parts)
+    g = ca.vertcat(*g_list)
+    f = OBJECTIVE_SCALE * J_cost
+    return z, g, f, {"x": z, "p": pm, "f": f, "g": g}
+
+
 def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: bool,
                         robot: Arm, options: PlannerOptions, force_margin: str | None = None,
                         direction: str = "next_point", magnitude: bool = False,
@@ -715,14 +732,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
             J_cost = J_cost + options.end_torque_weight * ca.sumsqr(hold_gap(x_F))
     # (the start, rest at the end and a fixed final pose are bounds on w, see bounds())
 
-    parts: list[Any] = []
-    for k in range(N):
-        parts += [xs[k], us[k]]
-    parts.append(xs[N])
-    z = ca.vertcat(*parts)
-    g = ca.vertcat(*g_list)
-    f = OBJECTIVE_SCALE * J_cost
-    nlp = {"x": z, "p": pm, "f": f, "g": g}
+    z, g, f, nlp = stagewise_nlp(xs, us, g_list, J_cost, pm)
     solvers: dict[str, Any] = {}
     funcs = {"g": ca.Function("g", [z, pm], [g]), "f": ca.Function("f", [z, pm], [f / OBJECTIVE_SCALE])}
     n_uk = N + 1 if linear else N

@@ -59,6 +59,7 @@ from purpose_planner.collocation import (
     envelope_bounds,
     make_solver,
     phase_grid_of,
+    stagewise_nlp,
 )
 from purpose_planner.plan import Plan
 from purpose_planner.tasks import PlannerOptions, PlanRequest
@@ -339,14 +340,7 @@ def build_shooting(task: str, grid: int, fixed_final_pose: bool, robot: Robot, o
         if release != N:
             J_cost = J_cost + options.end_torque_weight * ca.sumsqr(hold_gap(x_F))
 
-    parts: list[Any] = []
-    for k in range(N):
-        parts += [xs[k], us[k]]
-    parts.append(xs[N])
-    z = ca.vertcat(*parts)
-    g = ca.vertcat(*g_list)
-    f = OBJECTIVE_SCALE * J_cost
-    nlp = {"x": z, "p": pm, "f": f, "g": g}
+    z, g, _, nlp = stagewise_nlp(xs, us, g_list, J_cost, pm)
     funcs = {"g": ca.Function("g", [z, pm], [g]), "f": ca.Function("f", [z, pm], [J_cost]), **point_funcs,
              **{f"stage{p}": s for p, s in enumerate(stages)}}
     structure = {"N": N, "nx": [nx] * (N + 1), "nu": [nu] * N + [0], "ng": ng, "equality": np.array(equality)}
