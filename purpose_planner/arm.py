@@ -63,6 +63,7 @@ class SpatialArm(LimitArrays):
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state.pop("casadi_model", None)
+        state.pop("chain_points_function", None)
         return state
 
     @property
@@ -127,6 +128,12 @@ class SpatialArm(LimitArrays):
         }
         return SpatialModel(**fns)
 
+    @cached_property
+    def chain_points_function(self) -> ca.Function:
+        """``q -> (3, n + 1)``: :func:`chain_points` as one CasADi function."""
+        q = ca.SX.sym("q", self.n_joints)
+        return ca.Function("chain_points", [q], [ca.horzcat(*_chain_points_sx(self.model, q))], ["q"], ["points"])
+
     def default_start_q(self) -> np.ndarray:
         q = np.array(PANDA_READY_Q[: self.n_joints]) if self.n_joints == len(PANDA_READY_Q) else None
         if q is None or np.any(q < self.q_min) or np.any(q > self.q_max):
@@ -154,10 +161,17 @@ Arm = Robot | SpatialArm
 def _fk_sx(model: RobotModel, q: Any) -> Any:
     """Position (3,) of the payload frame's origin in the base frame: the chain's joint origins
     and rotations about their axes (Rodrigues), as ``purpose_robot.rnea`` walks it."""
+    return _chain_points_sx(model, q)[-1]
+
+
+def _chain_points_sx(model: RobotModel, q: Any) -> list[Any]:
+    """Positions (3,) in the base frame of every moving joint's origin (base to tip) and, last,
+    of the payload frame (what :func:`_fk_sx` returns): the arm's stick figure."""
     where = model.urdf_path
     u = _parse(model.rooted_at_base(), where)
     R: Any = ca.DM.eye(3)
     p: Any = ca.DM.zeros(3)
+    points = []
     i = 0
     for j in _chain(u, model.payload_frame):
         o = j.find("origin")
@@ -165,12 +179,19 @@ def _fk_sx(model: RobotModel, q: Any) -> Any:
         p = p + R @ ca.DM(p0)
         R = R @ ca.DM(R0)
         if j.get("type") != "fixed":
+            points.append(p)
             z = _vec(j.find("axis"), "xyz", "1 0 0", where)
             z = z / np.linalg.norm(z)
             K = ca.DM([[0, -z[2], z[1]], [z[2], 0, -z[0]], [-z[1], z[0], 0]])
             R = R @ (ca.DM.eye(3) + ca.sin(q[i]) * K + (1 - ca.cos(q[i])) * (K @ K))
             i += 1
-    return p
+    return [*points, p]
+
+
+def chain_points(robot: SpatialArm, q: np.ndarray) -> np.ndarray:
+    """(n + 1, 3): the base-frame positions of a spatial arm's joint origins and its payload
+    frame at ``q`` (n,) (the stick figure the plots draw; the last row is the FK)."""
+    return np.asarray(robot.chain_points_function(np.asarray(q, dtype=float))).T
 
 
 def planner_robot(robot: Any) -> Arm:

@@ -282,7 +282,11 @@ class RadiusNormaliser3D:
             knots.append(k.tolist())
         # CasADi wants the grid flattened column-major (first axis fastest), outputs fastest.
         coef = C.transpose(2, 1, 0, 3).ravel()
-        self._both = ca.Function.bspline("log_max_radius_coef_3d", knots, coef.tolist(), [3, 3, 3], both.shape[1])
+        spline = ca.Function.bspline("log_max_radius_coef_3d", knots, coef.tolist(), [3, 3, 3], both.shape[1])
+        # A call node, never inlined: the planner's stages are SX, and an MX B-spline has no SX
+        # expansion ("'eval_sx' not defined for BSpline": the Panda's blend could not be built).
+        p_in = ca.MX.sym("p", 3)
+        self._both = ca.Function("log_max_radius_coef_3d_call", [p_in], [spline(p_in)], {"never_inline": True})
 
     def log_max_radii(self, p: Any, v_alpha: Any, v_beta: Any) -> tuple[Any, Any]:
         """log of the smoothed kNN-maximum alpha along v_alpha and beta along v_beta at p (3,)."""

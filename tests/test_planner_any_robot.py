@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from purpose_planner.arm import SpatialArm, default_target, planner_model, planner_robot
+from purpose_planner.arm import SpatialArm, chain_points, default_target, planner_model, planner_robot
 from purpose_planner.errors import InvalidRequest
 from purpose_planner.planner import Planner, interval_error, limit_excess
 from purpose_planner.tasks import PlannerOptions, PlanRequest
@@ -174,6 +174,24 @@ def test_spatial_fk_equals_pinocchio():
         assert np.allclose(np.asarray(fk(q)).ravel(), data.oMf[frame].translation, atol=1e-12)
 
 
+def test_spatial_chain_points_are_the_joint_origins():
+    """The stick figure the plots draw: every joint's origin (Pinocchio's joint placements), and
+    the payload frame last (the FK)."""
+    pin = pytest.importorskip("pinocchio")
+    arm = planner_robot(shipped_robot("panda"))
+    model = pin.buildModelFromUrdf(str(ROBOTS_DIR / "panda.urdf"))
+    data = model.createData()
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        q = rng.uniform(arm.q_min, arm.q_max)
+        pin.forwardKinematics(model, data, q)
+        pts = chain_points(arm, q)
+        assert pts.shape == (8, 3)
+        joints = np.array([data.oMi[model.getJointId(name)].translation for name in arm.joint_names])
+        np.testing.assert_allclose(pts[:7], joints, atol=1e-12)
+        np.testing.assert_allclose(pts[7], np.asarray(planner_model(arm).fk(q)).ravel(), atol=1e-15)
+
+
 # --------------------------------------------------------------------------- plans
 
 PLANAR4_REQUESTS = {
@@ -196,6 +214,8 @@ def test_planar4_arm_plans(planar4, task):
 
 PANDA_REQUESTS = {
     "strong": PlanRequest(task="strong", grid=12),
+    # the 3-D normaliser's B-spline is a call node in the SX stages (before: no SX expansion, no blend)
+    "blend": PlanRequest(task="blend", grid=10),
 }
 
 
