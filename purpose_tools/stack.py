@@ -63,10 +63,13 @@ from sea_driver_sim.realtime import (
 # Timeouts and tolerances (s, m), each the default of an option below.
 STARTUP_TIMEOUT_S = 120.0  # every node up and the planner's solvers built
 COMPILED_STARTUP_TIMEOUT_S = 1200.0  # ... compiled: a machine's first run compiles them (minutes)
+# ... another robot: its uncompiled solvers take minutes to build (the Panda's strong: warm-up 187 s
+# at load 5-7, 337 s for fast at load 7-9, 2026-12-24; docs/robot_model.md "The Panda end to end")
+ROBOT_STARTUP_TIMEOUT_S = 900.0
 PLAN_TIMEOUT_S = 240.0  # the planner's answer
 EXECUTION_START_TIMEOUT_S = 30.0  # tracker in "executing" after the plan was published
-# ... another robot's first trajectory on a machine compiles its gain linearisation (gcc, once,
-# cached in ~/.cache/purpose; the Panda's: about 5 min at load 10, docs/purpose_control.md)
+# ... another robot's first trajectory on a machine may compile its Riccati chunk (gcc, once, cached
+# in ~/.cache/purpose; the linearisation of a URDF robot needs no compiler since 2026-12-24)
 ROBOT_EXECUTION_START_TIMEOUT_S = 900.0
 SETTLE_S = 1.0  # measured time (sim or real) after the tracker holds, before measuring the final pose
 TARGET_TOLERANCE_M = 0.02  # "at the target" for the time-to-target figure
@@ -215,8 +218,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "later runs load them from ~/.cache/purpose",
     )
     p.add_argument("--startup-timeout", type=float, default=None, metavar="S",
-                   help=f"default {STARTUP_TIMEOUT_S:.0f} s "
-                   f"({COMPILED_STARTUP_TIMEOUT_S:.0f} s with --compiled-planner)")
+                   help=f"default {STARTUP_TIMEOUT_S:.0f} s ({ROBOT_STARTUP_TIMEOUT_S:.0f} s with another "
+                   f"robot, {COMPILED_STARTUP_TIMEOUT_S:.0f} s with --compiled-planner)")
     p.add_argument("--plan-timeout", type=float, default=PLAN_TIMEOUT_S, metavar="S")
     p.add_argument(
         "--log-dir", type=Path, help="children's logs (default: a temporary folder, kept on failure)"
@@ -300,7 +303,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.lockstep:
         args.sim_time = True
     if args.startup_timeout is None:
-        args.startup_timeout = COMPILED_STARTUP_TIMEOUT_S if args.compiled_planner else STARTUP_TIMEOUT_S
+        other_robot = args.robot is not None or args.robot_name not in (None, "reference_arm")
+        args.startup_timeout = (COMPILED_STARTUP_TIMEOUT_S if args.compiled_planner
+                                else ROBOT_STARTUP_TIMEOUT_S if other_robot else STARTUP_TIMEOUT_S)
     return args
 
 

@@ -64,6 +64,8 @@ def test_every_node_gets_the_robot_files_and_the_driver_starts_where_the_plan_do
     args = run_stack.parse_args(["--robot-name", "panda", "--sim-time", "--markers", "--separate-loops"])
     model = run_stack.load_run_robot(args)
     assert model.n_joints == 7
+    # its uncompiled solvers take minutes to build on a fresh start (docs/robot_model.md)
+    assert args.startup_timeout == run_stack.ROBOT_STARTUP_TIMEOUT_S > run_stack.STARTUP_TIMEOUT_S
     req = {"request_id": "r", "task": "strong", "start_q_rad": [0.1] * 7, "payload_kg": 2.0}
     cmds = run_stack.child_commands(args, req)
     assert set(cmds) == {"driver", "tracker", "planner", "viz"}
@@ -75,6 +77,7 @@ def test_every_node_gets_the_robot_files_and_the_driver_starts_where_the_plan_do
     # the reference arm: no robot parameter anywhere (every node at its default)
     ref = run_stack.parse_args(["--sim-time"])
     run_stack.load_run_robot(ref)
+    assert ref.startup_timeout == run_stack.STARTUP_TIMEOUT_S
     assert not any("robot_urdf" in a for cmd in run_stack.child_commands(ref, {"task": "strong"}).values()
                    for a in cmd)
 
