@@ -106,19 +106,21 @@ def draw_envelope(ax: Any, plan: Plan, joint: int, robot: Any = REFERENCE_ROBOT,
     ax.set_xlim(-span, span)
     ax.set_ylim(-1.1 * act.peak_torque_nm, 1.1 * act.peak_torque_nm)
     ax.grid(alpha=0.3)
-    ax.set_xlabel(f"joint {joint + 1} motor speed (rad/s, joint side)")
+    many = len(robot.actuators) > 4   # narrow panels: the labels on two lines
+    gap = "\n" if many else " "
+    ax.set_xlabel(f"joint {joint + 1} motor speed{gap}(rad/s, joint side)", fontsize=8 if many else None)
     ax.set_ylabel("torque (Nm)")
-    ax.set_title(f"joint {joint + 1}: peak {act.peak_torque_nm:g} Nm, no-load {act.no_load_speed_rad_s:g} rad/s, "
-                 f"continuous {act.continuous_torque_nm:g} Nm", fontsize=8)
+    ax.set_title(f"joint {joint + 1}: peak {act.peak_torque_nm:g} Nm,{gap}no-load {act.no_load_speed_rad_s:g} rad/s, "
+                 f"continuous {act.continuous_torque_nm:g} Nm", fontsize=6 if many else 8)
 
 
 def plot_plan(plan: Plan, path: str | Path, robot: Any = REFERENCE_ROBOT, n_frames: int = 7,
               measured: dict[str, np.ndarray] | None = None, margin: float | None = None) -> Path:
     """Joint angles, speeds and torques against time, the arm at ``n_frames`` instants, and each
     joint's plan in its actuator envelope (:func:`draw_envelope`; ``measured`` and ``margin`` are
-    passed on). Any number of joints; a spatial arm (``purpose_planner.arm.SpatialArm``): the EE
-    path projected on the x-z and x-y planes instead of the arm drawing."""
-    from purpose_planner.arm import is_spatial, planner_model, planner_robot
+    passed on). Any number of joints; a spatial arm (``purpose_planner.arm.SpatialArm``): the arm,
+    its EE path and its ellipsoids' shadows projected on the x-z and x-y planes."""
+    from purpose_planner.arm import is_spatial, planner_robot
 
     robot = planner_robot(robot)
     n = robot.n_joints
@@ -160,7 +162,7 @@ def plot_plan(plan: Plan, path: str | Path, robot: Any = REFERENCE_ROBOT, n_fram
         f"RMS {m.get('rms_torque_nm', float('nan')):.1f} Nm", fontsize=9)
 
     if is_spatial(robot):
-        _plot_spatial_paths(fig, grid, plan, dense, planner_model(robot))
+        _plot_spatial_paths(fig, grid, plan, dense, robot, n_frames)
     else:
         _plot_planar_arm(fig, grid, plan, dense, robot, n_frames)
     env_grid = outer[1].subgridspec(1, n, wspace=0.3)
@@ -177,34 +179,156 @@ def plot_plan(plan: Plan, path: str | Path, robot: Any = REFERENCE_ROBOT, n_fram
     return out
 
 
-def _plot_spatial_paths(fig: Any, grid: Any, plan: Plan, dense: dict[str, np.ndarray], model: Any) -> None:
-    """A spatial arm's EE path, projected on x-z (top) and x-y (bottom), with the release."""
-    ee = np.asarray(model.fk.map(len(dense["q"]))(dense["q"].T)).T
+PROJECTIONS = ((0, 2), (0, 1))  # a spatial arm's views: x-z (side) and x-y (top)
+AXIS_NAMES = "xyz"
+
+
+def frame_indices(n_points: int, n_frames: int) -> np.ndarray:
+    """``n_frames`` evenly spread indices of a dense plan of ``n_points`` (first and last included)."""
+    return np.linspace(0, n_points - 1, n_frames).round().astype(int)
+
+
+def draw_spatial_arm(ax: Any, robot: Any, q: np.ndarray, axes: tuple[int, int], alpha: float = 1.0,
+                     colour: Any = "k", ellipses: bool = True) -> np.ndarray:
+    """A spatial arm at q projected on the plane of base axes ``axes`` (e.g. (0, 2): x-z): the
+    stick figure from the base origin through the joint origins to the payload frame, and the
+    shadows of its velocity (J J') and force ((J J')^-1) ellipsoids at the EE: the orthogonal
+    projection of the ellipsoid {A^(1/2) z : |z| <= 1} on a plane is the ellipse of the 2 x 2
+    block of A on those axes. Returns the (n + 2, 3) points drawn."""
+    from purpose_planner.arm import chain_points, planner_model
+
+    pts = np.vstack([np.zeros(3), chain_points(robot, q)])
+    a, b = axes
+    ax.plot(pts[:, a], pts[:, b], "-o", color=colour, alpha=alpha, lw=2, ms=3)
+    if ellipses:
+        J = np.asarray(planner_model(robot).jac(q))
+        A = J @ J.T
+        block = np.ix_([a, b], [a, b])
+        centre = pts[-1, [a, b]]
+        ax.plot(*ellipse_outline(A[block], centre).T, color=VELOCITY_COLOUR, alpha=alpha, lw=1)
+        ax.plot(*ellipse_outline(np.linalg.inv(A + 1e-6 * np.eye(3))[block], centre).T,
+                color=FORCE_COLOUR, alpha=alpha, lw=1)
+    return pts
+
+
+def _ee_path(robot: Any, q: np.ndarray) -> np.ndarray:
+    from purpose_planner.arm import planner_model
+
+    return np.asarray(planner_model(robot).fk.map(len(q))(q.T)).T
+
+
+def _draw_spatial_view(ax: Any, plan: Plan, dense: dict[str, np.ndarray], robot: Any, axes: tuple[int, int],
+                       n_frames: int) -> None:
+    """One projection of a spatial plan: the arm at ``n_frames`` instants (light to dark) with its
+    ellipsoids' shadows, the EE path, the target (strong / blend) or the release (fast)."""
+    a, b = axes
+    cmap = plt.get_cmap("viridis")
+    idx = frame_indices(len(dense["t"]), n_frames)
+    for f, i in enumerate(idx):
+        pts = draw_spatial_arm(ax, robot, dense["q"][i], axes, alpha=0.35 + 0.65 * f / max(n_frames - 1, 1),
+                               colour=cmap(f / max(n_frames - 1, 1)))
+        ax.annotate(f"{f + 1}", pts[-1, [a, b]], fontsize=8, xytext=(4, 4), textcoords="offset points")
+    ee = _ee_path(robot, dense["q"])
+    ax.plot(ee[:, a], ee[:, b], "--", color="grey", lw=1, label="EE path")
+    ax.plot([], [], color=VELOCITY_COLOUR, label="velocity ellipsoid (J J'), shadow")
+    ax.plot([], [], color=FORCE_COLOUR, label="force ellipsoid ((J J')^-1), shadow")
     m = plan.metrics
-    for row, (a, b, name) in enumerate(((0, 2, "z"), (0, 1, "y"))):
+    target = plan.request.get("target_m") if plan.task != "fast" else None
+    if target is not None and len(target) == 3:
+        ax.plot(target[a], target[b], "rx", ms=9, mew=2, label="target")
+    if plan.task == "fast" and "release" in m:
+        r = m["release"]
+        p_r, v = np.array(r["position_m"]), np.array(r["velocity_mps"])
+        ax.arrow(p_r[a], p_r[b], 0.05 * v[a], 0.05 * v[b], width=0.005, color="m",
+                 label=f"release {r['speed_mps']:.2f} m/s, t = {r['time_s']:.2f} s")
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.set_xlabel(f"{AXIS_NAMES[a]} (m)")
+    ax.set_ylabel(f"{AXIS_NAMES[b]} (m)")
+
+
+def _plot_spatial_paths(fig: Any, grid: Any, plan: Plan, dense: dict[str, np.ndarray], robot: Any,
+                        n_frames: int) -> None:
+    """A spatial arm's poses, EE path and ellipsoid shadows on x-z (top) and x-y (bottom)."""
+    for row, axes in enumerate(PROJECTIONS):
         ax = fig.add_subplot(grid[slice(0, 2) if row == 0 else slice(2, 3), 1])
-        ax.plot(ee[:, a], ee[:, b], "-", color="grey", lw=1.5, label="EE path")
-        ax.plot(ee[0, a], ee[0, b], "go", label="start")
-        ax.plot(ee[-1, a], ee[-1, b], "ks", label="end")
-        if plan.task == "fast" and "release" in m:
-            r = m["release"]
-            p_r, v = np.array(r["position_m"]), np.array(r["velocity_mps"])
-            ax.arrow(p_r[a], p_r[b], 0.05 * v[a], 0.05 * v[b], width=0.005, color="m",
-                     label=f"release {r['speed_mps']:.2f} m/s, t = {r['time_s']:.2f} s")
-        ax.set_aspect("equal")
-        ax.grid(alpha=0.3)
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel(f"{name} (m)")
-        ax.legend(loc="lower right", fontsize=8)
-    fig.axes[-2].set_title("EE path (base frame), projected on x-z and x-y", fontsize=9)
+        _draw_spatial_view(ax, plan, dense, robot, axes, n_frames)
+        ax.legend(loc="lower right", fontsize=7)
+    fig.axes[-2].set_title(f"frames 1-{n_frames} (light to dark), projected on x-z and x-y (base frame)",
+                           fontsize=9)
+
+
+def plot_robot_path(plan: Plan, path: str | Path, robot: Any, n_frames: int = 6, title: str = "") -> Path:
+    """The arm of a plan (the README's robot figures): a planar arm in its plane at ``n_frames``
+    instants with its velocity and force ellipses and the EE path; a spatial arm in 3-D and
+    projected on x-z and x-y, with its ellipsoids' shadows in the projections."""
+    from purpose_planner.arm import is_spatial, planner_robot
+
+    robot = planner_robot(robot)
+    dense = plan.dense()
+    if not is_spatial(robot):
+        fig, ax = plt.subplots(figsize=(6.4, 6.4))
+        _draw_planar_frames(ax, plan, dense, robot, n_frames)
+        target = plan.request.get("target_m") if plan.task != "fast" else None
+        if target is not None and len(target) == 2:
+            ax.plot(target[0], target[1], "rx", ms=9, mew=2, label="target")
+        ax.legend(loc="lower right", fontsize=7)
+    else:
+        fig = plt.figure(figsize=(15, 5.6))
+        gs = fig.add_gridspec(1, 3, width_ratios=[1.1, 1.0, 1.0], wspace=0.25)
+        ax3 = fig.add_subplot(gs[0, 0], projection="3d")
+        cmap = plt.get_cmap("viridis")
+        from purpose_planner.arm import chain_points
+
+        drawn = []
+        for f, i in enumerate(frame_indices(len(dense["t"]), n_frames)):
+            pts = np.vstack([np.zeros(3), chain_points(robot, dense["q"][i])])
+            c = cmap(f / max(n_frames - 1, 1))
+            ax3.plot(pts[:, 0], pts[:, 1], pts[:, 2], "-o", color=c, lw=2, ms=3,
+                     alpha=0.35 + 0.65 * f / max(n_frames - 1, 1))
+            drawn.append(pts)
+        ee = _ee_path(robot, dense["q"])
+        ax3.plot(ee[:, 0], ee[:, 1], ee[:, 2], "--", color="grey", lw=1)
+        target = plan.request.get("target_m") if plan.task != "fast" else None
+        if target is not None and len(target) == 3:
+            ax3.plot([target[0]], [target[1]], [target[2]], "rx", ms=9, mew=2)
+        ax3.set_xlabel("x (m)")
+        ax3.set_ylabel("y (m)")
+        ax3.set_zlabel("z (m)")
+        allp = np.vstack(drawn + [ee])
+        centre = 0.5 * (allp.min(axis=0) + allp.max(axis=0))
+        half = 0.5 * float(np.max(allp.max(axis=0) - allp.min(axis=0))) + 0.05
+        for setter, c in zip((ax3.set_xlim, ax3.set_ylim, ax3.set_zlim), centre, strict=True):
+            setter(c - half, c + half)
+        ax3.set_box_aspect((1, 1, 1))   # equal scale on the three axes
+        ax3.view_init(elev=15, azim=-60)
+        ax3.set_title(f"3-D, frames 1-{n_frames} light to dark", fontsize=9)
+        for k, axes in enumerate(PROJECTIONS):
+            ax = fig.add_subplot(gs[0, 1 + k])
+            _draw_spatial_view(ax, plan, dense, robot, axes, n_frames)
+            ax.set_title(f"projected on {AXIS_NAMES[axes[0]]}-{AXIS_NAMES[axes[1]]}", fontsize=9)
+            if k == 0:
+                ax.legend(loc="lower left", fontsize=7)
+    fig.suptitle(title or f"{plan.task}: {plan.payload_kg:g} kg, {plan.duration_s:.2f} s", fontsize=10)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    return out
 
 
 def _plot_planar_arm(fig: Any, grid: Any, plan: Plan, dense: dict[str, np.ndarray], robot: Robot,
                      n_frames: int) -> None:
+    ax_arm = fig.add_subplot(grid[:, 1])
+    _draw_planar_frames(ax_arm, plan, dense, robot, n_frames)
+    ax_arm.legend(loc="lower right", fontsize=8)
+
+
+def _draw_planar_frames(ax_arm: Any, plan: Plan, dense: dict[str, np.ndarray], robot: Robot, n_frames: int) -> None:
+    """A planar arm at ``n_frames`` instants with its ellipses, the EE path and the release."""
     m = plan.metrics
     t = dense["t"]
-    ax_arm = fig.add_subplot(grid[:, 1])
-    idx = np.linspace(0, len(t) - 1, n_frames).round().astype(int)
+    idx = frame_indices(len(t), n_frames)
     cmap = plt.get_cmap("viridis")
     for f, i in enumerate(idx):
         draw_arm(ax_arm, dense["q"][i], robot, alpha=0.35 + 0.65 * f / max(n_frames - 1, 1),
@@ -222,5 +346,4 @@ def _plot_planar_arm(fig: Any, grid: Any, plan: Plan, dense: dict[str, np.ndarra
                      label=f"release {r['speed_mps']:.2f} m/s at {r['angle_deg']:.0f} deg, t = {r['time_s']:.2f} s "
                            f"(bound {m['release_speed_bound_mps']:.2f})")
     style_workspace_axes(ax_arm, robot.reach_m + 0.15)
-    ax_arm.legend(loc="lower right", fontsize=8)
     ax_arm.set_title(f"frames 1-{n_frames} (light to dark), ellipses at the EE", fontsize=9)
