@@ -5,7 +5,9 @@ that robot into the request, and sizes the summary and the bag analysis from the
 ROS-free: the option checks (exit 2, one line), the children's command lines, the summary of a
 synthetic perfect run of the 7-joint Panda (3-D EE) and the analysis of a 4-link recording.
 One process run (domain 160): the 4-link planar arm's strong task planned by the planner node,
-executed on the simulated SEA arm in simulated time, at the target.
+executed on the simulated SEA arm in simulated time, at the target. The Panda's run through the
+planner node is the check ``bench/bench_graph_robots.py`` (its uncompiled solvers take minutes
+to build on a fresh clone: docs/robot_model.md "The Panda end to end").
 """
 
 from __future__ import annotations
