@@ -8,8 +8,8 @@ command delay. The reference arm's closed-loop tests (``test_control_closed_loop
 unchanged.
 
 The gains are computed with ``method="reference"`` (numpy Riccati, CasADi VM linearisation):
-the same arithmetic as the compiled default to round-off (``test_control_tvlqr_fast.py``), without
-its one-time gcc cost per robot (minutes for the Panda's 115 k-instruction linearisation).
+the same arithmetic as the compiled default to round-off (``test_control_tvlqr_fast.py``; a URDF
+robot's linearisation is uncompiled on both paths since 2026-12-24: ``test_tvlqr_any_robot.py``).
 """
 
 from __future__ import annotations
