@@ -30,6 +30,9 @@ PYTHON = sys.executable
 SIGINT_GRACE_S = 6.0
 SIGTERM_GRACE_S = 3.0
 RECORDER_SIGINT_GRACE_S = 15.0  # the recorder finalises the bag on SIGINT: give it longer
+# ... the planner frees its solvers on SIGINT: the Panda's strong passes (1.4 GB) took 4.1 s at load
+# 5, and at load 7-9 the node outlived the 6 s (SIGTERM, once SIGKILL; 2026-12-24)
+PLANNER_SIGINT_GRACE_S = 20.0
 
 
 class GraphError(RuntimeError):
@@ -169,7 +172,9 @@ def stop_children(children: Sequence[Child]) -> dict[str, int | None]:
     """Stop the nodes first, the recorder (name "recorder") last so the bag holds everything."""
     nodes = [c for c in children if c.name != "recorder"]
     recorders = [c for c in children if c.name == "recorder"]
-    stop_group(nodes)
+    # (the wait ends when the last node has exited: the longer grace only costs with a hung node)
+    stop_group(nodes, sigint_grace_s=PLANNER_SIGINT_GRACE_S if any(c.name == "planner" for c in nodes)
+               else SIGINT_GRACE_S)
     stop_group(recorders, sigint_grace_s=RECORDER_SIGINT_GRACE_S)
     if any(c.escalated or (c.proc.returncode or 0) != 0 for c in children):
         clean_shm()
