@@ -213,8 +213,9 @@ def test_planar4_arm_plans(planar4, task):
 
 
 PANDA_REQUESTS = {
-    "strong": PlanRequest(task="strong", grid=12),
-    # the 3-D normaliser's B-spline is a call node in the SX stages (before: no SX expansion, no blend)
+    # blend carries both pose terms (strong's force and fast's velocity radii in 3-D) and the 3-D
+    # normaliser's B-spline as a call node in the SX stages (before: no SX expansion, no blend);
+    # the Panda's strong plan is left to bench/bench_planner.py --robots for CI's time
     "blend": PlanRequest(task="blend", grid=10),
 }
 
