@@ -741,12 +741,16 @@ class PlannerNode(Node):
             from geometry_msgs.msg import PointStamped
 
             from purpose_planner.replan_loop import ReplanLoop
+            from purpose_ros.fast_io import PolledSubscription
 
+            # /tracker/status is taken by the re-plan thread itself at each sample (the newest one,
+            # its age from the DDS source timestamp): through the executor's callback it reached
+            # the loop 0.1 s old or more while a solve held the GIL (docs/graph.md "Re-planning")
+            self._tracker_status_sub = PolledSubscription(self, String, "/tracker/status", STATUS_QOS)
             self.replanner = ReplanLoop(planner, replan_opts, self._publish_replan, self.service.planner_lock,
-                                        use_estimate=use_estimate)
+                                        use_estimate=use_estimate, poll_status=self._poll_tracker_status)
             self.service.on_plan = self.replanner.start_session
             self._replan_status_pub = self.create_publisher(String, "/planner/replan_status", STATUS_QOS)
-            self.create_subscription(String, "/tracker/status", self._on_tracker_status, STATUS_QOS)
             self.create_subscription(PointStamped, "/planner/target", self._on_target, STATUS_QOS)
             self._replan_status_timer = self.create_timer(period_s, self._publish_replan_status)
             self.service.extra_warm_up = self._replan_warm_up
@@ -816,15 +820,28 @@ class PlannerNode(Node):
         for req in requests:  # (the fast task: the real-time iteration's grids of its throw)
             replan.warm_up(self.replanner.planner, req, self.replanner.options.method)
 
-    def _on_tracker_status(self, msg: String) -> None:
-        if self.replanner is None:
-            return
+    def _poll_tracker_status(self) -> tuple[dict[str, Any], float, int] | None:
+        """Re-plan thread: every waiting /tracker/status taken, the newest decoded: (status, its age
+        since the tracker published it in wall seconds, how many were taken), or None."""
+        from rclpy.serialization import deserialize_message
+
+        take = self._tracker_status_sub.sub.handle.take_message
+        newest: Any = None
+        n = 0
+        while (r := take(String, True)) is not None:
+            newest, n = r, n + 1
+        if newest is None:
+            return None
+        raw, info = newest
         try:
-            status = json.loads(msg.data)
+            status = json.loads(deserialize_message(raw, String).data)
         except ValueError:
-            return
-        if isinstance(status, dict) and "stamp_s" in status:
-            self.replanner.on_tracker_status(status)
+            return None
+        if not (isinstance(status, dict) and "stamp_s" in status):
+            return None
+        published_ns = int(info.get("source_timestamp") or 0)  # the publisher's wall clock, ns
+        age_s = (time.time_ns() - published_ns) * 1e-9 if published_ns > 0 else 0.0
+        return status, age_s, n
 
     def _on_target(self, msg: Any) -> None:
         if self.replanner is not None and math.isfinite(msg.point.x) and math.isfinite(msg.point.y):

@@ -8,13 +8,23 @@ Its inputs, all pushed in by the node:
   the plan, which starts when the tracker takes it: its start is learnt from the status);
 - :meth:`ReplanLoop.on_tracker_status`: the tracker's status (``msgs_json/tracker_status``): the
   measured state at ``stamp_s``, the active trajectory's time (so its start on the states' clock,
-  ``stamp_s - trajectory.t_s``), the estimator's payload and external force;
+  ``stamp_s - trajectory.t_s``), the estimator's payload and external force, and how old it
+  already was (since the tracker published it); or ``poll_status``, which the loop's own thread
+  calls at each sample for the newest status (the node's polled subscription: no executor in
+  between, whose thread a solve in this one starves of the GIL);
 - :meth:`ReplanLoop.set_target`: a new target (``/planner/target``).
 
 The segment in force is found by its start: each published segment's splice is remembered, and
 the status's active start matching one (within 2 ms) says which one the tracker follows (the
 first plan, published with stamp 0, matches any start until a splice does). Figures for the
-summary: :meth:`ReplanLoop.stats` (count, rate, solve and sample latency quantiles, failures).
+summary: :meth:`ReplanLoop.stats` (count, rate, solve and sample latency quantiles, failures,
+the statuses' age when a sample read them).
+
+A status's age (wall time since the tracker published it) is absorbed by the prediction: the
+splice is at least ``lead`` after *now* (the state's stamp plus its age), not after the state, so
+an older state still leaves the sample, the transport and the gains their ``lead``; a state older
+than ``STATUS_MAX_AGE_LEADS`` x lead is not planned from (``skipped_stale``: the prediction with
+the tracking error held would span more than twice the lead).
 """
 
 from __future__ import annotations
@@ -32,12 +42,18 @@ import numpy as np
 from purpose_planner.replan import RTI_FALLBACK_VIOLATION, InForce, ReplanOptions, ReplanResult, replan
 
 LOG = logging.getLogger("purpose_planner.replan_loop")
-STATUS_MAX_AGE_S = 0.1  # a tracker status older than this (wall clock) is not planned from
+# a tracker status older than this many leads is not planned from (see the module docstring; it
+# was a fixed 0.1 s of wall time since the executor's callback, which a solve holding the GIL
+# exceeded: 53 of 54 samples skipped at load 17-20)
+STATUS_MAX_AGE_LEADS = 1.0
 MATCH_TOL_S = 2e-3
 # A segment published this long before its splice (the transport, decode and gains of a shrinking
 # segment take a few ms) is taken as pending: the loop waits for it or iterates on its knot.
 READY_MARGIN_S = 0.01
 MAX_KEPT = 4000  # latencies kept for the quantiles
+
+# poll_status() -> (status, age_s since the tracker published it, messages taken) or None: none new
+StatusPoll = Callable[[], "tuple[dict[str, Any], float, int] | None"]
 
 
 @dataclass
@@ -70,12 +86,13 @@ class ReplanLoop:
 
     def __init__(self, planner: Any, options: ReplanOptions,
                  publish: Callable[[Any, float, str], None], planner_lock: threading.Lock,
-                 use_estimate: bool = True) -> None:
+                 use_estimate: bool = True, poll_status: StatusPoll | None = None) -> None:
         self.planner = planner
         self.options = options
         self.publish = publish
         self.lock = planner_lock
         self.use_estimate = use_estimate
+        self.poll_status = poll_status
         self._mx = threading.Lock()
         self._request: Any = None
         self._segments: list[_Segment] = []
@@ -86,7 +103,7 @@ class ReplanLoop:
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self.counters = {"samples": 0, "published": 0, "failed": 0, "skipped_no_state": 0, "skipped_pending": 0,
-                         "horizon_ended": 0}
+                         "skipped_stale": 0, "horizon_ended": 0}
         self.solve_s: deque[float] = deque(maxlen=MAX_KEPT)
         self.sample_s: deque[float] = deque(maxlen=MAX_KEPT)
         self.jump_q_rad: deque[float] = deque(maxlen=MAX_KEPT)
@@ -101,6 +118,12 @@ class ReplanLoop:
         self._dual_init = False
         self._full_next = False   # rti: the next sample re-solves fully (a moved target, a far step)
         self.qp_iterations: deque[int] = deque(maxlen=MAX_KEPT)
+        self.status_age_s: deque[float] = deque(maxlen=MAX_KEPT)  # at each sample that had a status
+        self.statuses_taken: deque[int] = deque(maxlen=MAX_KEPT)  # per poll that found one
+        # published (wall) - stamp (states' clock) of each status, less its least: how late the
+        # tracker published it (real time only: in simulated time the two clocks run apart)
+        self._pub_minus_stamp_min: float | None = None
+        self.tracker_lag_s: deque[float] = deque(maxlen=MAX_KEPT)
         self.failures: dict[str, int] = {}   # samples not published, by why (the status's head)
 
     # -- inputs (executor thread) -----------------------------------------------------------
@@ -114,10 +137,20 @@ class ReplanLoop:
             self._full_next = False
         self._wake.set()
 
-    def on_tracker_status(self, status: dict[str, Any]) -> None:
+    def on_tracker_status(self, status: dict[str, Any], age_s: float = 0.0) -> None:
+        """The newest tracker status, ``age_s`` after the tracker published it (wall clock)."""
         with self._mx:
             self._status = status
-            self._status_wall = time.monotonic()
+            self._status_wall = time.monotonic() - max(float(age_s), 0.0)
+            stamp = status.get("stamp_s")
+            if isinstance(stamp, (int, float)):
+                d = self._status_wall - float(stamp)
+                least = d if self._pub_minus_stamp_min is None else min(d, self._pub_minus_stamp_min)
+                self._pub_minus_stamp_min = least
+                self.tracker_lag_s.append(d - least)
+
+    def max_status_age_s(self) -> float:
+        return STATUS_MAX_AGE_LEADS * self.options.lead_s
 
     def set_target(self, x_m: float, y_m: float) -> None:
         with self._mx:
@@ -172,17 +205,30 @@ class ReplanLoop:
     def sample(self) -> ReplanResult | None:
         """One re-plan sample (the loop's body; public for tests)."""
         t0 = time.perf_counter()
+        if self.poll_status is not None:
+            got = self.poll_status()   # the newest status, taken by this thread now
+            if got is not None:
+                self.on_tracker_status(got[0], got[1])
+                self.statuses_taken.append(int(got[2]))
         with self._mx:
             request, status, age = self._request, self._status, time.monotonic() - self._status_wall
             target = self._target
             found = self._in_force(status) if (request is not None and status is not None) else None
         if request is None:
             return None
-        if status is None or age > STATUS_MAX_AGE_S or found is None or status.get("measured") is None:
+        if status is not None:
+            self.status_age_s.append(age)
+        if status is not None and age > self.max_status_age_s():
+            self.counters["skipped_stale"] += 1
+            return None
+        if status is None or found is None or status.get("measured") is None:
             self.counters["skipped_no_state"] += 1
             return None
         seg, start_s = found
         stamp_s = float(status["stamp_s"])
+        # the splice a lead after now (the state's stamp + its age): the prediction absorbs the age
+        lead_s = self.options.lead_s + age
+        options = replace(self.options, lead_s=lead_s, fallback_lead_s=self.options.fallback_lead_s + age)
         with self._mx:
             pending = [s for s in self._segments if s.on_time and s.splice_s > start_s + MATCH_TOL_S
                        and s.splice_s > stamp_s]
@@ -191,7 +237,7 @@ class ReplanLoop:
         # still ``lead`` ahead of it iterates on its knot (its result supersedes it at the tracker
         # and starts from the same in-force state); one nearer waits until it is in force (a
         # segment planned from the older one would arrive after the switch and start off it).
-        if pending and stamp_s + self.options.lead_s > max(s.splice_s for s in pending):
+        if pending and stamp_s + lead_s > max(s.splice_s for s in pending):
             self.counters["skipped_pending"] += 1
             return None
         if self._dual_init:
@@ -213,13 +259,13 @@ class ReplanLoop:
             force = (float(est["force_n"][0]), float(est["force_n"][1]))
         lam = seg.lam if seg.lam is not None else (None, None)
         it = self._iterate
-        if it is not None and not it.used and it.splice_s < stamp_s + self.options.lead_s:
+        if it is not None and not it.used and it.splice_s < stamp_s + lead_s:
             it = None   # a step not used is iterated on its own knot only, never shifted on (it diverged)
         iterate = None if it is None or it is seg else InForce(it.plan, it.splice_s, *(it.lam or (None, None)))
         with self.lock:
             res = replan(self.planner, request, InForce(seg.plan, start_s, lam[0], lam[1]),
                          stamp_s, np.asarray(meas["q_rad"]), np.asarray(meas["qd_rad_s"]),
-                         self.options, target_m=target, payload_kg=payload, external_force_n=force,
+                         options, target_m=target, payload_kg=payload, external_force_n=force,
                          iterate=iterate, full=self._full_next)
         self.last_status = res.status
         LOG.debug("re-plan: state %.4f start %.4f splice %.4f q %s -> %s (%s, %.3f s)", stamp_s,
@@ -258,7 +304,7 @@ class ReplanLoop:
         self._seq += 1
         tag = f"replan:{self._seq}:{round(res.state_stamp_s * 1e9)}"
         # the state's stamp is the clock the splice is on; the sample took this long after it
-        spare = self.options.lead_s - age - (time.perf_counter() - t0)
+        spare = res.splice_s - stamp_s - age - (time.perf_counter() - t0)
         with self._mx:
             published = _Segment(res.plan, res.splice_s, res.lam, on_time=spare > READY_MARGIN_S)
             self._segments.append(published)
@@ -286,6 +332,8 @@ class ReplanLoop:
             "splice_after_state_s": quantiles(self.splice_after_state_s),
             "max_jump_q_rad": max(self.jump_q_rad) if self.jump_q_rad else None,
             "qp_iterations": quantiles(self.qp_iterations),
+            "status_age_s": quantiles(self.status_age_s), "max_status_age_s": self.max_status_age_s(),
+            "statuses_taken": quantiles(self.statuses_taken), "tracker_lag_s": quantiles(self.tracker_lag_s),
             "last_status": self.last_status, "failures": dict(self.failures),
         }
 

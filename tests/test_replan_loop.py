@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -116,7 +117,7 @@ def test_the_rti_loop_finds_multipliers_iterates_on_a_pending_knot_and_waits_nea
     seg = published[-1][0]
     loop.on_tracker_status(status_at(seg, splice, splice + 0.01))
     res = loop.sample()
-    assert res is not None and res.ok, res.status
+    assert res is not None and res.ok, None if res is None else res.status
     assert published[-1][1] == pytest.approx(splice + knot_after(seg, 0.01 + lead))
     assert loop.stats()["qp_iterations"]["p50"] is not None
 
@@ -172,3 +173,34 @@ def test_rti_re_solves_fully_once_after_a_moved_target(planned: tuple) -> None:
     loop.on_tracker_status(status_at(plan, 0.0, 0.6))
     res = loop.sample()
     assert res is not None and res.method == "rti", None if res is None else res.status
+
+
+def test_the_status_is_polled_by_the_loop_and_its_age_moves_the_splice(planned: tuple) -> None:
+    """The loop takes the newest status itself (``poll_status``, no executor in between) and plans
+    from a state older than the old fixed 0.1 s, the splice a lead after *now* (stamp + age); a
+    state older than the lead is not planned from."""
+    planner, req, plan = planned
+    published: list[tuple[Any, float, str]] = []
+    lead, start = 0.3, 50.0
+    polls: list[tuple[dict[str, Any], float, int] | None] = []
+    loop = ReplanLoop(planner, ReplanOptions(method="full", lead_s=lead),
+                      lambda p, s, tag: published.append((p, s, tag)), threading.Lock(),
+                      poll_status=lambda: polls.pop(0) if polls else None)
+    loop.start_session(req, plan)
+    polls.append((status_at(plan, start, start + 0.5), lead + 0.05, 7))  # older than the lead
+    assert loop.sample() is None and loop.counters["skipped_stale"] == 1 and not published
+    assert loop.counters["samples"] == 0
+    age = 0.2   # the old rule skipped it (> 0.1 s)
+    polls.append((status_at(plan, start, start + 0.6), age, 3))
+    res = loop.sample()
+    assert res is not None and res.ok, None if res is None else res.status
+    assert len(published) == 1 and not polls
+    # the splice: the first knot at least lead after the state's stamp + its age
+    assert published[0][1] == pytest.approx(start + knot_after(plan, 0.6 + age + lead))
+    assert published[0][1] > start + 0.6 + age + lead - 1e-9
+    stats = loop.stats()
+    assert stats["status_age_s"]["max"] == pytest.approx(lead + 0.05, abs=0.05)
+    assert stats["statuses_taken"]["max"] == 7
+    # no new status: the one held ages on the wall clock (0.2 s old when taken, 0.15 s later > lead)
+    time.sleep(0.15)
+    assert loop.sample() is None and loop.counters["skipped_stale"] == 2 and len(published) == 1
