@@ -478,6 +478,18 @@ def acados_task(arm: AcadosArm, task: str, pl: dict[str, Any], PlanRequest: Any,
                             parts["Ubar"] * planner.robot.u_max)
     fresh(X0, W0)
     res["cold"] = summary(req, arm.solve(), par)
+    # cold from a dynamically consistent guess (for shooting): the same end pose and duration,
+    # a smooth line (3 s^2 - 2 s^3) with its speeds and the inverse-dynamics torques
+    q_end = parts["X"][-1, :3]
+    T0 = float(parts["durations"].sum())
+    sg = np.linspace(0.0, 1.0, arm.N + 1)
+    q_start = np.array(rr.start_q_rad)
+    ql = q_start + np.outer(3 * sg**2 - 2 * sg**3, q_end - q_start)
+    qdl = np.outer((6 * sg - 6 * sg**2) / T0, q_end - q_start)
+    qddl = np.outer((6 - 12 * sg) / T0**2, q_end - q_start)
+    ul = np.array([np.asarray(arm.model.rnea(ql[k], qdl[k], qddl[k], rr.payload)).ravel() for k in range(arm.N + 1)])
+    fresh(*arm.from_knots(sg * T0, ql, qdl, np.clip(ul, -planner.robot.u_max, planner.robot.u_max)))
+    res["cold_consistent"] = summary(req, arm.solve(), par)
     # cold from our planner's cold optimum (primal): does acados keep it, and in how many iterations
     fresh(*knots(pl["cold"][-1]))
     res["cold_from_ours"] = summary(req, arm.solve(), par)
@@ -549,6 +561,7 @@ def report(pl: dict[str, Any], ac: dict[str, Any], args: argparse.Namespace) -> 
             A = C[task]
             tag = f"acados SQP {C['hessian']}"
             row(task, "cold", f"{tag}, from our guess", [A["cold"]], A["cold"])
+            row(task, "cold", f"{tag}, from a consistent line", [A["cold_consistent"]], A["cold_consistent"])
             row(task, "cold", f"{tag}, from our cold plan", [A["cold_from_ours"]], A["cold_from_ours"])
             row(task, "base (0, 0.84)", f"{tag}, from our base plan", [A["base"]], A["base"])
             row(task, "4 moves of 2 cm, warm", f"{tag}, its base, primal + dual", A["warm"], A["warm"][0])
