@@ -43,6 +43,10 @@ SPLIT_FLAGS = ("-O1",)            # gcc's optimisation level for the pieces
 MAX_PIECE_INSTRUCTIONS = 150_000  # SX instructions per C function: a Panda stage's Hessian (128 k) in one
 COMPILE_JOBS = 2                  # gcc processes side by side (the machine's cores)
 MANIFEST = "manifest.json"
+# Made by the solver but not evaluated in a fatrop solve (measured: 0 calls; the multipliers of
+# p after a solve): left to CasADi, which builds it with the solver (the Panda's: 0.48 M of 6.1 M
+# instructions, 6 of 59 pieces)
+NOT_COMPILED = frozenset({"nlp_grad"})
 
 
 @dataclass
@@ -110,6 +114,8 @@ def _compile_pieces(name: str, plugin: str, nlp: dict[str, Any], solver_opts: di
         manifest: dict[str, Any] = {"functions": {}, "flags": list(flags)}
         sources: list[Path] = []
         for fn, f in originals.items():
+            if fn in NOT_COMPILED:
+                continue
             if not f.is_a("SXFunction"):
                 raise RuntimeError(f"{fn} is not an SX function (the split needs the expanded NLP)")
             report.instructions += f.n_instructions()

@@ -56,7 +56,8 @@ def test_split_solver_equals_the_uncompiled_one(tmp_path):
     assert report.functions["nlp_hess_l"] > 3          # the Hessian really is in pieces ...
     assert report.piece_instructions < 1.1 * report.instructions   # ... cut between stages: little recomputed
     rng = np.random.default_rng(0)
-    for fn in ("nlp_hess_l", "nlp_jac_g", "nlp_grad_f", "nlp_f", "nlp_g", "nlp_grad"):
+    assert "nlp_grad" not in report.functions          # never evaluated by fatrop: CasADi's own
+    for fn in ("nlp_hess_l", "nlp_jac_g", "nlp_grad_f", "nlp_f", "nlp_g"):
         a, b = plain.get_function(fn), fast.get_function(fn)
         assert b.class_name() != "SXFunction"          # the compiled pieces, not CasADi's
         args = [rng.normal(size=a.size_in(i)) for i in range(a.n_in())]
