@@ -819,6 +819,13 @@ def bounds(tr: Transcription, robot: Arm, start_q: np.ndarray, final_q: np.ndarr
     return lbw, ubw
 
 
+# Stages larger than the reference arm's (10-11 states) compile in pieces (purpose_planner.compiled):
+# the expanded NLP inlines every stage, and the Panda's whole-horizon Hessian (2.6 M SX instructions
+# in one C function) had not compiled after 32 min of gcc; in pieces, 19 min. The reference arm keeps
+# the whole-horizon compile (the same time per iteration either way, measured: docs/robot_model.md).
+SPLIT_COMPILE_ABOVE_STAGE_STATES = 11
+
+
 def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structure: dict[str, Any]) -> Any:
     """One solver pass.
 
@@ -869,6 +876,10 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
                                        "equality": [bool(e) for e in structure["equality"]], "fatrop": fatrop_opts}
         if compiled:
             try:
+                if max(structure["nx"]) > SPLIT_COMPILE_ABOVE_STAGE_STATES:
+                    from purpose_planner.compiled import split_compiled_solver
+
+                    return split_compiled_solver(name + "_pass", "fatrop", nlp, solver_opts, options.cache_dir)
                 return compiled_solver(name + "_pass", "fatrop", nlp, solver_opts, options.cache_dir)
             except RuntimeError as exc:   # no C compiler, or it failed: the same solver, uncompiled
                 warnings.warn(f"compiling the {name} solver failed, using CasADi's virtual machine: "
