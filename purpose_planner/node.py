@@ -109,7 +109,8 @@ PARAMETERS: tuple[Param, ...] = (
           "solvers built at start (task names; [''] for none)", choices=None),
     Param("compiled_solver", DEFAULT_COMPILED_SOLVER,
           "solve with the compiled fatrop passes (1.5-2x faster per iteration; a machine's first start "
-          "compiles them, 2-4 min per pass, later starts load them from the cache)"),
+          "compiles them, 2-4 min per pass for the reference arm, about 20 min for a 7-joint arm's, later "
+          "starts load them from the cache)"),
     Param("solver_cache_dir", "",
           "folder of the compiled solvers ('': $PURPOSE_CACHE_DIR or ~/.cache/purpose)"),
     Param("current_state_timeout_s", DEFAULT_CURRENT_STATE_TIMEOUT_S,

@@ -66,6 +66,9 @@ COMPILED_STARTUP_TIMEOUT_S = 1200.0  # ... compiled: a machine's first run compi
 # ... another robot: its uncompiled solvers take minutes to build (the Panda's strong: warm-up 187 s
 # at load 5-7, 337 s for fast at load 7-9, 2026-12-24; docs/robot_model.md "The Panda end to end")
 ROBOT_STARTUP_TIMEOUT_S = 900.0
+# ... both: a 7-joint arm's fatrop passes compile in pieces for about 20 min (the Panda's 19.2 min at
+# load 4-12), then its uncompiled SQP pass is built
+ROBOT_COMPILED_STARTUP_TIMEOUT_S = 2400.0
 PLAN_TIMEOUT_S = 240.0  # the planner's answer
 EXECUTION_START_TIMEOUT_S = 30.0  # tracker in "executing" after the plan was published
 # ... another robot's first trajectory on a machine may compile its Riccati chunk (gcc, once, cached
@@ -214,12 +217,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--compiled-planner",
         action="store_true",
         help="the planner solves with compiled solvers (1.5-2x faster); the first run on a machine "
-        f"compiles them for 2-4 min per solver pass (start-up timeout then {COMPILED_STARTUP_TIMEOUT_S:.0f} s), "
+        f"compiles them for 2-4 min per solver pass (a 7-joint arm's: about 20 min; start-up timeout then "
+        f"{COMPILED_STARTUP_TIMEOUT_S:.0f} s, {ROBOT_COMPILED_STARTUP_TIMEOUT_S:.0f} s with another robot), "
         "later runs load them from ~/.cache/purpose",
     )
     p.add_argument("--startup-timeout", type=float, default=None, metavar="S",
                    help=f"default {STARTUP_TIMEOUT_S:.0f} s ({ROBOT_STARTUP_TIMEOUT_S:.0f} s with another "
-                   f"robot, {COMPILED_STARTUP_TIMEOUT_S:.0f} s with --compiled-planner)")
+                   f"robot, {COMPILED_STARTUP_TIMEOUT_S:.0f} s with --compiled-planner, "
+                   f"{ROBOT_COMPILED_STARTUP_TIMEOUT_S:.0f} s with both)")
     p.add_argument("--plan-timeout", type=float, default=PLAN_TIMEOUT_S, metavar="S")
     p.add_argument(
         "--log-dir", type=Path, help="children's logs (default: a temporary folder, kept on failure)"
@@ -304,8 +309,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.sim_time = True
     if args.startup_timeout is None:
         other_robot = args.robot is not None or args.robot_name not in (None, "reference_arm")
-        args.startup_timeout = (COMPILED_STARTUP_TIMEOUT_S if args.compiled_planner
-                                else ROBOT_STARTUP_TIMEOUT_S if other_robot else STARTUP_TIMEOUT_S)
+        if args.compiled_planner:
+            args.startup_timeout = ROBOT_COMPILED_STARTUP_TIMEOUT_S if other_robot else COMPILED_STARTUP_TIMEOUT_S
+        else:
+            args.startup_timeout = ROBOT_STARTUP_TIMEOUT_S if other_robot else STARTUP_TIMEOUT_S
     return args
 
 

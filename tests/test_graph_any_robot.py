@@ -80,6 +80,10 @@ def test_every_node_gets_the_robot_files_and_the_driver_starts_where_the_plan_do
     ref = run_stack.parse_args(["--sim-time"])
     run_stack.load_run_robot(ref)
     assert ref.startup_timeout == run_stack.STARTUP_TIMEOUT_S
+    # compiled: the reference arm's passes compile in minutes, a 7-joint arm's in pieces for ~20 min
+    compiled = run_stack.parse_args(["--robot-name", "panda", "--compiled-planner"])
+    assert compiled.startup_timeout == run_stack.ROBOT_COMPILED_STARTUP_TIMEOUT_S > run_stack.COMPILED_STARTUP_TIMEOUT_S
+    assert run_stack.parse_args(["--compiled-planner"]).startup_timeout == run_stack.COMPILED_STARTUP_TIMEOUT_S
     assert not any("robot_urdf" in a for cmd in run_stack.child_commands(ref, {"task": "strong"}).values()
                    for a in cmd)
 
