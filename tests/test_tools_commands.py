@@ -27,7 +27,7 @@ COMMANDS = {
     "purpose-bag-recover": "purpose_tools.bag_recover:main",
 }
 SCRIPTS = ["run_stack", "plan_request", "ros2_topic", "ros2_node", "record", "bag_recover", "bag_info",
-           "analyze_bag", "parameter_docs"]
+           "analyze_bag", "parameter_docs", "plot_robots"]
 NOT_ENTRY_POINTS = {"mutation_check.py"}  # a developer's script of its own (README "Tests")
 HELP_TIMEOUT_S = 180.0  # every --help at once on a loaded 2-core machine
 
