@@ -130,10 +130,15 @@ class AcadosArm:
 
         from purpose_planner import manipulability as mp
         from purpose_planner.arm import planner_model
-        from purpose_planner.collocation import OBJECTIVE_SCALE, envelope_bounds, n_base_param, state_box
+        from purpose_planner.collocation import (
+            OBJECTIVE_SCALE,
+            envelope_bounds,
+            envelope_terms,
+            n_base_param,
+            state_box,
+        )
         from purpose_planner.planner import Planner
         from purpose_planner.workspace import radius_normaliser
-        from purpose_robot.envelope import slope_nm_s
 
         self.N = N
         planner = Planner()
@@ -161,11 +166,7 @@ class AcadosArm:
         f_expl = ca.vertcat(T * qd, T * model.forward_dynamics(q, qd, u, payload), w, 0)
 
         # the actuator envelope at a node (qdd from the forward dynamics, motor speed qd + u'/k)
-        acts = robot.actuators
-        inertia = ca.DM([a.reflected_inertia_kgm2 for a in acts])
-        visc = ca.DM([a.gear_viscous_nms_rad for a in acts])
-        slope = ca.DM([slope_nm_s(a) for a in acts])
-        stiffness = ca.DM([a.spring_stiffness_nm_rad for a in acts])
+        inertia, visc, slope, stiffness = envelope_terms(robot)
         env_b = envelope_bounds(robot, options)
 
         def envelope(udot: Any) -> Any:

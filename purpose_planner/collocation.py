@@ -471,11 +471,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     # degree d (qd has degree d, qdd d - 1, u is linear), so its values at the knot and the d
     # collocation points fix it, and bounding its d + 1 Bernstein coefficients bounds it on the
     # whole interval, like the state limits.
-    acts = robot.actuators
-    inertia = ca.DM([a.reflected_inertia_kgm2 for a in acts])
-    visc = ca.DM([a.gear_viscous_nms_rad for a in acts])
-    slope = ca.DM([slope_nm_s(a) for a in acts])
-    stiffness = ca.DM([a.spring_stiffness_nm_rad for a in acts])
+    inertia, visc, slope, stiffness = envelope_terms(robot)
     env_b = envelope_bounds(robot, options)
 
     # --- one interval (stage) as a small SX function per phase --------------------------
@@ -817,6 +813,15 @@ def bounds(tr: Transcription, robot: Arm, start_q: np.ndarray, final_q: np.ndarr
     lbw = tr.pack(np.array(T_lo), Xlo, Xclo, Ulo)
     ubw = tr.pack(np.array(T_hi), Xhi, Xchi, Uhi)
     return lbw, ubw
+
+
+def envelope_terms(robot: Any) -> tuple[Any, Any, Any, Any]:
+    """Per joint, as CasADi column vectors: the reflected motor inertia B (kg m^2), the gear's
+    viscous coefficient c (Nm s/rad), the envelope's slope (Nm s/rad) and the spring stiffness
+    (Nm/rad): the terms of the drive's torque e = u + B qdd + c w, w = qd + u' / k."""
+    acts = robot.actuators
+    return (ca.DM([a.reflected_inertia_kgm2 for a in acts]), ca.DM([a.gear_viscous_nms_rad for a in acts]),
+            ca.DM([slope_nm_s(a) for a in acts]), ca.DM([a.spring_stiffness_nm_rad for a in acts]))
 
 
 # Stages larger than the reference arm's (10-11 states) compile in pieces (purpose_planner.compiled):

@@ -57,6 +57,7 @@ from purpose_planner.collocation import (
     _layout,
     bounds,
     envelope_bounds,
+    envelope_terms,
     make_solver,
     phase_grid_of,
     stagewise_nlp,
@@ -65,7 +66,6 @@ from purpose_planner.plan import Plan
 from purpose_planner.tasks import PlannerOptions, PlanRequest
 from purpose_planner.workspace import radius_normaliser
 from purpose_robot.description import Robot
-from purpose_robot.envelope import slope_nm_s
 from purpose_robot.model import arm_model
 
 SUBSTEPS = 4     # RK4 steps per interval (h ~ 0.15 s: 37 ms steps)
@@ -210,11 +210,7 @@ def build_shooting(task: str, grid: int, fixed_final_pose: bool, robot: Robot, o
     par = ca.SX.sym("par", N_PARAM)
     payload, fdir = par[2], par[3:5]
     R_u, R_pf, R_pv = par[6:9], par[10], par[11]
-    acts = robot.actuators
-    inertia = ca.DM([a.reflected_inertia_kgm2 for a in acts])
-    visc = ca.DM([a.gear_viscous_nms_rad for a in acts])
-    slope = ca.DM([slope_nm_s(a) for a in acts])
-    stiffness = ca.DM([a.spring_stiffness_nm_rad for a in acts])
+    inertia, visc, slope, stiffness = envelope_terms(robot)
     env_b = envelope_bounds(robot, options)
     normaliser = radius_normaliser(robot) if task == "blend" else None
 
