@@ -69,6 +69,7 @@ from purpose_ros.params import (
     log_level_param,
     options_of,
     refuse_start,
+    robot_parameters,
     watch_live,
 )
 from purpose_ros.shutdown import stopping_by_signal
@@ -252,12 +253,7 @@ def tracker_robot(p: TrackerParameters) -> Robot | UrdfArm:
 
     Raises:
         InvalidParameter: only one given, or a file the robot loader refuses (its message)."""
-    from purpose_robot.robot_files import RobotFileError, robot_from_parameters
-
-    try:
-        model = robot_from_parameters(p.robot_urdf, p.robot_actuators)
-    except RobotFileError as exc:
-        raise InvalidParameter(str(exc)) from None
+    model = robot_parameters(p.robot_urdf, p.robot_actuators)
     return REFERENCE_ROBOT if model is None else UrdfArm(model)
 
 

@@ -61,6 +61,7 @@ from purpose_ros.params import (
     log_level_param,
     options_of,
     refuse_start,
+    robot_parameters,
     watch_live,
 )
 
@@ -924,12 +925,8 @@ def planner_node_robot(p: PlannerParameters) -> Any:
     Raises:
         InvalidParameter: only one given, or a file the robot loader refuses (its message)."""
     from purpose_planner.arm import planner_robot
-    from purpose_robot.robot_files import RobotFileError, robot_from_parameters
 
-    try:
-        model = robot_from_parameters(p.robot_urdf, p.robot_actuators)
-    except RobotFileError as exc:
-        raise InvalidParameter(str(exc)) from None
+    model = robot_parameters(p.robot_urdf, p.robot_actuators)
     if model is None:
         return None
     arm = planner_robot(model)

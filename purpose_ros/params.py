@@ -42,6 +42,20 @@ class InvalidParameter(ValueError):
     """A parameter value the node cannot run with, or a name it does not have (the message names it)."""
 
 
+def robot_parameters(urdf_path: str, actuators_path: str) -> Any:
+    """The robot of a node's ``robot_urdf`` + ``robot_actuators`` (a ``RobotModel``; None when both
+    are empty: the reference arm), as ``purpose_robot.robot_files.robot_from_parameters``.
+
+    Raises:
+        InvalidParameter: only one given, or a file the robot loader refuses (its message)."""
+    from purpose_robot.robot_files import RobotFileError, robot_from_parameters
+
+    try:
+        return robot_from_parameters(urdf_path, actuators_path)
+    except RobotFileError as exc:
+        raise InvalidParameter(str(exc)) from None
+
+
 @dataclass(frozen=True)
 class Param:
     """One node parameter.
