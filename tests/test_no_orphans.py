@@ -196,6 +196,13 @@ def test_a_child_started_by_hand_has_no_watch():
 
 
 # ----------------------------------------------------------------------------- the whole graph
+def _cmdline(pid: int) -> str | None:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:120]
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+
+
 def _sigkill_run_stack(tmp_path: Path, marker: str, *extra: str) -> dict[str, Any]:
     """Start run_stack.py in simulated time, SIGKILL it when ``marker`` appears in its output,
     and report how long each process of its tree took to go."""
@@ -219,8 +226,9 @@ def _sigkill_run_stack(tmp_path: Path, marker: str, *extra: str) -> dict[str, An
             time.sleep(0.05)
         text = err_path.read_text(errors="replace")
         started = {name: int(pid) for name, pid in re.findall(r"started (\S+) \(pid (\d+)\)", text)}
-        pids = [p for p in descendants(rs.pid) if Path(f"/proc/{p}/cmdline").exists()]
-        cmdlines = {p: Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:120] for p in pids}
+        # a short-lived descendant (a helper subprocess) may end between the listing and the read
+        cmdlines = {p: c for p in descendants(rs.pid) if (c := _cmdline(p)) is not None}
+        pids = list(cmdlines)
         assert set(started.values()) <= set(pids), (started, cmdlines)
         # the graph's shared-memory files (Fast DDS: segments and ports, their lock files and
         # mutexes); a file belongs to the process that holds its lock file X_el open
