@@ -81,6 +81,12 @@ class Scenario:
     def request_overrides(self) -> dict[str, Any]:
         return {"task": self.task, "payload_kg": self.payload_kg}
 
+    @property
+    def expected_force_n(self) -> tuple[float, ...] | None:
+        """The external force held on the EE from the execution's start (a ``wrench`` event at
+        0 s: ``pull``), the one a first plan can be made for (``run_stack --force``); None if none."""
+        return next((ev.values for ev in self.events if ev.kind == "wrench" and ev.t_s == 0.0), None)
+
 
 SCENARIOS: dict[str, Scenario] = {
     "moving-target": Scenario(

@@ -128,6 +128,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--target", type=float, nargs="+", metavar="X",
                    help="EE target X Y (a spatial robot: X Y Z), m, in the robot's base frame (strong, blend)")
     p.add_argument("--grid", type=int, help="collocation intervals (default: the planner's, 20)")
+    p.add_argument("--force", type=float, nargs="+", metavar="F",
+                   help="expected external force on the EE, FX FY (a spatial robot: FX FY FZ), N, in the robot's "
+                   "base frame, constant over the plan: every request run_stack sends carries it "
+                   "(external_force_n; the planner puts it in the dynamics, the tracker reads it off the plan and "
+                   "holds about g - J'F); with --scenario pull, the pull planned for from the start. Nothing "
+                   "applies it to the simulated arm but a scenario (pull); not with --request, --phases")
     p.add_argument(
         "--request",
         type=Path,
@@ -289,6 +295,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                                     or args.scenario is not None):
         p.error("--phases sets the task, grid and target from its phases: "
                 "not with --request, --task, --target, --grid, --scenario")
+    if args.force is not None and (args.request is not None or args.phases is not None):
+        p.error("--force: not with --request (put external_force_n in the file), nor with --phases (the planner "
+                "puts the force in the dynamics of one-phase plans only)")
+    if args.force is not None and not all(math.isfinite(f) for f in args.force):
+        p.error(f"--force must be finite, got {' '.join(map(str, args.force))}")
     if args.target is not None and len(args.target) not in (2, 3):
         p.error(f"--target takes X Y (or X Y Z for a spatial robot), got {len(args.target)} numbers")
     if args.scenario_data is not None and args.scenario is None:
@@ -433,6 +444,8 @@ def build_request(args: argparse.Namespace, request_id: str) -> dict[str, Any]:
         model = getattr(args, "robot_model", None)
         if getattr(args, "start", None) is not None:
             req["start_q_rad"] = _start_arg(args.start, 3 if model is None else model.n_joints)
+        if getattr(args, "force", None) is not None:
+            req["external_force_n"] = _force_arg(args.force, model)
     model = getattr(args, "robot_model", None)
     if model is not None:  # another robot: the planner's defaults written out (the driver starts there)
         for key, value in robot_request_defaults(model, str(req.get("task", "strong"))).items():
@@ -475,6 +488,19 @@ def _start_arg(values: list[str], n_joints: int = 3) -> str | list[float]:
                                      f"--start takes 'current' or {n_joints} angles in rad (one per joint), "
                                      f"got {' '.join(values)!r}")
     return q
+
+
+def _force_arg(values: list[float], model: Any = None) -> list[float]:
+    """``--force FX FY [FZ]`` -> the request's ``external_force_n``: as many components as the
+    robot's EE space (2 for a planar arm, the reference arm's; 3 for a spatial one)."""
+    dims = 2 if model is None or model.planar is not None else 3
+    if len(values) != dims:
+        what = "the reference arm" if model is None else model.name
+        space = "planar: FX FY" if dims == 2 else "spatial: FX FY FZ"
+        raise msgs_json.MessageError("planning_request", "$.external_force_n",
+                                     f"--force takes {dims} components for {what} ({space}, N, base frame), "
+                                     f"got {len(values)}")
+    return [float(v) for v in values]
 
 
 def _load_json(path: Path) -> dict[str, Any]:
@@ -915,6 +941,20 @@ def trajectory_arrays(msg: Any) -> dict[str, np.ndarray]:
     }
 
 
+def planned_force_n(msg: Any, payload_kg: float | None, robot: Any = None) -> list[float] | None:
+    """The constant EE force (N) the first plan was made for, read off its trajectory as the
+    tracker reads it (``purpose_control.tvlqr.planned_external_force``: inverse dynamics less the
+    feedforward, fitted as J' F); None for a gravity-only plan, and for another robot than the
+    reference arm (the summary leaves it out)."""
+    if robot is not None or msg is None or payload_kg is None:
+        return None
+    from purpose_control.reference import Reference
+    from purpose_control.tvlqr import planned_external_force
+
+    f = planned_external_force(Reference.from_joint_trajectory(msg), float(payload_kg))
+    return None if f is None else [float(v) for v in f]
+
+
 # --------------------------------------------------------------------------------------------
 # Summary (pure)
 # --------------------------------------------------------------------------------------------
@@ -1013,6 +1053,8 @@ def summarise(
         "measured_rms_torque_nm": _rms_torque_nm(tj, ej) if len(ej) > 1 else None,
         "commanded_peak_abs_torque_nm": np.abs(ec).max(axis=0).tolist() if len(ec) else None,
         "commanded_rms_torque_nm": _rms_torque_nm(tc, ec) if len(ec) > 1 else None,
+        # the expected external force on the EE the request was planned for (N; None: gravity only)
+        "external_force_n": req.get("external_force_n"),
     }
     if len(tj):
         q_ref = np.stack([np.interp(tj - t0_s, ref["t_s"], ref["q"][:, i]) for i in range(n)], axis=1)
@@ -1165,6 +1207,9 @@ def format_summary(s: dict[str, Any]) -> str:
             f"at {g('measured_final_ee_direction_deg', ' deg')}   "
             f"(peak {g('measured_peak_ee_speed_mps', ' m/s')})"
         )
+    if s.get("external_force_n") is not None or s.get("planned_external_force_n") is not None:
+        lines.append(f"  external force     requested {g('external_force_n', ' N')}   planned for (the tracker's fit "
+                     f"of the plan) {g('planned_external_force_n', ' N')}")
     if "clock" in s:
         paced = (f"paced at {_fmt(s.get('sim_speed_target'))}x" if s.get("sim_speed_target") != 0
                  else "unpaced (as fast as possible)")
@@ -1622,7 +1667,8 @@ def _run_steps(
         lambda: monitor.trajectory is not None and len(monitor.trajectory.points) == result.get("n_points"),
         30.0,
     )
-    ref = trajectory_arrays(monitor.trajectory)
+    first_plan = monitor.trajectory
+    ref = trajectory_arrays(first_plan)
     T = float(ref["t_s"][-1])
 
     def state_now() -> str | None:
@@ -1704,6 +1750,8 @@ def _run_steps(
     summary = summarise(task, req, result, ref, joints, cmds, t0, t_hold, monitor.diagnostics_last,
                         monitor.tracker_last, realtime=not args.sim_time,
                         counters_at_start=(diag_start, first_exec), robot=getattr(args, "robot_model", None))
+    summary["planned_external_force_n"] = planned_force_n(first_plan, summary.get("payload_kg"),
+                                                          getattr(args, "robot_model", None))
     summary["clock"] = ("lockstep" if args.lockstep else "sim") if args.sim_time else "realtime"
     if args.sim_time and not args.lockstep:
         summary["sim_speed_target"] = args.sim_speed
