@@ -1,6 +1,7 @@
 """Add the markers to a recorded bag (no ROS runtime: rosbags reads and writes).
 
     python -m purpose_viz.bag SRC DST [--rate-hz 30] [--replace]
+        [--robot-name NAME | --robot ARM.urdf --actuators ARM.yaml]
 
 :func:`add_markers` copies every connection and message of the rosbag2 bag SRC into a new MCAP
 bag DST (same topics, types, message definitions, type hashes, offered QoS, bag times and CDR
@@ -22,7 +23,15 @@ bytes) and adds what the live marker node (``python -m purpose_viz``) would have
   ``/tracker/status`` that has a ``reference``: the plan the tracker was following at that
   stamp (position, velocity, ``effort`` = feedforward torque), stamped ``stamp_s``; numbers a
   plot panel can draw against ``/joint_states`` (the status itself is JSON text).
-- ``/robot_description`` (``std_msgs/String``, the URDF) once, at the bag's first time.
+- ``/robot_description`` (``std_msgs/String``, the robot's URDF, rooted at its base frame as the
+  live node publishes it) once, at the bag's first time.
+
+The robot: the one given (``robot=``; ``--robot-name`` or ``--robot`` + ``--actuators``), else
+the one the bag was recorded with, found by :func:`bag_robot` from the joint names the bag
+carries (``/joint_states``, else ``/planner/trajectory``): the shipped robot
+(``purpose_robot/robots``) with exactly those joints (in any order). A bag records no robot
+files (run_stack passes them to the nodes as parameters, which no topic carries), so a robot of
+other files must be named; a bag whose joints no shipped robot has is refused (BagError).
 
 Frames: every marker is in ``world`` (:data:`purpose_viz.spec.FRAME_ID`), as live. The marker
 topics carry the live node's offered QoS (plan and description transient local), so
@@ -46,7 +55,8 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_typestore
 
-from purpose_robot.description import JOINT_NAMES, REFERENCE_ROBOT, Robot
+from purpose_robot.description import REFERENCE_ROBOT
+from purpose_robot.robot_files import ROBOTS_DIR, RobotFileError, load_robot, shipped_robot
 from purpose_robot.urdf import urdf_text
 from purpose_ros import trajectory_cdr
 from purpose_viz import markers, spec
@@ -97,6 +107,8 @@ class Summary:
     skipped: dict[str, int] = field(default_factory=lambda: {"state_bad": 0, "status_bad": 0, "plan_bad": 0})
     replaced_topics: list[str] = field(default_factory=list)
     bag_duration_s: float = 0.0
+    robot: str = "reference_arm"
+    joint_names: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -108,6 +120,14 @@ def _time(t_ns: int) -> Any:
 
 def _header(t_ns: int, frame_id: str) -> Any:
     return TYPESTORE.types["std_msgs/msg/Header"](stamp=_time(t_ns), frame_id=frame_id)
+
+
+def _points(Point: Any, pts: np.ndarray) -> list[Any]:
+    """geometry_msgs Points of (m, 2) (z = 0) or (m, 3) points."""
+    a = np.asarray(pts, dtype=float)
+    if a.ndim == 2 and a.shape[1] == 3:
+        return [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in a.tolist()]
+    return [Point(x=float(x), y=float(y), z=0.0) for x, y in a.tolist()]
 
 
 def marker_message(s: spec.MarkerSpec, stamp_ns: int) -> Any:
@@ -123,7 +143,7 @@ def marker_message(s: spec.MarkerSpec, stamp_ns: int) -> Any:
         scale=Vec(x=w, y=w, z=w),
         color=T["std_msgs/msg/ColorRGBA"](*(float(c) for c in s.rgba)),
         lifetime=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), frame_locked=False,
-        points=[Point(x=float(x), y=float(y), z=0.0) for x, y in np.asarray(s.points, dtype=float).tolist()],
+        points=_points(Point, s.points),
         colors=[], texture_resource="",
         texture=T["sensor_msgs/msg/CompressedImage"](header=_header(0, ""), format="", data=np.zeros(0, np.uint8)),
         uv_coordinates=[], text="", mesh_resource="",
@@ -141,19 +161,122 @@ def _stamp_ns(stamp: Any) -> int:
     return int(stamp.sec) * 10**9 + int(stamp.nanosec)
 
 
-def _ordered(names: list[str], values: Any) -> np.ndarray:
-    """Values in JOINT_NAMES order (by name; unnamed 3 values as they are); raises InvalidPose."""
+@dataclass(frozen=True)
+class BagRobot:
+    """The robot a bag's markers are drawn for: its kinematics, joint names and URDF text."""
+
+    robot: markers.VizRobot
+    urdf: str
+    name: str
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(self.robot.joint_names)
+
+
+REFERENCE = BagRobot(REFERENCE_ROBOT, urdf_text(REFERENCE_ROBOT), "reference_arm")
+
+
+def _shipped_names() -> list[str]:
+    return sorted(p.name.removesuffix(".urdf") for p in ROBOTS_DIR.glob("*.urdf"))
+
+
+def robot_of(robot: Any = None, urdf: Path | str | None = None, actuators: Path | str | None = None,
+             robot_name: str | None = None) -> BagRobot | None:
+    """The robot of the arguments: ``robot`` (a ``RobotModel``, ``Robot``, ``SpatialArm`` or
+    :class:`BagRobot`), a shipped ``robot_name``, or the ``urdf`` + ``actuators`` files; None
+    when none is given (then :func:`bag_robot` finds it in the bag).
+
+    Raises:
+        BagError: both a name and files, one file without the other, a file the loader refuses."""
+    if isinstance(robot, BagRobot):
+        return robot
+    if robot is not None:
+        if isinstance(robot, (markers.Robot, markers.SpatialArm)):
+            text = urdf_text(robot) if isinstance(robot, markers.Robot) else robot.model.rooted_at_base()
+            return BagRobot(robot, text, "reference_arm" if robot == REFERENCE_ROBOT else "robot")
+        return _model_robot(robot)
+    if robot_name is not None and (urdf is not None or actuators is not None):
+        raise BagError("--robot-name names the files itself: not with --robot, --actuators")
+    try:
+        if robot_name is not None:
+            return REFERENCE if robot_name == "reference_arm" else _model_robot(shipped_robot(robot_name))
+        if urdf is None and actuators is None:
+            return None
+        if urdf is None or actuators is None:
+            raise BagError("--robot and --actuators go together (a robot is a URDF plus an actuator file)")
+        return _model_robot(load_robot(urdf, actuators))
+    except RobotFileError as exc:
+        raise BagError(f"robot files refused: {' '.join(str(exc).split())}") from None
+
+
+def _model_robot(model: Any) -> BagRobot:
+    return BagRobot(markers.viz_robot(model), model.rooted_at_base(), str(model.name))
+
+
+def bag_joint_names(reader: AnyReader) -> list[str] | None:
+    """The joint names of the bag's first ``/joint_states`` (else ``/planner/trajectory``) message
+    that names its joints; None if it has none."""
+    for topic in (TOPIC_STATES, TOPIC_TRAJECTORY):
+        conns = [c for c in reader.connections if c.topic == topic and c.msgcount > 0]
+        if not conns:  # (no connections given: rosbags would read every topic)
+            continue
+        for conn, _, raw in reader.messages(connections=conns):
+            msg: Any
+            try:
+                if topic == TOPIC_TRAJECTORY:
+                    try:
+                        names = list(trajectory_cdr.decode(bytes(raw)).joint_names)
+                    except trajectory_cdr.IrregularTrajectory:
+                        msg = reader.deserialize(raw, conn.msgtype)
+                        names = list(msg.joint_names)
+                else:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                    names = list(msg.name)
+            except Exception:  # noqa: BLE001 - an undecodable message: try the next
+                continue
+            if names:
+                return [str(n) for n in names]
+    return None
+
+
+def bag_robot(reader: AnyReader) -> BagRobot:
+    """The robot a bag was recorded with, from its joint names (:func:`bag_joint_names`): the
+    reference arm if it has none or the reference arm's, else the shipped robot with exactly
+    those joints (in any order: the values are reordered by name).
+
+    Raises:
+        BagError: joint names no shipped robot has (name the robot's files)."""
+    names = bag_joint_names(reader)
+    if names is None or sorted(names) == sorted(REFERENCE_ROBOT.joint_names):
+        return REFERENCE
+    for name in _shipped_names():
+        try:
+            model = shipped_robot(name)
+        except RobotFileError:
+            continue
+        if sorted(model.joint_names) == sorted(names):
+            return REFERENCE if name == "reference_arm" else _model_robot(model)
+    raise BagError(f"the bag's joints {names} are not a shipped robot's ({', '.join(_shipped_names())}): "
+                   "name its files with --robot and --actuators")
+
+
+def _ordered(names: list[str], values: Any, robot: markers.VizRobot = REFERENCE_ROBOT) -> np.ndarray:
+    """Values in the robot's joint order (by name; n unnamed values as they are); raises InvalidPose."""
+    joints = list(robot.joint_names)
     v = np.asarray(values, dtype=float)
-    if not names and v.shape == (len(JOINT_NAMES),):
-        return markers.check_q(v)
-    if len(names) != len(v) or not all(j in names for j in JOINT_NAMES):
-        raise markers.InvalidPose(f"joint names {names} with {len(v)} values do not name {list(JOINT_NAMES)}")
-    return markers.check_q(v[[names.index(j) for j in JOINT_NAMES]])
+    if not names and v.shape == (len(joints),):
+        return markers.check_q(v, robot)
+    if len(names) != len(v) or not all(j in names for j in joints):
+        raise markers.InvalidPose(f"joint names {names} with {len(v)} values do not name the robot's "
+                                  f"{len(joints)} joints {joints}")
+    return markers.check_q(v[[names.index(j) for j in joints]], robot)
 
 
-def trajectory_arrays(raw: bytes, reader: AnyReader | None = None,
-                      msgtype: str = "") -> tuple[np.ndarray, np.ndarray, int]:
-    """(t (m,) s, q (m, 3) rad, header stamp ns) of a JointTrajectory's CDR bytes, joints ordered by name."""
+def trajectory_arrays(raw: bytes, reader: AnyReader | None = None, msgtype: str = "",
+                      robot: markers.VizRobot = REFERENCE_ROBOT) -> tuple[np.ndarray, np.ndarray, int]:
+    """(t (m,) s, q (m, n) rad, header stamp ns) of a JointTrajectory's CDR bytes, joints ordered
+    by the robot's names."""
     try:
         arr = trajectory_cdr.decode(raw)
         names, t_ns, pos = list(arr.joint_names), np.asarray(arr.time_from_start_ns), arr.positions
@@ -169,19 +292,21 @@ def trajectory_arrays(raw: bytes, reader: AnyReader | None = None,
         if any(len(p.positions) != len(names) for p in msg.points):
             raise markers.InvalidPose("trajectory points do not carry one position per joint") from None
         pos = np.array([list(p.positions) for p in msg.points], dtype=float).reshape(len(msg.points), -1)
-    if sorted(names) != sorted(JOINT_NAMES):
-        raise markers.InvalidPose(f"trajectory joints {names} are not {list(JOINT_NAMES)}")
-    order = [names.index(j) for j in JOINT_NAMES]
+    joints = list(robot.joint_names)
+    if sorted(names) != sorted(joints):
+        raise markers.InvalidPose(f"trajectory joints {names} are not the robot's {len(joints)} joints {joints}")
+    order = [names.index(j) for j in joints]
     return np.asarray(t_ns, dtype=float) * 1e-9, np.asarray(pos, dtype=float)[:, order], stamp_ns
 
 
-def _planned_state_cdr(status: dict[str, Any], t_bag_ns: int) -> bytes | None:
+def _planned_state_cdr(status: dict[str, Any], t_bag_ns: int,
+                       robot: markers.VizRobot = REFERENCE_ROBOT) -> bytes | None:
     """A JointState of the status' reference (q, qd, feedforward torque), None without one."""
-    rows = markers.reference_from_status(status)
+    rows = markers.reference_from_status(status, robot)
     if rows is None:
         return None
     msg = TYPESTORE.types[JOINT_STATE](header=_header(markers.status_stamp_ns(status) or t_bag_ns, ""),
-                                       name=list(JOINT_NAMES), position=rows[0], velocity=rows[1], effort=rows[2])
+                                       name=list(robot.joint_names), position=rows[0], velocity=rows[1], effort=rows[2])
     return bytes(TYPESTORE.serialize_cdr(msg, JOINT_STATE))
 
 
@@ -195,7 +320,7 @@ def _resolve_src(src: Path) -> Path:
 
 def add_markers(src: Path | str, dst: Path | str, rate_hz: float = DEFAULT_RATE_HZ,
                 style: spec.Style = spec.DEFAULT_STYLE, replace: bool = False,
-                robot: Robot = REFERENCE_ROBOT) -> dict[str, Any]:
+                robot: Any = None) -> dict[str, Any]:
     """Copy bag ``src`` into a new MCAP bag ``dst`` and add the markers (module docstring).
 
     Args:
@@ -203,15 +328,19 @@ def add_markers(src: Path | str, dst: Path | str, rate_hz: float = DEFAULT_RATE_
         style: the drawing parameters (the live node's defaults).
         replace: ``src`` already has marker topics (recorded with the node): drop them and write
             new ones (without it that is an error).
+        robot: the robot drawn (a ``RobotModel``, ``Robot``, ``SpatialArm`` or :class:`BagRobot`,
+            e.g. :func:`robot_of`'s); None: the one the bag was recorded with (:func:`bag_robot`).
 
     Returns:
         :class:`Summary` as a dict: messages copied, messages added per topic, bad inputs skipped.
 
     Raises:
         BagError: ``src`` is not a readable bag, ``dst`` exists, ``rate_hz`` is out of range, or
-            ``src`` already has marker topics and not ``replace``. ``dst`` is removed on failure.
+            ``src`` already has marker topics and not ``replace``, or the bag's joints are no
+            shipped robot's and no ``robot`` is given. ``dst`` is removed on failure.
     """
     src, dst = _resolve_src(Path(src)), Path(dst)
+    given = robot_of(robot)
     if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and 0 < rate_hz <= MAX_RATE_HZ):
         raise BagError(f"rate_hz must be in (0, {MAX_RATE_HZ:g}], got {rate_hz!r}")
     if dst.exists():
@@ -224,13 +353,20 @@ def add_markers(src: Path | str, dst: Path | str, rate_hz: float = DEFAULT_RATE_
         reader.open()
     except (AnyReaderError, ReaderError, OSError, ValueError, KeyError) as exc:
         raise BagError(f"cannot read bag {src}: {exc}") from exc
+    try:
+        drawn = given if given is not None else bag_robot(reader)
+    except BaseException:
+        reader.close()
+        raise
+    summary.robot = drawn.name
+    summary.joint_names = list(drawn.joint_names)
     writer = Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP)
     try:
         try:
             writer.open()
         except (WriterError, OSError) as exc:
             raise BagError(f"cannot create bag {dst}: {exc}") from exc
-        _copy_and_add(reader, writer, summary, rate_hz, style, replace, robot)
+        _copy_and_add(reader, writer, summary, rate_hz, style, replace, drawn)
         writer.close()
     except BaseException:
         try:
@@ -245,7 +381,8 @@ def add_markers(src: Path | str, dst: Path | str, rate_hz: float = DEFAULT_RATE_
 
 
 def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: float, style: spec.Style,
-                  replace: bool, robot: Robot) -> None:
+                  replace: bool, arm: BagRobot) -> None:
+    robot = arm.robot
     present = sorted({c.topic for c in reader.connections if c.topic in ADDED_TOPICS})
     if present and not replace:
         raise BagError(f"the bag already has {', '.join(present)} (recorded with the marker node); "
@@ -285,7 +422,7 @@ def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: 
     summary.bag_duration_s = (reader.end_time - reader.start_time) * 1e-9 if reader.message_count else 0.0
     if reader.message_count:
         put(spec.TOPIC_DESCRIPTION, reader.start_time, bytes(TYPESTORE.serialize_cdr(
-            TYPESTORE.types[STRING](data=urdf_text(robot)), STRING)))
+            TYPESTORE.types[STRING](data=arm.urdf), STRING)))
 
     period_ns = 1e9 / rate_hz
     t_first: int | None = None  # bag time of the first measured pose: tick 0
@@ -306,10 +443,10 @@ def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: 
         try:
             if kind == "state":
                 msg: Any = reader.deserialize(obj[0], obj[1])
-                q = _ordered(list(msg.name), msg.position)
+                q = _ordered(list(msg.name), msg.position, robot)
                 stamp = _stamp_ns(msg.header.stamp) or t_bag
             else:
-                qq = markers.measured_q_from_status(obj)
+                qq = markers.measured_q_from_status(obj, robot)
                 if qq is None:
                     return None
                 q = qq
@@ -352,7 +489,7 @@ def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: 
                 smsg: Any = reader.deserialize(raw, conn.msgtype)
                 text = str(smsg.data)
                 status = markers.status_json(text)
-                planned = _planned_state_cdr(status, t_ns)
+                planned = _planned_state_cdr(status, t_ns, robot)
             except (ValueError, TypeError, markers.InvalidPose):
                 summary.skipped["status_bad"] += 1
                 continue
@@ -364,7 +501,7 @@ def _copy_and_add(reader: AnyReader, writer: Writer, summary: Summary, rate_hz: 
                     t_first = t_ns
         elif conn.topic == TOPIC_TRAJECTORY:
             try:
-                t_s, q, stamp = trajectory_arrays(bytes(raw), reader, conn.msgtype)
+                t_s, q, stamp = trajectory_arrays(bytes(raw), reader, conn.msgtype, robot)
                 drawing = spec.plan_drawing(t_s, q, style, robot)
             except (markers.InvalidPose, ValueError):
                 summary.skipped["plan_bad"] += 1
@@ -385,9 +522,17 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"arm and ellipse markers per second of bag time (default {DEFAULT_RATE_HZ:g})")
     parser.add_argument("--replace", action="store_true", help="draw again the marker topics the bag already has")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("--robot-name", default=None, metavar="NAME",
+                        help="a robot shipped in purpose_robot/robots (reference_arm, planar4_arm, panda); default: "
+                        "the shipped robot with the bag's joint names; not with --robot, --actuators")
+    parser.add_argument("--robot", type=Path, default=None, metavar="ARM.urdf",
+                        help="the robot's URDF, with --actuators (a robot that is not shipped)")
+    parser.add_argument("--actuators", type=Path, default=None, metavar="ARM.yaml",
+                        help="the robot's actuator file, with --robot")
     args = parser.parse_args(argv)
     try:
-        s = add_markers(args.src, args.dst, rate_hz=args.rate_hz, replace=args.replace)
+        robot = robot_of(urdf=args.robot, actuators=args.actuators, robot_name=args.robot_name)
+        s = add_markers(args.src, args.dst, rate_hz=args.rate_hz, replace=args.replace, robot=robot)
     except BagError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -395,7 +540,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(s, indent=1))
     else:
         print(f"wrote {s['dst']}: {s['copied_messages']} messages of {s['copied_topics']} topics copied, "
-              f"measured pose from {s['measured_source'] or 'nothing (no arm drawn)'}")
+              f"measured pose from {s['measured_source'] or 'nothing (no arm drawn)'}, robot {s['robot']} "
+              f"({len(s['joint_names'])} joints)")
         for topic, n in s["added"].items():
             print(f"  + {topic}: {n}")
         if any(s["skipped"].values()):

@@ -1,11 +1,20 @@
 """What the markers draw, without ROS: the arm, its velocity and force ellipses, the planned path.
 
-Everything is in the plane of the arm (x-y, the URDF's base frame, which the node calls
-"world"): q = [0, 0, 0] hangs straight down (-y), gravity acts along -y (seed eq. 1,
-``purpose_robot/description.py``). Points are (n, 2) arrays in metres; the node adds z = 0.
+The robot is the planner's (:func:`viz_robot`, ``purpose_planner.arm.planner_robot``): a planar
+``Robot`` (the reference arm, the 4-link arm: any number of links) or a ``SpatialArm`` from its
+URDF (the Panda). Every point is in the robot's base frame, which the node calls "world".
+
+- **Planar arms**: everything is in the plane of the arm (x-y): q = 0 hangs straight down (-y),
+  gravity acts along -y (seed eq. 1, ``purpose_robot/description.py``). Points are (m, 2)
+  arrays in metres; the node adds z = 0.
+- **Spatial arms**: points are (m, 3) in metres; the arm is the stick figure of the URDF's
+  chain (``purpose_planner.arm.chain_points``: every moving joint's origin, then the payload
+  frame, after the base frame's origin); J is the 3 x n position Jacobian of that chain's last
+  point, and the ellipses are ellipsoids (:meth:`Ellipse.polylines`: the three principal
+  sections).
 
 The ellipses are the paper's (seed section II-A, eqs. 2 and 3, ``purpose_planner/manipulability.py``),
-with the 2x3 position Jacobian J of eq. 1 and its SVD J = U S V':
+with the 2 x n position Jacobian J of eq. 1 (3 x n for a spatial arm) and its SVD J = U S V':
 
 - velocity ellipse {x : x' (J J')^-1 x = 1}: the EE velocities of all joint speeds with
   |qd| = 1 rad/s; semi-axes U[:, i] * S[i] (m/s per rad/s). Its radius along a unit v is alpha.
@@ -19,8 +28,10 @@ Drawn lengths are the semi-axes times a stated scale (``velocity_scale_m_per_mps
 ``force_scale_m_per_n``), each drawn semi-axis capped at ``max_axis_m`` (the force ellipse is
 unbounded at a singularity); :class:`Ellipse` says which axes were capped.
 
-The kinematics are the planner's own numeric ones (``manipulability.fk_np``, ``jacobian_np``),
-so the markers show exactly what the planner optimised.
+The kinematics are the planner's own numeric ones (planar: ``manipulability.fk_np``,
+``jacobian_np``; spatial: ``purpose_planner.arm.chain_points_function``, the FK the planner's
+SpatialArm model is built from, and its CasADi Jacobian), so the markers show exactly what the
+planner optimised. Joint counts come from the robot (``robot.n_joints``).
 """
 
 from __future__ import annotations
@@ -28,12 +39,17 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
+from purpose_planner.arm import SpatialArm, planner_robot
 from purpose_planner.manipulability import fk_np, jacobian_np
-from purpose_robot.description import N_JOINTS, REFERENCE_ROBOT, Robot
+from purpose_robot.description import REFERENCE_ROBOT, Robot
+
+VizRobot = Robot | SpatialArm  # what the markers draw: a planar arm or a spatial one
 
 # Drawn metres per unit of each ellipse, chosen so both read at the scale of the 0.86 m arm
 # (away from singularities the velocity semi-axes are 0.1-1.2 m/s per rad/s, drawn 2-30 cm; the
@@ -49,40 +65,94 @@ class InvalidPose(ValueError):
     """Joint angles or plan arrays the markers cannot be drawn from (wrong size, not finite)."""
 
 
-def check_q(q: Any) -> np.ndarray:
-    """``q`` as a float array (3,) of finite joint angles (rad); raises :class:`InvalidPose`."""
+def viz_robot(robot: Any = None) -> VizRobot:
+    """The robot the markers draw: None is the reference arm; a ``Robot`` or ``SpatialArm`` as it
+    is; a ``purpose_robot.robot_files.RobotModel`` (or an object holding one as ``.model``) as the
+    planner sees it (``purpose_planner.arm.planner_robot``: planar arms their ``Robot``)."""
+    return REFERENCE_ROBOT if robot is None else planner_robot(robot)
+
+
+def dims(robot: VizRobot = REFERENCE_ROBOT) -> int:
+    """2 (x, y) for a planar arm, 3 (x, y, z) for a spatial one."""
+    return 3 if isinstance(robot, SpatialArm) else 2
+
+
+def check_q(q: Any, robot: VizRobot = REFERENCE_ROBOT) -> np.ndarray:
+    """``q`` as a float array (n,) of finite joint angles (rad), n the robot's joint count;
+    raises :class:`InvalidPose`."""
+    n = robot.n_joints
     try:
         a = np.asarray(q, dtype=float)
     except (TypeError, ValueError) as exc:
         raise InvalidPose(f"joint angles are not numbers: {exc}") from exc
-    if a.shape != (N_JOINTS,):
-        raise InvalidPose(f"joint angles need shape ({N_JOINTS},), got {a.shape}")
+    if a.shape != (n,):
+        raise InvalidPose(f"joint angles need shape ({n},) (the robot has {n} joints), got {a.shape}")
     if not np.all(np.isfinite(a)):
         raise InvalidPose(f"joint angles must be finite, got {a.tolist()}")
     return a
 
 
-def arm_points(q: Any, robot: Robot = REFERENCE_ROBOT) -> np.ndarray:
-    """Base, joint 2, joint 3 and EE positions (4, 2), m (eq. 1 over the first 1, 2, 3 links)."""
-    qa = check_q(q)
+@dataclass(frozen=True)
+class _SpatialKinematics:
+    """CasADi functions of a spatial arm: chain points q -> (3, n + 1), EE fk q -> (3,), J q -> (3, n)."""
+
+    points: ca.Function
+    fk: ca.Function
+    jac: ca.Function
+
+
+@lru_cache(maxsize=8)
+def _spatial(robot: SpatialArm) -> _SpatialKinematics:
+    """The arm's own chain points (``SpatialArm.chain_points_function``), its last point and its
+    Jacobian (built once per robot, ~10 ms for the Panda)."""
+    q = ca.SX.sym("q", robot.n_joints)
+    pts = robot.chain_points_function(q)
+    ee = pts[:, -1]
+    return _SpatialKinematics(robot.chain_points_function, ca.Function("viz_fk", [q], [ee]),
+                              ca.Function("viz_jacobian", [q], [ca.jacobian(ee, q)]))
+
+
+def arm_points(q: Any, robot: VizRobot = REFERENCE_ROBOT) -> np.ndarray:
+    """The arm's stick figure, m. Planar: base, joints 2..n and EE (n + 1, 2) (eq. 1 over the
+    first 1, ..., n links). Spatial: the base frame's origin, every moving joint's origin and the
+    payload frame (n + 2, 3) (``purpose_planner.arm.chain_points``)."""
+    qa = check_q(q, robot)
+    if isinstance(robot, SpatialArm):
+        return np.vstack([np.zeros(3), np.asarray(_spatial(robot).points(qa)).T])
     lengths = robot.lengths_m
-    pts = [np.zeros(2)] + [fk_np(qa[None, : i + 1], lengths[: i + 1])[0] for i in range(N_JOINTS)]
+    pts = [np.zeros(2)] + [fk_np(qa[None, : i + 1], lengths[: i + 1])[0] for i in range(robot.n_joints)]
     return np.array(pts)
 
 
-def position_jacobian(q: Any, robot: Robot = REFERENCE_ROBOT) -> np.ndarray:
-    """The 2x3 EE position Jacobian dp/dq of eq. 1 (m/rad)."""
-    return jacobian_np(check_q(q)[None, :], robot.lengths_m)[0]
+def _ee_and_jacobian(qa: np.ndarray, robot: VizRobot) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(robot, SpatialArm):
+        k = _spatial(robot)
+        return np.asarray(k.fk(qa)).ravel(), np.asarray(k.jac(qa))
+    return fk_np(qa[None, :], robot.lengths_m)[0], jacobian_np(qa[None, :], robot.lengths_m)[0]
+
+
+def position_jacobian(q: Any, robot: VizRobot = REFERENCE_ROBOT) -> np.ndarray:
+    """The EE position Jacobian dp/dq (m/rad): 2 x n of eq. 1 (planar), 3 x n (spatial)."""
+    return _ee_and_jacobian(check_q(q, robot), robot)[1]
+
+
+def ee_path(q: np.ndarray, robot: VizRobot = REFERENCE_ROBOT) -> np.ndarray:
+    """EE positions (m, dims) of joint-angle rows q (m, n), already checked."""
+    if isinstance(robot, SpatialArm):
+        if len(q) == 0:
+            return np.zeros((0, 3))
+        return np.asarray(_spatial(robot).fk.map(len(q))(q.T)).T
+    return fk_np(q, robot.lengths_m)
 
 
 @dataclass(frozen=True)
 class Ellipse:
-    """One ellipse in the plane.
+    """One ellipse in the plane (k = 2), or an ellipsoid in space (k = 3).
 
     Attributes:
-        center_m: (2,) centre, the EE.
-        directions: (2, 2) unit semi-axis directions, columns (U of the SVD, major first).
-        semi_axes: (2,) semi-axis lengths in the ellipse's own unit (m/s per rad/s, or N per Nm;
+        center_m: (k,) centre, the EE.
+        directions: (k, k) unit semi-axis directions, columns (U of the SVD, major first).
+        semi_axes: (k,) semi-axis lengths in the ellipse's own unit (m/s per rad/s, or N per Nm;
             inf along a lost direction of the force ellipse at an exact singularity).
         scale: drawn metres per unit.
         max_axis_m: cap on each drawn semi-axis.
@@ -96,14 +166,14 @@ class Ellipse:
 
     @property
     def drawn_axes_m(self) -> np.ndarray:
-        """Drawn semi-axis lengths (2,), m: scaled and capped."""
+        """Drawn semi-axis lengths (k,), m: scaled and capped."""
         with np.errstate(invalid="ignore"):  # inf * 0 (a zero scale) is drawn as 0
             drawn = np.nan_to_num(self.semi_axes * self.scale, nan=0.0, posinf=np.inf)
         return np.minimum(drawn, self.max_axis_m)
 
     @property
     def capped(self) -> np.ndarray:
-        """(2,) bool: which semi-axes were drawn shorter than scale * length."""
+        """(k,) bool: which semi-axes were drawn shorter than scale * length."""
         with np.errstate(invalid="ignore"):
             return np.nan_to_num(self.semi_axes * self.scale, nan=0.0, posinf=np.inf) > self.max_axis_m
 
@@ -123,16 +193,33 @@ class Ellipse:
         circle = np.stack([np.cos(th), np.sin(th)])  # (2, n + 1)
         return self.center_m + (self.directions @ (self.drawn_axes_m[:, None] * circle)).T
 
+    def section(self, i: int, j: int, n: int = DEFAULT_ELLIPSE_POINTS) -> np.ndarray:
+        """(n + 1, k) points around the drawn principal section through semi-axes i and j, m
+        (closed: the last repeats the first); for k = 2, (0, 1) is :meth:`polyline`."""
+        if n < 3:
+            raise ValueError(f"an ellipse needs at least 3 points, got {n}")
+        th = np.linspace(0.0, 2.0 * math.pi, n + 1)
+        th[-1] = 0.0
+        circle = np.stack([np.cos(th), np.sin(th)])
+        d = self.drawn_axes_m[[i, j]]
+        return self.center_m + (self.directions[:, [i, j]] @ (d[:, None] * circle)).T
 
-def _svd(q: Any, robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """EE point, U (2, 2) and singular values S (2,), major first, of the position Jacobian at q."""
-    qa = check_q(q)
-    J = jacobian_np(qa[None, :], robot.lengths_m)[0]
+    def polylines(self, n: int = DEFAULT_ELLIPSE_POINTS) -> list[np.ndarray]:
+        """What is drawn: the ellipse's :meth:`polyline` (k = 2, one), or the ellipsoid's three
+        principal sections (k = 3: the rings through semi-axes (0, 1), (0, 2), (1, 2))."""
+        if len(self.semi_axes) == 2:
+            return [self.polyline(n)]
+        return [self.section(i, j, n) for i, j in ((0, 1), (0, 2), (1, 2))]
+
+
+def _svd(q: Any, robot: VizRobot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """EE point, U (k, k) and singular values S (k,), major first, of the position Jacobian at q."""
+    p, J = _ee_and_jacobian(check_q(q, robot), robot)
     U, S, _ = np.linalg.svd(J)
-    return fk_np(qa[None, :], robot.lengths_m)[0], U, S
+    return p, U, S
 
 
-def velocity_ellipse(q: Any, robot: Robot = REFERENCE_ROBOT,
+def velocity_ellipse(q: Any, robot: VizRobot = REFERENCE_ROBOT,
                      scale: float = DEFAULT_VELOCITY_SCALE_M_PER_MPS,
                      max_axis_m: float = DEFAULT_MAX_AXIS_M) -> Ellipse:
     """The velocity ellipse at the EE (eq. 2): semi-axes U S, m/s per rad/s."""
@@ -140,7 +227,7 @@ def velocity_ellipse(q: Any, robot: Robot = REFERENCE_ROBOT,
     return Ellipse(p, U, S, float(scale), float(max_axis_m))
 
 
-def force_ellipse(q: Any, robot: Robot = REFERENCE_ROBOT,
+def force_ellipse(q: Any, robot: VizRobot = REFERENCE_ROBOT,
                   scale: float = DEFAULT_FORCE_SCALE_M_PER_N,
                   max_axis_m: float = DEFAULT_MAX_AXIS_M) -> Ellipse:
     """The force ellipse at the EE (eq. 3): semi-axes U / S, N per Nm (inf at an exact singularity)."""
@@ -150,7 +237,7 @@ def force_ellipse(q: Any, robot: Robot = REFERENCE_ROBOT,
     return Ellipse(p, U, axes, float(scale), float(max_axis_m))
 
 
-def ellipses(q: Any, robot: Robot = REFERENCE_ROBOT, velocity_scale: float = DEFAULT_VELOCITY_SCALE_M_PER_MPS,
+def ellipses(q: Any, robot: VizRobot = REFERENCE_ROBOT, velocity_scale: float = DEFAULT_VELOCITY_SCALE_M_PER_MPS,
              force_scale: float = DEFAULT_FORCE_SCALE_M_PER_N,
              max_axis_m: float = DEFAULT_MAX_AXIS_M) -> tuple[Ellipse, Ellipse]:
     """Both ellipses at q from one SVD: (velocity, force), as :func:`velocity_ellipse` and :func:`force_ellipse`."""
@@ -166,8 +253,9 @@ class PlanDrawing:
     """A plan drawn: the EE path and the arm at chosen samples.
 
     Attributes:
-        ee_path_m: (m, 2) EE positions along the plan (decimated to at most ``path_points``).
-        arms_m: (k, 4, 2) arm points (base, joints, EE) at the chosen samples.
+        ee_path_m: (m, dims) EE positions along the plan (decimated to at most ``path_points``).
+        arms_m: (k, p, dims) arm points (:func:`arm_points`: p = n + 1 planar, n + 2 spatial) at
+            the chosen samples.
         arm_times_s: (k,) the samples' times.
     """
 
@@ -176,8 +264,9 @@ class PlanDrawing:
     arm_times_s: np.ndarray
 
 
-def check_plan(t: Any, q: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Knot times (n,) s and joint angles (n, 3) rad: finite, n >= 2, times strictly increasing."""
+def check_plan(t: Any, q: Any, robot: VizRobot = REFERENCE_ROBOT) -> tuple[np.ndarray, np.ndarray]:
+    """Knot times (m,) s and joint angles (m, n) rad (n the robot's joints): finite, m >= 2,
+    times strictly increasing."""
     try:
         ta = np.asarray(t, dtype=float)
         qa = np.asarray(q, dtype=float)
@@ -185,8 +274,10 @@ def check_plan(t: Any, q: Any) -> tuple[np.ndarray, np.ndarray]:
         raise InvalidPose(f"plan arrays are not numbers: {exc}") from exc
     if ta.ndim != 1 or ta.shape[0] < 2 or ta.shape[0] > MAX_PLAN_SAMPLES:
         raise InvalidPose(f"plan times need shape (n,) with 2 <= n <= {MAX_PLAN_SAMPLES}, got {ta.shape}")
-    if qa.shape != (ta.shape[0], N_JOINTS):
-        raise InvalidPose(f"plan joint angles need shape ({ta.shape[0]}, {N_JOINTS}), got {qa.shape}")
+    n = robot.n_joints
+    if qa.shape != (ta.shape[0], n):
+        raise InvalidPose(f"plan joint angles need shape ({ta.shape[0]}, {n}) (the robot has {n} joints), "
+                          f"got {qa.shape}")
     if not (np.all(np.isfinite(ta)) and np.all(np.isfinite(qa))):
         raise InvalidPose("plan arrays must be finite")
     if not np.all(np.diff(ta) > 0.0):
@@ -194,22 +285,22 @@ def check_plan(t: Any, q: Any) -> tuple[np.ndarray, np.ndarray]:
     return ta, qa
 
 
-def plan_drawing(t: Any, q: Any, robot: Robot = REFERENCE_ROBOT, arm_poses: int | None = None,
+def plan_drawing(t: Any, q: Any, robot: VizRobot = REFERENCE_ROBOT, arm_poses: int | None = None,
                  path_points: int = 400) -> PlanDrawing:
     """The EE path of a plan and its arm at the samples.
 
     Args:
-        t, q: sample times (n,) s and joint angles (n, 3) rad: a plan's knots (``plan.schema.json``
+        t, q: sample times (m,) s and joint angles (m, n) rad: a plan's knots (``plan.schema.json``
             ``t``, ``q``) or its 1 ms dense samples (``/planner/trajectory``).
         arm_poses: None: the arm at every sample (knots); k: at k samples evenly spread in time
             (first and last included; the nearest sample at or before each time).
         path_points: the EE path keeps at most this many samples (evenly strided, last kept).
     """
-    ta, qa = check_plan(t, q)
+    ta, qa = check_plan(t, q, robot)
     n = ta.shape[0]
     stride = max(1, math.ceil(n / max(2, path_points)))
     keep = np.unique(np.r_[np.arange(0, n, stride), n - 1])
-    path = fk_np(qa[keep], robot.lengths_m)
+    path = ee_path(qa[keep], robot)
     if arm_poses is None:
         idx = np.arange(n)
     elif arm_poses <= 0:
@@ -217,7 +308,8 @@ def plan_drawing(t: Any, q: Any, robot: Robot = REFERENCE_ROBOT, arm_poses: int 
     else:
         times = np.linspace(ta[0], ta[-1], arm_poses)
         idx = np.unique(np.clip(np.searchsorted(ta, times, side="right") - 1, 0, n - 1))
-    arms = np.array([arm_points(qa[i], robot) for i in idx]).reshape(len(idx), N_JOINTS + 1, 2)
+    shape = arm_points(qa[0], robot).shape
+    arms = np.array([arm_points(qa[i], robot) for i in idx]).reshape(len(idx), *shape)
     return PlanDrawing(path, arms, ta[idx])
 
 
@@ -240,14 +332,16 @@ def status_json(text: str) -> dict[str, Any]:
     return d
 
 
-def _vec3(v: Any, what: str) -> np.ndarray:
+def _joint_vector(v: Any, what: str, robot: VizRobot) -> np.ndarray:
     if not isinstance(v, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
         raise InvalidPose(f"status {what} is not a list of numbers: {str(v)[:80]}")
-    return check_q(v)
+    if len(v) != robot.n_joints:
+        raise InvalidPose(f"status {what} has {len(v)} values, the robot has {robot.n_joints} joints")
+    return check_q(v, robot)
 
 
-def measured_q(d: dict[str, Any]) -> np.ndarray | None:
-    """``measured.q_rad`` (3,) of a parsed status; None when the tracker has no measurement."""
+def measured_q(d: dict[str, Any], robot: VizRobot = REFERENCE_ROBOT) -> np.ndarray | None:
+    """``measured.q_rad`` (n,) of a parsed status; None when the tracker has no measurement."""
     if "measured" not in d:
         raise InvalidPose("status has no 'measured' field")
     m = d["measured"]
@@ -255,18 +349,18 @@ def measured_q(d: dict[str, Any]) -> np.ndarray | None:
         return None
     if not isinstance(m, dict) or "q_rad" not in m:
         raise InvalidPose("status 'measured' has no 'q_rad'")
-    return _vec3(m["q_rad"], "measured.q_rad")
+    return _joint_vector(m["q_rad"], "measured.q_rad", robot)
 
 
-def reference_from_status(d: dict[str, Any]) -> np.ndarray | None:
-    """The reference the tracker follows, rows ``q_rad``, ``qd_rad_s``, ``tau_ff_nm`` (3, 3), of a
+def reference_from_status(d: dict[str, Any], robot: VizRobot = REFERENCE_ROBOT) -> np.ndarray | None:
+    """The reference the tracker follows, rows ``q_rad``, ``qd_rad_s``, ``tau_ff_nm`` (3, n), of a
     parsed status; None when it has none (idle, fault)."""
     ref = d.get("reference")
     if ref is None:
         return None
     if not isinstance(ref, dict):
         raise InvalidPose("status 'reference' is not an object")
-    return np.array([_vec3(ref.get(k), f"reference.{k}") for k in ("q_rad", "qd_rad_s", "tau_ff_nm")])
+    return np.array([_joint_vector(ref.get(k), f"reference.{k}", robot) for k in ("q_rad", "qd_rad_s", "tau_ff_nm")])
 
 
 def status_stamp_ns(d: dict[str, Any]) -> int:
@@ -277,12 +371,12 @@ def status_stamp_ns(d: dict[str, Any]) -> int:
     return 0
 
 
-def measured_q_from_status(text: str) -> np.ndarray | None:
-    """The measured joint angles (3,) of a ``/tracker/status`` JSON text (``measured.q_rad``).
+def measured_q_from_status(text: str, robot: VizRobot = REFERENCE_ROBOT) -> np.ndarray | None:
+    """The measured joint angles (n,) of a ``/tracker/status`` JSON text (``measured.q_rad``).
 
     Returns None when the tracker has no measurement (``measured`` is null). Raises
     :class:`InvalidPose` for anything else it cannot use: not JSON (NaN and Infinity included),
-    no ``measured`` object, or ``q_rad`` not 3 finite numbers. Only these fields are read (the
-    tracker validates its status against ``tracker_status.schema.json`` when it sends it).
+    no ``measured`` object, or ``q_rad`` not n finite numbers (n the robot's joints). Only these
+    fields are read (the tracker validates its status against ``tracker_status.schema.json``).
     """
-    return measured_q(status_json(text))
+    return measured_q(status_json(text), robot)

@@ -19,12 +19,19 @@ Topics (docs/visualization.md):
 - ``/purpose/planned_joint_states`` (pub, ``sensor_msgs/JointState``, on every status with a
   ``reference``): the plan the tracker follows (position, velocity, effort = feedforward torque),
   stamped with the status' ``stamp_s``: numbers a plot panel draws against ``/joint_states``.
-- ``/robot_description`` (pub, ``std_msgs/String``, transient local): the URDF
-  (:func:`purpose_robot.urdf.urdf_text`), once at start.
+- ``/robot_description`` (pub, ``std_msgs/String``, transient local): the robot's URDF, once at
+  start: the file ``robot_urdf`` names rooted at its base frame (:func:`viz_robot_of`), or the
+  reference arm's (:func:`purpose_robot.urdf.urdf_text`).
 
-Every marker is in frame ``world``, the URDF's ``base`` link (identity: the arm in x-y, q = 0
-hanging along -y, gravity along -y). Malformed input (not JSON, NaN, wrong sizes, an irregular
-trajectory) is counted, logged (the first, then every ``LOG_EVERY``-th) and skipped.
+The robot: ``robot_urdf`` + ``robot_actuators`` (the planner's and the tracker's parameters, the
+same loader and InvalidParameter messages; both empty: the reference arm). Joint counts, joint
+names and the kinematics are the robot's (:mod:`purpose_viz.markers`): a planar arm is drawn in
+x-y (z = 0), a spatial arm (the Panda) in 3-D with ellipsoids as three rings each.
+
+Every marker is in frame ``world``, the robot's base frame (the reference arm: the URDF's
+``base`` link, the arm in x-y, q = 0 hanging along -y, gravity along -y). Malformed input (not
+JSON, NaN, wrong sizes such as a 3-joint status for a 4-joint robot, an irregular trajectory) is
+counted, logged (the first, then every ``LOG_EVERY``-th) and skipped.
 
 Start with ``python -m purpose_viz [--ros-args -p rate_hz:=30.0 ...]``.
 """
@@ -48,6 +55,7 @@ from purpose_ros.params import (
     log_level_param,
     options_of,
     refuse_start,
+    robot_parameters,
     watch_live,
 )
 from purpose_viz import markers, spec
@@ -64,7 +72,7 @@ from std_msgs.msg import ColorRGBA, String  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
-from purpose_robot.description import JOINT_NAMES, REFERENCE_ROBOT  # noqa: E402
+from purpose_robot.description import REFERENCE_ROBOT  # noqa: E402
 from purpose_robot.urdf import urdf_text  # noqa: E402
 from purpose_ros import trajectory_cdr  # noqa: E402
 
@@ -100,6 +108,10 @@ PARAMETERS: tuple[Param, ...] = (
           read_only=False),
     Param("line_width_m", spec.DEFAULT_LINE_WIDTH_M, "width of the arm's links and the ellipses (m)",
           low=0.0005, high=0.2, read_only=False),
+    Param("robot_urdf", "",
+          "the robot's URDF file (with robot_actuators; '' = the reference arm): the arm drawn, its joint "
+          "count and names, its URDF on /robot_description; a spatial arm in 3-D with ellipsoids"),
+    Param("robot_actuators", "", "the robot's actuator file (YAML; with robot_urdf; '' = the reference arm)"),
     log_level_param(),
 )
 
@@ -117,6 +129,8 @@ class VizParameters:
     plan_arm_poses: int = 8
     plan_path_points: int = 400
     line_width_m: float = 0.01
+    robot_urdf: str = ""
+    robot_actuators: str = ""
     log_level: str = "info"
 
 
@@ -134,8 +148,24 @@ def _color(rgba: tuple[float, float, float, float]) -> ColorRGBA:
     return ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
 
 
-def _points(xy: np.ndarray) -> list[Point]:
-    return [Point(x=x, y=y) for x, y in xy.tolist()]  # z = 0
+def _points(pts: np.ndarray) -> list[Point]:
+    if pts.shape[1] == 2:
+        return [Point(x=x, y=y) for x, y in pts.tolist()]  # z = 0
+    return [Point(x=x, y=y, z=z) for x, y, z in pts.tolist()]
+
+
+def viz_robot_of(p: VizParameters) -> tuple[markers.VizRobot, str]:
+    """The robot drawn and the URDF published: the reference arm (both robot parameters empty)
+    or the robot of the two files and its URDF rooted at its base frame (``RobotModel.rooted_at_base``:
+    the fixed links above the base dropped, so the URDF's root is the markers' ``world``, as the
+    reference arm's generated URDF is rooted at its ``base``).
+
+    Raises:
+        InvalidParameter: only one given, or a file the robot loader refuses (its message)."""
+    model = robot_parameters(p.robot_urdf, p.robot_actuators)
+    if model is None:
+        return REFERENCE_ROBOT, urdf_text(REFERENCE_ROBOT)
+    return markers.viz_robot(model), model.rooted_at_base()
 
 
 class VizNode(Node):
@@ -146,7 +176,8 @@ class VizNode(Node):
         self.p = build(VizParameters, declare_all(self, PARAMETERS), PARAMETERS)
         if self.p.log_level != DEFAULT_LOG_LEVEL:
             apply_log_level(self, self.p.log_level, LOG)
-        self.robot = REFERENCE_ROBOT
+        self.robot, description = viz_robot_of(self.p)
+        self.joint_names = tuple(self.robot.joint_names)
         self.style = self._style()
         self.counts = {"status_ok": 0, "status_bad": 0, "status_no_measurement": 0,
                        "plan_ok": 0, "plan_bad": 0, "published": 0}
@@ -158,15 +189,16 @@ class VizNode(Node):
         self.pub_plan = self.create_publisher(MarkerArray, TOPIC_PLAN, LATCHED_QOS)
         self.pub_planned = self.create_publisher(JointState, TOPIC_PLANNED_STATES, PLANNED_QOS)
         self.pub_description = self.create_publisher(String, TOPIC_DESCRIPTION, LATCHED_QOS)
-        self.pub_description.publish(String(data=urdf_text(self.robot)))
+        self.pub_description.publish(String(data=description))
         self.create_subscription(String, TOPIC_STATUS, self._on_status, STATUS_QOS)
         self.create_subscription(JointTrajectory, TOPIC_TRAJECTORY, self._on_trajectory,  # type: ignore[arg-type]
                                  TRAJECTORY_QOS, raw=True)
         self.timer = self.create_timer(1.0 / self.p.rate_hz, self._on_timer)
         # ros2 param set: every parameter takes effect at once (_apply_live)
         watch_live(self, PARAMETERS, VizParameters, lambda: self.p, self._apply_live)
-        LOG.info("publishing %s and %s at %.1f Hz, %s on each plan, %s (frame %r)", TOPIC_ARM, TOPIC_ELLIPSES,
-                 self.p.rate_hz, TOPIC_PLAN, TOPIC_DESCRIPTION, FRAME_ID)
+        LOG.info("publishing %s and %s at %.1f Hz, %s on each plan, %s (frame %r); robot %s (%d joints, %d-D)",
+                 TOPIC_ARM, TOPIC_ELLIPSES, self.p.rate_hz, TOPIC_PLAN, TOPIC_DESCRIPTION, FRAME_ID,
+                 self.p.robot_urdf or "the reference arm", self.robot.n_joints, markers.dims(self.robot))
 
     def _apply_live(self, old: VizParameters, new: VizParameters) -> None:
         """A live set accepted: the rate from the next period, the drawing from the next markers
@@ -191,13 +223,13 @@ class VizNode(Node):
     def _on_status(self, msg: String) -> None:
         try:
             status = markers.status_json(msg.data)
-            q = markers.measured_q(status)
-            reference = markers.reference_from_status(status)
+            q = markers.measured_q(status, self.robot)
+            reference = markers.reference_from_status(status, self.robot)
         except markers.InvalidPose as exc:
             self._bad("status_bad", str(exc))
             return
         if reference is not None:  # the plan the tracker follows, as numbers a plot can draw
-            planned = JointState(name=list(JOINT_NAMES), position=reference[0].tolist(),
+            planned = JointState(name=list(self.joint_names), position=reference[0].tolist(),
                                  velocity=reference[1].tolist(), effort=reference[2].tolist())
             stamp_ns = markers.status_stamp_ns(status)
             if stamp_ns:
@@ -221,9 +253,8 @@ class VizNode(Node):
         self.counts["plan_ok"] += 1
         self.pub_plan.publish(self.plan_markers(drawing))
 
-    @staticmethod
-    def _trajectory_arrays(raw: bytes) -> tuple[np.ndarray, np.ndarray]:
-        """(t (m,) s, q (m, 3) rad) of a JointTrajectory's CDR bytes, joints ordered by name."""
+    def _trajectory_arrays(self, raw: bytes) -> tuple[np.ndarray, np.ndarray]:
+        """(t (m,) s, q (m, n) rad) of a JointTrajectory's CDR bytes, joints ordered by the robot's names."""
         try:
             arr = trajectory_cdr.decode(raw)
             names, t_ns, pos = list(arr.joint_names), arr.time_from_start_ns, arr.positions
@@ -239,9 +270,10 @@ class VizNode(Node):
             if any(len(p.positions) != len(names) for p in msg.points):
                 raise ValueError("trajectory points do not carry one position per joint") from None
             pos = np.array([list(p.positions) for p in msg.points], dtype=float).reshape(len(msg.points), -1)
-        if sorted(names) != sorted(JOINT_NAMES) or len(names) != len(JOINT_NAMES):
-            raise ValueError(f"trajectory joints {names} are not {list(JOINT_NAMES)}")
-        order = [names.index(j) for j in JOINT_NAMES]
+        joints = self.joint_names
+        if sorted(names) != sorted(joints) or len(names) != len(joints):
+            raise ValueError(f"trajectory joints {names} are not the robot's {len(joints)} joints {list(joints)}")
+        order = [names.index(j) for j in joints]
         return np.asarray(t_ns, dtype=float) * 1e-9, np.asarray(pos, dtype=float)[:, order]
 
     # ---- outputs ------------------------------------------------------------------------

@@ -1,15 +1,16 @@
 """Draw the 3D panel's scene of a bag to a PNG, from the decoded marker messages only.
 
-    python -m purpose_viz.render BAG OUT.png [--at T [T ...]]
+    python -m purpose_viz.render BAG OUT.png [--at T [T ...]] [--view auto|xy|xz|yz]
 
 Reads ``/purpose/markers/arm``, ``/purpose/markers/ellipses`` and ``/purpose/markers/plan``
 (rosbags' deserializer; nothing else of the bag, not the plan or the joint states) and draws
 what a viewer shows at bag time ``T`` (seconds from the bag's start; default: the middle of
 the arm markers): the latest arm and ellipse arrays received at or before T, and the plan
 markers received since the last DELETEALL at or before T. Each LINE_STRIP is a line in its
-marker's colour, each SPHERE_LIST dots, in the x-y plane of ``world`` looking along -z (the
-paper's view: +y up, gravity down). Bags without markers: add them with
-``python -m purpose_viz.bag``.
+marker's colour, each SPHERE_LIST dots, projected on a plane of ``world``: x-y looking along
+-z for a planar arm (the paper's view: +y up, gravity down), x-z looking along +y for a
+spatial one (``--view auto``: x-z when any point has z != 0; z up, gravity down). Bags without
+markers: add them with ``python -m purpose_viz.bag``.
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ from purpose_viz import spec
 FIGSIZE_IN = (6.4, 6.4)
 DPI = 110
 PX_PER_M = FIGSIZE_IN[0] * DPI / 2.4  # line widths: a marker's scale.x in metres at the figure's scale (about)
+VIEWS = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}  # drawn plane: (horizontal, vertical) axes of world
+AXIS_NAMES = "xyz"
 
 
 class RenderError(ValueError):
@@ -105,13 +108,24 @@ def read_scene(bag: Path | str, at_s: float | None = None) -> Scene:
     return Scene((at_ns - t0) * 1e-9, arm, arm_t, ell, ell_t, plan_markers, plan_t, frames)
 
 
-def _xy(m: Any) -> np.ndarray:
-    return np.array([[p.x, p.y] for p in m.points], dtype=float).reshape(-1, 2)
+def _xyz(m: Any) -> np.ndarray:
+    return np.array([[p.x, p.y, p.z] for p in m.points], dtype=float).reshape(-1, 3)
 
 
-def _draw(ax: Any, m: Any, label: str | None) -> None:
+def _xy(m: Any, plane: tuple[int, int] = (0, 1)) -> np.ndarray:
+    """A marker's points projected on the drawn plane (m, 2)."""
+    return _xyz(m)[:, list(plane)]
+
+
+def auto_view(scenes: list[Scene]) -> str:
+    """``xy`` when every drawn point lies in z = 0 (a planar arm), else ``xz`` (a spatial arm, side view)."""
+    flat = all(np.all(_xyz(m)[:, 2] == 0.0) for sc in scenes for m in sc.plan + sc.arm + sc.ellipses)
+    return "xy" if flat else "xz"
+
+
+def _draw(ax: Any, m: Any, label: str | None, plane: tuple[int, int] = (0, 1)) -> None:
     rgba = (m.color.r, m.color.g, m.color.b, m.color.a)
-    xy = _xy(m)
+    xy = _xy(m, plane)
     if m.type == spec.LINE_STRIP:
         ax.plot(xy[:, 0], xy[:, 1], color=rgba, lw=max(0.8, m.scale.x * PX_PER_M * 0.5), label=label,
                 solid_capstyle="round")
@@ -123,19 +137,20 @@ LABELS = {"arm_links": "measured arm", "arm_joints": None, "velocity_ellipse": "
           "force_ellipse": "force ellipse (red)", "plan_path": "planned EE path", "plan_arms": "plan's arm"}
 
 
-def _limits(scenes: list[Scene]) -> tuple[np.ndarray, float]:
+def _limits(scenes: list[Scene], plane: tuple[int, int] = (0, 1)) -> tuple[np.ndarray, float]:
     """Centre and half width of a square view holding every drawn point of the scenes."""
-    pts = [_xy(m) for sc in scenes for m in sc.plan + sc.arm + sc.ellipses if len(m.points)]
+    pts = [_xy(m, plane) for sc in scenes for m in sc.plan + sc.arm + sc.ellipses if len(m.points)]
     allp = np.vstack(pts) if pts else np.zeros((1, 2))
     lo, hi = allp.min(axis=0), allp.max(axis=0)
     return (lo + hi) / 2, max(0.5, float(np.max(hi - lo)) / 2 + 0.1)
 
 
-def _panel(ax: Any, scene: Scene, title: str, legend: bool, view: tuple[np.ndarray, float]) -> dict[str, Any]:
+def _panel(ax: Any, scene: Scene, title: str, legend: bool, view: tuple[np.ndarray, float],
+           plane: tuple[int, int] = (0, 1)) -> dict[str, Any]:
     labelled: set[str] = set()
     for m in scene.plan + scene.arm + scene.ellipses:  # plan under the arm, ellipses on top
         label = LABELS.get(m.ns, m.ns)
-        _draw(ax, m, None if (label in labelled or not legend) else label)
+        _draw(ax, m, None if (label in labelled or not legend) else label, plane)
         if label:
             labelled.add(label)
     c, half = view
@@ -144,8 +159,10 @@ def _panel(ax: Any, scene: Scene, title: str, legend: bool, view: tuple[np.ndarr
     ax.set_aspect("equal")
     ax.grid(alpha=0.3)
     frame = ", ".join(sorted(scene.frame_ids)) or spec.FRAME_ID
-    ax.set_xlabel(f"x [m] ({frame})")
-    ax.set_ylabel("y [m] (gravity along -y)")
+    h, v = (AXIS_NAMES[i] for i in plane)
+    ax.set_xlabel(f"{h} [m] ({frame})")
+    ax.set_ylabel(f"{v} [m] (gravity along -y)" if plane == (0, 1) else
+                  f"{v} [m]" + (" (gravity along -z)" if v == "z" else ""))
     ax.set_title(title, fontsize=10)
     if legend:
         ax.legend(loc="lower left", fontsize=8, framealpha=0.8)
@@ -155,10 +172,12 @@ def _panel(ax: Any, scene: Scene, title: str, legend: bool, view: tuple[np.ndarr
 
 
 def render(bag: Path | str, out: Path | str, at_s: float | Sequence[float] | None = None,
-           title: str | None = None) -> dict[str, Any]:
+           title: str | None = None, view: str = "auto") -> dict[str, Any]:
     """Draw :func:`read_scene` at one or several bag times (panels side by side) to the PNG ``out``.
 
-    Returns what the first panel drew (times, marker counts), and ``panels``: the same for each.
+    ``view``: the plane drawn (``xy``, ``xz``, ``yz``; ``auto``: :func:`auto_view`).
+
+    Returns what the first panel drew (times, marker counts, ``view``), and ``panels``: the same for each.
     """
     import matplotlib
 
@@ -170,10 +189,16 @@ def render(bag: Path | str, out: Path | str, at_s: float | Sequence[float] | Non
     if not times:
         raise RenderError("no time to draw")
     scenes = [read_scene(bag, t) for t in times]
+    if view == "auto":
+        view = auto_view(scenes)
+    if view not in VIEWS:
+        raise RenderError(f"view must be auto or one of {', '.join(VIEWS)}, got {view!r}")
+    plane = VIEWS[view]
     fig, axes = plt.subplots(1, len(scenes), figsize=(FIGSIZE_IN[0] * len(scenes), FIGSIZE_IN[1]), dpi=DPI,
                              squeeze=False)
-    view = _limits(scenes)  # one scale for all panels
-    panels = [_panel(ax, sc, f"markers at bag time {sc.at_s:.2f} s", legend=(i == 0), view=view)
+    limits = _limits(scenes, plane)  # one scale for all panels
+    panels = [{**_panel(ax, sc, f"markers at bag time {sc.at_s:.2f} s", legend=(i == 0), view=limits, plane=plane),
+               "view": view}
               for i, (ax, sc) in enumerate(zip(axes[0], scenes, strict=True))]
     if title:
         (fig.suptitle if len(scenes) > 1 else axes[0][0].set_title)(title)
@@ -192,16 +217,18 @@ def main(argv: list[str] | None = None) -> int:
                         help="bag time, s from the bag's start (default: the middle of the arm markers); "
                              "several: panels side by side")
     parser.add_argument("--title", default=None)
+    parser.add_argument("--view", default="auto", choices=("auto", *VIEWS),
+                        help="plane drawn (default auto: x-y for a planar arm, x-z for a spatial one)")
     args = parser.parse_args(argv)
     try:
-        info = render(args.bag, args.out, args.at, args.title)
+        info = render(args.bag, args.out, args.at, args.title, args.view)
     except (RenderError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     for i, pan in enumerate(info["panels"]):
         print(f"{'wrote ' + str(args.out) if i == 0 else ' ' * (6 + len(str(args.out)))}: bag time "
               f"{pan['at_s']:.3f} s, {pan['n_arm']} arm, {pan['n_ellipses']} ellipse, {pan['n_plan']} plan markers "
-              f"(frame {', '.join(pan['frame_ids'])})")
+              f"(frame {', '.join(pan['frame_ids'])}, view {pan['view']})")
     return 0
 
 

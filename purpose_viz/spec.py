@@ -4,8 +4,10 @@ One :class:`MarkerSpec` per ``visualization_msgs/Marker``; :mod:`purpose_viz.nod
 rclpy messages, :mod:`purpose_viz.bag` into rosbags messages, so the live topics and the markers
 added to a bag are the same markers (namespaces, ids, types, colours, widths, frame).
 
-Every marker is in :data:`FRAME_ID` (``world``, the URDF's root link ``base``), identity pose,
-points in the x-y plane (z = 0). See docs/visualization.md.
+Every marker is in :data:`FRAME_ID` (``world``: the robot's base frame, the reference arm's
+URDF root link ``base``), identity pose. A planar arm's points are in the x-y plane (z = 0); a
+spatial arm's are 3-D, and each of its ellipsoids is three LINE_STRIP rings (ids 0, 1, 2 of the
+ellipse's namespace: the principal sections). See docs/visualization.md.
 """
 
 from __future__ import annotations
@@ -15,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from purpose_robot.description import REFERENCE_ROBOT, Robot
+from purpose_robot.description import REFERENCE_ROBOT
 from purpose_viz import markers
+from purpose_viz.markers import VizRobot
 
 FRAME_ID = "world"
 TOPIC_ARM = "/purpose/markers/arm"
@@ -49,7 +52,8 @@ PLAN_ARM_WIDTH_FACTOR = 0.6  # the plan's arms are drawn thinner than the measur
 
 @dataclass(frozen=True)
 class MarkerSpec:
-    """One marker: namespace, id, type and action (the Marker constants), points (n, 2) m, colour, width m."""
+    """One marker: namespace, id, type and action (the Marker constants), points (m, 2) (z = 0) or
+    (m, 3) m, colour, width m."""
 
     ns: str
     id: int
@@ -75,7 +79,7 @@ class Style:
 
 DEFAULT_STYLE = Style()
 
-def arm_specs(q: np.ndarray, style: Style = DEFAULT_STYLE, robot: Robot = REFERENCE_ROBOT) -> list[MarkerSpec]:
+def arm_specs(q: np.ndarray, style: Style = DEFAULT_STYLE, robot: VizRobot = REFERENCE_ROBOT) -> list[MarkerSpec]:
     """The measured arm: links (LINE_STRIP ``arm_links``) and joints (SPHERE_LIST ``arm_joints``)."""
     pts = markers.arm_points(q, robot)
     w = float(style.line_width_m)
@@ -83,13 +87,17 @@ def arm_specs(q: np.ndarray, style: Style = DEFAULT_STYLE, robot: Robot = REFERE
             MarkerSpec("arm_joints", 0, SPHERE_LIST, pts, JOINT_COLOR, JOINT_SPHERE_FACTOR * w)]
 
 
-def ellipse_specs(q: np.ndarray, style: Style = DEFAULT_STYLE, robot: Robot = REFERENCE_ROBOT) -> list[MarkerSpec]:
-    """The velocity (blue, ``velocity_ellipse``) and force (red, ``force_ellipse``) ellipses at the EE."""
+def ellipse_specs(q: np.ndarray, style: Style = DEFAULT_STYLE, robot: VizRobot = REFERENCE_ROBOT) -> list[MarkerSpec]:
+    """The velocity (blue, ``velocity_ellipse``) and force (red, ``force_ellipse``) ellipses at the EE:
+    one LINE_STRIP each (id 0) for a planar arm, three rings each (ids 0, 1, 2: the ellipsoid's
+    principal sections through semi-axes (0, 1), (0, 2), (1, 2)) for a spatial arm."""
     vel, force = markers.ellipses(q, robot, float(style.velocity_scale_m_per_mps), float(style.force_scale_m_per_n),
                                   float(style.max_axis_m))
     n, w = int(style.ellipse_points), float(style.line_width_m)
-    return [MarkerSpec("velocity_ellipse", 0, LINE_STRIP, vel.polyline(n), VELOCITY_COLOR, w),
-            MarkerSpec("force_ellipse", 0, LINE_STRIP, force.polyline(n), FORCE_COLOR, w)]
+    return ([MarkerSpec("velocity_ellipse", i, LINE_STRIP, pts, VELOCITY_COLOR, w)
+             for i, pts in enumerate(vel.polylines(n))]
+            + [MarkerSpec("force_ellipse", i, LINE_STRIP, pts, FORCE_COLOR, w)
+               for i, pts in enumerate(force.polylines(n))])
 
 
 def plan_specs(drawing: markers.PlanDrawing, style: Style = DEFAULT_STYLE) -> list[MarkerSpec]:
@@ -103,7 +111,7 @@ def plan_specs(drawing: markers.PlanDrawing, style: Style = DEFAULT_STYLE) -> li
 
 
 def plan_drawing(t_s: np.ndarray, q: np.ndarray, style: Style = DEFAULT_STYLE,
-                 robot: Robot = REFERENCE_ROBOT) -> markers.PlanDrawing:
+                 robot: VizRobot = REFERENCE_ROBOT) -> markers.PlanDrawing:
     """:func:`markers.plan_drawing` with the style's pose and path counts."""
     return markers.plan_drawing(t_s, q, robot, arm_poses=int(style.plan_arm_poses),
                                 path_points=int(style.plan_path_points))
