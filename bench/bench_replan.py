@@ -1,13 +1,17 @@
 """Issue 14's scenarios, open loop (plan once + TV-LQR) against re-planning, on the whole graph.
 
-    .venv/bin/python bench/bench_replan.py                         # all four, both modes, sim time at 0.2x
+    .venv/bin/python bench/bench_replan.py                         # all four, every mode, sim time at 0.2x
+    .venv/bin/python bench/bench_replan.py --scenarios pull --modes open informed replan
     .venv/bin/python bench/bench_replan.py --sim-speed 1           # paced at real time
     .venv/bin/python bench/bench_replan.py --realtime --scenarios moving-target
     .venv/bin/python bench/bench_replan.py --out /tmp/replan --figures docs/img   # keep runs, draw figures
     .venv/bin/python bench/bench_replan.py --from /tmp/replan --figures docs/img  # table + figures again
 
 Each row is one ``scripts/run_stack.py --scenario NAME [--replan] --summary-json --scenario-data``
-run (purpose_tools/scenarios.py defines the scenarios). Default clock: simulated time paced at
+run (purpose_tools/scenarios.py defines the scenarios). Modes: ``open`` (plan once for gravity,
+TV-LQR only), ``informed`` (plan once for the force the scenario holds on the EE from its start,
+``run_stack --force``, TV-LQR only: pull's 20 N; a scenario without one has no informed row) and
+``replan`` (the gravity-only first plan, then ``--replan``). Default clock: simulated time paced at
 ``--sim-speed`` 0.2 x real time. Why slower than real time: a re-plan is a wall-clock solve
 (0.15-0.7 s alone, 1.5-2.8 s inside the graph on this shared 2-core machine at load 3-5), and
 the splice is ``--replan-lead`` (0.8 s) of the *driver's* clock after the state; at 0.2x the
@@ -20,7 +24,10 @@ dropped late; state -> ready at the tracker p50 / p99 (the driver's clock); the 
 reference jump at a splice; peak measured |spring torque| per joint (execution and settling); the
 largest excess over the torque-speed envelope; the scenario's own figure (push: largest EE
 deviation from the first plan and the time back within 1 cm; heavy-payload: the final payload
-estimate; pull: the force direction re-planned for, from straight down); late commands (every run
+estimate; pull: the force the first plan was made for as the tracker reads it off the plan
+(``planned_external_force_n``) against the estimated one, the first plan's peak torque against the
+measured, the force direction re-planned for, from straight down, and the excursion outside the
+joint range); late commands (every run
 counts them; the real-time deadline counters with ``--realtime``); run_stack's exit code (1: the
 arm ended more than 2 cm from the final target).
 
@@ -50,7 +57,14 @@ sys.path.insert(0, str(REPO))
 from purpose_ros.localhost import child_env  # noqa: E402
 from purpose_tools import scenarios as _scenarios  # noqa: E402
 
-MODES = ("open", "replan")
+MODES = ("open", "informed", "replan")
+COLOURS = {"open": "tab:orange", "informed": "tab:green", "replan": "tab:blue"}
+STYLES = {"open": "--", "informed": ":", "replan": "-"}
+
+
+def mode_applies(name: str, mode: str) -> bool:
+    """``informed`` needs a force the scenario holds from its start (pull); the others every scenario."""
+    return mode != "informed" or _scenarios.SCENARIOS[name].expected_force_n is not None
 
 
 def run_one(name: str, mode: str, out: Path, args: argparse.Namespace) -> dict[str, Any]:
@@ -63,6 +77,10 @@ def run_one(name: str, mode: str, out: Path, args: argparse.Namespace) -> dict[s
         cmd += ["--sim-time", "--sim-speed", str(args.sim_speed)]
     if mode == "replan":
         cmd += ["--replan"]
+    if mode == "informed":
+        force = _scenarios.SCENARIOS[name].expected_force_n
+        assert force is not None, name
+        cmd += ["--force", *(repr(float(f)) for f in force)]
     t0 = time.monotonic()
     load = os.getloadavg()
     proc = subprocess.run(cmd, cwd=REPO, env=child_env(domain_id=args.domain_id), capture_output=True, text=True,
@@ -115,16 +133,18 @@ def row(name: str, mode: str, out: Path) -> str | None:
     elif name == "pull" and fig.get("pull"):
         pu = fig["pull"]
         lim = fig.get("limit_excursions") or {}
-        own = (f"estimated {_f(pu['estimated_force_mean_n'], '{:.1f}')} N, direction "
+        own = (f"planned for {_f(s.get('planned_external_force_n'), '{:.1f}')} N, estimated "
+               f"{_f(pu['estimated_force_mean_n'], '{:.1f}')} N; first plan's peak torque "
+               f"{_f(s.get('planned_peak_abs_torque_nm'), '{:.1f}')} Nm; direction "
                f"{_f(pu['force_direction_deg_from_down'], '{:.1f}')} deg from down; outside the range "
                f"{_f(lim.get('range_max_rad'), '{:.3f}')} rad ({lim.get('range_samples', '-')} samples)")
     elif name == "moving-target":
         own = f"final q {_f(s.get('measured_final_ee_position_m'), '{:.3f}')} m"
     misses = s.get("deadline_misses") or {}
     miss = ", ".join(f"{k.split('.')[-1]} {v}" for k, v in misses.items() if v)
-    spl = "-" if mode == "open" else f"{rp.get('segments_published')} / {rp.get('count')} / {rp.get('dropped')}"
-    latency = "-" if mode == "open" else f"{_f(lat.get('p50'), '{:.2f}')} / {_f(lat.get('p99'), '{:.2f}')} s"
-    jump = "-" if mode == "open" or rp.get("max_splice_jump_rad") is None else \
+    spl = "-" if mode != "replan" else f"{rp.get('segments_published')} / {rp.get('count')} / {rp.get('dropped')}"
+    latency = "-" if mode != "replan" else f"{_f(lat.get('p50'), '{:.2f}')} / {_f(lat.get('p99'), '{:.2f}')} s"
+    jump = "-" if mode != "replan" or rp.get("max_splice_jump_rad") is None else \
         f"{rp['max_splice_jump_rad'] * 1e3:.1f} mrad"
     err = s.get("final_ee_error_m")
     return (f"| {name} | {mode} | {meta.get('clock', s.get('clock'))} | "
@@ -139,6 +159,8 @@ def table(names: list[str], modes: list[str], out: Path) -> str:
              "misses | exit |", "|" + "---|" * 13]
     for n in names:
         for m in modes:
+            if not mode_applies(n, m):
+                continue
             r = row(n, m, out)
             if r:
                 lines.append(r)
@@ -197,22 +219,37 @@ def figure(name: str, out: Path, fig_dir: Path) -> Path | None:
     ax_path, ax_force = fig.add_subplot(gs[:, 0]), fig.add_subplot(gs[:, 2])
     ax_time = fig.add_subplot(gs[0, 1])
     ax_y = fig.add_subplot(gs[1, 1], sharex=ax_time)
-    colours = {"open": "tab:orange", "replan": "tab:blue"}
+    colours = COLOURS
     p_plan = _scenarios.ee_position_m(base["plan_q"], L)
     ax_path.plot(p_plan[:, 0], p_plan[:, 1], "k--", lw=1.2, label="first plan")
     ax_time.plot(base["plan_t_s"], p_plan[:, 0], "k--", lw=1.0, label="first plan")
     ax_y.plot(base["plan_t_s"], p_plan[:, 1], "k--", lw=1.0)
+    ri = runs.get("informed")
+    if ri is not None:   # the first plan made for the expected force
+        p_inf = _scenarios.ee_position_m(ri["plan_q"], L)
+        ax_path.plot(p_inf[:, 0], p_inf[:, 1], "--", color="darkgreen", lw=1.2, label="first plan, informed")
+        ax_time.plot(ri["plan_t_s"], p_inf[:, 0], "--", color="darkgreen", lw=1.0, label="first plan, informed")
+        ax_y.plot(ri["plan_t_s"], p_inf[:, 1], "--", color="darkgreen", lw=1.0)
     rr = runs["replan"]
     if rr is not None and rr["segments"]:
         spliced = set(np.round(rr["spliced_at_s"], 3).tolist())
         cmap = plt.get_cmap("viridis")
         n = len(rr["segments"])
+        labelled: set[float] = set()
         for i, (ts, qs) in enumerate(rr["segments"]):
             ps = _scenarios.ee_position_m(qs, L)
             took = round(float(ts[0]), 3) in spliced
             c = cmap(i / max(n - 1, 1))
             ls = "-" if took else ":"
-            lab = f"re-planned segment {i + 1} ({'spliced' if took else 'not spliced'} at {ts[0]:.2f} s)"
+            # one legend entry per start: real-time iterations for the same splice supersede one
+            # another at the tracker (docs/replanning.md), dozens of segments on a few starts
+            start = round(float(ts[0]), 3)
+            lab = None
+            if start not in labelled:
+                labelled.add(start)
+                k = sum(round(float(t[0]), 3) == start for t, _ in rr["segments"])
+                lab = f"re-planned from {ts[0]:.2f} s ({k} segment{'s' if k > 1 else ''}, " \
+                      f"{'spliced' if took else 'not spliced'})"
             ax_path.plot(ps[:, 0], ps[:, 1], ls, color=c, lw=1.0, alpha=0.9)
             ax_time.plot(ts, ps[:, 0], ls, color=c, lw=1.3, label=lab)
             ax_y.plot(ts, ps[:, 1], ls, color=c, lw=1.3)
@@ -247,7 +284,7 @@ def figure(name: str, out: Path, fig_dir: Path) -> Path | None:
     for m, d in runs.items():
         if d is None:
             continue
-        ls = "-" if m == "replan" else "--"
+        ls = STYLES[m]
         ax_force.plot(d["applied_t_s"], d["applied_force_n"][:, 0], color="k", ls=ls, lw=1.0,
                       label=f"applied fx ({m})")
         ax_force.plot(d["est_t_s"], d["est_force_n"][:, 0], color=colours[m], ls=ls, lw=1.4,
@@ -263,7 +300,7 @@ def figure(name: str, out: Path, fig_dir: Path) -> Path | None:
         for m, d in runs.items():
             if d is None:
                 continue
-            ls = "-" if m == "replan" else "--"
+            ls = STYLES[m]
             ax_kg.plot(d["applied_t_s"], d["applied_payload_kg"], color="tab:red", ls=ls, lw=1.0,
                        label=f"applied payload ({m})")
             ax_kg.plot(d["est_t_s"], d["est_payload_kg"], color="tab:green", ls=ls, lw=1.6,
@@ -289,6 +326,8 @@ def figure(name: str, out: Path, fig_dir: Path) -> Path | None:
                 e = _force_ellipse(q, L, REFERENCE_ROBOT.u_max, 0.05)
                 ax_pose.plot(xs[-1] + e[:, 0], ys[-1] + e[:, 1], color=colours[m], lw=0.8, alpha=0.8)
         ax_pose.plot([], [], color=colours["open"], label="open loop (planned for gravity)")
+        if runs.get("informed") is not None:
+            ax_pose.plot([], [], color=colours["informed"], label="informed (planned once for the 20 N pull)")
         ax_pose.plot([], [], color=colours["replan"], label="re-planned (gravity + measured pull)")
         ax_pose.annotate("", xy=(0.25, 0.45), xytext=(0.05, 0.45),
                          arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 2})
@@ -326,7 +365,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.from_dir is None:
         for n in args.scenarios:
             for m in args.modes:
-                run_one(n, m, out, args)
+                if mode_applies(n, m):
+                    run_one(n, m, out, args)
     print(f"runs in {out}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load "
           f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}\n")
     print(table(args.scenarios, args.modes, out))
