@@ -45,7 +45,8 @@ def prebuild(planner: Planner, req: PlanRequest, target: tuple[float, float], me
 
 def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argparse.Namespace,
         target: tuple[float, float]) -> dict[str, object]:
-    opts = rp.ReplanOptions(method=method, lead_s=args.lead)
+    steps, band = args.variant
+    opts = rp.ReplanOptions(method=method, lead_s=args.lead, rti_steps=steps, rti_u0_band_nm=band)
     lam_x, lam_g, _ = rp.initial_multipliers(planner, req, plan) if method == "rti" else (None, None, 0.0)
     in_force = rp.InForce(plan, 0.0, lam_x, lam_g)
     pending: rp.InForce | None = None     # published, its splice ahead
@@ -53,6 +54,7 @@ def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argpa
     used = True                           # the iterate is a usable solution
     iterate = in_force                    # the newest solution (published or not)
     solve, viol, qp_it, usable, n, spliced, in_time, fallbacks = [], [], [], 0, 0, 0, 0, 0
+    jump_u = [0.0]
     full_next = False
     t = args.every
     while t < in_force.start_s + in_force.plan.duration_s:
@@ -96,6 +98,7 @@ def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argpa
                 full_next = True
         if res.ok:
             usable += 1
+            jump_u.append(res.jump_u_nm)
             pending = iterate
             # ready before its splice, were the solve as long in real time as here
             in_time += res.total_s <= res.splice_s - t
@@ -107,7 +110,7 @@ def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argpa
     end = fk_np(in_force.plan.q[-1], robot.lengths_m)[0]
     a = np.array(solve) if solve else np.zeros(1)
     return {"method": method, "samples": n, "usable": usable, "spliced": spliced, "in_time": in_time,
-            "fallbacks": fallbacks,
+            "fallbacks": fallbacks, "jump_u": max(jump_u),
             "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()),
             "viol": float(np.nanmax(viol)) if viol else float("nan"),
             "qp_it": (int(np.median(qp_it)), int(max(qp_it))) if qp_it else None,
@@ -124,6 +127,9 @@ def main() -> int:
     ap.add_argument("--error", type=float, default=0.003, help="tracking error added per joint, rad")
     ap.add_argument("--min-eig", type=float, nargs="+", default=[rp.HESSIAN_MIN_EIG],
                     help="rti: the condensed Hessian blocks' smallest eigenvalue (a row per value)")
+    ap.add_argument("--variants", nargs="+", default=["1:0", "1:0.2", "3:0.2"],
+                    help="rti: STEPS:BAND rows, at most STEPS SQP steps per sample and the first knot torque "
+                         "within BAND Nm of the feedforward in force (ReplanOptions rti_steps, rti_u0_band_nm)")
     ap.add_argument("--verbose", action="store_true", help="a line per sample")
     ap.add_argument("--methods", nargs="+", default=["rti", "full"], choices=rp.METHODS)
     args = ap.parse_args()
@@ -138,27 +144,32 @@ def main() -> int:
     for method in args.methods:
         build = prebuild(planner, req, target, method)
         print(f"{method}: built every grid's pass in {build:.1f} s")
+        variants = [(int(v.split(":")[0]), float(v.split(":")[1])) for v in args.variants]
         for me in args.min_eig if method == "rti" else [None]:
             for tr in planner._cache.values():
                 rti = tr.solvers.get(rp.RTI_QP)
                 if rti is not None and me is not None:
                     rti.min_eig = me
-            row = run(planner, req, plan, method, args, target)
-            if me is not None:
-                row["method"] = f"rti (min eig {me:g})"
-            rows.append(row)
+            for variant in variants if method == "rti" else variants[:1]:
+                args.variant = variant
+                row = run(planner, req, plan, method, args, target)
+                if me is not None:
+                    row["method"] = (f"rti (min eig {me:g}, {variant[0]} step{'s' if variant[0] > 1 else ''}, "
+                                     f"u0 band {variant[1]:g} Nm)")
+                rows.append(row)
     load = os.getloadavg()
     print(f"\n{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
           f"strong lift {plan.duration_s:.2f} s ({len(plan.t) - 1} intervals), a sample every {args.every} s, "
           f"lead >= {args.lead} s, target moved to {target} m at {args.move_at} s, error {args.error} rad\n")
     print("| method | samples | usable | in time | full fallbacks | spliced | solve p50 (s) | p99 (s) | max (s) "
-          "| worst violation | QP iterations p50 / max | end: to target, speed |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| worst violation | QP iterations p50 / max | splice feedforward jump max (Nm) | end: to target, speed |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         qp = "-" if r["qp_it"] is None else f"{r['qp_it'][0]} / {r['qp_it'][1]}"  # type: ignore[index]
         print(f"| {r['method']} | {r['samples']} | {r['usable']} | {r['in_time']} | {r['fallbacks']} | {r['spliced']} "
               f"| {r['p50']:.3f} | {r['p99']:.3f} "
-              f"| {r['max']:.3f} | {r['viol']:.2g} | {qp} | {r['end_err_mm']:.2f} mm, {r['end_speed']:.1e} rad/s |")
+              f"| {r['max']:.3f} | {r['viol']:.2g} | {qp} | {r['jump_u']:.3f} "
+              f"| {r['end_err_mm']:.2f} mm, {r['end_speed']:.1e} rad/s |")
     return 0
 
 

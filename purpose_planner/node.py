@@ -132,6 +132,13 @@ PARAMETERS: tuple[Param, ...] = (
           "'rti' (one condensed SQP step, HPIPM; measured better) or 'full' (a converged warm re-solve)",
           choices=("full", "rti")),
     Param("replan_use_estimate", True, "re-plan with the tracker's payload and force estimate"),
+    Param("replan_rti_steps", int(_RO.rti_steps),
+          "'rti': most SQP steps in one sample while the step is not usable (a further one only within a "
+          "quarter of the lead)", low=1, high=5),
+    Param("replan_rti_u0_band_nm", float(_RO.rti_u0_band_nm),
+          "'rti': a step whose QP fails with the first knot torque fixed to the feedforward in force is taken "
+          "again with it free within this (Nm; 0 = never; bounds the feedforward's jump at a splice)",
+          low=0.0, high=0.5),
     Param("robot_urdf", "",
           "the robot's URDF file (with robot_actuators; '' = the reference arm); plans, trajectories and "
           "joint names are the robot's; re-planning is for the reference arm only"),
@@ -157,6 +164,8 @@ class PlannerParameters:
     replan_lead_s: float = 0.5
     replan_method: str = "rti"
     replan_use_estimate: bool = True
+    replan_rti_steps: int = 3
+    replan_rti_u0_band_nm: float = 0.2
     robot_urdf: str = ""
     robot_actuators: str = ""
     log_level: str = "info"
@@ -711,7 +720,8 @@ class PlannerNode(Node):
         from purpose_planner.replan import ReplanOptions
 
         replan_on = v.replan
-        replan_opts = ReplanOptions(rate_hz=v.replan_rate_hz, lead_s=v.replan_lead_s, method=v.replan_method)
+        replan_opts = ReplanOptions(rate_hz=v.replan_rate_hz, lead_s=v.replan_lead_s, method=v.replan_method,
+                                    rti_steps=v.replan_rti_steps, rti_u0_band_nm=v.replan_rti_u0_band_nm)
         use_estimate = v.replan_use_estimate
         robot = planner_node_robot(v)
         if robot is None:

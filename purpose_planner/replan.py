@@ -103,6 +103,17 @@ class ReplanOptions:
             to the new end has defects one step does not remove; or the last step was far from
             feasible) splices at least this after its state (0.8 s: the one after a moved target
             was ready 0.96-1.0 s after its state in 2 of 3 real-time runs at load 6-9, dropped).
+        rti_steps: "rti": at most this many SQP steps in one sample while the step is not usable
+            and the sample has used under ``rti_step_budget`` x the lead (a second step only when
+            the first left the rows above ``RTI_MAX_VIOLATION``: near an active speed cap or range
+            bound one step leaves 0.01-0.25; measured in docs/graph.md "Re-planning").
+        rti_step_budget: the fraction of the lead a sample may have used and still take a further
+            step (the rest is the transport and the tracker's gains).
+        rti_u0_band_nm: "rti": a step whose QP fails with the first knot torque fixed to the
+            feedforward in force at the splice is taken again with it free within this, Nm (0:
+            never). Fixed, a splice on an active speed cap made HPIPM's QP infeasible (its
+            100-iteration cap, violation 0.26-0.32 after the step, 7 samples in a row on the strong
+            lift's joint-2 cap); the band bounds the feedforward's jump at the splice.
     """
 
     rate_hz: float = 20.0
@@ -110,11 +121,16 @@ class ReplanOptions:
     method: str = "rti"
     min_remaining_s: float = 0.25
     fallback_lead_s: float = 1.2
+    rti_steps: int = 3
+    rti_step_budget: float = 0.25
+    rti_u0_band_nm: float = 0.2
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"replan method must be one of {METHODS}, got {self.method!r}")
-        if not (0.0 < self.rate_hz <= 200.0 and 0.0 < self.lead_s < 2.0 and self.min_remaining_s >= 0.0):
+        if not (0.0 < self.rate_hz <= 200.0 and 0.0 < self.lead_s < 2.0 and self.min_remaining_s >= 0.0
+                and self.rti_steps >= 1 and 0.0 < self.rti_step_budget <= 10.0
+                and 0.0 <= self.rti_u0_band_nm <= U0_BAND_NM):
             raise ValueError(f"bad replan options: {self}")
 
 
@@ -779,15 +795,20 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     box_lo, box_hi = state_box(robot, tr.options)
     x0[3:] = np.clip(x0[3:], box_lo[3:], box_hi[3:])
     lbw[ix["X"]:ix["X"] + 6] = ubw[ix["X"]:ix["X"] + 6] = x0
-    # the first knot torque: the in-force plan's feedforward at the splice; a full solve may move
-    # it within U0_BAND_NM (a start on a speed cap with the torque fixed and a few mrad of error is
+    # the first knot torque: the in-force plan's feedforward at the splice. A full solve moves it
+    # within U0_BAND_NM (a start on a speed cap with the torque fixed and a few mrad of error is
     # infeasible: the gravity torque of the error accelerates it over the cap). A real-time
-    # iteration keeps it fixed (freed, its first step moved 0.54 and was not usable, measured); a
-    # step not usable there falls back to the full solve.
+    # iteration keeps it fixed (banded from the start, the first step off the shifted plan left
+    # 0.038 instead of < 0.01: the freedom enlarges the step) unless that step's QP fails, when
+    # the step is taken again with the band ``rti_u0_band_nm`` (freed entirely: 0.54 moved).
     u0_bar = np.clip(ref_splice[3] / robot.u_max, -1.0, 1.0)
     band = (U0_BAND_NM if method == "full" else 0.0) / robot.u_max
     lbw[ix["U"]:ix["U"] + 3] = np.clip(u0_bar - band, -1.0, 1.0)
     ubw[ix["U"]:ix["U"] + 3] = np.clip(u0_bar + band, -1.0, 1.0)
+    lbw_band, ubw_band = lbw.copy(), ubw.copy()
+    rti_band = options.rti_u0_band_nm / robot.u_max
+    lbw_band[ix["U"]:ix["U"] + 3] = np.clip(u0_bar - rti_band, -1.0, 1.0)
+    ubw_band[ix["U"]:ix["U"] + 3] = np.clip(u0_bar + rti_band, -1.0, 1.0)
     par = planner._parameters(req, tr.external_force)
     if grid == n_left:
         w0 = knot_guess(tr, it.plan, j, x0, robot.u_max)
@@ -816,28 +837,33 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
             return ReplanResult(False, None, splice_s, state_stamp_s, status=f"unsupported: {exc}",
                                 total_s=time.perf_counter() - t_wall)
         lbz, ubz = tr.bounds_to_nlp(lbw, ubw)
-        z0 = tr.to_nlp(w0)
-        lx0 = np.zeros_like(z0) if lam_x is None else lam_x
-        lg0 = np.zeros(len(tr.lbg)) if lam_g is None else lam_g
-        z1, lx1, lg1, detail = rti.step(z0, lx0, lg0, par, lbz, ubz, tr.lbg, tr.ubg)
-        # Globalisation (measured: a full step of 6.7 mid-lift diverged, violations 56 -> 1e7 over
-        # the next samples): the step is capped to a trust radius and halved while it leaves the
-        # constraints worse than the guess did (each try is one evaluation of g, ~1-2 ms).
-        dz = z1 - z0
-        viol0 = planner._violation(tr, w0, par, lbw, ubw)
-        alpha = min(1.0, RTI_MAX_STEP / max(float(np.abs(dz).max()), 1e-12))
-        for _ in range(RTI_BACKTRACKS + 1):
-            w1 = tr.from_nlp(z0 + alpha * dz)
-            viol = planner._violation(tr, w1, par, lbw, ubw)
-            if viol <= max(viol0, max_viol):
-                break
-            alpha *= 0.5
-        lx1 = lx0 + alpha * (lx1 - lx0)
-        lg1 = lg0 + alpha * (lg1 - lg0)
-        detail.update({"alpha": alpha, "violation_guess": viol0})
-        out = {"w": w1, "lam_x": lx1, "lam_g": lg1, "converged": False,
+        z = tr.to_nlp(w0)
+        lx = np.zeros_like(z) if lam_x is None else lam_x
+        lg = np.zeros(len(tr.lbg)) if lam_g is None else lam_g
+        w1, viol, steps = w0, float("inf"), 0
+        viol_guess = planner._violation(tr, w0, par, lbw, ubw)
+        banded = False
+        while steps < options.rti_steps and viol > max_viol:
+            if steps and time.perf_counter() - t_wall > options.rti_step_budget * options.lead_s:
+                break   # no time for another step: the segment must reach the tracker within the lead
+            step = _rti_step(planner, tr, rti, z, lx, lg, par, lbw, ubw, lbz, ubz, max_viol)
+            if step[5]["qp_status"] != 0 and not banded and options.rti_u0_band_nm > 0.0:
+                # the QP with the first knot torque fixed failed (infeasible at an active cap): the
+                # same step with it banded
+                banded = True
+                lbw, ubw = lbw_band, ubw_band
+                lbz, ubz = tr.bounds_to_nlp(lbw, ubw)
+                step = _rti_step(planner, tr, rti, z, lx, lg, par, lbw, ubw, lbz, ubz, max_viol)
+            z, lx, lg, w1, viol, detail = step
+            steps += 1
+            if viol > max_viol and not banded and options.rti_u0_band_nm > 0.0:
+                banded = True   # (the next step, if there is time for it, with the torque banded)
+                lbw, ubw = lbw_band, ubw_band
+                lbz, ubz = tr.bounds_to_nlp(lbw, ubw)
+        detail.update({"violation_guess": viol_guess, "steps": steps, "u0_banded": banded})
+        out = {"w": w1, "lam_x": lx, "lam_g": lg, "converged": False,
                "report": {"solver": "rti", "status": f"qp {detail['qp_status']}, {detail['qp_iterations']} it",
-                          "success": viol <= max_viol, "iterations": 1, "time_s": time.perf_counter() - t_solve,
+                          "success": viol <= max_viol, "iterations": steps, "time_s": time.perf_counter() - t_solve,
                           "constraint_violation": viol, **detail}}
     else:
         name, max_viol = _full_pass(planner), FULL_MAX_VIOLATION
@@ -879,6 +905,30 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     res.jump_u_nm = float(np.max(np.abs(plan.u[0] - ref_splice[3])))
     res.total_s = time.perf_counter() - t_wall
     return res
+
+
+def _rti_step(planner: Planner, tr: Transcription, rti: CondensedRti, z0: np.ndarray, lx0: np.ndarray,
+              lg0: np.ndarray, par: np.ndarray, lbw: np.ndarray, ubw: np.ndarray, lbz: np.ndarray,
+              ubz: np.ndarray, max_viol: float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, dict[str, Any]]:
+    """One globalised SQP step from ``z0`` (NLP scaling) with multipliers ``lx0``, ``lg0``: the new
+    point, its multipliers, the same point as decision vector ``w``, its violation, the QP's detail.
+
+    Globalisation (measured: a full step of 6.7 mid-lift diverged, violations 56 -> 1e7 over the
+    next samples): the step is capped to a trust radius and halved while it leaves the constraints
+    worse than the guess did (each try is one evaluation of g, ~1-2 ms)."""
+    z1, lx1, lg1, detail = rti.step(z0, lx0, lg0, par, lbz, ubz, tr.lbg, tr.ubg)
+    dz = z1 - z0
+    viol0 = planner._violation(tr, tr.from_nlp(z0), par, lbw, ubw)
+    alpha = min(1.0, RTI_MAX_STEP / max(float(np.abs(dz).max()), 1e-12))
+    for _ in range(RTI_BACKTRACKS + 1):
+        w1 = tr.from_nlp(z0 + alpha * dz)
+        viol = planner._violation(tr, w1, par, lbw, ubw)
+        if viol <= max(viol0, max_viol):
+            break
+        alpha *= 0.5
+    detail = {**detail, "alpha": alpha}
+    return z0 + alpha * dz, lx0 + alpha * (lx1 - lx0), lg0 + alpha * (lg1 - lg0), w1, viol, detail
 
 
 def lean_plan(planner: Planner, tr: Transcription, req: PlanRequest, w: np.ndarray) -> Plan:

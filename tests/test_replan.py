@@ -206,6 +206,53 @@ def test_the_real_time_iteration_finds_the_multipliers_and_converges_on_one_knot
     assert viols[-1] < 1e-4
 
 
+def test_a_splice_on_an_active_speed_cap_bands_the_first_torque_and_is_used(planned: tuple) -> None:
+    """The strong lift's joint 2 runs on its speed cap from 2.36 to 2.86 s: a splice at knot 15
+    (2.52 s, qd2 -2.97 of 3 rad/s) with the first knot torque fixed to the feedforward in force
+    and 3 mrad of error leaves HPIPM's QP without a solution (not usable); the step taken again
+    with that torque within ``rti_u0_band_nm`` is used, its feedforward jump within the band."""
+    from purpose_planner import replan as rp
+
+    planner, req, plan = planned
+    lx, lg, _ = rp.initial_multipliers(planner, req, plan)
+    in_force = rp.InForce(plan, 0.0, lx, lg)
+    t_state = 2.37
+    q, qd, _, _ = plan.sample(plan.t[0] + t_state)
+    assert abs(plan.qd[15, 1]) > 0.98 * planner.robot.qd_max[1]   # (the premise: on the cap there)
+    for err in (0.003, -0.003):
+        fixed = rp.replan(planner, req, in_force, t_state, q + err, qd,
+                          rp.ReplanOptions(lead_s=0.15, rti_steps=1, rti_u0_band_nm=0.0))
+        assert fixed.knot == 15 and not fixed.ok and fixed.detail["qp_status"] != 0, fixed.status
+        banded = rp.replan(planner, req, in_force, t_state, q + err, qd,
+                           rp.ReplanOptions(lead_s=0.15, rti_steps=1))
+        assert banded.ok and banded.detail["u0_banded"] and banded.detail["qp_status"] == 0, banded.status
+        assert banded.violation < rp.RTI_MAX_VIOLATION
+        assert banded.jump_u_nm <= rp.ReplanOptions().rti_u0_band_nm + 1e-9
+
+
+def test_a_step_not_usable_is_followed_by_more_steps_in_the_same_sample(planned: tuple) -> None:
+    """A splice at knot 14 (2.36 s, joint 2 reaching its cap) with -3 mrad of error: one step
+    leaves the rows far from feasible; with the first knot torque banded after it, further steps
+    in the same sample reach a usable one; with that torque fixed, more steps do not help."""
+    from purpose_planner import replan as rp
+
+    planner, req, plan = planned
+    lx, lg, _ = rp.initial_multipliers(planner, req, plan)
+    in_force = rp.InForce(plan, 0.0, lx, lg)
+    q, qd, _, _ = plan.sample(plan.t[0] + 2.2)
+    runs = {}
+    for steps in (1, 3):
+        for band in (0.0, 0.2):
+            opts = rp.ReplanOptions(lead_s=0.15, rti_steps=steps, rti_u0_band_nm=band, rti_step_budget=10.0)
+            runs[steps, band] = rp.replan(planner, req, in_force, 2.2, q - 0.003, qd, opts)
+    one = runs[1, 0.2]
+    assert one.knot == 14 and not one.ok and one.violation > rp.RTI_FALLBACK_VIOLATION, one.status
+    three = runs[3, 0.2]
+    assert three.ok and three.detail["steps"] == 3 and three.iterations == 3, three.status
+    assert three.violation < rp.RTI_MAX_VIOLATION < one.violation
+    assert not runs[3, 0.0].ok and runs[3, 0.0].violation > rp.RTI_FALLBACK_VIOLATION
+
+
 def test_no_replan_once_the_horizon_has_run_out(planned: tuple) -> None:
     from purpose_planner import replan as rp
 
