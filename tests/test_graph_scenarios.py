@@ -11,6 +11,11 @@
 - push, open loop (simulated time paced at real time): 30 N along +x for 0.2 s at 1.5 s
   reaches the simulated arm at its time, the estimator sees it, the arm is deflected and comes
   back to the plan; the summary carries the push's figures.
+- pull planned for from the start (``--scenario pull --force 20 0``, open loop, simulated time
+  paced at real time): the first request carries the 20 N, the tracker's fit of the plan is 20 N,
+  and without re-planning the arm ends at the target (0.006-0.03 mm measured; 47 mm when the
+  first plan is gravity-only, docs/replanning.md). The test took 18.5 s at load 2.3 and 130 s at
+  load 4-11 (one run_stack like it 17.5 s at load 1, 31-37 s at load 3-4).
 """
 
 from __future__ import annotations
@@ -29,13 +34,14 @@ from purpose_ros.localhost import child_env
 pytestmark = pytest.mark.graph
 REPO = Path(__file__).resolve().parents[1]
 DOMAIN_ID = 32  # this file's own
+PULL_DOMAIN_ID = 203  # the informed pull's (this file's too)
 
 
-def run_scenario(tmp_path: Path, name: str, *extra: str) -> tuple[int, dict[str, Any], str]:
+def run_scenario(tmp_path: Path, name: str, *extra: str, domain_id: int = DOMAIN_ID) -> tuple[int, dict[str, Any], str]:
     stem = tmp_path / name.replace("-", "_")
-    cmd = [sys.executable, "scripts/run_stack.py", "--scenario", name, "--domain-id", str(DOMAIN_ID),
+    cmd = [sys.executable, "scripts/run_stack.py", "--scenario", name, "--domain-id", str(domain_id),
            "--summary-json", f"{stem}.json", "--scenario-data", f"{stem}.npz", "--log-dir", f"{stem}_logs", *extra]
-    proc = subprocess.run(cmd, cwd=REPO, env=child_env(domain_id=DOMAIN_ID), capture_output=True, text=True,
+    proc = subprocess.run(cmd, cwd=REPO, env=child_env(domain_id=domain_id), capture_output=True, text=True,
                           timeout=400)
     summary_path = Path(f"{stem}.json")
     assert summary_path.exists(), proc.stderr[-3000:]
@@ -94,3 +100,21 @@ def test_a_push_is_applied_at_its_time_estimated_and_recovered_from(tmp_path: Pa
     assert s["final_ee_error_m"] < 0.005
     assert set(fig["limit_excursions"]) >= {"range_samples", "speed_samples", "envelope_samples"}
     assert len(fig["peak_abs_torque_nm"]) == 3
+
+
+def test_a_pull_planned_for_from_the_start_ends_at_the_target_without_re_planning(tmp_path: Path) -> None:
+    code, s, err = run_scenario(tmp_path, "pull", "--force", "20", "0", "--sim-time", "--sim-speed", "1",
+                                "--settle", "0.5", domain_id=PULL_DOMAIN_ID)
+    assert code == 0, err[-3000:]
+    assert '"external_force_n": [20.0, 0.0]' in err            # the request as sent
+    assert s["external_force_n"] == [20.0, 0.0]
+    fx, fy = s["planned_external_force_n"]                      # as the tracker reads it off the plan
+    assert abs(fx - 20.0) < 0.5 and abs(fy) < 0.5
+    assert s["replan"]["enabled"] is False and s["replan"]["segments_published"] == 0
+    # the pull was on the arm at the end (at load 11 it reached the arm only 1.75 s into the lift:
+    # the event's timing is not this test's business)
+    est = np.load(tmp_path / "pull.npz")["est_force_n"]
+    assert np.allclose(est[-10:].mean(axis=0), [20.0, 0.0], atol=1.5), est[-10:]
+    # a gravity-only first plan ends 47 mm off (docs/replanning.md); planned for the pull: at the target
+    assert s["final_ee_error_m"] < 0.002, s["measured_final_ee_position_m"]
+    assert s["envelope_excess_max_nm"] == [0.0, 0.0, 0.0]
