@@ -539,11 +539,9 @@ def main(argv: list[str] | None = None) -> int:
             report.write_report(page, metrics, [figure] if figure else [], source=str(args.bag),
                                 text_summary=ba.format_metrics(metrics))
             print(f"report: {page}")
-        if args.add_markers is not None and arm.name != "reference arm":
-            print("error: --add-markers draws the reference arm only", file=sys.stderr)
-            return 2
         if args.add_markers is not None:
-            added = viz_bag.add_markers(args.bag, args.add_markers)
+            robot = viz_bag.robot_of(urdf=args.robot, actuators=args.actuators, robot_name=args.robot_name)
+            added = viz_bag.add_markers(args.bag, args.add_markers, robot=robot)
             print(f"markers: {args.add_markers} ({sum(added['added'].values())} messages added)")
     except viz_bag.BagError as exc:
         print(f"error: cannot add the markers: {exc}", file=sys.stderr)

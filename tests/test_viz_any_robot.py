@@ -398,3 +398,21 @@ def test_a_bag_of_unknown_joints_is_refused_unless_its_robot_is_named(tmp_path: 
     assert vbag.main([str(src), str(tmp_path / "b"), "--robot-name", "panda", "--json"]) == 0
     assert vbag.main([str(src), str(tmp_path / "c"), "--robot-name", "panda", "--robot", "x.urdf"]) == 2
     assert vbag.main([str(src), str(tmp_path / "d"), "--robot", str(ROBOTS_DIR / "panda.urdf")]) == 2
+
+
+def test_analyze_bag_adds_the_runs_robots_markers(tmp_path: Path, panda: Any) -> None:
+    """``analyze_bag.py BAG --robot-name panda --add-markers DST`` draws the Panda (it refused
+    any robot but the reference arm)."""
+    from purpose_tools import analyze_bag
+
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    write_panda_bag(src, list(panda.joint_names), states_s=0.05)
+    code = analyze_bag.main([str(src), "--no-report", "--robot-name", "panda", "--add-markers", str(dst)])
+    assert code == 0 and (dst / "metadata.yaml").exists()
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([dst]) as r:
+        msgs = [(c.topic, r.deserialize(raw, c.msgtype)) for c, _, raw in r.messages()
+                if c.topic in (spec.TOPIC_DESCRIPTION, spec.TOPIC_ARM)]
+    assert [m.data for t, m in msgs if t == spec.TOPIC_DESCRIPTION] == [panda.rooted_at_base()]
+    assert sum(t == spec.TOPIC_ARM for t, _ in msgs) >= 1
