@@ -15,15 +15,21 @@ import struct
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from purpose_control.errors import ControlError, JointNameMismatch, MalformedTrajectory, TrajectoryRejected
-from purpose_control.reference import MAX_POINTS, Reference
+from purpose_control.errors import (
+    ControlError,
+    GainComputationError,
+    JointNameMismatch,
+    MalformedTrajectory,
+    TrajectoryRejected,
+)
+from purpose_control.reference import MAX_POINTS, Reference, UrdfArm
 from purpose_control.tracker import PreparedTrajectory, TrackerOptions, prepare
-from purpose_robot.description import JOINT_NAMES
+from purpose_robot.description import JOINT_NAMES, Robot
 
 # Largest serialised trajectory read: MAX_POINTS full 1 ms points are ~8 MB of CDR.
 MAX_TRAJECTORY_BYTES = 16 << 20
@@ -41,7 +47,9 @@ class Rejection:
 
 
 def init_worker() -> None:
-    """Process initialiser: ignore SIGINT, exit with the parent, build the CasADi functions once."""
+    """Process initialiser: ignore SIGINT and exit with the parent. The CasADi functions are built
+    by :func:`warm_up`, which the node submits first with its options (the run's robot and
+    weights: another robot's worker never builds the reference arm's functions)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = os.getppid()
 
@@ -51,34 +59,66 @@ def init_worker() -> None:
         os._exit(0)
 
     threading.Thread(target=watch_parent, name="parent-watch", daemon=True).start()
-    warm_up()
 
 
-def warm_up(lqr: Any = None) -> float:
-    """Build the linearisation function, the compiled gain functions (``lqr``'s weights, default
-    the node's defaults: loaded from the disk cache, or compiled once per machine, seconds) and the
-    serialisation support; returns the time it took, s."""
+# The worker's instance of each robot it served, by value. A UrdfArm arrives pickled with every
+# trajectory's options, without its URDF dynamics (CasADi functions, 0.4-2 s to build: the hold
+# point's torque needs them); the lru caches of the linearisation hit by value anyway.
+_ROBOTS: dict[UrdfArm, UrdfArm] = {}
+MAX_ROBOTS = 4
+
+
+def worker_robot(robot: Robot | UrdfArm) -> Robot | UrdfArm:
+    """This process's instance of ``robot`` (an equal ``UrdfArm`` seen before, with its dynamics
+    built), else ``robot`` itself, kept for the next trajectory; a planar ``Robot`` as it is."""
+    if not isinstance(robot, UrdfArm):
+        return robot
+    kept = _ROBOTS.get(robot)
+    if kept is not None:
+        return kept
+    if len(_ROBOTS) >= MAX_ROBOTS:
+        _ROBOTS.pop(next(iter(_ROBOTS)))
+    _ROBOTS[robot] = robot
+    return robot
+
+
+def warm_up_message(options: TrackerOptions) -> bytes:
+    """A serialised ``JointTrajectory`` for ``options.robot`` at rest at its start pose (every joint
+    at 0, clipped into its range: the driver's default start), gravity's torque as the
+    feedforward at ``options.payload_kg``, two compiled Riccati chunks of steps long (at least 2)."""
+    from purpose_control.reference import arm_dynamics
+    from purpose_control.tvlqr import riccati_chunk_steps
+    from purpose_ros import trajectory_cdr
+
+    robot = options.robot
+    n = robot.n_joints
+    q = np.clip(np.zeros(n), robot.q_min, robot.q_max)
+    u = np.asarray(arm_dynamics(robot).tau(q, np.zeros(n), np.zeros(n), options.payload_kg), dtype=float).ravel()
+    steps = 2 * riccati_chunk_steps(2 * n)
+    t_s = options.lqr.dt_s * np.arange(steps + 1)
+    rest = np.zeros((steps + 1, n))
+    return trajectory_cdr.encode(0, "", robot.joint_names, t_s, np.tile(q, (steps + 1, 1)), rest, rest,
+                                 np.tile(u, (steps + 1, 1)))
+
+
+def warm_up(options: TrackerOptions | None = None) -> float:
+    """Build what the gains of ``options`` (the node's: robot, weights, payload; default the
+    reference arm's defaults) will use, by preparing one short trajectory at rest through
+    :func:`prepare_message`: the decoder, the robot's dynamics (a URDF robot's, kept by
+    :func:`worker_robot`), its linearisation function and the compiled Riccati chunk of its state
+    count and weights (loaded from the disk cache, or compiled once per machine: seconds; none
+    from 14 states, where the gains take the numpy steps). Nothing of another robot is built.
+    Returns the time it took, s.
+
+    Raises:
+        GainComputationError: the warm-up trajectory was rejected (its reason).
+    """
     t0 = time.perf_counter()
-    import numpy as np
-
-    from purpose_control.tvlqr import (
-        LqrOptions,
-        fast_linearization_function,
-        linearization_function,
-        riccati_chunk_function,
-        riccati_chunk_steps,
-    )
-
-    linearization_function()
-    fast_linearization_function()
-    o = lqr if lqr is not None else LqrOptions()
-    # the chunk the gains will use for this state count (a 16-step chunk of the Panda's 14 states
-    # took 2.5-15 min of gcc); at 1 step (14 states) compute_gains takes the numpy steps: none
-    steps = riccati_chunk_steps(o.Q.shape[0])
-    if steps > 1:
-        riccati_chunk_function(tuple(float(v) for v in np.diag(o.Q)), tuple(float(v) for v in np.diag(o.R)), steps)
-    from rclpy.serialization import deserialize_message  # noqa: F401
-    from trajectory_msgs.msg import JointTrajectory  # noqa: F401
+    o = options if options is not None else TrackerOptions()
+    o = replace(o, robot=worker_robot(o.robot))
+    ready = prepare_message(warm_up_message(o), o, -1, None)
+    if isinstance(ready, Rejection):
+        raise GainComputationError(f"the gain worker's warm-up trajectory was rejected: {ready.code}: {ready.message}")
     return time.perf_counter() - t0
 
 
@@ -163,6 +203,7 @@ def prepare_message(raw: bytes, options: TrackerOptions, traj_id: int,
     """Serialised ``JointTrajectory`` -> prepared trajectory, or the reason it is rejected."""
     try:
         check_serialised(raw)
+        options = replace(options, robot=worker_robot(options.robot))
         names = tuple(options.robot.joint_names)
         ref = _replan_reference(raw, names)
         if ref is None:

@@ -121,10 +121,18 @@ PARAMETERS: tuple[Param, ...] = (
           "TV-LQR weight on position error per joint (1/rad^2, per 1 ms step): one value per joint of the robot "
           "(base to tip) or one for all; the default is the reference arm's; another robot left at it gets "
           "joint 1's value scaled by each joint's continuous torque rating u_max_j: x (u_max_j / 65 Nm)^1.17, "
-          "the power that maps the reference arm's 65 / 36 Nm joints onto its tuned 2:1 weights", low=0.0),
+          "the power that maps the reference arm's 65 / 36 Nm joints onto its tuned 2:1 weights, capped by "
+          "its inertia (default_weights)", low=0.0),
     Param("q_velocity", [float(v) for v in _T.lqr.q_velocity],
           "TV-LQR weight on velocity error per joint (1/(rad/s)^2, per step; n values or one; another robot "
-          "left at the default: scaled by the torque rating as q_position)", low=0.0),
+          "left at the default: scaled by the torque rating and capped as q_position)", low=0.0),
+    Param("default_weights", "inertia",
+          "how another robot left at the default q_position / q_velocity is weighted: 'torque_rating' (joint 1's "
+          "value x (u_max_j / 65 Nm)^1.17), or 'inertia' (the default): that, at most 1e5 (q_velocity 1e2) x "
+          "(I_j / 0.0025 kg m^2)^2 per joint, I_j = 1 / (M^-1)_jj (kg m^2) the joint's inertia with the others "
+          "free at the start pose (every joint at 0 rad, clipped into its range) carrying payload_kg "
+          "(docs/robot_model.md); the reference arm keeps its tuned weights either way",
+          choices=("torque_rating", "inertia")),
     Param("r_torque", [float(v) for v in _T.lqr.r_torque],
           "TV-LQR weight on torque per joint (1/Nm^2, per step; > 0: the Riccati recursion inverts it; n values "
           "or one; another robot left at the default: joint 1's value on every joint)", low=1e-12),
@@ -192,6 +200,7 @@ class TrackerParameters:
     payload_kg: float = 6.0
     q_position: tuple[float, ...] = (200000.0, 200000.0, 100000.0)
     q_velocity: tuple[float, ...] = (200.0, 200.0, 100.0)
+    default_weights: str = "inertia"
     r_torque: tuple[float, ...] = (1.0, 1.0, 1.0)
     stale_state_timeout_s: float = 0.2
     start_tolerance_rad: float = 0.05
@@ -222,15 +231,59 @@ WEIGHT_REFERENCE_TORQUE_NM = 65.0
 WEIGHT_TORQUE_POWER = math.log(2.0) / math.log(65.0 / 36.0)
 
 
+# The inertia-aware bound (``default_weights`` 'inertia', docs/robot_model.md "An inertia-aware
+# default"). On a joint of inertia I the LQR's position loop crosses over near (q / r)^(1/4) /
+# sqrt(I) and its velocity gain moves the joint by K_d dt / I per tick, so a weight proportional to
+# I^2 keeps both where a joint that is known to work has them. I is the joint's inertia with the
+# other joints free, 1 / (M^-1)_jj (the other SEAs are springs, not rigid): for the 4-link arm's
+# joint 4 it separates what tracks from what does not at 1e5 (0.0026 kg m^2 at 1 kg: tracks;
+# 0.0023 at 0.5 kg: 0.04 rad off), where M_jj does not (the reference arm's joint 3 at 0 kg tracks
+# at 1e5 with M_33 = 0.0147 kg m^2, the 4-link's joint 4 at 0.5 kg does not with 0.0158). A joint
+# gets at most the reference arm's lightest default (1e5 / 1e2) x (I / WEIGHT_INERTIA_REF_KGM2)^2
+# (the rating rule's weight if it is lower); WEIGHT_INERTIA_REF_KGM2 is the lightest joint measured
+# to track at 1e5 (that joint at 1 kg), rounded down (bench/bench_tracker.py --weights). At 0 kg
+# (0.0013 kg m^2) the bound is 2.8e4: without saturation from 1e4 to 3e4, its torque alternating
+# tick to tick from 3e4, a 2 Hz swing of joints 3-4 growing below 1.2e4, a narrow window. The
+# reference arm's lightest joint (0.0044 kg m^2 at 0 kg, more with a payload) is far above it, so
+# the rule leaves the reference arm as it is.
+WEIGHT_INERTIA_POWER = 2.0
+WEIGHT_INERTIA_REF_KGM2 = 0.0025
+
+
+def start_pose(robot: Robot | UrdfArm) -> np.ndarray:
+    """Every joint at 0 rad, clipped into its range (the driver's default start), rad."""
+    return np.clip(np.zeros(robot.n_joints), robot.q_min, robot.q_max)
+
+
+def joint_inertias(robot: Robot | UrdfArm, payload_kg: float, q_rad: np.ndarray | None = None) -> np.ndarray:
+    """Each joint's inertia with the other joints free, 1 / (M^-1)_jj (kg m^2), at ``q_rad``
+    (default :func:`start_pose`) carrying ``payload_kg``."""
+    from purpose_control.reference import arm_dynamics
+
+    q = start_pose(robot) if q_rad is None else np.asarray(q_rad, dtype=float)
+    mass = np.asarray(arm_dynamics(robot).mass(q, float(payload_kg)), dtype=float)
+    return 1.0 / np.diag(np.linalg.inv(mass))
+
+
+def inertia_weights(robot: Robot | UrdfArm, payload_kg: float, reference_weights: Sequence[float]) -> tuple[float, ...]:
+    """The inertia bound of each joint: the smallest of ``reference_weights`` (the reference arm's
+    defaults) x (I_j / ``WEIGHT_INERTIA_REF_KGM2``) ** ``WEIGHT_INERTIA_POWER``."""
+    w = min(float(v) for v in reference_weights)
+    return tuple(w * (float(i) / WEIGHT_INERTIA_REF_KGM2) ** WEIGHT_INERTIA_POWER
+                 for i in joint_inertias(robot, payload_kg))
+
+
 def _weights(name: str, v: tuple[float, ...], default: tuple[float, ...], u_max: tuple[float, ...],
-             reference_arm: bool = True, scale_by_rating: bool = True) -> tuple[float, ...]:
+             reference_arm: bool = True, scale_by_rating: bool = True,
+             bound: tuple[float, ...] | None = None) -> tuple[float, ...]:
     """One weight per joint of the robot (``u_max``: its continuous torques, Nm).
 
     ``v`` as given: n values (one per joint, base to tip) or one for every joint. Left at the
     table's default (the reference arm's tuned weights) on another robot: joint 1's default times
     (u_max_j / ``WEIGHT_REFERENCE_TORQUE_NM``) ** ``WEIGHT_TORQUE_POWER`` (``scale_by_rating``; the
     position and velocity weights: a stronger joint held stiffer; on the reference arm itself the
-    rule gives its tuned weights), or joint 1's value on every joint (the torque weight).
+    rule gives its tuned weights), at most ``bound`` per joint if given (:func:`inertia_weights`),
+    or joint 1's value on every joint (the torque weight).
 
     Raises:
         InvalidParameter: another count, naming the robot's."""
@@ -239,8 +292,9 @@ def _weights(name: str, v: tuple[float, ...], default: tuple[float, ...], u_max:
         return (float(v[0]),) * n
     if not reference_arm and tuple(v) == tuple(default):
         if scale_by_rating:
-            return tuple(float(default[0]) * (float(u) / WEIGHT_REFERENCE_TORQUE_NM) ** WEIGHT_TORQUE_POWER
-                         for u in u_max)
+            rated = tuple(float(default[0]) * (float(u) / WEIGHT_REFERENCE_TORQUE_NM) ** WEIGHT_TORQUE_POWER
+                          for u in u_max)
+            return rated if bound is None else tuple(min(w, b) for w, b in zip(rated, bound, strict=True))
         return (float(default[0]),) * n
     if len(v) != n:
         raise InvalidParameter(f"parameter {name} needs {n} values (one per joint of the robot) or one, "
@@ -270,6 +324,9 @@ def tracker_options(p: TrackerParameters, robot: Robot | UrdfArm = REFERENCE_ROB
     u_max = tuple(float(v) for v in robot.u_max)
     d = TrackerParameters
     ref = _is_reference_arm(robot)
+    inertia = p.default_weights == "inertia" and not ref
+    qp_bound = inertia_weights(robot, p.payload_kg, d.q_position) if inertia else None
+    qv_bound = inertia_weights(robot, p.payload_kg, d.q_velocity) if inertia else None
     return TrackerOptions(
         robot=robot,
         payload_kg=p.payload_kg,
@@ -278,8 +335,8 @@ def tracker_options(p: TrackerParameters, robot: Robot | UrdfArm = REFERENCE_ROB
         delay_compensation=p.delay_compensation,
         drop_late_trajectories=p.drop_late_trajectories,
         validation=replace(ValidationOptions(), start_tolerance_rad=p.start_tolerance_rad),
-        lqr=LqrOptions(q_position=_weights("q_position", p.q_position, d.q_position, u_max, ref),
-                       q_velocity=_weights("q_velocity", p.q_velocity, d.q_velocity, u_max, ref),
+        lqr=LqrOptions(q_position=_weights("q_position", p.q_position, d.q_position, u_max, ref, bound=qp_bound),
+                       q_velocity=_weights("q_velocity", p.q_velocity, d.q_velocity, u_max, ref, bound=qv_bound),
                        r_torque=_weights("r_torque", p.r_torque, d.r_torque, u_max, ref, scale_by_rating=False)),
     )
 
@@ -456,7 +513,8 @@ class TrackerNode(Node):
     def _start_pool(self) -> ProcessPoolExecutor:
         pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=gain_worker.init_worker)
-        pool.submit(gain_worker.warm_up, self.options.lqr).add_done_callback(self._on_worker_ready)
+        # the run's robot, weights and payload: what its first segment's gains use (nothing else)
+        pool.submit(gain_worker.warm_up, self.options).add_done_callback(self._on_worker_ready)
         return pool
 
     def _on_worker_ready(self, fut: Future[float]) -> None:

@@ -166,3 +166,60 @@ def test_tracker_node_options_for_a_robot_from_its_files():
         tracker_robot(replace(p, robot_actuators=""))
     reference = tracker_options(TrackerParameters(), tracker_robot(TrackerParameters()))
     assert reference.lqr.q_position == (2e5, 2e5, 1e5) and not isinstance(reference.robot, UrdfArm)
+
+
+def _worker_caches(options: TrackerOptions) -> dict[str, object]:
+    """In the gain worker: what its caches hold, asked so that only a hit is an answer (lru caches
+    show no keys): each is asked for the run's robot's function and must not miss."""
+    from purpose_control import gain_worker, tvlqr
+    from purpose_robot.model import arm_model
+
+    robot = options.robot
+    before = {f.__name__: f.cache_info() for f in (tvlqr.linearization_function, tvlqr.fast_linearization_function,
+                                                  tvlqr.riccati_chunk_function, arm_model)}
+    tvlqr.linearization_function(robot)
+    tvlqr.fast_linearization_function(robot)
+    o = options.lqr
+    tvlqr.riccati_chunk_function(tuple(float(v) for v in np.diag(o.Q)), tuple(float(v) for v in np.diag(o.R)),
+                                 tvlqr.riccati_chunk_steps(2 * robot.n_joints))
+    after = {f.__name__: f.cache_info() for f in (tvlqr.linearization_function, tvlqr.fast_linearization_function,
+                                                 tvlqr.riccati_chunk_function)}
+    kept = gain_worker.worker_robot(robot)
+    return {"size": {k: v.currsize for k, v in before.items()},
+            "missed": {k: after[k].misses - before[k].misses for k in after},
+            "robot_kept_with_dynamics": kept is not robot and "dynamics" in vars(kept)}
+
+
+def test_gain_worker_warms_up_the_runs_robot_and_nothing_else():
+    """The gain worker as the node starts it (spawned, ``init_worker``), warmed up with the 4-link
+    arm's options (1 kg): its caches hold that robot's linearisation, its compiled Riccati chunk
+    (8 states, its weights) and its dynamics, one entry each, and nothing of the reference arm's
+    hand model; a first segment prepared after it has the reference method's gains to 1e-10."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from purpose_control import gain_worker
+    from purpose_ros import trajectory_cdr
+
+    arm = UrdfArm(shipped_robot("planar4_arm"))
+    options = _options(arm)   # the node's default weights for this arm (test_tracker_node_options_...)
+    q0, qf = MOVES["planar4_arm"]
+    ref = evaluation.quintic_reference(q0 + 0.1 * (qf - q0), 0.3, PAYLOAD_KG, q_start_rad=q0, robot=arm)
+    raw = trajectory_cdr.encode(0, "", arm.joint_names, ref.t_s, ref.q, ref.qd, ref.qdd, ref.u_ff)
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=gain_worker.init_worker) as pool:
+        assert pool.submit(gain_worker.warm_up, options).result(timeout=120) > 0.0
+        caches = pool.submit(_worker_caches, options).result(timeout=60)
+        prepared = pool.submit(gain_worker.prepare_message, raw, options, 7, None).result(timeout=60)
+    assert caches["size"] == {"linearization_function": 1, "fast_linearization_function": 1,
+                              "riccati_chunk_function": 1, "arm_model": 0}, caches
+    assert caches["missed"] == {"linearization_function": 0, "fast_linearization_function": 0,
+                                "riccati_chunk_function": 0}, caches
+    assert caches["robot_kept_with_dynamics"]
+    assert not isinstance(prepared, gain_worker.Rejection), prepared
+    assert prepared.traj_id == 7
+    expected = compute_gains(ref.resample(options.lqr.dt_s), PAYLOAD_KG, options.lqr, arm, method="reference")
+    assert prepared.gains.n_steps == expected.n_steps == 300
+    scale = np.abs(expected.k_lqr).max()
+    np.testing.assert_allclose(prepared.gains.k_lqr, expected.k_lqr, rtol=0.0, atol=1e-10 * scale)
+    np.testing.assert_allclose(prepared.gains.k_hold_lqr, expected.k_hold_lqr, rtol=0.0, atol=1e-10 * scale)
