@@ -10,7 +10,8 @@ feedforward-only vs PD-only on the SEA simulator with +10 % payload), the table 
 process, ``gain_worker.init_worker``), warmed up the way it was until 2026-12-24 (the reference
 arm's linearisation and Riccati chunks, and the chunk of the run's weights) or for the run's
 robot (``gain_worker.warm_up(options)``), then the first and second segment's ``prepare``
-(decode, validation, gains) of a 1.5 s quintic move, 1 kg, for the 4-link arm and the Panda;
+(decode, validation, gains) of a 1.5 s quintic move, 1 kg, for the reference arm (its hand model),
+the 4-link arm and the Panda;
 ``--fresh-cache`` gives each worker an empty compile cache (a machine's first run).
 ``--weights`` (only that): the closed loop of ``tests/test_control_any_robot.py`` with the tracker
 node's default weights of each rule (``default_weights``: torque rating, inertia), the 4-link arm
@@ -128,6 +129,7 @@ def bench_ticks(n_ticks: int) -> list[tuple[str, float, float, float, float, flo
 
 
 FIRST_SEGMENT_MOVES = {  # the moves of tests/test_control_any_robot.py (inside the URDF ranges)
+    "reference_arm": ((0.3, 0.2, 0.2), (1.2, 0.6, 0.4)),   # its hand model, as the node runs it
     "planar4_arm": ((0.3, 0.2, 0.2, 0.1), (1.2, 0.6, 0.4, 0.3)),
     "panda": ((0.0, -0.5, 0.0, -2.0, 0.0, 1.6, 0.5), (0.5, -0.1, -0.3, -1.5, 0.4, 1.3, 1.0)),
 }
@@ -180,8 +182,10 @@ def bench_first_segment(fresh_cache: bool) -> list[tuple[str, str, float, float,
 
     rows = []
     for name, (q0, qf) in FIRST_SEGMENT_MOVES.items():
-        p = replace(TrackerParameters(), robot_urdf=str(ROBOTS_DIR / f"{name}.urdf"),
-                    robot_actuators=str(ROBOTS_DIR / f"{name}.actuators.yaml"), payload_kg=1.0)
+        p = replace(TrackerParameters(), payload_kg=1.0)
+        if name != "reference_arm":
+            p = replace(p, robot_urdf=str(ROBOTS_DIR / f"{name}.urdf"),
+                        robot_actuators=str(ROBOTS_DIR / f"{name}.actuators.yaml"))
         robot = tracker_robot(p)
         options = tracker_options(p, robot)
         ref = quintic_reference(np.array(qf), 1.5, 1.0, q_start_rad=np.array(q0), robot=robot)

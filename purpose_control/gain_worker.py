@@ -9,6 +9,7 @@ rejection. The worker ignores SIGINT (the node shuts it down).
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import struct
@@ -116,7 +117,10 @@ def warm_up(options: TrackerOptions | None = None) -> float:
     t0 = time.perf_counter()
     o = options if options is not None else TrackerOptions()
     o = replace(o, robot=worker_robot(o.robot))
-    ready = prepare_message(warm_up_message(o), o, -1, None)
+    # (a robot whose start pose needs more than its continuous torques is still warmed up: the
+    # torque check is numpy only, nothing to build)
+    rest = replace(o, validation=replace(o.validation, torque_tolerance_nm=math.inf))
+    ready = prepare_message(warm_up_message(o), rest, -1, None)
     if isinstance(ready, Rejection):
         raise GainComputationError(f"the gain worker's warm-up trajectory was rejected: {ready.code}: {ready.message}")
     return time.perf_counter() - t0
