@@ -223,3 +223,17 @@ def test_gain_worker_warms_up_the_runs_robot_and_nothing_else():
     scale = np.abs(expected.k_lqr).max()
     np.testing.assert_allclose(prepared.gains.k_lqr, expected.k_lqr, rtol=0.0, atol=1e-10 * scale)
     np.testing.assert_allclose(prepared.gains.k_hold_lqr, expected.k_hold_lqr, rtol=0.0, atol=1e-10 * scale)
+
+
+def test_gain_worker_warm_up_survives_a_start_pose_beyond_the_continuous_torques():
+    """The Panda with 20 kg at its start pose needs 17.4 Nm on its 12 Nm joint 6: a trajectory at
+    rest there is rejected as it should be, and the warm-up (which prepares exactly that one) still
+    builds the robot's functions instead of failing the worker."""
+    from purpose_control import gain_worker
+
+    arm = UrdfArm(shipped_robot("panda"))
+    options = TrackerOptions(payload_kg=20.0, robot=arm,
+                             lqr=LqrOptions(q_position=(1e5,) * 7, q_velocity=(1e2,) * 7, r_torque=(1.0,) * 7))
+    rejected = gain_worker.prepare_message(gain_worker.warm_up_message(options), options, 1, None)
+    assert isinstance(rejected, gain_worker.Rejection) and rejected.code == "torque_limit", rejected
+    assert gain_worker.warm_up(options) > 0.0
