@@ -1,18 +1,24 @@
 """How far are the plans from the grid-converged optimum of their own cost? (issue 16 item 5)
 
     python bench/bench_near_optimum.py [--tasks strong,blend,fast] [--settings "grid 20;grid 40"]
+                                       [--cases default|"strong:0.1,0.8:0;fast::2"]
+                                       [--reference-quadrature both|auto|knot|collocation]
                                        [--no-reference] [--timing --compiled --runs 3]
 
-For each task (the reference problems) it solves the problem with each setting (``SETTINGS``:
-the default grid 20, the pose terms at the collocation points, grid 40, grid 20 refined to 40)
-and prints the status, duration, the NLP's cost, the same plan's cost with the pose terms
+For each task (the reference problems; ``--cases``: other targets and payloads, ``task:x,y:kg``
+separated by ';', the target empty for fast; "default": ``CASES``) it solves the problem with
+each setting (``SETTINGS``: the default grid 20, the pose terms at the collocation points, grid
+40, grid 20 refined to 40, free interval lengths ``PlannerOptions.free_intervals`` at grid 20
+and 24) and prints the status, duration, the NLP's cost, the same plan's cost with the pose terms
 integrated on its interpolant (``integrated_cost``: 5-point Gauss on 8 pieces of every interval,
 the motion direction the EE velocity's; the torque and duration terms are exact already), the
 gaps to the converged optimum, iterations and solve time. The converged optimum (``--no-reference``
 skips it, minutes): the default plan carried to grid 40 and 80 (resampled, then ``fatrop_refine``;
 IPOPT warm from the same start if that fails), for the knot rule and for the collocation-point
 quadrature; the gaps are to the grid-80 NLP cost of the same quadrature and to the lowest
-integrated cost of the grid-80 plans.
+integrated cost of the grid-80 plans. ``--reference-quadrature auto`` continues only the
+quadrature that matters for the task's integrated cost (blend: collocation, strong and fast:
+knot; their pose terms are a small part, docs/planner.md) to halve the minutes.
 
 ``--timing`` instead times each setting (``--compiled``: fatrop compiled to C, minutes per
 problem structure the first time): the median cold solve over ``--runs`` and the warm re-solves
@@ -42,16 +48,39 @@ from purpose_planner.tasks import PlannerOptions, PlanRequest  # noqa: E402
 from purpose_planner.workspace import radius_normaliser  # noqa: E402
 from purpose_robot.model import arm_model  # noqa: E402
 
-# name: (grid, pose quadrature, refined from grid 20)
-SETTINGS: dict[str, tuple[int, str, bool]] = {
-    "grid 20": (20, "knot", False),
-    "grid 20, collocation": (20, "collocation", False),
-    "grid 40": (40, "knot", False),
-    "grid 40, collocation": (40, "collocation", False),
-    "grid 20 -> 40": (40, "knot", True),
-    "grid 20 -> 40, collocation": (40, "collocation", True),
+FREE = (0.6, 1.2)   # free_intervals (s_min, s_max) of the free settings (1.3-2.0: inaccurate plans)
+# name: (grid, pose quadrature, refined from grid 20, free_intervals)
+SETTINGS: dict[str, tuple[int, str, bool, tuple[float, float] | None]] = {
+    "grid 20": (20, "knot", False, None),
+    "grid 20, collocation": (20, "collocation", False, None),
+    "grid 40": (40, "knot", False, None),
+    "grid 40, collocation": (40, "collocation", False, None),
+    "grid 20 -> 40": (40, "knot", True, None),
+    "grid 20 -> 40, collocation": (40, "collocation", True, None),
+    "grid 20, free": (20, "knot", False, FREE),
+    "grid 24, free": (24, "knot", False, FREE),
+    "grid 20, collocation, free": (20, "collocation", False, FREE),
+    "grid 24, collocation, free": (24, "collocation", False, FREE),
 }
 PIECES = 8          # integrated_cost: Gauss pieces per interval
+# --cases default: other targets and payloads (issue 16 item 5), one payload per target
+CASES = ("strong:0.1,0.8:0;strong:-0.2,0.75:2;strong:0.3,0.6:6;"
+         "blend:0.1,0.8:0;blend:-0.2,0.75:2;blend:0.3,0.6:6;"
+         "fast::0.5;fast::2;fast::4")
+
+
+def parse_cases(text: str) -> list[tuple[str, dict[str, Any]]]:
+    """``task:x,y:kg;...`` -> [(label, PlanRequest fields)] (x,y empty: the task's default target)."""
+    out = []
+    for item in (CASES if text == "default" else text).split(";"):
+        task, target, kg = (item.split(":") + ["", ""])[:3]
+        fields: dict[str, Any] = {"task": task}
+        if target:
+            fields["target_m"] = tuple(float(v) for v in target.split(","))
+        if kg:
+            fields["payload_kg"] = float(kg)
+        out.append((item, fields))
+    return out
 
 
 def subdivided(plan: Plan, factors: tuple[int, int]) -> Plan:
@@ -134,8 +163,8 @@ def integrated_cost(planner: Planner, req: PlanRequest, plan: Plan) -> tuple[flo
     return rest + float(vals @ ws), nlp, nlp - rest
 
 
-def planner_for(quadrature: str, **kw: Any) -> Planner:
-    return Planner(options=PlannerOptions(pose_quadrature=quadrature, **kw))
+def planner_for(quadrature: str, free: tuple[float, float] | None = None, **kw: Any) -> Planner:
+    return Planner(options=PlannerOptions(pose_quadrature=quadrature, free_intervals=free, **kw))
 
 
 def refined(planners: dict[str, Planner], req: PlanRequest, start: Plan) -> Plan:
@@ -147,16 +176,23 @@ def refined(planners: dict[str, Planner], req: PlanRequest, start: Plan) -> Plan
     return plan
 
 
-def solve(setting: str, task: str, cache: dict[str, dict[str, Planner]]) -> Plan:
-    grid, quad, refine = SETTINGS[setting]
+def request(case: dict[str, Any], grid: int) -> PlanRequest:
+    return PlanRequest(**{**case, "grid": grid})
+
+
+def solve(setting: str, case: dict[str, Any], cache: dict[Any, dict[str, Planner]]) -> Plan:
+    grid, quad, refine, free = SETTINGS[setting]
+    if free is not None:
+        planner = cache.setdefault((quad, free), {"cold": planner_for(quad, free)})["cold"]
+        return planner.plan(request(case, grid))
     planners = cache.setdefault(quad, {
         "cold": planner_for(quad),
         "refine": planner_for(quad, passes=("fatrop_refine",), fallback=None),
         "ipopt": planner_for(quad, passes=("ipopt",), fallback=None, warm_tol=PlannerOptions().tol)})
     if not refine:
-        return planners["cold"].plan(PlanRequest(task=task, grid=grid))
-    coarse = planners["cold"].plan(PlanRequest(task=task, grid=20))
-    plan = refined(planners, PlanRequest(task=task, grid=grid), subdivided(coarse, (grid // 20, 1)))
+        return planners["cold"].plan(request(case, grid))
+    coarse = planners["cold"].plan(request(case, 20))
+    plan = refined(planners, request(case, grid), subdivided(coarse, (grid // 20, 1)))
     plan.passes = [{**p, "solver": "grid 20 " + p["solver"]} for p in coarse.passes] + plan.passes
     plan.iterations += coarse.iterations
     plan.solve_time_s += coarse.solve_time_s
@@ -167,13 +203,13 @@ def passes_text(plan: Plan) -> str:
     return ", ".join(f"{p['solver']}{'' if p['success'] else ' x'} {p['iterations']}" for p in plan.passes)
 
 
-def reference(task: str, quad: str, cache: dict[str, dict[str, Planner]]) -> Plan:
+def reference(case: dict[str, Any], quad: str, cache: dict[Any, dict[str, Planner]]) -> Plan:
     """The continuation of the grid-20 plan to grid 40 and 80."""
-    plan = solve("grid 20" if quad == "knot" else "grid 20, collocation", task, cache)
+    plan = solve("grid 20" if quad == "knot" else "grid 20, collocation", case, cache)
     for grid in (40, 80):
         f = grid // (plan.release_index or len(plan.t) - 1)
-        plan = refined(cache[quad], PlanRequest(task=task, grid=grid), subdivided(plan, (f, 1)))
-        print(f"  reference {task} {quad} grid {grid}: {plan.status}, {plan.duration_s:.3f} s, "
+        plan = refined(cache[quad], request(case, grid), subdivided(plan, (f, 1)))
+        print(f"  reference {case} {quad} grid {grid}: {plan.status}, {plan.duration_s:.3f} s, "
               f"{passes_text(plan)} ({plan.solve_time_s:.1f} s)", flush=True)
     return plan
 
@@ -183,10 +219,10 @@ def timing(args: argparse.Namespace, settings: list[str], tasks: list[str]) -> i
     print("| task | setting | status | cold median s (min) | iterations | warm median s (max), ok | warm iterations |")
     print("|---|---|---|---|---|---|---|")
     for setting in settings:
-        grid, quad, refine = SETTINGS[setting]
+        grid, quad, refine, free = SETTINGS[setting]
         if refine:
             continue
-        planner = planner_for(quad, compiled=args.compiled)
+        planner = planner_for(quad, free, compiled=args.compiled)
         for task in tasks:
             req = PlanRequest(task=task, grid=grid)
             planner.warm_up([req])
@@ -207,6 +243,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", default="strong,blend,fast")
     ap.add_argument("--settings", default=";".join(SETTINGS), help="names of SETTINGS, separated by ';'")
+    ap.add_argument("--cases", default=None, help='"default" (CASES) or task:x,y:kg;... (instead of --tasks)')
+    ap.add_argument("--reference-quadrature", default="both", choices=("both", "auto", "knot", "collocation"),
+                    help="the quadratures continued to grid 80 (auto: blend collocation, else knot)")
     ap.add_argument("--no-reference", action="store_true", help="skip the continuation to grid 80")
     ap.add_argument("--timing", action="store_true", help="time the settings instead (cold, warm)")
     ap.add_argument("--compiled", action="store_true")
@@ -215,32 +254,40 @@ def main() -> int:
     tasks, settings = args.tasks.split(","), args.settings.split(";")
     if args.timing:
         return timing(args, settings, tasks)
-    cache: dict[str, dict[str, Planner]] = {}
-    judge = {quad: planner_for(quad) for quad in ("knot", "collocation")}
+    cache: dict[Any, dict[str, Planner]] = {}
+    judges: dict[Any, Planner] = {}
+
+    def judge(quad: str, free: tuple[float, float] | None = None) -> Planner:
+        """A planner of the plan's own layout (free intervals: its scales) to evaluate its cost."""
+        return judges.setdefault((quad, free), planner_for(quad, free))
+
+    cases = parse_cases(args.cases) if args.cases else [(task, {"task": task}) for task in tasks]
     rows = []
-    for task in tasks:
+    for label, case in cases:
+        task = case["task"]
         ref: dict[str, tuple[float, float]] = {}
+        quads = {"both": ("knot", "collocation"), "knot": ("knot",), "collocation": ("collocation",),
+                 "auto": ("collocation",) if task == "blend" else ("knot",)}[args.reference_quadrature]
         if not args.no_reference:
-            for quad in ("knot", "collocation"):
-                plan = reference(task, quad, cache)
-                req = PlanRequest(task=task, grid=80)
-                integ, nlp, _ = integrated_cost(judge[quad], req, plan)
+            for quad in quads:
+                plan = reference(case, quad, cache)
+                integ, nlp, _ = integrated_cost(judge(quad), request(case, 80), plan)
                 ref[quad] = (nlp, integ)
-                rows.append(f"| {task} | converged (grid 80), {quad} | {plan.status} | {plan.duration_s:.3f} | "
+                rows.append(f"| {label} | converged (grid 80), {quad} | {plan.status} | {plan.duration_s:.3f} | "
                             f"{nlp:.1f} | - | {integ:.1f} | | {plan.iterations} | {plan.solve_time_s:.1f} | "
                             f"{passes_text(plan)} |")
         best_integ = min((v[1] for v in ref.values()), default=float("nan"))
         for setting in settings:
-            grid, quad, _ = SETTINGS[setting]
-            plan = solve(setting, task, cache)
-            req = PlanRequest(task=task, grid=grid)
-            integ, nlp, _ = integrated_cost(judge[quad], req, plan) if plan.ok else (float("nan"),) * 3
+            grid, quad, _, free = SETTINGS[setting]
+            plan = solve(setting, case, cache)
+            req = request(case, grid)
+            integ, nlp, _ = integrated_cost(judge(quad, free), req, plan) if plan.ok else (float("nan"),) * 3
             gap = 100 * (nlp / ref[quad][0] - 1) if quad in ref else float("nan")
-            rows.append(f"| {task} | {setting} | {plan.status} | {plan.duration_s:.3f} | {nlp:.1f} | {gap:+.1f} % | "
+            rows.append(f"| {label} | {setting} | {plan.status} | {plan.duration_s:.3f} | {nlp:.1f} | {gap:+.1f} % | "
                         f"{integ:.1f} | {100 * (integ / best_integ - 1):+.1f} % | {plan.iterations} | "
                         f"{plan.solve_time_s:.1f} | {passes_text(plan)} |")
             print(rows[-1], flush=True)
-    print("\n| task | setting | status | duration s | NLP cost | vs converged NLP (same quadrature) "
+    print("\n| case | setting | status | duration s | NLP cost | vs converged NLP (same quadrature) "
           "| integrated cost | vs lowest converged integrated | iterations | solve s | passes |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))

@@ -62,6 +62,12 @@ same regulariser); the knot rule is exploited between knots on blend (its defaul
 terms integrated on the interpolant are 23 % above the NLP's sum; docs/planner.md, "Plans near
 the optimum").
 
+``options.free_intervals = (s_min, s_max)`` (off by default: the NLP of before, bit for bit) frees
+the interval lengths: h_k = (T_p / N_p) s_k, the scale s_k one more control of stage k in
+[s_min, s_max] and its running sum sigma_k one more state, fixed to 0 at the start and to the
+intervals so far at each phase's end (so sum s_k = N_p and the phase still lasts T_p). w then
+ends with S (N,) and Sigma (N + 1,).
+
 The solvers see the NLP stage by stage (see ``build_transcription``), the layout fatrop's
 Riccati-based linear algebra exploits; the planner works in the layout below and converts at
 the solver boundary (``Transcription.to_nlp`` / ``from_nlp``).
@@ -182,6 +188,7 @@ class Transcription:
     n_joints: int = 3                  # joints of the robot (q has n_joints entries, x = [q, qd] 2 n_joints)
     dims: int = 2                      # task-space dimensions: 2 planar (x, y), 3 spatial (x, y, z)
     external_force: bool = False       # J(q)' F_ext in the dynamics, F_ext the last ``dims`` parameters
+    free_intervals: tuple[float, float] | None = None   # (s_min, s_max) of h_k = (T_p / N_p) s_k; None: equal
 
     def __post_init__(self) -> None:
         if not self.phase_grid:
@@ -212,14 +219,29 @@ class Transcription:
         """Phase of interval k."""
         return int(np.searchsorted(np.cumsum(self.phase_grid), k, side="right"))
 
-    def knot_times(self, durations: np.ndarray) -> np.ndarray:
-        """(N + 1,) knot times of the phases' durations (equal intervals within each phase)."""
+    def knot_times(self, durations: np.ndarray, s: np.ndarray | None = None) -> np.ndarray:
+        """(N + 1,) knot times of the phases' durations (equal intervals within each phase, or with
+        free intervals the scales ``s`` (N,): h_k = (T_p / N_p) s_k)."""
         t = [np.zeros(1)]
         start = 0.0
+        k0 = 0
         for n, T in zip(self.phase_grid, np.atleast_1d(durations), strict=True):
-            t.append(start + np.linspace(0.0, float(T), n + 1)[1:])
+            if s is None:
+                t.append(start + np.linspace(0.0, float(T), n + 1)[1:])
+            else:
+                t.append(start + float(T) / n * np.cumsum(np.asarray(s, dtype=float)[k0:k0 + n]))
             start += float(T)
+            k0 += n
         return np.concatenate(t)
+
+    def interval_scales(self, t: np.ndarray) -> np.ndarray:
+        """(N,) s_k of knot times ``t`` (N + 1,): each interval over its phase's mean, (T_p / N_p)."""
+        h = np.diff(np.asarray(t, dtype=float))
+        s, k0 = np.empty(len(h)), 0
+        for n in self.phase_grid:
+            s[k0:k0 + n] = h[k0:k0 + n] * n / h[k0:k0 + n].sum()
+            k0 += n
+        return s
 
     def to_nlp(self, w: np.ndarray) -> np.ndarray:
         """The planner's layout w -> the solver's stage-wise z (the durations copied per stage)."""
@@ -255,32 +277,47 @@ class Transcription:
 
     # --- layout of w ---------------------------------------------------------------
     def index(self) -> dict[str, Any]:
-        return _layout(self.grid, self.degree, self.n_phases, self.n_torque_knots, self.n_joints)
+        return _layout(self.grid, self.degree, self.n_phases, self.n_torque_knots, self.n_joints,
+                       self.free_intervals is not None)
 
     def unpack(self, w: np.ndarray) -> dict[str, Any]:
         ix = self.index()
         N, d, n = self.grid, self.degree, self.n_joints
         T = np.asarray(w[ix["T"]:ix["X"]], dtype=float)
-        return {
+        parts = {
             "T": float(T.sum()),
             "durations": T,
             "X": w[ix["X"]:ix["Xc"]].reshape(N + 1, 2 * n),
             "Xc": w[ix["Xc"]:ix["U"]].reshape(N, d, 2 * n),
-            "Ubar": w[ix["U"]:ix["end"]].reshape(self.n_torque_knots, n),
+            "Ubar": w[ix["U"]:ix["U"] + self.n_torque_knots * n].reshape(self.n_torque_knots, n),
         }
+        if self.free_intervals is not None:
+            parts["s"] = np.asarray(w[ix["S"]:ix["S"] + N], dtype=float)
+        return parts
 
-    def pack(self, T: float | np.ndarray, X: np.ndarray, Xc: np.ndarray, Ubar: np.ndarray) -> np.ndarray:
+    def pack(self, T: float | np.ndarray, X: np.ndarray, Xc: np.ndarray, Ubar: np.ndarray,
+             s: np.ndarray | None = None) -> np.ndarray:
         """w from the phases' durations (a number: one duration for every phase), the knots, the
-        collocation values and the torques (n_torque_knots, n_joints)."""
+        collocation values and the torques (n_torque_knots, n_joints); with free intervals also
+        their scales ``s`` (N,; None: equal intervals) and their running sums."""
         durations = np.broadcast_to(np.asarray(T, dtype=float).ravel(), (self.n_phases,))
-        return np.concatenate([durations, np.ravel(X), np.ravel(Xc), np.ravel(Ubar)])
+        parts = [durations, np.ravel(X), np.ravel(Xc), np.ravel(Ubar)]
+        if self.free_intervals is not None:
+            scales = np.ones(self.grid) if s is None else np.asarray(s, dtype=float).ravel()
+            parts += [scales, np.concatenate([[0.0], np.cumsum(scales)])]
+        return np.concatenate(parts)
 
 
-def _layout(N: int, d: int, n_phases: int, n_uk: int, n: int = 3) -> dict[str, int]:
+def _layout(N: int, d: int, n_phases: int, n_uk: int, n: int = 3, free: bool = False) -> dict[str, int]:
+    """Offsets in w; with free intervals (``free``) the scales S (N) and their running sums Sigma
+    (N + 1) follow the torques."""
     i_X = n_phases
     i_Xc = i_X + (N + 1) * 2 * n
     i_U = i_Xc + N * d * 2 * n
-    return {"T": 0, "X": i_X, "Xc": i_Xc, "U": i_U, "end": i_U + n_uk * n}
+    i_S = i_U + n_uk * n
+    if not free:
+        return {"T": 0, "X": i_X, "Xc": i_Xc, "U": i_U, "end": i_S}
+    return {"T": 0, "X": i_X, "Xc": i_Xc, "U": i_U, "S": i_S, "Sigma": i_S + N, "end": i_S + 2 * N + 1}
 
 
 EXPAND = True
@@ -389,6 +426,14 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         for ph in phases:
             if ph.kind not in PHASE_KINDS or ph.end not in PHASE_ENDS or ph.grid < 1:
                 raise ValueError(f"bad phase {ph}")
+    free = options.free_intervals is not None
+    if free:
+        lo_s, hi_s = options.free_intervals   # type: ignore[misc]
+        if not 0.0 < lo_s <= 1.0 <= hi_s:
+            raise ValueError(f"free_intervals (s_min, s_max) need 0 < s_min <= 1 <= s_max, "
+                             f"got {options.free_intervals}")
+        if phases is not None:
+            raise ValueError("free_intervals is not available with phases")
     n = robot.n_joints
     D = task_dims(robot)
     spatial = is_spatial(robot)
@@ -481,14 +526,17 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     # ubar the torque at the interval's end (linear) or on the interval (constant). The motion
     # direction v_m points from the knot to the polynomial's end, which equals the next knot at
     # any feasible point.
+    # Free intervals (options.free_intervals): the scale s_k of the interval's length is one more
+    # control, h_k = (T_p / N_p) s_k, and its running sum sigma_k one more state (sigma_k+1 =
+    # sigma_k + s_k; its bounds fix sigma at each phase's end, so sum s_k = N_p).
     n2 = 2 * n
-    nx = n2 + P + (n if linear else 0)
-    nu = n2 * d + n
+    nx = n2 + P + (n if linear else 0) + (1 if free else 0)
+    nu = n2 * d + n + (1 if free else 0)
     xk = ca.SX.sym("xk", nx)
     uk = ca.SX.sym("uk", nu)
     q_k = xk[0:n2]
     xc = ca.reshape(uk[: n2 * d], n2, d)
-    ub1 = uk[n2 * d:]
+    ub1 = uk[n2 * d:n2 * d + n] if free else uk[n2 * d:]
     ub0 = xk[n2 + P: n2 + P + n] if linear else ub1
     normaliser: Any = None
     if "blend" in kinds:
@@ -519,6 +567,8 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     n_env = 2 * n * (d + 1)
     for p in range(P):
         h = xk[n2 + p] / phase_grid[p]
+        if free:
+            h = h * uk[nu - 1]
         W = slot(p)
         R_u, R_pf, R_pv = W["R_u"], W["R_pf"], W["R_pv"]
         u0, u1 = ub0 * u_max, ub1 * u_max
@@ -600,7 +650,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
                     cost += weight * w_f * ca.dot(ub, ub) * mp.inv_beta(Jq, fdir) * beta_max
         path += [sum(to_bernstein[k, r] * pts[r] for r in range(d + 1)) for k in range(d - 1)]
         path += env
-        nxt = [x_end, xk[n2:n2 + P]] + ([ub1] if linear else [])
+        nxt = [x_end, xk[n2:n2 + P]] + ([ub1] if linear else []) + ([xk[nx - 1] + uk[nu - 1]] if free else [])
         stages.append(ca.Function(f"stage{p}", [xk, uk, par], [ca.vertcat(*nxt), ca.vertcat(*path), cost]))
 
     # --- the NLP, stage by stage: [x_0, u_0, x_1, u_1, ..., x_N] and, per stage, the
@@ -732,13 +782,13 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     solvers: dict[str, Any] = {}
     funcs = {"g": ca.Function("g", [z, pm], [g]), "f": ca.Function("f", [z, pm], [f / OBJECTIVE_SCALE])}
     n_uk = N + 1 if linear else N
-    lay = _layout(N, d, P, n_uk, n)
+    lay = _layout(N, d, P, n_uk, n, free)
     return Transcription(task, N, d, fixed_final_pose, tau, solvers, lay["end"],
                          np.array(lbg), np.array(ubg), funcs, options, nlp,
                          {"N": N, "nx": [nx] * (N + 1), "nu": [nu] * N + [0], "ng": ng,
                           "equality": np.array(equality)},
-                         _nlp_order(N, d, P, linear, n), options.torque_interpolation, phase_grid, force_margin,
-                         direction, magnitude, phases, n, D, external_force)
+                         _nlp_order(N, d, P, linear, n, free), options.torque_interpolation, phase_grid, force_margin,
+                         direction, magnitude, phases, n, D, external_force, options.free_intervals)
 
 
 def slot_index_rt(pm: Any, phases: tuple[PhaseSpec, ...], p: int) -> Any:
@@ -747,9 +797,9 @@ def slot_index_rt(pm: Any, phases: tuple[PhaseSpec, ...], p: int) -> Any:
     return pm[PHASE_PAR0 + PHASE_NPAR * (p if ph.weights_of is None else ph.weights_of)]
 
 
-def _nlp_order(N: int, d: int, P: int, linear: bool, n: int = 3) -> np.ndarray:
+def _nlp_order(N: int, d: int, P: int, linear: bool, n: int = 3, free: bool = False) -> np.ndarray:
     """z[i] = w[order[i]]: the solver's stage-wise vector z from the planner's layout w."""
-    lay = _layout(N, d, P, N + 1 if linear else N, n)
+    lay = _layout(N, d, P, N + 1 if linear else N, n, free)
     i_X, i_Xc, i_U = lay["X"], lay["Xc"], lay["U"]
     n2 = 2 * n
     order: list[int] = []
@@ -757,10 +807,14 @@ def _nlp_order(N: int, d: int, P: int, linear: bool, n: int = 3) -> np.ndarray:
         order += list(range(i_X + n2 * k, i_X + n2 * k + n2)) + list(range(P))    # q, qd, durations
         if linear:
             order += list(range(i_U + n * k, i_U + n * k + n))                # knot torque
+        if free:
+            order.append(lay["Sigma"] + k)                                     # running sum of the scales
         if k < N:
             order += list(range(i_Xc + n2 * d * k, i_Xc + n2 * d * (k + 1)))   # d points x 2n
             j = k + 1 if linear else k
             order += list(range(i_U + n * j, i_U + n * j + n))
+            if free:
+                order.append(lay["S"] + k)                                     # the interval's scale
     return np.array(order)
 
 
@@ -812,6 +866,14 @@ def bounds(tr: Transcription, robot: Arm, start_q: np.ndarray, final_q: np.ndarr
     T_hi = [max_duration_s] + [tr.options.brake_duration_s[1]] * (tr.n_phases - 1)
     lbw = tr.pack(np.array(T_lo), Xlo, Xclo, Ulo)
     ubw = tr.pack(np.array(T_hi), Xhi, Xchi, Uhi)
+    if tr.free_intervals is not None:
+        # the scales within (s_min, s_max); their running sum starts at 0 and is N_1 + .. + N_p at
+        # the end of phase p (so every phase's scales sum to its intervals)
+        ix = tr.index()
+        lbw[ix["S"]:ix["S"] + N], ubw[ix["S"]:ix["S"] + N] = tr.free_intervals
+        lbw[ix["Sigma"]:ix["end"]], ubw[ix["Sigma"]:ix["end"]] = 0.0, float(N)
+        for k in (0, *tr.phase_end_knots):
+            lbw[ix["Sigma"] + k] = ubw[ix["Sigma"] + k] = float(k)
     return lbw, ubw
 
 

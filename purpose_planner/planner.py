@@ -95,6 +95,10 @@ COARSE_GRID = 20
 # restart from grid 20 (docs/planner.md, "Fine grids"). The restart's fatrop_refine shares the cap.
 FINE_MAX_ITER_BASE = 100
 FINE_MAX_ITER_PER_INTERVAL = 2
+# options.free_intervals: the free-interval step's warm pass (from the equal-interval plan) stops
+# after this many iterations, not options.warm_max_iter (60): fast and blend's free steps hit 60
+# unconverged (docs/planner.md, "Plans near the optimum").
+FREE_WARM_MAX_ITER = 150
 
 
 @dataclass
@@ -105,6 +109,7 @@ class Planner:
     options: PlannerOptions = field(default_factory=PlannerOptions)
     _cache: dict[tuple[Any, ...], Transcription] = field(default_factory=dict, repr=False)
     _limit_where: str = field(default="", repr=False)
+    _equal: Planner | None = field(default=None, repr=False)   # free_intervals: the equal-interval step's
     progress: Any = None   # a purpose_planner.progress.SolverProgress: runs each pass (CLI)
 
     def __post_init__(self) -> None:
@@ -117,8 +122,12 @@ class Planner:
         their solver passes (with ``warm_start_pass`` also the warm re-solve's); s."""
         t0 = time.perf_counter()
         names = list(self.options.passes)
+        if self.options.free_intervals is not None:    # cold: equal intervals, then free ones warm
+            self._equal_intervals().warm_up(requests, warm_start_pass)
+            names = [names[0] + "_warm"] if names[0] in ("fatrop", "ipopt") else names
         if warm_start_pass and names[0] in ("fatrop", "ipopt"):
             names.append(names[0] + "_warm")
+        names = list(dict.fromkeys(names))
         for req in requests or [PlanRequest(task=t) for t in ("strong", "fast", "blend")]:
             tr = self._transcription(req.validated(self.robot))
             for name in names:
@@ -128,10 +137,55 @@ class Planner:
     def plan(self, request: PlanRequest, warm_start: Plan | None = None) -> Plan:
         """Solve ``request``.
 
+        With ``options.free_intervals`` a cold solve is two: the request on equal intervals (the
+        default NLP), then on free intervals warm from that plan (cold from the guess, free
+        intervals ended at worse optima or inaccurate plans: docs/planner.md, "Plans near the
+        optimum"); where the second fails or costs more, the equal-interval plan is returned.
+
         Raises:
             InvalidRequest: a malformed or out-of-range field (the message names it).
             InfeasibleTarget: the target is out of reach.
         """
+        if self.options.free_intervals is not None and warm_start is None and request.phases is None:
+            return self._plan_free_intervals(request)
+        return self._plan(request, warm_start)
+
+    def _equal_intervals(self) -> Planner:
+        """The planner of the same options on equal intervals (the free-interval solve's first step)."""
+        if self._equal is None:
+            self._equal = Planner(self.robot, dataclasses.replace(self.options, free_intervals=None),
+                                  progress=self.progress)
+        return self._equal
+
+    def _plan_free_intervals(self, request: PlanRequest) -> Plan:
+        """Equal intervals cold, then free intervals warm from that plan (no cold retry: the
+        equal-interval plan stands where the free one fails)."""
+        tr = self._transcription(request.validated(self.robot))    # (a bad option raises here, first)
+        tr.solver(self.options.passes[0] + "_warm")
+        first = self._equal_intervals().plan(request)
+        first.passes = [{**p, "solver": "equal " + p["solver"]} for p in first.passes]
+        if not first.ok:
+            return first
+        plan = self._plan(request, first, cold_retry=False)
+
+        def cost(p: Plan) -> float:
+            return next(x["objective"] for x in reversed(p.passes) if x["success"])
+
+        if not plan.ok or cost(plan) > cost(first):
+            first.passes += [{**p, "status": f"{p['status']}; not taken ({plan.status})", "success": False}
+                             for p in plan.passes]
+            first.iterations = sum(p["iterations"] for p in first.passes)
+            first.solve_time_s += plan.solve_time_s
+            return first
+        plan.passes = first.passes + plan.passes
+        plan.iterations += first.iterations
+        plan.solve_time_s += first.solve_time_s
+        plan.warm_started = False
+        return plan
+
+    def _plan(self, request: PlanRequest, warm_start: Plan | None = None, cold_retry: bool = True) -> Plan:
+        """:meth:`plan` on this planner's transcription; ``cold_retry`` False: a warm pass that
+        fails is not followed by the cold pass, its retries and the fallback."""
         req = request.validated(self.robot)
         tr = self._transcription(req)
         final_q = self._final_pose(req) if tr.fixed_final_pose else None
@@ -176,6 +230,8 @@ class Planner:
                 attempts += [(retry, guess) for retry in FATROP_RETRIES]
             if i == 0 and fallback and fallback not in (name, first):
                 attempts.append((fallback, guess))
+            if not cold_retry and warm_start is not None and unusable is None:
+                attempts = attempts[:1]              # (the free-interval step: the equal plan stands)
             for solver_name, start in attempts:
                 if solver_name != name and best_ok:
                     break
@@ -324,6 +380,8 @@ class Planner:
                 task, grid, degree, fixed = key[:4]
                 margin = None if req.force_margin_m is None else "path" if req.force_margin_on_path else "end"
                 options = self.options
+                if options.free_intervals is not None:
+                    options = dataclasses.replace(options, warm_max_iter=max(options.warm_max_iter, FREE_WARM_MAX_ITER))
                 if grid > COARSE_GRID:     # a fine grid's stalling cold pass stops early (FINE_MAX_ITER_*)
                     options = dataclasses.replace(options, fatrop_max_iter=min(
                         options.fatrop_max_iter, FINE_MAX_ITER_BASE + FINE_MAX_ITER_PER_INTERVAL * grid))
@@ -491,6 +549,8 @@ class Planner:
             durations = np.array([T1, plan.duration_s - T1])
         else:
             durations = np.array([plan.duration_s])
+        if tr.free_intervals is not None:    # the plan's own interval lengths (equal: all 1)
+            return tr.pack(durations, X, Xc, Ubar, tr.interval_scales(plan.t))
         return tr.pack(durations, X, Xc, Ubar)
 
     def _violation(self, tr: Transcription, w: np.ndarray, par: np.ndarray,
@@ -508,7 +568,7 @@ class Planner:
         T = parts["durations"]
         X, Xc = parts["X"], parts["Xc"]
         u = parts["Ubar"] * self.robot.u_max
-        t = tr.knot_times(T)
+        t = tr.knot_times(T, parts.get("s"))
         n = tr.n_joints
         colloc = np.concatenate([X[:-1, None, :], Xc], axis=1)        # (N, d+1, 2n)
         plan = Plan(

@@ -150,6 +150,12 @@ class PlannerOptions:
             plan's pose terms integrated on its interpolant are 23 % above their knot sum);
             "collocation" plans blend 15 % lower in the integrated cost, in fewer iterations
             (docs/planner.md, "Plans near the optimum").
+        free_intervals: free interval lengths, (s_min, s_max): interval k of a phase of N_p
+            intervals and duration T_p lasts h_k = (T_p / N_p) s_k, s_k a decision variable in
+            [s_min, s_max] with sum s_k = N_p (so the duration stays T_p): the solver places the
+            knots (the linear torque's pieces) where they lower the cost. None (default): equal
+            intervals, the NLP of before bit for bit. Not with phases; the re-planning keeps
+            equal intervals (docs/planner.md, "Plans near the optimum").
     """
 
     degree: int = 5
@@ -180,6 +186,7 @@ class PlannerOptions:
     brake_duration_s: tuple[float, float] = (0.1, 1.0)
     end_torque_weight: float = 1e4
     pose_quadrature: str = "knot"
+    free_intervals: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
