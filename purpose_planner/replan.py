@@ -49,6 +49,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from purpose_planner.arm import is_spatial
 from purpose_planner.collocation import OBJECTIVE_SCALE, Transcription, bounds, state_box
 from purpose_planner.manipulability import fk_np, jacobian_np
 from purpose_planner.plan import Plan
@@ -230,7 +231,7 @@ def shifted_guess(tr: Transcription, plan: Plan, t_from: float, duration_s: floa
     kn = plan.sample_many(t_knots)
     co = plan.sample_many(t_col)
     X = np.hstack([kn["q"], kn["qd"] * scale])
-    Xc = np.concatenate([co["q"], co["qd"] * scale], axis=1).reshape(N, d, 6)
+    Xc = np.concatenate([co["q"], co["qd"] * scale], axis=1).reshape(N, d, 2 * tr.n_joints)
     # the start's offset fades out along the horizon (the error the tracker removes)
     offset = x0 - X[0]
     X = X + (1.0 - s_knots)[:, None] * offset
@@ -243,17 +244,21 @@ def shifted_guess(tr: Transcription, plan: Plan, t_from: float, duration_s: floa
 
 
 def strong_pose_at(robot: Any, target_m: np.ndarray, q_ref: np.ndarray, force_dir: np.ndarray) -> np.ndarray | None:
-    """A pose reaching ``target_m`` near ``q_ref``, the one of a few elbow seeds that needs the
-    least normalised joint torque to hold a unit force along ``force_dir`` (None: none reached)."""
+    """A pose reaching ``target_m`` near ``q_ref`` (a planar arm of any number of joints), the one
+    of a few elbow seeds (joints 2.. bent by +-0.3 rad: all one way, all the other, alternating
+    both ways) that needs the least normalised joint torque to hold a unit force along
+    ``force_dir`` (None: none reached)."""
     L = robot.lengths_m
+    n = len(L)
+    alt = (-1.0) ** np.arange(n - 1)
     best: tuple[float, np.ndarray] | None = None
-    for bend in ((0.0, 0.3, 0.3), (0.0, -0.3, -0.3), (0.0, 0.3, -0.3), (0.0, -0.3, 0.3)):
-        q = np.asarray(q_ref, float) + np.asarray(bend)
+    for signs in (np.ones(n - 1), -np.ones(n - 1), alt, -alt):
+        q = np.asarray(q_ref, float) + np.r_[0.0, 0.3 * signs]
         for _ in range(60):  # damped least squares, pulled towards q_ref in the null space
             J = jacobian_np(q, L)[0]
             e = np.asarray(target_m, float) - fk_np(q, L)[0]
             dq = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(2), e)
-            null = np.eye(3) - np.linalg.pinv(J) @ J
+            null = np.eye(n) - np.linalg.pinv(J) @ J
             q = q + dq + 0.1 * null @ (np.asarray(q_ref, float) - q)
         q = np.clip(q, robot.q_min, robot.q_max)
         if np.linalg.norm(fk_np(q, L)[0] - target_m) > 1e-5:
@@ -270,7 +275,8 @@ def retarget_guess(tr: Transcription, w: np.ndarray, q_end: np.ndarray) -> np.nd
     parts = tr.unpack(w)
     X, Xc = parts["X"].copy(), parts["Xc"].copy()
     N = tr.grid
-    off = np.r_[np.asarray(q_end, float) - X[-1, :3], np.zeros(3)]
+    n = tr.n_joints
+    off = np.r_[np.asarray(q_end, float) - X[-1, :n], np.zeros(n)]
     s_k = np.arange(N + 1) / N
     s_c = (np.arange(N)[:, None] + tr.tau[None, 1:]) / N
     X = X + (3 * s_k**2 - 2 * s_k**3)[:, None] * off
@@ -312,7 +318,7 @@ class CondensedRti:
         S = tr.structure
         N = int(S["N"])
         nx, nu = int(S["nx"][0]), int(S["nu"][0])
-        n_q = int(getattr(tr, "n_joints", 3))
+        n_q = tr.n_joints
         nc = 2 * n_q * tr.degree
         ng = [int(v) for v in S["ng"]]
         if tr.phases is not None:
@@ -614,7 +620,7 @@ def shift_multipliers(tr: Transcription, j: int, lam_x: np.ndarray, lam_g: np.nd
     lx, lg = np.array(lam_x[c:], float), np.array(lam_g[r:], float)
     if j > 0:
         lx[:nx] += lam_g[r - nx - ngs: r - ngs]
-        lx[6:6 + tr.n_phases] = 0.0
+        lx[2 * tr.n_joints:2 * tr.n_joints + tr.n_phases] = 0.0
     tail = np.zeros(len(tr.lbg) - n_stage_rows)
     old_tail = lg[n_stage_rows:]
     if len(old_tail) == len(tail):
@@ -702,7 +708,7 @@ def with_force_share(tr: Transcription, w: np.ndarray, plan: Plan, req: PlanRequ
     parts = tr.unpack(w)
     U = parts["Ubar"].copy()
     k = np.arange(1, len(U))
-    J = jacobian_np(parts["X"][k, :3], robot.lengths_m)          # (knots, 2, 3)
+    J = jacobian_np(parts["X"][k, :tr.n_joints], robot.lengths_m)          # (knots, 2, n)
     U[k] -= np.einsum("kij,i->kj", J, delta) / robot.u_max
     return tr.pack(parts["durations"], parts["X"], parts["Xc"], np.clip(U, -1.0, 1.0))
 
@@ -722,6 +728,10 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     measured one. ``full``: a converged re-solve whatever the method, ``fallback_lead_s`` ahead.
     Never raises for a failed solve (``ok`` False)."""
     t_wall = time.perf_counter()
+    if is_spatial(planner.robot):
+        return ReplanResult(False, None, state_stamp_s + options.lead_s, state_stamp_s,
+                            status="unsupported: re-planning is for planar arms (a spatial arm's guesses, IK and "
+                                   "force share are not written for 3-D)", total_s=time.perf_counter() - t_wall)
     fast = base.task == "fast"
     if fast and options.method == "full":
         return ReplanResult(False, None, state_stamp_s + options.lead_s, state_stamp_s,
@@ -762,15 +772,16 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     ref_splice = old.sample(old.t[0] + t_rel)
     err = np.r_[np.asarray(q_meas, float) - ref_meas[0], np.asarray(qd_meas, float) - ref_meas[1]]
     x0 = np.r_[ref_splice[0], ref_splice[1]] + err
-    robot: Any = planner.robot   # (the planar arm's lengths_m below)
+    robot: Any = planner.robot   # (a planar arm's lengths_m below)
+    nq = robot.n_joints
     # the start must be inside the NLP's box (the encoders' error at a range bound)
-    x0[:3] = np.clip(x0[:3], robot.q_min, robot.q_max)
+    x0[:nq] = np.clip(x0[:nq], robot.q_min, robot.q_max)
     # rti: the iterate's remaining intervals (a shrinking horizon on its grid; the fast task's
     # throw intervals to the release, its braking phase after it); full: the task's grid over the
     # remaining time (one solver per structure, not one per grid: fatrop's build is
     # 1-7 s a grid)
     grid = n_left if method == "rti" else int(base.grid)
-    kw: dict[str, Any] = {"start_q_rad": tuple(float(v) for v in x0[:3]), "grid": grid}
+    kw: dict[str, Any] = {"start_q_rad": tuple(float(v) for v in x0[:nq]), "grid": grid}
     if target_m is not None:
         kw["target_m"] = (float(target_m[0]), float(target_m[1]))
     if payload_kg is not None:
@@ -789,12 +800,12 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     final_q = planner._final_pose(req) if tr.fixed_final_pose else None
     T_lo = max(MIN_DURATION_S, DURATION_RANGE[0] * remaining)
     T_hi = max(T_lo, DURATION_RANGE[1] * remaining)
-    lbw, ubw = bounds(tr, robot, x0[:3], final_q, T_lo, T_hi, req.payload)
+    lbw, ubw = bounds(tr, robot, x0[:nq], final_q, T_lo, T_hi, req.payload)
     ix = tr.index()
     # the start: measured (predicted) position and speed, speed inside the box
     box_lo, box_hi = state_box(robot, tr.options)
-    x0[3:] = np.clip(x0[3:], box_lo[3:], box_hi[3:])
-    lbw[ix["X"]:ix["X"] + 6] = ubw[ix["X"]:ix["X"] + 6] = x0
+    x0[nq:] = np.clip(x0[nq:], box_lo[nq:], box_hi[nq:])
+    lbw[ix["X"]:ix["X"] + 2 * nq] = ubw[ix["X"]:ix["X"] + 2 * nq] = x0
     # the first knot torque: the in-force plan's feedforward at the splice. A full solve moves it
     # within U0_BAND_NM (a start on a speed cap with the torque fixed and a few mrad of error is
     # infeasible: the gravity torque of the error accelerates it over the cap). A real-time
@@ -803,12 +814,12 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     # the step is taken again with the band ``rti_u0_band_nm`` (freed entirely: 0.54 moved).
     u0_bar = np.clip(ref_splice[3] / robot.u_max, -1.0, 1.0)
     band = (U0_BAND_NM if method == "full" else 0.0) / robot.u_max
-    lbw[ix["U"]:ix["U"] + 3] = np.clip(u0_bar - band, -1.0, 1.0)
-    ubw[ix["U"]:ix["U"] + 3] = np.clip(u0_bar + band, -1.0, 1.0)
+    lbw[ix["U"]:ix["U"] + nq] = np.clip(u0_bar - band, -1.0, 1.0)
+    ubw[ix["U"]:ix["U"] + nq] = np.clip(u0_bar + band, -1.0, 1.0)
     lbw_band, ubw_band = lbw.copy(), ubw.copy()
     rti_band = options.rti_u0_band_nm / robot.u_max
-    lbw_band[ix["U"]:ix["U"] + 3] = np.clip(u0_bar - rti_band, -1.0, 1.0)
-    ubw_band[ix["U"]:ix["U"] + 3] = np.clip(u0_bar + rti_band, -1.0, 1.0)
+    lbw_band[ix["U"]:ix["U"] + nq] = np.clip(u0_bar - rti_band, -1.0, 1.0)
+    ubw_band[ix["U"]:ix["U"] + nq] = np.clip(u0_bar + rti_band, -1.0, 1.0)
     par = planner._parameters(req, tr.external_force)
     if grid == n_left:
         w0 = knot_guess(tr, it.plan, j, x0, robot.u_max)
@@ -935,12 +946,13 @@ def lean_plan(planner: Planner, tr: Transcription, req: PlanRequest, w: np.ndarr
     """The :class:`Plan` of ``w`` without the one-off plan's checks and metrics (status "pending")."""
     parts = tr.unpack(w)
     X, Xc = parts["X"], parts["Xc"]
+    n = tr.n_joints
     u = parts["Ubar"] * planner.robot.u_max
     t = tr.knot_times(parts["durations"])
     colloc = np.concatenate([X[:-1, None, :], Xc], axis=1)
     return Plan(status="pending", message="", task=req.task, payload_kg=req.payload, t=t,
-                q=X[:, :3].copy(), qd=X[:, 3:].copy(),
+                q=X[:, :n].copy(), qd=X[:, n:].copy(),
                 u=u if tr.torque == "linear" else np.vstack([u, u[-1:]]),
-                colloc_tau=tr.tau.copy(), colloc_q=colloc[:, :, :3].copy(), colloc_qd=colloc[:, :, 3:].copy(),
+                colloc_tau=tr.tau.copy(), colloc_q=colloc[:, :, :n].copy(), colloc_qd=colloc[:, :, n:].copy(),
                 request=req.to_dict(), torque_interpolation=tr.torque, release_index=tr.release_knot,
                 metrics={"duration_s": float(t[-1] - t[0])})
