@@ -732,6 +732,10 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
         return ReplanResult(False, None, state_stamp_s + options.lead_s, state_stamp_s,
                             status="unsupported: re-planning is for planar arms (a spatial arm's guesses, IK and "
                                    "force share are not written for 3-D)", total_s=time.perf_counter() - t_wall)
+    if planner.options.free_intervals is not None:
+        return ReplanResult(False, None, state_stamp_s + options.lead_s, state_stamp_s,
+                            status="unsupported: re-planning keeps equal intervals (a planner with free_intervals)",
+                            total_s=time.perf_counter() - t_wall)
     fast = base.task == "fast"
     if fast and options.method == "full":
         return ReplanResult(False, None, state_stamp_s + options.lead_s, state_stamp_s,

@@ -63,3 +63,12 @@ def test_a_spatial_arm_is_refused_by_name() -> None:
     res = rp.replan(planner, PlanRequest(task="strong"), rp.InForce(None, 0.0), 0.0,  # type: ignore[arg-type]
                     np.zeros(7), np.zeros(7), rp.ReplanOptions())
     assert not res.ok and res.status.startswith("unsupported: re-planning is for planar arms")
+
+
+def test_a_planner_with_free_interval_lengths_is_refused_by_name() -> None:
+    from purpose_planner.tasks import PlannerOptions
+
+    planner = Planner(options=PlannerOptions(free_intervals=(0.6, 1.2)))
+    res = rp.replan(planner, PlanRequest(task="strong"), rp.InForce(None, 0.0), 0.0,  # type: ignore[arg-type]
+                    np.zeros(3), np.zeros(3), rp.ReplanOptions())
+    assert not res.ok and res.status.startswith("unsupported: re-planning keeps equal intervals")
