@@ -128,6 +128,21 @@ class Schedule:
         return not self.pending
 
 
+def cdr_string(raw: bytes) -> str:
+    """The text of a serialised ``std_msgs/String`` (CDR as taken raw: 4-byte encapsulation
+    header, uint32 length with the terminating NUL, the bytes).
+
+    Raises:
+        ValueError: not a little- or big-endian CDR string of that length.
+    """
+    if len(raw) < 8 or raw[0] != 0 or raw[1] not in (0, 1):
+        raise ValueError("not a CDR encapsulation header")
+    n = int.from_bytes(raw[4:8], "little" if raw[1] == 1 else "big")
+    if n < 1 or 8 + n > len(raw):
+        raise ValueError(f"CDR string length {n} beyond the {len(raw)} bytes")
+    return raw[8:8 + n - 1].decode("utf-8")
+
+
 def predicted_stamp_s(last_stamp_s: float, last_wall_s: float, wall_now_s: float, rate: float,
                       max_ahead_s: float = 0.05) -> float:
     """The driver's clock now, extrapolated from the last status (stamp at wall time) at ``rate``
@@ -381,8 +396,9 @@ def figures(scenario: Scenario, rec: RunRecord, robot: Any) -> dict[str, Any]:
             "force_direction_measured": d_meas,
             "force_direction_deg_from_down": angle_from_down_deg(d_meas),
             "force_direction_gravity_only": d_grav,
-            "poses_rad": {f"{a:.1f}": samples_at(t, q, [a])[0]["value"]
-                          for a in (0.5, 1.0, 1.5, 2.0, 2.5, 3.0) if len(t) and a <= t[-1]},
+            # (a time outside the recorded states, e.g. their start lost by a starved monitor: none)
+            "poses_rad": {f"{a:.1f}": smp["value"]
+                          for a in (0.5, 1.0, 1.5, 2.0, 2.5, 3.0) for smp in samples_at(t, q, [a])},
         }
     return out
 

@@ -741,6 +741,7 @@ def make_monitor(rclpy: Any) -> Any:
             self.segments: list[dict[str, Any]] = []  # re-planned segments (splice, tag, every 10th point)
             self.diag_history: list[tuple[float, float, float, float]] = []  # stamp, applied fx, fy, payload
             self.scenario_pubs: dict[str, Any] = {}
+            self.scenario_events: Any = None  # the scenario's thread (ScenarioEvents), stopped with the streams
             self.joint_raw: list[bytes] = []
             self.cmd_raw: list[bytes] = []
             self.joint_names: tuple[str, ...] = tuple(JOINT_NAMES)  # the robot's (run_stack --robot)
@@ -759,7 +760,15 @@ def make_monitor(rclpy: Any) -> Any:
             from geometry_msgs.msg import PointStamped, WrenchStamped
             from std_msgs.msg import Float64
 
+            from purpose_ros.fast_io import PolledSubscription
+
             req_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+            # The scenario thread's own reader of the tracker's statuses (ScenarioEvents): it waits
+            # on it and takes them itself, so the execution's start and the driver's clock reach it
+            # without this node's executor (behind the streams and the 440 kB plan, the executor
+            # ran a status 1.0 s after it arrived at load 9.5, docs/replanning.md "Events on time").
+            # Created with the publishers, before the graph starts: matched by the time it is used.
+            self.scenario_status_in = PolledSubscription(self, String, "/tracker/status", status_qos)
             self.scenario_pubs = {
                 "/planner/target": (self.create_publisher(PointStamped, "/planner/target", req_qos), PointStamped),
                 "/sim/external_push": (self.create_publisher(String, "/sim/external_push", req_qos), String),
@@ -821,7 +830,9 @@ def make_monitor(rclpy: Any) -> Any:
                     del raw[:-keep]
 
         def stop_streams(self) -> None:
-            """Stop recording the 1 kHz streams (and the thread taking them)."""
+            """Stop recording the 1 kHz streams (and the thread taking them; and the scenario's)."""
+            if self.scenario_events is not None:
+                self.scenario_events.stop()
             self.record_streams = False
             stop = getattr(self, "_stream_stop", None)
             if stop is not None:
@@ -1643,6 +1654,11 @@ def _run_steps(
     # hide an execution that already started
     n_status_at_request = len(monitor.tracker_status)
     rejected_at_request = _counter(monitor.tracker_last, "rejected")
+    events = None
+    if scenario is not None:  # from the request on: it sees the first executing status itself
+        events = monitor.scenario_events = ScenarioEvents(
+            monitor, scenario, args.sim_speed if args.sim_time and not args.lockstep else 1.0,
+            priority=recorder_priority(args))
     monitor.send(req)
     print(f"sent request {json.dumps(req)}", file=sys.stderr)
     stack.wait_for(
@@ -1701,10 +1717,6 @@ def _run_steps(
     if t0 is not None and ref_t is not None:
         t0 -= ref_t
     exec_wall_limit = max(60.0, 10.0 * T + 30.0)
-    events = None
-    if scenario is not None and t0 is not None:
-        events = ScenarioEvents(monitor, scenario, t0, args.sim_speed if args.sim_time and not args.lockstep
-                                else 1.0)
 
     def holding() -> bool:
         st = state_now()
@@ -1778,36 +1790,109 @@ def _run_steps(
 
 
 class ScenarioEvents:
-    """A thread that publishes a scenario's events at their reference times: the driver's clock is
-    extrapolated from the newest tracker status (50 Hz) at the expected real-time factor, so an
-    event goes out within a few ms of its time; when it reached the simulated arm is read back
-    from the driver's diagnostics (``applied_at_s`` in the summary)."""
+    """A thread that publishes a scenario's events at their reference times (s since the
+    execution's start on the driver's clock).
 
-    def __init__(self, monitor: Any, scenario: Any, t0_s: float, rate: float) -> None:
-        self.monitor, self.t0_s, self.rate = monitor, t0_s, rate
+    Started before the execution, it takes the tracker's statuses from its own reader (the
+    monitor's ``scenario_status_in``, no executor in between) and blocks on it between them: the
+    first ``executing`` status gives the start (``stamp_s - trajectory.t_s``), and the driver's
+    clock now is the newest status's stamp extrapolated from its DDS source timestamp (when the
+    tracker sent it, same host clock) at the expected real-time factor, at most 50 ms ahead. A
+    starved orchestrator thus neither learns the start late from a backlog nor takes an old
+    status for a new one (before: the start by the main thread's 50 ms poll, the clock from when
+    the executor ran the status; docs/replanning.md, "Events on time"). An event due at 0 goes out
+    as soon as the first executing status is taken. When an event reached the simulated arm is
+    read back from the driver's diagnostics (``applied_at_s`` in the summary).
+
+    Args:
+        monitor: the run_stack node (``make_scenario_publishers`` called).
+        scenario: purpose_tools.scenarios.Scenario.
+        rate: the expected real-time factor of the driver's clock.
+        priority: SCHED_FIFO priority of the thread (0: normal scheduling).
+    """
+
+    STATUS_WAIT_S = 0.02  # the longest block on the reader (to see a stop, and a due event between statuses)
+
+    def __init__(self, monitor: Any, scenario: Any, rate: float, priority: int = 0) -> None:
+        self.monitor, self.rate, self.priority = monitor, rate, priority
         self.schedule = _scenarios.Schedule(scenario.events)
         self.sent: list[dict[str, Any]] = []
+        self.t0_s: float | None = None  # the execution's start on the driver's clock
+        self.start_taken_after_s: float | None = None  # first executing status: sent by the tracker -> taken here
+        self.scheduling = "normal scheduling"
+        self.statuses_taken = 0
+        self.stage = "starting"  # where the thread is (a stop with events unsent says it)
+        self._last: tuple[float, float] | None = None  # newest status: (stamp s, its source time s)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="scenario", daemon=True)
         self._thread.start()
 
-    def _run(self) -> None:
-        while not self._stop.wait(0.002) and not self.schedule.done:
-            with self.monitor.lock:
-                last = self.monitor.tracker_status[-1] if self.monitor.tracker_status else None
-            stamp = _status_stamp_s(last[1]) if last else None
-            if last is None or stamp is None:
+    def _take_statuses(self) -> None:
+        """Take every waiting status: the newest stamp and its source time; the start from the
+        first executing one."""
+        sub = self.monitor.scenario_status_in.sub
+        while (r := sub.handle.take_message(sub.msg_type, True)) is not None:
+            raw, info = r
+            self.statuses_taken += 1
+            try:
+                st = json.loads(_scenarios.cdr_string(raw))
+            except ValueError:
                 continue
-            now = _scenarios.predicted_stamp_s(stamp, last[0], time.monotonic(), self.rate)
-            for ev in self.schedule.due(now - self.t0_s):
-                self.monitor.publish_event(ev)
-                self.sent.append({**ev.to_dict(), "sent_at_s": now - self.t0_s})
-                print(f"scenario: {ev.kind} {list(ev.values)} on {ev.topic} at t={now - self.t0_s:.3f} s",
-                      file=sys.stderr)
+            stamp = _status_stamp_s(st)
+            src_ns = info.get("source_timestamp") if isinstance(info, dict) else None
+            if stamp is None or not isinstance(src_ns, int) or src_ns <= 0:
+                continue
+            if self._last is None or stamp >= self._last[0]:
+                self._last = (stamp, 1e-9 * src_ns)
+            if self.t0_s is None and _tracker_state(st) == "executing":
+                ref_t = _reference_time_s(st)
+                self.t0_s = stamp - (ref_t or 0.0)
+                self.start_taken_after_s = time.time() - 1e-9 * src_ns
+
+    def _run(self) -> None:
+        if self.priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0),
+                                      os.sched_param(self.priority))
+                self.scheduling = f"SCHED_FIFO {self.priority}"
+            except (AttributeError, OSError) as exc:
+                self.scheduling = f"SCHED_FIFO {self.priority} refused ({exc})"
+        sub = self.monitor.scenario_status_in
+        while not self._stop.is_set() and not self.schedule.done:
+            self.stage = "taking statuses"
+            self._take_statuses()
+            self.stage = "waiting"
+            if self.t0_s is not None and self._last is not None:
+                now = _scenarios.predicted_stamp_s(self._last[0], self._last[1], time.time(), self.rate)
+                for ev in self.schedule.due(now - self.t0_s):
+                    self.stage = f"publishing {ev.kind}"
+                    self.monitor.publish_event(ev)
+                    wall = time.time()
+                    self.sent.append({**ev.to_dict(), "sent_at_s": now - self.t0_s, "sent_wall_s": wall,
+                                      "start_stamp_s": self.t0_s,
+                                      "status_age_s": wall - self._last[1],
+                                      "start_taken_after_s": self.start_taken_after_s})
+                    print(f"scenario: {ev.kind} {list(ev.values)} on {ev.topic} at t={now - self.t0_s:.3f} s "
+                          f"(the start taken {1e3 * (self.start_taken_after_s or 0.0):.1f} ms after the "
+                          f"tracker sent it; {self.scheduling})", file=sys.stderr)
+                if self.schedule.done:
+                    return
+                # wake for the next due event (driver's time / rate) or the next status
+                left = (self.schedule.pending[0].t_s - (now - self.t0_s)) / max(self.rate, 1e-3)
+                sub.wait(min(max(left, 1e-3), self.STATUS_WAIT_S))
+            else:
+                sub.wait(self.STATUS_WAIT_S)
 
     def stop(self) -> None:
+        if self._stop.is_set():
+            return  # (stopped already: run_stack stops it after the settling and with the streams)
         self._stop.set()
         self._thread.join(timeout=2.0)
+        if self.schedule.pending:
+            print(f"warning: scenario: {len(self.schedule.pending)} event(s) never sent (thread "
+                  f"{'alive' if self._thread.is_alive() else 'ended'}, {self.stage}; {self.statuses_taken} "
+                  f"tracker statuses taken, start {'seen' if self.t0_s is not None else 'not seen'})",
+                  file=sys.stderr)
 
 
 def scenario_record(events: ScenarioEvents, monitor: Any, joints: dict[str, np.ndarray],

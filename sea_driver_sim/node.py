@@ -405,9 +405,12 @@ class SeaDriverNode(Node):
             None if in_process_controller else
             PolledSubscription(self, JointState, "/sea/torque_command", QOS_COMMAND_IN))
         self.create_subscription(String, "/sea/reset", self._on_reset, QOS_REQUEST)
-        self.create_subscription(WrenchStamped, "/sim/external_wrench", self._on_external_wrench, QOS_REQUEST)
-        self.create_subscription(String, "/sim/external_push", self._on_external_push, QOS_REQUEST)
-        self.create_subscription(Float64, "/sim/payload", self._on_sim_payload, QOS_REQUEST)
+        # the simulated world's inputs, with the message info: their log line says how late each
+        # was taken (DDS source timestamp -> this callback; two-argument callbacks, rclpy's
+        # annotation knows only one)
+        self.create_subscription(WrenchStamped, "/sim/external_wrench", self._on_external_wrench, QOS_REQUEST)  # type: ignore[arg-type]
+        self.create_subscription(String, "/sim/external_push", self._on_external_push, QOS_REQUEST)  # type: ignore[arg-type]
+        self.create_subscription(Float64, "/sim/payload", self._on_sim_payload, QOS_REQUEST)  # type: ignore[arg-type]
         # ros2 param set: the live rows of PARAMETERS take effect at once (_apply_live)
         watch_live(self, PARAMETERS, DriverParameters, lambda: self.params, self._apply_live)
         self.get_logger().info(
@@ -550,7 +553,20 @@ class SeaDriverNode(Node):
             self.last_rejection = f"{what}: {exc}"
         self.get_logger().warning(f"rejected {what}: {exc}", throttle_duration_sec=1.0)
 
-    def _on_external_wrench(self, msg: WrenchStamped) -> None:
+    def _sim_input_timing(self, info: Any) -> str:
+        """How late a /sim/* message was taken: its DDS source timestamp (the publisher's wall
+        clock) to its reception by this process, and to now (the callback), ms; the driver's
+        time now."""
+        now_ns = time.time_ns()
+        src = info.get("source_timestamp") if isinstance(info, dict) else None
+        rcv = info.get("received_timestamp") if isinstance(info, dict) else None
+        if not isinstance(src, int) or src <= 0:
+            return ""
+        rcv_ms = f"received {1e-6 * (rcv - src):.1f} ms, " if isinstance(rcv, int) and rcv > 0 else ""
+        return (f" ({rcv_ms}taken {1e-6 * (now_ns - src):.1f} ms after it was sent; "
+                f"driver time {1e-9 * self._state_stamp_ns():.3f} s)")
+
+    def _on_external_wrench(self, msg: WrenchStamped, info: Any) -> None:
         """/sim/external_wrench: the held external force (world frame) from the next step on."""
         f, t = msg.wrench.force, msg.wrench.torque
         try:
@@ -561,9 +577,9 @@ class SeaDriverNode(Node):
         except InvalidSimInput as exc:
             self._sim_input_rejected("external wrench", "external_forces_rejected", exc)
             return
-        self.get_logger().info(f"external force held: {list(force)} N (world frame)")
+        self.get_logger().info(f"external force held: {list(force)} N (world frame){self._sim_input_timing(info)}")
 
-    def _on_external_push(self, msg: String) -> None:
+    def _on_external_push(self, msg: String, info: Any) -> None:
         """/sim/external_push: a force for a duration, on top of the held one."""
         try:
             force, duration_s = parse_push(msg.data, self.sim.ee_dims)
@@ -573,9 +589,9 @@ class SeaDriverNode(Node):
         except InvalidSimInput as exc:
             self._sim_input_rejected("external push", "external_forces_rejected", exc)
             return
-        self.get_logger().info(f"external push: {list(force)} N for {duration_s} s")
+        self.get_logger().info(f"external push: {list(force)} N for {duration_s} s{self._sim_input_timing(info)}")
 
-    def _on_sim_payload(self, msg: Float64) -> None:
+    def _on_sim_payload(self, msg: Float64, info: Any) -> None:
         """/sim/payload: the simulated payload (kg) from the next step on (the hold keeps the
         configured one)."""
         try:
@@ -586,7 +602,7 @@ class SeaDriverNode(Node):
         except InvalidSimInput as exc:
             self._sim_input_rejected("payload", "payload_changes_rejected", exc)
             return
-        self.get_logger().info(f"simulated payload now {payload} kg")
+        self.get_logger().info(f"simulated payload now {payload} kg{self._sim_input_timing(info)}")
 
     # ----------------------------------------------------------------- loop
     def _tick(self) -> None:

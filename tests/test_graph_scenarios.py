@@ -13,7 +13,7 @@
   back to the plan; the summary carries the push's figures.
 - pull planned for from the start (``--scenario pull --force 20 0``, open loop, simulated time
   paced at real time): the first request carries the 20 N, the tracker's fit of the plan is 20 N,
-  and without re-planning the arm ends at the target (0.006-0.03 mm measured; 47 mm when the
+  the pull (due at the start) is on the simulated arm within 0.2 s of it, and without re-planning the arm ends at the target (0.006-0.03 mm measured; 47 mm when the
   first plan is gravity-only, docs/replanning.md). The test took 18.5 s at load 2.3 and 130 s at
   load 4-11 (one run_stack like it 17.5 s at load 1, 31-37 s at load 3-4).
 """
@@ -111,8 +111,13 @@ def test_a_pull_planned_for_from_the_start_ends_at_the_target_without_re_plannin
     fx, fy = s["planned_external_force_n"]                      # as the tracker reads it off the plan
     assert abs(fx - 20.0) < 0.5 and abs(fy) < 0.5
     assert s["replan"]["enabled"] is False and s["replan"]["segments_published"] == 0
-    # the pull was on the arm at the end (at load 11 it reached the arm only 1.75 s into the lift:
-    # the event's timing is not this test's business)
+    # due at the start: sent when run_stack's scenario thread took the first executing status from
+    # its own reader, applied at the driver's next step (diagnostics: 10 ms grid). Measured 16-36 ms
+    # at load 5-6 (before: 30-393 ms, and 1.75 s at load 11, while the arm lifted without it;
+    # docs/replanning.md, "Events on time")
+    (ev,) = s["scenario_figures"]["events"]
+    assert ev["kind"] == "wrench" and ev["applied_at_s"] is not None and ev["applied_at_s"] < 0.2, ev
+    # the pull was on the arm at the end
     est = np.load(tmp_path / "pull.npz")["est_force_n"]
     assert np.allclose(est[-10:].mean(axis=0), [20.0, 0.0], atol=1.5), est[-10:]
     # a gravity-only first plan ends 47 mm off (docs/replanning.md); planned for the pull: at the target

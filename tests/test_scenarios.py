@@ -289,3 +289,89 @@ def test_the_figures_of_a_run_from_its_record(tmp_path: Path) -> None:
         assert int(z["n_segments"]) == 1 and z["seg0_t_s"][0] == pytest.approx(1.2)
         assert z["spliced_at_s"].tolist() == pytest.approx([1.2]) and z["t_s"][0] == pytest.approx(-0.2)
         assert json.loads(str(z["events"]))[0]["kind"] == "push"
+
+
+def test_a_cdr_string_is_read_as_taken_raw() -> None:
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    for text in ("", "x", '{"state": "executing", "stamp_s": 1.5}', "\u00e9" * 5):
+        assert sc.cdr_string(serialize_message(String(data=text))) == text
+    with pytest.raises(ValueError):
+        sc.cdr_string(b"\x00\x01\x00\x00\xff\x00\x00\x00ab")   # a length beyond the bytes
+
+
+EVENTS_DOMAIN_ID = 210  # this file's own: the scenario thread on loopback DDS, in this process
+
+
+def test_the_scenario_thread_sends_at_the_start_without_the_monitors_executor() -> None:
+    """The events' timing must not wait for run_stack's executor (behind the 1 kHz streams and the
+    plan it ran a status 1.0 s late at load 9.5; docs/replanning.md, "Events on time"): nothing
+    spins the monitor here, the thread takes the statuses from its own reader, sends the pull as
+    soon as the first executing status is taken and the push at its time on the tracker's clock."""
+    import threading
+    import time
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from std_msgs.msg import String
+
+    scenario = sc.Scenario("t", "a pull at the start, a push at 0.3 s", (
+        sc.Event(0.0, "/sim/external_wrench", "wrench", (20.0, 0.0)),
+        sc.Event(0.3, "/sim/external_push", "push", (5.0, 0.0, 0.1))))
+    rclpy.init(domain_id=EVENTS_DOMAIN_ID)
+    spinner = None
+    try:
+        monitor = run_stack.make_monitor(rclpy)()
+        monitor.make_scenario_publishers()
+        world = rclpy.create_node("fake_world")  # the tracker's statuses, the driver's inputs
+        got: list[tuple[str, float]] = []
+        world.create_subscription(monitor.scenario_pubs["/sim/external_wrench"][1],
+                                  "/sim/external_wrench", lambda m: got.append(("wrench", time.time())), 10)
+        world.create_subscription(String, "/sim/external_push", lambda m: got.append(("push", time.time())), 10)
+        pub = world.create_publisher(String, "/tracker/status", 50)
+        ex = SingleThreadedExecutor()
+        ex.add_node(world)  # (the monitor is in no executor)
+
+        def spin() -> None:
+            try:
+                ex.spin()
+            except ExternalShutdownException:
+                pass
+
+        spinner = threading.Thread(target=spin, daemon=True)
+        spinner.start()
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not (
+                pub.get_subscription_count() > 0
+                and all(p.get_subscription_count() > 0 for p, _ in monitor.scenario_pubs.values()
+                        if p.topic_name.startswith("/sim/"))):
+            time.sleep(0.01)
+        events = run_stack.ScenarioEvents(monitor, scenario, rate=1.0)
+        clock0 = time.monotonic() - 40.0  # the tracker's clock: 40 s in, rate 1
+        start_stamp, start_wall = None, None
+        end = time.monotonic() + 1.2
+        while time.monotonic() < end:   # statuses at 50 Hz: idle for 0.2 s, then executing
+            stamp = time.monotonic() - clock0
+            st: dict = {"state": "idle", "stamp_s": stamp}
+            if time.monotonic() > end - 1.0:
+                if start_stamp is None:
+                    start_stamp, start_wall = stamp - 0.004, time.time()  # the start 4 ms before
+                st = {"state": "executing", "stamp_s": stamp, "trajectory": {"t_s": stamp - start_stamp}}
+            pub.publish(String(data=json.dumps(st)))
+            time.sleep(0.02)
+        events.stop()
+        assert events.t0_s == pytest.approx(start_stamp, abs=1e-9)
+        assert [k for k, _ in got] == ["wrench", "push"], got
+        assert start_wall is not None
+        wrench_after, push_after = got[0][1] - start_wall, got[1][1] - start_wall
+        # measured: 2-4 ms and 0.30 s (+1-3 ms) at load 5; bounds with margin for a loaded machine
+        assert 0.0 <= wrench_after < 0.1, wrench_after
+        assert 0.29 <= push_after < 0.4, push_after
+        sent = {e["kind"]: e for e in events.sent}
+        assert 0.0 <= sent["wrench"]["sent_at_s"] < 0.1 and 0.3 <= sent["push"]["sent_at_s"] < 0.35, sent
+        assert events.statuses_taken >= 10 and monitor.tracker_status == []   # the executor never ran
+    finally:
+        rclpy.shutdown()
+        if spinner is not None:
+            spinner.join(timeout=5.0)
