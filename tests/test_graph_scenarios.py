@@ -13,9 +13,10 @@
   back to the plan; the summary carries the push's figures.
 - pull planned for from the start (``--scenario pull --force 20 0``, open loop, simulated time
   paced at real time): the first request carries the 20 N, the tracker's fit of the plan is 20 N,
-  the pull (due at the start) is on the simulated arm within 0.2 s of it, and without re-planning the arm ends at the target (0.006-0.03 mm measured; 47 mm when the
-  first plan is gravity-only, docs/replanning.md). The test took 18.5 s at load 2.3 and 130 s at
-  load 4-11 (one run_stack like it 17.5 s at load 1, 31-37 s at load 3-4).
+  the pull (due at the start) is on the simulated arm within 0.2 s of it, and without re-planning
+  the arm ends at the target (0.006-0.03 mm measured; 47 mm when the first plan is gravity-only,
+  docs/replanning.md). The test took 18.5 s at load 2.3 and 130 s at load 4-11 (one run_stack like
+  it 17.5 s at load 1, 31-37 s at load 3-4; 19.1 s at load 2.9 on 2026-12-24 05:40 UTC).
 """
 
 from __future__ import annotations
