@@ -1819,6 +1819,7 @@ class ScenarioEvents:
         self.sent: list[dict[str, Any]] = []
         self.t0_s: float | None = None  # the execution's start on the driver's clock
         self.start_taken_after_s: float | None = None  # first executing status: sent by the tracker -> taken here
+        self.start_received_after_s: float | None = None  # ... -> received by this process's DDS
         self.scheduling = "normal scheduling"
         self.statuses_taken = 0
         self.stage = "starting"  # where the thread is (a stop with events unsent says it)
@@ -1848,6 +1849,9 @@ class ScenarioEvents:
                 ref_t = _reference_time_s(st)
                 self.t0_s = stamp - (ref_t or 0.0)
                 self.start_taken_after_s = time.time() - 1e-9 * src_ns
+                rcv_ns = info.get("received_timestamp") if isinstance(info, dict) else None
+                self.start_received_after_s = (1e-9 * (rcv_ns - src_ns) if isinstance(rcv_ns, int) and rcv_ns > 0
+                                               else None)
 
     def _run(self) -> None:
         if self.priority > 0:
@@ -1871,10 +1875,12 @@ class ScenarioEvents:
                     self.sent.append({**ev.to_dict(), "sent_at_s": now - self.t0_s, "sent_wall_s": wall,
                                       "start_stamp_s": self.t0_s,
                                       "status_age_s": wall - self._last[1],
-                                      "start_taken_after_s": self.start_taken_after_s})
+                                      "start_taken_after_s": self.start_taken_after_s,
+                                      "start_received_after_s": self.start_received_after_s})
                     print(f"scenario: {ev.kind} {list(ev.values)} on {ev.topic} at t={now - self.t0_s:.3f} s "
-                          f"(the start taken {1e3 * (self.start_taken_after_s or 0.0):.1f} ms after the "
-                          f"tracker sent it; {self.scheduling})", file=sys.stderr)
+                          f"(the start received {1e3 * (self.start_received_after_s or 0.0):.1f} ms and taken "
+                          f"{1e3 * (self.start_taken_after_s or 0.0):.1f} ms after the tracker sent it; "
+                          f"{self.scheduling})", file=sys.stderr)
                 if self.schedule.done:
                     return
                 # wake for the next due event (driver's time / rate) or the next status
