@@ -93,7 +93,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="override a Table I weight of the task (R_t, R_v, R_pf, R_pv; R_u=A,B,C); repeatable")
     p.add_argument("--force-margin", type=_finite_float, default=None, metavar="M",
                    help="disturbance margin: keep the smallest singular value of J at the end pose >= M m "
-                        "(0 < M <= 0.3; not at a full-reach target; docs/planner.md, Disturbance margin)")
+                        "(reference arm: 0 < M <= 0.3, another robot: up to its own largest; not at a full-reach "
+                        "target; docs/planner.md, Disturbance margin)")
     p.add_argument("--force-margin-on-path", action="store_true",
                    help="keep the --force-margin at every knot after the start as well")
     p.add_argument("--compiled", action="store_true",

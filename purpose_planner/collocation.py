@@ -346,11 +346,25 @@ def phase_grid_of(task: str, grid: int, options: PlannerOptions) -> tuple[int, .
 
 
 def force_margin_rows(J: Any, margin_sq: Any) -> Any:
-    """Two rows, both >= 0 exactly when the smallest singular value of J (2x3) is >= the margin:
-    with A = J J' and s = margin^2, det(A - s I) >= 0 and tr(A) - 2 s >= 0 (both eigenvalues of
-    the symmetric 2x2 A - s I are then >= 0). Polynomial in J, so smooth everywhere, unlike the
-    closed-form lambda_min = (tr - sqrt((a11 - a22)^2 + 4 a12^2)) / 2, whose square root has no
-    derivative where the eigenvalues meet. Scaled by 10 and 4 (A is O(0.1-0.7) m^2)."""
+    """Rows, all >= 0 exactly when the smallest singular value of J is >= the margin.
+
+    Planar (J: 2 x n, any n): with A = J J' and s = margin^2, det(A - s I) >= 0 and
+    tr(A) - 2 s >= 0 (both eigenvalues of the symmetric 2x2 A - s I are then >= 0). Polynomial in
+    J, so smooth everywhere, unlike the closed-form lambda_min = (tr - sqrt((a11 - a22)^2 + 4
+    a12^2)) / 2, whose square root has no derivative where the eigenvalues meet. Scaled by 10 and
+    4 (A is O(0.1-0.7) m^2).
+
+    Spatial (J: 3 x n): the eigenvalues of the symmetric 3x3 B = A - s I are all >= 0 exactly when
+    the coefficients of its characteristic polynomial are (Descartes' rule of signs, the roots
+    being real): tr B >= 0, the sum of its 2x2 principal minors >= 0 and det B >= 0. Three rows,
+    polynomial in J as well; scaled by 4, 10 and 30 (m^-2, m^-4, m^-6: each row O(1) where the
+    margin binds on a Panda-sized arm, eigenvalues of A 0.02-0.5 m^2)."""
+    if int(J.shape[0]) == 3:
+        A = mp._gram3(J)
+        B = [[A[i][k] - (margin_sq if i == k else 0.0) for k in range(3)] for i in range(3)]
+        adj, det = mp._adj_det3(B)
+        return ca.vertcat(4.0 * (B[0][0] + B[1][1] + B[2][2]), 10.0 * (adj[0][0] + adj[1][1] + adj[2][2]),
+                          30.0 * det)
     a11, a12, a22 = mp._gram(J)
     return ca.vertcat(10.0 * ((a11 - margin_sq) * (a22 - margin_sq) - a12**2), 4.0 * (a11 + a22 - 2.0 * margin_sq))
 
@@ -402,7 +416,8 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     directions are 3-vectors; the fast task's release direction and two unit normals of it are
     :data:`N_RELEASE_PARAM` more parameters). Sizes come from its joint count n: x = [q, qd] has
     2 n entries, the torque n; for the reference arm the NLP is the one of before, bit for bit.
-    Phases and the force margin need a 3-joint planar arm.
+    Phases need a 3-joint planar arm; the force margin takes any (two rows per knot planar,
+    three spatial).
 
     ``external_force``: the dynamics rows carry J(q)' F_ext, F_ext (N, the robot's task-space
     size) the last parameters, constant over the plan; so does the hold the end-torque costs aim
@@ -439,8 +454,6 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     spatial = is_spatial(robot)
     if phases is not None and (n != 3 or spatial):
         raise ValueError(f"phases need a 3-joint planar arm (this robot: {n} joints, {D}-D)")
-    if force_margin is not None and spatial:
-        raise ValueError("the force margin needs a planar arm (its rows are the 2 x n Jacobian's)")
     model = planner_model(robot)
     n_base = n_base_param(n, D)
     i_Rt, i_Ru, i_Rv = 2 * D + 1, 2 * D + 2, 2 * D + 2 + n
@@ -719,11 +732,12 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
 
     def margin_rows(k: int) -> None:
         """The disturbance margin at knot k: sigma_min(J(q_k)) >= sqrt(par[N_PARAM])."""
-        g_list.append(force_margin_rows(model.jac(xs[k][0:n]), pm[n_base]))
-        lbg.extend([0.0, 0.0])
-        ubg.extend([ca.inf, ca.inf])
-        equality.extend([False, False])
-        ng[k] += 2
+        rows = force_margin_rows(model.jac(xs[k][0:n]), pm[n_base])
+        g_list.append(rows)
+        lbg.extend([0.0] * rows.numel())
+        ubg.extend([ca.inf] * rows.numel())
+        equality.extend([False] * rows.numel())
+        ng[k] += rows.numel()
 
     for k in range(N):
         p = int(np.searchsorted(ends, k, side="right"))

@@ -260,6 +260,14 @@ class Planner:
             last = passes[-1]
             plan.status = "solver_failed"
             plan.message = f"no solver pass converged ({', '.join(p['solver'] + ': ' + p['status'] for p in passes)})"
+            if req.force_margin_m is not None and (self.robot.n_joints != 3 or is_spatial(self.robot)):
+                # (the bound checked before the solve on this arm is an estimate: tasks.max_sigma_min_at_target)
+                end = float(np.linalg.svd(np.asarray(planner_model(self.robot).jac(plan.q[-1])), compute_uv=False)[-1])
+                plan.message = (f"the force margin could not be kept: force_margin_m {req.force_margin_m:g} m may be "
+                                f"more than this target's poses reach (the check before the solve is an estimate) "
+                                f"or than the solver could find (its last pass ended at a smallest singular value of "
+                                f"J of {end:.3f} m at the end pose); lower the margin or move the target inward. "
+                                + plan.message)
         elif (plan.interval_error_q_rad > self.options.max_interval_error_q_rad
               or plan.interval_error_qd_rad_s > self.options.max_interval_error_qd_rad_s):
             plan.status = "inaccurate"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, replace
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -14,6 +15,7 @@ from purpose_planner.arm import (
     default_start_q,
     default_target,
     is_spatial,
+    planner_model,
     planner_robot,
     reach_centre,
     task_dims,
@@ -433,9 +435,11 @@ class PlanRequest:
             :class:`InitialGuess`).
         force_margin_m: disturbance margin near singular poses (the paper's discussion:
             "regularize the minor axis of the force ellipse"): the smallest singular value of
-            the 2x3 position Jacobian J at the plan's end pose is kept >= this (m; in (0, 0.3]).
-            A hard constraint lambda_min(J J') >= margin^2 in a smooth polynomial form
-            (docs/planner.md, "Disturbance margin"). None (default): off, the plans of before.
+            the position Jacobian J (2 x n planar, 3 x n spatial) at the plan's end pose is kept
+            >= this (m; the reference arm: in (0, 0.3]; another arm: up to the largest its joint
+            range reaches, :func:`largest_sigma_min`). A hard constraint lambda_min(J J') >=
+            margin^2 in a smooth polynomial form (docs/planner.md, "Disturbance margin"). None
+            (default): off, the plans of before.
         force_margin_on_path: also keep the margin at every knot after the start (the start
             itself is given, often the singular hanging pose). Needs ``force_margin_m``.
         direction_mode: the motion direction of the velocity pose term (fast, blend; the paper's
@@ -651,8 +655,8 @@ class PlanRequest:
                 raise InvalidRequest("force_margin_on_path: needs force_margin_m (the margin to keep)")
             return
         if robot.n_joints != 3 or is_spatial(robot):
-            raise InvalidRequest(f"force_margin_m: available for 3-joint planar arms (this robot has "
-                                 f"{robot.n_joints} joints{', spatial' if is_spatial(robot) else ''})")
+            self._validate_force_margin_any_arm(robot)
+            return
         lo, hi = FORCE_MARGIN_RANGE_M
         m = _finite("force_margin_m", self.force_margin_m)
         if not lo < m <= hi:
@@ -674,6 +678,42 @@ class PlanRequest:
                     f"force_margin_m: {m} m cannot be kept at the target {list(map(float, self.target))}, "
                     f"{dist:.3f} m from the base: no pose reaching it has a smallest singular value of J above "
                     f"about {best:.3f} m (the closer to full reach, the smaller; 0 at {robot.reach_m:.2f} m)")
+
+    def _validate_force_margin_any_arm(self, robot: Arm) -> None:
+        """The margin on an arm other than a 3-joint planar one: within (0, the largest smallest
+        singular value of J the robot reaches anywhere] (:func:`largest_sigma_min`, a search of
+        its joint range), not at a full-reach target, and not above the best found at the target
+        (:func:`max_sigma_min_at_target`, a numeric estimate: the 3-link closed form does not
+        apply). A margin below the estimate that the solver still cannot keep: the plan's message
+        says the margin could not be kept."""
+        m = _finite("force_margin_m", self.force_margin_m)
+        hi = largest_sigma_min(robot)
+        if not 0.0 < m <= hi:
+            raise InvalidRequest(f"force_margin_m: {m} m is outside (0, {hi:.3f}] m (the largest smallest singular "
+                                 f"value of J this robot reaches anywhere, a search of its joint range)")
+        if self.task == "fast":
+            return
+        D = task_dims(robot)
+        target = np.asarray(self.target, dtype=float)
+        if target.shape != (D,):
+            return      # the target's own check names the size
+        dist = float(np.linalg.norm(target - reach_centre(robot)))
+        where = "base" if D == 2 else "first joint"
+        if robot.reach_m - FULL_REACH_MARGIN_M <= dist <= robot.reach_m + 1e-9:
+            raise InfeasibleTarget(
+                f"force_margin_m: the target {target.tolist()} is at full reach ({dist:.4f} m from the {where}, "
+                f"reach {robot.reach_m:.3f} m), where the only end pose is the extended arm, a singular pose "
+                f"(smallest singular value of J = 0): no margin can be kept there; move the target inside "
+                f"the reach or drop the margin")
+        if dist > robot.reach_m + 1e-9:
+            return      # beyond the reach: the target's own check says so
+        best = max_sigma_min_at_target(robot, tuple(target.tolist()))
+        if m > best:
+            raise InfeasibleTarget(
+                f"force_margin_m: {m} m cannot be kept at the target {target.tolist()}, {dist:.3f} m from the "
+                f"{where}: no pose reaching it was found with a smallest singular value of J above about "
+                f"{best:.3f} m (a numeric estimate, the best of {TARGET_SEARCH_SEEDS} local searches; the closer to "
+                f"full reach, the smaller)")
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> PlanRequest:
@@ -792,6 +832,79 @@ def max_sigma_min_at_distance(robot: Robot, dist_m: float, n: int = 4001) -> flo
     a12 = sum(x * y for x, y in zip(cx, cy, strict=True))
     lam = 0.5 * (a11 + a22 - np.sqrt((a11 - a22) ** 2 + 4 * a12**2))
     return float(np.sqrt(np.maximum(lam, 0.0)).max())
+
+
+@lru_cache(maxsize=8)
+def largest_sigma_min(robot: Arm, samples: int = 4000, keep: int = 16, tries: int = 8, steps: int = 150) -> float:
+    """The largest smallest singular value of the position Jacobian J (m) over ``robot``'s joint
+    range: the best of ``samples`` uniform random poses (fixed seed), each of the ``keep`` best
+    then improved by a random local search (``steps`` rounds of ``tries`` perturbations, the step
+    shrinking from 10 % to 0.2 % of each range). A lower bound of the true maximum, repeatable;
+    two seeds agree to 1e-6 m on the shipped arms (reference 0.3246, 4-link 0.4117, Panda 0.2693
+    m). Cached per robot (0.1 s)."""
+    model = planner_model(robot)
+    n, D = robot.n_joints, task_dims(robot)
+    lo, hi = np.asarray(robot.q_min, dtype=float), np.asarray(robot.q_max, dtype=float)
+    rng = np.random.default_rng(0)
+
+    def sigma(jac_map: Any, Q: np.ndarray) -> np.ndarray:
+        J = np.asarray(jac_map(Q.T)).reshape(D, len(Q), n).transpose(1, 0, 2)   # (horzcat of the J's)
+        return np.linalg.svd(J, compute_uv=False)[:, -1]
+
+    Q = rng.uniform(lo, hi, (samples, n))
+    s = sigma(model.jac.map(samples), Q)
+    best = np.argsort(s)[-keep:]
+    Q, s = Q[best], s[best]
+    jac_map = model.jac.map(keep * tries)
+    rows = np.arange(keep)
+    for i in range(steps):
+        step = 0.1 * (hi - lo) * 0.02 ** (i / steps)
+        C = np.clip(np.repeat(Q, tries, axis=0) + rng.normal(size=(keep * tries, n)) * step, lo, hi)
+        sc = sigma(jac_map, C).reshape(keep, tries)
+        pick = sc.argmax(axis=1)
+        better = sc[rows, pick] > s
+        Q[better] = C.reshape(keep, tries, n)[rows, pick][better]
+        s = np.where(better, sc[rows, pick], s)
+    return float(s.max())
+
+
+TARGET_SEARCH_SEEDS = 12   # local searches of max_sigma_min_at_target (the Panda's spread 0.155-0.176 m)
+
+
+@lru_cache(maxsize=64)
+def max_sigma_min_at_target(robot: Arm, target: tuple[float, ...], seeds: int = TARGET_SEARCH_SEEDS) -> float:
+    """An estimate of the largest smallest singular value of J (m) over the poses in ``robot``'s
+    joint range whose EE is at ``target``: the best of ``seeds`` IPOPT solves (uniform random
+    starts, fixed seed) of max s subject to fk(q) = target and the margin rows of
+    ``collocation.force_margin_rows`` at s^2 (the planner's own form), checked by an SVD. 0 when
+    none converges. A lower bound of the true maximum (local searches): on the reference arm it
+    equals the exact :func:`max_sigma_min_at_distance` to 1e-6 m (0.0884 m at 0.84 m); every
+    start agrees on the 4-link arm, the Panda's local optima spread 0.155-0.176 m at its default
+    target (40 starts: none above 0.176). 0.05-0.2 s; cached per target."""
+    import casadi as ca
+
+    from purpose_planner.collocation import force_margin_rows
+
+    model = planner_model(robot)
+    n = robot.n_joints
+    q, s = ca.MX.sym("q", n), ca.MX.sym("s")
+    on_target = model.fk(q) - np.asarray(target, dtype=float)
+    rows = force_margin_rows(model.jac(q), s**2)
+    solver = ca.nlpsol("sigma_at_target", "ipopt", {"x": ca.vertcat(q, s), "f": -s, "g": ca.vertcat(on_target, rows)},
+                       {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": 0, "ipopt.max_iter": 200})
+    D, nr = on_target.numel(), rows.numel()
+    lo, hi = np.asarray(robot.q_min, dtype=float), np.asarray(robot.q_max, dtype=float)
+    rng = np.random.default_rng(0)
+    best = 0.0
+    for _ in range(seeds):
+        out = solver(x0=np.r_[rng.uniform(lo, hi), 0.0], lbx=np.r_[lo, 0.0], ubx=np.r_[hi, ca.inf],
+                     lbg=np.zeros(D + nr), ubg=np.r_[np.zeros(D), np.full(nr, np.inf)])
+        if not solver.stats()["success"]:
+            continue
+        qs = np.asarray(out["x"]).ravel()[:n]
+        if np.linalg.norm(np.asarray(model.fk(qs)).ravel() - np.asarray(target)) < 1e-6:
+            best = max(best, float(np.linalg.svd(np.asarray(model.jac(qs)), compute_uv=False)[-1]))
+    return best
 
 
 def _finite(name: str, x: Any) -> float:

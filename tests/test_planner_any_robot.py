@@ -135,7 +135,7 @@ def test_planner_takes_a_robot_model_and_keeps_the_planar_robot():
     ("panda", {"task": "fast", "release_direction": [1.0, 0.0, 1.0]},
      "release_direction: [1.0, 0.0, 1.0] is not a unit"),
     ("panda", {"weights": {"R_u": [5.0, 5.0, 1.0]}}, "weights.R_u: expected 7 numbers"),
-    ("panda", {"force_margin_m": 0.1}, "force_margin_m: available for 3-joint planar arms"),
+    ("panda", {"force_margin_m": 0.5}, "force_margin_m: 0.5 m is outside (0, 0.269] m (the largest"),
     ("reference_arm", {"target_m": [0.1, 0.2, 0.3]}, "target_m: expected 2 numbers for this robot (3 joints"),
     ("reference_arm", {"task": "fast", "release_direction": [1.0, 0.0]}, "release_direction: a planar arm"),
 ])
