@@ -87,6 +87,7 @@ import tempfile
 import time
 import warnings
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -109,9 +110,6 @@ FATROP_RETRY_OPTIONS: dict[str, dict[str, float]] = {
     "fatrop_mu1": {"mu_init": 1.0},
 }
 JIT_FLAGS = ("-O1",)     # -O1: 4-5x faster than CasADi's virtual machine; -O2 compiles far longer
-# Gauss-Legendre weights on [0, 1] of the d Legendre collocation points (the pose terms'
-# "collocation" quadrature, options.pose_quadrature)
-GAUSS_WEIGHTS = {d: np.polynomial.legendre.leggauss(d)[1] / 2.0 for d in range(1, 10)}
 POSE_QUADRATURES = ("knot", "collocation")
 OBJECTIVE_SCALE = 1e-3  # the Table I costs are O(1e4); IPOPT converges better near O(10)
 N_PARAM = 2 + 1 + 2 + 7  # the reference arm's: target (2), payload (1), force direction (2), weights (7)
@@ -323,6 +321,67 @@ def _layout(N: int, d: int, n_phases: int, n_uk: int, n: int = 3, free: bool = F
 EXPAND = True
 
 
+@lru_cache(maxsize=16)
+def collocation_tables(d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The constants of a degree-d interval, the same to the last bit on every machine.
+
+    Returns (tau (d+1,): 0 and CasADi's Legendre points; C[r, j]: the derivative of Lagrange basis
+    r at point j; D_end[r]: basis r at s = 1; the quadrature weights of the d Legendre points on
+    [0, 1] (the integrals of their Lagrange basis, i.e. Gauss-Legendre's); the inverse of
+    ``bernstein_matrix(tau, d)``: Bernstein coefficients from point values).
+
+    Why in plain Python floats: numpy's LAPACK (inv, the eigenvalues behind ``leggauss``) and its
+    BLAS dot products (``poly1d`` products) round differently on different CPUs (OpenBLAS picks
+    kernels by CPU: three core types gave three NLP hashes), and these numbers are baked into the
+    NLP, whose serialisation keys the compiled-solver cache and the reference arm's pinned hashes.
+    Python's float + - * / are IEEE operations in a fixed order, so these tables do not depend on
+    the machine."""
+    tau = [0.0] + [float(t) for t in ca.collocation_points(d, "legendre")]
+    n = d + 1
+    # barycentric weights lam_r = 1 / prod_{m != r} (tau_r - tau_m): the well-conditioned forms
+    lam = [1.0 / math.prod(tau[r] - tau[m] for m in range(n) if m != r) for r in range(n)]
+    C = np.zeros((n, n))
+    for j in range(n):
+        for r in range(n):
+            if r != j:
+                C[r, j] = (lam[r] / lam[j]) / (tau[j] - tau[r])
+        C[j, j] = -sum(C[r, j] for r in range(n) if r != j)
+    D_end = np.array([math.prod((1.0 - tau[m]) / (tau[r] - tau[m]) for m in range(n) if m != r) for r in range(n)])
+    weights = np.zeros(d)
+    for i in range(d):                                # Gauss-Legendre: 1 / ((1 - x^2) P_d'(x)^2) on [0, 1]
+        x = 2.0 * tau[i + 1] - 1.0
+        p_prev, p = 1.0, x                            # P_0, P_1, then Bonnet's recurrence up to P_d
+        for k in range(2, d + 1):
+            p_prev, p = p, ((2 * k - 1) * x * p - (k - 1) * p_prev) / k
+        dp = d * (x * p - p_prev) / (x * x - 1.0) if d > 1 else 1.0
+        weights[i] = 1.0 / ((1.0 - x * x) * dp * dp)
+    V = [[float(math.comb(d, k)) * _power(s, k) * _power(1.0 - s, d - k) for k in range(n)] for s in tau]
+    return np.array(tau), C, D_end, weights, np.array(_inverse(V))
+
+
+def _power(x: float, k: int) -> float:
+    out = 1.0
+    for _ in range(k):
+        out *= x
+    return out
+
+
+def _inverse(A: list[list[float]]) -> list[list[float]]:
+    """Gauss-Jordan with partial pivoting in Python floats (a small matrix, machine-independent)."""
+    n = len(A)
+    M = [list(row) + [1.0 if i == j else 0.0 for j in range(n)] for i, row in enumerate(A)]
+    for col in range(n):
+        piv = max(range(col, n), key=lambda i: abs(M[i][col]))
+        M[col], M[piv] = M[piv], M[col]
+        p = M[col][col]
+        M[col] = [v / p for v in M[col]]
+        for i in range(n):
+            if i != col and M[i][col] != 0.0:
+                f = M[i][col]
+                M[i] = [a - f * b for a, b in zip(M[i], M[col], strict=True)]
+    return [row[n:] for row in M]
+
+
 def bernstein_matrix(s: np.ndarray, d: int) -> np.ndarray:
     """V[r, k] = b_k(s[r]): the Bernstein basis of degree d at the points s in [0, 1]."""
     k = np.arange(d + 1)
@@ -472,18 +531,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         n_par += D
     P = len(phase_grid)
     N, d = sum(phase_grid), degree
-    tau = np.append(0.0, ca.collocation_points(d, "legendre"))
-    C = np.zeros((d + 1, d + 1))  # C[r, j]: derivative of basis r at point j
-    D_end = np.zeros(d + 1)       # D_end[r]: basis r at s = 1
-    for r in range(d + 1):
-        coeff = np.poly1d([1.0])
-        for m in range(d + 1):
-            if m != r:
-                coeff *= np.poly1d([1.0, -tau[m]]) / (tau[r] - tau[m])
-        D_end[r] = coeff(1.0)
-        dcoeff = np.polyder(coeff)
-        for j in range(d + 1):
-            C[r, j] = dcoeff(tau[j])
+    tau, C, D_end, gauss_weights, to_bernstein_all = collocation_tables(d)
 
     u_max = robot.u_max
     qd_max = robot.qd_max
@@ -520,7 +568,6 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     # Bernstein coefficients bound it on the whole interval (convex hull property), and they
     # are linear in the point values: limits on the d - 1 interior coefficients (the end ones
     # are the knots) hold the polynomial within the limits everywhere, exactly, with few rows.
-    to_bernstein_all = np.linalg.inv(bernstein_matrix(tau, d))    # (d+1, d+1)
     to_bernstein = to_bernstein_all[1:d]                          # (d-1, d+1)
 
     # Actuator envelope (purpose_robot.envelope, rows (3)): per joint |u + B a + c_v w| <= b and
@@ -642,7 +689,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
                     if direction == "next_point":
                         dp_j = model.jac(x_j[0:nq]) @ x_j[nq:2 * nq] * h
                         v_j = dp_j / ca.sqrt(ca.dot(dp_j, dp_j) + options.direction_eps_m**2)
-                    evals.append((float(GAUSS_WEIGHTS[d][j - 1]), x_j,
+                    evals.append((float(gauss_weights[j - 1]), x_j,
                                   ub0 + tau[j] * (ub1 - ub0) if linear else ub1, v_j))
             for weight, x_e, ub, v_m in evals:
                 if x_e is not q_k:

@@ -12,6 +12,7 @@ has the times); iteration counts are deterministic, times are not asserted.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -71,16 +72,29 @@ def _check(planner: Planner, plan, req: PlanRequest) -> None:
 
 # --------------------------------------------------------------------------- the reference arm
 
-# sha256 (first 16 hex digits) of the serialised NLP (x, p) -> (f, g) of the reference arm's
-# default transcriptions: what the compiled-solver cache keys on (collocation.solver_cache_path).
-# Recorded from the 3-joint-only planner (the commit before the N-joint planner) and equal after
-# it; a CasADi upgrade changes the serialisation, and only then may these be re-recorded.
+# The reference arm's default transcriptions, pinned two ways (recorded from the 3-joint-only
+# planner, the commit before the N-joint planner, and equal after it).
+# 1. sha256 (first 16 hex digits) of the serialised NLP (x, p) -> (f, g): what the compiled-solver
+#    cache keys on (collocation.solver_cache_path). Bit for bit on every machine since the interval
+#    tables are computed in Python floats (collocation.collocation_tables; before, numpy's LAPACK
+#    and BLAS rounded them differently on another CPU: a new machine, AMD EPYC with AVX-512, gave
+#    other hashes, 2026-12-24). Re-recorded then, and only a CasADi upgrade may change them again.
+#    Blend is not hashed: its normaliser is fitted from workspace samples with numpy's vectorised
+#    sin/cos/log and LAPACK, whose last bits depend on the CPU's instruction set.
+# 2. Every one, blend too: f and two sums of g at a fixed point, to 1e-9 relative: any change of a
+#    cost term or a row moves them by far more, a CPU's rounding by about 1e-15.
 REFERENCE_NLP_SHA = {
-    ("strong", 20, True, None): "66a530db014f7974",      # the default strong NLP (compiled and cached)
-    ("strong", 6, True, None): "5f4b35a8e7e4fd81",
-    ("fast", 6, False, None): "637254bbdd230259",
-    ("blend", 6, True, None): "c0aa8c6abc269b45",
-    ("strong", 6, False, "end"): "b7b7af9f2eb674a1",     # with the force margin's rows
+    ("strong", 20, True, None): "e164b6f700b9796e",      # the default strong NLP (compiled and cached)
+    ("strong", 6, True, None): "d75621d47408224c",
+    ("fast", 6, False, None): "a89ea7edf32462e5",
+    ("strong", 6, False, "end"): "2d23ab722c7d390b",     # with the force margin's rows
+}
+REFERENCE_NLP_VALUES = {   # (n_x, n_p, n_g): f, sum_i (-1)^i (1 + i mod 7) g_i, sum |g_i|
+    ("strong", 20, True, None): ((870, 12, 2000), (7.604958016784366, 59465.250009747135, 1052318.7167740716)),
+    ("strong", 6, True, None): ((268, 12, 600), (7.079416368488477, 2702.279263788786, 124581.88934051966)),
+    ("fast", 6, False, None): ((539, 12, 1214), (3.865438203981302, 2085.2769824530906, 185820.45140479342)),
+    ("blend", 6, True, None): ((268, 12, 600), (7.126909621760335, 2702.279263788786, 124581.88934051966)),
+    ("strong", 6, False, "end"): ((268, 13, 604), (7.079416368488477, 2711.8712303631296, 124589.3645890187)),
 }
 NLP_CASADI = "3.8.2"
 
@@ -89,31 +103,68 @@ NLP_CASADI = "3.8.2"
 # session the blend NLP's serialisation depends on what other tests built before (measured: a
 # different hash after the full suite, the recorded one alone), so the key is what a new process sees.
 _HASH_SCRIPT = """
-import hashlib, json, sys
+import hashlib, json, math, sys
 import casadi as ca
+import numpy as np
 from purpose_planner.collocation import build_transcription
 from purpose_planner.tasks import PlannerOptions
 from purpose_robot.description import REFERENCE_ROBOT
 out = []
 for task, grid, fixed, margin in json.loads(sys.argv[1]):
     tr = build_transcription(task, grid, 5, fixed, REFERENCE_ROBOT, PlannerOptions(), margin)
-    nlp = ca.Function("nlp", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"], tr.nlp["g"]]).serialize()
-    out.append([hashlib.sha256(nlp.encode()).hexdigest()[:16], tr.n_joints, tr.dims])
+    fn = ca.Function("nlp", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["f"], tr.nlp["g"]])
+    nx, n_p = fn.size1_in(0), fn.size1_in(1)
+    x = [0.4 * math.sin(1.0 + 0.7 * i) + (1.0 if i == 0 else 0.0) for i in range(nx)]
+    p = [1.0 + 0.2 * math.cos(0.3 * i) for i in range(n_p)]
+    f, g = fn(x, p)
+    g = np.asarray(g).ravel()
+    w = np.array([(-1.0) ** i * (1 + i % 7) for i in range(len(g))])
+    out.append([hashlib.sha256(fn.serialize().encode()).hexdigest()[:16], tr.n_joints, tr.dims,
+                [nx, n_p, len(g)], [float(f), float(g @ w), float(np.abs(g).sum())]])
 print(json.dumps(out))
 """
 
 
-def test_reference_arm_nlp_is_bit_for_bit_the_one_of_before():
+def test_reference_arm_nlp_is_the_one_of_before():
     if not ca.__version__.startswith(NLP_CASADI):
         pytest.skip(f"hashes recorded with CasADi {NLP_CASADI}, this is {ca.__version__}")
-    keys = list(REFERENCE_NLP_SHA)
+    keys = list(REFERENCE_NLP_VALUES)
     run = subprocess.run([sys.executable, "-c", _HASH_SCRIPT, json.dumps(keys)], capture_output=True, text=True,
                          timeout=600, check=False)
     assert run.returncode == 0, run.stderr
     got = json.loads(run.stdout.strip().splitlines()[-1])
-    for key, (sha, n_joints, dims) in zip(keys, got, strict=True):
-        assert sha == REFERENCE_NLP_SHA[key], key
+    for key, (sha, n_joints, dims, sizes, values) in zip(keys, got, strict=True):
         assert n_joints == 3 and dims == 2
+        want_sizes, want_values = REFERENCE_NLP_VALUES[key]
+        assert tuple(sizes) == want_sizes, key
+        np.testing.assert_allclose(values, want_values, rtol=1e-9, err_msg=str(key))
+        if key in REFERENCE_NLP_SHA:
+            assert sha == REFERENCE_NLP_SHA[key], key
+
+
+def test_the_interval_tables_are_exact_and_the_same_on_other_cpus():
+    """collocation_tables: the Lagrange derivative matrix differentiates polynomials of degree d
+    exactly, the Gauss weights integrate degree 2d - 1, the Bernstein inverse inverts; and the
+    strong NLP's hash is the same with OpenBLAS forced to other CPU kernels (the LAPACK and BLAS
+    that changed it before)."""
+    from purpose_planner.collocation import bernstein_matrix, collocation_tables
+
+    for d in range(1, 10):
+        tau, C, D_end, w, inv = collocation_tables(d)
+        for k in range(d + 1):
+            np.testing.assert_allclose(C.T @ tau**k, k * tau ** max(k - 1, 0), atol=1e-12)
+            assert abs(D_end @ tau**k - 1.0) < 1e-12
+        for k in range(2 * d):
+            assert abs(w @ tau[1:] ** k - 1.0 / (k + 1)) < 1e-13, (d, k)
+        np.testing.assert_allclose(inv @ bernstein_matrix(tau, d), np.eye(d + 1), atol=1e-11)
+    key = [["strong", 6, True, None]]
+    for core in ("Prescott", "Sandybridge"):
+        env = {**os.environ, "OPENBLAS_CORETYPE": core}
+        run = subprocess.run([sys.executable, "-c", _HASH_SCRIPT, json.dumps(key)], capture_output=True, text=True,
+                             timeout=600, check=False, env=env)
+        assert run.returncode == 0, run.stderr
+        sha = json.loads(run.stdout.strip().splitlines()[-1])[0][0]
+        assert sha == REFERENCE_NLP_SHA[("strong", 6, True, None)], core
 
 
 def test_planner_takes_a_robot_model_and_keeps_the_planar_robot():
