@@ -91,7 +91,8 @@ def by_robot(args: argparse.Namespace) -> int:
     from purpose_planner.arm import default_grid, planner_robot
     from purpose_robot.robot_files import shipped_robot
 
-    print(f"grid {args.grid or 'per robot (arm.default_grid)'}, degree {args.degree}, {args.runs} runs"
+    print(f"grid {args.grid or 'per robot (arm.default_grid)'}, "
+          f"degree {args.degree or 'per robot and task (arm.default_degree, else 5)'}, {args.runs} runs"
           + (", fatrop passes compiled to C" if args.compiled else ", uncompiled") + f", load {_load()}")
     head = ("| robot | joints | task | status | build s | cold median s (min) | cold iters | cold ms/iter "
             "| warm median s (max) | warm median iters | warm ms/iter | interval err rad, rad/s |")
@@ -99,10 +100,10 @@ def by_robot(args: argparse.Namespace) -> int:
     print("|" + "|".join(["---"] * (head.count("|") - 1)) + "|", flush=True)
     for name in args.robots.split(","):
         planner = Planner(robot=planner_robot(shipped_robot(name)),
-                          options=PlannerOptions(degree=args.degree, compiled=args.compiled))
+                          options=PlannerOptions(degree=args.degree or 5, compiled=args.compiled))
         for task in args.tasks.split(","):
             grid = args.grid if args.grid is not None else default_grid(planner.robot)
-            base, moved = robot_moves(PlanRequest(task=task, grid=grid), planner.robot)
+            base, moved = robot_moves(PlanRequest(task=task, grid=grid, degree=args.degree), planner.robot)
             t0 = time.perf_counter()
             planner.warm_up([base], warm_start_pass=True)
             build = time.perf_counter() - t0
@@ -138,7 +139,8 @@ def main() -> int:
                     help="shipped robots (reference_arm,planar4_arm,panda): the by-joint-count table")
     ap.add_argument("--grid", type=int, default=None,
                     help="collocation intervals (default 20; --robots: each robot's arm.default_grid)")
-    ap.add_argument("--degree", type=int, default=5)
+    ap.add_argument("--degree", type=int, default=None,
+                    help="collocation degree (default 5; --robots: each robot's arm.default_degree, else 5)")
     ap.add_argument("--compiled", action="store_true",
                     help="fatrop passes compiled to C (PlannerOptions.compiled); the compile column is then "
                          "the one-off compile, or the load from the cache on later runs")
@@ -146,13 +148,13 @@ def main() -> int:
     if args.robots is not None:
         return by_robot(args)
     args.grid = 20 if args.grid is None else args.grid
-    planner = Planner(options=PlannerOptions(degree=args.degree, compiled=args.compiled))
+    planner = Planner(options=PlannerOptions(degree=args.degree or 5, compiled=args.compiled))
     # the same NLP with IPOPT + MUMPS as the interior-point pass, timed in the same run
     # the comparison, timed in the same run: the same NLP with IPOPT + MUMPS as the interior-point
     # pass, or (--compiled) the same solver uncompiled
     ref_name = "uncompiled" if args.compiled else "IPOPT"
-    ipopt_planner = Planner(options=PlannerOptions(degree=args.degree) if args.compiled
-                            else PlannerOptions(degree=args.degree, passes=("ipopt", "sqp")))
+    ipopt_planner = Planner(options=PlannerOptions(degree=args.degree or 5) if args.compiled
+                            else PlannerOptions(degree=args.degree or 5, passes=("ipopt", "sqp")))
     rows = []
     for task in args.tasks.split(","):
         req = PlanRequest(task=task, grid=args.grid)
@@ -199,7 +201,7 @@ def main() -> int:
             "rms": m["rms_torque_nm"],
             "speed": m["release"]["speed_mps"] if "release" in m else m["ee_final_speed_mps"],
         })
-    print(f"grid {args.grid}, degree {args.degree}, {args.runs} runs per task"
+    print(f"grid {args.grid}, degree {args.degree or 5}, {args.runs} runs per task"
           + (", fatrop passes compiled to C" if args.compiled else ""))
     head = (f"| task | status | compile s | cold median s | cold min s | {ref_name} cold median s (ratio) | iters "
             "| interior-point pass s | sqp s | warm median s (max) "

@@ -284,6 +284,24 @@ def default_grid(robot: Arm) -> int:
     return 30
 
 
+# Collocation degree of a spatial arm's strong and blend plans (issue 15 item 6; measured on the
+# Panda, grid 20, uncompiled, one run, 2026-12-24 06:00-06:25 UTC, load 1-3): strong at degree 3
+# takes 79 fatrop iterations of 16 ms (degree 5: 83 of 32 ms; fatrop's Riccati recursion runs on
+# stages of 22 states and 7 + 14 d controls), cold 1.29 s against 2.65 s, warm 0.27 s against
+# 0.59 s, the same plan (cost 3379.09 against 3378.90, +0.006 %; duration 0.7563 s against
+# 0.7565 s), interval error 2.5e-7 rad (degree 5: 1.6e-11; the planner's tolerance is 1e-3).
+# Fast keeps 5: at degree 3 its cold solve took 1485 iterations on grid 20.
+SPATIAL_DEGREE = {"strong": 3, "blend": 3}
+
+
+def default_degree(robot: Arm, task: str | None) -> int | None:
+    """Collocation degree of this robot's default plans of ``task`` (None: the planner's
+    ``PlannerOptions.degree``, 5): :data:`SPATIAL_DEGREE` for a spatial arm."""
+    if isinstance(robot, SpatialArm) and task is not None:
+        return SPATIAL_DEGREE.get(task)
+    return None
+
+
 def release_frame(r: np.ndarray) -> np.ndarray:
     """(9,) the unit release direction r and two unit normals of it (r, n1, n2 orthonormal)."""
     r = np.asarray(r, dtype=float) / np.linalg.norm(r)

@@ -487,8 +487,9 @@ class PlanRequest:
         hanging (0, 0, 0) stands for the robot's own default start: hanging for a planar arm, the
         ready pose of a spatial one), the target (``arm.default_target``: upright at full reach
         for a planar arm), the payload of a spatial arm (3 / 1 / 3 kg), R_u per joint (the Table I
-        5.0 for every joint), zero external force in 3-D and a spatial arm's release direction
-        (forward and up at 45 deg). The reference arm (and any 3-joint planar arm): unchanged."""
+        5.0 for every joint), zero external force in 3-D, a spatial arm's release direction
+        (forward and up at 45 deg) and its collocation degree (``arm.default_degree``: 3 for strong
+        and blend). The reference arm (and any 3-joint planar arm): unchanged."""
         robot = planner_robot(robot)
         n, D = robot.n_joints, task_dims(robot)
         if n == 3 and D == 2:
@@ -506,6 +507,11 @@ class PlanRequest:
             w = self.task_weights
             if isinstance(w, Weights) and len(np.atleast_1d(w.R_u)) == 3 and len(set(w.R_u)) == 1 and n != 3:
                 kw["weights"] = replace(w, R_u=(float(w.R_u[0]),) * n)
+        if self.degree is None and self.phases is None:
+            from purpose_planner.arm import default_degree
+
+            if default_degree(robot, self.task) is not None:
+                kw["degree"] = default_degree(robot, self.task)
         if self.release_direction is None and D == 3 and self.task == "fast":
             from purpose_planner.arm import SPATIAL_RELEASE_DIRECTION
 

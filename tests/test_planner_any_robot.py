@@ -208,6 +208,11 @@ def test_robot_defaults():
     four = planner_robot(shipped_robot("planar4_arm"))
     req4 = PlanRequest(task="strong").validated(four)
     assert req4.start_q_rad == (0.0,) * 4 and req4.target == (0.0, 0.9)    # the reference's upright, scaled
+    # the collocation degree: 3 for a spatial arm's strong and blend (arm.default_degree), an
+    # explicit one kept, the planner's 5 for the rest
+    assert req.degree == 3 and PlanRequest(task="blend").validated(panda).degree == 3
+    assert fast.degree is None and PlanRequest(task="strong", degree=5).validated(panda).degree == 5
+    assert req4.degree is None and PlanRequest(task="strong").validated(REFERENCE_ROBOT).degree is None
 
 
 def test_spatial_fk_equals_pinocchio():
