@@ -127,9 +127,17 @@ FORCE_MARGINS = (None, "end", "path")   # where the disturbance margin holds (No
 # EE straight to the target (the fast task, without a target: along its release direction).
 DIRECTION_MODES = ("next_point", "toward_target")
 # A phases transcription's parameters: payload, force direction (2), load force (2), then
-# PHASE_NPAR per phase: R_t, R_u (3), R_v, R_pf, R_pv, target (2), release direction (2), speed.
-PHASE_NPAR = 12
+# phase_npar(n) per phase: R_t, R_u (n), R_v, R_pf, R_pv, target (2), release direction (2),
+# speed (PHASE_NPAR = 12 for the reference arm's 3 joints).
 PHASE_PAR0 = 5
+
+
+def phase_npar(n_joints: int = 3) -> int:
+    """A phases transcription's parameters per phase for a planar arm of ``n_joints`` joints."""
+    return 9 + n_joints
+
+
+PHASE_NPAR = phase_npar(3)
 PHASE_KINDS = ("strong", "fast", "blend", "brake")
 PHASE_ENDS = ("rest", "via", "release", "stop")
 MAGNITUDE_SPEED_MPS = 1.0   # the velocity pose term's magnitude weight is |pd| / this
@@ -468,15 +476,15 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     ``phases`` (a request's phases, :class:`PhaseSpec`; ``purpose_planner.phases``): one NLP over
     all of them, each phase with its own duration, pose terms, weights and end condition, the
     knots shared at the boundaries (state and torque continuous); its parameters are laid out as
-    :data:`PHASE_PAR0` + :data:`PHASE_NPAR` per phase. ``task`` is then only the plan's label.
+    :data:`PHASE_PAR0` + :func:`phase_npar` (n) per phase. ``task`` is then only the plan's label.
 
     ``robot``: a planar ``Robot`` (any number of links; the hand model) or a spatial
     ``purpose_planner.arm.SpatialArm`` (generic RNEA, 3-D task space: targets, force and release
     directions are 3-vectors; the fast task's release direction and two unit normals of it are
     :data:`N_RELEASE_PARAM` more parameters). Sizes come from its joint count n: x = [q, qd] has
     2 n entries, the torque n; for the reference arm the NLP is the one of before, bit for bit.
-    Phases need a 3-joint planar arm; the force margin takes any (two rows per knot planar,
-    three spatial).
+    Phases need a planar arm (any joint count); the force margin takes any arm (two rows per knot
+    planar, three spatial).
 
     ``external_force``: the dynamics rows carry J(q)' F_ext, F_ext (N, the robot's task-space
     size) the last parameters, constant over the plan; so does the hold the end-torque costs aim
@@ -511,8 +519,8 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     n = robot.n_joints
     D = task_dims(robot)
     spatial = is_spatial(robot)
-    if phases is not None and (n != 3 or spatial):
-        raise ValueError(f"phases need a 3-joint planar arm (this robot: {n} joints, {D}-D)")
+    if phases is not None and spatial:
+        raise ValueError(f"phases need a planar arm (this robot: {n} joints, {D}-D)")
     model = planner_model(robot)
     n_base = n_base_param(n, D)
     i_Rt, i_Ru, i_Rv = 2 * D + 1, 2 * D + 2, 2 * D + 2 + n
@@ -524,7 +532,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     else:
         phase_grid = tuple(ph.grid for ph in phases)
         kinds = [ph.kind for ph in phases]
-        n_par = PHASE_PAR0 + PHASE_NPAR * len(phases)
+        n_par = PHASE_PAR0 + phase_npar(n) * len(phases)
     # F_ext: the last D parameters (after every other, so the indices above stay as they were)
     i_fext = n_par
     if external_force:
@@ -552,17 +560,17 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         def slot(p: int) -> dict[str, Any]:
             return {"R_u": par[i_Ru:i_Ru + n], "R_pf": par[i_Rv + 1], "R_pv": par[i_Rv + 2], "target": par[0:D]}
     else:
-        # par = [payload, force direction (2), load (2), per phase: R_t, R_u (3), R_v, R_pf, R_pv,
+        # par = [payload, force direction (2), load (2), per phase: R_t, R_u (n), R_v, R_pf, R_pv,
         #        target (2), release direction (2), release speed]
         payload, fdir = par[0], par[1:3]
         i_load = 3
 
         def slot(p: int) -> dict[str, Any]:
             ph = phases[p]
-            o = PHASE_PAR0 + PHASE_NPAR * (p if ph.weights_of is None else ph.weights_of)
-            return {"R_t": par[o], "R_u": par[o + 1:o + 4], "R_v": par[o + 4], "R_pf": par[o + 5],
-                    "R_pv": par[o + 6], "target": par[o + 7:o + 9], "rdir": par[o + 9:o + 11],
-                    "speed": par[o + 11]}
+            o = PHASE_PAR0 + phase_npar(n) * (p if ph.weights_of is None else ph.weights_of)
+            return {"R_t": par[o], "R_u": par[o + 1:o + 1 + n], "R_v": par[o + 1 + n], "R_pf": par[o + 2 + n],
+                    "R_pv": par[o + 3 + n], "target": par[o + 4 + n:o + 6 + n], "rdir": par[o + 6 + n:o + 8 + n],
+                    "speed": par[o + 8 + n]}
 
     # Between collocation points the state polynomial can overshoot the limits (~5 %). Its
     # Bernstein coefficients bound it on the whole interval (convex hull property), and they
@@ -762,19 +770,20 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         nonlocal J_cost
         assert phases is not None
         k, ph = int(ends[p]), phases[p]
-        o = PHASE_PAR0 + PHASE_NPAR * p
+        o = PHASE_PAR0 + phase_npar(n) * p
         if ph.end in ("rest", "via"):
-            add_rows(k, model.fk(xs[k][0:3]) - pm[o + 7:o + 9], [0.0, 0.0], [0.0, 0.0])
+            add_rows(k, model.fk(xs[k][0:n]) - pm[o + 4 + n:o + 6 + n], [0.0, 0.0], [0.0, 0.0])
         elif ph.end == "release":
             # the EE velocity along the release direction r: n'pd = 0 (n normal to r), r'pd >= 0
             # (or = the given speed); as fast as possible: R_v / (pd'pd + eps) (eq. 7)
-            pd_r = model.jac(xs[k][0:3]) @ xs[k][3:6]
-            r = pm[o + 9:o + 11]
+            pd_r = model.jac(xs[k][0:n]) @ xs[k][n:n2]
+            r = pm[o + 6 + n:o + 8 + n]
             along = r[0] * pd_r[0] + r[1] * pd_r[1]
             if ph.release_speed:
-                add_rows(k, ca.vertcat(r[0] * pd_r[1] - r[1] * pd_r[0], along - pm[o + 11]), [0.0, 0.0], [0.0, 0.0])
+                add_rows(k, ca.vertcat(r[0] * pd_r[1] - r[1] * pd_r[0], along - pm[o + 8 + n]), [0.0, 0.0],
+                         [0.0, 0.0])
             else:
-                J_cost = J_cost + pm[o + 4] / (ca.dot(pd_r, pd_r) + options.speed_eps_m2_s2)
+                J_cost = J_cost + pm[o + 1 + n] / (ca.dot(pd_r, pd_r) + options.speed_eps_m2_s2)
                 add_rows(k, ca.vertcat(r[0] * pd_r[1] - r[1] * pd_r[0], along), [0.0, 0.0], [0.0, ca.inf])
 
     def margin_rows(k: int) -> None:
@@ -806,7 +815,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         J_cost = J_cost + pm[i_Rt] * ca.sum1(x_F[n2:n2 + P])
     else:
         for p in range(P):
-            J_cost = J_cost + slot_index_rt(pm, phases, p) * x_F[n2 + p]
+            J_cost = J_cost + slot_index_rt(pm, phases, p, n) * x_F[n2 + p]
         phase_end_rows(P - 1)
     if release == N:
         release_rows(N)      # fast without braking: the plan ends at the release
@@ -852,10 +861,10 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
                          direction, magnitude, phases, n, D, external_force, options.free_intervals)
 
 
-def slot_index_rt(pm: Any, phases: tuple[PhaseSpec, ...], p: int) -> Any:
+def slot_index_rt(pm: Any, phases: tuple[PhaseSpec, ...], p: int, n_joints: int = 3) -> Any:
     """R_t of phase p in a phases transcription's parameters (a braking phase: its release phase's)."""
     ph = phases[p]
-    return pm[PHASE_PAR0 + PHASE_NPAR * (p if ph.weights_of is None else ph.weights_of)]
+    return pm[PHASE_PAR0 + phase_npar(n_joints) * (p if ph.weights_of is None else ph.weights_of)]
 
 
 def _nlp_order(N: int, d: int, P: int, linear: bool, n: int = 3, free: bool = False) -> np.ndarray:

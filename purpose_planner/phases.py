@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from purpose_planner.collocation import PHASE_NPAR, PHASE_PAR0, PhaseSpec, Transcription
+from purpose_planner.collocation import PHASE_PAR0, PhaseSpec, Transcription, phase_npar
 from purpose_planner.errors import InvalidRequest
 from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
 from purpose_robot.description import Robot
@@ -79,7 +79,7 @@ def parameters(req: PlanRequest, robot: Robot, options: PlannerOptions) -> np.nd
         rows.append(np.concatenate([src.task_weights.as_vector(), target, [math.cos(angle), math.sin(angle)],
                                     [speed]]))
     par = np.concatenate(rows)
-    assert len(par) == PHASE_PAR0 + PHASE_NPAR * (len(rows) - 1)
+    assert len(par) == PHASE_PAR0 + phase_npar(robot.n_joints) * (len(rows) - 1)
     return par
 
 
@@ -98,6 +98,7 @@ def initial_guess(planner: Planner, tr: Transcription, req: PlanRequest) -> np.n
 
     assert req.phases is not None and tr.phases is not None
     robot = planner.robot
+    nj = robot.n_joints
     q_prev = np.array(req.start_q_rad, dtype=float)
     X_parts: list[np.ndarray] = []
     Xc_parts: list[np.ndarray] = []
@@ -109,8 +110,8 @@ def initial_guess(planner: Planner, tr: Transcription, req: PlanRequest) -> np.n
             if g.final_q_rad is not None:
                 q_end = np.array(g.final_q_rad)
             else:
-                # FAST_RELEASE_Q releases along +45 deg; joint 1 turns the whole arm
-                rel = np.array(planner_mod.FAST_RELEASE_Q)
+                # the fast guess's release pose releases along +45 deg; joint 1 turns the whole arm
+                rel = planner._fast_release_q(req).copy()
                 rel[0] += math.radians(float(ph.end.angle_deg or 45.0) - 45.0)
                 q_end = rel
             T0 = g.duration_s or planner_mod.FAST_GUESS_DURATION_S
@@ -119,7 +120,7 @@ def initial_guess(planner: Planner, tr: Transcription, req: PlanRequest) -> np.n
             q_end = np.array(g.final_q_rad) if g.final_q_rad is not None else planner._ik_guess(target)
             T0 = g.duration_s or GUESS_DURATION_S
         T0 = float(np.clip(T0, lo, hi))
-        bend = np.array([0.0, *(g.bend_rad or (0.0, 0.0))])
+        bend = np.array([0.0, *(g.bend_rad or (0.0,) * (nj - 1))])
         moving = ph.task == "fast" or ph.end.type == "release"
         n = int(ph.grid)
 
@@ -140,9 +141,9 @@ def initial_guess(planner: Planner, tr: Transcription, req: PlanRequest) -> np.n
         x_r = X_parts[-1][-1]
 
         def brake(s: np.ndarray) -> np.ndarray:
-            q = x_r[:3] + np.outer(T2 * (s - s**2 / 2), x_r[3:])
+            q = x_r[:nj] + np.outer(T2 * (s - s**2 / 2), x_r[nj:])
             q = np.clip(q, robot.q_min, robot.q_max)
-            return np.hstack([q, np.outer(1.0 - s, x_r[3:])])
+            return np.hstack([q, np.outer(1.0 - s, x_r[nj:])])
 
         X_parts.append(brake(np.linspace(0.0, 1.0, N2 + 1))[1:])
         Xc_parts.append(np.stack([brake((k + tr.tau[1:]) / N2) for k in range(N2)]))
@@ -152,8 +153,8 @@ def initial_guess(planner: Planner, tr: Transcription, req: PlanRequest) -> np.n
     # the rest ends of the phases: the guess's speed there is zero (the bounds say so anyway)
     for spec, k in zip(tr.phases, tr.phase_end_knots, strict=True):
         if spec.end in ("rest", "stop"):
-            X_all[k, 3:] = 0.0
-    return tr.pack(np.array(durations), X_all, Xc_all, np.zeros((tr.n_torque_knots, 3)))
+            X_all[k, nj:] = 0.0
+    return tr.pack(np.array(durations), X_all, Xc_all, np.zeros((tr.n_torque_knots, nj)))
 
 
 def phase_report(plan: Plan, req: PlanRequest, robot: Robot) -> list[dict[str, Any]]:

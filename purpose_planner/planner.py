@@ -419,7 +419,7 @@ class Planner:
         """The NLP parameters of ``req``; ``force_dynamics``: for a transcription with the external
         force in its dynamics (``Transcription.external_force``: F_ext appended)."""
         if req.phases is not None:
-            assert isinstance(self.robot, Robot)     # (phases: 3-joint planar arms, PlanRequest.validated)
+            assert isinstance(self.robot, Robot)     # (phases: planar arms, PlanRequest.validated)
             return phases.parameters(req, self.robot, self.options)
         m = req.payload
         release: list[float] = []

@@ -63,7 +63,7 @@ class Weights:
     """
 
     R_t: float = 5.0
-    R_u: tuple[float, float, float] = (5.0, 5.0, 5.0)
+    R_u: tuple[float, ...] = (5.0, 5.0, 5.0)
     R_v: float = 0.0
     R_pf: float = 0.0
     R_pv: float = 0.0
@@ -372,6 +372,7 @@ class Phase:
                 self.initial_guess.validated(robot)
             except InvalidRequest as exc:
                 raise InvalidRequest(f"{where}.{exc}") from exc
+        _sized(f"{where}.weights.R_u", self.task_weights.R_u, robot.n_joints, robot)
         for name, value in asdict(self.task_weights).items():
             for x in np.atleast_1d(value):
                 _finite(f"{where}.weights.{name}", x)
@@ -503,10 +504,15 @@ class PlanRequest:
             kw["payload_kg"] = default_payload_kg(robot, self.task)
         if tuple(self.external_force_n) == (0.0, 0.0) and D == 3:
             kw["external_force_n"] = (0.0, 0.0, 0.0)
-        if self.task in TASKS or self.weights is not None:
+        if self.phases is not None:
+            if isinstance(self.phases, tuple | list) and all(isinstance(ph, Phase) for ph in self.phases):
+                kw["phases"] = tuple(replace(ph, weights=_weights_for_joints(ph.task_weights, n))
+                                     if ph.task in TASKS and _weights_for_joints(ph.task_weights, n) is not None
+                                     else ph for ph in self.phases)
+        elif self.task in TASKS or self.weights is not None:
             w = self.task_weights
-            if isinstance(w, Weights) and len(np.atleast_1d(w.R_u)) == 3 and len(set(w.R_u)) == 1 and n != 3:
-                kw["weights"] = replace(w, R_u=(float(w.R_u[0]),) * n)
+            if _weights_for_joints(w, n) is not None:
+                kw["weights"] = _weights_for_joints(w, n)
         if self.degree is None and self.phases is None:
             from purpose_planner.arm import default_degree
 
@@ -529,9 +535,9 @@ class PlanRequest:
         vectors n, task-space vectors 2 (planar) or 3 (spatial)."""
         robot = planner_robot(robot)
         n, D = robot.n_joints, task_dims(robot)
-        if (n != 3 or D != 2) and self.phases is not None:
-            raise InvalidRequest(f"phases: available for 3-joint planar arms (this robot has {n} joints"
-                                 f"{', spatial' if D == 3 else ''})")
+        if D != 2 and self.phases is not None:
+            raise InvalidRequest(f"phases: available for planar arms (this robot has {n} joints, spatial: its "
+                                 f"phase targets and release directions would be 3-D)")
         if n != 3 or D != 2:
             return self.for_robot(robot)._validated_task(robot)
         if self.release_direction is not None:
@@ -646,7 +652,7 @@ class PlanRequest:
             raise InvalidRequest(f"payload_kg: {self.payload} kg is outside [0, {PAYLOAD_MAX_KG}] kg")
         if self.degree is not None and not DEGREE_MIN <= self.degree <= DEGREE_MAX:
             raise InvalidRequest(f"degree: {self.degree} is outside [{DEGREE_MIN}, {DEGREE_MAX}]")
-        q0 = _vector("start_q_rad", self.start_q_rad, 3)
+        q0 = _vector("start_q_rad", self.start_q_rad, robot.n_joints)
         if np.any(q0 < robot.q_min - 1e-9) or np.any(q0 > robot.q_max + 1e-9):
             raise InvalidRequest(f"start_q_rad: {q0.tolist()} is outside the joint range "
                                  f"[{robot.q_min.tolist()}, {robot.q_max.tolist()}]")
@@ -792,6 +798,14 @@ class PlanRequest:
             **({} if self.release_direction is None
                else {"release_direction": list(map(float, self.release_direction))}),
         }
+
+
+def _weights_for_joints(w: Any, n: int) -> Weights | None:
+    """``w`` with its R_u for n joints where it is the Table I form (3 equal values) and n != 3
+    (None: nothing to change)."""
+    if isinstance(w, Weights) and len(np.atleast_1d(w.R_u)) == 3 and len(set(w.R_u)) == 1 and n != 3:
+        return replace(w, R_u=(float(w.R_u[0]),) * n)
+    return None
 
 
 def _weights_from_dict(wd: Any, base: Weights, where: str) -> Weights:

@@ -1,0 +1,114 @@
+"""Phases on a planar arm of any joint count (issue 15 item 4 on issue 16's phases): the 4-link
+arm lifts the payload strongly to a via point and throws it from there, one NLP; checked on the
+plan with this file's own kinematics of the 4 links (not the planner's): the state and torque
+continuous across the phase boundaries, the via point passed at speed, the release along its
+direction, the arm at rest at the end, the interval error and the limits. The spatial arm is
+refused with a clear message; the phase requests are sized by the robot."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from purpose_planner.arm import planner_robot
+from purpose_planner.collocation import PHASE_NPAR, PHASE_PAR0, phase_npar
+from purpose_planner.errors import InfeasibleTarget, InvalidRequest
+from purpose_planner.planner import Planner, interval_error
+from purpose_planner.tasks import PlannerOptions, PlanRequest
+from purpose_robot.robot_files import shipped_robot
+
+VIA_M = (-0.5, 0.1)
+LIFT_THEN_THROW = {
+    "payload_kg": 2.0,
+    "phases": [
+        {"task": "strong", "grid": 8, "duration_s": [0.3, 3.0], "end": {"type": "via", "target_m": list(VIA_M)}},
+        {"task": "fast", "grid": 12, "duration_s": [0.3, 3.0], "end": {"type": "release", "angle_deg": 45.0}},
+    ],
+}
+
+
+@pytest.fixture(scope="module")
+def planar4() -> Planner:
+    return Planner(robot=shipped_robot("planar4_arm"), options=PlannerOptions(passes=("fatrop",)))
+
+
+@pytest.fixture(scope="module")
+def lift_then_throw(planar4):
+    req = PlanRequest.from_dict(LIFT_THEN_THROW).validated(planar4.robot)
+    return req, planar4.plan(req)
+
+
+def fk(q: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """EE of joint angles (m, 4): p = sum L_i (sin a_i, -cos a_i), a_i the summed angles."""
+    a = np.cumsum(np.atleast_2d(q), axis=1)
+    return np.stack([(lengths * np.sin(a)).sum(axis=1), -(lengths * np.cos(a)).sum(axis=1)], axis=1)
+
+
+def ee_velocity(q: np.ndarray, qd: np.ndarray, lengths: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    return (fk(q + h * qd, lengths) - fk(q - h * qd, lengths)) / (2 * h)
+
+
+def test_request_is_sized_for_the_4_link_arm(planar4):
+    req = PlanRequest.from_dict(LIFT_THEN_THROW).validated(planar4.robot)
+    assert req.start_q_rad == (0.0,) * 4 and req.task == "fast" and req.grid == 20
+    assert all(len(ph.task_weights.R_u) == 4 for ph in req.phases)
+    tr = planar4._transcription(req)
+    assert tr.n_joints == 4 and phase_npar(4) == 13 and PHASE_NPAR == phase_npar(3) == 12
+    assert tr.nlp["p"].numel() == PHASE_PAR0 + 13 * 3        # lift, throw, braking
+    assert len(planar4._parameters(req)) == tr.nlp["p"].numel()
+
+
+@pytest.mark.parametrize("robot, fields, error, text", [
+    ("planar4_arm", {"start_q_rad": [0.1, 0.0, 0.0]}, InvalidRequest, "start_q_rad: expected a list of 4 numbers"),
+    ("planar4_arm", {"phases[0].weights": {"R_u": [1.0, 2.0, 3.0]}}, InvalidRequest,
+     "phases[0].weights.R_u: expected 4 numbers for this robot"),
+    ("planar4_arm", {"phases[0].end": {"type": "via", "target_m": [0.0, 0.9]}}, InfeasibleTarget,
+     "phases[0].end.target_m: [0.0, 0.9] is at full reach"),
+    ("panda", {}, InvalidRequest, "phases: available for planar arms (this robot has 7 joints, spatial"),
+])
+def test_bad_phase_requests_on_other_robots_name_the_field(robot, fields, error, text):
+    doc = {"payload_kg": 2.0, "phases": [dict(ph) for ph in LIFT_THEN_THROW["phases"]]}
+    for key, value in fields.items():
+        if key.startswith("phases[0]."):
+            doc["phases"][0][key.split(".", 1)[1]] = value
+        else:
+            doc[key] = value
+    with pytest.raises(error) as exc:
+        PlanRequest.from_dict(doc).validated(planner_robot(shipped_robot(robot)))
+    assert text in str(exc.value)
+
+
+def test_lift_to_a_via_point_then_throw(planar4, lift_then_throw):
+    req, plan = lift_then_throw
+    assert plan.ok, plan.message
+    robot = planar4.robot
+    L = np.asarray(robot.lengths_m)
+    opts = planar4.options
+    e_q, e_qd = interval_error(plan, robot)
+    assert e_q <= opts.max_interval_error_q_rad and e_qd <= opts.max_interval_error_qd_rad_s
+    assert plan.q.shape[1] == 4 and len(plan.t) - 1 == req.grid + opts.brake_grid
+    ends = np.cumsum([ph.grid for ph in req.phases])
+    t_via, t_release = float(plan.t[ends[0]]), float(plan.t[ends[1]])
+    # continuity across each boundary: the two intervals' own polynomials, left and right
+    for tb in (t_via, t_release):
+        left, right = plan.sample_many(np.array([tb - 1e-9])), plan.sample_many(np.array([tb + 1e-9]))
+        for key, tol in (("q", 1e-6), ("qd", 1e-5), ("u", 1e-4)):
+            assert np.max(np.abs(left[key] - right[key])) < tol, (tb, key)
+    # the via point: reached, passed at speed (not a stop)
+    at = plan.sample_many(np.array([t_via]))
+    assert np.hypot(*(fk(at["q"], L)[0] - np.array(VIA_M))) < 1e-4
+    assert np.hypot(*ee_velocity(at["q"], at["qd"], L)[0]) > 0.5
+    # the release: along 45 deg, fast; then braked to rest
+    rel = plan.sample_many(np.array([t_release]))
+    v = ee_velocity(rel["q"], rel["qd"], L)[0]
+    assert abs(math.degrees(math.atan2(v[1], v[0])) - 45.0) < 1e-3
+    assert np.hypot(*v) > 4.0
+    assert plan.release_index == ends[1]
+    dense = plan.dense()
+    assert np.max(np.abs(dense["qd"][-1])) < 1e-6
+    assert np.all(dense["q"] >= robot.q_min - 2e-3) and np.all(dense["q"] <= robot.q_max + 2e-3)
+    assert np.all(np.abs(dense["qd"]) <= robot.qd_max + 1e-9) and np.all(np.abs(dense["u"]) <= robot.u_max + 1e-9)
+    report = plan.metrics["phases"]
+    assert [r["end"] for r in report] == ["via", "release"] and report[0]["target_error_m"] < 1e-4
