@@ -148,7 +148,8 @@ def _summary(plan: object) -> str:
                          f"({m['release_pose_speed_limit_mps']:.2f} m/s at the release pose); then braking to rest")
         for i, ph in enumerate(m.get("phases", [])):
             end = (f"target error {1000 * ph['target_error_m']:.3f} mm" if "target_error_m" in ph
-                   else f"release at {ph['release_angle_deg']:.1f} deg")
+                   else f"release at {ph['release_angle_deg']:.1f} deg" if "release_angle_deg" in ph
+                   else f"release {ph['release_direction_error_deg']:.3f} deg from its direction")
             lines.append(f"  phase {i} ({ph['task']}, {ph['end']}): {ph['start_s']:.3f}-{ph['end_s']:.3f} s, {end}, "
                          f"EE speed {ph['ee_end_speed_mps']:.3f} m/s at its end")
     return "\n".join(lines)

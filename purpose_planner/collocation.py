@@ -127,14 +127,26 @@ FORCE_MARGINS = (None, "end", "path")   # where the disturbance margin holds (No
 # EE straight to the target (the fast task, without a target: along its release direction).
 DIRECTION_MODES = ("next_point", "toward_target")
 # A phases transcription's parameters: payload, force direction (2), load force (2), then
-# phase_npar(n) per phase: R_t, R_u (n), R_v, R_pf, R_pv, target (2), release direction (2),
-# speed (PHASE_NPAR = 12 for the reference arm's 3 joints).
+# phase_npar(n, D) per phase: R_t, R_u (n), R_v, R_pf, R_pv, target (D), release direction (a
+# planar arm: 2; a spatial one: r and two unit normals of it, 3 + 3 + 3), speed (PHASE_NPAR = 12
+# for the reference arm's 3 joints in 2-D). Before them phase_par0(D): payload, force direction
+# (D), load (D) (PHASE_PAR0 = 5 in 2-D).
 PHASE_PAR0 = 5
 
 
-def phase_npar(n_joints: int = 3) -> int:
-    """A phases transcription's parameters per phase for a planar arm of ``n_joints`` joints."""
-    return 9 + n_joints
+def phase_par0(dims: int = 2) -> int:
+    """A phases transcription's parameters before the phases' (payload, force direction, load)."""
+    return 1 + 2 * dims
+
+
+def phase_release_npar(dims: int = 2) -> int:
+    """A phase's release-direction parameters: (cos, sin) planar, r, n1, n2 spatial."""
+    return 2 if dims == 2 else N_RELEASE_PARAM
+
+
+def phase_npar(n_joints: int = 3, dims: int = 2) -> int:
+    """A phases transcription's parameters per phase for an arm of ``n_joints`` joints in ``dims``-D."""
+    return 5 + n_joints + dims + phase_release_npar(dims)
 
 
 PHASE_NPAR = phase_npar(3)
@@ -476,15 +488,15 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     ``phases`` (a request's phases, :class:`PhaseSpec`; ``purpose_planner.phases``): one NLP over
     all of them, each phase with its own duration, pose terms, weights and end condition, the
     knots shared at the boundaries (state and torque continuous); its parameters are laid out as
-    :data:`PHASE_PAR0` + :func:`phase_npar` (n) per phase. ``task`` is then only the plan's label.
+    :func:`phase_par0` + :func:`phase_npar` per phase. ``task`` is then only the plan's label.
 
     ``robot``: a planar ``Robot`` (any number of links; the hand model) or a spatial
     ``purpose_planner.arm.SpatialArm`` (generic RNEA, 3-D task space: targets, force and release
     directions are 3-vectors; the fast task's release direction and two unit normals of it are
     :data:`N_RELEASE_PARAM` more parameters). Sizes come from its joint count n: x = [q, qd] has
     2 n entries, the torque n; for the reference arm the NLP is the one of before, bit for bit.
-    Phases need a planar arm (any joint count); the force margin takes any arm (two rows per knot
-    planar, three spatial).
+    Phases and the force margin take any arm (a spatial arm's phase targets are 3-D, its releases
+    along r with two normals; the margin: two rows per knot planar, three spatial).
 
     ``external_force``: the dynamics rows carry J(q)' F_ext, F_ext (N, the robot's task-space
     size) the last parameters, constant over the plan; so does the hold the end-torque costs aim
@@ -519,8 +531,6 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     n = robot.n_joints
     D = task_dims(robot)
     spatial = is_spatial(robot)
-    if phases is not None and spatial:
-        raise ValueError(f"phases need a planar arm (this robot: {n} joints, {D}-D)")
     model = planner_model(robot)
     n_base = n_base_param(n, D)
     i_Rt, i_Ru, i_Rv = 2 * D + 1, 2 * D + 2, 2 * D + 2 + n
@@ -532,7 +542,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
     else:
         phase_grid = tuple(ph.grid for ph in phases)
         kinds = [ph.kind for ph in phases]
-        n_par = PHASE_PAR0 + phase_npar(n) * len(phases)
+        n_par = phase_par0(D) + phase_npar(n, D) * len(phases)
     # F_ext: the last D parameters (after every other, so the indices above stay as they were)
     i_fext = n_par
     if external_force:
@@ -560,17 +570,19 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         def slot(p: int) -> dict[str, Any]:
             return {"R_u": par[i_Ru:i_Ru + n], "R_pf": par[i_Rv + 1], "R_pv": par[i_Rv + 2], "target": par[0:D]}
     else:
-        # par = [payload, force direction (2), load (2), per phase: R_t, R_u (n), R_v, R_pf, R_pv,
-        #        target (2), release direction (2), release speed]
-        payload, fdir = par[0], par[1:3]
-        i_load = 3
+        # par = [payload, force direction (D), load (D), per phase: R_t, R_u (n), R_v, R_pf, R_pv,
+        #        target (D), release direction (2; spatial: r, n1, n2), release speed]
+        payload, fdir = par[0], par[1:1 + D]
+        i_load = 1 + D
+        o_target, o_rdir = 4 + n, 4 + n + D       # (offsets within a phase's parameters)
+        o_speed = o_rdir + phase_release_npar(D)
 
         def slot(p: int) -> dict[str, Any]:
             ph = phases[p]
-            o = PHASE_PAR0 + phase_npar(n) * (p if ph.weights_of is None else ph.weights_of)
+            o = phase_par0(D) + phase_npar(n, D) * (p if ph.weights_of is None else ph.weights_of)
             return {"R_t": par[o], "R_u": par[o + 1:o + 1 + n], "R_v": par[o + 1 + n], "R_pf": par[o + 2 + n],
-                    "R_pv": par[o + 3 + n], "target": par[o + 4 + n:o + 6 + n], "rdir": par[o + 6 + n:o + 8 + n],
-                    "speed": par[o + 8 + n]}
+                    "R_pv": par[o + 3 + n], "target": par[o + o_target:o + o_target + D],
+                    "rdir": par[o + o_rdir:o + o_rdir + D], "speed": par[o + o_speed]}
 
     # Between collocation points the state polynomial can overshoot the limits (~5 %). Its
     # Bernstein coefficients bound it on the whole interval (convex hull property), and they
@@ -770,21 +782,28 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         nonlocal J_cost
         assert phases is not None
         k, ph = int(ends[p]), phases[p]
-        o = PHASE_PAR0 + phase_npar(n) * p
+        o = phase_par0(D) + phase_npar(n, D) * p
         if ph.end in ("rest", "via"):
-            add_rows(k, model.fk(xs[k][0:n]) - pm[o + 4 + n:o + 6 + n], [0.0, 0.0], [0.0, 0.0])
+            add_rows(k, model.fk(xs[k][0:n]) - pm[o + o_target:o + o_target + D], [0.0] * D, [0.0] * D)
         elif ph.end == "release":
-            # the EE velocity along the release direction r: n'pd = 0 (n normal to r), r'pd >= 0
-            # (or = the given speed); as fast as possible: R_v / (pd'pd + eps) (eq. 7)
+            # the EE velocity along the release direction r: n'pd = 0 (n normal to r; spatial: the
+            # two normals n1, n2), r'pd >= 0 (or = the given speed); as fast as possible:
+            # R_v / (pd'pd + eps) (eq. 7)
             pd_r = model.jac(xs[k][0:n]) @ xs[k][n:n2]
-            r = pm[o + 6 + n:o + 8 + n]
-            along = r[0] * pd_r[0] + r[1] * pd_r[1]
+            if spatial:
+                r, n1, n_2 = (pm[o + o_rdir + 3 * i:o + o_rdir + 3 * i + 3] for i in range(3))
+                across = [ca.dot(n1, pd_r), ca.dot(n_2, pd_r)]
+                along = ca.dot(r, pd_r)
+            else:
+                r = pm[o + o_rdir:o + o_rdir + 2]
+                across = [r[0] * pd_r[1] - r[1] * pd_r[0]]
+                along = r[0] * pd_r[0] + r[1] * pd_r[1]
+            zeros = [0.0] * len(across)
             if ph.release_speed:
-                add_rows(k, ca.vertcat(r[0] * pd_r[1] - r[1] * pd_r[0], along - pm[o + 8 + n]), [0.0, 0.0],
-                         [0.0, 0.0])
+                add_rows(k, ca.vertcat(*across, along - pm[o + o_speed]), zeros + [0.0], zeros + [0.0])
             else:
                 J_cost = J_cost + pm[o + 1 + n] / (ca.dot(pd_r, pd_r) + options.speed_eps_m2_s2)
-                add_rows(k, ca.vertcat(r[0] * pd_r[1] - r[1] * pd_r[0], along), [0.0, 0.0], [0.0, ca.inf])
+                add_rows(k, ca.vertcat(*across, along), zeros + [0.0], zeros + [ca.inf])
 
     def margin_rows(k: int) -> None:
         """The disturbance margin at knot k: sigma_min(J(q_k)) >= sqrt(par[N_PARAM])."""
@@ -815,7 +834,7 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
         J_cost = J_cost + pm[i_Rt] * ca.sum1(x_F[n2:n2 + P])
     else:
         for p in range(P):
-            J_cost = J_cost + slot_index_rt(pm, phases, p, n) * x_F[n2 + p]
+            J_cost = J_cost + slot_index_rt(pm, phases, p, n, D) * x_F[n2 + p]
         phase_end_rows(P - 1)
     if release == N:
         release_rows(N)      # fast without braking: the plan ends at the release
@@ -861,10 +880,10 @@ def build_transcription(task: str, grid: int, degree: int, fixed_final_pose: boo
                          direction, magnitude, phases, n, D, external_force, options.free_intervals)
 
 
-def slot_index_rt(pm: Any, phases: tuple[PhaseSpec, ...], p: int, n_joints: int = 3) -> Any:
+def slot_index_rt(pm: Any, phases: tuple[PhaseSpec, ...], p: int, n_joints: int = 3, dims: int = 2) -> Any:
     """R_t of phase p in a phases transcription's parameters (a braking phase: its release phase's)."""
     ph = phases[p]
-    return pm[PHASE_PAR0 + phase_npar(n_joints) * (p if ph.weights_of is None else ph.weights_of)]
+    return pm[phase_par0(dims) + phase_npar(n_joints, dims) * (p if ph.weights_of is None else ph.weights_of)]
 
 
 def _nlp_order(N: int, d: int, P: int, linear: bool, n: int = 3, free: bool = False) -> np.ndarray:

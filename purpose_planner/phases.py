@@ -16,6 +16,7 @@ and checks a plan's phase ends (:func:`phase_report`). The reference example is
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -23,11 +24,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from purpose_planner.collocation import PHASE_PAR0, PhaseSpec, Transcription, phase_npar
+from purpose_planner.arm import Arm, gravity_vector, is_spatial, planner_model, release_frame, task_dims
+from purpose_planner.collocation import N_RELEASE_PARAM, PhaseSpec, Transcription, phase_npar, phase_par0
 from purpose_planner.errors import InvalidRequest
 from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
-from purpose_robot.description import Robot
-from purpose_robot.model import arm_model
 
 if TYPE_CHECKING:
     from purpose_planner.plan import Plan
@@ -55,31 +55,42 @@ def structure_key(req: PlanRequest, degree: int, options: PlannerOptions) -> tup
     return ("phases", specs(req, options), degree, req.direction_mode, bool(req.pose_magnitude))
 
 
-def load_force(req: PlanRequest, robot: Robot) -> np.ndarray:
+def load_force(req: PlanRequest, robot: Arm) -> np.ndarray:
     """The load on the EE, N: the payload's weight and the expected external force."""
+    if is_spatial(robot):
+        return req.payload * gravity_vector(robot) + np.array(req.external_force_n, dtype=float)
     return np.array([0.0, -req.payload * robot.gravity_mps2]) + np.array(req.external_force_n, dtype=float)
 
 
-def force_direction(req: PlanRequest, robot: Robot) -> np.ndarray:
+def force_direction(req: PlanRequest, robot: Arm) -> np.ndarray:
     force = load_force(req, robot)
+    if is_spatial(robot):
+        norm = float(np.linalg.norm(force))
+        g = gravity_vector(robot)
+        return force / norm if norm > 1e-9 else g / np.linalg.norm(g)
     norm = float(np.hypot(*force))
     return force / norm if norm > 1e-9 else np.array([0.0, -1.0])
 
 
-def parameters(req: PlanRequest, robot: Robot, options: PlannerOptions) -> np.ndarray:
-    """The parameter vector of a phases transcription (layout: ``collocation.PHASE_PAR0``)."""
+def parameters(req: PlanRequest, robot: Arm, options: PlannerOptions) -> np.ndarray:
+    """The parameter vector of a phases transcription (layout: ``collocation.phase_par0``,
+    ``phase_npar``; a spatial arm's release: its direction r and two unit normals)."""
     assert req.phases is not None
+    D = task_dims(robot)
     rows = [np.concatenate([[req.payload], force_direction(req, robot), load_force(req, robot)])]
     for ph in specs(req, options):
         src = req.phases[len(rows) - 1] if ph.weights_of is None else req.phases[ph.weights_of]
         end = src.end
-        target = np.array(end.target_m if end.target_m is not None else (0.0, 0.0), dtype=float)
-        angle = math.radians(end.angle_deg) if end.angle_deg is not None else 0.0
+        target = np.array(end.target_m if end.target_m is not None else (0.0,) * D, dtype=float)
+        if D == 3:
+            rdir = release_frame(np.array(end.direction)) if end.direction is not None else np.zeros(N_RELEASE_PARAM)
+        else:
+            angle = math.radians(end.angle_deg) if end.angle_deg is not None else 0.0
+            rdir = np.array([math.cos(angle), math.sin(angle)])
         speed = end.speed_mps if end.speed_mps is not None else 0.0
-        rows.append(np.concatenate([src.task_weights.as_vector(), target, [math.cos(angle), math.sin(angle)],
-                                    [speed]]))
+        rows.append(np.concatenate([src.task_weights.as_vector(), target, rdir, [speed]]))
     par = np.concatenate(rows)
-    assert len(par) == PHASE_PAR0 + phase_npar(robot.n_joints) * (len(rows) - 1)
+    assert len(par) == phase_par0(D) + phase_npar(robot.n_joints, D) * (len(rows) - 1)
     return par
 
 
@@ -109,6 +120,10 @@ def initial_guess(planner: Planner, tr: Transcription, req: PlanRequest) -> np.n
         if ph.end.type == "release":
             if g.final_q_rad is not None:
                 q_end = np.array(g.final_q_rad)
+            elif is_spatial(robot):
+                # the fast guess's release pose for the phase's direction, from where the phase starts
+                q_end = planner._fast_release_q(dataclasses.replace(req, release_direction=ph.end.direction,
+                                                                    start_q_rad=tuple(q_prev.tolist())))
             else:
                 # the fast guess's release pose releases along +45 deg; joint 1 turns the whole arm
                 rel = planner._fast_release_q(req).copy()
@@ -117,7 +132,12 @@ def initial_guess(planner: Planner, tr: Transcription, req: PlanRequest) -> np.n
             T0 = g.duration_s or planner_mod.FAST_GUESS_DURATION_S
         else:
             target = np.array(ph.end.target_m, dtype=float)
-            q_end = np.array(g.final_q_rad) if g.final_q_rad is not None else planner._ik_guess(target)
+            if g.final_q_rad is not None:
+                q_end = np.array(g.final_q_rad)
+            elif is_spatial(robot):
+                q_end = planner._ik_guess(target, q_prev)      # (damped least squares from the phase's start)
+            else:
+                q_end = planner._ik_guess(target)
             T0 = g.duration_s or GUESS_DURATION_S
         T0 = float(np.clip(T0, lo, hi))
         bend = np.array([0.0, *(g.bend_rad or (0.0,) * (nj - 1))])
@@ -157,12 +177,12 @@ def initial_guess(planner: Planner, tr: Transcription, req: PlanRequest) -> np.n
     return tr.pack(np.array(durations), X_all, Xc_all, np.zeros((tr.n_torque_knots, nj)))
 
 
-def phase_report(plan: Plan, req: PlanRequest, robot: Robot) -> list[dict[str, Any]]:
+def phase_report(plan: Plan, req: PlanRequest, robot: Arm) -> list[dict[str, Any]]:
     """Per phase of the request: its time span and how its end condition is met on the plan
     (EE end point error, end speed, release direction and speed), computed from the plan's knots
     with the model's kinematics."""
     assert req.phases is not None
-    model = arm_model(robot)
+    model = planner_model(robot)
     ends = np.cumsum([int(ph.grid) for ph in req.phases])
     out = []
     start = 0
@@ -172,11 +192,14 @@ def phase_report(plan: Plan, req: PlanRequest, robot: Robot) -> list[dict[str, A
         pd = np.asarray(model.ee_velocity(plan.q[k], plan.qd[k])).ravel()
         row: dict[str, Any] = {"task": ph.task, "end": ph.end.type, "knot": k,
                                "start_s": float(plan.t[start] - plan.t[0]), "end_s": float(plan.t[k] - plan.t[0]),
-                               "ee_end_m": p.tolist(), "ee_end_speed_mps": float(np.hypot(*pd)),
+                               "ee_end_m": p.tolist(), "ee_end_speed_mps": float(np.linalg.norm(pd)),
                                "joint_end_speed_rad_s": float(np.abs(plan.qd[k]).max())}
         if ph.end.target_m is not None:
-            row["target_error_m"] = float(np.hypot(*(p - np.array(ph.end.target_m))))
-        if ph.end.type == "release":
+            row["target_error_m"] = float(np.linalg.norm(p - np.array(ph.end.target_m)))
+        if ph.end.type == "release" and ph.end.direction is not None:
+            cos = float(np.dot(pd, ph.end.direction) / max(float(np.linalg.norm(pd)), 1e-12))
+            row["release_direction_error_deg"] = float(math.degrees(math.acos(min(1.0, max(-1.0, cos)))))
+        elif ph.end.type == "release":
             row["release_angle_deg"] = float(math.degrees(math.atan2(pd[1], pd[0])))
         out.append(row)
         start = k

@@ -52,7 +52,7 @@ from purpose_planner.collocation import OBJECTIVE_SCALE, Transcription, bounds, 
 from purpose_planner.errors import InvalidRequest
 from purpose_planner.plan import Plan, resampled
 from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
-from purpose_robot.description import REFERENCE_ROBOT, Robot
+from purpose_robot.description import REFERENCE_ROBOT
 from purpose_robot.envelope import envelope_excess, slope_nm_s
 
 INTERVAL_CHECK_DT_S = 5e-4  # RK4 step of the dynamic-consistency check
@@ -419,7 +419,6 @@ class Planner:
         """The NLP parameters of ``req``; ``force_dynamics``: for a transcription with the external
         force in its dynamics (``Transcription.external_force``: F_ext appended)."""
         if req.phases is not None:
-            assert isinstance(self.robot, Robot)     # (phases: planar arms, PlanRequest.validated)
             return phases.parameters(req, self.robot, self.options)
         m = req.payload
         release: list[float] = []
@@ -598,7 +597,6 @@ class Planner:
             {**dense, "udot": plan.torque_rate_many(dense["t"] + plan.t[0])}, self.robot)
         plan.metrics = compute_metrics(plan, dense, req, self.robot)
         if req.phases is not None:
-            assert isinstance(self.robot, Robot)
             plan.metrics["phases"] = phases.phase_report(plan, req, self.robot)
         return plan
 

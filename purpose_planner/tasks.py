@@ -262,26 +262,31 @@ class PhaseEnd:
     """How a phase ends. type: "rest" (the EE at ``target_m``, at rest), "via" (the EE at
     ``target_m`` at any speed) or "release" (the EE velocity along ``angle_deg`` from +x, at
     ``speed_mps`` if given, else as fast as the phase's R_v makes it; the braking to rest follows,
-    as in the fast task; only the last phase)."""
+    as in the fast task; only the last phase). A spatial arm: ``target_m`` (x, y, z) and the
+    release along the unit ``direction`` (x, y, z) instead of ``angle_deg``."""
 
     type: str = "rest"
-    target_m: tuple[float, float] | None = None
+    target_m: tuple[float, ...] | None = None
     angle_deg: float | None = None
     speed_mps: float | None = None
+    direction: tuple[float, ...] | None = None
 
     @staticmethod
     def from_dict(d: Any, where: str) -> PhaseEnd:
         if not isinstance(d, dict):
             raise InvalidRequest(f"{where}: expected an object")
-        unknown = sorted(set(d) - {"type", "target_m", "angle_deg", "speed_mps"})
+        unknown = sorted(set(d) - {"type", "target_m", "angle_deg", "speed_mps", "direction"})
         if unknown:
             raise InvalidRequest(f"{where}.{unknown[0]}: unknown field")
         kind = d.get("type")
         if kind not in PHASE_END_TYPES:
             raise InvalidRequest(f"{where}.type: expected one of {', '.join(PHASE_END_TYPES)}, got {kind!r}")
         kw: dict[str, Any] = {"type": kind}
-        if d.get("target_m") is not None:
-            kw["target_m"] = tuple(_vector(f"{where}.target_m", d["target_m"], 2).tolist())
+        for key in ("target_m", "direction"):   # 2 (planar) or 3 (spatial) numbers, sized by the robot later
+            if d.get(key) is not None:
+                x = d[key]
+                size = 3 if isinstance(x, list | tuple) and len(x) == 3 else 2
+                kw[key] = tuple(_vector(f"{where}.{key}", x, size).tolist())
         for key in ("angle_deg", "speed_mps"):
             if d.get(key) is not None:
                 kw[key] = _finite(f"{where}.{key}", d[key])
@@ -295,6 +300,8 @@ class PhaseEnd:
             out["angle_deg"] = float(self.angle_deg)
         if self.speed_mps is not None:
             out["speed_mps"] = float(self.speed_mps)
+        if self.direction is not None:
+            out["direction"] = list(map(float, self.direction))
         return out
 
 
@@ -356,7 +363,7 @@ class Phase:
                 "grid": int(self.grid), "duration_s": list(map(float, self.duration_s)),
                 "initial_guess": None if self.initial_guess is None else self.initial_guess.to_dict()}
 
-    def validate(self, where: str, robot: Robot, last: bool) -> None:
+    def validate(self, where: str, robot: Arm, last: bool) -> None:
         if self.task not in TASKS:
             raise InvalidRequest(f"{where}.task: expected one of {', '.join(TASKS)}, got {self.task!r}")
         lo, hi = PHASE_GRID_RANGE
@@ -387,28 +394,51 @@ class Phase:
                                      f"follows it; the payload is not released in the simulator)")
             if end.target_m is not None:
                 raise InvalidRequest(f"{where}.end.target_m: a release has a direction (angle_deg), not a target")
-            if end.angle_deg is None:
-                raise InvalidRequest(f"{where}.end.angle_deg: a release needs its direction, deg from +x")
-            angle = _finite(f"{where}.end.angle_deg", end.angle_deg)
-            if not -180.0 <= angle <= 180.0:
-                raise InvalidRequest(f"{where}.end.angle_deg: {angle} is outside [-180, 180] deg")
+            if is_spatial(robot):
+                if end.angle_deg is not None:
+                    raise InvalidRequest(f"{where}.end.angle_deg: a spatial arm's release takes its direction as "
+                                         f"direction (x, y, z), not an angle in a plane")
+                if end.direction is None:
+                    raise InvalidRequest(f"{where}.end.direction: a release needs its direction, a unit (x, y, z)")
+                r = _sized(f"{where}.end.direction", end.direction, 3, robot)
+                if abs(float(np.linalg.norm(r)) - 1.0) > 1e-6:
+                    raise InvalidRequest(f"{where}.end.direction: {r.tolist()} is not a unit vector (norm "
+                                         f"{float(np.linalg.norm(r)):.6f})")
+            else:
+                if end.direction is not None:
+                    raise InvalidRequest(f"{where}.end.direction: for a spatial arm; a planar arm's release "
+                                         f"direction is angle_deg")
+                if end.angle_deg is None:
+                    raise InvalidRequest(f"{where}.end.angle_deg: a release needs its direction, deg from +x")
+                angle = _finite(f"{where}.end.angle_deg", end.angle_deg)
+                if not -180.0 <= angle <= 180.0:
+                    raise InvalidRequest(f"{where}.end.angle_deg: {angle} is outside [-180, 180] deg")
             if end.speed_mps is not None:
                 v = _finite(f"{where}.end.speed_mps", end.speed_mps)
-                if not 0.0 < v <= RELEASE_SPEED_MAX_MPS:
-                    raise InvalidRequest(f"{where}.end.speed_mps: {v} m/s is outside (0, {RELEASE_SPEED_MAX_MPS}] "
-                                         f"m/s (the speed caps allow at most {RELEASE_SPEED_MAX_MPS} m/s)")
+                cap = release_speed_cap_mps(robot)
+                if not 0.0 < v <= cap:
+                    raise InvalidRequest(f"{where}.end.speed_mps: {v} m/s is outside (0, {cap}] "
+                                         f"m/s (the speed caps allow at most {cap} m/s)")
             return
+        if end.direction is not None:
+            raise InvalidRequest(f"{where}.end.direction: belongs to a release end, not {end.type!r}")
         if end.angle_deg is not None or end.speed_mps is not None:
             raise InvalidRequest(f"{where}.end: angle_deg and speed_mps belong to a release end, not {end.type!r}")
+        D = task_dims(robot)
         if end.target_m is None:
-            raise InvalidRequest(f"{where}.end.target_m: a {end.type!r} end needs the EE target (x, y), m")
+            raise InvalidRequest(f"{where}.end.target_m: a {end.type!r} end needs the EE target "
+                                 f"{'(x, y)' if D == 2 else '(x, y, z)'}, m")
         if last and end.type == "via":
             raise InvalidRequest(f"{where}.end: the last phase ends at rest or with a release (the tracker holds "
                                  f"the plan's last pose), not at a via point")
-        target = _vector(f"{where}.end.target_m", end.target_m, 2)
-        dist = float(np.hypot(*target))
+        if D == 2:
+            target = _vector(f"{where}.end.target_m", end.target_m, 2)
+            dist, base = float(np.hypot(*target)), "base"
+        else:
+            target = _sized(f"{where}.end.target_m", end.target_m, 3, robot)
+            dist, base = float(np.linalg.norm(target - reach_centre(robot))), "first joint"
         if dist > robot.reach_m + 1e-9:
-            raise InfeasibleTarget(f"{where}.end.target_m: {target.tolist()} is {dist:.3f} m from the base, "
+            raise InfeasibleTarget(f"{where}.end.target_m: {target.tolist()} is {dist:.3f} m from the {base}, "
                                    f"beyond the arm's reach of {robot.reach_m:.2f} m")
         if dist >= robot.reach_m - FULL_REACH_MARGIN_M:
             raise InfeasibleTarget(f"{where}.end.target_m: {target.tolist()} is at full reach ({dist:.4f} m), "
@@ -500,8 +530,12 @@ class PlanRequest:
             kw["start_q_rad"] = tuple(default_start_q(robot).tolist())
         if self.target_m is None and self.task != "fast" and self.phases is None:
             kw["target_m"] = tuple(default_target(robot).tolist())
-        if self.payload_kg is None and default_payload_kg(robot, self.task) is not None and self.task in TASKS:
-            kw["payload_kg"] = default_payload_kg(robot, self.task)
+        task = self.task
+        if self.phases is not None and isinstance(self.phases, tuple | list) and self.phases and all(
+                isinstance(ph, Phase) and isinstance(ph.end, PhaseEnd) for ph in self.phases):
+            task = self.derived_phase_fields()["task"]      # (the payload default of the plan's task)
+        if self.payload_kg is None and task in TASKS and default_payload_kg(robot, task) is not None:
+            kw["payload_kg"] = default_payload_kg(robot, task)
         if tuple(self.external_force_n) == (0.0, 0.0) and D == 3:
             kw["external_force_n"] = (0.0, 0.0, 0.0)
         if self.phases is not None:
@@ -518,7 +552,7 @@ class PlanRequest:
 
             if default_degree(robot, self.task) is not None:
                 kw["degree"] = default_degree(robot, self.task)
-        if self.release_direction is None and D == 3 and self.task == "fast":
+        if self.release_direction is None and D == 3 and self.task == "fast" and self.phases is None:
             from purpose_planner.arm import SPATIAL_RELEASE_DIRECTION
 
             kw["release_direction"] = SPATIAL_RELEASE_DIRECTION
@@ -535,9 +569,6 @@ class PlanRequest:
         vectors n, task-space vectors 2 (planar) or 3 (spatial)."""
         robot = planner_robot(robot)
         n, D = robot.n_joints, task_dims(robot)
-        if D != 2 and self.phases is not None:
-            raise InvalidRequest(f"phases: available for planar arms (this robot has {n} joints, spatial: its "
-                                 f"phase targets and release directions would be 3-D)")
         if n != 3 or D != 2:
             return self.for_robot(robot)._validated_task(robot)
         if self.release_direction is not None:
@@ -553,7 +584,6 @@ class PlanRequest:
         if not isinstance(self.pose_magnitude, bool):
             raise InvalidRequest(f"pose_magnitude: must be true or false, got {self.pose_magnitude!r}")
         if self.phases is not None:
-            assert isinstance(robot, Robot)     # (validated() refused phases on other arms)
             return self._validated_phases(robot)
         if self.direction_mode != "next_point" and self.task == "strong":
             raise InvalidRequest("direction_mode: the strong task has no motion-direction term (its pose "
@@ -619,7 +649,7 @@ class PlanRequest:
                                 and isinstance(ph.grid, int | np.integer))),
                 "target_m": None if release or not isinstance(last.end, PhaseEnd) else last.end.target_m}
 
-    def _validated_phases(self, robot: Robot) -> PlanRequest:
+    def _validated_phases(self, robot: Arm) -> PlanRequest:
         phases = self.phases
         if not isinstance(phases, tuple | list) or not 1 <= len(phases) <= MAX_PHASES:
             raise InvalidRequest(f"phases: expected a list of 1 to {MAX_PHASES} phases")
@@ -656,7 +686,17 @@ class PlanRequest:
         if np.any(q0 < robot.q_min - 1e-9) or np.any(q0 > robot.q_max + 1e-9):
             raise InvalidRequest(f"start_q_rad: {q0.tolist()} is outside the joint range "
                                  f"[{robot.q_min.tolist()}, {robot.q_max.tolist()}]")
-        _vector("external_force_n", self.external_force_n, 2)
+        _vector("external_force_n", self.external_force_n, task_dims(robot))
+        if is_spatial(robot):
+            # a spatial arm's release direction is the release phase's (the fast metrics read it)
+            end = phases[-1].end
+            rdir = tuple(map(float, end.direction)) if end.type == "release" and end.direction is not None else None
+            if self.release_direction is not None and (rdir is None or not np.allclose(self.release_direction, rdir)):
+                raise InvalidRequest("release_direction: not used with phases (a release phase has its own "
+                                     "end.direction)")
+            derived["release_direction"] = rdir
+        elif self.release_direction is not None:
+            raise InvalidRequest("release_direction: not used with phases (a release phase has its own angle_deg)")
         return replace(self, phases=tuple(phases), **derived)
 
     def _validate_force_margin(self, robot: Arm) -> None:
@@ -798,6 +838,17 @@ class PlanRequest:
             **({} if self.release_direction is None
                else {"release_direction": list(map(float, self.release_direction))}),
         }
+
+
+def release_speed_cap_mps(robot: Arm) -> float:
+    """The largest release speed a phase may ask (m/s): :data:`RELEASE_SPEED_MAX_MPS` for a 3-joint
+    planar arm, else the speed caps' bound over all poses, sum_i lever_i qd_max_i (the lever arms
+    of ``arm.lever_arms``; ``planner.max_ee_speed_along``), rounded down to 0.01 m/s."""
+    if robot.n_joints == 3 and not is_spatial(robot):
+        return RELEASE_SPEED_MAX_MPS
+    from purpose_planner.arm import lever_arms
+
+    return math.floor(100.0 * float(np.sum(lever_arms(robot) * robot.qd_max))) / 100.0
 
 
 def _weights_for_joints(w: Any, n: int) -> Weights | None:

@@ -1,9 +1,10 @@
-"""Phases on a planar arm of any joint count (issue 15 item 4 on issue 16's phases): the 4-link
-arm lifts the payload strongly to a via point and throws it from there, one NLP; checked on the
-plan with this file's own kinematics of the 4 links (not the planner's): the state and torque
-continuous across the phase boundaries, the via point passed at speed, the release along its
-direction, the arm at rest at the end, the interval error and the limits. The spatial arm is
-refused with a clear message; the phase requests are sized by the robot."""
+"""Phases on any arm (issue 15 item 4 on issue 16's phases): the 4-link arm and the 7-DOF Panda
+lift the payload strongly to a via point and throw it from there, one NLP each; checked on the
+plan with kinematics other than the planner's (this file's own for the 4 links, the URDF
+dynamics' FK for the Panda): the state and torque continuous across the phase boundaries, the
+via point passed at speed, the release along its direction, the arm at rest at the end, the
+interval error and the limits. The phase requests are sized by the robot, bad ones refused
+naming the field."""
 
 from __future__ import annotations
 
@@ -66,13 +67,23 @@ def test_request_is_sized_for_the_4_link_arm(planar4):
      "phases[0].weights.R_u: expected 4 numbers for this robot"),
     ("planar4_arm", {"phases[0].end": {"type": "via", "target_m": [0.0, 0.9]}}, InfeasibleTarget,
      "phases[0].end.target_m: [0.0, 0.9] is at full reach"),
-    ("panda", {}, InvalidRequest, "phases: available for planar arms (this robot has 7 joints, spatial"),
+    ("panda", {}, InvalidRequest, "phases[0].end.target_m: expected 3 numbers for this robot (7 joints"),
+    ("panda", {"phases[0].end": {"type": "via", "target_m": [0.4, 0.0, 0.6]}}, InvalidRequest,
+     "phases[1].end.angle_deg: a spatial arm's release takes its direction as direction (x, y, z)"),
+    ("planar4_arm", {"phases[1].end": {"type": "release", "direction": [1.0, 0.0, 0.0]}}, InvalidRequest,
+     "phases[1].end.direction: for a spatial arm; a planar arm's release direction is angle_deg"),
+    ("panda", {"phases[0].end": {"type": "via", "target_m": [0.4, 0.0, 0.6]},
+               "phases[1].end": {"type": "release", "direction": [1.0, 0.0, 1.0]}}, InvalidRequest,
+     "phases[1].end.direction: [1.0, 0.0, 1.0] is not a unit vector"),
+    ("panda", {"phases[0].end": {"type": "via", "target_m": [0.4, 0.0, 0.6]},
+               "phases[1].end": {"type": "release", "direction": [1.0, 0.0, 0.0], "speed_mps": 9.0}},
+     InvalidRequest, "phases[1].end.speed_mps: 9.0 m/s is outside (0, "),
 ])
 def test_bad_phase_requests_on_other_robots_name_the_field(robot, fields, error, text):
     doc = {"payload_kg": 2.0, "phases": [dict(ph) for ph in LIFT_THEN_THROW["phases"]]}
     for key, value in fields.items():
-        if key.startswith("phases[0]."):
-            doc["phases"][0][key.split(".", 1)[1]] = value
+        if key.startswith("phases["):
+            doc["phases"][int(key[7])][key.split(".", 1)[1]] = value
         else:
             doc[key] = value
     with pytest.raises(error) as exc:
@@ -112,3 +123,53 @@ def test_lift_to_a_via_point_then_throw(planar4, lift_then_throw):
     assert np.all(np.abs(dense["qd"]) <= robot.qd_max + 1e-9) and np.all(np.abs(dense["u"]) <= robot.u_max + 1e-9)
     report = plan.metrics["phases"]
     assert [r["end"] for r in report] == ["via", "release"] and report[0]["target_error_m"] < 1e-4
+
+
+R_SPATIAL = (2**-0.5, 0.0, 2**-0.5)
+PANDA_VIA_M = (0.4, 0.0, 0.6)
+PANDA_LIFT_THEN_THROW = {
+    "payload_kg": 1.0,
+    "phases": [
+        {"task": "strong", "grid": 6, "duration_s": [0.3, 3.0], "end": {"type": "via", "target_m": list(PANDA_VIA_M)}},
+        {"task": "fast", "grid": 8, "duration_s": [0.3, 3.0],
+         "end": {"type": "release", "direction": list(R_SPATIAL), "speed_mps": 2.0}},
+    ],
+}
+
+
+def test_panda_lifts_to_a_via_point_then_throws():
+    """The Panda: 3-D via target, release along (1, 0, 1)/sqrt(2) at 2 m/s (three rows: the two
+    normals of r and r'pd = speed), then braked to rest; the URDF dynamics' FK checks the plan."""
+    model = shipped_robot("panda")
+    planner = Planner(robot=model, options=PlannerOptions(passes=("fatrop",)))
+    req = PlanRequest.from_dict(PANDA_LIFT_THEN_THROW).validated(planner.robot)
+    assert req.task == "fast" and req.release_direction == R_SPATIAL and len(req.start_q_rad) == 7
+    plan = planner.plan(req)
+    assert plan.ok, plan.message
+    robot = planner.robot
+    e_q, e_qd = interval_error(plan, robot)
+    assert e_q <= planner.options.max_interval_error_q_rad and e_qd <= planner.options.max_interval_error_qd_rad_s
+    fk = model.dynamics().fk
+    ends = np.cumsum([ph.grid for ph in req.phases])
+    t_via, t_release = float(plan.t[ends[0]]), float(plan.t[ends[1]])
+    for tb in (t_via, t_release):
+        left, right = plan.sample_many(np.array([tb - 1e-9])), plan.sample_many(np.array([tb + 1e-9]))
+        for key, tol in (("q", 1e-6), ("qd", 1e-5), ("u", 1e-4)):
+            assert np.max(np.abs(left[key] - right[key])) < tol, (tb, key)
+
+    def ee_vel(q: np.ndarray, qd: np.ndarray, h: float = 1e-6) -> np.ndarray:
+        return (np.asarray(fk(q + h * qd)).ravel() - np.asarray(fk(q - h * qd)).ravel()) / (2 * h)
+
+    at = plan.sample_many(np.array([t_via]))
+    assert np.linalg.norm(np.asarray(fk(at["q"][0])).ravel() - np.array(PANDA_VIA_M)) < 1e-4
+    assert np.linalg.norm(ee_vel(at["q"][0], at["qd"][0])) > 0.3     # passed moving
+    rel = plan.sample_many(np.array([t_release]))
+    v = ee_vel(rel["q"][0], rel["qd"][0])
+    assert np.linalg.norm(v) == pytest.approx(2.0, abs=1e-4)
+    assert np.linalg.norm(v / np.linalg.norm(v) - np.array(R_SPATIAL)) < 1e-4
+    dense = plan.dense()
+    assert np.max(np.abs(dense["qd"][-1])) < 1e-6
+    assert np.all(dense["q"] >= robot.q_min - 2e-3) and np.all(dense["q"] <= robot.q_max + 2e-3)
+    report = plan.metrics["phases"]
+    assert [r["end"] for r in report] == ["via", "release"] and report[1]["release_direction_error_deg"] < 1e-3
+    assert plan.metrics["release"]["direction_error_deg"] < 1e-3
