@@ -93,7 +93,7 @@ def main() -> int:
     for robot_name in args.robots.split(","):
         robot = planner_robot(shipped_robot(robot_name))
         for task in args.tasks.split(","):
-            grid = args.grid if args.grid is not None else default_grid(robot)
+            grid = args.grid if args.grid is not None else default_grid(robot, task)
             planners, builds = {}, {}
             base = moved = None
             for route in routes:

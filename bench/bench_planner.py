@@ -102,7 +102,7 @@ def by_robot(args: argparse.Namespace) -> int:
         planner = Planner(robot=planner_robot(shipped_robot(name)),
                           options=PlannerOptions(degree=args.degree or 5, compiled=args.compiled))
         for task in args.tasks.split(","):
-            grid = args.grid if args.grid is not None else default_grid(planner.robot)
+            grid = args.grid if args.grid is not None else default_grid(planner.robot, task)
             base, moved = robot_moves(PlanRequest(task=task, grid=grid, degree=args.degree), planner.robot)
             t0 = time.perf_counter()
             planner.warm_up([base], warm_start_pass=True)

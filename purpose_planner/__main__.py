@@ -191,7 +191,8 @@ def _plan(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     from purpose_planner.arm import default_grid
 
-    fields: dict[str, object] = {"task": args.task, "grid": default_grid(robot) if args.grid is None else args.grid}
+    fields: dict[str, object] = {"task": args.task,
+                                 "grid": default_grid(robot, args.task) if args.grid is None else args.grid}
     try:
         if args.phases is not None:
             from purpose_planner.phases import load_request

@@ -274,12 +274,17 @@ def default_payload_kg(robot: Arm, task: str) -> float | None:
     return SPATIAL_TASK_PAYLOAD_KG[task] if isinstance(robot, SpatialArm) else None
 
 
-def default_grid(robot: Arm) -> int:
-    """Collocation intervals of the CLI's default plans for this robot: the paper's 20 for a
+def default_grid(robot: Arm, task: str | None = None) -> int:
+    """Collocation intervals of the default plans of ``task`` for this robot: the paper's 20 for a
     3-joint planar arm and a spatial arm; 30 for other planar arms (measured on the 4-link arm:
     its strong and blend plans take 3-3.5 s, and on 20 intervals of 0.17 s they miss the true
-    dynamics by 0.2-1.6 rad/s ("inaccurate"); on 30 they are within 1e-3 rad, 0.06 rad/s)."""
-    if isinstance(robot, SpatialArm) or robot.n_joints == 3:
+    dynamics by 0.2-1.6 rad/s ("inaccurate"); on 30 they are within 1e-3 rad, 0.06 rad/s); 12 for
+    a spatial arm's fast task (the Panda, 2026-12-24: on 20 its cold solve took 1485 iterations
+    at degree 3 and had not ended after 25 min at degree 5; on 12, degree 5, 128 iterations, 21 s
+    uncompiled, release 3.71 m/s exactly along the requested direction)."""
+    if isinstance(robot, SpatialArm):
+        return 12 if task == "fast" else 20
+    if robot.n_joints == 3:
         return 20
     return 30
 

@@ -914,11 +914,17 @@ class PlannerNode(Node):
 
 def _default_parse_request(d: dict[str, Any], robot: Any = None) -> Any:
     """JSON dict -> validated PlanRequest (ranges and reach checked here, on the executor thread),
-    sized by ``robot`` (None: the reference arm)."""
+    sized by ``robot`` (None: the reference arm); another robot's request without a grid gets the
+    robot's grid for its task (``arm.default_grid``: the Panda's fast task does not converge on 20)."""
     from purpose_planner.planner import PlanRequest
 
-    req = PlanRequest.from_dict(d)
-    return req.validated() if robot is None else req.validated(robot)
+    if robot is None:
+        return PlanRequest.from_dict(d).validated()
+    if isinstance(d, dict) and "grid" not in d and "phases" not in d and isinstance(d.get("task", "strong"), str):
+        from purpose_planner.arm import default_grid, planner_robot
+
+        d = {**d, "grid": default_grid(planner_robot(robot), d.get("task", "strong"))}
+    return PlanRequest.from_dict(d).validated(robot)
 
 
 def _default_planner(compiled: bool, cache_dir: str | None, robot: Any = None) -> Any:

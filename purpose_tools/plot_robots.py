@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
         robot = planner_robot(shipped_robot(name))
         planner = Planner(robot=robot)
         for task in args.tasks:
-            grid = args.grid or default_grid(robot)
+            grid = args.grid or default_grid(robot, task)
             t0 = time.perf_counter()
             plan = planner.plan(PlanRequest(task=task, grid=grid))
             wall = time.perf_counter() - t0

@@ -401,15 +401,19 @@ def load_run_robot(args: argparse.Namespace) -> Any:
 def robot_request_defaults(model: Any, task: str) -> dict[str, Any]:
     """The planner's defaults of a ``task`` for another robot than the reference arm, as request
     fields (``purpose_planner.tasks.PlanRequest.for_robot``: the start, hanging for a planar arm
-    and the ready pose of a spatial one; the strong / blend target; a spatial arm's payload).
+    and the ready pose of a spatial one; the strong / blend target; a spatial arm's payload; the
+    robot's grid for the task, ``arm.default_grid``).
     run_stack writes them into the request, so the driver starts where the plan starts, the
     tracker carries the planned payload and the summary judges the planner's target."""
     from purpose_planner.tasks import PlanRequest
 
     if not hasattr(PlanRequest, "for_robot"):
         raise RobotArgumentError("this planner plans the reference arm only (no PlanRequest.for_robot)")
+    from purpose_planner.arm import default_grid, planner_robot
+
     pr = PlanRequest(task=task).for_robot(model)
-    out: dict[str, Any] = {"start_q_rad": [float(v) for v in pr.start_q_rad]}
+    out: dict[str, Any] = {"start_q_rad": [float(v) for v in pr.start_q_rad],
+                           "grid": default_grid(planner_robot(model), task)}
     if pr.payload_kg is not None:
         out["payload_kg"] = float(pr.payload_kg)
     if pr.target_m is not None and task != "fast":
@@ -449,7 +453,8 @@ def build_request(args: argparse.Namespace, request_id: str) -> dict[str, Any]:
     model = getattr(args, "robot_model", None)
     if model is not None:  # another robot: the planner's defaults written out (the driver starts there)
         for key, value in robot_request_defaults(model, str(req.get("task", "strong"))).items():
-            req.setdefault(key, value)
+            if not (key == "grid" and "phases" in req):      # (each phase has its own grid)
+                req.setdefault(key, value)
     msgs_json.encode("planning_request", req)  # validates, refuses NaN
     return req
 

@@ -213,6 +213,13 @@ def test_robot_defaults():
     assert req.degree == 3 and PlanRequest(task="blend").validated(panda).degree == 3
     assert fast.degree is None and PlanRequest(task="strong", degree=5).validated(panda).degree == 5
     assert req4.degree is None and PlanRequest(task="strong").validated(REFERENCE_ROBOT).degree is None
+    # a request to the planner node without a grid: the robot's for its task (arm.default_grid)
+    from purpose_planner.node import _default_parse_request
+
+    assert _default_parse_request({"task": "fast"}, panda).grid == 12
+    assert _default_parse_request({"task": "fast", "grid": 20}, panda).grid == 20
+    assert _default_parse_request({"task": "strong"}, four).grid == 30
+    assert _default_parse_request({"task": "fast"}).grid == 20
 
 
 def test_spatial_fk_equals_pinocchio():

@@ -76,3 +76,14 @@ def test_the_summary_reads_the_planned_force_off_the_plan() -> None:
     assert f is not None and np.allclose(f, [20.0, -5.0], atol=1e-6)
     assert run_stack.planned_force_n(_static_hold((0.0, 0.0)), 6.0) is None     # gravity only
     assert run_stack.planned_force_n(None, 6.0) is None
+
+
+def test_another_robots_request_carries_its_default_grid() -> None:
+    """The robot's grid for the task (arm.default_grid), as the planner CLI uses it: the Panda's
+    fast task 12 (20 does not converge), its strong 20, the 4-link arm 30; --grid wins; the
+    reference arm's request leaves it to the planner (20)."""
+    assert _request("--robot-name", "panda", "--task", "fast")["grid"] == 12
+    assert _request("--robot-name", "panda", "--task", "strong")["grid"] == 20
+    assert _request("--robot-name", "planar4_arm")["grid"] == 30
+    assert _request("--robot-name", "planar4_arm", "--grid", "20")["grid"] == 20
+    assert "grid" not in _request("--task", "fast")
