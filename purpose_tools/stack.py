@@ -468,7 +468,9 @@ def _phases_request(args: argparse.Namespace, request_id: str) -> dict[str, Any]
 
     try:
         doc = phases.load_request(args.phases)
-        derived = PlanRequest.from_dict(doc).validated().derived_phase_fields()
+        model = getattr(args, "robot_model", None)      # sized by the run's robot (3-D phases on a spatial arm)
+        parsed = PlanRequest.from_dict(doc)
+        derived = (parsed.validated() if model is None else parsed.validated(model)).derived_phase_fields()
     except (InvalidRequest, InfeasibleTarget) as exc:
         raise msgs_json.MessageError("planning_request", "$.phases", str(exc)) from exc
     req = {"request_id": request_id, **doc}

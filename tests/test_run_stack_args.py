@@ -87,3 +87,20 @@ def test_another_robots_request_carries_its_default_grid() -> None:
     assert _request("--robot-name", "planar4_arm")["grid"] == 30
     assert _request("--robot-name", "planar4_arm", "--grid", "20")["grid"] == 20
     assert "grid" not in _request("--task", "fast")
+
+
+def test_a_phases_file_is_checked_against_the_runs_robot(tmp_path) -> None:
+    """--phases with --robot-name: the phases are sized by that robot (a spatial arm's 3-D via
+    point and release direction), not the reference arm's; the request carries the robot's start."""
+    import json
+
+    doc = {"payload_kg": 1.0, "phases": [
+        {"task": "strong", "grid": 6, "duration_s": [0.3, 3.0], "end": {"type": "via", "target_m": [0.4, 0.0, 0.6]}},
+        {"task": "fast", "grid": 8, "duration_s": [0.3, 3.0],
+         "end": {"type": "release", "direction": [2**-0.5, 0.0, 2**-0.5], "speed_mps": 2.0}}]}
+    f = tmp_path / "panda_phases.json"
+    f.write_text(json.dumps(doc))
+    req = _request("--robot-name", "panda", "--phases", str(f))
+    assert req["task"] == "fast" and len(req["start_q_rad"]) == 7 and "grid" not in req
+    with pytest.raises(msgs_json.MessageError, match="phases"):
+        _request("--phases", str(f))                       # the reference arm: 3-D targets refused
