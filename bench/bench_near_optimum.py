@@ -61,7 +61,14 @@ SETTINGS: dict[str, tuple[int, str, bool, tuple[float, float] | None]] = {
     "grid 24, free": (24, "knot", False, FREE),
     "grid 20, collocation, free": (20, "collocation", False, FREE),
     "grid 24, collocation, free": (24, "collocation", False, FREE),
+    "grid 40, degree 3": (40, "knot", False, None),
+    "grid 40, collocation, degree 3": (40, "collocation", False, None),
+    "grid 30, collocation, degree 3": (30, "collocation", False, None),
 }
+# the collocation degree of a setting (the rest: the planner's 5); cubic state polynomials
+# halve an iteration's linear algebra (stages of 8 + 6 d variables), so twice the intervals
+# cost about what grid 20 at degree 5 does
+DEGREE = {name: 3 for name in SETTINGS if name.endswith("degree 3")}
 PIECES = 8          # integrated_cost: Gauss pieces per interval
 # --cases default: other targets and payloads (issue 16 item 5), one payload per target
 CASES = ("strong:0.1,0.8:0;strong:-0.2,0.75:2;strong:0.3,0.6:6;"
@@ -176,8 +183,8 @@ def refined(planners: dict[str, Planner], req: PlanRequest, start: Plan) -> Plan
     return plan
 
 
-def request(case: dict[str, Any], grid: int) -> PlanRequest:
-    return PlanRequest(**{**case, "grid": grid})
+def request(case: dict[str, Any], grid: int, degree: int | None = None) -> PlanRequest:
+    return PlanRequest(**{**case, "grid": grid, "degree": degree})
 
 
 def solve(setting: str, case: dict[str, Any], cache: dict[Any, dict[str, Planner]]) -> Plan:
@@ -185,12 +192,13 @@ def solve(setting: str, case: dict[str, Any], cache: dict[Any, dict[str, Planner
     if free is not None:
         planner = cache.setdefault((quad, free), {"cold": planner_for(quad, free)})["cold"]
         return planner.plan(request(case, grid))
+    degree = DEGREE.get(setting)
     planners = cache.setdefault(quad, {
         "cold": planner_for(quad),
         "refine": planner_for(quad, passes=("fatrop_refine",), fallback=None),
         "ipopt": planner_for(quad, passes=("ipopt",), fallback=None, warm_tol=PlannerOptions().tol)})
     if not refine:
-        return planners["cold"].plan(request(case, grid))
+        return planners["cold"].plan(request(case, grid, degree))
     coarse = planners["cold"].plan(request(case, 20))
     plan = refined(planners, request(case, grid), subdivided(coarse, (grid // 20, 1)))
     plan.passes = [{**p, "solver": "grid 20 " + p["solver"]} for p in coarse.passes] + plan.passes
@@ -224,7 +232,7 @@ def timing(args: argparse.Namespace, settings: list[str], tasks: list[str]) -> i
             continue
         planner = planner_for(quad, free, compiled=args.compiled)
         for task in tasks:
-            req = PlanRequest(task=task, grid=grid)
+            req = PlanRequest(task=task, grid=grid, degree=DEGREE.get(setting))
             planner.warm_up([req])
             plans = [planner.plan(req) for _ in range(args.runs)]
             times = [p.solve_time_s for p in plans]
@@ -280,7 +288,7 @@ def main() -> int:
         for setting in settings:
             grid, quad, _, free = SETTINGS[setting]
             plan = solve(setting, case, cache)
-            req = request(case, grid)
+            req = request(case, grid, DEGREE.get(setting))
             integ, nlp, _ = integrated_cost(judge(quad, free), req, plan) if plan.ok else (float("nan"),) * 3
             gap = 100 * (nlp / ref[quad][0] - 1) if quad in ref else float("nan")
             rows.append(f"| {label} | {setting} | {plan.status} | {plan.duration_s:.3f} | {nlp:.1f} | {gap:+.1f} % | "

@@ -46,10 +46,12 @@ def resolve_moves(req: PlanRequest) -> tuple[PlanRequest, list[PlanRequest]]:
     if req.task == "fast":
         q = req.start_q_rad
         moves = [(0.02, 0.0), (-0.02, 0.0), (0.0, 0.02), (0.014, 0.014)]
-        return req, [PlanRequest(task="fast", grid=req.grid, start_q_rad=(q[0] + a, q[1] + b, q[2])) for a, b in moves]
+        return req, [PlanRequest(task="fast", grid=req.grid, degree=req.degree, start_q_rad=(q[0] + a, q[1] + b, q[2]))
+                     for a, b in moves]
     moves = [(0.02, 0.0), (-0.02, 0.0), (0.0, -0.02), (0.014, -0.014)]
-    return (PlanRequest(task=req.task, grid=req.grid, target_m=(0.0, 0.84)),
-            [PlanRequest(task=req.task, grid=req.grid, target_m=(dx, 0.84 + dy)) for dx, dy in moves])
+    return (PlanRequest(task=req.task, grid=req.grid, degree=req.degree, target_m=(0.0, 0.84)),
+            [PlanRequest(task=req.task, grid=req.grid, degree=req.degree, target_m=(dx, 0.84 + dy))
+             for dx, dy in moves])
 
 
 def robot_moves(req: PlanRequest, robot: Any) -> tuple[PlanRequest, list[PlanRequest]]:
