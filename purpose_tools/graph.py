@@ -239,11 +239,16 @@ def ee_position_m(q_rad: np.ndarray, robot: Any = None) -> np.ndarray:
     q = np.asarray(q_rad, dtype=float)
     if robot is not None:
         return _urdf_rows(robot, "fk", q)
-    phi = np.cumsum(q, axis=-1)
-    lengths = REFERENCE_ROBOT.lengths_m
-    x = np.sum(lengths * np.sin(phi), axis=-1)
-    y = -np.sum(lengths * np.cos(phi), axis=-1)
-    return np.stack([x, y], axis=-1)
+    return planar_ee_position_m(q, REFERENCE_ROBOT.lengths_m)
+
+
+def planar_ee_position_m(q_rad: np.ndarray, lengths_m: np.ndarray) -> np.ndarray:
+    """The planar chain's p(q) (seed eq. (1)) for q (..., n) -> (..., 2) m: the planner's own
+    vectorised kinematics (``manipulability.fk_np``), one formula for every tool."""
+    from purpose_planner.manipulability import fk_np
+
+    q = np.asarray(q_rad, dtype=float)
+    return fk_np(q.reshape(-1, q.shape[-1]), np.asarray(lengths_m, dtype=float)).reshape(*q.shape[:-1], 2)
 
 
 def ee_velocity_mps(q_rad: np.ndarray, qd_rad_s: np.ndarray, robot: Any = None) -> np.ndarray:

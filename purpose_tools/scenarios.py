@@ -181,9 +181,10 @@ class RunRecord:
 
 
 def ee_position_m(q: np.ndarray, lengths_m: np.ndarray) -> np.ndarray:
-    """p(q) of eq. (1), q (..., 3) -> (..., 2) m."""
-    phi = np.cumsum(np.asarray(q, float), axis=-1)
-    return np.stack([np.sum(lengths_m * np.sin(phi), axis=-1), -np.sum(lengths_m * np.cos(phi), axis=-1)], axis=-1)
+    """p(q) of eq. (1), q (..., n) -> (..., 2) m (``graph.planar_ee_position_m``)."""
+    from purpose_tools.graph import planar_ee_position_m
+
+    return planar_ee_position_m(q, lengths_m)
 
 
 def final_error_m(p_final: Sequence[float], target_m: Sequence[float]) -> float:
