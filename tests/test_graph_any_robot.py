@@ -192,3 +192,25 @@ def test_4_link_arm_strong_task_end_to_end_reaches_the_target(tmp_path):
     assert s["target_m"] == [0.3, 0.6] and len(s["max_abs_tracking_error_rad"]) == 4
     assert s["final_ee_error_m"] < TARGET_TOLERANCE_M, out
     assert s["exit_codes"] == {"rt_host": 0, "planner": 0}, out
+
+
+def test_panda_strong_task_end_to_end_reaches_the_target(tmp_path):
+    """run_stack --robot-name panda --task strong --sim-time: the 7-DOF spatial arm's default
+    strong lift (3 kg from its ready pose to (0.30, 0, 1.02) m), planned by the planner node at the
+    robot's degree 3 (arm.default_degree: a 1.3 s solve here, where degree 5 made this a
+    4-9 minute run, docs/robot_model.md) and executed on the simulated 7-joint SEA arm: it ends
+    within 2 cm of the 3-D target, inside the actuator envelope, the summary sized from the URDF."""
+    summary = tmp_path / "summary.json"
+    cmd = [sys.executable, str(REPO / "scripts" / "run_stack.py"), "--robot-name", "panda", "--task", "strong",
+           "--sim-time", "--domain-id", str(DOMAIN_ID), "--summary-json", str(summary),
+           "--log-dir", str(tmp_path / "logs")]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    s = json.loads(summary.read_text())
+    assert s["joint_names"] == [f"panda_joint{i}" for i in range(1, 8)]
+    assert s["robot"]["name"] == "panda" and s["robot"]["planar"] is False
+    assert len(s["target_m"]) == 3 and len(s["max_abs_tracking_error_rad"]) == 7
+    assert s["final_ee_error_m"] < TARGET_TOLERANCE_M, out
+    assert max(s["envelope_excess_max_nm"]) == 0.0, out
+    assert s["exit_codes"] == {"rt_host": 0, "planner": 0}, out
