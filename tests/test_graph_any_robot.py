@@ -171,6 +171,17 @@ def test_analysis_of_a_4_link_recording_uses_the_robot():
         analyze_bag.build_recording(raw, -1)
 
 
+def _run_stack(tmp_path: Path, *argv: str) -> tuple[dict, str]:
+    """run_stack with ``argv`` in simulated time: (its summary, its output); exit 0 asserted."""
+    summary = tmp_path / "summary.json"
+    cmd = [sys.executable, str(REPO / "scripts" / "run_stack.py"), *argv, "--sim-time", "--domain-id", str(DOMAIN_ID),
+           "--summary-json", str(summary), "--log-dir", str(tmp_path / "logs")]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    return json.loads(summary.read_text()), out
+
+
 def test_4_link_arm_strong_task_end_to_end_reaches_the_target(tmp_path):
     """run_stack --robot-name planar4_arm --task strong --target 0.3 0.6 --sim-time: the planner
     node plans the 4-link arm's strong task, the rt host executes it on the simulated 4-link SEA
@@ -178,15 +189,8 @@ def test_4_link_arm_strong_task_end_to_end_reaches_the_target(tmp_path):
     graph"). The target (0.3, 0.6) m rather than the default upright at full reach: the planner
     core solved it in 16 s at load 10 (grid 20, 1.49 s plan), the default one in 78 s, inaccurate
     at grid 20 (CI's budget)."""
-    summary = tmp_path / "summary.json"
-    cmd = [sys.executable, str(REPO / "scripts" / "run_stack.py"), "--robot-name", "planar4_arm", "--task", "strong",
-           "--target", "0.3", "0.6", "--grid", "20",
-           "--sim-time", "--domain-id", str(DOMAIN_ID), "--summary-json", str(summary),
-           "--log-dir", str(tmp_path / "logs")]
-    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-    out = proc.stdout + proc.stderr
-    assert proc.returncode == 0, out
-    s = json.loads(summary.read_text())
+    s, out = _run_stack(tmp_path, "--robot-name", "planar4_arm", "--task", "strong", "--target", "0.3", "0.6",
+                        "--grid", "20")
     assert s["joint_names"] == ["joint1", "joint2", "joint3", "joint4"]
     assert s["robot"]["name"] == "planar4_arm" and s["robot"]["n_joints"] == 4
     assert s["target_m"] == [0.3, 0.6] and len(s["max_abs_tracking_error_rad"]) == 4
@@ -200,14 +204,7 @@ def test_panda_strong_task_end_to_end_reaches_the_target(tmp_path):
     robot's degree 3 (arm.default_degree: a 1.3 s solve here, where degree 5 made this a
     4-9 minute run, docs/robot_model.md) and executed on the simulated 7-joint SEA arm: it ends
     within 2 cm of the 3-D target, inside the actuator envelope, the summary sized from the URDF."""
-    summary = tmp_path / "summary.json"
-    cmd = [sys.executable, str(REPO / "scripts" / "run_stack.py"), "--robot-name", "panda", "--task", "strong",
-           "--sim-time", "--domain-id", str(DOMAIN_ID), "--summary-json", str(summary),
-           "--log-dir", str(tmp_path / "logs")]
-    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
-    out = proc.stdout + proc.stderr
-    assert proc.returncode == 0, out
-    s = json.loads(summary.read_text())
+    s, out = _run_stack(tmp_path, "--robot-name", "panda", "--task", "strong")
     assert s["joint_names"] == [f"panda_joint{i}" for i in range(1, 8)]
     assert s["robot"]["name"] == "panda" and s["robot"]["planar"] is False
     assert len(s["target_m"]) == 3 and len(s["max_abs_tracking_error_rad"]) == 7

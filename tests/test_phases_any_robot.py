@@ -51,6 +51,18 @@ def ee_velocity(q: np.ndarray, qd: np.ndarray, lengths: np.ndarray, h: float = 1
     return (fk(q + h * qd, lengths) - fk(q - h * qd, lengths)) / (2 * h)
 
 
+def continuous_at_phase_ends(plan, req) -> tuple[float, float]:
+    """Assert q, qd and u continuous across the via and release boundaries (each side's own
+    interval polynomial, 1 ns away); return the two boundary times."""
+    ends = np.cumsum([ph.grid for ph in req.phases])
+    t_via, t_release = float(plan.t[ends[0]]), float(plan.t[ends[1]])
+    for tb in (t_via, t_release):
+        left, right = plan.sample_many(np.array([tb - 1e-9])), plan.sample_many(np.array([tb + 1e-9]))
+        for key, tol in (("q", 1e-6), ("qd", 1e-5), ("u", 1e-4)):
+            assert np.max(np.abs(left[key] - right[key])) < tol, (tb, key)
+    return t_via, t_release
+
+
 def test_request_is_sized_for_the_4_link_arm(planar4):
     req = PlanRequest.from_dict(LIFT_THEN_THROW).validated(planar4.robot)
     assert req.start_q_rad == (0.0,) * 4 and req.task == "fast" and req.grid == 20
@@ -100,13 +112,7 @@ def test_lift_to_a_via_point_then_throw(planar4, lift_then_throw):
     e_q, e_qd = interval_error(plan, robot)
     assert e_q <= opts.max_interval_error_q_rad and e_qd <= opts.max_interval_error_qd_rad_s
     assert plan.q.shape[1] == 4 and len(plan.t) - 1 == req.grid + opts.brake_grid
-    ends = np.cumsum([ph.grid for ph in req.phases])
-    t_via, t_release = float(plan.t[ends[0]]), float(plan.t[ends[1]])
-    # continuity across each boundary: the two intervals' own polynomials, left and right
-    for tb in (t_via, t_release):
-        left, right = plan.sample_many(np.array([tb - 1e-9])), plan.sample_many(np.array([tb + 1e-9]))
-        for key, tol in (("q", 1e-6), ("qd", 1e-5), ("u", 1e-4)):
-            assert np.max(np.abs(left[key] - right[key])) < tol, (tb, key)
+    t_via, t_release = continuous_at_phase_ends(plan, req)
     # the via point: reached, passed at speed (not a stop)
     at = plan.sample_many(np.array([t_via]))
     assert np.hypot(*(fk(at["q"], L)[0] - np.array(VIA_M))) < 1e-4
@@ -116,7 +122,7 @@ def test_lift_to_a_via_point_then_throw(planar4, lift_then_throw):
     v = ee_velocity(rel["q"], rel["qd"], L)[0]
     assert abs(math.degrees(math.atan2(v[1], v[0])) - 45.0) < 1e-3
     assert np.hypot(*v) > 4.0
-    assert plan.release_index == ends[1]
+    assert plan.release_index == sum(ph.grid for ph in req.phases[:2])
     dense = plan.dense()
     assert np.max(np.abs(dense["qd"][-1])) < 1e-6
     assert np.all(dense["q"] >= robot.q_min - 2e-3) and np.all(dense["q"] <= robot.q_max + 2e-3)
@@ -150,12 +156,7 @@ def test_panda_lifts_to_a_via_point_then_throws():
     e_q, e_qd = interval_error(plan, robot)
     assert e_q <= planner.options.max_interval_error_q_rad and e_qd <= planner.options.max_interval_error_qd_rad_s
     fk = model.dynamics().fk
-    ends = np.cumsum([ph.grid for ph in req.phases])
-    t_via, t_release = float(plan.t[ends[0]]), float(plan.t[ends[1]])
-    for tb in (t_via, t_release):
-        left, right = plan.sample_many(np.array([tb - 1e-9])), plan.sample_many(np.array([tb + 1e-9]))
-        for key, tol in (("q", 1e-6), ("qd", 1e-5), ("u", 1e-4)):
-            assert np.max(np.abs(left[key] - right[key])) < tol, (tb, key)
+    t_via, t_release = continuous_at_phase_ends(plan, req)
 
     def ee_vel(q: np.ndarray, qd: np.ndarray, h: float = 1e-6) -> np.ndarray:
         return (np.asarray(fk(q + h * qd)).ravel() - np.asarray(fk(q - h * qd)).ravel()) / (2 * h)
