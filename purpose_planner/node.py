@@ -920,7 +920,7 @@ def _default_parse_request(d: dict[str, Any], robot: Any = None) -> Any:
 
     if robot is None:
         return PlanRequest.from_dict(d).validated()
-    if isinstance(d, dict) and "grid" not in d and "phases" not in d and isinstance(d.get("task", "strong"), str):
+    if isinstance(d, dict) and "grid" not in d and "phases" not in d:
         from purpose_planner.arm import default_grid, planner_robot
 
         d = {**d, "grid": default_grid(planner_robot(robot), d.get("task", "strong"))}

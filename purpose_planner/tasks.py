@@ -550,8 +550,8 @@ class PlanRequest:
         if self.degree is None and self.phases is None:
             from purpose_planner.arm import default_degree
 
-            if default_degree(robot, self.task) is not None:
-                kw["degree"] = default_degree(robot, self.task)
+            if (degree := default_degree(robot, self.task)) is not None:
+                kw["degree"] = degree
         if self.release_direction is None and D == 3 and self.task == "fast" and self.phases is None:
             from purpose_planner.arm import SPATIAL_RELEASE_DIRECTION
 
