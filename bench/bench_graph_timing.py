@@ -33,11 +33,13 @@ Rows of the table:
 
 ``--compare CONFIG ...`` runs the configurations round robin (run 1 of each, then run 2 of each,
 ...: the other jobs' load falls on all alike) and ends with one row per configuration: ``off`` (no
-re-planning), ``replan@HZ`` (run_stack --replan --replan-rate HZ) and ``/niceN`` (the planner
-child started under ``nice -n N``); with re-planning the row carries the re-planner's figures
-from its status and the tracker's: samples and segments per second, spliced / dropped late,
-state -> segment ready at the tracker p50 / p99 (from the tracker's splice status) and state ->
-splice (when the segment is in force) p50 / p99.
+re-planning), ``replan@HZ`` (run_stack --replan --replan-rate HZ), ``/niceN`` (the planner
+child started under ``nice -n N``) and ``/leadS`` (``--replan-lead S``), e.g. ``replan@10/lead0.08``;
+with re-planning the row carries the re-planner's figures from its status and the tracker's:
+samples and segments per second, spliced / dropped late, state -> segment ready at the tracker
+p50 / p99 (from the tracker's splice status) and state -> in force p50 / p99 (the tracker's per
+splice: the splice less the state's stamp; the planner's splice - state of what it published
+where the tracker has none).
 
 Also the CPU each process used over the window and the load average. Timing depends on the
 machine and its load: say which when quoting (run it under ``flock /tmp/cpu.lock``).
@@ -407,17 +409,20 @@ def _recorder_line(summary: dict[str, Any]) -> str:
 
 
 def parse_config(text: str) -> dict[str, Any]:
-    """``off`` | ``replan@HZ[/niceN]`` -> the options it sets."""
+    """``off`` | ``replan@HZ[/niceN][/leadS]`` -> the options it sets."""
     out: dict[str, Any] = {"name": text, "replan": False, "planner_nice": 0}
     if text == "off":
         return out
-    head, _, nice = text.partition("/")
-    if not head.startswith("replan@") or (nice and not nice.startswith("nice")):
-        raise ValueError(f"bad --compare configuration {text!r} (off | replan@HZ[/niceN])")
+    head, *mods = text.split("/")
+    if not head.startswith("replan@") or any(not m.startswith(("nice", "lead")) for m in mods):
+        raise ValueError(f"bad --compare configuration {text!r} (off | replan@HZ[/niceN][/leadS])")
     out["replan"] = True
     out["replan_rate"] = float(head[len("replan@"):])
-    if nice:
-        out["planner_nice"] = int(nice[len("nice"):])
+    for m in mods:
+        if m.startswith("nice"):
+            out["planner_nice"] = int(m[len("nice"):])
+        else:
+            out["replan_lead"] = float(m[len("lead"):])
     return out
 
 
@@ -452,12 +457,15 @@ def compare_table(by_config: dict[str, list[dict[str, Any]]]) -> str:
             rate_p = f"{sum(pubs) / sum(win):.1f}"
             spl = f"{sum(b.get('count', 0) for b in blocks)} / {sum(b.get('dropped', 0) for b in blocks)}"
             ready = [b["latency_s"] for b in blocks if (b.get("latency_s") or {}).get("p50") is not None]
-            lat = (f"{np.median([x['p50'] for x in ready]):.2f} / {max(x['p99'] for x in ready):.2f}"
+            lat = (f"{np.median([x['p50'] for x in ready]):.3f} / {max(x['p99'] for x in ready):.3f}"
                    if ready else "-")
+            # in force: the tracker's own figure per splice (the planner's splice - state of every
+            # segment it published counts iterations superseded on a pending one too)
             forc: list[dict[str, Any]] = [x for b in blocks
-                                          if (x := (b.get("planner") or {}).get("splice_after_state_s"))
+                                          if (x := (b.get("in_force_latency_s")
+                                                    or (b.get("planner") or {}).get("splice_after_state_s")))
                                           and x.get("p50") is not None]
-            inforce = (f"{np.median([x['p50'] for x in forc]):.2f} / {max(x['p99'] for x in forc):.2f}"
+            inforce = (f"{np.median([x['p50'] for x in forc]):.3f} / {max(x['p99'] for x in forc):.3f}"
                        if forc else "-")
             st: list[dict[str, Any]] = [x for b in blocks if (x := (b.get("planner") or {}).get("solve_s"))
                                         and x.get("p50") is not None]
@@ -489,7 +497,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="run_stack --startup-timeout (the re-planner's warm-up took > 120 s at load 20)")
     p.add_argument("--planner-nice", type=int, default=0, help="start the planner child under nice -n N")
     p.add_argument("--compare", nargs="+", metavar="CONFIG",
-                   help="configurations run round robin, --runs each: off | replan@HZ[/niceN] (overrides "
+                   help="configurations run round robin, --runs each: off | replan@HZ[/niceN][/leadS] (overrides "
                         "--replan, --replan-rate, --planner-nice); ends with one row per configuration")
     p.add_argument("--markers", action="store_true", help="run the marker node too (run_stack --markers)")
     p.add_argument("--bag", action="store_true", help="run the recorder too (scripts/record.py), as --bag does")

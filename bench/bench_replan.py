@@ -236,6 +236,11 @@ def figure(name: str, out: Path, fig_dir: Path) -> Path | None:
         cmap = plt.get_cmap("viridis")
         n = len(rr["segments"])
         labelled: set[float] = set()
+        starts = {round(float(t[0]), 3) for t, _ in rr["segments"]}
+        # a few starts: one legend entry each; many (a splice every sample, 20 Hz): one entry for
+        # the spliced and one for the others, the colour the splice's time
+        few = len(starts) <= 8
+        took_n = len(starts & spliced)
         for i, (ts, qs) in enumerate(rr["segments"]):
             ps = _scenarios.ee_position_m(qs, L)
             took = round(float(ts[0]), 3) in spliced
@@ -245,11 +250,15 @@ def figure(name: str, out: Path, fig_dir: Path) -> Path | None:
             # another at the tracker (docs/replanning.md), dozens of segments on a few starts
             start = round(float(ts[0]), 3)
             lab = None
-            if start not in labelled:
+            if few and start not in labelled:
                 labelled.add(start)
                 k = sum(round(float(t[0]), 3) == start for t, _ in rr["segments"])
                 lab = f"re-planned from {ts[0]:.2f} s ({k} segment{'s' if k > 1 else ''}, " \
                       f"{'spliced' if took else 'not spliced'})"
+            elif not few and took not in labelled:
+                labelled.add(took)
+                lab = (f"re-planned, spliced ({took_n} of {len(starts)} starts; colour: time)" if took
+                       else f"re-planned, not spliced ({len(starts) - took_n})")
             ax_path.plot(ps[:, 0], ps[:, 1], ls, color=c, lw=1.0, alpha=0.9)
             ax_time.plot(ts, ps[:, 0], ls, color=c, lw=1.3, label=lab)
             ax_y.plot(ts, ps[:, 1], ls, color=c, lw=1.3)

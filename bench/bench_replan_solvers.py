@@ -16,7 +16,11 @@ Prints, per method: samples, usable (the constraints hold: full converged, rti v
 1e-3; the 1 ms plan within its limits), solve time p50 / p99 / max, the largest constraint
 violation, segments spliced, and where the last segment in force ends against the target.
 
-    .venv/bin/python bench/bench_replan_solvers.py [--every 0.05] [--lead 0.05] [--methods rti full]
+    .venv/bin/python bench/bench_replan_solvers.py [--every 0.05] [--lead 0.05] [--methods rti full] \
+        [--splices time knot]
+
+``--splices``: the real-time iteration's splice (``ReplanOptions.splice``): "time", exactly the lead
+after the sample, its first interval shortened; "knot", the first knot a lead ahead (a row each).
 """
 
 from __future__ import annotations
@@ -33,21 +37,23 @@ from purpose_planner import replan as rp
 from purpose_planner.manipulability import fk_np
 from purpose_planner.plan import Plan
 from purpose_planner.planner import Planner, PlanRequest
+from purpose_planner.replan_loop import FAR_STEPS_BEFORE_FULL
 
 
-def prebuild(planner: Planner, req: PlanRequest, target: tuple[float, float], method: str) -> float:
+def prebuild(planner: Planner, req: PlanRequest, target: tuple[float, float], method: str, splice: str) -> float:
     """Build every grid's pass of both structures outside the timed samples; s."""
     t0 = time.perf_counter()
     for r in (req, replace(req, target_m=target)):
-        rp.warm_up(planner, r, method)
+        rp.warm_up(planner, r, method, splice)
     return time.perf_counter() - t0
 
 
 def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argparse.Namespace,
         target: tuple[float, float]) -> dict[str, object]:
     steps, band = args.variant
-    opts = rp.ReplanOptions(method=method, lead_s=args.lead, rti_steps=steps, rti_u0_band_nm=band)
-    lam_x, lam_g, _ = rp.initial_multipliers(planner, req, plan) if method == "rti" else (None, None, 0.0)
+    opts = rp.ReplanOptions(method=method, lead_s=args.lead, rti_steps=steps, rti_u0_band_nm=band, splice=args.splice)
+    lam_x, lam_g, _ = (rp.initial_multipliers(planner, req, plan, splice=args.splice) if method == "rti"
+                       else (None, None, 0.0))
     in_force = rp.InForce(plan, 0.0, lam_x, lam_g)
     pending: rp.InForce | None = None     # published, its splice ahead
     moved = False
@@ -55,7 +61,9 @@ def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argpa
     iterate = in_force                    # the newest solution (published or not)
     solve, viol, qp_it, usable, n, spliced, in_time, fallbacks = [], [], [], 0, 0, 0, 0, 0
     jump_u = [0.0]
+    splice_after = []
     full_next = False
+    far = 0   # steps in a row far from feasible (splice "time": FAR_STEPS_BEFORE_FULL before a full solve)
     t = args.every
     while t < in_force.start_s + in_force.plan.duration_s:
         if pending is not None and pending.start_s <= t:
@@ -95,10 +103,15 @@ def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argpa
                 full_next = False
                 fallbacks += 1
             elif not res.ok and res.violation > rp.RTI_FALLBACK_VIOLATION:
-                full_next = True
+                far += 1
+                if args.splice != "time" or far >= FAR_STEPS_BEFORE_FULL:
+                    full_next, far = True, 0
+            if res.ok:
+                far = 0
         if res.ok:
             usable += 1
             jump_u.append(res.jump_u_nm)
+            splice_after.append(res.splice_s - t)
             pending = iterate
             # ready before its splice, were the solve as long in real time as here
             in_time += res.total_s <= res.splice_s - t
@@ -109,8 +122,10 @@ def run(planner: Planner, req: PlanRequest, plan: Plan, method: str, args: argpa
     robot: Any = planner.robot
     end = fk_np(in_force.plan.q[-1], robot.lengths_m)[0]
     a = np.array(solve) if solve else np.zeros(1)
+    sa = np.array(splice_after) if splice_after else np.full(1, np.nan)
     return {"method": method, "samples": n, "usable": usable, "spliced": spliced, "in_time": in_time,
-            "fallbacks": fallbacks, "jump_u": max(jump_u),
+            "fallbacks": fallbacks, "jump_u": max(jump_u), "splice_after": (float(np.percentile(sa, 50)),
+                                                                            float(np.percentile(sa, 99))),
             "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max()),
             "viol": float(np.nanmax(viol)) if viol else float("nan"),
             "qp_it": (int(np.median(qp_it)), int(max(qp_it))) if qp_it else None,
@@ -132,6 +147,8 @@ def main() -> int:
                          "within BAND Nm of the feedforward in force (ReplanOptions rti_steps, rti_u0_band_nm)")
     ap.add_argument("--verbose", action="store_true", help="a line per sample")
     ap.add_argument("--methods", nargs="+", default=["rti", "full"], choices=rp.METHODS)
+    ap.add_argument("--splices", nargs="+", default=list(rp.SPLICES), choices=rp.SPLICES,
+                    help="rti: where a segment starts (ReplanOptions.splice), a row each")
     args = ap.parse_args()
     planner = Planner()
     req = PlanRequest(task="strong")
@@ -141,12 +158,13 @@ def main() -> int:
         return 1
     target = (req.target[0] + args.shift, req.target[1] - args.shift)  # (inside the reach)
     rows = []
-    for method in args.methods:
-        build = prebuild(planner, req, target, method)
+    for method, splice in [(m, sp) for m in args.methods for sp in (args.splices if m == "rti" else ["knot"])]:
+        args.splice = splice
+        build = prebuild(planner, req, target, method, splice)
         print(f"{method}: built every grid's pass in {build:.1f} s")
         variants = [(int(v.split(":")[0]), float(v.split(":")[1])) for v in args.variants]
         for me in args.min_eig if method == "rti" else [None]:
-            for tr in planner._cache.values():
+            for tr in rp.rti_planner(planner, splice)._cache.values():
                 rti = tr.solvers.get(rp.RTI_QP)
                 if rti is not None and me is not None:
                     rti.min_eig = me
@@ -154,21 +172,23 @@ def main() -> int:
                 args.variant = variant
                 row = run(planner, req, plan, method, args, target)
                 if me is not None:
-                    row["method"] = (f"rti (min eig {me:g}, {variant[0]} step{'s' if variant[0] > 1 else ''}, "
-                                     f"u0 band {variant[1]:g} Nm)")
+                    row["method"] = (f"rti (splice {splice}, min eig {me:g}, {variant[0]} step"
+                                     f"{'s' if variant[0] > 1 else ''}, u0 band {variant[1]:g} Nm)")
                 rows.append(row)
     load = os.getloadavg()
     print(f"\n{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, load {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
           f"strong lift {plan.duration_s:.2f} s ({len(plan.t) - 1} intervals), a sample every {args.every} s, "
           f"lead >= {args.lead} s, target moved to {target} m at {args.move_at} s, error {args.error} rad\n")
     print("| method | samples | usable | in time | full fallbacks | spliced | solve p50 (s) | p99 (s) | max (s) "
-          "| worst violation | QP iterations p50 / max | splice feedforward jump max (Nm) | end: to target, speed |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| worst violation | QP iterations p50 / max | splice feedforward jump max (Nm) "
+          "| sample -> splice p50 / p99 (s) | end: to target, speed |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         qp = "-" if r["qp_it"] is None else f"{r['qp_it'][0]} / {r['qp_it'][1]}"  # type: ignore[index]
         print(f"| {r['method']} | {r['samples']} | {r['usable']} | {r['in_time']} | {r['fallbacks']} | {r['spliced']} "
               f"| {r['p50']:.3f} | {r['p99']:.3f} "
               f"| {r['max']:.3f} | {r['viol']:.2g} | {qp} | {r['jump_u']:.3f} "
+              f"| {r['splice_after'][0]:.3f} / {r['splice_after'][1]:.3f} "  # type: ignore[index]
               f"| {r['end_err_mm']:.2f} mm, {r['end_speed']:.1e} rad/s |")
     return 0
 

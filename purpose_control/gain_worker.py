@@ -202,9 +202,15 @@ def _replan_reference(raw: bytes, joint_names: Sequence[str] = JOINT_NAMES) -> R
                      u_ff=d.effort[:, order], start_stamp_s=stamp, source=d.frame_id)
 
 
+# The re-planned segment whose gains this worker last computed (not reused), and the options they
+# were computed with: the next segment close to it takes them (``TrackerOptions.gain_reuse``).
+_GAIN_BASE: list[tuple[TrackerOptions, PreparedTrajectory]] = []
+
+
 def prepare_message(raw: bytes, options: TrackerOptions, traj_id: int,
                     q_now_rad: np.ndarray | None) -> PreparedTrajectory | Rejection:
     """Serialised ``JointTrajectory`` -> prepared trajectory, or the reason it is rejected."""
+    t0 = time.perf_counter()
     try:
         check_serialised(raw)
         options = replace(options, robot=worker_robot(options.robot))
@@ -212,7 +218,14 @@ def prepare_message(raw: bytes, options: TrackerOptions, traj_id: int,
         ref = _replan_reference(raw, names)
         if ref is None:
             ref = Reference.from_joint_trajectory(decode_trajectory(raw), names)
-        return prepare(ref, options, q_now_rad=q_now_rad, traj_id=traj_id)
+            prepared = prepare(ref, options, q_now_rad=q_now_rad, traj_id=traj_id)
+        else:   # a re-planned segment: the gains of the last one computed, where close enough
+            base = _GAIN_BASE[0][1] if _GAIN_BASE and _GAIN_BASE[0][0] == options else None
+            prepared = prepare(ref, options, q_now_rad=q_now_rad, traj_id=traj_id, base=base)
+            if not prepared.gains.reused and ref.start_stamp_s > 0.0:
+                _GAIN_BASE[:] = [(options, prepared)]
+        object.__setattr__(prepared, "prepare_s", time.perf_counter() - t0)   # (frozen; no __post_init__ again)
+        return prepared
     except TrajectoryRejected as exc:
         return Rejection(traj_id, exc.code, _clip(str(exc)))
     except ControlError as exc:

@@ -449,7 +449,15 @@ class TrackerNode(Node):
         self._replan_ready_s: deque[float] = deque(maxlen=4000)
         self._replan_margin_s: deque[float] = deque(maxlen=4000)
         # their percentiles, computed once per new segment, not in every 50 Hz status (the loop's)
-        self._replan_quantiles: tuple[dict[str, Any], dict[str, Any]] | None = None
+        self._replan_quantiles: tuple[dict[str, Any], dict[str, Any], dict[str, Any]] | None = None
+        # where a re-planned segment's time goes here (s): the state -> its reception (the states'
+        # clock at the newest tick), the worker (decode, checks, gains), the hand-over to and from
+        # it less that, and the result -> the tick that took it; by trajectory id until taken
+        self._splice_stage_s: dict[str, deque[float]] = {
+            k: deque(maxlen=4000) for k in ("received", "worker", "handoff", "to_tick")}
+        self._splice_walls: dict[int, list[float]] = {}   # id -> [stamp at reception, wall, wall ready]
+        self._in_force_n = -1
+        self._in_force_q: dict[str, Any] = {}
 
         self.pool = self._start_pool()
 
@@ -556,6 +564,11 @@ class TrackerNode(Node):
             self._worker_rejected += 1
             self._reject(traj_id, "gains_failed", f"gain worker died ({exc}); restarted, send again")
             return
+        if splice:
+            with self._lock:
+                self._splice_walls[traj_id] = [self._stamp_s, time.monotonic(), math.nan]
+                for old in [k for k in self._splice_walls if k < traj_id - 8]:
+                    del self._splice_walls[old]
         fut.add_done_callback(self._on_prepared)
         if splice:
             # A re-planned segment (several a second): no log line and no schema-checked status of
@@ -581,6 +594,9 @@ class TrackerNode(Node):
             if isinstance(self._ready, gain_worker.Rejection):
                 self._superseded_rejected += 1  # replaced before a tick took it
             self._ready = result
+            walls = self._splice_walls.get(result.traj_id)
+            if walls is not None:
+                walls[2] = time.monotonic()
             self._computing_id = None
             if isinstance(result, PreparedTrajectory):
                 self._gains_info = {"state": "ready", "trajectory_id": result.traj_id,
@@ -819,6 +835,14 @@ class TrackerNode(Node):
                 self._replan_ready_s.append(t_s - state_s)
                 self._replan_margin_s.append(ready.reference.start_stamp_s - t_s)
                 self._replan_quantiles = None
+                with self._lock:
+                    walls = self._splice_walls.pop(ready.traj_id, None)
+                if walls is not None and math.isfinite(walls[2]):
+                    st = self._splice_stage_s
+                    st["received"].append(walls[0] - state_s)
+                    st["worker"].append(ready.prepare_s)
+                    st["handoff"].append(walls[2] - walls[1] - ready.prepare_s)
+                    st["to_tick"].append(time.monotonic() - walls[2])
             return  # dropped if late (counted); no log line per segment at 20 Hz
         if not accepted:
             self.get_logger().warning(f"trajectory {ready.traj_id} dropped: accepted after its start stamp")
@@ -891,13 +915,18 @@ class TrackerNode(Node):
                     "max": float(a.max())}
 
         if self._replan_quantiles is None:
-            self._replan_quantiles = q(self._replan_ready_s), q(self._replan_margin_s)
-        ready_s, margin_s = self._replan_quantiles
+            self._replan_quantiles = (q(self._replan_ready_s), q(self._replan_margin_s),
+                                      {k: q(v) for k, v in self._splice_stage_s.items()})
+        if len(sp.in_force_s) != self._in_force_n:   # (a splice since: the tick appended one)
+            self._in_force_n = len(sp.in_force_s)
+            self._in_force_q = q(sp.in_force_s)
+        ready_s, margin_s, stages = self._replan_quantiles
         return {"count": sp.count, "dropped_late": self.tracker.counters.dropped_late,
                 "last_jump_q_rad": sp.last_q_rad, "max_jump_q_rad": sp.max_q_rad,
                 "last_jump_qd_rad_s": sp.last_qd_rad_s, "max_jump_qd_rad_s": sp.max_qd_rad_s,
                 "last_jump_u_nm": sp.last_u_nm, "max_jump_u_nm": sp.max_u_nm,
-                "ready_latency_s": dict(ready_s), "ready_margin_s": dict(margin_s)}
+                "ready_latency_s": dict(ready_s), "ready_margin_s": dict(margin_s),
+                "stages_s": {k: dict(v) for k, v in stages.items()}, "in_force_latency_s": dict(self._in_force_q)}
 
     def _estimate_status(self) -> dict[str, Any] | None:
         """The status's ``estimate`` (``msgs_json/tracker_status.schema.json``); None before the first."""

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -55,7 +56,7 @@ import numpy as np
 
 from purpose_control.errors import NoCurrentState, StartMismatch
 from purpose_control.reference import Reference, UrdfArm, ValidationOptions, validate_reference
-from purpose_control.tvlqr import GainSchedule, LqrOptions, compute_gains
+from purpose_control.tvlqr import GainReuse, GainSchedule, LqrOptions, compute_gains, reuse_gains
 from purpose_robot.description import COMMAND_DELAY_TICKS, REFERENCE_ROBOT, TASK_PAYLOAD_KG, Robot
 from purpose_robot.envelope import envelope_rows
 
@@ -87,6 +88,9 @@ class TrackerOptions:
         drop_late_trajectories: a trajectory with a start stamp that is accepted at or after that
             stamp is dropped and counted (re-planning: a splice missed is never applied late);
             False: it starts part-way (the default, as before).
+        gain_reuse: a re-planned segment close to the one whose gains were last computed takes
+            that schedule's gains from its own start on (limits: :class:`GainReuse`); None: every
+            segment's gains are computed.
     """
 
     payload_kg: float = TASK_PAYLOAD_KG["strong"]
@@ -94,6 +98,7 @@ class TrackerOptions:
     command_delay_ticks: int = COMMAND_DELAY_TICKS
     delay_compensation: bool = True
     drop_late_trajectories: bool = False
+    gain_reuse: GainReuse | None = GainReuse()
     validation: ValidationOptions = field(default_factory=ValidationOptions)
     lqr: LqrOptions = field(default_factory=LqrOptions)
     robot: Robot | UrdfArm = REFERENCE_ROBOT
@@ -120,6 +125,7 @@ class PreparedTrajectory:
     gains: GainSchedule
     table: np.ndarray = field(init=False, repr=False)
     delta: np.ndarray = field(init=False, repr=False)
+    prepare_s: float = field(default=0.0, compare=False)   # the worker's wall time (decode, checks, gains)
 
     def __post_init__(self) -> None:
         r = self.reference
@@ -130,7 +136,7 @@ class PreparedTrajectory:
     def __reduce__(self) -> tuple[Any, ...]:
         """Pickled without ``table`` and ``delta`` (rebuilt from the reference on unpickling): the gain
         worker's answer crosses the pipe and is unpickled in the rt host, in the GIL its loop shares."""
-        return (type(self), (self.traj_id, self.reference, self.gains))
+        return (type(self), (self.traj_id, self.reference, self.gains, self.prepare_s))
 
     @property
     def duration_s(self) -> float:
@@ -138,7 +144,8 @@ class PreparedTrajectory:
 
 
 def prepare(ref: Reference, options: TrackerOptions = TrackerOptions(), q_now_rad: np.ndarray | None = None,
-            traj_id: int = 0, gains: GainSchedule | None = None) -> PreparedTrajectory:
+            traj_id: int = 0, gains: GainSchedule | None = None,
+            base: PreparedTrajectory | None = None) -> PreparedTrajectory:
     """Validate ``ref``, put it on the control grid and compute its TV-LQR gains (slow: ~0.4 s / 4 s).
 
     Args:
@@ -149,12 +156,16 @@ def prepare(ref: Reference, options: TrackerOptions = TrackerOptions(), q_now_ra
         traj_id: id reported in the status.
         gains: use this schedule instead of computing one (feedforward-only or PD comparisons); its
             step count must match the resampled reference.
+        base: an earlier re-planned segment whose gains this one may reuse
+            (:func:`purpose_control.tvlqr.reuse_gains`, ``options.gain_reuse``; None: compute).
 
     Raises:
         TrajectoryRejected: the first validation problem; GainComputationError.
     """
     validate_reference(ref, options.robot, q_now_rad, options.validation)
     grid = ref.resample(options.lqr.dt_s)
+    if gains is None and base is not None and options.gain_reuse is not None:
+        gains = reuse_gains(base.reference, base.gains, grid, options.gain_reuse)
     if gains is None:
         gains = compute_gains(grid, options.payload_kg, options.lqr, options.robot)
     elif gains.n_steps != grid.n_points - 1:
@@ -196,6 +207,8 @@ class SpliceStats:
         count: splices (a pending trajectory took over from an executing one).
         last_q_rad, last_qd_rad_s, last_u_nm: the latest splice's largest |jump| over the joints.
         max_q_rad, max_qd_rad_s, max_u_nm: the largest since start.
+        in_force_s: per splice of a re-planned segment (source "replan:<seq>:<state ns>"), its
+            splice less the stamp of the state it was planned from: state -> in force (s, newest last).
     """
 
     count: int = 0
@@ -206,7 +219,15 @@ class SpliceStats:
     max_qd_rad_s: float = 0.0
     max_u_nm: float = 0.0
 
-    def record(self, old_row: np.ndarray, new_row: np.ndarray) -> None:
+    in_force_s: deque[float] = field(default_factory=lambda: deque(maxlen=4000))
+
+    def record(self, old_row: np.ndarray, new_row: np.ndarray, splice_s: float | None = None,
+               source: str = "") -> None:
+        if splice_s is not None and source.startswith("replan:"):
+            try:
+                self.in_force_s.append(splice_s - int(source.rsplit(":", 1)[1]) * 1e-9)
+            except ValueError:
+                pass
         d = np.abs(np.asarray(new_row) - np.asarray(old_row))
         nj = d.shape[0] // 3  # rows [q, qd, u_ff]
         self.count += 1
@@ -408,7 +429,7 @@ class Tracker:
             prepared, self.pending = self.pending, None
             if self.mode == Mode.EXECUTING and self.active is not None:  # a splice: measure the jump
                 old = self._reference_row(self.active, self._pending_start_s - self._start_s)
-                self.splice.record(old, prepared.table[0])
+                self.splice.record(old, prepared.table[0], self._pending_start_s, prepared.reference.source)
             self._begin(prepared, self._pending_start_s)
 
         mode = self.mode

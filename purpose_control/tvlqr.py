@@ -141,6 +141,7 @@ class GainSchedule:
     compute_time_s: float = 0.0
     a_d: np.ndarray | None = None
     b_d: np.ndarray | None = None
+    reused: bool = False   # taken from an earlier segment's schedule (:func:`reuse_gains`)
     feedback: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -150,7 +151,7 @@ class GainSchedule:
     def __reduce__(self) -> tuple[Any, ...]:
         """Pickled without ``feedback`` (rebuilt): the gain worker's answer is unpickled in the rt host."""
         return (type(self), (self.dt_s, self.k_lqr, self.k_hold_lqr, self.x_hold, self.u_hold, self.payload_kg,
-                             self.compute_time_s, self.a_d, self.b_d))
+                             self.compute_time_s, self.a_d, self.b_d, self.reused))
 
     @property
     def n_steps(self) -> int:
@@ -638,6 +639,56 @@ def compute_gains(ref: Reference, payload_kg: float, options: LqrOptions = LqrOp
                         payload_kg=float(payload_kg), compute_time_s=time.perf_counter() - t0,
                         a_d=np.ascontiguousarray(np.concatenate([A_d, Ah[None]])),
                         b_d=np.ascontiguousarray(np.concatenate([B_d, Bh[None]])))
+
+
+@dataclass(frozen=True)
+class GainReuse:
+    """When a re-planned segment takes its gains from an earlier segment's schedule
+    (:func:`reuse_gains`): the two references agree within these at the same times, and end within
+    ``end_s`` of each other at the same pose (to ``hold_q_rad``). A gain depends on the reference
+    through the linearisation only. Measured (2026-12-24, the strong lift re-planned every 0.05 s
+    from a state 3 mrad off, each segment against the one before: 0.6-21 mrad, 0.007-0.19 rad/s
+    and 0.05-1.2 Nm apart), the gains taken from the one before differ from those computed by at
+    most 0.34 % of the largest gain (the discrete model 1.3 %); tests/test_control_gain_reuse.py."""
+
+    q_rad: float = 0.02
+    qd_rad_s: float = 0.2
+    u_nm: float = 1.5
+    end_s: float = 5e-3
+    hold_q_rad: float = 1e-6
+
+
+def reuse_gains(base_ref: Reference, base: GainSchedule, ref: Reference, limits: GainReuse = GainReuse()
+                ) -> GainSchedule | None:
+    """The schedule of ``ref`` (a re-planned segment, on the control grid, starting at its
+    ``start_stamp_s`` inside ``base_ref``, the segment ``base`` was computed for) taken from
+    ``base``: its steps from the same time on (the nearest step: splices are not on the 1 ms grid),
+    the hold gain past its end; None where the references differ by more than ``limits`` (then
+    compute them: :func:`compute_gains`). ~0.1 ms instead of ~4 ms per second of segment: the
+    linearisation, discretisation and Riccati pass are the base's."""
+    t0 = time.perf_counter()
+    dt = base.dt_s
+    if base.a_d is None or base.b_d is None or ref.n_points < 2 or base_ref.start_stamp_s <= 0.0:
+        return None
+    k0 = int(round((ref.start_stamp_s - base_ref.start_stamp_s) / dt))
+    n_new, n_base = ref.n_points - 1, base.n_steps
+    end_new = ref.start_stamp_s + float(ref.t_s[-1])
+    end_base = base_ref.start_stamp_s + float(base_ref.t_s[-1])
+    if k0 < 0 or k0 >= n_base or abs(end_new - end_base) > limits.end_s:
+        return None
+    if float(np.abs(ref.q[-1] - base_ref.q[-1]).max()) > limits.hold_q_rad:
+        return None
+    m = min(n_new + 1, base_ref.n_points - k0)      # rows of both
+    for a, b, tol in ((ref.q, base_ref.q, limits.q_rad), (ref.qd, base_ref.qd, limits.qd_rad_s),
+                      (ref.u_ff, base_ref.u_ff, limits.u_nm)):
+        if float(np.abs(a[:m] - b[k0:k0 + m]).max()) > tol:
+            return None
+    idx = np.minimum(k0 + np.arange(n_new), n_base)     # past the base's end: its hold row
+    k_all = np.concatenate([base.k_lqr, base.k_hold_lqr[None]])
+    return GainSchedule(dt_s=dt, k_lqr=k_all[idx], k_hold_lqr=base.k_hold_lqr, x_hold=base.x_hold,
+                        u_hold=base.u_hold, payload_kg=base.payload_kg, compute_time_s=time.perf_counter() - t0,
+                        a_d=np.ascontiguousarray(base.a_d[np.r_[idx, n_base]]),
+                        b_d=np.ascontiguousarray(base.b_d[np.r_[idx, n_base]]), reused=True)
 
 
 def _on_grid(t_s: np.ndarray, dt_s: float) -> bool:

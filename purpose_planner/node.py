@@ -125,9 +125,16 @@ PARAMETERS: tuple[Param, ...] = (
           "needs /tracker/status, listens to /planner/target, figures on /planner/replan_status)"),
     Param("replan_rate_hz", float(_RO.rate_hz), "re-plan samples per second (Hz)", low=0.1, high=200.0),
     Param("replan_lead_s", float(_RO.lead_s),
-          "least time from the measured state's stamp to the splice, a knot (s): covers the solve, the "
+          "least time from the measured state's stamp to the splice (s): covers the solve, the "
           "transport and the gains",
           low=0.01, high=1.99),
+    Param("replan_splice", str(_RO.splice),
+          "'rti': 'time' (a segment starts exactly a lead after its state, its first interval shortened) or "
+          "'knot' (at the first knot a lead ahead: up to one interval later)",
+          choices=("time", "knot")),
+    Param("replan_fallback_lead_s", float(_RO.fallback_lead_s),
+          "'rti': least time from the state to the splice of a full re-solve (a moved target, steps far "
+          "from feasible) (s)", low=0.05, high=5.0),
     Param("replan_method", str(_RO.method),
           "'rti' (one condensed SQP step, HPIPM; measured better) or 'full' (a converged warm re-solve)",
           choices=("full", "rti")),
@@ -161,7 +168,9 @@ class PlannerParameters:
     current_state_max_speed_rad_s: float = 0.05
     replan: bool = False
     replan_rate_hz: float = 20.0
-    replan_lead_s: float = 0.5
+    replan_lead_s: float = 0.045
+    replan_splice: str = "time"
+    replan_fallback_lead_s: float = 0.4
     replan_method: str = "rti"
     replan_use_estimate: bool = True
     replan_rti_steps: int = 3
@@ -721,7 +730,8 @@ class PlannerNode(Node):
 
         replan_on = v.replan
         replan_opts = ReplanOptions(rate_hz=v.replan_rate_hz, lead_s=v.replan_lead_s, method=v.replan_method,
-                                    rti_steps=v.replan_rti_steps, rti_u0_band_nm=v.replan_rti_u0_band_nm)
+                                    rti_steps=v.replan_rti_steps, rti_u0_band_nm=v.replan_rti_u0_band_nm,
+                                    splice=v.replan_splice, fallback_lead_s=v.replan_fallback_lead_s)
         use_estimate = v.replan_use_estimate
         robot = planner_node_robot(v)
         if robot is None:
@@ -760,7 +770,8 @@ class PlannerNode(Node):
             # the loop 0.1 s old or more while a solve held the GIL (docs/graph.md "Re-planning")
             self._tracker_status_sub = PolledSubscription(self, String, "/tracker/status", STATUS_QOS)
             self.replanner = ReplanLoop(planner, replan_opts, self._publish_replan, self.service.planner_lock,
-                                        use_estimate=use_estimate, poll_status=self._poll_tracker_status)
+                                        use_estimate=use_estimate, poll_status=self._poll_tracker_status,
+                                        wait_status=self._tracker_status_sub.wait)
             self.service.on_plan = self.replanner.start_session
             self._replan_status_pub = self.create_publisher(String, "/planner/replan_status", STATUS_QOS)
             self.create_subscription(PointStamped, "/planner/target", self._on_target, STATUS_QOS)
@@ -830,7 +841,7 @@ class PlannerNode(Node):
 
         assert self.replanner is not None
         for req in requests:  # (the fast task: the real-time iteration's grids of its throw)
-            replan.warm_up(self.replanner.planner, req, self.replanner.options.method)
+            replan.warm_up(self.replanner.planner, req, self.replanner.options.method, self.replanner.options.splice)
 
     def _poll_tracker_status(self) -> tuple[dict[str, Any], float, int] | None:
         """Re-plan thread: every waiting /tracker/status taken, the newest decoded: (status, its age

@@ -110,6 +110,7 @@ class Planner:
     _cache: dict[tuple[Any, ...], Transcription] = field(default_factory=dict, repr=False)
     _limit_where: str = field(default="", repr=False)
     _equal: Planner | None = field(default=None, repr=False)   # free_intervals: the equal-interval step's
+    _free: dict[tuple[float, float], Planner] = field(default_factory=dict, repr=False)  # free_interval_planner
     progress: Any = None   # a purpose_planner.progress.SolverProgress: runs each pass (CLI)
 
     def __post_init__(self) -> None:
@@ -156,6 +157,17 @@ class Planner:
             self._equal = Planner(self.robot, dataclasses.replace(self.options, free_intervals=None),
                                   progress=self.progress)
         return self._equal
+
+    def free_interval_planner(self, scales: tuple[float, float]) -> Planner:
+        """The planner of the same options with ``free_intervals=scales`` (cached; its own
+        transcriptions). Re-planning splices anywhere on it: a first interval shorter than the
+        rest, the scales fixed by bounds (``purpose_planner/replan.py``)."""
+        if self.options.free_intervals == scales:
+            return self
+        if scales not in self._free:
+            self._free[scales] = Planner(self.robot, dataclasses.replace(self.options, free_intervals=scales),
+                                         progress=self.progress)
+        return self._free[scales]
 
     def _plan_free_intervals(self, request: PlanRequest) -> Plan:
         """Equal intervals cold, then free intervals warm from that plan (no cold retry: the

@@ -57,6 +57,17 @@ from purpose_planner.planner import Planner, limit_excess
 from purpose_planner.tasks import PlanRequest
 
 METHODS = ("rti", "full")
+SPLICES = ("time", "knot")
+# splice "time": the real-time iteration's first interval runs from the splice to the iterate's
+# next knot; the new problem is on free intervals with the scales fixed by bounds (the first
+# interval's own, the rest equal), which the free-interval transcription is built for. A first
+# interval shorter than this fraction of the iterate's interval there moves the splice onto that
+# knot (a few ms later). Measured (strong lift): merging it into the next interval instead, the
+# guess's polynomial over two of the old pieces broke the Bernstein rows by up to 32 (the steps
+# not used); a first interval of 0.03 h starts 0.25 off (the old polynomial's own collocation
+# error near its end), one of 0.26 h 0.03.
+MIN_FIRST_INTERVAL = 0.05
+SPLICE_SCALES = (MIN_FIRST_INTERVAL, 1.0)   # the transcription's option (the scales are fixed per sample)
 # A real-time iteration is not converged by construction; it is used if the NLP's constraints
 # hold to this (the dynamics' defects are second order in the step; rows in Nm and rad/s) and the
 # 1 ms plan is within its limits. Measured (strong lift, 3 mrad start error): the first step off
@@ -88,22 +99,23 @@ class ReplanOptions:
 
     Attributes:
         rate_hz: re-plan samples per second.
-        lead_s: the least time from the measured state's stamp to the splice (the first knot at
-            least this far ahead), s: covers the solve, the transport and the tracker's gains; a
-            plan that reaches the tracker after its splice is dropped. The default 0.5 s covers the
-            state -> ready latency at the tracker of a real-time iteration's segment at its median
-            in the graph on this loaded 2-core machine (0.3-0.5 s at load 7-9: the step 0.14 s, the
-            rest transport, decode and gains; docs/graph.md "Re-planning"), not its p99 (0.9-1.6
-            s), nor the 50 ms of 20 Hz; 0.15 s met moving-target once and dropped every segment of
-            the plain lift in another run.
+        lead_s: the time from the measured state's stamp to the splice (splice "time": exactly;
+            "knot": the first knot at least this far ahead), s: covers the sample, the transport
+            and the tracker's gains; a plan that reaches the tracker after its splice is dropped.
+            The default 0.045 s puts a segment in force within the 0.05 s period of 20 Hz; measured
+            in the graph (2026-12-24, the new machine, quiet): state -> ready p50 0.025 s, p99
+            0.057-0.064 s, so 2 of 37 segments a run are ready too late and dropped (0 at 0.06 s
+            and at 10 Hz with 0.08 s). On a loaded machine use more (0.5 s held at load 6-9 on the
+            old one, where a step took 0.14 s; docs/graph.md "Re-planning").
         method: "rti" (one condensed SQP step per sample, HPIPM; the default: measured better, 0.09
             vs 0.39 s median and usable in 93 % of the samples) or "full" (a converged warm re-solve).
         min_remaining_s: below this remaining time of the plan in force, re-planning stops (the
             tail runs as planned; the tracker then holds).
         fallback_lead_s: "rti": a sample that must re-solve fully (the target moved: the guess bent
-            to the new end has defects one step does not remove; or the last step was far from
-            feasible) splices at least this after its state (0.8 s: the one after a moved target
-            was ready 0.96-1.0 s after its state in 2 of 3 real-time runs at load 6-9, dropped).
+            to the new end has defects one step does not remove; or steps far from feasible)
+            splices at least this after its state. 0.4 s: a warm full re-solve takes 0.07-0.08 s
+            offline and up to 0.25 s in the graph on the new machine (on the old, loaded one it took
+            0.5-1.45 s and 1.2 s was the default).
         rti_steps: "rti": at most this many SQP steps in one sample while the step is not usable
             and the sample has used under ``rti_step_budget`` x the lead (a second step only when
             the first left the rows above ``RTI_MAX_VIOLATION``: near an active speed cap or range
@@ -115,20 +127,27 @@ class ReplanOptions:
             never). Fixed, a splice on an active speed cap made HPIPM's QP infeasible (its
             100-iteration cap, violation 0.26-0.32 after the step, 7 samples in a row on the strong
             lift's joint-2 cap); the band bounds the feedforward's jump at the splice.
+        splice: "rti": "time" (the default) splices exactly ``lead_s`` after the state, the first
+            interval shortened to reach the iterate's next knot (the plan in force is in force a
+            lead after its state); "knot": at the iterate's first knot at least ``lead_s`` ahead
+            (in force a lead plus up to one interval, 0.17 s on the strong lift's 20, after it).
     """
 
     rate_hz: float = 20.0
-    lead_s: float = 0.5
+    lead_s: float = 0.045
     method: str = "rti"
     min_remaining_s: float = 0.25
-    fallback_lead_s: float = 1.2
+    fallback_lead_s: float = 0.4
     rti_steps: int = 3
     rti_step_budget: float = 0.25
     rti_u0_band_nm: float = 0.2
+    splice: str = "time"
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"replan method must be one of {METHODS}, got {self.method!r}")
+        if self.splice not in SPLICES:
+            raise ValueError(f"replan splice must be one of {SPLICES}, got {self.splice!r}")
         if not (0.0 < self.rate_hz <= 200.0 and 0.0 < self.lead_s < 2.0 and self.min_remaining_s >= 0.0
                 and self.rti_steps >= 1 and 0.0 < self.rti_step_budget <= 10.0
                 and 0.0 <= self.rti_u0_band_nm <= U0_BAND_NM):
@@ -173,19 +192,25 @@ class ReplanResult:
     jump_u_nm: float = float("nan")
     status: str = "ok"
     lam: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
-    knot: int | None = None      # the in-force plan's knot the splice is on
+    knot: int | None = None      # the iterate's knot the splice is on (splice "time": its first interval's end)
     intervals: int = 0           # the new plan's intervals (rti: the iterate's less ``knot``)
     detail: dict[str, Any] = field(default_factory=dict)   # the real-time iteration's timings
     candidate: Plan | None = field(default=None, repr=False)  # rti: this step's iterate (used or not)
     method: str = ""             # the solve this sample ran ("rti", or "full": its fallback)
 
 
-def warm_up(planner: Planner, request: PlanRequest, method: str) -> None:
+def rti_planner(planner: Planner, splice: str) -> Planner:
+    """The planner whose transcriptions the real-time iterations run on: splice "time", the
+    free-interval sibling of ``planner`` (the first interval shortened); "knot", ``planner``."""
+    return planner.free_interval_planner(SPLICE_SCALES) if splice == "time" else planner
+
+
+def warm_up(planner: Planner, request: PlanRequest, method: str, splice: str = "time") -> None:
     """Build the re-plan pass of ``request``'s transcription (outside any timed sample; "rti": of
-    every grid of the shrinking horizon, ~1-3 s each), and, for a
-    target at full reach (the fixed extended pose), that of a target inside the reach too: a
-    target moved there is another problem structure, whose build (1-2 s) at the move made the
-    first re-plan miss its splice."""
+    every grid of the shrinking horizon, ~1-3 s each, on :func:`rti_planner`'s transcriptions),
+    and, for a target at full reach (the fixed extended pose), that of a target inside the reach
+    too: a target moved there is another problem structure, whose build (1-2 s) at the move made
+    the first re-plan miss its splice."""
     req = request.validated(planner.robot)
     reqs = [req]
     tr = planner._transcription(req, FORCE_DYNAMICS)
@@ -205,8 +230,9 @@ def warm_up(planner: Planner, request: PlanRequest, method: str) -> None:
         # fast task's throw: its braking phase stays); the full fallback's pass on the task's grid
         if r.task != "fast":
             tr.solver(_full_pass(planner))
+        rp = rti_planner(planner, splice)
         for n in range(r.grid, MIN_INTERVALS - 1, -1):
-            rti_solver(planner._transcription(replace(r, grid=n).validated(planner.robot), FORCE_DYNAMICS))
+            rti_solver(rp._transcription(replace(r, grid=n).validated(planner.robot), FORCE_DYNAMICS))
 
 
 def _full_pass(planner: Planner) -> str:
@@ -281,7 +307,7 @@ def retarget_guess(tr: Transcription, w: np.ndarray, q_end: np.ndarray) -> np.nd
     s_c = (np.arange(N)[:, None] + tr.tau[None, 1:]) / N
     X = X + (3 * s_k**2 - 2 * s_k**3)[:, None] * off
     Xc = Xc + (3 * s_c**2 - 2 * s_c**3)[:, :, None] * off[None, None, :]
-    return tr.pack(parts["durations"], X, Xc, parts["Ubar"])
+    return tr.pack(parts["durations"], X, Xc, parts["Ubar"], parts.get("s"))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -431,6 +457,7 @@ class CondensedRti:
             keep += list(range(c0, c0 + nx)) + list(range(c0 + nx + nc, c0 + ns))
         keep += list(range(self.col0[N], n))
         self.keep = np.array(keep)
+        self._last: tuple[tuple[np.ndarray, ...], tuple[Any, ...]] | None = None   # step(): the last QP
 
     @staticmethod
     def _knot_function(fg: Any, stage: Any, k: int, rows_k: np.ndarray, n: int, nx: int, nu: int, ps: Any) -> Any:
@@ -459,9 +486,10 @@ class CondensedRti:
         out[self.qrow0[self.N]:] = v[self.row0[self.N]:]
         return out
 
-    def step(self, z: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, par: np.ndarray, lbz: np.ndarray,
-             ubz: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                                          dict[str, Any]]:
+    def _matrices(self, z: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, par: np.ndarray, lbg: np.ndarray,
+                  ubg: np.ndarray) -> tuple[Any, ...]:
+        """The step's condensed QP at ``z`` (its matrices, gradient and row bounds) and what the
+        expansion needs: (T, o, H, grs, R, Ec, h_vals, a_vals, qg, lba, uba, t_eval)."""
         N, nx, nc, nv, ny = self.N, self.nx, self.nc, self.nv, self.ny
         ns, nr, nrow = nx + nc + nv, self.nr, self.nrow
         t0 = time.perf_counter()
@@ -526,12 +554,37 @@ class CondensedRti:
             a_vals.append(JN.ravel())
             lba[self.qrow0[N]:] = lbg[rN:] - g_end.ravel()
             uba[self.qrow0[N]:] = ubg[rN:] - g_end.ravel()
+        fix = lba == uba
+        lba, uba = np.where(fix, lba - ZERO_WIDTH, lba), np.where(fix, uba + ZERO_WIDTH, uba)
+        return T, o, H, grs, R, Ec, h_vals, a_vals, qg, lba, uba, t_eval
+
+    def step(self, z: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, par: np.ndarray, lbz: np.ndarray,
+             ubz: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                          dict[str, Any]]:
+        N, nx, nc, nv, ny = self.N, self.nx, self.nc, self.nv, self.ny
+        ns, nr, nrow = nx + nc + nv, self.nr, self.nrow
+        cs = slice(nx, nx + nc)
+        t0 = time.perf_counter()
+        # The QP's matrices depend on the point, its multipliers and the rows' bounds, not on the
+        # variables' bounds: the same step again with other bounds (the first knot torque banded
+        # after the QP with it fixed failed) reuses them (measured: evaluation 3 ms, condensing
+        # 5 ms of a 14 ms step).
+        key = (z, lam_x, lam_g, par, lbg, ubg, np.array([self.min_eig]))
+        last = self._last
+        if last is not None and all(a.shape == b.shape and np.array_equal(a, b) for a, b in zip(last[0], key,
+                                                                                              strict=True)):
+            mats, reused = last[1], True
+        else:
+            mats, reused = self._matrices(z, lam_x, lam_g, par, lbg, ubg), False
+            self._last = (tuple(np.array(a, copy=True) for a in key), mats)
+        T, o, H, grs, R, Ec, h_vals, a_vals, qg, lba, uba, t_eval = mats
+        rN = self.row0[N]
         zk = z[self.keep]
         lbx, ubx = lbz[self.keep] - zk, ubz[self.keep] - zk
         fix = lbx == ubx
         lbx, ubx = np.where(fix, lbx - ZERO_WIDTH, lbx), np.where(fix, ubx + ZERO_WIDTH, ubx)
-        fix = lba == uba
-        lba, uba = np.where(fix, lba - ZERO_WIDTH, lba), np.where(fix, uba + ZERO_WIDTH, uba)
+        if reused:
+            t_eval = 0.0
         t_cond = time.perf_counter() - t0 - t_eval
         t1 = time.perf_counter()
         sol = self.conic(h=ca.DM(self.h_sp, np.concatenate(h_vals)[self.h_perm]),
@@ -564,7 +617,7 @@ class CondensedRti:
         for k, rows_k, _ in self.knots:
             lgn[rows_k] = lam_a[self.qrow0[k] + nrow: self.qrow0[k + 1]]
         lgn[rN:] = lam_a[self.qrow0[N]:]
-        return z + dz, lx, lgn, {"t_eval_s": t_eval, "t_condense_s": t_cond, "t_qp_s": t_qp,
+        return z + dz, lx, lgn, {"t_eval_s": t_eval, "t_condense_s": t_cond, "t_qp_s": t_qp, "qp_reused": reused,
                                  "t_step_s": time.perf_counter() - t0, "qp_iterations": int(st.get("iter_count", -1)),
                                  "qp_status": st.get("return_status"), "step_max": float(np.abs(dz).max())}
 
@@ -628,25 +681,45 @@ def shift_multipliers(tr: Transcription, j: int, lam_x: np.ndarray, lam_g: np.nd
     return lx, np.concatenate([lg[:n_stage_rows], tail])
 
 
-def initial_multipliers(planner: Planner, request: PlanRequest, plan: Plan,
-                        steps: int = 2) -> tuple[np.ndarray, np.ndarray, float]:
+def initial_multipliers(planner: Planner, request: PlanRequest, plan: Plan, steps: int = 2,
+                        splice: str = "time") -> tuple[np.ndarray, np.ndarray, float]:
     """Multipliers of ``plan``'s own problem (a one-off plan carries none): real-time iterations
     at its solution, from zero multipliers. At a KKT point the QP's step is ~0 whatever its
     Hessian, and its multipliers are the NLP's; the second step has the Lagrangian's curvature.
+    ``splice`` "time": of the free-interval problem the re-plans iterate (its scales fixed to 1).
     Returns lam_x, lam_g (the solver's layout) and the largest step (rad, a check)."""
     req = request.validated(planner.robot)
     tr = planner._transcription(req, FORCE_DYNAMICS)   # (the re-plans' structure, its rows the plan's)
     final_q = planner._final_pose(req) if tr.fixed_final_pose else None
     max_T = req.max_duration_s or planner.options.max_duration_s
     lbw, ubw = bounds(tr, planner.robot, np.array(req.start_q_rad), final_q, planner.options.min_duration_s, max_T)
-    lbz, ubz = tr.bounds_to_nlp(lbw, ubw)
     par = planner._parameters(req, tr.external_force)
-    z = tr.to_nlp(np.clip(planner._pack_plan(tr, plan), lbw, ubw))
-    lx, lg = np.zeros_like(z), np.zeros(len(tr.lbg))
+    return multipliers_at(rti_planner(planner, splice), req, tr, planner._pack_plan(tr, plan), par, lbw, ubw, steps)
+
+
+def on_free_intervals(tr_free: Transcription, tr: Transcription, w: np.ndarray) -> np.ndarray:
+    """``w`` (or a bound vector) of the equal-interval ``tr`` on ``tr_free``'s layout, unit scales."""
+    p = tr.unpack(w)
+    return tr_free.pack(p["durations"], p["X"], p["Xc"], p["Ubar"], np.ones(tr.grid))
+
+
+def multipliers_at(rp: Planner, req: PlanRequest, tr: Transcription, w: np.ndarray, par: np.ndarray,
+                   lbw: np.ndarray, ubw: np.ndarray, steps: int = 2) -> tuple[np.ndarray, np.ndarray, float]:
+    """The multipliers at ``w`` (a solution of ``tr`` within ``lbw``, ``ubw``) for the real-time
+    iterations on ``rp``'s transcription of ``req`` (``tr``'s own, or its free-interval twin with
+    the scales fixed to 1): ``steps`` iterations there from zero multipliers."""
+    tr_r = rp._transcription(req, FORCE_DYNAMICS)
+    if tr_r is not tr:
+        if tr.free_intervals is not None or tr_r.grid != tr.grid:
+            raise ValueError("multipliers_at converts equal intervals onto free ones of the same grid")
+        w, lbw, ubw = (on_free_intervals(tr_r, tr, v) for v in (w, lbw, ubw))
+    lbz, ubz = tr_r.bounds_to_nlp(lbw, ubw)
+    z = tr_r.to_nlp(np.clip(w, lbw, ubw))
+    lx, lg = np.zeros_like(z), np.zeros(len(tr_r.lbg))
     step = 0.0
-    rti = rti_solver(tr)
+    rti = rti_solver(tr_r)
     for _ in range(steps):
-        _, lx, lg, info = rti.step(z, lx, lg, par, lbz, ubz, tr.lbg, tr.ubg)
+        _, lx, lg, info = rti.step(z, lx, lg, par, lbz, ubz, tr_r.lbg, tr_r.ubg)
         step = float(info["step_max"])
     return lx, lg, step
 
@@ -693,7 +766,55 @@ def knot_guess(tr: Transcription, plan: Plan, j: int, x0: np.ndarray, u_max: np.
     X += (1.0 - s_k)[:, None] * offset
     Xc += (1.0 - s_c)[:, :, None] * offset
     X[0] = x0
-    return tr.pack(durations, X, Xc, U)
+    scales = tr.interval_scales(plan.t[j:]) if tr.free_intervals is not None else None
+    return tr.pack(durations, X, Xc, U, scales)
+
+
+def time_splice(plan: Plan, t_rel: float, end_knot: int) -> tuple[int, float] | None:
+    """A splice at the iterate's time ``t_rel`` (relative to its start): (the knot its first
+    interval runs to, the splice's time): the first knot after ``t_rel``; where the first interval
+    would be shorter than ``MIN_FIRST_INTERVAL`` of the iterate's there the splice is that knot
+    (then (j + 1, t_j): its first interval is the iterate's next); None: none before ``end_knot``."""
+    t = plan.t - plan.t[0]
+    j = int(np.searchsorted(t, t_rel, side="right"))
+    if j < 1 or j > end_knot:
+        return None
+    if t[j] - t_rel < MIN_FIRST_INTERVAL * (t[j] - t[j - 1]):
+        return (j + 1, float(t[j])) if j + 1 <= end_knot else None
+    return j, float(t_rel)
+
+
+def time_guess(tr: Transcription, plan: Plan, t_rel: float, j: int, x0: np.ndarray, u_max: np.ndarray) -> np.ndarray:
+    """w of ``plan`` from its time ``t_rel`` on, on ``tr``'s free intervals: the first interval
+    from ``t_rel`` to knot ``j`` (``plan``'s polynomial on it sampled at its collocation points:
+    defects of the interpolation only), then ``plan``'s own intervals from ``j`` (as
+    :func:`knot_guess`), the scales those lengths; the start replaced by ``x0`` with its offset
+    faded out over the first phase."""
+    if tr.free_intervals is None:
+        raise ValueError("a splice between knots needs the free-interval transcription")
+    t = plan.t - plan.t[0]
+    h0 = float(t[j] - t_rel)
+    first = plan.sample_many(plan.t[0] + t_rel + h0 * tr.tau)        # the start and the d points
+    X = np.vstack([np.r_[first["q"][0], first["qd"][0]][None, :], np.hstack([plan.q, plan.qd])[j:]])
+    Xc = np.concatenate([np.hstack([first["q"][1:], first["qd"][1:]])[None],
+                         np.concatenate([plan.colloc_q[:, 1:, :], plan.colloc_qd[:, 1:, :]], axis=2)[j:]])
+    if tr.torque == "linear":
+        U = np.vstack([first["u"][:1], plan.u[j:]]) / u_max
+    else:
+        U = plan.u[j - 1:-1] / u_max     # the interval's constant torque, from its own start
+    N = len(X) - 1
+    if N != tr.grid:
+        raise ValueError(f"the plan has {N} intervals from its time {t_rel:.4f} s, the transcription {tr.grid}")
+    t_new = np.r_[t_rel, t[j:]]
+    ends = np.r_[0, tr.phase_end_knots]
+    n1 = int(ends[1])
+    s_k = np.minimum(np.arange(N + 1) / n1, 1.0)
+    s_c = np.minimum((np.arange(N)[:, None] + tr.tau[None, 1:]) / n1, 1.0)
+    offset = np.asarray(x0, float) - X[0]
+    X += (1.0 - s_k)[:, None] * offset
+    Xc += (1.0 - s_c)[:, :, None] * offset
+    X[0] = x0
+    return tr.pack(np.diff(t_new[ends]), X, Xc, U, tr.interval_scales(t_new))
 
 
 def with_force_share(tr: Transcription, w: np.ndarray, plan: Plan, req: PlanRequest, robot: Any) -> np.ndarray:
@@ -710,7 +831,7 @@ def with_force_share(tr: Transcription, w: np.ndarray, plan: Plan, req: PlanRequ
     k = np.arange(1, len(U))
     J = jacobian_np(parts["X"][k, :tr.n_joints], robot.lengths_m)          # (knots, 2, n)
     U[k] -= np.einsum("kij,i->kj", J, delta) / robot.u_max
-    return tr.pack(parts["durations"], parts["X"], parts["Xc"], np.clip(U, -1.0, 1.0))
+    return tr.pack(parts["durations"], parts["X"], parts["Xc"], np.clip(U, -1.0, 1.0), parts.get("s"))
 
 
 def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s: float,
@@ -752,26 +873,41 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     old = in_force.plan
     it = in_force if iterate is None else iterate
     t_meas_rel = state_stamp_s - in_force.start_s
-    j = splice_knot(it.plan, state_stamp_s + options.lead_s - it.start_s, allow_start=iterate is not None)
-    n_left = 0 if j is None else horizon_end(it.plan, fast) - j
-    if iterate is not None and (j is None or n_left < MIN_INTERVALS):
-        # an iterate with no knot left that far ahead (a step not used, overtaken): the plan in force
-        it = in_force
-        j = splice_knot(it.plan, state_stamp_s + options.lead_s - it.start_s)
+    # splice "time" (a real-time iteration): exactly a lead after the state, its first interval to
+    # the iterate's knot j (then the problem has the iterate's intervals from j - 1, the first
+    # shortened); an iterate whose own start is still a lead ahead is iterated on that start
+    between = method == "rti" and options.splice == "time"
+    t_want = state_stamp_s + options.lead_s - it.start_s
+    if between and not (iterate is not None and t_want <= 1e-9):
+        found = time_splice(it.plan, t_want, horizon_end(it.plan, fast))
+        if iterate is not None and (found is None or horizon_end(it.plan, fast) - found[0] + 1 < MIN_INTERVALS):
+            it = in_force   # an iterate overtaken (a step not used): the plan in force
+            found = time_splice(it.plan, state_stamp_s + options.lead_s - it.start_s, horizon_end(it.plan, fast))
+        j, t_first = (None, None) if found is None else found
+        n_left = 0 if j is None else horizon_end(it.plan, fast) - j + 1
+    else:
+        between = False
+        j = splice_knot(it.plan, t_want, allow_start=iterate is not None)
         n_left = 0 if j is None else horizon_end(it.plan, fast) - j
-    if (j is None or n_left < MIN_INTERVALS
-            or it.plan.t[horizon_end(it.plan, fast)] - it.plan.t[j] < options.min_remaining_s):
+        if iterate is not None and (j is None or n_left < MIN_INTERVALS):
+            # an iterate with no knot left that far ahead (a step not used, overtaken): the plan in force
+            it = in_force
+            j = splice_knot(it.plan, state_stamp_s + options.lead_s - it.start_s)
+            n_left = 0 if j is None else horizon_end(it.plan, fast) - j
+        t_first = None if j is None else float(it.plan.t[j] - it.plan.t[0])
+    if (j is None or t_first is None or n_left < MIN_INTERVALS
+            or it.plan.t[horizon_end(it.plan, fast)] - it.plan.t[0] - t_first < options.min_remaining_s):
         if full and options.method == "rti":
             # no knot left the fallback's lead ahead: a real-time iteration at the usual lead
             return replan(planner, base, in_force, state_stamp_s, q_meas, qd_meas, asked,
                           target_m, payload_kg, external_force_n, iterate)
         return ReplanResult(False, None, state_stamp_s + options.lead_s, state_stamp_s, status="horizon_ended",
                             total_s=time.perf_counter() - t_wall)
-    splice_s = it.start_s + float(it.plan.t[j] - it.plan.t[0])
+    splice_s = it.start_s + t_first
     t_rel = splice_s - in_force.start_s
     # the shrinking phase's remaining time (the fast task's: to its release; the braking after it
     # keeps its own bounds)
-    remaining = float(it.plan.t[horizon_end(it.plan, fast)] - it.plan.t[j])
+    remaining = float(it.plan.t[horizon_end(it.plan, fast)] - it.plan.t[0] - t_first)
     ref_meas = old.sample(old.t[0] + max(t_meas_rel, 0.0))
     ref_splice = old.sample(old.t[0] + t_rel)
     err = np.r_[np.asarray(q_meas, float) - ref_meas[0], np.asarray(qd_meas, float) - ref_meas[1]]
@@ -797,6 +933,8 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     except Exception as exc:  # noqa: BLE001 - an unreachable target etc.: no re-plan this sample
         return ReplanResult(False, None, splice_s, state_stamp_s, status=f"invalid: {exc}",
                             total_s=time.perf_counter() - t_wall)
+    if method == "rti":
+        planner = rti_planner(planner, options.splice)   # (splice "time": the free-interval transcriptions)
     tr = planner._transcription(req, FORCE_DYNAMICS)
     if tr.phases is not None or (tr.n_phases > 1 and not fast):
         return ReplanResult(False, None, splice_s, state_stamp_s, status="unsupported: a request with phases",
@@ -810,6 +948,15 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     box_lo, box_hi = state_box(robot, tr.options)
     x0[nq:] = np.clip(x0[nq:], box_lo[nq:], box_hi[nq:])
     lbw[ix["X"]:ix["X"] + 2 * nq] = ubw[ix["X"]:ix["X"] + 2 * nq] = x0
+    if between:
+        w0 = time_guess(tr, it.plan, t_first, j, x0, robot.u_max)
+    elif grid == n_left:
+        w0 = knot_guess(tr, it.plan, j, x0, robot.u_max)
+    else:
+        w0 = shifted_guess(tr, it.plan, t_first, remaining, x0, ref_splice[3], robot.u_max)
+    if tr.free_intervals is not None:
+        # the intervals' scales are the guess's (the first interval's own, the rest equal), fixed
+        lbw[ix["S"]:ix["S"] + tr.grid] = ubw[ix["S"]:ix["S"] + tr.grid] = tr.unpack(w0)["s"]
     # the first knot torque: the in-force plan's feedforward at the splice. A full solve moves it
     # within U0_BAND_NM (a start on a speed cap with the torque fixed and a few mrad of error is
     # infeasible: the gravity torque of the error accelerates it over the cap). A real-time
@@ -825,11 +972,6 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     lbw_band[ix["U"]:ix["U"] + nq] = np.clip(u0_bar - rti_band, -1.0, 1.0)
     ubw_band[ix["U"]:ix["U"] + nq] = np.clip(u0_bar + rti_band, -1.0, 1.0)
     par = planner._parameters(req, tr.external_force)
-    if grid == n_left:
-        w0 = knot_guess(tr, it.plan, j, x0, robot.u_max)
-    else:
-        w0 = shifted_guess(tr, it.plan, float(it.plan.t[j] - it.plan.t[0]), remaining, x0,
-                           u0_bar * robot.u_max, robot.u_max)
     w0 = with_force_share(tr, w0, it.plan, req, robot)
     if final_q is None and req.task != "fast":
         target = np.asarray(req.target, float)
@@ -841,7 +983,8 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     # the multipliers: the iterate's, shifted by the dropped intervals
     lam_x = lam_g = None
     if it.lam_x is not None and it.lam_g is not None and grid == n_left:
-        lam_x, lam_g = shift_multipliers(tr, j, it.lam_x, it.lam_g)
+        # (splice "time": the interval the splice is in is the new first one)
+        lam_x, lam_g = shift_multipliers(tr, j - 1 if between else j, it.lam_x, it.lam_g)
     t_solve = time.perf_counter()
     detail: dict[str, Any] = {}
     if method == "rti":
@@ -914,6 +1057,11 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     plan.warm_started = True
     plan.max_constraint_violation = viol
     plan.limit_violation = excess
+    if method == "full" and options.method == "rti" and options.splice == "time":
+        # the real-time iterations after this fallback run on its free-interval twin: their
+        # multipliers at its solution (two steps, ~40 ms, inside the fallback's longer lead)
+        lx, lg, _ = multipliers_at(rti_planner(planner, "time"), req, tr, out["w"], par, lbw, ubw)
+        res.lam = (lx, lg)
     res.ok, res.plan, res.status = True, plan, "ok"
     res.jump_q_rad = float(np.max(np.abs(plan.q[0] - ref_splice[0])))
     res.jump_qd_rad_s = float(np.max(np.abs(plan.qd[0] - ref_splice[1])))
@@ -952,7 +1100,7 @@ def lean_plan(planner: Planner, tr: Transcription, req: PlanRequest, w: np.ndarr
     X, Xc = parts["X"], parts["Xc"]
     n = tr.n_joints
     u = parts["Ubar"] * planner.robot.u_max
-    t = tr.knot_times(parts["durations"])
+    t = tr.knot_times(parts["durations"], parts.get("s"))
     colloc = np.concatenate([X[:-1, None, :], Xc], axis=1)
     return Plan(status="pending", message="", task=req.task, payload_kg=req.payload, t=t,
                 q=X[:, :n].copy(), qd=X[:, n:].copy(),

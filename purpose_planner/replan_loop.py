@@ -54,6 +54,17 @@ MAX_KEPT = 4000  # latencies kept for the quantiles
 
 # poll_status() -> (status, age_s since the tracker published it, messages taken) or None: none new
 StatusPoll = Callable[[], "tuple[dict[str, Any], float, int] | None"]
+# wait_status(timeout_s) -> True when a status is waiting (the polled subscription's wait set)
+StatusWait = Callable[[float], bool]
+# A sample starts from a status this fresh: older (the tracker publishes at 50 Hz, so up to 20 ms),
+# the sample waits up to FRESH_WAIT_S for the next one. Measured (real time, lead 0.15 s): the
+# polled status was 11 ms old at the median, 21 ms at p99, all of it in state -> in force.
+FRESH_AGE_S = 0.002
+FRESH_WAIT_S = 0.025
+# splice "time": a full re-solve after this many samples in a row whose step was far from
+# feasible (a step not used is not iterated on there: the next sample starts again from the plan
+# in force, so one bad step is one sample lost, not a reason for a full solve)
+FAR_STEPS_BEFORE_FULL = 2
 
 
 @dataclass
@@ -86,13 +97,16 @@ class ReplanLoop:
 
     def __init__(self, planner: Any, options: ReplanOptions,
                  publish: Callable[[Any, float, str], None], planner_lock: threading.Lock,
-                 use_estimate: bool = True, poll_status: StatusPoll | None = None) -> None:
+                 use_estimate: bool = True, poll_status: StatusPoll | None = None,
+                 wait_status: StatusWait | None = None) -> None:
         self.planner = planner
         self.options = options
         self.publish = publish
         self.lock = planner_lock
         self.use_estimate = use_estimate
         self.poll_status = poll_status
+        self.wait_status = wait_status
+        self._far_steps = 0   # samples in a row whose real-time iteration was far from feasible
         self._mx = threading.Lock()
         self._request: Any = None
         self._segments: list[_Segment] = []
@@ -125,6 +139,10 @@ class ReplanLoop:
         self._pub_minus_stamp_min: float | None = None
         self.tracker_lag_s: deque[float] = deque(maxlen=MAX_KEPT)
         self.failures: dict[str, int] = {}   # samples not published, by why (the status's head)
+        # the fast task: each published segment's (splice, release) on the states' clock, and the
+        # first plan's start there (a re-planned throw's release moves with its duration)
+        self.segment_releases: deque[tuple[float, float]] = deque(maxlen=64)
+        self.first_start_s: float | None = None
 
     # -- inputs (executor thread) -----------------------------------------------------------
     def start_session(self, request: Any, plan: Any) -> None:
@@ -207,6 +225,10 @@ class ReplanLoop:
         t0 = time.perf_counter()
         if self.poll_status is not None:
             got = self.poll_status()   # the newest status, taken by this thread now
+            if (self.wait_status is not None and self._request is not None
+                    and (got is None or got[1] > FRESH_AGE_S) and self.wait_status(FRESH_WAIT_S)):
+                # the next status is due within 20 ms: a sample from it splices that much sooner
+                got = self.poll_status() or got
             if got is not None:
                 self.on_tracker_status(got[0], got[1])
                 self.statuses_taken.append(int(got[2]))
@@ -225,6 +247,8 @@ class ReplanLoop:
             self.counters["skipped_no_state"] += 1
             return None
         seg, start_s = found
+        if seg is self._segments[0] and self.first_start_s is None:
+            self.first_start_s = start_s
         stamp_s = float(status["stamp_s"])
         # the splice a lead after now (the state's stamp + its age): the prediction absorbs the age
         lead_s = self.options.lead_s + age
@@ -245,7 +269,7 @@ class ReplanLoop:
             from purpose_planner.replan import initial_multipliers
 
             with self.lock:
-                lx, lg, _ = initial_multipliers(self.planner, request, seg.plan)
+                lx, lg, _ = initial_multipliers(self.planner, request, seg.plan, splice=self.options.splice)
             seg.lam = (lx, lg)
             self._dual_init = False
             self.counters["dual_init"] = self.counters.get("dual_init", 0) + 1
@@ -287,7 +311,12 @@ class ReplanLoop:
                 self._full_next = False
                 self.counters["full_fallbacks"] = self.counters.get("full_fallbacks", 0) + 1
             elif not res.ok and res.violation > RTI_FALLBACK_VIOLATION:
-                self._full_next = True
+                self._far_steps += 1
+                if self.options.splice != "time" or self._far_steps >= FAR_STEPS_BEFORE_FULL:
+                    self._full_next = True
+                    self._far_steps = 0
+            if res.ok:
+                self._far_steps = 0
         if not res.ok or res.plan is None:
             self.counters["failed"] += 1
             why = res.status.split(":")[0]   # "not used", "limit_violation", "invalid", ...
@@ -312,6 +341,9 @@ class ReplanLoop:
         self._iterate = published
         self.publish(res.plan, res.splice_s, tag)
         self.counters["published"] += 1
+        ri = res.plan.release_index
+        if ri is not None:
+            self.segment_releases.append((res.splice_s, res.splice_s + float(res.plan.t[ri] - res.plan.t[0])))
         self.jump_q_rad.append(res.jump_q_rad)
         self.splice_after_state_s.append(res.splice_s - res.state_stamp_s)
         wall = time.monotonic()
@@ -335,6 +367,7 @@ class ReplanLoop:
             "status_age_s": quantiles(self.status_age_s), "max_status_age_s": self.max_status_age_s(),
             "statuses_taken": quantiles(self.statuses_taken), "tracker_lag_s": quantiles(self.tracker_lag_s),
             "last_status": self.last_status, "failures": dict(self.failures),
+            "first_start_s": self.first_start_s, "segment_releases_s": [list(r) for r in self.segment_releases],
         }
 
 

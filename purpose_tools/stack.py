@@ -270,9 +270,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--replan-rate", type=float, default=None, metavar="HZ",
                    help="re-plan rate (default: the planner's, 20 Hz)")
     p.add_argument("--replan-lead", type=float, default=None, metavar="S",
-                   help="splice = state stamp + this (default: the planner's, 0.5 s)")
+                   help="splice = state stamp + this (default: the planner's, 0.045 s)")
     p.add_argument("--replan-method", choices=("full", "rti"), default=None,
                    help="one SQP step per sample (rti, the planner's default) or a converged warm re-solve (full)")
+    p.add_argument("--replan-splice", choices=("time", "knot"), default=None,
+                   help="rti: a segment starts exactly --replan-lead after its state (time, the planner's default) "
+                   "or at the first knot that far ahead (knot)")
+    p.add_argument("--replan-fallback-lead", type=float, default=None, metavar="S",
+                   help="rti: the splice of a full re-solve (a moved target, steps far from feasible) = state "
+                   "stamp + this (default: the planner's)")
     p.add_argument("--markers", action="store_true",
                    help="start the marker node (python -m purpose_viz, docs/visualization.md): the arm, its "
                    "velocity and force ellipses and the plan as visualization_msgs/MarkerArray at 30 Hz, the URDF "
@@ -586,11 +592,14 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
     if getattr(args, "replan", False):
         planner += ["-p", "replan:=true"]
         for name, value in (("replan_rate_hz", getattr(args, "replan_rate", None)),
-                            ("replan_lead_s", getattr(args, "replan_lead", None))):
+                            ("replan_lead_s", getattr(args, "replan_lead", None)),
+                            ("replan_fallback_lead_s", getattr(args, "replan_fallback_lead", None))):
             if value is not None:
                 planner += ["-p", f"{name}:={float(value)!r}"]
         if getattr(args, "replan_method", None):
             planner += ["-p", f"replan_method:={args.replan_method}"]
+        if getattr(args, "replan_splice", None):
+            planner += ["-p", f"replan_splice:={args.replan_splice}"]
         tracker += ["-p", "drop_late_trajectories:=true"]
     viz = {"viz": [py, "-m", "purpose_viz"]} if getattr(args, "markers", False) else {}
     if model is not None:  # the robot's two files, to every node (the estimator runs in the tracker)
@@ -1210,6 +1219,12 @@ def format_summary(s: dict[str, Any]) -> str:
             f"(t = {_fmt(rel.get('time_s'), ' s')}; envelope bound {g('release_speed_bound_mps', ' m/s')})   "
             f"measured {g('measured_release_speed_mps', ' m/s')} at {g('measured_release_angle_deg', ' deg')}"
         )
+    if "measured_replanned_release_speed_mps" in s:
+        lines.append(
+            f"  re-planned release at t = {g('replanned_release_time_s', ' s')} (the segment in force; planned at "
+            f"the task's angle): measured {g('measured_replanned_release_speed_mps', ' m/s')} at "
+            f"{g('measured_replanned_release_angle_deg', ' deg')}"
+        )
     if "envelope_excess_max_nm" in s:
         lines.append(
             f"  torque envelope    largest excess of the measured spring torque "
@@ -1782,6 +1797,9 @@ def _run_steps(
     summary["replan"] = replan_block(monitor.replan_status if getattr(args, "replan", False) else None,
                                      monitor.tracker_last, monitor.replan_segments)
     summary["replan"]["enabled"] = bool(getattr(args, "replan", False))
+    if task == "fast" and summary["replan"]["enabled"]:
+        summary.update(replanned_release(summary["replan"].get("planner"), monitor.tracker_last, joints, t0,
+                                         getattr(args, "robot_model", None)))
     summary["scenario"] = None if scenario is None else scenario.name
     final_target = (scenario.final_target_m if scenario is not None
                     else tuple(run_target_m(req, result, getattr(args, "robot_model", None))))
@@ -1928,6 +1946,32 @@ def write_scenario_data(path: Path, scenario: Any, events: ScenarioEvents, monit
     np.savez_compressed(path, **_scenarios.data_arrays(scenario, scenario_record(events, monitor, joints, ref, t0_s)))
 
 
+def replanned_release(planner_side: dict[str, Any] | None, tracker_last: dict[str, Any] | None,
+                      joints: dict[str, np.ndarray], t0_s: float, robot: Any = None) -> dict[str, Any]:
+    """A re-planned throw (the fast task with --replan): its release is the one of the segment the
+    tracker followed at the end (found by its splice among the planner's published segments), which
+    moves with the re-planned durations; measured there. {} when it is the first plan's (or the
+    segment is not known): the summary's release is then the first plan's."""
+    ps = planner_side or {}
+    traj = (tracker_last or {}).get("trajectory")
+    first, releases = ps.get("first_start_s"), ps.get("segment_releases_s") or []
+    if not isinstance(traj, dict) or first is None or not releases or tracker_last is None:
+        return {}
+    start = float(tracker_last["stamp_s"]) - float(traj["t_s"])
+    match = [r for s, r in releases if abs(s - start) < 2e-3]
+    if not match:
+        return {}
+    rel_s = float(match[-1]) - float(first)
+    after = joints["t_s"] >= t0_s
+    t_all = joints["t_s"][after] - t0_s
+    if not len(t_all):
+        return {}
+    v_all = _graph.ee_velocity_mps(joints["q"][after], joints["qd"][after], robot)
+    i = int(np.argmin(np.abs(t_all - rel_s)))
+    return {"replanned_release_time_s": rel_s, "measured_replanned_release_speed_mps": float(np.linalg.norm(v_all[i])),
+            "measured_replanned_release_angle_deg": _direction_deg(v_all[i])}
+
+
 def replan_block(planner_side: dict[str, Any] | None, tracker_last: dict[str, Any] | None,
                  segments_seen: int) -> dict[str, Any]:
     """The summary's ``replan`` block (issue 14): count = segments that took over at the tracker
@@ -1947,6 +1991,8 @@ def replan_block(planner_side: dict[str, Any] | None, tracker_last: dict[str, An
         "max_splice_jump_rad": sp.get("max_jump_q_rad"),
         "max_splice_jump_ff_nm": sp.get("max_jump_u_nm"),
         "ready_margin_s": sp.get("ready_margin_s"),
+        "stages_s": sp.get("stages_s"),
+        "in_force_latency_s": sp.get("in_force_latency_s"),
         "segments_published": segments_seen,
         "planner": ps,
     }

@@ -42,9 +42,10 @@ def test_replan_run_splices_segments_and_accounts_for_every_ready_one(tmp_path: 
     assert rp["count"] >= 1, rp
     # the first knot torque is the feedforward in force at the splice (sampled at the tick: 1e-5 Nm
     # seen; planning from an older segment than the one in force jumped 0.39 Nm); a full solve (the
-    # real-time iteration's fallback) may move it within replan.U0_BAND_NM (0.5 Nm)
+    # real-time iteration's fallback) may move it within replan.U0_BAND_NM (0.5 Nm); a splice
+    # between ticks (splice "time") is compared at the tick after it: up to 1 ms of torque rate more
     from purpose_planner.replan import U0_BAND_NM
 
-    assert rp["max_splice_jump_ff_nm"] < U0_BAND_NM + 1e-3
+    assert rp["max_splice_jump_ff_nm"] < U0_BAND_NM + 0.02
     assert rp["max_splice_jump_rad"] < 0.02    # the tracking error, predicted
     assert s["measured_final_ee_error_m"] < 0.01

@@ -173,7 +173,7 @@ def test_the_real_time_iteration_finds_the_multipliers_and_converges_on_one_knot
     from purpose_planner import replan as rp
 
     planner, req, plan = planned
-    lx, lg, step = rp.initial_multipliers(planner, req, plan)
+    lx, lg, step = rp.initial_multipliers(planner, req, plan, splice="knot")
     assert step < 1e-3
     r = req.validated(planner.robot)
     tr = planner._transcription(r)
@@ -185,7 +185,7 @@ def test_the_real_time_iteration_finds_the_multipliers_and_converges_on_one_knot
     # (the plan is converged to the warm tolerances: 2e-4 seen against multipliers up to 68)
     assert np.abs(stationarity).max() < 1e-5 * max(1.0, np.abs(lg).max())
     # iterate on one knot
-    opts = rp.ReplanOptions(method="rti", lead_s=0.05)
+    opts = rp.ReplanOptions(splice="knot", method="rti", lead_s=0.05)
     in_force = rp.InForce(plan, 0.0, lx, lg)
     q, qd, _, _ = plan.sample(plan.t[0] + 0.3)
     it: rp.InForce | None = None
@@ -206,6 +206,59 @@ def test_the_real_time_iteration_finds_the_multipliers_and_converges_on_one_knot
     assert viols[-1] < 1e-4
 
 
+def test_a_splice_between_knots_is_exactly_a_lead_after_the_state_and_its_first_interval_shorter(
+        planned: tuple) -> None:
+    """Splice "time" (the default): the segment starts at state + lead, its first interval runs to
+    the plan's next knot (the free-interval twin with the scales fixed), the rest keep their
+    length; the multipliers on that twin satisfy its stationarity; the feedforward does not jump
+    and the reference jumps by the tracking error. Chained every 0.1 s from the segment in force,
+    the steps are usable and the last segment ends where the plan does."""
+    import casadi as ca
+
+    from purpose_planner import replan as rp
+
+    planner, req, plan = planned
+    lx, lg, step = rp.initial_multipliers(planner, req, plan)
+    assert step < 1e-3
+    fp = rp.rti_planner(planner, "time")
+    assert fp is not planner and fp.options.free_intervals == rp.SPLICE_SCALES
+    r = req.validated(planner.robot)
+    tr = fp._transcription(r, rp.FORCE_DYNAMICS)
+    z = tr.to_nlp(rp.on_free_intervals(tr, planner._transcription(r, rp.FORCE_DYNAMICS), planner._pack_plan(
+        planner._transcription(r, rp.FORCE_DYNAMICS), plan)))
+    nlp = tr.nlp
+    kkt = ca.Function("kkt", [nlp["x"], nlp["p"]], [ca.gradient(nlp["f"], nlp["x"]), ca.jacobian(nlp["g"], nlp["x"])])
+    grad, J = (np.asarray(ca.DM(v).full()) for v in kkt(z, fp._parameters(r, tr.external_force)))
+    stationarity = grad.ravel() + J.T @ lg + lx
+    assert np.abs(stationarity).max() < 1e-5 * max(1.0, np.abs(lg).max())
+    opts = rp.ReplanOptions(lead_s=0.045)
+    assert opts.splice == "time"
+    in_force = rp.InForce(plan, 0.0, lx, lg)
+    h = plan.t[1] - plan.t[0]
+    used = 0
+    for t in np.arange(0.3, 2.9, 0.1):
+        q, qd, _, u = in_force.plan.sample(in_force.plan.t[0] + t - in_force.start_s)
+        res = rp.replan(planner, req, in_force, t, q + 0.002, qd, opts)
+        if res.status == "horizon_ended":
+            break
+        assert res.splice_s == pytest.approx(t + 0.045, abs=0.05 * h + 1e-9), res.status
+        if not res.ok:
+            continue
+        used += 1
+        p = res.plan
+        first, rest = p.t[1] - p.t[0], np.diff(p.t[1:])
+        assert np.allclose(rest, rest[0], rtol=1e-6) and first <= rest[0] * (1 + rp.MIN_FIRST_INTERVAL)
+        if used == 1:   # from the one-off plan: the first interval ends at its next knot
+            k = int(np.searchsorted(plan.t - plan.t[0], res.splice_s, side="right"))
+            scale = p.duration_s / (plan.duration_s - res.splice_s)
+            assert first == pytest.approx((plan.t[k] - plan.t[0] - res.splice_s) * scale, rel=1e-6)
+        band = opts.rti_u0_band_nm if res.detail["u0_banded"] else 1e-6   # (a step on an active cap)
+        assert res.jump_u_nm <= band + 1e-9 and res.jump_q_rad == pytest.approx(0.002, abs=5e-4)
+        in_force = rp.InForce(p, res.splice_s, *res.lam)
+    assert used >= 15, used
+    assert np.abs(in_force.plan.q[-1] - plan.q[-1]).max() < 1e-6
+
+
 def test_a_splice_on_an_active_speed_cap_bands_the_first_torque_and_is_used(planned: tuple) -> None:
     """The strong lift's joint 2 runs on its speed cap from 2.36 to 2.86 s: a splice at knot 15
     (2.52 s, qd2 -2.97 of 3 rad/s) with the first knot torque fixed to the feedforward in force
@@ -214,20 +267,22 @@ def test_a_splice_on_an_active_speed_cap_bands_the_first_torque_and_is_used(plan
     from purpose_planner import replan as rp
 
     planner, req, plan = planned
-    lx, lg, _ = rp.initial_multipliers(planner, req, plan)
+    lx, lg, _ = rp.initial_multipliers(planner, req, plan, splice="knot")
     in_force = rp.InForce(plan, 0.0, lx, lg)
     t_state = 2.37
     q, qd, _, _ = plan.sample(plan.t[0] + t_state)
     assert abs(plan.qd[15, 1]) > 0.98 * planner.robot.qd_max[1]   # (the premise: on the cap there)
     for err in (0.003, -0.003):
         fixed = rp.replan(planner, req, in_force, t_state, q + err, qd,
-                          rp.ReplanOptions(lead_s=0.15, rti_steps=1, rti_u0_band_nm=0.0))
+                          rp.ReplanOptions(splice="knot", lead_s=0.15, rti_steps=1, rti_u0_band_nm=0.0))
         assert fixed.knot == 15 and not fixed.ok and fixed.detail["qp_status"] != 0, fixed.status
         banded = rp.replan(planner, req, in_force, t_state, q + err, qd,
-                           rp.ReplanOptions(lead_s=0.15, rti_steps=1))
+                           rp.ReplanOptions(splice="knot", lead_s=0.15, rti_steps=1))
         assert banded.ok and banded.detail["u0_banded"] and banded.detail["qp_status"] == 0, banded.status
         assert banded.violation < rp.RTI_MAX_VIOLATION
         assert banded.jump_u_nm <= rp.ReplanOptions().rti_u0_band_nm + 1e-9
+        # the banded QP is the fixed one's with other bounds: its matrices are reused, not rebuilt
+        assert banded.detail["qp_reused"] and banded.detail["t_eval_s"] == 0.0
 
 
 def test_a_step_not_usable_is_followed_by_more_steps_in_the_same_sample(planned: tuple) -> None:
@@ -237,13 +292,14 @@ def test_a_step_not_usable_is_followed_by_more_steps_in_the_same_sample(planned:
     from purpose_planner import replan as rp
 
     planner, req, plan = planned
-    lx, lg, _ = rp.initial_multipliers(planner, req, plan)
+    lx, lg, _ = rp.initial_multipliers(planner, req, plan, splice="knot")
     in_force = rp.InForce(plan, 0.0, lx, lg)
     q, qd, _, _ = plan.sample(plan.t[0] + 2.2)
     runs = {}
     for steps in (1, 3):
         for band in (0.0, 0.2):
-            opts = rp.ReplanOptions(lead_s=0.15, rti_steps=steps, rti_u0_band_nm=band, rti_step_budget=10.0)
+            opts = rp.ReplanOptions(splice="knot", lead_s=0.15, rti_steps=steps, rti_u0_band_nm=band,
+                                    rti_step_budget=10.0)
             runs[steps, band] = rp.replan(planner, req, in_force, 2.2, q - 0.003, qd, opts)
     one = runs[1, 0.2]
     assert one.knot == 14 and not one.ok and one.violation > rp.RTI_FALLBACK_VIOLATION, one.status
@@ -299,7 +355,7 @@ def planned_fast() -> tuple[object, object, object, np.ndarray, np.ndarray]:
     req = PlanRequest(task="fast", grid=FAST_GRID)
     plan = planner.plan(req)
     assert plan.ok and plan.release_index == FAST_GRID
-    lx, lg, step = rp.initial_multipliers(planner, req, plan)
+    lx, lg, step = rp.initial_multipliers(planner, req, plan, splice="knot")
     assert step < 1e-3   # at the KKT point the step is ~0
     return planner, req, plan, lx, lg
 
@@ -343,7 +399,7 @@ def test_the_fast_task_is_re_planned_on_the_shrinking_throw_with_its_release_and
 
     planner, req, plan, lx, lg = planned_fast
     brake = planner.options.brake_grid
-    opts = rp.ReplanOptions(method="rti", lead_s=0.1)
+    opts = rp.ReplanOptions(splice="knot", method="rti", lead_s=0.1)
     in_force = rp.InForce(plan, 0.0, lx, lg)
     t_state = 0.2
     q, qd, _, _ = plan.sample(plan.t[0] + t_state)

@@ -24,7 +24,7 @@ def four_link() -> tuple[Any, PlanRequest, Any, np.ndarray, np.ndarray]:
     req = PlanRequest(task="strong", grid=GRID)
     plan = planner.plan(req)
     assert plan.q.shape == (GRID + 1, 4) and plan.max_constraint_violation < 1e-4, plan.status
-    lx, lg, step = rp.initial_multipliers(planner, req, plan)
+    lx, lg, step = rp.initial_multipliers(planner, req, plan, splice="knot")
     assert step < 1e-3   # at the plan's KKT point the step is ~0, its multipliers the NLP's
     return planner, req, plan, lx, lg
 
@@ -34,7 +34,7 @@ def test_a_4_link_arm_on_its_plan_is_re_planned_by_a_usable_real_time_iteration(
     in_force = rp.InForce(plan, 0.0, lx, lg)
     for t_state in (0.3, 1.0):
         q, qd, _, _ = plan.sample(plan.t[0] + t_state)
-        res = rp.replan(planner, req, in_force, t_state, q, qd, rp.ReplanOptions(lead_s=0.3))
+        res = rp.replan(planner, req, in_force, t_state, q, qd, rp.ReplanOptions(splice="knot", lead_s=0.3))
         assert res.ok, res.status
         assert res.plan is not None and res.plan.q.shape[1] == 4 and res.intervals == GRID - (res.knot or 0)
         assert res.violation < rp.RTI_MAX_VIOLATION

@@ -94,7 +94,7 @@ def test_the_rti_loop_finds_multipliers_iterates_on_a_pending_knot_and_waits_nea
     planner, req, plan = planned
     published: list[tuple[Any, float, str]] = []
     lead = 0.4  # > a sample's wall time here (a segment published later than that is not pending)
-    loop = ReplanLoop(planner, ReplanOptions(method="rti", lead_s=lead),
+    loop = ReplanLoop(planner, ReplanOptions(splice="knot", method="rti", lead_s=lead),
                       lambda p, s, tag: published.append((p, s, tag)), threading.Lock())
     loop.start_session(req, plan)
     loop.on_tracker_status(status_at(plan, 0.0, 0.3))
@@ -156,7 +156,7 @@ def test_rti_re_solves_fully_once_after_a_moved_target(planned: tuple) -> None:
 
     planner, req, plan = planned
     published: list[tuple[Any, float, str]] = []
-    opts = ReplanOptions(method="rti", lead_s=0.3)
+    opts = ReplanOptions(splice="knot", method="rti", lead_s=0.3)
     loop = ReplanLoop(planner, opts, lambda p, s, tag: published.append((p, s, tag)), threading.Lock())
     loop.start_session(req, plan)
     loop.on_tracker_status(status_at(plan, 0.0, 0.5))
@@ -204,3 +204,31 @@ def test_the_status_is_polled_by_the_loop_and_its_age_moves_the_splice(planned: 
     # no new status: the one held ages on the wall clock (0.2 s old when taken, 0.15 s later > lead)
     time.sleep(0.15)
     assert loop.sample() is None and loop.counters["skipped_stale"] == 2 and len(published) == 1
+
+
+def test_a_sample_waits_for_the_next_status_when_the_newest_is_old(planned: tuple) -> None:
+    """The tracker publishes its status at 50 Hz: a sample whose newest status is older than
+    FRESH_AGE_S waits (up to FRESH_WAIT_S) for the next one and starts from it; a fresh one is
+    taken at once."""
+    from purpose_planner.replan_loop import FRESH_AGE_S, FRESH_WAIT_S
+
+    planner, req, plan = planned
+    start = 50.0
+    polls = [(status_at(plan, start, start + 0.30), 0.015, 2), (status_at(plan, start, start + 0.32), 3e-4, 1)]
+    waits: list[float] = []
+
+    def wait(timeout_s: float) -> bool:
+        waits.append(timeout_s)
+        return True
+
+    loop = ReplanLoop(planner, ReplanOptions(method="full", lead_s=0.2), lambda *a: None, threading.Lock(),
+                      poll_status=lambda: polls.pop(0) if polls else None, wait_status=wait)
+    loop.start_session(req, plan)
+    loop.sample()
+    assert waits == [FRESH_WAIT_S] and not polls
+    assert loop._status is not None and loop._status["stamp_s"] == pytest.approx(start + 0.32)
+    assert loop.status_age_s[-1] < FRESH_AGE_S
+    # fresh already: no wait
+    polls[:] = [(status_at(plan, start, start + 0.40), 1e-3, 1)]
+    loop.sample()
+    assert waits == [FRESH_WAIT_S] and loop._status["stamp_s"] == pytest.approx(start + 0.40)
