@@ -30,6 +30,7 @@ from purpose_control.errors import (
 )
 from purpose_control.reference import MAX_POINTS, Reference, UrdfArm
 from purpose_control.tracker import PreparedTrajectory, TrackerOptions, prepare
+from purpose_control.tvlqr import gap_fraction, reference_gap
 from purpose_robot.description import JOINT_NAMES, Robot
 
 # Largest serialised trajectory read: MAX_POINTS full 1 ms points are ~8 MB of CDR.
@@ -205,6 +206,47 @@ def _replan_reference(raw: bytes, joint_names: Sequence[str] = JOINT_NAMES) -> R
 # The re-planned segment whose gains this worker last computed (not reused), and the options they
 # were computed with: the next segment close to it takes them (``TrackerOptions.gain_reuse``).
 _GAIN_BASE: list[tuple[TrackerOptions, PreparedTrajectory]] = []
+_BASE_LOCK = threading.Lock()
+# A segment that took the base's gains while this fraction of the limits away from it has its own
+# computed after the answer, in a thread of this process (off the tracker's path; its GIL is this
+# process's), and becomes the base: the next segments stay close to a base and take its gains
+# (measured: a segment whose gains were computed in the call was ready 29 ms later, p99).
+REFRESH_AT = 0.5
+_REFRESH: list[threading.Thread] = []
+
+
+def _refresh_base(options: TrackerOptions, ref: Reference) -> None:
+    try:
+        prepared = prepare(ref, replace(options, gain_reuse=None))
+    except Exception:  # noqa: BLE001 - a base not refreshed only costs the next segment a computation
+        return
+    with _BASE_LOCK:
+        _GAIN_BASE[:] = [(options, prepared)]
+
+
+# the last trajectory prepared that was not a re-planned segment (the plan the re-plans start from):
+# its id, options and result, until the node says when it started (:func:`seed_base`)
+_LAST_PLAN: list[tuple[int, TrackerOptions, PreparedTrajectory]] = []
+
+
+def seed_base(traj_id: int, start_stamp_s: float) -> bool:
+    """The plan ``traj_id`` started at ``start_stamp_s`` (the states' clock; the node calls this
+    when it activates a plan with no stamp of its own): it becomes the base of the re-planned
+    segments that follow (the first of them took 19-22 ms for its gains and was dropped late).
+    True if this worker had prepared it."""
+    if not _LAST_PLAN or _LAST_PLAN[0][0] != traj_id or start_stamp_s <= 0.0:
+        return False
+    _, options, prepared = _LAST_PLAN[0]
+    seeded = replace(prepared, reference=replace(prepared.reference, start_stamp_s=float(start_stamp_s)))
+    with _BASE_LOCK:
+        _GAIN_BASE[:] = [(options, seeded)]
+    return True
+
+
+def wait_refresh(timeout_s: float = 5.0) -> None:
+    """Wait for a base refresh in progress (tests)."""
+    for t in list(_REFRESH):
+        t.join(timeout_s)
 
 
 def prepare_message(raw: bytes, options: TrackerOptions, traj_id: int,
@@ -219,11 +261,22 @@ def prepare_message(raw: bytes, options: TrackerOptions, traj_id: int,
         if ref is None:
             ref = Reference.from_joint_trajectory(decode_trajectory(raw), names)
             prepared = prepare(ref, options, q_now_rad=q_now_rad, traj_id=traj_id)
+            _LAST_PLAN[:] = [(traj_id, options, prepared)]
         else:   # a re-planned segment: the gains of the last one computed, where close enough
-            base = _GAIN_BASE[0][1] if _GAIN_BASE and _GAIN_BASE[0][0] == options else None
+            with _BASE_LOCK:
+                base = _GAIN_BASE[0][1] if _GAIN_BASE and _GAIN_BASE[0][0] == options else None
             prepared = prepare(ref, options, q_now_rad=q_now_rad, traj_id=traj_id, base=base)
             if not prepared.gains.reused and ref.start_stamp_s > 0.0:
-                _GAIN_BASE[:] = [(options, prepared)]
+                with _BASE_LOCK:
+                    _GAIN_BASE[:] = [(options, prepared)]
+            elif prepared.gains.reused and base is not None and options.gain_reuse is not None:
+                gap = reference_gap(base.reference, prepared.reference, prepared.gains.dt_s)
+                busy = any(t.is_alive() for t in _REFRESH)
+                if gap is not None and gap_fraction(gap[1], options.gain_reuse) > REFRESH_AT and not busy:
+                    t = threading.Thread(target=_refresh_base, args=(options, prepared.reference),
+                                         name="gain-base-refresh", daemon=True)
+                    _REFRESH[:] = [t]
+                    t.start()
         object.__setattr__(prepared, "prepare_s", time.perf_counter() - t0)   # (frozen; no __post_init__ again)
         return prepared
     except TrajectoryRejected as exc:

@@ -457,6 +457,7 @@ class TrackerNode(Node):
             k: deque(maxlen=4000) for k in ("received", "worker", "handoff", "to_tick")}
         self._splice_walls: dict[int, list[float]] = {}   # id -> [stamp at reception, wall, wall ready]
         self._in_force_n = -1
+        self._dropped_stages: deque[dict[str, Any]] = deque(maxlen=8)
         self._in_force_q: dict[str, Any] = {}
 
         self.pool = self._start_pool()
@@ -843,10 +844,21 @@ class TrackerNode(Node):
                     st["worker"].append(ready.prepare_s)
                     st["handoff"].append(walls[2] - walls[1] - ready.prepare_s)
                     st["to_tick"].append(time.monotonic() - walls[2])
+                    if not accepted:   # ready after its splice: where its time went (newest 8)
+                        self._dropped_stages.append({
+                            "state_s": state_s, "ready_after_state_s": t_s - state_s,
+                            "splice_after_state_s": ready.reference.start_stamp_s - state_s,
+                            **{k: float(v[-1]) for k, v in st.items()}, "gains_reused": ready.gains.reused})
             return  # dropped if late (counted); no log line per segment at 20 Hz
         if not accepted:
             self.get_logger().warning(f"trajectory {ready.traj_id} dropped: accepted after its start stamp")
             return
+        if self.options.drop_late_trajectories and ready.reference.start_stamp_s <= 0.0:
+            # (re-planning) the plan starts now: the gain worker's base for the segments to come
+            try:
+                self.pool.submit(gain_worker.seed_base, ready.traj_id, t_s)
+            except BrokenProcessPool:
+                pass
         self.get_logger().info(f"trajectory {ready.traj_id} accepted ({ready.duration_s:.3f} s, gains in "
                                f"{ready.gains.compute_time_s:.3f} s)")
 
@@ -926,7 +938,8 @@ class TrackerNode(Node):
                 "last_jump_qd_rad_s": sp.last_qd_rad_s, "max_jump_qd_rad_s": sp.max_qd_rad_s,
                 "last_jump_u_nm": sp.last_u_nm, "max_jump_u_nm": sp.max_u_nm,
                 "ready_latency_s": dict(ready_s), "ready_margin_s": dict(margin_s),
-                "stages_s": {k: dict(v) for k, v in stages.items()}, "in_force_latency_s": dict(self._in_force_q)}
+                "stages_s": {k: dict(v) for k, v in stages.items()}, "in_force_latency_s": dict(self._in_force_q),
+                "dropped_stages_s": list(self._dropped_stages)}
 
     def _estimate_status(self) -> dict[str, Any] | None:
         """The status's ``estimate`` (``msgs_json/tracker_status.schema.json``); None before the first."""

@@ -658,6 +658,28 @@ class GainReuse:
     hold_q_rad: float = 1e-6
 
 
+def reference_gap(base_ref: Reference, ref: Reference, dt_s: float) -> tuple[int, np.ndarray] | None:
+    """How far ``ref`` (on the control grid, from its ``start_stamp_s``) is from ``base_ref`` at the
+    same times: (its first step in ``base_ref``, [max |dq|, max |dqd|, max |du|, |end - end|, max
+    |q_end - q_end|]); None if it starts before ``base_ref`` or after its end."""
+    if ref.n_points < 2 or base_ref.start_stamp_s <= 0.0:
+        return None
+    k0 = int(round((ref.start_stamp_s - base_ref.start_stamp_s) / dt_s))
+    if k0 < 0 or k0 >= base_ref.n_points - 1:
+        return None
+    m = min(ref.n_points, base_ref.n_points - k0)      # rows of both
+    gap = [float(np.abs(a[:m] - b[k0:k0 + m]).max()) for a, b in
+           ((ref.q, base_ref.q), (ref.qd, base_ref.qd), (ref.u_ff, base_ref.u_ff))]
+    end = abs(ref.start_stamp_s + float(ref.t_s[-1]) - base_ref.start_stamp_s - float(base_ref.t_s[-1]))
+    return k0, np.array([*gap, end, float(np.abs(ref.q[-1] - base_ref.q[-1]).max())])
+
+
+def gap_fraction(gap: np.ndarray, limits: GainReuse) -> float:
+    """The largest of a :func:`reference_gap` over its limit (<= 1: reusable)."""
+    return float(np.max(gap / np.array([limits.q_rad, limits.qd_rad_s, limits.u_nm, limits.end_s,
+                                        limits.hold_q_rad])))
+
+
 def reuse_gains(base_ref: Reference, base: GainSchedule, ref: Reference, limits: GainReuse = GainReuse()
                 ) -> GainSchedule | None:
     """The schedule of ``ref`` (a re-planned segment, on the control grid, starting at its
@@ -668,21 +690,11 @@ def reuse_gains(base_ref: Reference, base: GainSchedule, ref: Reference, limits:
     linearisation, discretisation and Riccati pass are the base's."""
     t0 = time.perf_counter()
     dt = base.dt_s
-    if base.a_d is None or base.b_d is None or ref.n_points < 2 or base_ref.start_stamp_s <= 0.0:
+    found = reference_gap(base_ref, ref, dt)
+    if base.a_d is None or base.b_d is None or found is None or gap_fraction(found[1], limits) > 1.0:
         return None
-    k0 = int(round((ref.start_stamp_s - base_ref.start_stamp_s) / dt))
+    k0 = found[0]
     n_new, n_base = ref.n_points - 1, base.n_steps
-    end_new = ref.start_stamp_s + float(ref.t_s[-1])
-    end_base = base_ref.start_stamp_s + float(base_ref.t_s[-1])
-    if k0 < 0 or k0 >= n_base or abs(end_new - end_base) > limits.end_s:
-        return None
-    if float(np.abs(ref.q[-1] - base_ref.q[-1]).max()) > limits.hold_q_rad:
-        return None
-    m = min(n_new + 1, base_ref.n_points - k0)      # rows of both
-    for a, b, tol in ((ref.q, base_ref.q, limits.q_rad), (ref.qd, base_ref.qd, limits.qd_rad_s),
-                      (ref.u_ff, base_ref.u_ff, limits.u_nm)):
-        if float(np.abs(a[:m] - b[k0:k0 + m]).max()) > tol:
-            return None
     idx = np.minimum(k0 + np.arange(n_new), n_base)     # past the base's end: its hold row
     k_all = np.concatenate([base.k_lqr, base.k_hold_lqr[None]])
     return GainSchedule(dt_s=dt, k_lqr=k_all[idx], k_hold_lqr=base.k_hold_lqr, x_hold=base.x_hold,

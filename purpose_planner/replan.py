@@ -62,11 +62,13 @@ SPLICES = ("time", "knot")
 # next knot; the new problem is on free intervals with the scales fixed by bounds (the first
 # interval's own, the rest equal), which the free-interval transcription is built for. A first
 # interval shorter than this fraction of the iterate's interval there moves the splice onto that
-# knot (a few ms later). Measured (strong lift): merging it into the next interval instead, the
-# guess's polynomial over two of the old pieces broke the Bernstein rows by up to 32 (the steps
-# not used); a first interval of 0.03 h starts 0.25 off (the old polynomial's own collocation
-# error near its end), one of 0.26 h 0.03.
-MIN_FIRST_INTERVAL = 0.05
+# knot (< 1 ms later: in force a lead after the state, to the tick). Measured (strong lift, one
+# step from the one-off plan 2 mrad off, a splice before each of 8 knots): first intervals of
+# 0.005, 0.01, 0.03, 0.1 and 0.3 h gave 8, 7, 7, 7 and 7 usable steps (the worst 0.011-0.026);
+# their guesses start 0.03-0.25 off (the old polynomial's own collocation error near its end).
+# Merging a short one into the next interval instead broke the Bernstein rows by up to 32 (the
+# guess's polynomial over two of the old pieces).
+MIN_FIRST_INTERVAL = 0.005
 SPLICE_SCALES = (MIN_FIRST_INTERVAL, 1.0)   # the transcription's option (the scales are fixed per sample)
 # A real-time iteration is not converged by construction; it is used if the NLP's constraints
 # hold to this (the dynamics' defects are second order in the step; rows in Nm and rad/s) and the
@@ -103,10 +105,11 @@ class ReplanOptions:
             "knot": the first knot at least this far ahead), s: covers the sample, the transport
             and the tracker's gains; a plan that reaches the tracker after its splice is dropped.
             The default 0.045 s puts a segment in force within the 0.05 s period of 20 Hz; measured
-            in the graph (2026-12-24, the new machine, quiet): state -> ready p50 0.025 s, p99
-            0.057-0.064 s, so 2 of 37 segments a run are ready too late and dropped (0 at 0.06 s
-            and at 10 Hz with 0.08 s). On a loaded machine use more (0.5 s held at load 6-9 on the
-            old one, where a step took 0.14 s; docs/graph.md "Re-planning").
+            in the graph (2026-12-24, the new machine, quiet): state -> ready p50 0.026 s, p99
+            0.053-0.067 s, 2-5 % of the segments ready too late and dropped; with both cores busy
+            32 %, where 10 Hz with 0.08 s drops 1 of 78 (docs/graph.md "State -> new trajectory in
+            force within the period"). On a loaded machine use more (0.5 s held at load 6-9 on the
+            old one, where a step took 0.14 s).
         method: "rti" (one condensed SQP step per sample, HPIPM; the default: measured better, 0.09
             vs 0.39 s median and usable in 93 % of the samples) or "full" (a converged warm re-solve).
         min_remaining_s: below this remaining time of the plan in force, re-planning stops (the

@@ -61,10 +61,16 @@ StatusWait = Callable[[float], bool]
 # polled status was 11 ms old at the median, 21 ms at p99, all of it in state -> in force.
 FRESH_AGE_S = 0.002
 FRESH_WAIT_S = 0.025
+# splice "time": the least time a sample is left before its splice (a status older than the lead
+# less this moves the splice later)
+SAMPLE_MIN_S = 0.03
 # splice "time": a full re-solve after this many samples in a row whose step was far from
 # feasible (a step not used is not iterated on there: the next sample starts again from the plan
-# in force, so one bad step is one sample lost, not a reason for a full solve)
-FAR_STEPS_BEFORE_FULL = 2
+# in force, so one bad step is one sample lost, not a reason for a full solve). Measured (strong
+# lift, real time, 20 Hz): at 2, 0-3 fallbacks a run, each spliced 0.4 s after its state (the
+# in-force p99 0.40-0.44 s in those runs); the steps near the joint-2 speed cap fail 2-3 samples
+# in a row and then work again from the plan in force.
+FAR_STEPS_BEFORE_FULL = 5
 
 
 @dataclass
@@ -250,8 +256,14 @@ class ReplanLoop:
         if seg is self._segments[0] and self.first_start_s is None:
             self.first_start_s = start_s
         stamp_s = float(status["stamp_s"])
-        # the splice a lead after now (the state's stamp + its age): the prediction absorbs the age
-        lead_s = self.options.lead_s + age
+        # splice "knot": a lead after now (the state's stamp + its age; the prediction absorbs the
+        # age); "time": a lead after the state (its status is fresh: 0.3 ms p50, 3 ms p99), so the
+        # segment is in force exactly a lead after it, unless the status is so old that the sample
+        # would be left less than SAMPLE_MIN_S
+        if self.options.splice == "time" and self.options.method == "rti":
+            lead_s = max(self.options.lead_s, age + SAMPLE_MIN_S)
+        else:
+            lead_s = self.options.lead_s + age
         options = replace(self.options, lead_s=lead_s, fallback_lead_s=self.options.fallback_lead_s + age)
         with self._mx:
             pending = [s for s in self._segments if s.on_time and s.splice_s > start_s + MATCH_TOL_S

@@ -1993,6 +1993,7 @@ def replan_block(planner_side: dict[str, Any] | None, tracker_last: dict[str, An
         "ready_margin_s": sp.get("ready_margin_s"),
         "stages_s": sp.get("stages_s"),
         "in_force_latency_s": sp.get("in_force_latency_s"),
+        "dropped_stages_s": sp.get("dropped_stages_s"),
         "segments_published": segments_seen,
         "planner": ps,
     }

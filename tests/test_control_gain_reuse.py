@@ -73,7 +73,7 @@ def test_replanned_segments_reuse_gains_within_one_percent(lift) -> None:
     in_force = rp.InForce(plan, 0.0, lx, lg)
     off = replace(OPTIONS, gain_reuse=None)
     gain_worker._GAIN_BASE.clear()
-    reused = fresh = 0
+    reused = fresh = refreshed = 0
     rng = np.random.default_rng(3)
     for t in np.arange(0.1, 2.5, 0.15):
         # the state a little off the segment in force, as the tracker measures it
@@ -83,8 +83,13 @@ def test_replanned_segments_reuse_gains_within_one_percent(lift) -> None:
                         rp.ReplanOptions(lead_s=0.045))
         if not res.ok:
             continue
+        base_before = gain_worker._GAIN_BASE[0][1] if gain_worker._GAIN_BASE else None
         got = gain_worker.prepare_message(_raw(res.plan, res.splice_s, t), OPTIONS, 1, None)
+        gain_worker.wait_refresh()   # (a refresh of the base runs after the answer, in a thread)
         assert not isinstance(got, gain_worker.Rejection), got
+        if got.gains.reused and gain_worker._GAIN_BASE[0][1] is not base_before:
+            refreshed += 1   # this segment's own gains, computed after it was answered: the next base
+            assert gain_worker._GAIN_BASE[0][1].reference.start_stamp_s == got.reference.start_stamp_s
         want = prepare(got.reference, off)      # the same segment's gains, computed
         assert want.gains.n_steps == got.gains.n_steps
         scale = np.abs(want.gains.feedback).max()
@@ -97,7 +102,40 @@ def test_replanned_segments_reuse_gains_within_one_percent(lift) -> None:
             assert np.array_equal(got.gains.feedback, want.gains.feedback)
         in_force = rp.InForce(res.plan, res.splice_s, *res.lam)
     assert fresh >= 1 and reused >= fresh, (reused, fresh)
+    assert refreshed >= 1, (reused, fresh, refreshed)   # the chain drifts from its first base
     # a reference beyond the limits (a target moved: another end pose) computes its own
     base = gain_worker._GAIN_BASE[0][1]
     assert reuse_gains(base.reference, base.gains, replace(base.reference, q=base.reference.q + 0.03),
                        GainReuse()) is None
+
+
+def test_the_plan_the_tracker_starts_seeds_the_base_of_the_first_re_plan(lift) -> None:
+    """The first re-planned segment has no computed segment before it: the node tells the worker
+    when the plan started (``seed_base``), and the segment re-planned from it reuses its gains."""
+    from rclpy.serialization import serialize_message
+
+    from purpose_planner.node import to_joint_trajectory
+
+    planner, req, plan = lift
+    gain_worker._GAIN_BASE.clear()
+    raw = serialize_message(to_joint_trajectory(trajectory_arrays(plan)))
+    first = gain_worker.prepare_message(raw, OPTIONS, 7, None)
+    assert not isinstance(first, gain_worker.Rejection) and not first.gains.reused
+    assert not gain_worker._GAIN_BASE                         # its start is not known yet
+    assert not gain_worker.seed_base(6, 20.0)                 # another trajectory's id: nothing
+    assert gain_worker.seed_base(7, 20.0)
+    base = gain_worker._GAIN_BASE[0][1]
+    assert base.reference.start_stamp_s == 20.0 and base.gains is first.gains
+    rp.warm_up(planner, req, "rti")
+    lx, lg, _ = rp.initial_multipliers(planner, req, plan)
+    for t in (0.5, 0.6, 0.7):     # (a step may be not used: the next sample)
+        q, qd, _, _ = plan.sample(plan.t[0] + t)
+        res = rp.replan(planner, req, rp.InForce(plan, 20.0, lx, lg), 20.0 + t, q + 1e-3, qd, rp.ReplanOptions())
+        if res.ok:
+            break
+    assert res.ok, res.status
+    got = gain_worker.prepare_message(_raw(res.plan, res.splice_s, res.state_stamp_s), OPTIONS, 8, None)
+    gain_worker.wait_refresh()
+    assert not isinstance(got, gain_worker.Rejection) and got.gains.reused
+    want = prepare(got.reference, replace(OPTIONS, gain_reuse=None))
+    assert np.abs(got.gains.feedback - want.gains.feedback).max() < 0.01 * np.abs(want.gains.feedback).max()
