@@ -64,6 +64,8 @@ SETTINGS: dict[str, tuple[int, str, bool, tuple[float, float] | None]] = {
     "grid 40, degree 3": (40, "knot", False, None),
     "grid 40, collocation, degree 3": (40, "collocation", False, None),
     "grid 30, collocation, degree 3": (30, "collocation", False, None),
+    "grid 20 -> 40, degree 3": (40, "knot", True, None),
+    "grid 20 -> 40, collocation, degree 3": (40, "collocation", True, None),
 }
 # the collocation degree of a setting (the rest: the planner's 5); cubic state polynomials
 # halve an iteration's linear algebra (stages of 8 + 6 d variables), so twice the intervals
@@ -199,8 +201,8 @@ def solve(setting: str, case: dict[str, Any], cache: dict[Any, dict[str, Planner
         "ipopt": planner_for(quad, passes=("ipopt",), fallback=None, warm_tol=PlannerOptions().tol)})
     if not refine:
         return planners["cold"].plan(request(case, grid, degree))
-    coarse = planners["cold"].plan(request(case, 20))
-    plan = refined(planners, request(case, grid), subdivided(coarse, (grid // 20, 1)))
+    coarse = planners["cold"].plan(request(case, 20, degree))
+    plan = refined(planners, request(case, grid, degree), subdivided(coarse, (grid // 20, 1)))
     plan.passes = [{**p, "solver": "grid 20 " + p["solver"]} for p in coarse.passes] + plan.passes
     plan.iterations += coarse.iterations
     plan.solve_time_s += coarse.solve_time_s

@@ -762,15 +762,22 @@ def knot_guess(tr: Transcription, plan: Plan, j: int, x0: np.ndarray, u_max: np.
         raise ValueError(f"the plan has {N} intervals from knot {j}, the transcription {tr.grid}")
     ends = np.r_[0, tr.phase_end_knots]
     durations = np.diff(plan.t[j + ends])
-    n1 = int(ends[1])
+    _fade_start(tr, X, Xc, x0)
+    scales = tr.interval_scales(plan.t[j:]) if tr.free_intervals is not None else None
+    return tr.pack(durations, X, Xc, U, scales)
+
+
+def _fade_start(tr: Transcription, X: np.ndarray, Xc: np.ndarray, x0: np.ndarray) -> None:
+    """The guess's start replaced by ``x0``, its offset faded out linearly over the first phase
+    (in place)."""
+    N = len(X) - 1
+    n1 = int(tr.phase_end_knots[0])
     s_k = np.minimum(np.arange(N + 1) / n1, 1.0)
     s_c = np.minimum((np.arange(N)[:, None] + tr.tau[None, 1:]) / n1, 1.0)
     offset = np.asarray(x0, float) - X[0]
     X += (1.0 - s_k)[:, None] * offset
     Xc += (1.0 - s_c)[:, :, None] * offset
     X[0] = x0
-    scales = tr.interval_scales(plan.t[j:]) if tr.free_intervals is not None else None
-    return tr.pack(durations, X, Xc, U, scales)
 
 
 def time_splice(plan: Plan, t_rel: float, end_knot: int) -> tuple[int, float] | None:
@@ -809,15 +816,8 @@ def time_guess(tr: Transcription, plan: Plan, t_rel: float, j: int, x0: np.ndarr
     if N != tr.grid:
         raise ValueError(f"the plan has {N} intervals from its time {t_rel:.4f} s, the transcription {tr.grid}")
     t_new = np.r_[t_rel, t[j:]]
-    ends = np.r_[0, tr.phase_end_knots]
-    n1 = int(ends[1])
-    s_k = np.minimum(np.arange(N + 1) / n1, 1.0)
-    s_c = np.minimum((np.arange(N)[:, None] + tr.tau[None, 1:]) / n1, 1.0)
-    offset = np.asarray(x0, float) - X[0]
-    X += (1.0 - s_k)[:, None] * offset
-    Xc += (1.0 - s_c)[:, :, None] * offset
-    X[0] = x0
-    return tr.pack(np.diff(t_new[ends]), X, Xc, U, tr.interval_scales(t_new))
+    _fade_start(tr, X, Xc, x0)
+    return tr.pack(np.diff(t_new[np.r_[0, tr.phase_end_knots]]), X, Xc, U, tr.interval_scales(t_new))
 
 
 def with_force_share(tr: Transcription, w: np.ndarray, plan: Plan, req: PlanRequest, robot: Any) -> np.ndarray:
