@@ -42,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_planner import resolve_moves  # noqa: E402
 
 from purpose_planner import manipulability as mp  # noqa: E402
+from purpose_planner.collocation import collocation_tables  # noqa: E402
 from purpose_planner.plan import Plan  # noqa: E402
 from purpose_planner.planner import Planner  # noqa: E402
 from purpose_planner.tasks import PlannerOptions, PlanRequest  # noqa: E402
@@ -66,7 +67,11 @@ SETTINGS: dict[str, tuple[int, str, bool, tuple[float, float] | None]] = {
     "grid 30, collocation, degree 3": (30, "collocation", False, None),
     "grid 20 -> 40, degree 3": (40, "knot", True, None),
     "grid 20 -> 40, collocation, degree 3": (40, "collocation", True, None),
+    "default -> grid 40, collocation, degree 3": (40, "collocation", True, None),
 }
+# refined settings whose coarse plan is the default one (grid 20, degree 5, knot quadrature),
+# resampled onto the finer grid's collocation points of the setting's degree
+FROM_DEFAULT = {"default -> grid 40, collocation, degree 3"}
 # the collocation degree of a setting (the rest: the planner's 5); cubic state polynomials
 # halve an iteration's linear algebra (stages of 8 + 6 d variables), so twice the intervals
 # cost about what grid 20 at degree 5 does
@@ -92,10 +97,11 @@ def parse_cases(text: str) -> list[tuple[str, dict[str, Any]]]:
     return out
 
 
-def subdivided(plan: Plan, factors: tuple[int, int]) -> Plan:
+def subdivided(plan: Plan, factors: tuple[int, int], degree: int | None = None) -> Plan:
     """``plan`` with each interval of its motion (fast: the throw) split into ``factors[0]`` and
     each braking interval into ``factors[1]`` equal ones: states on its interpolant, the linear
-    torque exact at the new knots (a warm start for a finer grid)."""
+    torque exact at the new knots (a warm start for a finer grid); ``degree``: on that degree's
+    collocation points (None: the plan's)."""
     t, rel = plan.t, plan.release_index
     ts, new_rel = [t[0]], None
     for k in range(len(t) - 1):
@@ -104,7 +110,7 @@ def subdivided(plan: Plan, factors: tuple[int, int]) -> Plan:
         if rel is not None and k + 1 == rel:
             new_rel = len(ts) - 1
     t_new = np.array(ts)
-    tau = plan.colloc_tau
+    tau = plan.colloc_tau if degree is None else collocation_tables(degree)[0]
     M = len(t_new) - 1
     knots = plan.sample_many(t_new)
     tc = t_new[:-1, None] + np.diff(t_new)[:, None] * tau[None, :]
@@ -201,8 +207,11 @@ def solve(setting: str, case: dict[str, Any], cache: dict[Any, dict[str, Planner
         "ipopt": planner_for(quad, passes=("ipopt",), fallback=None, warm_tol=PlannerOptions().tol)})
     if not refine:
         return planners["cold"].plan(request(case, grid, degree))
-    coarse = planners["cold"].plan(request(case, 20, degree))
-    plan = refined(planners, request(case, grid, degree), subdivided(coarse, (grid // 20, 1)))
+    if setting in FROM_DEFAULT:
+        coarse = cache.setdefault("default", {"cold": Planner()})["cold"].plan(request(case, 20))
+    else:
+        coarse = planners["cold"].plan(request(case, 20, degree))
+    plan = refined(planners, request(case, grid, degree), subdivided(coarse, (grid // 20, 1), degree))
     plan.passes = [{**p, "solver": "grid 20 " + p["solver"]} for p in coarse.passes] + plan.passes
     plan.iterations += coarse.iterations
     plan.solve_time_s += coarse.solve_time_s
