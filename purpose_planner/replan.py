@@ -841,7 +841,7 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
            q_meas: np.ndarray, qd_meas: np.ndarray, options: ReplanOptions,
            target_m: tuple[float, float] | None = None, payload_kg: float | None = None,
            external_force_n: tuple[float, float] | None = None, iterate: InForce | None = None,
-           full: bool = False) -> ReplanResult:
+           full: bool = False, in_force_at_splice: InForce | None = None) -> ReplanResult:
     """One re-plan sample; see the module docstring. ``base`` is the task's request (target,
     payload and force replaced when given). ``iterate``: the newest solution of the re-planning
     (a segment published, pending or not, or a step not used), with its start on the states'
@@ -850,6 +850,9 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
     same knot iterated again); the new problem is the iterate's intervals from there (a
     shrinking horizon on its grid), the start the in-force plan's state there predicted from the
     measured one. ``full``: a converged re-solve whatever the method, ``fallback_lead_s`` ahead.
+    ``in_force_at_splice``: a pending segment that takes over before this splice (the tracker
+    follows it there): the state is predicted on it (the tracking error measured against
+    ``in_force``), and the first knot torque is its feedforward.
     Never raises for a failed solve (``ok`` False)."""
     t_wall = time.perf_counter()
     if is_spatial(planner.robot):
@@ -907,12 +910,12 @@ def replan(planner: Planner, base: PlanRequest, in_force: InForce, state_stamp_s
         return ReplanResult(False, None, state_stamp_s + options.lead_s, state_stamp_s, status="horizon_ended",
                             total_s=time.perf_counter() - t_wall)
     splice_s = it.start_s + t_first
-    t_rel = splice_s - in_force.start_s
     # the shrinking phase's remaining time (the fast task's: to its release; the braking after it
     # keeps its own bounds)
     remaining = float(it.plan.t[horizon_end(it.plan, fast)] - it.plan.t[0] - t_first)
     ref_meas = old.sample(old.t[0] + max(t_meas_rel, 0.0))
-    ref_splice = old.sample(old.t[0] + t_rel)
+    at = in_force if in_force_at_splice is None else in_force_at_splice
+    ref_splice = at.plan.sample(at.plan.t[0] + splice_s - at.start_s)
     err = np.r_[np.asarray(q_meas, float) - ref_meas[0], np.asarray(qd_meas, float) - ref_meas[1]]
     x0 = np.r_[ref_splice[0], ref_splice[1]] + err
     robot: Any = planner.robot   # (a planar arm's lengths_m below)

@@ -273,9 +273,19 @@ class ReplanLoop:
         # still ``lead`` ahead of it iterates on its knot (its result supersedes it at the tracker
         # and starts from the same in-force state); one nearer waits until it is in force (a
         # segment planned from the older one would arrive after the switch and start off it).
+        # Splice "time" (real-time iterations): a pending segment that takes over before this
+        # sample's splice is what the tracker follows there, so the state is predicted on it
+        # instead (the tracking error measured against the one in force now) and the sample is
+        # not lost (at 20 Hz with a 45 ms lead the status often predates the last splice).
+        at_splice: InForce | None = None
         if pending and stamp_s + lead_s > max(s.splice_s for s in pending):
-            self.counters["skipped_pending"] += 1
-            return None
+            if self.options.splice == "time" and self.options.method == "rti" and not self._full_next:
+                last = max(pending, key=lambda s: s.splice_s)
+                at_splice = InForce(last.plan, last.splice_s, *(last.lam or (None, None)))
+                self.counters["on_pending"] = self.counters.get("on_pending", 0) + 1
+            else:
+                self.counters["skipped_pending"] += 1
+                return None
         if self._dual_init:
             # the first plan's multipliers (a one-off plan carries none): two RTI steps at it
             from purpose_planner.replan import initial_multipliers
@@ -302,7 +312,7 @@ class ReplanLoop:
             res = replan(self.planner, request, InForce(seg.plan, start_s, lam[0], lam[1]),
                          stamp_s, np.asarray(meas["q_rad"]), np.asarray(meas["qd_rad_s"]),
                          options, target_m=target, payload_kg=payload, external_force_n=force,
-                         iterate=iterate, full=self._full_next)
+                         iterate=iterate, full=self._full_next, in_force_at_splice=at_splice)
         self.last_status = res.status
         LOG.debug("re-plan: state %.4f start %.4f splice %.4f q %s -> %s (%s, %.3f s)", stamp_s,
                   start_s, res.splice_s, np.round(meas["q_rad"], 4).tolist(),
