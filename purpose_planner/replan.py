@@ -106,9 +106,10 @@ class ReplanOptions:
             and the tracker's gains; a plan that reaches the tracker after its splice is dropped.
             The default 0.045 s puts a segment in force within the 0.05 s period of 20 Hz; measured
             in the graph (2026-12-24, the new machine, quiet): state -> ready p50 0.026 s, p99
-            0.053-0.067 s, 2-5 % of the segments ready too late and dropped; with both cores busy
-            32 %, where 10 Hz with 0.08 s drops 1 of 78 (docs/graph.md "State -> new trajectory in
-            force within the period"). On a loaded machine use more (0.5 s held at load 6-9 on the
+            0.06 s, 9-12 % of the segments ready too late and dropped (2-5 % before samples on a
+            pending segment were planned: fewer splices); with both cores busy 32 %, where 10 Hz
+            with 0.08 s drops 1 of 78 (docs/graph.md "State -> new trajectory in force within the
+            period"). On a loaded machine use more (0.5 s held at load 6-9 on the
             old one, where a step took 0.14 s).
         method: "rti" (one condensed SQP step per sample, HPIPM; the default: measured better, 0.09
             vs 0.39 s median and usable in 93 % of the samples) or "full" (a converged warm re-solve).

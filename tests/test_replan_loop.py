@@ -232,3 +232,43 @@ def test_a_sample_waits_for_the_next_status_when_the_newest_is_old(planned: tupl
     polls[:] = [(status_at(plan, start, start + 0.40), 1e-3, 1)]
     loop.sample()
     assert waits == [FRESH_WAIT_S] and loop._status["stamp_s"] == pytest.approx(start + 0.40)
+
+
+def test_a_sample_before_the_pending_splice_plans_from_the_pending_segment(planned: tuple) -> None:
+    """Splice "time": a status that predates the splice of the segment the loop published last
+    (the tracker still follows the older one) gives a segment a lead after it, predicted on the
+    pending one (which the tracker follows by then), not a skipped sample."""
+    from purpose_planner.replan import warm_up
+
+    planner, req, plan = planned
+    warm_up(planner, req, "rti")   # (as the node does: a sample's first build would make it late)
+    published: list[tuple[Any, float, str]] = []
+    lead = 0.3   # (a segment published with less than 10 ms to spare is not pending: room for a slow CI)
+    loop = ReplanLoop(planner, ReplanOptions(method="rti", lead_s=lead),
+                      lambda p, s, tag: published.append((p, s, tag)), threading.Lock())
+    loop.start_session(req, plan)
+    loop.on_tracker_status(status_at(plan, 0.0, 0.3))
+    assert loop.sample() is None and loop.counters["dual_init"] == 1
+    first = None
+    for t in (0.3, 0.4, 0.5, 0.6):        # (a step may be not used: the next sample)
+        loop.on_tracker_status(status_at(plan, 0.0, t))
+        first = loop.sample()
+        if first is not None and first.ok:
+            break
+    assert first is not None and first.ok, None if first is None else first.status
+    a, splice_a = published[-1][0], published[-1][1]
+    assert splice_a == pytest.approx(first.state_stamp_s + lead)
+    second = None
+    for dt in (0.01, 0.05, 0.1):
+        t = splice_a - dt                   # before A's splice: the tracker still on the first plan
+        loop.on_tracker_status(status_at(plan, 0.0, t))
+        second = loop.sample()
+        if second is not None and second.ok:
+            break
+    assert loop.counters["skipped_pending"] == 0 and loop.counters["on_pending"] >= 1
+    assert second is not None and second.ok, None if second is None else second.status
+    b, splice_b = published[-1][0], published[-1][1]
+    assert splice_b == pytest.approx(t + lead) and splice_b > splice_a
+    # its start is A's reference there (no tracking error: the state is the first plan's own)
+    q_a = a.sample(a.t[0] + splice_b - splice_a)[0]
+    assert np.abs(b.q[0] - q_a).max() < 1e-6
