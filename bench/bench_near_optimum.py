@@ -183,11 +183,17 @@ def planner_for(quadrature: str, free: tuple[float, float] | None = None, **kw: 
 
 
 def refined(planners: dict[str, Planner], req: PlanRequest, start: Plan) -> Plan:
-    """``req`` (a finer grid) solved from ``start`` (subdivided onto it): fatrop_refine, else IPOPT warm."""
-    plan = planners["refine"].plan(req, warm_start=start)
-    if not plan.ok:
-        plan = planners["ipopt"].plan(req, warm_start=start)
-        plan.passes = [{"solver": "fatrop_refine", "success": False, "iterations": 0, "time_s": 0.0}] + plan.passes
+    """``req`` (a finer grid) solved from ``start`` (subdivided onto it): fatrop_refine, then from a
+    larger barrier (fatrop_refine_mu), else IPOPT warm."""
+    failed: list[dict[str, Any]] = []
+    for name in ("refine", "refine_mu", "ipopt"):
+        plan = planners[name].plan(req, warm_start=start)
+        if plan.ok:
+            break
+        failed += [{**p, "success": False} for p in plan.passes]
+    plan.passes = failed + plan.passes
+    plan.iterations += sum(p["iterations"] for p in failed)
+    plan.solve_time_s += sum(float(p.get("time_s", 0.0)) for p in failed)
     return plan
 
 
@@ -204,6 +210,7 @@ def solve(setting: str, case: dict[str, Any], cache: dict[Any, dict[str, Planner
     planners = cache.setdefault(quad, {
         "cold": planner_for(quad),
         "refine": planner_for(quad, passes=("fatrop_refine",), fallback=None),
+        "refine_mu": planner_for(quad, passes=("fatrop_refine_mu",), fallback=None),
         "ipopt": planner_for(quad, passes=("ipopt",), fallback=None, warm_tol=PlannerOptions().tol)})
     if not refine:
         return planners["cold"].plan(request(case, grid, degree))

@@ -103,6 +103,10 @@ from purpose_robot.envelope import envelope_rows, slope_nm_s
 QP_MAX_ITER = 100       # HPIPM iterations per QP of the SQP pass
 WARM_MU_INIT = 1e-4     # fatrop warm start: initial barrier parameter ...
 WARM_BOUND_PUSH = 1e-2  # ... and how far the start is pushed inside the bounds
+# "fatrop_refine_mu": a refinement that stalls from the warm barrier, again from a larger one
+# (measured, blend on grid 40 at degree 3 from the default plan: mu 1e-4 failed after 176
+# iterations, 1e-2 converged in 47; strong and fast converge faster from 1e-4: docs/planner.md)
+REFINE_RETRY_MU_INIT = 1e-2
 # The retries of a failed cold fatrop pass, in order (planner.FATROP_RETRIES): the start pushed
 # further inside its bounds, then a large initial barrier (docs/planner.md, "Fine grids").
 FATROP_RETRY_OPTIONS: dict[str, dict[str, float]] = {
@@ -989,7 +993,8 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
     linear algebra, the default first pass; warm: small initial barrier and bound push);
     "fatrop_push" / "fatrop_mu1": the retries of a failed cold pass (``FATROP_RETRY_OPTIONS``;
     never compiled); "fatrop_refine": a fine grid from a coarse grid's plan (warm barrier, cold
-    tolerance and cap; never compiled);
+    tolerance and cap; never compiled); "fatrop_refine_mu": the same from a larger barrier
+    (``REFINE_RETRY_MU_INIT``, its retry);
     "ipopt" / "ipopt_warm": interior point with MUMPS (the fallback when fatrop fails);
     "sqp": CasADi's sqpmethod with the structure-exploiting QP solver HPIPM, warm-started
     from the previous pass, at most ``options.sqp_max_iter`` iterations (the paper's second pass).
@@ -1012,7 +1017,7 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
                       "warm_start_slack_bound_push": 1e-6, "warm_start_slack_bound_frac": 1e-6,
                       "warm_start_bound_frac": 1e-6},
         })
-    if name in ("fatrop", "fatrop_warm", "fatrop_refine", *FATROP_RETRY_OPTIONS):
+    if name in ("fatrop", "fatrop_warm", "fatrop_refine", "fatrop_refine_mu", *FATROP_RETRY_OPTIONS):
         # the retries are rare: CasADi's virtual machine, not a compile of minutes in a solve
         compiled = options.compiled and name in ("fatrop", "fatrop_warm")
         log = options.solver_log and not compiled   # the compiled (cached) solvers stay quiet
@@ -1027,6 +1032,9 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
             # a fine grid from a coarse grid's plan: the warm start's barrier, the cold tolerance
             # and iteration cap (measured at grid 60: 59 iterations, at the warm pass's cap of 60)
             fatrop_opts.update({"mu_init": WARM_MU_INIT, "bound_push": WARM_BOUND_PUSH,
+                                "bound_frac": WARM_BOUND_PUSH})
+        if name == "fatrop_refine_mu":
+            fatrop_opts.update({"mu_init": REFINE_RETRY_MU_INIT, "bound_push": WARM_BOUND_PUSH,
                                 "bound_frac": WARM_BOUND_PUSH})
         solver_opts: dict[str, Any] = {"expand": EXPAND, "print_time": False, "structure_detection": "auto",
                                        "equality": [bool(e) for e in structure["equality"]], "fatrop": fatrop_opts}
