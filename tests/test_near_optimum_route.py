@@ -63,3 +63,17 @@ def test_free_intervals_layout_round_trips_and_leaves_the_equal_step_default(str
     assert len(w) == tr.n_w and np.array_equal(tr.from_nlp(tr.to_nlp(w)), w)
     with pytest.raises(ValueError, match="free_intervals"):
         Planner(options=PlannerOptions(free_intervals=(1.2, 2.0))).plan(PlanRequest(task="strong"))
+
+
+def test_the_refinement_retry_from_a_larger_barrier_refines_the_default_plan(strong_plans):
+    """``fatrop_refine_mu`` (the refinement's retry, mu 1e-2 instead of the warm 1e-4): the default
+    plan carried to grid 40 converges, at or below the grid-20 cost, dynamically accurate."""
+    from purpose_planner.plan import resampled
+
+    default, _, _ = strong_plans
+    planner = Planner(options=PlannerOptions(passes=("fatrop_refine_mu",), fallback=None))
+    req = PlanRequest(task="strong", grid=40)
+    plan = planner.plan(req, warm_start=resampled(default, 40))
+    assert plan.ok and [p["solver"] for p in plan.passes] == ["fatrop_refine_mu"], plan.message
+    assert _cost(plan) <= _cost(default) + 1e-6
+    assert plan.max_constraint_violation < 1e-6 and limit_excess(plan.dense(), planner.robot)[0] <= 1e-6
