@@ -356,6 +356,8 @@ STATUS_SCHEMA = "tracker_status"
 # Periodic statuses are schema-checked by the executor thread every 10 s (~0.5 ms of Python each,
 # which delays a state waiting for the GIL: every second cost 0.1 % of the deadlines).
 VALIDATE_EVERY_S = 10.0
+# the status's re-planning percentiles are recomputed this often, on the executor thread (s)
+SPLICE_QUANTILES_EVERY_S = 0.2
 # GIL switch interval (s) while the 1 kHz thread runs: the executor thread hands the GIL over
 # within this (Python's default 5 ms would delay a state by up to 5 ms).
 SWITCH_INTERVAL_S = 0.0002
@@ -448,17 +450,19 @@ class TrackerNode(Node):
         # (gains done, accepted), the states' clock, s; and how long before its splice it was ready
         self._replan_ready_s: deque[float] = deque(maxlen=4000)
         self._replan_margin_s: deque[float] = deque(maxlen=4000)
-        # their percentiles, computed once per new segment, not in every 50 Hz status (the loop's)
-        self._replan_quantiles: tuple[dict[str, Any], dict[str, Any], dict[str, Any]] | None = None
+        # their percentiles (and the stages' and the in-force latency's below), computed on the
+        # executor thread by a timer when there is something new (``_update_splice_quantiles``): the
+        # periodic status is built on the 1 kHz thread, where seven of them took 0.8-1.6 ms
+        self._splice_q: dict[str, Any] = {}
+        self._splice_q_key: tuple[int, int] = (-1, -1)
+        self._replan_taken = 0   # re-planned segments taken by a tick (the quantiles' freshness)
         # where a re-planned segment's time goes here (s): the state -> its reception (the states'
         # clock at the newest tick), the worker (decode, checks, gains), the hand-over to and from
         # it less that, and the result -> the tick that took it; by trajectory id until taken
         self._splice_stage_s: dict[str, deque[float]] = {
             k: deque(maxlen=4000) for k in ("received", "worker", "handoff", "to_tick")}
         self._splice_walls: dict[int, list[float]] = {}   # id -> [stamp at reception, wall, wall ready]
-        self._in_force_n = -1
         self._dropped_stages: deque[dict[str, Any]] = deque(maxlen=8)
-        self._in_force_q: dict[str, Any] = {}
 
         self.pool = self._start_pool()
 
@@ -492,6 +496,7 @@ class TrackerNode(Node):
         self._last_periodic = 0.0  # monotonic time of the last periodic status
         self._unvalidated: dict[str, Any] | None = None
         self.create_timer(VALIDATE_EVERY_S, self._validate_status, clock=steady)
+        self.create_timer(SPLICE_QUANTILES_EVERY_S, self._update_splice_quantiles, clock=steady)
         # ros2 param set: the live rows of PARAMETERS take effect at once (_apply_live)
         watch_live(self, PARAMETERS, TrackerParameters, lambda: self.params, self._apply_live)
         self.get_logger().info(
@@ -835,7 +840,7 @@ class TrackerNode(Node):
             if state_s is not None:
                 self._replan_ready_s.append(t_s - state_s)
                 self._replan_margin_s.append(ready.reference.start_stamp_s - t_s)
-                self._replan_quantiles = None
+                self._replan_taken += 1
                 with self._lock:
                     walls = self._splice_walls.pop(ready.traj_id, None)
                 if walls is not None and math.isfinite(walls[2]):
@@ -915,30 +920,37 @@ class TrackerNode(Node):
             out["gains"]["norm"] = float(np.linalg.norm(tr.last_gain))
         return out
 
-    def _splice_status(self) -> dict[str, Any]:
-        """The status's ``splice`` (re-planning: jumps at the splices, late drops, readiness)."""
-        sp = self.tracker.splice
+    def _update_splice_quantiles(self) -> None:
+        """Executor thread, every SPLICE_QUANTILES_EVERY_S: the re-planning percentiles of the status
+        when a segment was taken or a splice happened since (a new dict, swapped in whole)."""
+        key = (self._replan_taken, self.tracker.splice.count)
+        if key == self._splice_q_key and self._splice_q:
+            return
 
         def q(values: deque[float]) -> dict[str, Any]:
-            if not values:
+            a = np.array(list(values), dtype=float)   # (a copy: the 1 kHz thread appends)
+            if a.size == 0:
                 return {"n": 0, "p50": None, "p99": None, "max": None}
-            a = np.fromiter(values, dtype=float)
-            return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-                    "max": float(a.max())}
+            p50, p99 = np.percentile(a, (50, 99))
+            return {"n": int(a.size), "p50": float(p50), "p99": float(p99), "max": float(a.max())}
 
-        if self._replan_quantiles is None:
-            self._replan_quantiles = (q(self._replan_ready_s), q(self._replan_margin_s),
-                                      {k: q(v) for k, v in self._splice_stage_s.items()})
-        if len(sp.in_force_s) != self._in_force_n:   # (a splice since: the tick appended one)
-            self._in_force_n = len(sp.in_force_s)
-            self._in_force_q = q(sp.in_force_s)
-        ready_s, margin_s, stages = self._replan_quantiles
+        self._splice_q = {"ready_latency_s": q(self._replan_ready_s), "ready_margin_s": q(self._replan_margin_s),
+                          "stages_s": {k: q(v) for k, v in self._splice_stage_s.items()},
+                          "in_force_latency_s": q(self.tracker.splice.in_force_s)}
+        self._splice_q_key = key
+
+    def _splice_status(self) -> dict[str, Any]:
+        """The status's ``splice`` (re-planning: jumps at the splices, late drops, readiness; the
+        percentiles as the executor last computed them, at most SPLICE_QUANTILES_EVERY_S old)."""
+        sp = self.tracker.splice
+        none = {"n": 0, "p50": None, "p99": None, "max": None}
+        got = self._splice_q
         return {"count": sp.count, "dropped_late": self.tracker.counters.dropped_late,
                 "last_jump_q_rad": sp.last_q_rad, "max_jump_q_rad": sp.max_q_rad,
                 "last_jump_qd_rad_s": sp.last_qd_rad_s, "max_jump_qd_rad_s": sp.max_qd_rad_s,
                 "last_jump_u_nm": sp.last_u_nm, "max_jump_u_nm": sp.max_u_nm,
-                "ready_latency_s": dict(ready_s), "ready_margin_s": dict(margin_s),
-                "stages_s": {k: dict(v) for k, v in stages.items()}, "in_force_latency_s": dict(self._in_force_q),
+                "ready_latency_s": got.get("ready_latency_s", none), "ready_margin_s": got.get("ready_margin_s", none),
+                "stages_s": got.get("stages_s", {}), "in_force_latency_s": got.get("in_force_latency_s", none),
                 "dropped_stages_s": list(self._dropped_stages)}
 
     def _estimate_status(self) -> dict[str, Any] | None:
