@@ -454,7 +454,7 @@ class TrackerNode(Node):
         # executor thread by a timer when there is something new (``_update_splice_quantiles``): the
         # periodic status is built on the 1 kHz thread, where seven of them took 0.8-1.6 ms
         self._splice_q: dict[str, Any] = {}
-        self._splice_q_key: tuple[int, int] = (-1, -1)
+        self._splice_q_key: tuple[int, int] = (0, 0)   # nothing yet: the status's empty figures
         self._replan_taken = 0   # re-planned segments taken by a tick (the quantiles' freshness)
         # where a re-planned segment's time goes here (s): the state -> its reception (the states'
         # clock at the newest tick), the worker (decode, checks, gains), the hand-over to and from
@@ -924,7 +924,7 @@ class TrackerNode(Node):
         """Executor thread, every SPLICE_QUANTILES_EVERY_S: the re-planning percentiles of the status
         when a segment was taken or a splice happened since (a new dict, swapped in whole)."""
         key = (self._replan_taken, self.tracker.splice.count)
-        if key == self._splice_q_key and self._splice_q:
+        if key == self._splice_q_key:
             return
 
         def q(values: deque[float]) -> dict[str, Any]:
