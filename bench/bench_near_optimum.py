@@ -9,7 +9,8 @@ For each task (the reference problems; ``--cases``: other targets and payloads, 
 separated by ';', the target empty for fast; "default": ``CASES``) it solves the problem with
 each setting (``SETTINGS``: the default grid 20, the pose terms at the collocation points, grid
 40, grid 20 refined to 40, free interval lengths ``PlannerOptions.free_intervals`` at grid 20
-and 24) and prints the status, duration, the NLP's cost, the same plan's cost with the pose terms
+and 24; ``ROUTES``: the planner's own routes, ``PlannerOptions.route`` "paper" and "near_optimal",
+from the request at grid 20) and prints the status, duration, the NLP's cost, the same plan's cost with the pose terms
 integrated on its interpolant (``integrated_cost``: 5-point Gauss on 8 pieces of every interval,
 the motion direction the EE velocity's; the torque and duration terms are exact already), the
 gaps to the converged optimum, iterations and solve time. The converged optimum (``--no-reference``
@@ -44,7 +45,8 @@ from bench_planner import resolve_moves  # noqa: E402
 from purpose_planner import manipulability as mp  # noqa: E402
 from purpose_planner.collocation import collocation_tables  # noqa: E402
 from purpose_planner.plan import Plan  # noqa: E402
-from purpose_planner.planner import Planner  # noqa: E402
+from purpose_planner.plan import subdivided as subdivided_plan  # noqa: E402
+from purpose_planner.planner import NEAR_OPTIMAL_ROUTE, Planner  # noqa: E402
 from purpose_planner.tasks import PlannerOptions, PlanRequest  # noqa: E402
 from purpose_planner.workspace import radius_normaliser  # noqa: E402
 from purpose_robot.model import arm_model  # noqa: E402
@@ -68,10 +70,13 @@ SETTINGS: dict[str, tuple[int, str, bool, tuple[float, float] | None]] = {
     "grid 20 -> 40, degree 3": (40, "knot", True, None),
     "grid 20 -> 40, collocation, degree 3": (40, "collocation", True, None),
     "default -> grid 40, collocation, degree 3": (40, "collocation", True, None),
+    "default -> grid 40, degree 3": (40, "knot", True, None),
 }
+# settings that are a planner route (PlannerOptions.route), solved from the request at grid 20
+ROUTES = {"near-optimal route": "near_optimal", "paper route": "paper"}
 # refined settings whose coarse plan is the default one (grid 20, degree 5, knot quadrature),
 # resampled onto the finer grid's collocation points of the setting's degree
-FROM_DEFAULT = {"default -> grid 40, collocation, degree 3"}
+FROM_DEFAULT = {"default -> grid 40, collocation, degree 3", "default -> grid 40, degree 3"}
 # the collocation degree of a setting (the rest: the planner's 5); cubic state polynomials
 # halve an iteration's linear algebra (stages of 8 + 6 d variables), so twice the intervals
 # cost about what grid 20 at degree 5 does
@@ -98,30 +103,8 @@ def parse_cases(text: str) -> list[tuple[str, dict[str, Any]]]:
 
 
 def subdivided(plan: Plan, factors: tuple[int, int], degree: int | None = None) -> Plan:
-    """``plan`` with each interval of its motion (fast: the throw) split into ``factors[0]`` and
-    each braking interval into ``factors[1]`` equal ones: states on its interpolant, the linear
-    torque exact at the new knots (a warm start for a finer grid); ``degree``: on that degree's
-    collocation points (None: the plan's)."""
-    t, rel = plan.t, plan.release_index
-    ts, new_rel = [t[0]], None
-    for k in range(len(t) - 1):
-        r = factors[0 if rel is None or k < rel else 1]
-        ts += list(t[k] + (t[k + 1] - t[k]) * np.arange(1, r + 1) / r)
-        if rel is not None and k + 1 == rel:
-            new_rel = len(ts) - 1
-    t_new = np.array(ts)
-    tau = plan.colloc_tau if degree is None else collocation_tables(degree)[0]
-    M = len(t_new) - 1
-    knots = plan.sample_many(t_new)
-    tc = t_new[:-1, None] + np.diff(t_new)[:, None] * tau[None, :]
-    tc[:, 0] += 1e-12            # a new interval's first point: in it, not in the one before
-    col = plan.sample_many(tc.ravel())
-    out = Plan(status="ok", message="subdivided", task=plan.task, payload_kg=plan.payload_kg, t=t_new,
-               q=knots["q"], qd=knots["qd"], u=knots["u"], colloc_tau=tau,
-               colloc_q=col["q"].reshape(M, len(tau), 3), colloc_qd=col["qd"].reshape(M, len(tau), 3),
-               torque_interpolation=plan.torque_interpolation, release_index=new_rel, request=plan.request)
-    out.metrics = plan.metrics
-    return out
+    """``purpose_planner.plan.subdivided`` onto ``degree``'s collocation points (None: the plan's)."""
+    return subdivided_plan(plan, factors, None if degree is None else collocation_tables(degree)[0])
 
 
 _INTEGRANDS: dict[str, Any] = {}
@@ -201,7 +184,25 @@ def request(case: dict[str, Any], grid: int, degree: int | None = None) -> PlanR
     return PlanRequest(**{**case, "grid": grid, "degree": degree})
 
 
+def route_planner(setting: str, cache: dict[Any, Any], compiled: bool = False) -> Planner:
+    return cache.setdefault(("route", setting, compiled),
+                            Planner(options=PlannerOptions(route=ROUTES[setting], compiled=compiled)))
+
+
+def layout(setting: str, case: dict[str, Any], cache: dict[Any, Any]) -> tuple[PlanRequest, Planner | None]:
+    """(the request a setting's plan solves, a planner of its transcription; None: the bench's judge)."""
+    if setting in ROUTES:
+        planner = route_planner(setting, cache)
+        if setting == "paper route" or case["task"] not in NEAR_OPTIMAL_ROUTE:
+            return request(case, 20), planner
+        _, fine, step = planner._near_optimal_request(request(case, 20))
+        return fine, step
+    return request(case, SETTINGS[setting][0], DEGREE.get(setting)), None
+
+
 def solve(setting: str, case: dict[str, Any], cache: dict[Any, dict[str, Planner]]) -> Plan:
+    if setting in ROUTES:
+        return route_planner(setting, cache).plan(request(case, 20))
     grid, quad, refine, free = SETTINGS[setting]
     if free is not None:
         planner = cache.setdefault((quad, free), {"cold": planner_for(quad, free)})["cold"]
@@ -245,12 +246,15 @@ def timing(args: argparse.Namespace, settings: list[str], tasks: list[str]) -> i
     print("| task | setting | status | cold median s (min) | iterations | warm median s (max), ok | warm iterations |")
     print("|---|---|---|---|---|---|---|")
     for setting in settings:
-        grid, quad, refine, free = SETTINGS[setting]
-        if refine:
-            continue
-        planner = planner_for(quad, free, compiled=args.compiled)
+        if setting in ROUTES:
+            grid, degree, planner = 20, None, route_planner(setting, {}, args.compiled)
+        else:
+            grid, quad, refine, free = SETTINGS[setting]
+            if refine:
+                continue
+            degree, planner = DEGREE.get(setting), planner_for(quad, free, compiled=args.compiled)
         for task in tasks:
-            req = PlanRequest(task=task, grid=grid, degree=DEGREE.get(setting))
+            req = PlanRequest(task=task, grid=grid, degree=degree)
             planner.warm_up([req])
             plans = [planner.plan(req) for _ in range(args.runs)]
             times = [p.solve_time_s for p in plans]
@@ -268,7 +272,7 @@ def timing(args: argparse.Namespace, settings: list[str], tasks: list[str]) -> i
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", default="strong,blend,fast")
-    ap.add_argument("--settings", default=";".join(SETTINGS), help="names of SETTINGS, separated by ';'")
+    ap.add_argument("--settings", default=";".join(SETTINGS), help="names of SETTINGS or ROUTES, separated by ';'")
     ap.add_argument("--cases", default=None, help='"default" (CASES) or task:x,y:kg;... (instead of --tasks)')
     ap.add_argument("--reference-quadrature", default="both", choices=("both", "auto", "knot", "collocation"),
                     help="the quadratures continued to grid 80 (auto: blend collocation, else knot)")
@@ -304,10 +308,14 @@ def main() -> int:
                             f"{passes_text(plan)} |")
         best_integ = min((v[1] for v in ref.values()), default=float("nan"))
         for setting in settings:
-            grid, quad, _, free = SETTINGS[setting]
+            if setting in ROUTES:
+                quad, free = "route", None
+            else:
+                _, quad, _, free = SETTINGS[setting]
             plan = solve(setting, case, cache)
-            req = request(case, grid, DEGREE.get(setting))
-            integ, nlp, _ = integrated_cost(judge(quad, free), req, plan) if plan.ok else (float("nan"),) * 3
+            req, own = layout(setting, case, cache)
+            integ, nlp, _ = (integrated_cost(own or judge(quad, free), req, plan) if plan.ok
+                             else (float("nan"),) * 3)
             gap = 100 * (nlp / ref[quad][0] - 1) if quad in ref else float("nan")
             rows.append(f"| {label} | {setting} | {plan.status} | {plan.duration_s:.3f} | {nlp:.1f} | {gap:+.1f} % | "
                         f"{integ:.1f} | {100 * (integ / best_integ - 1):+.1f} % | {plan.iterations} | "

@@ -97,6 +97,10 @@ def _parser() -> argparse.ArgumentParser:
                         "target; docs/planner.md, Disturbance margin)")
     p.add_argument("--force-margin-on-path", action="store_true",
                    help="keep the --force-margin at every knot after the start as well")
+    p.add_argument("--route", default="near_optimal", choices=("paper", "near_optimal"),
+                   help="near_optimal (default): a finer grid per task, within 2 %% of the grid-converged optimum "
+                        "on the 11 problems measured (without --grid / --degree, reference arm); paper: the "
+                        "request's grid, the paper's transcription (docs/planner.md, 'The near-optimal route')")
     p.add_argument("--compiled", action="store_true",
                    help="compile the solver to C with gcc (minutes the first time per problem structure, "
                         "cached in ~/.cache/purpose; then about 1.6x faster solves)")
@@ -163,7 +167,7 @@ def _planner(args: argparse.Namespace, robot: Arm) -> Planner:
     from purpose_planner.tasks import PlannerOptions
 
     log = not args.quiet and not args.compiled
-    return Planner(robot=robot, options=PlannerOptions(compiled=args.compiled, solver_log=log),
+    return Planner(robot=robot, options=PlannerOptions(compiled=args.compiled, solver_log=log, route=args.route),
                    progress=SolverProgress(objective_scale=OBJECTIVE_SCALE) if log else None)
 
 

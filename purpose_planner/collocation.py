@@ -984,6 +984,10 @@ def envelope_terms(robot: Any) -> tuple[Any, Any, Any, Any]:
 # in one C function) had not compiled after 32 min of gcc; in pieces, 19 min. The reference arm keeps
 # the whole-horizon compile (the same time per iteration either way, measured: docs/robot_model.md).
 SPLIT_COMPILE_ABOVE_STAGE_STATES = 11
+# Horizons longer than the default plans' (the fast task's 20 + 6 stages) compile in pieces too: the
+# whole-horizon Hessian grows with the stages (a grid-40 degree-5 compile of the reference arm ran
+# 20 min and ran out of memory, docs/planner.md), the pieces stay bounded (the near-optimal route's grids).
+SPLIT_COMPILE_ABOVE_STAGES = 26
 
 
 def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structure: dict[str, Any]) -> Any:
@@ -1040,7 +1044,8 @@ def make_solver(name: str, nlp: dict[str, Any], options: PlannerOptions, structu
                                        "equality": [bool(e) for e in structure["equality"]], "fatrop": fatrop_opts}
         if compiled:
             try:
-                if max(structure["nx"]) > SPLIT_COMPILE_ABOVE_STAGE_STATES:
+                if (max(structure["nx"]) > SPLIT_COMPILE_ABOVE_STAGE_STATES
+                        or structure["N"] > SPLIT_COMPILE_ABOVE_STAGES):
                     from purpose_planner.compiled import split_compiled_solver
 
                     return split_compiled_solver(name + "_pass", "fatrop", nlp, solver_opts, options.cache_dir)

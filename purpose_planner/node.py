@@ -35,6 +35,7 @@ fake planner; :class:`PlannerNode` only translates messages. Start with
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -86,6 +87,9 @@ DEFAULT_QUEUE_DEPTH = 4  # requests waiting behind the one being solved; more ar
 DEFAULT_STATUS_PERIOD_S = 0.5  # /planner/status period, s
 DEFAULT_WARM_UP_TASKS: tuple[str, ...] = ("strong", "fast", "blend")  # solvers built at start
 DEFAULT_COMPILED_SOLVER = False  # compiled fatrop passes (needs gcc, compiles once per machine)
+# plans within 2 % of the grid-converged optimum (PlannerOptions.route; the library's default is
+# the paper's transcription, which the re-planner keeps)
+DEFAULT_PLANNER_ROUTE = "near_optimal"
 WORKER_POLL_S = 0.1  # worker wakes this often to notice a stop request, s
 DEFAULT_CURRENT_STATE_TIMEOUT_S = 0.5  # start "current": longest wait for a measured state, s
 # start "current": largest measured |qd| per joint taken as "at rest" (the plans start at rest;
@@ -112,6 +116,12 @@ PARAMETERS: tuple[Param, ...] = (
           "solve with the compiled fatrop passes (1.5-2x faster per iteration; a machine's first start "
           "compiles them, 2-4 min per pass for the reference arm, about 20 min for a 7-joint arm's, later "
           "starts load them from the cache)"),
+    Param("planner_route", DEFAULT_PLANNER_ROUTE,
+          "how a plan is made: 'near_optimal' (a finer grid per task, within 2 % of the grid-converged optimum "
+          "on the 11 problems measured; for requests on the default grid, no degree, the reference arm) or "
+          "'paper' (the request's grid, the paper's transcription; the re-planned requests' always; "
+          "docs/planner.md 'The near-optimal route')",
+          choices=("paper", "near_optimal")),
     Param("solver_cache_dir", "",
           "folder of the compiled solvers ('': $PURPOSE_CACHE_DIR or ~/.cache/purpose)"),
     Param("current_state_timeout_s", DEFAULT_CURRENT_STATE_TIMEOUT_S,
@@ -163,6 +173,7 @@ class PlannerParameters:
     status_period_s: float = 0.5
     warm_up_tasks: tuple[str, ...] = ("strong", "fast", "blend")
     compiled_solver: bool = False
+    planner_route: str = "near_optimal"
     solver_cache_dir: str = ""
     current_state_timeout_s: float = 0.5
     current_state_max_speed_rad_s: float = 0.05
@@ -372,6 +383,9 @@ class PlannerService:
     # re-planning (issue 14): called after an ok plan is published, with (request, plan), when the
     # request asks for it ("replan", default replan_default); the planner is used under planner_lock
     on_plan: Callable[[Any, Any], None] | None = None
+    # the planner of the requests that will be re-planned (None: ``planner``): the re-planner's
+    # real-time iterations run on the paper's transcription (planner_route)
+    replan_planner: Any = None
     replan_default: bool = False
     extra_warm_up: Callable[[list[Any]], None] | None = None  # the re-plan passes, after the solvers
     planner_lock: threading.Lock = field(default_factory=threading.Lock)
@@ -548,10 +562,12 @@ class PlannerService:
         previous = self._last_ok_plan.get(key) if job.warm_start else None
         result["warm_started"] = False
         t0 = self.clock()
+        wanted = self.replan_default if job.replan is None else job.replan
+        planner = self.replan_planner if wanted and self.on_plan is not None and self.replan_planner else self.planner
         try:
             with self.planner_lock:
-                plan = (self.planner.plan(job.request) if previous is None
-                        else self.planner.plan(job.request, warm_start=previous))
+                plan = (planner.plan(job.request) if previous is None
+                        else planner.plan(job.request, warm_start=previous))
         except PlanningError as exc:
             result.update(status=exc.status, message=str(exc), solve_time_s=self.clock() - t0)
             return self._finish(result)
@@ -580,7 +596,6 @@ class PlannerService:
                 return self._finish(result)
             self.publish_trajectory(job.request_id, arrays)
             self._last_ok_plan[key] = plan
-            wanted = self.replan_default if job.replan is None else job.replan
             if wanted and self.on_plan is not None:
                 self.on_plan(job.request, plan)
             result.update(ok=True, n_points=len(arrays["t_s"]), trajectory_build_s=self.clock() - t_build)
@@ -745,6 +760,9 @@ class PlannerNode(Node):
             parse_for_robot = parse_request
             parse_request = lambda d: parse_for_robot(d, robot)  # noqa: E731
             self.joint_names = tuple(robot.joint_names)
+        planner = _with_route(planner, v.planner_route)
+        # re-planning runs on the paper's transcription (a stand-in planner without routes: itself)
+        replan_planner = planner._route_step() if hasattr(planner, "_route_step") else None
         self._t0_s = time.monotonic()
         self._result_pub = self.create_publisher(String, "/planner/result", LATCHED_QOS)
         self._traj_pub = self.create_publisher(JointTrajectory, "/planner/trajectory", LATCHED_QOS)
@@ -755,7 +773,7 @@ class PlannerNode(Node):
             publish_trajectory=self._publish_trajectory, parse_request=parse_request,
             queue_depth=depth, on_change=self._publish_status,
             current_state=self._measure_current_state, max_start_speed_rad_s=max_speed,
-            replan_default=replan_on,
+            replan_default=replan_on, replan_planner=replan_planner,
         )
         self.replanner = None
         self._replan_status_timer: Any = None
@@ -769,8 +787,9 @@ class PlannerNode(Node):
             # its age from the DDS source timestamp): through the executor's callback it reached
             # the loop 0.1 s old or more while a solve held the GIL (docs/graph.md "Re-planning")
             self._tracker_status_sub = PolledSubscription(self, String, "/tracker/status", STATUS_QOS)
-            self.replanner = ReplanLoop(planner, replan_opts, self._publish_replan, self.service.planner_lock,
-                                        use_estimate=use_estimate, poll_status=self._poll_tracker_status,
+            self.replanner = ReplanLoop(replan_planner or planner, replan_opts, self._publish_replan,
+                                        self.service.planner_lock, use_estimate=use_estimate,
+                                        poll_status=self._poll_tracker_status,
                                         wait_status=self._tracker_status_sub.wait)
             self.service.on_plan = self.replanner.start_session
             self._replan_status_pub = self.create_publisher(String, "/planner/replan_status", STATUS_QOS)
@@ -943,6 +962,16 @@ def _default_planner(compiled: bool, cache_dir: str | None, robot: Any = None) -
 
     options = PlannerOptions(compiled=compiled, cache_dir=cache_dir)
     return Planner(options=options) if robot is None else Planner(options=options, robot=robot)
+
+
+def _with_route(planner: Any, route: str) -> Any:
+    """``planner`` (a ``Planner``) on ``route`` (``PlannerOptions.route``); another object (a
+    stand-in of the tests) as it is."""
+    from purpose_planner.planner import Planner
+
+    if not isinstance(planner, Planner) or planner.options.route == route:
+        return planner
+    return Planner(planner.robot, dataclasses.replace(planner.options, route=route), progress=planner.progress)
 
 
 def planner_node_robot(p: PlannerParameters) -> Any:

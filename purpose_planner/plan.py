@@ -204,3 +204,30 @@ def resampled(plan: Plan, grid: int) -> Plan:
                 t=t0 + T * np.arange(grid + 1) / grid, q=knots["q"], qd=knots["qd"], u=u,
                 colloc_tau=tau, colloc_q=colloc["q"].reshape(grid, len(tau), n),
                 colloc_qd=colloc["qd"].reshape(grid, len(tau), n), torque_interpolation=plan.torque_interpolation)
+
+
+def subdivided(plan: Plan, factors: tuple[int, int], tau: np.ndarray | None = None) -> Plan:
+    """``plan`` with each interval of its motion (fast: the throw) split into ``factors[0]`` and
+    each braking interval into ``factors[1]`` equal ones, as a warm start for a finer grid: states
+    on its interpolant, the linear torque exact at the new knots; ``tau``: the finer grid's
+    collocation points (None: the plan's own degree)."""
+    t, rel = plan.t, plan.release_index
+    ts, new_rel = [t[0]], None
+    for k in range(len(t) - 1):
+        r = factors[0 if rel is None or k < rel else 1]
+        ts += list(t[k] + (t[k + 1] - t[k]) * np.arange(1, r + 1) / r)
+        if rel is not None and k + 1 == rel:
+            new_rel = len(ts) - 1
+    t_new = np.array(ts)
+    tau = plan.colloc_tau if tau is None else np.asarray(tau, dtype=float)
+    M, n = len(t_new) - 1, plan.q.shape[1]
+    knots = plan.sample_many(t_new)
+    tc = t_new[:-1, None] + np.diff(t_new)[:, None] * tau[None, :]
+    tc[:, 0] += 1e-12            # a new interval's first point: in it, not in the one before
+    col = plan.sample_many(tc.ravel())
+    out = Plan(status="ok", message="subdivided", task=plan.task, payload_kg=plan.payload_kg, t=t_new,
+               q=knots["q"], qd=knots["qd"], u=knots["u"], colloc_tau=tau,
+               colloc_q=col["q"].reshape(M, len(tau), n), colloc_qd=col["qd"].reshape(M, len(tau), n),
+               torque_interpolation=plan.torque_interpolation, release_index=new_rel, request=plan.request)
+    out.metrics = plan.metrics
+    return out

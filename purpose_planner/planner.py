@@ -48,9 +48,15 @@ from purpose_planner.arm import (
     planner_robot,
     release_frame,
 )
-from purpose_planner.collocation import OBJECTIVE_SCALE, Transcription, bounds, build_transcription
+from purpose_planner.collocation import (
+    OBJECTIVE_SCALE,
+    Transcription,
+    bounds,
+    build_transcription,
+    collocation_tables,
+)
 from purpose_planner.errors import InvalidRequest
-from purpose_planner.plan import Plan, resampled
+from purpose_planner.plan import Plan, resampled, subdivided
 from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
 from purpose_robot.description import REFERENCE_ROBOT
 from purpose_robot.envelope import envelope_excess, slope_nm_s
@@ -99,6 +105,27 @@ FINE_MAX_ITER_PER_INTERVAL = 2
 # after this many iterations, not options.warm_max_iter (60): fast and blend's free steps hit 60
 # unconverged (docs/planner.md, "Plans near the optimum").
 FREE_WARM_MAX_ITER = 150
+ROUTES = ("paper", "near_optimal")
+# options.route "near_optimal" (issue 16 item 5; docs/planner.md, "The near-optimal route"): per
+# task (how, the fine grid over the request's grid, degree, pose quadrature). "refine": the paper's
+# plan (the request as route "paper" solves it) subdivided onto the fine grid (fast: its throw
+# intervals) and re-solved warm, REFINE_PASSES in turn (the paper's plan stands where all fail);
+# "cold": the fine grid solved cold (with its restart from grid 20, retries and fallback). Chosen
+# by measurement on 11 problems (docs/planner.md): strong solved cold on grid 40 stays in another
+# optimum at 6 kg (+5.4 %), refined it does not, and at degree 4 it is within 1.9 % where degree 3
+# missed one target by 0.01 point; fast refined reaches the plans of a cold grid-40 solve in fewer
+# iterations (59 + 35 instead of 123 at 2 kg); blend's refinements stall and its cold grid-40 pass
+# fails on its reference problem, while grid 30 solved cold is within 1.7 % on all four.
+NEAR_OPTIMAL_ROUTE: dict[str, tuple[str, float, int, str]] = {
+    "strong": ("refine", 2, 4, "collocation"),
+    "fast": ("refine", 2, 3, "knot"),
+    "blend": ("cold", 1.5, 3, "collocation"),
+}
+# the refinement: the warm re-solve's pass first (the same compiled solver serves both; on the
+# four strong problems 31-47 iterations where fatrop_refine's cold tolerance took 39-54, the costs
+# within 0.03 %), then the warm barrier with the cold cap, a larger barrier (blend's refinements
+# stalled at 1e-4), IPOPT
+REFINE_PASSES = ("fatrop_warm", "fatrop_refine", "fatrop_refine_mu", "ipopt_warm")
 
 
 @dataclass
@@ -111,6 +138,7 @@ class Planner:
     _limit_where: str = field(default="", repr=False)
     _equal: Planner | None = field(default=None, repr=False)   # free_intervals: the equal-interval step's
     _free: dict[tuple[float, float], Planner] = field(default_factory=dict, repr=False)  # free_interval_planner
+    _routes: dict[str, Planner] = field(default_factory=dict, repr=False)   # route "near_optimal": its steps'
     progress: Any = None   # a purpose_planner.progress.SolverProgress: runs each pass (CLI)
 
     def __post_init__(self) -> None:
@@ -122,6 +150,18 @@ class Planner:
         """Compile the transcriptions of ``requests`` (default: the three reference tasks) and
         their solver passes (with ``warm_start_pass`` also the warm re-solve's); s."""
         t0 = time.perf_counter()
+        if self.options.route == "near_optimal":
+            for req in requests or [PlanRequest(task=t) for t in ("strong", "fast", "blend")]:
+                if not self._route_applies(req):
+                    self._route_step().warm_up([req], warm_start_pass)
+                    continue
+                how, fine, step = self._near_optimal_request(req)
+                if how == "refine":   # the paper's passes, then the refinement's first (the warm re-solve's)
+                    self._route_step().warm_up([req])
+                    step._transcription(fine.validated(self.robot)).solver(REFINE_PASSES[0])
+                else:
+                    step.warm_up([fine], warm_start_pass)
+            return time.perf_counter() - t0
         names = list(self.options.passes)
         if self.options.free_intervals is not None:    # cold: equal intervals, then free ones warm
             self._equal_intervals().warm_up(requests, warm_start_pass)
@@ -147,9 +187,76 @@ class Planner:
             InvalidRequest: a malformed or out-of-range field (the message names it).
             InfeasibleTarget: the target is out of reach.
         """
+        if self.options.route not in ROUTES:
+            raise ValueError(f"PlannerOptions.route: expected one of {', '.join(ROUTES)}, got {self.options.route!r}")
+        if self.options.route == "near_optimal":
+            if self.options.free_intervals is not None:
+                raise ValueError("PlannerOptions.route 'near_optimal' sets its own grids: not with free_intervals")
+            if not self._route_applies(request):
+                return self._route_step().plan(request, warm_start)
+            return self._plan_near_optimal(request, warm_start)
         if self.options.free_intervals is not None and warm_start is None and request.phases is None:
             return self._plan_free_intervals(request)
         return self._plan(request, warm_start)
+
+    def _route_applies(self, request: PlanRequest) -> bool:
+        """Whether route "near_optimal" makes ``request``'s plan: a single-phase request of a task
+        in ``NEAR_OPTIMAL_ROUTE`` on the paper's grid (``COARSE_GRID``, the degree unset), for a
+        planar 3-joint arm (where it was measured). A request naming another grid or a degree, or
+        for another arm, gets the transcription it names."""
+        return (request.phases is None and request.task in NEAR_OPTIMAL_ROUTE and request.grid == COARSE_GRID
+                and request.degree is None and self.robot.n_joints == 3 and not is_spatial(self.robot))
+
+    def _route_step(self, pose_quadrature: str | None = None) -> Planner:
+        """The planner of these options on route "paper" (``pose_quadrature``: with that one
+        instead), cached: the near-optimal route's steps."""
+        quadrature = pose_quadrature or self.options.pose_quadrature
+        if quadrature not in self._routes:
+            self._routes[quadrature] = Planner(self.robot, dataclasses.replace(
+                self.options, route="paper", pose_quadrature=quadrature), progress=self.progress)
+        return self._routes[quadrature]
+
+    def _near_optimal_request(self, request: PlanRequest) -> tuple[str, PlanRequest, Planner]:
+        """(how, the fine request, its planner) of ``request`` on the near-optimal route."""
+        how, factor, degree, quadrature = NEAR_OPTIMAL_ROUTE[request.task]
+        fine = dataclasses.replace(request, grid=int(round(factor * request.grid)), degree=degree)
+        return how, fine, self._route_step(quadrature)
+
+    def _plan_near_optimal(self, request: PlanRequest, warm_start: Plan | None) -> Plan:
+        """Route "near_optimal" (``NEAR_OPTIMAL_ROUTE``): a warm start on the fine grid re-solves
+        there (one warm pass); otherwise, or where that fails, the task's cold route."""
+        how, fine, step = self._near_optimal_request(request)
+        before: list[dict[str, Any]] = []
+        spent = 0.0
+        if warm_start is not None:
+            tr = step._transcription(fine.validated(self.robot))
+            unusable = step._warm_start_unusable(tr, fine.validated(self.robot), warm_start)
+            if unusable is None:
+                plan = step._plan(fine, warm_start, cold_retry=False)
+                if plan.ok:
+                    return plan
+                before, spent = _not_taken(plan.passes, plan.status), plan.solve_time_s
+            else:
+                before = [{"solver": "warm", "status": f"skipped: {unusable}; solved cold", "success": False,
+                           "iterations": 0, "time_s": 0.0}]
+        if how == "cold":
+            return _prefixed(step.plan(fine), before, spent)
+        paper = self._route_step().plan(request)
+        paper.passes = [{**p, "solver": f"grid {request.grid} {p['solver']}"} for p in paper.passes]
+        if not paper.ok:
+            return _prefixed(paper, before, spent)
+        start = subdivided(paper, (int(NEAR_OPTIMAL_ROUTE[request.task][1]), 1),
+                           collocation_tables(fine.degree)[0])
+        failed: list[dict[str, Any]] = []
+        for name in REFINE_PASSES:
+            plan = step._plan(fine, start, cold_retry=False, warm_pass=name)
+            if plan.ok:
+                plan.warm_started = False      # (a cold solve: the paper's plan, refined)
+                return _prefixed(plan, before + paper.passes + failed, spent + paper.solve_time_s
+                                 + sum(p["time_s"] for p in failed))
+            failed += _not_taken(plan.passes, plan.status)
+        paper.message += f"; its refinement on grid {fine.grid} failed, the paper's plan stands"
+        return _prefixed(paper, before, spent, after=failed)
 
     def _equal_intervals(self) -> Planner:
         """The planner of the same options on equal intervals (the free-interval solve's first step)."""
@@ -195,9 +302,11 @@ class Planner:
         plan.warm_started = False
         return plan
 
-    def _plan(self, request: PlanRequest, warm_start: Plan | None = None, cold_retry: bool = True) -> Plan:
+    def _plan(self, request: PlanRequest, warm_start: Plan | None = None, cold_retry: bool = True,
+              warm_pass: str | None = None) -> Plan:
         """:meth:`plan` on this planner's transcription; ``cold_retry`` False: a warm pass that
-        fails is not followed by the cold pass, its retries and the fallback."""
+        fails is not followed by the cold pass, its retries and the fallback; ``warm_pass``: the
+        pass run from ``warm_start`` (default: the first pass's warm variant)."""
         req = request.validated(self.robot)
         tr = self._transcription(req)
         final_q = self._final_pose(req) if tr.fixed_final_pose else None
@@ -213,7 +322,7 @@ class Planner:
         unusable = None if warm_start is None else self._warm_start_unusable(tr, req, warm_start)
         if warm_start is not None and unusable is None:
             w0 = np.clip(self._pack_plan(tr, warm_start), lbw, ubw)
-            sequence = [first + "_warm" if first in ("fatrop", "ipopt") else first]
+            sequence = [warm_pass or (first + "_warm" if first in ("fatrop", "ipopt") else first)]
         else:
             w0 = guess
             sequence = list(self.options.passes)
@@ -877,3 +986,18 @@ def pose_speed_limit(v: tuple[float, ...], q: np.ndarray, robot: Any = REFERENCE
 
 __all__ = ["Planner", "PlanRequest", "PlannerOptions", "InvalidRequest", "interval_error",
            "limit_violation", "compute_metrics", "max_ee_speed_along", "release_speed_bound", "pose_speed_limit"]
+
+
+def _not_taken(passes: list[dict[str, Any]], status: str) -> list[dict[str, Any]]:
+    """``passes`` of a step whose plan was not taken (``status``: why)."""
+    return [{**p, "status": f"{p['status']}; not taken ({status})", "success": False} for p in passes]
+
+
+def _prefixed(plan: Plan, before: list[dict[str, Any]], spent_s: float,
+              after: list[dict[str, Any]] | None = None) -> Plan:
+    """``plan`` with the passes of the steps before it (and after it, not taken) in its report."""
+    after = after or []
+    plan.passes = before + plan.passes + after
+    plan.iterations = sum(p["iterations"] for p in plan.passes)
+    plan.solve_time_s += spent_s + sum(float(p.get("time_s", 0.0)) for p in after)
+    return plan

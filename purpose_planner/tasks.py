@@ -158,6 +158,14 @@ class PlannerOptions:
             knots (the linear torque's pieces) where they lower the cost. None (default): equal
             intervals, the NLP of before bit for bit. Not with phases; the re-planning keeps
             equal intervals (docs/planner.md, "Plans near the optimum").
+        route: how a plan is made. "paper" (default here, the paper's transcription: the
+            request's grid at ``degree``; the re-planner's). "near_optimal" (the planner node's
+            and the CLI's default): per task (``planner.NEAR_OPTIMAL_ROUTE``) a finer grid whose
+            cost is within 2 % of the grid-converged optimum on the 11 problems measured: strong
+            and fast refine the paper's plan on twice the intervals (degree 4 / 3), blend solves
+            1.5 times the intervals cold (degree 3); a warm re-solve of such a plan stays on its
+            grid (docs/planner.md, "The near-optimal route"). Only for a request on the default
+            grid with no degree, without phases, on a planar 3-joint arm; others: "paper".
     """
 
     degree: int = 5
@@ -189,6 +197,7 @@ class PlannerOptions:
     end_torque_weight: float = 1e4
     pose_quadrature: str = "knot"
     free_intervals: tuple[float, float] | None = None
+    route: str = "paper"
 
 
 @dataclass(frozen=True)

@@ -263,6 +263,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    '("current") to the original target and execute; after a planner restart send the '
                    "unanswered request again (unless the restarted planner got it replayed). A dead driver "
                    "(or recorder) is not restarted: exit 1 as without the flag (purpose_tools/restart.py)")
+    p.add_argument("--planner-route", choices=("paper", "near_optimal"), default=None,
+                   help="the planner's planner_route (default: the node's, near_optimal: a finer grid per task, within "
+                   "2 %% of the grid-converged optimum; paper: the paper's grid 20; --replan plans on paper; "
+                   "docs/planner.md 'The near-optimal route')")
     p.add_argument("--replan", action="store_true",
                    help="re-plan the rest of the task during its execution (issue 14, docs/graph.md "
                    "'Re-planning'): the planner re-solves at --replan-rate from the measured state and the "
@@ -589,6 +593,8 @@ def child_commands(args: argparse.Namespace, req: dict[str, Any]) -> dict[str, l
         tracker += ["-p", "delay_compensation:=false"]
     planner = [py, "-m", "purpose_planner.node", "--ros-args", "-p", f"warm_up_tasks:=[{task}]",
                "-p", f"compiled_solver:={'true' if getattr(args, 'compiled_planner', False) else 'false'}"]
+    if getattr(args, "planner_route", None):
+        planner += ["-p", f"planner_route:={args.planner_route}"]
     if getattr(args, "replan", False):
         planner += ["-p", "replan:=true"]
         for name, value in (("replan_rate_hz", getattr(args, "replan_rate", None)),

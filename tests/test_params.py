@@ -72,6 +72,7 @@ def test_an_override_is_parsed_as_rclpy_types_it():
     ["--task", "fast", "--payload", "2.5"], ["--replan", "--replan-rate", "10", "--replan-lead", "0.6"],
     ["--command-delay", "2", "--no-delay-compensation"], ["--rt-priority", "0"], ["--substeps", "10"],
     ["--compiled-planner"], ["--start", "0.1", "0.2", "0.3"], ["--markers"], ["--markers", "--separate-loops"],
+    ["--planner-route", "near_optimal"], ["--planner-route", "near_optimal", "--replan"],
 ])
 def test_every_parameter_run_stack_passes_is_in_its_nodes_table(argv):
     from purpose_tools import stack as run_stack
