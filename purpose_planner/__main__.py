@@ -127,6 +127,7 @@ def _summary(plan: object) -> str:
     m = plan.metrics
     lines = [
         f"task {plan.task}: status {plan.status} ({plan.message})",
+        f"  route {plan.route}: {len(plan.t) - 1} intervals, degree {len(plan.colloc_tau) - 1}",
         f"  solve {plan.solve_time_s:.2f} s, {plan.iterations} iterations: "
         + "; ".join(f"{p['solver']} {p['status']} {p['iterations']} it {p['time_s']:.2f} s" for p in plan.passes),
         f"  interval error {plan.interval_error_q_rad:.2e} rad, {plan.interval_error_qd_rad_s:.2e} rad/s; "

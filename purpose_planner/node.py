@@ -587,6 +587,8 @@ class PlannerService:
             iterations=int(getattr(plan, "iterations", 0) or 0),
             metrics=_json_safe(dict(plan.metrics)),
         )
+        if hasattr(plan, "transcription"):     # (a stand-in planner's plan may have none)
+            result["transcription"] = plan.transcription
         if plan.ok:
             t_build = self.clock()
             try:

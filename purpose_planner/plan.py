@@ -46,6 +46,8 @@ class Plan:
         metrics: the paper's figures (see :func:`compute_metrics`).
         torque_interpolation: "linear" or "constant", see the module docstring.
         release_index: the fast task's release knot (t[release_index] is the release), or None.
+        route: the planner route that made it ("paper" or "near_optimal", ``PlannerOptions.route``;
+            a near-optimal request whose refinement failed is the paper's plan: "paper").
     """
 
     status: str
@@ -71,11 +73,17 @@ class Plan:
     request: dict[str, Any] = field(default_factory=dict)
     torque_interpolation: str = "constant"
     release_index: int | None = None
+    route: str = "paper"
     _dense_cache: dict[float, dict[str, np.ndarray]] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
         return self.status == "ok"
+
+    @property
+    def transcription(self) -> dict[str, Any]:
+        """The route, intervals (fast: throw and braking) and collocation degree of the plan."""
+        return {"route": self.route, "intervals": len(self.t) - 1, "degree": len(self.colloc_tau) - 1}
 
     @property
     def duration_s(self) -> float:
@@ -160,6 +168,7 @@ class Plan:
             "release_index": self.release_index,
             "solve_time_s": self.solve_time_s,
             "iterations": self.iterations,
+            "transcription": self.transcription,
             "passes": self.passes,
             "diagnostics": {
                 "max_constraint_violation": _num(self.max_constraint_violation),

@@ -233,6 +233,7 @@ class Planner:
             unusable = step._warm_start_unusable(tr, fine.validated(self.robot), warm_start)
             if unusable is None:
                 plan = step._plan(fine, warm_start, cold_retry=False)
+                plan.route = "near_optimal"
                 if plan.ok:
                     return plan
                 before, spent = _not_taken(plan.passes, plan.status), plan.solve_time_s
@@ -240,7 +241,9 @@ class Planner:
                 before = [{"solver": "warm", "status": f"skipped: {unusable}; solved cold", "success": False,
                            "iterations": 0, "time_s": 0.0}]
         if how == "cold":
-            return _prefixed(step.plan(fine), before, spent)
+            plan = step.plan(fine)
+            plan.route = "near_optimal"
+            return _prefixed(plan, before, spent)
         paper = self._route_step().plan(request)
         paper.passes = [{**p, "solver": f"grid {request.grid} {p['solver']}"} for p in paper.passes]
         if not paper.ok:
@@ -252,6 +255,7 @@ class Planner:
             plan = step._plan(fine, start, cold_retry=False, warm_pass=name)
             if plan.ok:
                 plan.warm_started = False      # (a cold solve: the paper's plan, refined)
+                plan.route = "near_optimal"
                 return _prefixed(plan, before + paper.passes + failed, spent + paper.solve_time_s
                                  + sum(p["time_s"] for p in failed))
             failed += _not_taken(plan.passes, plan.status)

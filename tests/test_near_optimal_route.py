@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from msgs_json import validate
 from purpose_planner import planner as planner_mod
 from purpose_planner.planner import NEAR_OPTIMAL_ROUTE, Planner, interval_error, limit_excess
 from purpose_planner.tasks import PlannerOptions, PlanRequest
@@ -31,6 +32,8 @@ def test_the_strong_route_refines_the_paper_plan_onto_a_finer_grid_at_a_lower_co
     how, factor, degree, _ = NEAR_OPTIMAL_ROUTE["strong"]
     assert plan.ok, plan.message
     assert len(plan.t) == factor * req.grid + 1 and len(plan.colloc_tau) == degree + 1
+    assert plan.transcription == {"route": "near_optimal", "intervals": factor * req.grid, "degree": degree}
+    validate("plan", plan.to_json())
     solvers = [p["solver"] for p in plan.passes]
     assert solvers[0] == "grid 20 fatrop" and solvers[-1] == planner_mod.REFINE_PASSES[0], solvers
     assert plan.iterations == sum(p["iterations"] for p in plan.passes)
@@ -76,6 +79,7 @@ def test_a_refinement_that_fails_leaves_the_paper_plan_with_its_reasons(strong, 
     plan = route.plan(req)
     assert plan.ok and len(plan.t) == req.grid + 1, plan.message
     assert np.allclose(plan.q, paper.q) and "the paper's plan stands" in plan.message
+    assert plan.transcription == {"route": "paper", "intervals": req.grid, "degree": PlannerOptions().degree}
     tail = plan.passes[-len(planner_mod.REFINE_PASSES):]
     assert [p["solver"] for p in tail] == list(planner_mod.REFINE_PASSES)
     assert all("not taken (solver_failed)" in p["status"] and not p["success"] for p in tail)
@@ -108,7 +112,8 @@ def test_the_route_reaches_the_cli_run_stack_and_the_node_whose_replanned_reques
     assert "planner_route:=near_optimal" in planner_argv
 
     route, paper, sessions = FakePlanner(), FakePlanner(), []
-    svc = PlannerService(route, lambda r: None, lambda rid, a: None, fake_parse, queue_depth=4,
+    results = []
+    svc = PlannerService(route, results.append, lambda rid, a: None, fake_parse, queue_depth=4,
                          on_plan=lambda req, plan: sessions.append(plan), replan_planner=paper)
     svc.submit('{"request_id": "a", "task": "strong"}')
     svc.submit('{"request_id": "b", "task": "strong", "replan": true}')
@@ -116,3 +121,6 @@ def test_the_route_reaches_the_cli_run_stack_and_the_node_whose_replanned_reques
     svc.process_one()
     assert len(route.calls) == 1 and len(paper.calls) == 1
     assert sessions == [paper.returned[0]]
+    for res in results:      # the result says how its plan was transcribed
+        validate("planning_result", res)
+        assert res["transcription"] == {"route": "paper", "intervals": 5, "degree": 1}
