@@ -78,6 +78,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E
 
 import msgs_json  # noqa: E402
 from purpose_planner.errors import PlanningError  # noqa: E402
+from purpose_planner.tasks import ROUTES as PLANNER_ROUTES  # noqa: E402
 from purpose_robot.description import JOINT_NAMES, REFERENCE_ROBOT  # noqa: E402
 
 LOG = logging.getLogger("purpose_planner.node")
@@ -121,7 +122,7 @@ PARAMETERS: tuple[Param, ...] = (
           "on the 11 problems measured; for requests on the default grid, no degree, the reference arm) or "
           "'paper' (the request's grid, the paper's transcription; the re-planned requests' always; "
           "docs/planner.md 'The near-optimal route')",
-          choices=("paper", "near_optimal")),
+          choices=PLANNER_ROUTES),
     Param("solver_cache_dir", "",
           "folder of the compiled solvers ('': $PURPOSE_CACHE_DIR or ~/.cache/purpose)"),
     Param("current_state_timeout_s", DEFAULT_CURRENT_STATE_TIMEOUT_S,

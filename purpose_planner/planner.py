@@ -57,7 +57,7 @@ from purpose_planner.collocation import (
 )
 from purpose_planner.errors import InvalidRequest
 from purpose_planner.plan import Plan, resampled, subdivided
-from purpose_planner.tasks import InitialGuess, PlannerOptions, PlanRequest
+from purpose_planner.tasks import ROUTES, InitialGuess, PlannerOptions, PlanRequest
 from purpose_robot.description import REFERENCE_ROBOT
 from purpose_robot.envelope import envelope_excess, slope_nm_s
 
@@ -105,7 +105,6 @@ FINE_MAX_ITER_PER_INTERVAL = 2
 # after this many iterations, not options.warm_max_iter (60): fast and blend's free steps hit 60
 # unconverged (docs/planner.md, "Plans near the optimum").
 FREE_WARM_MAX_ITER = 150
-ROUTES = ("paper", "near_optimal")
 # options.route "near_optimal" (issue 16 item 5; docs/planner.md, "The near-optimal route"): per
 # task (how, the fine grid over the request's grid, degree, pose quadrature). "refine": the paper's
 # plan (the request as route "paper" solves it) subdivided onto the fine grid (fast: its throw
@@ -229,8 +228,8 @@ class Planner:
         before: list[dict[str, Any]] = []
         spent = 0.0
         if warm_start is not None:
-            tr = step._transcription(fine.validated(self.robot))
-            unusable = step._warm_start_unusable(tr, fine.validated(self.robot), warm_start)
+            checked = fine.validated(self.robot)
+            unusable = step._warm_start_unusable(step._transcription(checked), checked, warm_start)
             if unusable is None:
                 plan = step._plan(fine, warm_start, cold_retry=False)
                 plan.route = "near_optimal"

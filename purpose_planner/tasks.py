@@ -31,6 +31,7 @@ from purpose_robot.description import (
 )
 
 TASKS = ("strong", "fast", "blend")
+ROUTES = ("paper", "near_optimal")   # PlannerOptions.route
 GRID_MIN, GRID_MAX = 3, 80          # above 80 intervals a solve takes tens of seconds
 DEGREE_MIN, DEGREE_MAX = 2, 8
 GUESS_DURATION_RANGE_S = (0.3, 30.0)  # an initial guess's duration (the solver bounds it further)
